@@ -1,0 +1,5 @@
+"""The sportsreg command line (placeholder, grows below)."""
+
+
+def main(argv=None):
+    return 0

@@ -1,0 +1,126 @@
+"""Motions: a skeleton with per-frame rotations; resampling, time warps, retargeting."""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import rotations as rot
+from .skeleton import Skeleton
+
+__all__ = ["Motion", "sample_at", "resample", "retarget"]
+
+
+@dataclass(frozen=True, eq=False)
+class Motion:
+    """A skeleton animated over T frames.
+
+    Attributes
+    ----------
+    skeleton : Skeleton
+    rotations : (T, J, 3, 3) local joint rotations.
+    root : (T, 3) root positions, metres, world (+Z up).
+    fps : float
+    source : str, where it came from (a file name), for messages.
+    """
+
+    skeleton: Skeleton
+    rotations: np.ndarray
+    root: np.ndarray
+    fps: float
+    source: str = ""
+
+    def __post_init__(self):
+        r = np.asarray(self.rotations, dtype=float)
+        p = np.asarray(self.root, dtype=float)
+        j = self.skeleton.n_joints
+        if r.ndim != 4 or r.shape[1:] != (j, 3, 3):
+            raise ValueError(f"rotations must be (T, {j}, 3, 3), got {r.shape}")
+        if p.shape != (r.shape[0], 3):
+            raise ValueError(f"root must be ({r.shape[0]}, 3), got {p.shape}")
+        if not (np.isfinite(self.fps) and self.fps > 0):
+            raise ValueError(f"fps must be positive, got {self.fps!r}")
+        object.__setattr__(self, "rotations", r)
+        object.__setattr__(self, "root", p)
+        object.__setattr__(self, "fps", float(self.fps))
+
+    @property
+    def n_frames(self):
+        return self.rotations.shape[0]
+
+    def forward_kinematics(self):
+        """-> ((T, J, 3, 3) global rotations, (T, J, 3) joint positions)."""
+        return self.skeleton.forward_kinematics(self.rotations, self.root)
+
+    def positions(self):
+        """(T, J, 3) world joint positions."""
+        return self.forward_kinematics()[1]
+
+    def frames(self, index):
+        """A Motion of the frames picked by a slice or (T2,) index array."""
+        return Motion(self.skeleton, self.rotations[index], self.root[index], self.fps,
+                      self.source)
+
+    def converted(self, m):
+        """This motion expressed in a frame rotated by (3, 3) matrix `m`."""
+        m = np.asarray(m, dtype=float)
+        sk = self.skeleton
+        tips = np.where(np.isnan(sk.tips), np.nan, np.nan_to_num(sk.tips) @ m.T)
+        skeleton = Skeleton(sk.names, sk.parents, sk.offsets @ m.T, tips)
+        rotations = m @ self.rotations @ m.T
+        return Motion(skeleton, rotations, self.root @ m.T, self.fps, self.source)
+
+
+def sample_at(motion, times):
+    """Motion sampled at fractional frame indices (T2,) -> Motion of T2 frames.
+
+    Rotations are interpolated by slerp, root positions linearly; times are
+    clipped to [0, T-1].
+    """
+    times = np.clip(np.asarray(times, dtype=float), 0.0, motion.n_frames - 1)
+    lo = np.floor(times).astype(np.intp)
+    hi = np.minimum(lo + 1, motion.n_frames - 1)
+    u = times - lo
+    q = rot.matrix_to_quat(motion.rotations)
+    qs = rot.slerp(q[lo], q[hi], np.broadcast_to(u[:, None], (len(u), q.shape[1])))
+    root = motion.root[lo] * (1 - u[:, None]) + motion.root[hi] * u[:, None]
+    return Motion(motion.skeleton, rot.quat_to_matrix(qs), root, motion.fps, motion.source)
+
+
+def resample(motion, fps):
+    """The same motion at another frame rate (slerp between frames)."""
+    if not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be positive, got {fps!r}")
+    duration = (motion.n_frames - 1) / motion.fps
+    n = int(np.floor(duration * fps + 1e-9)) + 1
+    out = sample_at(motion, np.arange(n) * motion.fps / fps)
+    return Motion(out.skeleton, out.rotations, out.root, fps, motion.source)
+
+
+def retarget(motion, skeleton):
+    """The reference motion on a performer's skeleton (paper §3.1).
+
+    Joint rotations are copied by name; the performer's bone lengths are used;
+    the root trajectory is scaled by the ratio of leg lengths (hip height) so
+    that feet stay on the ground. Joints of `skeleton` that the reference lacks
+    keep their rest rotation.
+    """
+    src = motion.skeleton
+    idx = [src.names.index(n) if n in src.names else -1 for n in skeleton.names]
+    if idx[0] < 0:
+        from .errors import InputError
+        raise InputError(f"cannot retarget: the reference has no root joint "
+                         f"{skeleton.names[0]!r}", source=motion.source)
+    rotations = np.tile(np.eye(3), (motion.n_frames, skeleton.n_joints, 1, 1))
+    for k, i in enumerate(idx):
+        if i >= 0:
+            rotations[:, k] = motion.rotations[:, i]
+    ratio = _leg_length(skeleton) / max(_leg_length(src), 1e-9)
+    root = motion.root * ratio
+    return Motion(skeleton, rotations, root, motion.fps, motion.source)
+
+
+def _leg_length(skeleton):
+    """Length of the longest root-to-leaf chain below the root that goes down."""
+    g, p = skeleton.forward_kinematics(np.tile(np.eye(3), (skeleton.n_joints, 1, 1)),
+                                       np.zeros(3))
+    return float(max(p[0, 2] - p[:, 2].min(), 1e-9))
