@@ -1,0 +1,100 @@
+"""The scaled orthographic camera of the paper's stage 1 (§4).
+
+Conventions (shared with the Blender side, which builds an orthographic
+camera object from the same numbers):
+
+* azimuth θ, elevation φ in degrees. Image right r = (cos θ, -sin θ, 0), image
+  up u = (sin θ sin φ, cos θ sin φ, cos φ), viewing direction (into the scene)
+  f = (sin θ cos φ, cos θ cos φ, -sin φ). At θ = φ = 0 the camera looks along +Y
+  with +X to the right and +Z up; positive φ looks down from above.
+* pixel coordinates (x, y): x to the right, y down, pixel centres at whole
+  numbers, so the image spans [-0.5, W - 0.5] × [-0.5, H - 0.5].
+* x = scale · (p·r) + offset[0],  y = -scale · (p·u) + offset[1]; scale in
+  pixels per metre, offset the image position of the world origin.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Camera", "view_matrix"]
+
+
+def view_matrix(azimuth, elevation):
+    """(3, 3) rows (right, up, forward) for angles in degrees."""
+    t, e = np.radians(azimuth), np.radians(elevation)
+    right = [np.cos(t), -np.sin(t), 0.0]
+    up = [np.sin(t) * np.sin(e), np.cos(t) * np.sin(e), np.cos(e)]
+    fwd = [np.sin(t) * np.cos(e), np.cos(t) * np.cos(e), -np.sin(e)]
+    return np.array([right, up, fwd])
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Scaled orthographic camera.
+
+    Attributes
+    ----------
+    azimuth, elevation : float, degrees.
+    scale : float, pixels per metre.
+    offset : (2,) image position of the world origin, pixels.
+    size : (2,) image (width, height), pixels.
+    """
+
+    azimuth: float = 0.0
+    elevation: float = 0.0
+    scale: float = 100.0
+    offset: tuple = (160.0, 120.0)
+    size: tuple = (320, 240)
+
+    def __post_init__(self):
+        for name in ("azimuth", "elevation", "scale"):
+            v = getattr(self, name)
+            if not np.isfinite(v):
+                raise ValueError(f"camera {name} must be finite, got {v!r}")
+        if self.scale <= 0:
+            raise ValueError(f"camera scale must be positive, got {self.scale!r}")
+        offset = tuple(float(v) for v in self.offset)
+        size = tuple(int(v) for v in self.size)
+        if len(offset) != 2 or not np.all(np.isfinite(offset)):
+            raise ValueError(f"camera offset must be two finite numbers, got {self.offset!r}")
+        if len(size) != 2 or min(size) < 1:
+            raise ValueError(f"camera size must be (width, height) > 0, got {self.size!r}")
+        object.__setattr__(self, "offset", offset)
+        object.__setattr__(self, "size", size)
+
+    @property
+    def rotation(self):
+        """(3, 3) rows (right, up, forward)."""
+        return view_matrix(self.azimuth, self.elevation)
+
+    @property
+    def matrix(self):
+        """(2, 3) linear part of the projection: pixels per metre along x and y."""
+        r = self.rotation
+        return self.scale * np.stack([r[0], -r[1]])
+
+    def project(self, points):
+        """(..., 3) world points -> (..., 2) pixel coordinates."""
+        return np.asarray(points, dtype=float) @ self.matrix.T + np.asarray(self.offset)
+
+    def depth(self, points):
+        """(..., 3) world points -> (...,) depth along the viewing direction, metres."""
+        return np.asarray(points, dtype=float) @ self.rotation[2]
+
+    def looking_at(self, target):
+        """This camera re-centred so that world point (3,) `target` is the image centre."""
+        w, h = self.size
+        centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+        shift = centre - (self.matrix @ np.asarray(target, dtype=float))
+        return Camera(self.azimuth, self.elevation, self.scale, tuple(shift), self.size)
+
+    def to_dict(self):
+        return {"model": "scaled_orthographic", "azimuth_deg": self.azimuth,
+                "elevation_deg": self.elevation, "scale_px_per_m": self.scale,
+                "offset_px": list(self.offset), "size": list(self.size)}
+
+    @classmethod
+    def from_dict(cls, d):
+        return cls(d["azimuth_deg"], d["elevation_deg"], d["scale_px_per_m"],
+                   tuple(d["offset_px"]), tuple(d["size"]))
