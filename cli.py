@@ -1,5 +1,50 @@
-"""The sportsreg command line (placeholder, grows below)."""
+"""The sportsreg command line: ``sportsreg COMMAND ...`` or ``python -m sportsreg``.
+
+Each command lives in the module that owns it; that module provides
+``add_arguments(parser)`` and ``run(args) -> int``. Modules are imported only
+for the command being run, and none of them imports bpy at import time, so
+commands that do not need Blender run where bpy is not installed.
+"""
+
+import argparse
+import importlib
+import sys
+
+# name -> (module, one-line help)
+COMMANDS = {
+    "demo": ("sportsreg.sportsreg_addon.demo", "render a performer clip from the bundled "
+             "golf sample, register it and write a .blend with the results"),
+    "synth": ("sportsreg.sportsreg_addon.synth", "render a performer video with ground "
+              "truth from mocap, with Blender"),
+    "register": ("sportsreg.commands.register", "register a reference motion against a "
+                 "video or masks"),
+    "bench": ("sportsreg.commands.bench", "measure accuracy and speed"),
+}
+
+
+def _parser(argv):
+    parser = argparse.ArgumentParser(prog="sportsreg", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    name = next((a for a in argv if not a.startswith("-")), None)
+    for cmd, (module, text) in COMMANDS.items():
+        p = sub.add_parser(cmd, help=text, description=text)
+        if cmd == name:
+            mod = importlib.import_module(module)
+            mod.add_arguments(p)
+            p.set_defaults(_run=mod.run)
+    return parser
 
 
 def main(argv=None):
-    return 0
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = _parser(argv)
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 2
+    from .core.errors import InputError, SportsRegError
+    try:
+        return int(args._run(args) or 0)
+    except (InputError, SportsRegError) as e:
+        print(f"sportsreg {args.command}: error: {e}", file=sys.stderr)
+        return 1

@@ -1,0 +1,1 @@
+"""Command-line commands that need no Blender (see cli.py)."""
