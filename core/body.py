@@ -1,0 +1,251 @@
+"""The body model: rigid body parts over a skeleton, their shapes, and d_B.
+
+A part map (JSON data in ``core/data/parts_*.json``, or any file in that form)
+names, for each body part, its drive joint (whose world rotation is the part's
+orientation), the point that ends its long axis, and its shape as capsules
+between points. A point is a joint name or ``Joint.tip`` (the joint's end
+site). Every joint belongs to the part of its nearest drive ancestor, and keeps
+its own local rotation when the part moves (the part is rigid).
+"""
+
+import json
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import rotations as rot
+from .errors import InputError
+from .skeleton import Skeleton
+
+__all__ = ["Body", "load_part_map", "part_maps", "find_part_map"]
+
+_DATA = os.path.join(os.path.dirname(__file__), "data")
+_NOMINAL_HEIGHT = 1.75  # metres; capsule radii in the maps are for this height
+
+
+def part_maps():
+    """Paths of the bundled part maps."""
+    return sorted(os.path.join(_DATA, f) for f in os.listdir(_DATA)
+                  if f.startswith("parts_") and f.endswith(".json"))
+
+
+def load_part_map(path):
+    """Read a part map JSON file -> dict, with its structure checked."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = json.load(f)
+    except OSError as e:
+        raise InputError(f"cannot read part map: {e.strerror}", source=path) from None
+    except json.JSONDecodeError as e:
+        raise InputError(f"not valid JSON: {e.msg}", source=path, line=e.lineno) from None
+    parts = data.get("parts") if isinstance(data, dict) else None
+    if not parts:
+        raise InputError("part map has no 'parts' list", source=path)
+    for k, p in enumerate(parts):
+        for key in ("name", "joint", "end", "capsules"):
+            if key not in p:
+                raise InputError(f"part {k} ({p.get('name', '?')}) has no {key!r}", source=path)
+    data["_source"] = os.fspath(path)
+    return data
+
+
+def _points_of(part_map):
+    names = set()
+    for p in part_map["parts"]:
+        names.add(p["joint"])
+        names.add(p["end"].split(".")[0])
+        for a, b, _ in p["capsules"]:
+            names.update((a.split(".")[0], b.split(".")[0]))
+    return names
+
+
+def find_part_map(skeleton):
+    """The first bundled part map whose joints all exist in `skeleton`."""
+    have = set(skeleton.names)
+    tried = []
+    for path in part_maps():
+        pm = load_part_map(path)
+        missing = sorted(_points_of(pm) - have)
+        if not missing:
+            return pm
+        tried.append(f"{os.path.basename(path)} lacks {', '.join(missing[:4])}")
+    raise InputError("no bundled part map fits this skeleton (" + "; ".join(tried)
+                     + "); pass a part map file")
+
+
+@dataclass(frozen=True, eq=False)
+class Body:
+    """Body parts over a skeleton.
+
+    Attributes
+    ----------
+    skeleton : Skeleton
+    names : tuple of str, (P,) part names.
+    joint : (P,) intp, drive joint of each part.
+    parent : (P,) intp, parent part (-1 for the root part).
+    joint_part : (J,) intp, the part each joint belongs to.
+    end : (P, 2) intp, (joint, is_tip) of each part's axis end point.
+    full_frame : (P,) bool, parts whose error is their full rotation (else axis).
+    bend_range : (P, 2) float degrees, allowed angle between the parent's axis
+        and this part's axis (NaN: no limit).
+    cap_part : (C,) intp, the part of each capsule.
+    cap_points : (C, 2, 2) intp, (joint, is_tip) of each capsule end.
+    cap_radius : (C,) float metres.
+    """
+
+    skeleton: Skeleton
+    names: tuple
+    joint: np.ndarray
+    parent: np.ndarray
+    joint_part: np.ndarray
+    end: np.ndarray
+    full_frame: np.ndarray
+    bend_range: np.ndarray
+    cap_part: np.ndarray
+    cap_points: np.ndarray
+    cap_radius: np.ndarray
+
+    @classmethod
+    def from_skeleton(cls, skeleton, part_map=None):
+        """Resolve a part map (dict, path, or None to pick a bundled one)."""
+        if part_map is None:
+            part_map = find_part_map(skeleton)
+        elif not isinstance(part_map, dict):
+            part_map = load_part_map(part_map)
+        src = part_map.get("_source", "part map")
+        have = {n: k for k, n in enumerate(skeleton.names)}
+
+        def point(spec, part):
+            name, _, tip = spec.partition(".")
+            if name not in have:
+                raise InputError(f"part {part!r} names joint {name!r}, which the skeleton "
+                                 "does not have", source=src)
+            j = have[name]
+            if tip:
+                if tip != "tip":
+                    raise InputError(f"part {part!r}: point {spec!r} must be a joint or "
+                                     "'Joint.tip'", source=src)
+                if np.isnan(skeleton.tips[j, 0]):
+                    raise InputError(f"part {part!r}: joint {name!r} has no end site",
+                                     source=src)
+            return (j, 1 if tip else 0)
+
+        parts = part_map["parts"]
+        joint = np.array([point(p["joint"], p["name"])[0] for p in parts], dtype=np.intp)
+        if len(set(joint.tolist())) != len(joint):
+            raise InputError("two parts share a drive joint", source=src)
+        if skeleton.parents[joint].min() != -1 or joint.min() != 0:
+            raise InputError(f"the root joint {skeleton.names[0]!r} must drive a part",
+                             source=src)
+        # every joint belongs to the part of its nearest drive ancestor (or itself)
+        drive = -np.ones(skeleton.n_joints, dtype=np.intp)
+        drive[joint] = np.arange(len(parts))
+        joint_part = np.empty(skeleton.n_joints, dtype=np.intp)
+        for j in range(skeleton.n_joints):
+            joint_part[j] = drive[j] if drive[j] >= 0 else joint_part[skeleton.parents[j]]
+        parent = np.array([-1 if skeleton.parents[j] < 0 else joint_part[skeleton.parents[j]]
+                           for j in joint], dtype=np.intp)
+        end = np.array([point(p["end"], p["name"]) for p in parts], dtype=np.intp)
+        caps, cap_part, radius = [], [], []
+        for k, p in enumerate(parts):
+            for a, b, r in p["capsules"]:
+                caps.append((point(a, p["name"]), point(b, p["name"])))
+                cap_part.append(k)
+                radius.append(float(r))
+        height = _height(skeleton)
+        bend = np.array([p.get("bend_range", [np.nan, np.nan]) for p in parts], dtype=float)
+        full = np.array([p.get("error", "axis") == "frame" for p in parts])
+        return cls(skeleton, tuple(p["name"] for p in parts), joint, parent, joint_part,
+                   end, full, bend, np.array(cap_part, dtype=np.intp),
+                   np.array(caps, dtype=np.intp),
+                   np.array(radius) * height / _NOMINAL_HEIGHT)
+
+    @property
+    def n_parts(self):
+        return len(self.names)
+
+    def points(self, global_rotations, positions, specs):
+        """World positions of (..., 2)-int specs (joint, is_tip): (...)+(3,)."""
+        specs = np.asarray(specs)
+        j, tip = specs[..., 0], specs[..., 1].astype(bool)
+        lead = global_rotations.shape[:-3]
+        x = positions[..., j, :]
+        local = np.nan_to_num(self.skeleton.tips[j]) * tip[..., None]
+        return x + np.einsum("...kab,kb->...ka",
+                             global_rotations[..., j.ravel(), :, :],
+                             local.reshape(-1, 3)).reshape(lead + j.shape + (3,))
+
+    def part_frames(self, global_rotations, positions):
+        """-> (..., P, 3, 3) part rotations, (..., P, 3) part origins."""
+        return global_rotations[..., self.joint, :, :], positions[..., self.joint, :]
+
+    def axis_local(self):
+        """(P, 3) unit axis of each part in its own frame, at the rest pose."""
+        eye = np.tile(np.eye(3), (self.skeleton.n_joints, 1, 1))
+        g, x = self.skeleton.forward_kinematics(eye, np.zeros(3))
+        d = self.points(g, x, self.end) - x[self.joint]
+        return d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
+
+    def part_axes(self, part_rotations):
+        """(..., P, 3, 3) part rotations -> (..., P, 3) unit axis directions, world."""
+        return np.einsum("...pab,pb->...pa", part_rotations, self.axis_local())
+
+    def capsules_local(self, global_rotations, positions):
+        """(..., C, 2, 3) capsule end points in their own part's frame."""
+        r, o = self.part_frames(global_rotations, positions)
+        pts = self.points(global_rotations, positions, self.cap_points)
+        rp = r[..., self.cap_part, :, :]
+        return np.einsum("...cba,...cka->...ckb", rp, pts - o[..., self.cap_part, None, :])
+
+    def posture_error(self, rot_a, rot_b):
+        """d_B per part: (..., P, 3, 3) part rotations a, b -> (..., P) degrees.
+
+        Parts marked ``"error": "frame"`` (the torso) compare whole rotations;
+        the others compare their long axes, since a limb's twist about its own
+        axis is not seen in a silhouette.
+        """
+        full = rot.rotation_angle(rot_a, rot_b)
+        axis = rot.direction_angle(self.part_axes(rot_a), self.part_axes(rot_b))
+        return np.where(self.full_frame, full, axis)
+
+    def pose_parts(self, local_rotations, part_rotations, parts=None):
+        """Local rotations that put parts at given world rotations.
+
+        Parameters
+        ----------
+        local_rotations : (..., J, 3, 3) the posture to start from.
+        part_rotations : (..., P, 3, 3) wanted world rotations of the parts.
+        parts : optional (P2,) indices; only these parts move (then
+            part_rotations is (..., P2, 3, 3)).
+
+        Returns
+        -------
+        (..., J, 3, 3) local rotations: every joint inside a part keeps its
+        local rotation, drive joints take the wanted world rotation.
+        """
+        parts = np.arange(self.n_parts) if parts is None else np.asarray(parts)
+        want = {int(self.joint[p]): k for k, p in enumerate(parts)}
+        sk = self.skeleton
+        g = np.empty(np.broadcast_shapes(local_rotations.shape[:-3],
+                                         part_rotations.shape[:-3]) + (sk.n_joints, 3, 3))
+        out = np.empty_like(g)
+        for j in range(sk.n_joints):
+            q = sk.parents[j]
+            if j in want:
+                g[..., j, :, :] = part_rotations[..., want[j], :, :]
+                out[..., j, :, :] = (g[..., j, :, :] if q < 0 else
+                                     np.swapaxes(g[..., q, :, :], -1, -2) @ g[..., j, :, :])
+            else:
+                out[..., j, :, :] = local_rotations[..., j, :, :]
+                g[..., j, :, :] = (out[..., j, :, :] if q < 0 else
+                                   g[..., q, :, :] @ out[..., j, :, :])
+        return out
+
+
+def _height(skeleton):
+    eye = np.tile(np.eye(3), (skeleton.n_joints, 1, 1))
+    g, x = skeleton.forward_kinematics(eye, np.zeros(3))
+    tips = skeleton.tip_positions(g, x)
+    z = np.concatenate([x[:, 2], tips[~np.isnan(tips[:, 0]), 2]])
+    return float(z.max() - z.min())
