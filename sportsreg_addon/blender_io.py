@@ -1,0 +1,134 @@
+"""Moving motion data between Blender and core: BVH import, joint positions, scene reset.
+
+No UI here. numpy goes in and out of Blender through ``foreach_get`` /
+``foreach_set``; the only Python loop is the one over frames that
+``scene.frame_set`` makes unavoidable.
+"""
+
+import os
+
+import numpy as np
+
+import bpy
+
+from ..core.errors import InputError
+
+__all__ = ["reset_scene", "import_bvh", "joint_positions", "bone_names",
+           "scene_frame_range"]
+
+
+def reset_scene():
+    """Empty the current file: no objects, no orphan data, default frame range.
+
+    For tests: afterwards ``bpy.context.scene`` is a clean scene at 24 fps.
+    """
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    scene.render.fps = 24
+    scene.render.fps_base = 1.0
+    scene.frame_start = 1
+    scene.frame_end = 250
+    scene.frame_set(1)
+    return scene
+
+
+def _enable_bvh_importer():
+    import addon_utils  # after bpy, as Blender needs
+    if not hasattr(bpy.ops.import_anim, "bvh") or "io_anim_bvh" not in \
+            bpy.context.preferences.addons:
+        addon_utils.enable("io_anim_bvh", default_set=False)
+
+
+def import_bvh(path, *, scale=1.0, frame_start=1, rotate_mode="NATIVE"):
+    """Import a BVH with Blender's own importer into the current scene.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    scale : float, keyword-only
+        BVH units to metres (CMU: 0.05644).
+    frame_start : int, keyword-only
+        Scene frame of the file's first frame.
+
+    Returns
+    -------
+    bpy.types.Object, the new armature; the scene's fps follows the file.
+    """
+    src = os.fspath(path)
+    if not os.path.isfile(src):
+        raise InputError("no such BVH file", source=src)
+    _enable_bvh_importer()
+    before = set(bpy.data.objects)
+    result = bpy.ops.import_anim.bvh(filepath=src, global_scale=float(scale),
+                                     frame_start=int(frame_start), target="ARMATURE",
+                                     rotate_mode=rotate_mode, update_scene_fps=True,
+                                     update_scene_duration=True)
+    if "FINISHED" not in result:
+        raise InputError(f"Blender's BVH importer failed ({result})", source=src)
+    new = [ob for ob in bpy.data.objects if ob not in before and ob.type == "ARMATURE"]
+    if len(new) != 1:
+        raise InputError(f"Blender's BVH importer made {len(new)} armatures", source=src)
+    return new[0]
+
+
+def bone_names(armature):
+    """Bone names of `armature` in Blender's pose-bone order (list of str)."""
+    return [pb.name for pb in armature.pose.bones]
+
+
+def scene_frame_range(scene=None):
+    """(first, last) scene frames, inclusive."""
+    scene = bpy.context.scene if scene is None else scene
+    return scene.frame_start, scene.frame_end
+
+
+def _world_points(armature, attr):
+    """(B, 3) world positions of pose-bone `attr` ('head' or 'tail') at the current frame."""
+    bones = armature.pose.bones
+    buf = np.empty(len(bones) * 3, dtype=np.float32)
+    bones.foreach_get(attr, buf)
+    m = np.array(armature.matrix_world, dtype=float)
+    local = buf.reshape(-1, 3).astype(float)
+    return local @ m[:3, :3].T + m[:3, 3]
+
+
+def joint_positions(armature, names, frames, *, tips=None, scene=None):
+    """World joint positions of an armature over scene frames.
+
+    Parameters
+    ----------
+    armature : bpy.types.Object of type 'ARMATURE'
+    names : sequence of J bone names, the order of the output.
+    frames : (T,) sequence of int scene frames.
+    tips : sequence of str, keyword-only
+        Bone names whose *tail* is wanted (end sites) instead of the head; the
+        result for them is in a second array.
+    scene : bpy.types.Scene, keyword-only; default the current scene.
+
+    Returns
+    -------
+    heads : (T, J, 3) ndarray, pose-bone heads in world space, metres.
+    If `tips` is given, also tails : (T, len(tips), 3) ndarray.
+    """
+    if armature is None or armature.type != "ARMATURE":
+        raise InputError(f"{getattr(armature, 'name', armature)!r} is not an armature")
+    scene = bpy.context.scene if scene is None else scene
+    order = {n: k for k, n in enumerate(bone_names(armature))}
+    missing = [n for n in list(names) + list(tips or ()) if n not in order]
+    if missing:
+        raise InputError(f"armature {armature.name!r} has no bone {missing[0]!r}")
+    idx = np.array([order[n] for n in names], dtype=np.intp)
+    tip_idx = np.array([order[n] for n in (tips or ())], dtype=np.intp)
+    frames = [int(f) for f in frames]
+    heads = np.empty((len(frames), len(idx), 3))
+    tails = np.empty((len(frames), len(tip_idx), 3))
+    current = scene.frame_current
+    try:
+        for k, f in enumerate(frames):
+            scene.frame_set(f)
+            heads[k] = _world_points(armature, "head")[idx]
+            if len(tip_idx):
+                tails[k] = _world_points(armature, "tail")[tip_idx]
+    finally:
+        scene.frame_set(current)
+    return (heads, tails) if tips is not None else heads

@@ -1,0 +1,44 @@
+"""Add-on tests run on the bpy module; the whole folder is skipped without it."""
+
+import os
+from pathlib import Path
+
+import pytest
+
+bpy = pytest.importorskip("bpy", reason="the add-on tests need the bpy module (pip install bpy)")
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def shared_dir():
+    """The shared data folder: $SPORTSREG_SHARED, default <repo>/../shared."""
+    return Path(os.environ.get("SPORTSREG_SHARED", REPO.parent / "shared"))
+
+
+def mocap_files():
+    """Names of the BVH files in the shared mocap folder (empty when it is missing)."""
+    d = shared_dir() / "data" / "mocap"
+    return sorted(p.name for p in d.glob("*.bvh")) if d.is_dir() else []
+
+
+def pytest_generate_tests(metafunc):
+    # one test per shared BVH file for tests that take `bvh_name`
+    if "bvh_name" in metafunc.fixturenames:
+        metafunc.parametrize("bvh_name", mocap_files() or ["<no mocap data>"])
+
+
+@pytest.fixture(scope="session")
+def mocap_dir():
+    d = shared_dir() / "data" / "mocap"
+    if not d.is_dir() or not list(d.glob("*.bvh")):
+        pytest.skip(f"no mocap data in {d} (set SPORTSREG_SHARED to the shared folder)")
+    return d
+
+
+@pytest.fixture
+def clean_scene():
+    """A fresh, empty Blender scene for each test that asks for it."""
+    from sportsreg.sportsreg_addon import blender_io
+    scene = blender_io.reset_scene()
+    yield scene
+    blender_io.reset_scene()

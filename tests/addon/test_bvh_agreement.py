@@ -1,0 +1,44 @@
+"""Core's BVH reader + forward kinematics agree with Blender's own importer."""
+
+import numpy as np
+import pytest
+
+from sportsreg.core.bvh import read_bvh
+
+TOL = 1e-4  # metres
+
+
+def _scale(name):
+    # CMU units -> metres; the retargeted 59-joint file is in centimetres
+    return 0.01 if "retarget58" in name else 0.05644
+
+
+def test_there_is_data_to_compare(mocap_dir):
+    assert len(list(mocap_dir.glob("*.bvh"))) >= 1
+
+
+def test_core_positions_match_blender(bvh_name, mocap_dir, clean_scene):
+    from sportsreg.sportsreg_addon import blender_io
+    name = bvh_name
+    path = mocap_dir / name
+    if not path.is_file():
+        pytest.skip(f"{path} is missing")
+    motion = read_bvh(path, scale=_scale(name))
+    sk = motion.skeleton
+    arm = blender_io.import_bvh(path, scale=_scale(name))
+    assert sorted(blender_io.bone_names(arm)) == sorted(sk.names)
+    assert clean_scene.render.fps / clean_scene.render.fps_base == pytest.approx(motion.fps)
+
+    tip_names = [n for n, t in zip(sk.names, sk.tips) if not np.isnan(t[0])]
+    frames = np.arange(motion.n_frames) + 1  # the importer's frame_start
+    heads, tails = blender_io.joint_positions(arm, sk.names, frames, tips=tip_names)
+
+    g, pos = motion.forward_kinematics()
+    err = np.linalg.norm(heads - pos, axis=-1)
+    worst = np.unravel_index(np.argmax(err), err.shape)
+    assert err.max() < TOL, (f"{name}: joint {sk.names[worst[1]]} frame {worst[0]} off "
+                             f"by {err.max():.2e} m")
+    tips = sk.tip_positions(g, pos)[:, [sk.names.index(n) for n in tip_names]]
+    assert np.linalg.norm(tails - tips, axis=-1).max() < TOL
+    # the comparison is not vacuous: the motion moves
+    assert np.ptp(pos, axis=0).max() > 0.1
