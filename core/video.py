@@ -1,0 +1,447 @@
+"""Video in and out: decoding files and image folders, reading masks, writing.
+
+Frames are ``(H, W, 3) uint8`` arrays in **RGB** order (as in Blender and
+numpy image libraries; OpenCV's BGR stays inside this module). A clip is read
+through a :class:`VideoReader`, which streams: it holds one decoded frame at a
+time, and each ``iter()`` decodes the file again from the start, so a caller
+that needs two passes (background model, then segmentation) can make them
+without keeping the clip in memory.
+
+Decisions worth knowing
+-----------------------
+* **Rotation.** Phone videos store the sensor's landscape frames plus a
+  display matrix. OpenCV 4.11's FFmpeg backend reads that matrix into
+  ``CAP_PROP_ORIENTATION_META`` (degrees: 90, 180, 270) but leaves
+  ``CAP_PROP_ORIENTATION_AUTO`` *off* by default (checked on 4.11.0.86: a file
+  whose track matrix says 90° reports ``ORIENTATION_META == 90``,
+  ``ORIENTATION_AUTO == 0`` and decodes unrotated). With ``auto_rotate=True``
+  (the default) the reader turns ``ORIENTATION_AUTO`` on, after which OpenCV
+  rotates the frames itself (90 → clockwise) and swaps ``FRAME_WIDTH`` /
+  ``FRAME_HEIGHT``; if a backend refuses the property, the reader rotates
+  with ``cv2.rotate`` by the metadata angle instead. ``auto_rotate=False``
+  gives the frames as stored. ``VideoReader.rotation`` says what was applied.
+* **Variable frame rate.** The registration treats video frames as evenly
+  spaced. While decoding, the reader compares each frame's
+  ``CAP_PROP_POS_MSEC`` timestamp step with ``1000 / fps``; a step off by more
+  than ``vfr_tolerance`` (a fraction of the nominal step) is a variable frame
+  rate (a dropped or duplicated frame, or a truly VFR phone clip). By default
+  that *warns* once (:class:`SportsRegWarning`, naming the file and frame) and
+  decoding goes on, since the temporal alignment (§5) absorbs small timing
+  errors; ``on_vfr="raise"`` makes it an :class:`InputError`. The timestamps
+  seen so far are in ``VideoReader.timestamps_ms``.
+* **Frame count.** ``len()`` comes from the container's frame count
+  (exact for mp4/mov/avi written by FFmpeg); a container without one is
+  counted once by decoding. A file that ends before its stated count warns
+  and stops early.
+* **Downscaling.** ``max_size=(w, h)`` shrinks frames (never enlarges) by one
+  factor so they fit inside ``w × h``; the aspect ratio is kept, because the
+  camera model (scaled orthographic) assumes square pixels.
+  ``VideoReader.scale`` is output pixels per source pixel.
+"""
+
+import os
+import re
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .errors import InputError, SportsRegWarning
+
+__all__ = ["VideoReader", "open_video", "read_masks", "write_video", "IMAGE_SUFFIXES"]
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+_ROTATE_CODES = {90: cv2.ROTATE_90_CLOCKWISE, 180: cv2.ROTATE_180,
+                 270: cv2.ROTATE_90_COUNTERCLOCKWISE}
+_FOURCC_BY_SUFFIX = {".mp4": "mp4v", ".mov": "mp4v", ".m4v": "mp4v", ".avi": "MJPG"}
+
+
+def _natural_key(path):
+    """Sort key so that ``f2.png`` comes before ``f10.png``."""
+    parts = re.split(r"(\d+)", path.name)
+    return [int(p) if p.isdigit() else p.lower() for p in parts]
+
+
+def _list_images(folder, suffixes=IMAGE_SUFFIXES):
+    files = [p for p in Path(folder).iterdir()
+             if p.is_file() and p.suffix.lower() in suffixes]
+    return sorted(files, key=_natural_key)
+
+
+def _fit_size(size, max_size):
+    """Output (w, h) for a source (w, h) shrunk to fit inside max_size."""
+    w, h = size
+    if max_size is None:
+        return (w, h), 1.0
+    mw, mh = max_size
+    s = min(1.0, mw / w, mh / h)
+    if s >= 1.0:
+        return (w, h), 1.0
+    return (max(1, int(round(w * s))), max(1, int(round(h * s)))), s
+
+
+class VideoReader:
+    """A video file or an image-sequence folder, decoded frame by frame.
+
+    Parameters
+    ----------
+    path : str or path-like
+        An mp4 / mov / avi (anything OpenCV's FFmpeg backend decodes) or a
+        folder of png / jpg images, taken in natural name order.
+    fps : float, optional
+        Frame rate. Required for a folder; for a file it overrides the
+        container's rate (e.g. for a file that states none).
+    start, stop, step : int
+        Frame range in source frames, as in ``range(start, stop, step)``;
+        ``stop=None`` is the end of the clip.
+    max_size : (2,) int (w, h), optional
+        Shrink frames to fit inside this size (aspect kept, never enlarged).
+    auto_rotate : bool
+        Apply the file's rotation metadata (see the module notes).
+    on_vfr : {"warn", "raise"}
+        What an unevenly spaced timestamp does.
+    vfr_tolerance : float
+        Allowed deviation of a timestamp step, as a fraction of ``1000/fps`` ms.
+
+    Attributes
+    ----------
+    source : str
+        The path, as given, for messages.
+    fps : float
+        Rate of the yielded frames (the source rate divided by ``step``).
+    source_fps : float
+        The file's (or given) rate.
+    size : (2,) int
+        (w, h) of the yielded frames.
+    source_size : (2,) int
+        (w, h) of the decoded frames after rotation, before downscaling.
+    scale : float
+        ``size / source_size``.
+    rotation : int
+        Degrees clockwise applied to the stored frames (0, 90, 180, 270).
+    frame_indices : range
+        Source frame numbers that iteration yields.
+    timestamps_ms : list of float
+        Timestamps of the source frames decoded by the last iteration.
+
+    Raises
+    ------
+    InputError
+        The path does not exist, is empty, cannot be decoded, has no frames or
+        no frame rate, or (while iterating) a frame changes size, an image
+        cannot be read, or the frame rate varies with ``on_vfr="raise"``.
+    """
+
+    def __init__(self, path, *, fps=None, start=0, stop=None, step=1, max_size=None,
+                 auto_rotate=True, on_vfr="warn", vfr_tolerance=0.25):
+        self.source = str(path)
+        self._path = Path(path)
+        if on_vfr not in ("warn", "raise"):
+            raise ValueError(f"on_vfr must be 'warn' or 'raise', got {on_vfr!r}")
+        if not (0 < vfr_tolerance < 1):
+            raise ValueError(f"vfr_tolerance must be in (0, 1), got {vfr_tolerance!r}")
+        if int(step) != step or step < 1:
+            raise ValueError(f"step must be a positive integer, got {step!r}")
+        if int(start) != start or start < 0:
+            raise ValueError(f"start must be a non-negative integer, got {start!r}")
+        if stop is not None and (int(stop) != stop or stop < 0):
+            raise ValueError(f"stop must be a non-negative integer or None, got {stop!r}")
+        if max_size is not None:
+            max_size = tuple(int(v) for v in max_size)
+            if len(max_size) != 2 or min(max_size) < 1:
+                raise ValueError(f"max_size must be (w, h) > 0, got {max_size!r}")
+        if fps is not None and not (np.isfinite(fps) and fps > 0):
+            raise ValueError(f"fps must be a positive number, got {fps!r}")
+        self._auto_rotate = bool(auto_rotate)
+        self._on_vfr = on_vfr
+        self._vfr_tolerance = float(vfr_tolerance)
+        self._max_size = max_size
+        self.timestamps_ms = []
+
+        if not self._path.exists():
+            raise InputError("no such file or folder", source=self.source)
+        if self._path.is_dir():
+            self._files = _list_images(self._path)
+            if not self._files:
+                raise InputError("folder holds no png/jpg images", source=self.source)
+            if fps is None:
+                raise InputError("an image folder has no frame rate: pass fps",
+                                 source=self.source)
+            first = self._read_image(self._files[0], 0)
+            count = len(self._files)
+            self.source_fps = float(fps)
+            self.rotation = 0
+            self.source_size = (first.shape[1], first.shape[0])
+        else:
+            self._files = None
+            if self._path.stat().st_size == 0:
+                raise InputError("empty file (0 bytes)", source=self.source)
+            cap = self._open_capture()
+            try:
+                native = cap.get(cv2.CAP_PROP_FPS)
+                count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+                ok, first = cap.read()
+                if not ok or first is None:
+                    raise InputError("no frame could be decoded (frame 0)", source=self.source)
+                first = self._rotate(first)
+                if count <= 0:
+                    count = 1
+                    while cap.grab():
+                        count += 1
+            finally:
+                cap.release()
+            if fps is not None:
+                self.source_fps = float(fps)
+            elif np.isfinite(native) and native > 0:
+                self.source_fps = float(native)
+            else:
+                raise InputError("the file states no frame rate: pass fps", source=self.source)
+            self.source_size = (first.shape[1], first.shape[0])
+        self._count = count
+        self.frame_indices = range(start, count if stop is None else min(stop, count), step)
+        self.fps = self.source_fps / step
+        self.size, self.scale = _fit_size(self.source_size, max_size)
+
+    # -- opening ---------------------------------------------------------------
+    def _open_capture(self):
+        cap = cv2.VideoCapture(self.source)
+        if not cap.isOpened():
+            cap.release()
+            raise InputError("cannot be decoded as a video (unsupported or damaged)",
+                             source=self.source)
+        meta = int(round(cap.get(cv2.CAP_PROP_ORIENTATION_META) or 0)) % 360
+        self._manual_rotation = 0
+        self.rotation = 0
+        if self._auto_rotate and meta in _ROTATE_CODES:
+            self.rotation = meta
+            cap.set(cv2.CAP_PROP_ORIENTATION_AUTO, 1)
+            if cap.get(cv2.CAP_PROP_ORIENTATION_AUTO) != 1:
+                self._manual_rotation = meta
+        elif not self._auto_rotate:
+            cap.set(cv2.CAP_PROP_ORIENTATION_AUTO, 0)
+        return cap
+
+    def _rotate(self, bgr):
+        if self._manual_rotation:
+            return cv2.rotate(bgr, _ROTATE_CODES[self._manual_rotation])
+        return bgr
+
+    def _read_image(self, file, index):
+        bgr = cv2.imread(str(file), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise InputError(f"frame {index}: cannot read image", source=str(file))
+        return bgr
+
+    # -- iteration ---------------------------------------------------------------
+    def __len__(self):
+        return len(self.frame_indices)
+
+    def __repr__(self):
+        return (f"VideoReader({self.source!r}, frames={len(self)}, fps={self.fps:g}, "
+                f"size={self.size})")
+
+    def _finish(self, bgr, index):
+        h, w = bgr.shape[:2]
+        if (w, h) != self.source_size:
+            raise InputError(
+                f"frame {index}: size {w}x{h} differs from {self.source_size[0]}x"
+                f"{self.source_size[1]} of frame 0 (frames must not change size)",
+                source=self.source if self._files is None else str(self._files[index]))
+        if self.size != self.source_size:
+            bgr = cv2.resize(bgr, self.size, interpolation=cv2.INTER_AREA)
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+    def __iter__(self):
+        """Yield the frames of ``frame_indices``, each ``(H, W, 3) uint8`` RGB."""
+        if self._files is not None:
+            for i in self.frame_indices:
+                yield self._finish(self._read_image(self._files[i], i), i)
+            return
+        yield from self._iter_capture()
+
+    def _iter_capture(self):
+        wanted = self.frame_indices
+        if len(wanted) == 0:
+            return
+        cap = self._open_capture()
+        self.timestamps_ms = []
+        nominal = 1000.0 / self.source_fps
+        warned = False
+        try:
+            last = wanted[-1]
+            for i in range(last + 1):
+                take = i >= wanted.start and (i - wanted.start) % wanted.step == 0
+                ok = cap.grab()
+                if not ok:
+                    warnings.warn(f"{self.source}: the file ended at frame {i}, before "
+                                  f"the {self._count} frames it states", SportsRegWarning,
+                                  stacklevel=3)
+                    return
+                ts = cap.get(cv2.CAP_PROP_POS_MSEC)
+                if self.timestamps_ms and np.isfinite(ts):
+                    dt = ts - self.timestamps_ms[-1]
+                    if abs(dt - nominal) > self._vfr_tolerance * nominal and not warned:
+                        msg = (f"frame {i}: timestamp step {dt:.1f} ms where "
+                               f"{nominal:.1f} ms ({self.source_fps:g} fps) was expected: "
+                               "variable frame rate")
+                        if self._on_vfr == "raise":
+                            raise InputError(msg, source=self.source)
+                        warnings.warn(f"{self.source}: {msg}; frames are treated as evenly "
+                                      "spaced", SportsRegWarning, stacklevel=3)
+                        warned = True
+                self.timestamps_ms.append(ts)
+                if take:
+                    ok, bgr = cap.retrieve()
+                    if not ok or bgr is None:
+                        raise InputError(f"frame {i}: cannot be decoded", source=self.source)
+                    yield self._finish(self._rotate(bgr), i)
+        finally:
+            cap.release()
+
+
+def open_video(path, *, fps=None, start=0, stop=None, step=1, max_size=None,
+               auto_rotate=True, on_vfr="warn", vfr_tolerance=0.25):
+    """Open a video file or image folder for streaming; see :class:`VideoReader`."""
+    return VideoReader(path, fps=fps, start=start, stop=stop, step=step, max_size=max_size,
+                       auto_rotate=auto_rotate, on_vfr=on_vfr, vfr_tolerance=vfr_tolerance)
+
+
+def _mask_plane(img, file):
+    """A mask image of any channel layout -> (H, W) array of its values."""
+    if img.ndim == 2:
+        return img
+    if img.shape[2] == 4:
+        colour = img[..., :3]
+        if colour.min() == colour.max():          # flat colour, shape in alpha
+            return img[..., 3]
+        img = colour
+    if not (np.array_equal(img[..., 0], img[..., 1]) and np.array_equal(img[..., 1], img[..., 2])):
+        raise InputError("mask must be grey (0 = background, 255 = person), "
+                         "got a coloured image", source=str(file))
+    return img[..., 0]
+
+
+def read_masks(folder, *, size=None, count=None):
+    """Read a folder of mask images into a stack of boolean masks.
+
+    Parameters
+    ----------
+    folder : str or path-like
+        png files (natural name order), 0 = background, 255 = person. 16-bit
+        and RGBA files are accepted; a pixel is person where its value is at
+        least half the type's maximum (so anti-aliased edges split evenly).
+    size : (2,) int (w, h), optional
+        Required image size, e.g. the video's.
+    count : int, optional
+        Required number of masks, e.g. the video's frame count.
+
+    Returns
+    -------
+    (T', H, W) ndarray of bool
+
+    Raises
+    ------
+    InputError
+        No png files, a file that cannot be read or is coloured, a mask whose
+        size differs from ``size`` or from the first mask (naming the file), or
+        a number of masks other than ``count`` (naming the folder).
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError("not a folder of mask images", source=str(folder))
+    files = _list_images(folder, (".png",))
+    if not files:
+        raise InputError("folder holds no png masks", source=str(folder))
+    if count is not None and len(files) != count:
+        raise InputError(f"{len(files)} masks where {count} frames were expected",
+                         source=str(folder))
+    want = None if size is None else (int(size[0]), int(size[1]))
+    masks = None
+    for t, file in enumerate(files):
+        img = cv2.imread(str(file), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise InputError(f"frame {t}: cannot read image", source=str(file))
+        plane = _mask_plane(img, file)
+        got = (plane.shape[1], plane.shape[0])
+        if want is None:
+            want = got
+        if got != want:
+            raise InputError(f"frame {t}: mask is {got[0]}x{got[1]}, expected "
+                             f"{want[0]}x{want[1]}", source=str(file))
+        if masks is None:
+            masks = np.empty((len(files), want[1], want[0]), dtype=bool)
+        half = (np.iinfo(plane.dtype).max + 1) // 2 if plane.dtype.kind in "ui" else 0.5
+        masks[t] = plane >= half
+    return masks
+
+
+def write_video(path, frames, fps, *, fourcc=None):
+    """Write frames to a video file atomically (a temporary file, then a rename).
+
+    Parameters
+    ----------
+    path : str or path-like
+        Output file; the suffix picks the container (.mp4/.mov: MPEG-4 part 2,
+        .avi: Motion-JPEG), unless ``fourcc`` is given.
+    frames : iterable of (H, W, 3) uint8 RGB or (H, W) bool / uint8
+        All of one size; masks are written white on black.
+    fps : float
+        Frame rate of the file.
+    fourcc : str, optional
+        Four-character codec code, e.g. ``"MJPG"``.
+
+    Returns
+    -------
+    int
+        Number of frames written.
+
+    Raises
+    ------
+    InputError
+        No frames, a frame of another size or layout (naming the frame), or
+        a file OpenCV cannot open for writing. The target is left untouched.
+    """
+    path = Path(path)
+    if not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be a positive number, got {fps!r}")
+    code = fourcc or _FOURCC_BY_SUFFIX.get(path.suffix.lower())
+    if code is None or len(code) != 4:
+        raise InputError(f"no codec known for suffix {path.suffix!r}: pass fourcc",
+                         source=str(path))
+    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
+    writer = None
+    n = 0
+    try:
+        for t, frame in enumerate(frames):
+            frame = np.asarray(frame)
+            if frame.ndim == 2:
+                grey = frame.astype(np.uint8) * 255 if frame.dtype == bool else frame
+                frame = np.repeat(grey[..., None].astype(np.uint8), 3, axis=2)
+            if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
+                raise InputError(f"frame {t}: expected (H, W, 3) uint8 or a mask, got "
+                                 f"{frame.dtype} {frame.shape}", source=str(path))
+            h, w = frame.shape[:2]
+            if writer is None:
+                size = (w, h)
+                writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*code),
+                                         float(fps), size)
+                if not writer.isOpened():
+                    raise InputError(f"OpenCV cannot write codec {code!r} here",
+                                     source=str(path))
+            elif (w, h) != size:
+                raise InputError(f"frame {t}: size {w}x{h} differs from {size[0]}x{size[1]}"
+                                 " of frame 0", source=str(path))
+            writer.write(cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2BGR))
+            n += 1
+        if writer is None:
+            raise InputError("no frames to write", source=str(path))
+        writer.release()
+        writer = None
+        os.replace(tmp, path)
+    finally:
+        if writer is not None:
+            writer.release()
+        if tmp.exists():
+            tmp.unlink()
+    return n
