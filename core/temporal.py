@@ -1,0 +1,704 @@
+"""Stage 2 (§5): approximate temporal correspondence C by banded one-to-one DP.
+
+The DP of eq. 6 is cut into pieces that are each usable alone, like tslearn's
+DTW: a band mask (:func:`band_mask`), an accumulated cost with back-pointers
+(:func:`accumulate`), and a backtracked path (:func:`backtrack`).
+:func:`correspondence` runs them in order and evaluates the costs
+``d(t', t)`` only on the band cells, through a caller's vectorised cost
+function (normally the silhouette difference d_S after the rigid transform
+T_t' found by :func:`sample_rigid`).
+
+Frame numbering is zero-based: video frames ``t' = 0 .. T'-1`` and reference
+frames ``t = 0 .. T-1``, so the paper's ``L' = T' - 1`` and ``L = T - 1``.
+
+Eq. 6 with window ``w``::
+
+    D(t', t) = d(t', t) + min_{i=0..w} D(t'-1, t-1-i)
+
+so ``C`` is strictly increasing with ``C(t'+1) - C(t')`` in ``[1, w+1]``. With
+``allow_stay`` the step ``i = -1`` is also allowed (``C`` may stay on a
+reference frame), which is needed when the video has more frames than the
+reference. Ties are broken towards the smallest step (largest predecessor).
+
+:func:`dtw` and :func:`feature_cost` are the naive baseline for the bench:
+plain DTW on a full cost matrix of feature distances.
+"""
+
+import math
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.distance import cdist
+
+from .errors import InputError, SportsRegError, SportsRegWarning
+
+__all__ = [
+    "Correspondence",
+    "window_size",
+    "band_mask",
+    "accumulate",
+    "backtrack",
+    "correspondence",
+    "sample_rigid",
+    "dtw",
+    "feature_cost",
+]
+
+
+# --------------------------------------------------------------------------
+# input checks
+
+def _count(name, value, minimum):
+    """An integer >= minimum (bools and non-whole floats rejected)."""
+    if isinstance(value, (bool, np.bool_)):
+        raise InputError(f"{name} must be a whole number, got {value!r}")
+    try:
+        as_int = int(value)
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"{name} must be a whole number, got {value!r}") from None
+    if as_int != value:
+        raise InputError(f"{name} must be a whole number, got {value!r}")
+    if as_int < minimum:
+        raise InputError(f"{name} must be at least {minimum}, got {value!r}")
+    return as_int
+
+
+def _number(name, value, *, minimum=None, above=None, maximum=None):
+    """A finite float, optionally bounded (``above`` is strict)."""
+    if isinstance(value, (bool, np.bool_)):
+        raise InputError(f"{name} must be a number, got {value!r}")
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(x):
+        raise InputError(f"{name} must be finite, got {value!r}")
+    if minimum is not None and x < minimum:
+        raise InputError(f"{name} must be >= {minimum}, got {value!r}")
+    if above is not None and x <= above:
+        raise InputError(f"{name} must be > {above}, got {value!r}")
+    if maximum is not None and x > maximum:
+        raise InputError(f"{name} must be <= {maximum}, got {value!r}")
+    return x
+
+
+def _cost_matrix(cost, name="cost"):
+    """(T', T) float array; +inf allowed (forbidden cell), NaN and -inf not."""
+    c = np.asarray(cost, dtype=float)
+    if c.ndim != 2 or min(c.shape) < 1:
+        raise InputError(f"{name} must be a non-empty 2-D (T', T) array, got shape {c.shape}")
+    bad = np.isnan(c) | (c == -np.inf)
+    if bad.any():
+        tv, tr = np.argwhere(bad)[0]
+        raise InputError(f"{name} has NaN or -inf at video frame {tv}, reference frame {tr}")
+    return c
+
+
+# --------------------------------------------------------------------------
+# the pieces of eq. 6
+
+def window_size(n_video, n_ref, *, k=10):
+    """The temporal window ``w = ceil(k L / L')`` of §5.
+
+    Parameters
+    ----------
+    n_video, n_ref : int
+        Frame counts T' = L' + 1 and T = L + 1, both >= 2.
+    k : float, >= 1
+        Window factor (paper: k = 10).
+
+    Returns
+    -------
+    int
+        w >= 1: a path step ``C(t'+1) - C(t')`` is at most ``w + 1``.
+    """
+    n_video = _count("n_video", n_video, 2)
+    n_ref = _count("n_ref", n_ref, 2)
+    k = _number("k", k, minimum=1.0)
+    return max(1, math.ceil(k * (n_ref - 1) / (n_video - 1) - 1e-9))
+
+
+def band_mask(n_video, n_ref, *, beta=0.2, start_max=0, end_min=None):
+    """Cells of the correspondence matrix within the band (§5, Fig. 2).
+
+    The band holds every cell within ``beta * L`` reference frames
+    (horizontally, as in Fig. 2) of the straight diagonal from ``(0, 0)`` to
+    ``(T'-1, T-1)``. With open ends it holds every cell within that distance
+    of some straight line from an allowed start ``(0, s)``, ``s <= start_max``,
+    to an allowed end ``(T'-1, e)``, ``e >= end_min`` (the region between the
+    two extreme lines, widened by ``beta * L``).
+
+    Parameters
+    ----------
+    n_video, n_ref : int
+        T' and T, both >= 2.
+    beta : float, > 0
+        Half-width of the band as a fraction of ``L = T - 1`` (the paper's
+        normalised bandwidth β/L; default 20 %). ``beta >= 1`` gives the
+        full matrix.
+    start_max : int
+        Latest reference frame the clip may start at (0: closed begin).
+    end_min : int, optional
+        Earliest reference frame the clip may end at (default ``T - 1``:
+        closed end).
+
+    Returns
+    -------
+    (T', T) ndarray of bool
+    """
+    n_video = _count("n_video", n_video, 2)
+    n_ref = _count("n_ref", n_ref, 2)
+    beta = _number("beta", beta, above=0.0)
+    big_l, small_l = n_ref - 1, n_video - 1
+    start_max = _count("start_max", start_max, 0)
+    end_min = big_l if end_min is None else _count("end_min", end_min, 0)
+    if start_max > big_l:
+        raise InputError(f"start_max must be <= {big_l} (the last reference frame), got {start_max}")
+    if end_min > big_l:
+        raise InputError(f"end_min must be <= {big_l} (the last reference frame), got {end_min}")
+    half = beta * big_l
+    tv = np.arange(n_video) / small_l
+    lower = tv * end_min - half
+    upper = start_max + (big_l - start_max) * tv + half
+    eps = 1e-9 * big_l
+    t = np.arange(n_ref)
+    return (t >= lower[:, None] - eps) & (t <= upper[:, None] + eps)
+
+
+def _sliding_min(x, width):
+    """Trailing-window minimum and its argmin (van Herk / Gil-Werman).
+
+    ``vals[e] = min(x[max(0, e - width + 1) : e + 1])`` and ``idx[e]`` is the
+    latest position attaining it, in O(len(x) + width) whatever the width.
+    """
+    n = x.size
+    pad = width - 1
+    blocks = -(-(n + pad) // width)
+    y = np.full(blocks * width, np.inf)
+    y[pad:pad + n] = x
+    yb = y.reshape(blocks, width)
+    pos = np.arange(width)
+    base = (np.arange(blocks) * width)[:, None]
+    # prefix minimum within each block; latest argmin among ties
+    g = np.minimum.accumulate(yb, axis=1)
+    gi = np.maximum.accumulate(np.where(yb == g, pos, -1), axis=1) + base
+    # suffix minimum within each block; latest argmin = first strict minimum
+    # seen when walking the block backwards
+    z = yb[:, ::-1]
+    hz = np.minimum.accumulate(z, axis=1)
+    new = np.ones(z.shape, dtype=bool)
+    new[:, 1:] = z[:, 1:] < hz[:, :-1]
+    hzi = np.maximum.accumulate(np.where(new, pos, -1), axis=1)
+    h = hz[:, ::-1]
+    hi = (width - 1 - hzi)[:, ::-1] + base
+    g, gi, h, hi = g.ravel(), gi.ravel(), h.ravel(), hi.ravel()
+    # the window of output e is y[e : e + width]: suffix of one block + prefix of the next
+    a = np.arange(n)
+    b = a + pad
+    take_prefix = g[b] <= h[a]          # prefix side holds the later positions
+    vals = np.where(take_prefix, g[b], h[a])
+    idx = np.where(take_prefix, gi[b], hi[a]) - pad
+    return vals, idx
+
+
+def _accumulate(cost, w, start_max, allow_stay):
+    """Eq. 6 on a checked cost matrix (inf = outside band). -> (D, back)."""
+    n_video, n_ref = cost.shape
+    stay = 1 if allow_stay else 0
+    width = w + 1 + stay
+    big_d = np.full((n_video, n_ref), np.inf)
+    back = np.full((n_video, n_ref), -1, dtype=np.intp)
+    big_d[0, :start_max + 1] = cost[0, :start_max + 1]
+
+    finite = np.isfinite(cost)
+    has = finite.any(axis=1)
+    lo = np.where(has, finite.argmax(axis=1), n_ref)
+    hi = np.where(has, n_ref - 1 - finite[:, ::-1].argmax(axis=1), -1)
+
+    row = np.isfinite(big_d[0])
+    if not row.any():
+        return big_d, back
+    p_lo, p_hi = int(row.argmax()), int(n_ref - 1 - row[::-1].argmax())
+    for r in range(1, n_video):
+        # columns that have a finite cost and a reachable predecessor
+        c_lo = max(int(lo[r]), p_lo + 1 - stay)
+        c_hi = min(int(hi[r]), p_hi + 1 + w)
+        if c_lo > c_hi:
+            break
+        s_lo = max(0, c_lo - 1 - w)
+        s_hi = c_hi - 1 + stay
+        vals, idx = _sliding_min(big_d[r - 1, s_lo:s_hi + 1], width)
+        p = np.arange(c_lo, c_hi + 1) - 1 + stay - s_lo
+        d_row = cost[r, c_lo:c_hi + 1] + vals[p]
+        ok = np.isfinite(d_row)
+        if not ok.any():
+            break
+        big_d[r, c_lo:c_hi + 1] = d_row
+        back[r, c_lo:c_hi + 1] = np.where(ok, idx[p] + s_lo, -1)
+        p_lo = c_lo + int(ok.argmax())
+        p_hi = c_hi - int(ok[::-1].argmax())
+    return big_d, back
+
+
+def accumulate(cost, *, w, band=None, start_max=0, allow_stay=False):
+    """Accumulated cost and back-pointers of eq. 6.
+
+    ``D(0, t) = d(0, t)`` for the allowed starts ``t <= start_max`` (only
+    ``t = 0`` by default) and ``D(t', t) = d(t', t) + min D(t'-1, j)`` over
+    predecessors ``j = t-1-w .. t-1`` (``.. t`` with ``allow_stay``). The
+    work is a loop over t' only; each row is one sliding-window minimum over
+    the columns the band and the previous row leave open, so the cost is
+    O(T' (band width + w)), independent of w beyond that.
+
+    Parameters
+    ----------
+    cost : (T', T) array_like of float
+        ``d(t', t)``; +inf marks a forbidden cell (outside the band).
+    w : int, >= 0
+        Window: a step ``C(t'+1) - C(t')`` is at most ``w + 1``.
+    band : (T', T) array_like of bool, optional
+        Cells allowed; the others are treated as +inf.
+    start_max : int
+        Latest reference frame the path may start at.
+    allow_stay : bool
+        Also allow the step 0 (``i = -1``): C non-decreasing instead of
+        strictly increasing.
+
+    Returns
+    -------
+    D : (T', T) ndarray of float
+        Least cost from an allowed start up to each cell (+inf: unreachable).
+    back : (T', T) ndarray of intp
+        Reference frame of the predecessor in row ``t' - 1`` (-1: none).
+    """
+    c = _cost_matrix(cost)
+    w = _count("w", w, 0)
+    start_max = _count("start_max", start_max, 0)
+    if start_max >= c.shape[1]:
+        raise InputError(f"start_max must be < {c.shape[1]} (the reference frames), got {start_max}")
+    if band is not None:
+        m = np.asarray(band)
+        if m.shape != c.shape or m.dtype != bool:
+            raise InputError(f"band must be a bool array of shape {c.shape}, got {m.dtype} {m.shape}")
+        c = np.where(m, c, np.inf)
+    return _accumulate(c, w, start_max, bool(allow_stay))
+
+
+def backtrack(D, back, *, end_min=None):
+    """The least-cost path C from the accumulated cost of :func:`accumulate`.
+
+    Parameters
+    ----------
+    D : (T', T) array_like of float
+    back : (T', T) array_like of intp
+    end_min : int, optional
+        Earliest reference frame the path may end at; the best end in
+        ``[end_min, T-1]`` is taken (default ``T - 1``: closed end, as in
+        the paper's ``C(L') = L``).
+
+    Returns
+    -------
+    (T',) ndarray of intp
+        ``C(t')`` for every video frame.
+
+    Raises
+    ------
+    SportsRegError
+        If no allowed end is reachable at finite cost.
+    """
+    big_d = np.asarray(D, dtype=float)
+    back = np.asarray(back)
+    if big_d.ndim != 2 or back.shape != big_d.shape:
+        raise InputError(f"D and back must be 2-D arrays of one shape, got {big_d.shape} and {back.shape}")
+    n_video, n_ref = big_d.shape
+    end_min = n_ref - 1 if end_min is None else _count("end_min", end_min, 0)
+    if end_min >= n_ref:
+        raise InputError(f"end_min must be < {n_ref} (the reference frames), got {end_min}")
+    last = big_d[-1, end_min:]
+    end = end_min + int(np.argmin(last))
+    if not np.isfinite(big_d[-1, end]):
+        raise SportsRegError(
+            f"no path of finite cost ends at reference frames {end_min}..{n_ref - 1}")
+    path = np.empty(n_video, dtype=np.intp)
+    path[-1] = end
+    for r in range(n_video - 1, 0, -1):
+        j = back[r, path[r]]
+        if j < 0:
+            raise InputError(f"back has no predecessor at video frame {r}, reference frame {path[r]}")
+        path[r - 1] = j
+    return path
+
+
+# --------------------------------------------------------------------------
+# the whole stage
+
+def _readonly(a, dtype):
+    a = np.array(a, dtype=dtype)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Correspondence:
+    """Result of :func:`correspondence`.
+
+    Attributes
+    ----------
+    C : (T',) ndarray of intp
+        Reference frame matched to each video frame.
+    frame_cost : (T',) ndarray of float
+        ``d(t', C(t'))``.
+    total_cost : float
+        Sum of ``frame_cost``.
+    mean_cost : float
+        ``E_C`` of eq. 5 (``total_cost / T'``).
+    start, end : int
+        Where the clip starts and ends in the reference (``C[0]``, ``C[-1]``).
+    window : int
+        The window w used.
+    allow_stay : bool
+        Whether step 0 was allowed (C non-decreasing rather than increasing).
+    band : (T', T) ndarray of bool
+        The searched cells.
+    cost : (T', T) ndarray of float
+        ``d(t', t)`` on the band, +inf outside (for plotting, Fig. 6).
+    """
+
+    C: np.ndarray
+    frame_cost: np.ndarray
+    total_cost: float
+    mean_cost: float
+    start: int
+    end: int
+    window: int
+    allow_stay: bool
+    band: np.ndarray
+    cost: np.ndarray
+
+    def __post_init__(self):
+        c = _readonly(self.C, np.intp)
+        band = _readonly(self.band, bool)
+        cost = _readonly(self.cost, float)
+        fc = _readonly(self.frame_cost, float)
+        if c.ndim != 1 or c.size < 2:
+            raise ValueError(f"C must be (T',) with T' >= 2, got shape {c.shape}")
+        if band.shape != cost.shape or band.ndim != 2 or band.shape[0] != c.size:
+            raise ValueError(f"band {band.shape} and cost {cost.shape} must both be ({c.size}, T)")
+        if fc.shape != c.shape or not np.all(np.isfinite(fc)):
+            raise ValueError("frame_cost must be finite and shaped like C")
+        if c.min() < 0 or c.max() >= band.shape[1]:
+            raise ValueError(f"C must lie in [0, {band.shape[1] - 1}]")
+        steps = np.diff(c)
+        if steps.min() < (0 if self.allow_stay else 1) or steps.max() > self.window + 1:
+            raise ValueError("C breaks the temporal order or the window")
+        if self.start != c[0] or self.end != c[-1]:
+            raise ValueError("start and end must be C[0] and C[-1]")
+        for name, v in (("C", c), ("band", band), ("cost", cost), ("frame_cost", fc)):
+            object.__setattr__(self, name, v)
+        for name in ("total_cost", "mean_cost"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        for name in ("start", "end", "window"):
+            object.__setattr__(self, name, int(getattr(self, name)))
+        object.__setattr__(self, "allow_stay", bool(self.allow_stay))
+
+    @property
+    def n_video(self):
+        """T'."""
+        return self.C.size
+
+    @property
+    def n_ref(self):
+        """T."""
+        return self.band.shape[1]
+
+
+def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
+                   open_end=False, open_fraction=0.25, allow_stay=None, batch_size=65536):
+    """Temporal correspondence C of §5 (eqs. 5–6), costs evaluated on the band only.
+
+    Parameters
+    ----------
+    cost_fn : callable
+        ``cost_fn(t_video, t_ref) -> d``, with ``t_video`` and ``t_ref``
+        (N,) intp and ``d`` (N,) float: the cost ``d(t', t)`` of each pair.
+        Called on the band cells only, in row-major batches of at most
+        ``batch_size`` cells. +inf forbids a cell; NaN is an error.
+    n_video, n_ref : int
+        T' video frames and T reference frames, both >= 2.
+    k : float, >= 1
+        Window factor, ``w = ceil(k L / L')`` (paper: 10).
+    beta : float, > 0
+        Band half-width as a fraction of L (paper: β/L = 20 %).
+    open_begin, open_end : bool
+        Let the clip start in the first / end in the last ``open_fraction``
+        of the reference instead of at its first / last frame (§10, first
+        limitation); the best start and end are found by the DP.
+    open_fraction : float, in (0, 1]
+        Part of the reference an open begin or end may fall in; 1 means
+        anywhere.
+    allow_stay : bool, optional
+        Allow C to stay on a reference frame (step 0). Default: only when
+        the video has more frames than the reference (T' > T), where a
+        one-to-one C cannot exist; a SportsRegWarning says so.
+    batch_size : int
+        Most cells per ``cost_fn`` call.
+
+    Returns
+    -------
+    Correspondence
+
+    Raises
+    ------
+    InputError
+        Bad parameters, or a band too narrow for any path (names ``beta``),
+        or ``allow_stay=False`` with T' > T.
+    SportsRegError
+        If every path meets a +inf cost.
+    """
+    if not callable(cost_fn):
+        raise InputError(f"cost_fn must be callable, got {type(cost_fn).__name__}")
+    n_video = _count("n_video", n_video, 2)
+    n_ref = _count("n_ref", n_ref, 2)
+    w = window_size(n_video, n_ref, k=k)
+    beta = _number("beta", beta, above=0.0)
+    open_fraction = _number("open_fraction", open_fraction, above=0.0, maximum=1.0)
+    batch_size = _count("batch_size", batch_size, 1)
+    if allow_stay is None:
+        allow_stay = n_video > n_ref
+        if allow_stay:
+            warnings.warn(
+                f"the video has more frames ({n_video}) than the reference ({n_ref}): "
+                "C may stay on a reference frame (allow_stay=True); resample the reference "
+                "to a higher frame rate for a one-to-one correspondence",
+                SportsRegWarning, stacklevel=2)
+    elif not allow_stay and n_video > n_ref:
+        raise InputError(
+            f"allow_stay=False needs n_video <= n_ref for a one-to-one C, got "
+            f"{n_video} video frames and {n_ref} reference frames; pass allow_stay=True")
+    allow_stay = bool(allow_stay)
+    big_l = n_ref - 1
+    reach = int(math.floor(open_fraction * big_l + 1e-9))
+    start_max = reach if open_begin else 0
+    end_min = big_l - reach if open_end else big_l
+
+    band = band_mask(n_video, n_ref, beta=beta, start_max=start_max, end_min=end_min)
+    free = np.where(band, 0.0, np.inf)
+    d0, _ = _accumulate(free, w, start_max, allow_stay)
+    if not np.isfinite(d0[-1, end_min:]).any():
+        need = 0.5 / big_l
+        raise InputError(
+            f"beta={beta:g} gives a band of half-width {beta * big_l:.2f} reference frames, too "
+            f"narrow for any path of {n_video} video frames (video longer than the band allows); "
+            f"raise beta (beta >= {need:.3g} always works)")
+
+    tv, tr = np.nonzero(band)
+    values = np.empty(tv.size)
+    for a in range(0, tv.size, batch_size):
+        b = min(a + batch_size, tv.size)
+        d = np.asarray(cost_fn(tv[a:b], tr[a:b]), dtype=float)
+        if d.shape != (b - a,):
+            raise InputError(f"cost_fn must return ({b - a},) costs, got shape {d.shape}")
+        bad = np.isnan(d) | (d == -np.inf)
+        if bad.any():
+            i = a + int(bad.argmax())
+            raise InputError(f"cost_fn returned {d[i - a]} at video frame {tv[i]}, "
+                             f"reference frame {tr[i]}")
+        values[a:b] = d
+    cost = np.full((n_video, n_ref), np.inf)
+    cost[tv, tr] = values
+
+    big_d, back = _accumulate(cost, w, start_max, allow_stay)
+    try:
+        path = backtrack(big_d, back, end_min=end_min)
+    except SportsRegError:
+        raise SportsRegError("every path in the band meets an infinite cost_fn value") from None
+    frame_cost = cost[np.arange(n_video), path]
+    total = float(frame_cost.sum())
+    return Correspondence(C=path, frame_cost=frame_cost, total_cost=total,
+                          mean_cost=total / n_video, start=int(path[0]), end=int(path[-1]),
+                          window=w, allow_stay=allow_stay, band=band, cost=cost)
+
+
+# --------------------------------------------------------------------------
+# rigid transform by sampling
+
+def _box(translation_px, scale_range, yaw_deg):
+    """(4,) lower and upper corners of the (dx, dy, log-scale, yaw) box."""
+    t = np.broadcast_to(np.asarray(translation_px, dtype=float), (2,)) \
+        if np.ndim(translation_px) <= 1 and np.size(translation_px) in (1, 2) else None
+    if t is None or not np.all(np.isfinite(t)) or np.any(t < 0):
+        raise InputError(f"translation_px must be one or two finite numbers >= 0, got {translation_px!r}")
+    try:
+        s_lo, s_hi = (float(v) for v in scale_range)
+    except (TypeError, ValueError):
+        raise InputError(f"scale_range must be (low, high), got {scale_range!r}") from None
+    if not (math.isfinite(s_lo) and math.isfinite(s_hi) and 0 < s_lo <= s_hi):
+        raise InputError(f"scale_range must be finite with 0 < low <= high, got {scale_range!r}")
+    yaw = _number("yaw_deg", yaw_deg, minimum=0.0)
+    lo = np.array([-t[0], -t[1], math.log(s_lo), -yaw])
+    hi = np.array([t[0], t[1], math.log(s_hi), yaw])
+    return lo, hi
+
+
+def sample_rigid(score_fn, *, rng=None, n=300, rounds=4, elite_fraction=0.1,
+                 translation_px=20.0, scale_range=(0.8, 1.25), yaw_deg=30.0, batch=None):
+    """Rigid transform T minimising a score by sampling (§5), cross-entropy style.
+
+    Round 0 draws ``n`` stratified (Latin hypercube) samples over the box,
+    one of them the identity. Each later round draws ``n`` samples from a
+    normal fitted to the elite (best ``elite_fraction``) of the samples so
+    far, clipped to the box; the search narrows onto the best region. The
+    best sample ever seen is returned.
+
+    Parameters
+    ----------
+    score_fn : callable
+        ``score_fn(params) -> scores`` to minimise; ``params`` (N, 4) as
+        (dx, dy, log-scale, yaw) with dx, dy in pixels, yaw in degrees about
+        the vertical, scores (N,). With ``batch=M``: (M, N, 4) -> (M, N),
+        M independent problems solved together.
+    rng : None, int or numpy.random.Generator
+        Passed to ``np.random.default_rng``; same rng, same result.
+    n : int, >= 2
+        Samples per round.
+    rounds : int, >= 1
+        Rounds, the first one coarse.
+    elite_fraction : float, in (0, 1]
+    translation_px : float or (2,) float
+        Half-range of dx (and dy), pixels.
+    scale_range : (2,) float
+        Lowest and highest scale factor.
+    yaw_deg : float
+        Half-range of yaw, degrees.
+    batch : int, optional
+        Number of problems M (see ``score_fn``).
+
+    Returns
+    -------
+    params : (4,) ndarray, or (M, 4) with ``batch``
+    score : float, or (M,) ndarray with ``batch``
+    """
+    if not callable(score_fn):
+        raise InputError(f"score_fn must be callable, got {type(score_fn).__name__}")
+    n = _count("n", n, 2)
+    rounds = _count("rounds", rounds, 1)
+    elite_fraction = _number("elite_fraction", elite_fraction, above=0.0, maximum=1.0)
+    lo, hi = _box(translation_px, scale_range, yaw_deg)
+    m = 1 if batch is None else _count("batch", batch, 1)
+    gen = np.random.default_rng(rng)
+    span = hi - lo
+    n_elite = max(2, math.ceil(elite_fraction * n))
+
+    def score(x):
+        s = np.asarray(score_fn(x[0] if batch is None else x), dtype=float)
+        want = (n,) if batch is None else (m, n)
+        if s.shape != want:
+            raise InputError(f"score_fn must return {want} scores, got shape {s.shape}")
+        if np.isnan(s).any():
+            raise InputError("score_fn returned NaN")
+        return s.reshape(m, n)
+
+    # round 0: Latin hypercube over the box, the identity first
+    strata = np.argsort(gen.random((m, n, 4)), axis=1)
+    x = lo + span * (strata + gen.random((m, n, 4))) / n
+    x[:, 0] = np.clip(0.0, lo, hi)
+    s = score(x)
+    pool_x, pool_s = x, s
+    rows = np.arange(m)[:, None]
+    for _ in range(rounds - 1):
+        order = np.argsort(pool_s, axis=1, kind="stable")[:, :n_elite]
+        elite = pool_x[rows, order]
+        mean = elite.mean(axis=1, keepdims=True)
+        std = np.maximum(elite.std(axis=1, keepdims=True), 1e-3 * span)
+        x = np.clip(mean + std * gen.standard_normal((m, n, 4)), lo, hi)
+        s = score(x)
+        pool_x = np.concatenate([elite, x], axis=1)
+        pool_s = np.concatenate([pool_s[rows, order], s], axis=1)
+    best = np.argmin(pool_s, axis=1)
+    params = pool_x[np.arange(m), best]
+    values = pool_s[np.arange(m), best]
+    if batch is None:
+        return params[0], float(values[0])
+    return params, values
+
+
+# --------------------------------------------------------------------------
+# naive baseline
+
+def feature_cost(feat_video, feat_ref):
+    """Euclidean distances between per-frame features.
+
+    Parameters
+    ----------
+    feat_video : (T', F) array_like
+    feat_ref : (T, F) array_like
+        (T',) and (T,) are read as F = 1.
+
+    Returns
+    -------
+    (T', T) ndarray of float
+    """
+    fv = np.asarray(feat_video, dtype=float)
+    fr = np.asarray(feat_ref, dtype=float)
+    fv = fv[:, None] if fv.ndim == 1 else fv
+    fr = fr[:, None] if fr.ndim == 1 else fr
+    for name, f in (("feat_video", fv), ("feat_ref", fr)):
+        if f.ndim != 2 or f.shape[0] < 1:
+            raise InputError(f"{name} must be (frames, F), got shape {f.shape}")
+        if not np.all(np.isfinite(f)):
+            raise InputError(f"{name} has NaN or infinite values at frame "
+                             f"{int(np.argwhere(~np.isfinite(f))[0, 0])}")
+    if fv.shape[1] != fr.shape[1]:
+        raise InputError(f"feat_video has {fv.shape[1]} features per frame, feat_ref {fr.shape[1]}")
+    return cdist(fv, fr)
+
+
+def dtw(cost, *, return_path=False):
+    """Plain dynamic time warping from (0, 0) to (T'-1, T-1).
+
+    Steps (1, 0), (0, 1) and (1, 1), so one-to-many and many-to-one are
+    allowed (unlike eq. 6). The path is reduced to one reference frame per
+    video frame: of the path's cells in row t', the one of least cost (the
+    earliest among ties). C is non-decreasing.
+
+    Parameters
+    ----------
+    cost : (T', T) array_like of float
+        +inf forbids a cell.
+    return_path : bool
+        Also return the full warping path.
+
+    Returns
+    -------
+    C : (T',) ndarray of intp
+    path : (K, 2) ndarray of intp
+        Only with ``return_path``: the (t', t) cells from (0, 0) on.
+    """
+    c = _cost_matrix(cost)
+    n_video, n_ref = c.shape
+    acc = np.full((n_video + 1, n_ref + 1), np.inf)
+    acc[0, 0] = 0.0
+    move = np.zeros((n_video, n_ref), dtype=np.int8)     # 0 diagonal, 1 from above, 2 from left
+    for s in range(n_video + n_ref - 1):
+        i = np.arange(max(0, s - n_ref + 1), min(s, n_video - 1) + 1)
+        j = s - i
+        options = np.stack([acc[i, j], acc[i, j + 1], acc[i + 1, j]])
+        pick = np.argmin(options, axis=0)
+        acc[i + 1, j + 1] = c[i, j] + options[pick, np.arange(i.size)]
+        move[i, j] = pick
+    if not np.isfinite(acc[-1, -1]):
+        raise SportsRegError("no warping path of finite cost")
+    cells = [(n_video - 1, n_ref - 1)]
+    i, j = cells[0]
+    while (i, j) != (0, 0):
+        mv = move[i, j]
+        i, j = (i - 1, j - 1) if mv == 0 else (i - 1, j) if mv == 1 else (i, j - 1)
+        cells.append((i, j))
+    path = np.array(cells[::-1], dtype=np.intp)
+    path_cost = c[path[:, 0], path[:, 1]]
+    order = np.lexsort((path[:, 1], path_cost, path[:, 0]))
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = path[order[1:], 0] != path[order[:-1], 0]
+    mapped = path[order[first], 1].astype(np.intp)
+    return (mapped, path) if return_path else mapped
