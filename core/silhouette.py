@@ -1,0 +1,261 @@
+"""Silhouettes of the capsule body and the difference measure d_S (§3.4).
+
+Under a scaled orthographic camera a 3-D capsule (a sphere swept along a
+segment) projects exactly onto a 2-D capsule with the projected end points and
+the radius times the scale, so the body's mask is a union of 2-D capsules.
+
+d_S(S, S') = |S xor S'| / |S'|  +  γ · (chamfer distance between the edges of
+S and S') / c, with the chamfer distance the mean of both directed mean
+distances, in pixels, and c = 1 px (a parameter). This is the "amount of
+overlap plus chamfer matching distance" of the paper.
+
+Part scoring evaluates many poses of one part at once against one frame. The
+part's 2-D capsules are integrated by fixed quadrature: area points carry the
+change that the part makes to |S xor S'| (+1 for a pixel outside S', -1 inside,
+0 where the other parts already cover it), contour points look up the distance
+to the observed edges. All points of all poses are looked up in one gather.
+"""
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+__all__ = [
+    "project_capsules", "render_mask", "mask_edges", "Observation",
+    "silhouette_distance", "PartScorer",
+]
+
+
+def project_capsules(body, global_rotations, positions, camera):
+    """-> (..., C, 2, 2) capsule end points in pixels, (C,) radii in pixels."""
+    ends = body.points(global_rotations, positions, body.cap_points)
+    return camera.project(ends), body.cap_radius * camera.scale
+
+
+def render_mask(ends, radius, size):
+    """Rasterise 2-D capsules: (C, 2, 2) ends, (C,) radii, (W, H) -> (H, W) bool.
+
+    A pixel (centre at whole coordinates) is inside when its distance to a
+    capsule's segment is at most the capsule's radius.
+    """
+    w, h = int(size[0]), int(size[1])
+    out = np.zeros((h, w), dtype=bool)
+    ends = np.asarray(ends, dtype=float)
+    for (a, b), r in zip(ends, np.asarray(radius, dtype=float)):
+        lo = np.floor(np.minimum(a, b) - r).astype(int)
+        hi = np.ceil(np.maximum(a, b) + r).astype(int)
+        x0, y0 = max(lo[0], 0), max(lo[1], 0)
+        x1, y1 = min(hi[0], w - 1), min(hi[1], h - 1)
+        if x0 > x1 or y0 > y1:
+            continue
+        xs = np.arange(x0, x1 + 1, dtype=float)
+        ys = np.arange(y0, y1 + 1, dtype=float)[:, None]
+        d = b - a
+        dd = float(d @ d)
+        px, py = xs - a[0], ys - a[1]
+        u = np.clip((px * d[0] + py * d[1]) / dd, 0.0, 1.0) if dd > 1e-12 else 0.0
+        dist2 = (px - u * d[0]) ** 2 + (py - u * d[1]) ** 2
+        out[y0:y1 + 1, x0:x1 + 1] |= dist2 <= r * r
+    return out
+
+
+def mask_edges(mask):
+    """(H, W) bool -> (H, W) bool: foreground pixels with a background 4-neighbour."""
+    m = np.asarray(mask, dtype=np.uint8)
+    eroded = cv2.erode(m, np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8),
+                       borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    return (m > 0) & (eroded == 0)
+
+
+def _distance_to(edges):
+    """(H, W) bool edges -> (H, W) float32 distance of each pixel to the nearest edge."""
+    if not edges.any():
+        return np.full(edges.shape, float(max(edges.shape)), dtype=np.float32)
+    return cv2.distanceTransform((~edges).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+
+
+@dataclass(frozen=True, eq=False)
+class Observation:
+    """One input frame's silhouette, with the maps that scoring looks up.
+
+    Attributes
+    ----------
+    mask : (H, W) bool, the performer's body region S'.
+    edges : (H, W) bool.
+    distance : (H, W) float32, distance of every pixel to the nearest edge of S'.
+    area : float, |S'| in pixels.
+    """
+
+    mask: np.ndarray
+    edges: np.ndarray
+    distance: np.ndarray
+    area: float
+
+    @classmethod
+    def from_mask(cls, mask):
+        mask = np.asarray(mask, dtype=bool)
+        if mask.ndim != 2:
+            raise ValueError(f"mask must be (H, W), got shape {mask.shape}")
+        edges = mask_edges(mask)
+        return cls(mask, edges, _distance_to(edges), float(max(mask.sum(), 1)))
+
+    @property
+    def size(self):
+        """(W, H)."""
+        return (self.mask.shape[1], self.mask.shape[0])
+
+
+def silhouette_distance(mask, obs, *, chamfer_weight=0.05):
+    """d_S between a rendered (H, W) bool mask and an Observation -> float."""
+    mask = np.asarray(mask, dtype=bool)
+    region = np.count_nonzero(mask ^ obs.mask) / obs.area
+    edges = mask_edges(mask)
+    if not edges.any():
+        return region + chamfer_weight * float(max(mask.shape))
+    to_obs = float(obs.distance[edges].mean())
+    to_model = float(_distance_to(edges)[obs.edges].mean()) if obs.edges.any() else 0.0
+    return region + chamfer_weight * 0.5 * (to_obs + to_model)
+
+
+def _capsule_template(n_along, n_across, n_cap):
+    """Quadrature of a unit 2-D capsule in the basis (a, b, rho*n, rho*d).
+
+    Returns area coefficients (Ka, 4) with per-point kind (0 rectangle, 1 cap),
+    and contour coefficients (Kc, 4) with kind (0 side, 1 arc).
+    """
+    u = (np.arange(n_along) + 0.5) / n_along
+    v = (np.arange(n_across) + 0.5) / n_across * 2.0 - 1.0
+    uu, vv = np.meshgrid(u, v, indexing="ij")
+    rect = np.stack([1 - uu.ravel(), uu.ravel(), vv.ravel(), 0 * uu.ravel()], -1)
+    # equal-area polar grid on each half disk
+    n_r = max(1, int(round(np.sqrt(n_cap / 2))))
+    n_t = max(1, n_cap // n_r)
+    r = np.sqrt((np.arange(n_r) + 0.5) / n_r)
+    t = (np.arange(n_t) + 0.5) / n_t * np.pi + np.pi / 2  # away from b at end a
+    rr, tt = np.meshgrid(r, t, indexing="ij")
+    cs, sn = (rr * np.cos(tt)).ravel(), (rr * np.sin(tt)).ravel()
+    one, zero = np.ones_like(cs), np.zeros_like(cs)
+    cap_a = np.stack([one, zero, sn, cs], -1)
+    cap_b = np.stack([zero, one, -sn, -cs], -1)
+    area = np.concatenate([rect, cap_a, cap_b])
+    area_kind = np.r_[np.zeros(len(rect)), np.ones(2 * len(cap_a))]
+    # contour: two sides and two arcs
+    s = (np.arange(n_along) + 0.5) / n_along
+    side = np.concatenate([
+        np.stack([1 - s, s, np.ones_like(s), 0 * s], -1),
+        np.stack([1 - s, s, -np.ones_like(s), 0 * s], -1)])
+    ta = (np.arange(n_t) + 0.5) / n_t * np.pi + np.pi / 2
+    arc_a = np.stack([np.ones_like(ta), 0 * ta, np.sin(ta), np.cos(ta)], -1)
+    arc_b = np.stack([0 * ta, np.ones_like(ta), -np.sin(ta), -np.cos(ta)], -1)
+    contour = np.concatenate([side, arc_a, arc_b])
+    contour_kind = np.r_[np.zeros(len(side)), np.ones(2 * len(arc_a))]
+    return area, area_kind, contour, contour_kind
+
+
+class PartScorer:
+    """Scores many poses of one body part against one frame in one call.
+
+    Parameters
+    ----------
+    radius : (Cp,) radii in pixels of the part's capsules.
+    n_along, n_across, n_cap : quadrature resolution per capsule.
+    chamfer_weight : γ of d_S.
+    """
+
+    def __init__(self, radius, *, n_along=8, n_across=4, n_cap=6, chamfer_weight=0.05):
+        self.radius = np.asarray(radius, dtype=np.float32)
+        self.chamfer_weight = float(chamfer_weight)
+        area, area_kind, contour, contour_kind = _capsule_template(n_along, n_across, n_cap)
+        self._area = area.astype(np.float32)
+        self._area_kind = area_kind.astype(bool)
+        self._contour = contour.astype(np.float32)
+        self._contour_kind = contour_kind.astype(bool)
+        self._points_t = np.ascontiguousarray(
+            np.concatenate([self._area, self._contour]).T)  # (4, Ka + Kc)
+        self._n_area = len(self._area)
+        self._n_rect = int((~self._area_kind).sum())
+        self._n_cap = int(self._area_kind.sum())
+        self._n_side = int((~self._contour_kind).sum())
+        self._n_arc = int(self._contour_kind.sum())
+
+    @staticmethod
+    def maps(obs, others, *, blur=1.0):
+        """Per-frame lookup image for a part, given the other parts' (H, W) mask.
+
+        Returns (H, W, 3) float32 [G, E, V]: G = (1 - 2·S') where no other part
+        covers the pixel, else 0, blurred by `blur` pixels so that the
+        quadrature sum is smooth in the pose; E = distance to the observed
+        edges and V = 1 where no other part covers, else 0.
+        """
+        free = ~np.asarray(others, dtype=bool)
+        g = (np.where(obs.mask, -1.0, 1.0) * free).astype(np.float32)
+        if blur > 0:
+            g = cv2.GaussianBlur(g, (0, 0), blur, borderType=cv2.BORDER_REPLICATE)
+        return np.dstack([g, obs.distance * free, free.astype(np.float32)])
+
+    def score(self, ends, maps, obs, base_xor):
+        """d_S of the whole body for N poses of this part.
+
+        Parameters
+        ----------
+        ends : (N, Cp, 2, 2) the part's capsule end points in pixels.
+        maps : (H, W, 3) from `maps(obs, others)`.
+        obs : Observation.
+        base_xor : float, |S_others xor S'| in pixels.
+
+        Returns
+        -------
+        (N,) float d_S: region term of the whole body plus the chamfer term of
+        this part's visible edges.
+        """
+        ends = np.asarray(ends, dtype=np.float32)
+        n, cp = ends.shape[:2]
+        a, b = ends[:, :, 0], ends[:, :, 1]
+        d = b - a
+        length = np.sqrt(np.einsum("ncx,ncx->nc", d, d))  # (N, Cp)
+        unit = d / np.maximum(length, 1e-3)[..., None]
+        unit[length <= 1e-3] = (1.0, 0.0)
+        rho = self.radius[None, :, None]
+        nrm = np.stack([-unit[..., 1], unit[..., 0]], -1) * rho
+        unit = unit * rho
+        # x and y of every quadrature point, each one contiguous matrix product
+        xs = np.stack([a[..., 0], b[..., 0], nrm[..., 0], unit[..., 0]], -1).reshape(-1, 4)
+        ys = np.stack([a[..., 1], b[..., 1], nrm[..., 1], unit[..., 1]], -1).reshape(-1, 4)
+        px = xs @ self._points_t
+        py = ys @ self._points_t
+        look = cv2.remap(maps, px, py, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+        look = look.reshape(n, cp, -1, 3)
+        ka, nr, ns = self._n_area, self._n_rect, self._n_side
+        ga = look[:, :, :ka, 0]
+        ev = look[:, :, ka:, 1:]
+        if cp > 1:  # points of one capsule inside another of the same part
+            pts = np.stack([px, py], -2).reshape(n, cp, 2, -1)
+            ga = ga * self._outside_siblings(pts[..., :ka], a, b, earlier_only=True)
+            ev = ev * self._outside_siblings(pts[..., ka:], a, b, earlier_only=False)[..., None]
+        r = self.radius[None, :]
+        region = (2.0 / nr) * length * r * ga[:, :, :nr].sum(-1) \
+            + (np.pi / self._n_cap) * r * r * ga[:, :, nr:].sum(-1)
+        side = ev[:, :, :ns].sum(-2) * (length / ns)[..., None]
+        arc = ev[:, :, ns:].sum(-2) * (2.0 * np.pi * r / self._n_arc)[..., None]
+        edge = (side + arc).sum(1)                          # (N, 2): [sum E, sum V]
+        region = (base_xor + region.sum(1)) / obs.area
+        chamfer = np.where(edge[:, 1] > 1e-6, edge[:, 0] / np.maximum(edge[:, 1], 1e-6), 0.0)
+        return region + self.chamfer_weight * chamfer
+
+    def _outside_siblings(self, pts, a, b, *, earlier_only):
+        """(N, Cp, K) 1 where a point of capsule c lies outside the part's others."""
+        n, cp, _, k = pts.shape
+        keep = np.ones((n, cp, k), dtype=np.float32)
+        for c in range(cp):
+            for o in range(cp):
+                if o == c or (earlier_only and o > c):
+                    continue
+                p = pts[:, c] - a[:, o, :, None]          # (N, 2, K)
+                d = (b[:, o] - a[:, o])[:, :, None]        # (N, 2, 1)
+                dd = np.maximum(np.sum(d * d, axis=1), 1e-9)
+                u = np.clip(np.sum(p * d, axis=1) / dd, 0.0, 1.0)
+                q = p - u[:, None] * d
+                inside = np.sum(q * q, axis=1) < self.radius[o] ** 2
+                keep[:, c] *= ~inside
+        return keep
