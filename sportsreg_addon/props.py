@@ -1,0 +1,149 @@
+"""The add-on's settings: one property group on the scene, ``scene.sportsreg``."""
+
+import bpy
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
+                       IntProperty, PointerProperty, StringProperty)
+
+__all__ = ["SPORTSREG_PG_part_result", "SPORTSREG_PG_scene", "PRESETS", "settings_config",
+           "classes", "register", "unregister"]
+
+# The paper's values (§8) and a quicker setting for a first look.
+PRESETS = {
+    "PAPER": {"samples": 300, "iterations": 40, "lam": 0.9, "k": 10, "beta": 0.2,
+              "candidates": 50},
+    "FAST": {"samples": 100, "iterations": 10, "lam": 0.9, "k": 10, "beta": 0.2,
+             "candidates": 20},
+}
+
+
+def _is_armature(self, ob):
+    return ob.type == "ARMATURE"
+
+
+def _is_camera(self, ob):
+    return ob.type == "CAMERA"
+
+
+def _apply_preset(self, context):
+    values = PRESETS.get(self.preset)
+    if values:
+        for key, value in values.items():
+            setattr(self, key, value)
+
+
+def _reference_changed(self, context):
+    ob = self.reference
+    ad = ob.animation_data if ob is not None else None
+    if ad is not None and ad.action is not None:
+        self.reference_action = ad.action
+
+
+class SPORTSREG_PG_part_result(bpy.types.PropertyGroup):
+    """One row of the results list: a body part's error over the clip."""
+
+    mean_deg: FloatProperty(name="Mean", description="Mean posture error of the part",
+                            unit="NONE", precision=1)
+    worst_deg: FloatProperty(name="Worst", description="Largest posture error of the part",
+                             precision=1)
+    worst_frame: IntProperty(name="Worst frame",
+                             description="Scene frame of the part's largest error")
+
+
+class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
+    """Settings of a registration, on ``scene.sportsreg``."""
+
+    # reference (the expert)
+    reference: PointerProperty(
+        name="Reference", type=bpy.types.Object, poll=_is_armature,
+        update=_reference_changed,
+        description="Armature animated with the expert's reference motion")
+    reference_action: PointerProperty(
+        name="Action", type=bpy.types.Action,
+        description="The reference motion (defaults to the armature's action)")
+
+    # performer (the video)
+    source: EnumProperty(
+        name="Performer", default="CLIP",
+        items=[("CLIP", "Movie Clip", "Segment the performer from a movie clip"),
+               ("MASKS", "Mask Folder", "Read foreground masks (one image a frame)")])
+    clip: PointerProperty(name="Clip", type=bpy.types.MovieClip,
+                          description="The performer's single-camera video")
+    mask_dir: StringProperty(name="Masks", subtype="DIR_PATH",
+                             description="Folder of foreground mask images, in frame order")
+    background: StringProperty(
+        name="Background", subtype="FILE_PATH",
+        description="An image of the empty scene, for background subtraction "
+                    "(estimated from the clip when empty)")
+
+    # camera
+    camera_mode: EnumProperty(
+        name="Camera", default="ESTIMATE",
+        items=[("ESTIMATE", "Estimate", "Fit a scaled orthographic camera to the first "
+                "frames (paper §4)"),
+               ("OBJECT", "Camera Object", "Use an orthographic camera object")])
+    camera: PointerProperty(name="Camera Object", type=bpy.types.Object, poll=_is_camera,
+                            description="Orthographic camera that views the performer")
+
+    # segment boundaries
+    boundaries: EnumProperty(
+        name="Boundaries", default="DETECT",
+        items=[("DETECT", "Detect", "Detect the reference's segment boundaries (§3.1)"),
+               ("MARKERS", "Markers", "Use the 'sportsreg:ref' timeline markers as the "
+                "reference's segment boundaries")])
+    alpha: FloatProperty(name="α", default=0.5, min=0.0, soft_max=2.0,
+                         description="Velocity-direction change that marks a boundary")
+
+    # parameters
+    preset: EnumProperty(
+        name="Preset", default="PAPER", update=_apply_preset,
+        items=[("PAPER", "Paper", "The paper's parameters (300 samples, 40 iterations)"),
+               ("FAST", "Fast", "Fewer samples and iterations, for a first look"),
+               ("CUSTOM", "Custom", "The advanced parameters below")])
+    samples: IntProperty(name="Samples", default=300, min=10, soft_max=1000,
+                         description="Samples per body part in belief propagation")
+    iterations: IntProperty(name="Iterations", default=40, min=1, soft_max=100,
+                            description="Belief propagation iterations")
+    lam: FloatProperty(name="λ", default=0.9, min=0.0, max=1.0,
+                       description="Weight of the silhouette term against smoothness")
+    k: IntProperty(name="k", default=10, min=1, soft_max=50,
+                   description="Temporal window factor: w = kL/L'")
+    beta: FloatProperty(name="β", default=0.2, min=0.01, max=1.0, subtype="FACTOR",
+                        description="Band of the temporal DP, as a fraction of L")
+    candidates: IntProperty(name="Candidates", default=50, min=1, soft_max=100,
+                            description="Posture candidates kept per frame")
+    seed: IntProperty(name="Seed", default=0, min=0, description="Random seed")
+    open_ends: BoolProperty(name="Open Ends", default=False,
+                            description="The clip may start or stop off the reference")
+
+    output_dir: StringProperty(name="Output", subtype="DIR_PATH", default="//sportsreg/",
+                               description="Folder for result.json, the CSV and plots")
+
+    # results
+    result_path: StringProperty(name="Result", subtype="FILE_PATH",
+                                description="The result.json last applied")
+    results: CollectionProperty(type=SPORTSREG_PG_part_result)
+    results_index: IntProperty(name="Part", default=0)
+    mean_error_deg: FloatProperty(name="Mean Error", precision=1)
+
+
+def settings_config(settings):
+    """The settings as a plain dict of pipeline parameters (for core and the CLI)."""
+    return {"samples": settings.samples, "iterations": settings.iterations,
+            "lam": settings.lam, "k": settings.k, "beta": settings.beta,
+            "candidates": settings.candidates, "seed": settings.seed,
+            "alpha": settings.alpha, "open_ends": settings.open_ends}
+
+
+classes = (SPORTSREG_PG_part_result, SPORTSREG_PG_scene)
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+    bpy.types.Scene.sportsreg = PointerProperty(type=SPORTSREG_PG_scene)
+
+
+def unregister():
+    del bpy.types.Scene.sportsreg
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)
