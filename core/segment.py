@@ -1,0 +1,587 @@
+"""Segmentation of the performer: the body region S_t' of each video frame (§3.2).
+
+The paper separates the body interactively; here it is automatic, in order of
+preference:
+
+(a) masks given: :func:`sportsreg.core.video.read_masks` validates them and
+    :func:`frame_status` tells which frames hold a person;
+(b) a clean background plate given: :func:`segment_with_plate`;
+(c) neither: :func:`estimate_background` builds a plate from the clip itself
+    (a temporal median over a spread of frames, leaving out a caller's prior
+    of where the person probably is, or OpenCV's MOG2), then (b).
+
+:func:`segment` picks (b) or (c) and reports per-frame status.
+
+How a frame is compared with the plate (all per pixel, vectorised)
+-----------------------------------------------------------------
+Both images are lightly blurred. With ``I`` the frame's and ``E`` the plate's
+RGB colour, the *brightness ratio* ``α = I·E / E·E`` is how much darker or
+brighter ``I`` is than ``E`` along ``E``'s own colour, and the *chroma
+distortion* ``c = |I − αE| / (α|E| + c0)`` is how far ``I`` is from any
+scaled version of ``E`` (a sine of the colour angle, damped in the dark). A
+lighting flicker scales the whole frame: ``α`` is divided by its median over
+the frame. A cast shadow darkens the plate without changing its colour: ``c``
+stays small and ``α`` drops below 1. So the difference ``d`` (in units of the
+noise) is the largest of ``c / chroma_sigma``, ``(α − 1) / bright_sigma``
+(brighter) and ``(shadow_min − α) / dark_sigma`` (darker than any shadow);
+``α`` between ``shadow_min`` and 1 with plate chroma counts as shadow, never
+body. The price: a body part that is just a darker version of the background
+behind it (grey trousers over a grey floor, between ``shadow_min`` and 1) is
+lost to the shadow rule; the silhouette score of later stages tolerates
+small holes better than a shadow glued to the feet.
+
+The mask is ``d`` above a hysteresis pair of thresholds (the high one by Otsu
+on ``d`` with a floor, the low one a fraction of it), opened and closed, small
+holes filled, then reduced to the largest component plus the components near
+it that are big enough (a limb can come apart from the body). GrabCut then
+refines it on a crop around the person, seeded from ``d``: sure foreground
+where ``d`` is high inside the eroded mask, probable foreground in the mask,
+probable background in a band around it, sure background elsewhere and
+wherever the pixel matches the plate or its shadow.
+"""
+
+import enum
+import warnings
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .errors import InputError, SportsRegError
+
+__all__ = ["SegmentParams", "Segmentation", "FrameStatus", "segment", "segment_with_plate",
+           "estimate_background", "difference", "clean_mask", "frame_status", "mask_iou"]
+
+
+class FrameStatus(enum.IntFlag):
+    """Per-frame flags of a segmentation (``0`` means a person well inside the image)."""
+
+    OK = 0
+    NO_PERSON = 1        # empty mask: nothing big enough differed from the background
+    AT_BORDER = 2        # the person touches the image border (may be cut off)
+
+
+@dataclass(frozen=True)
+class SegmentParams:
+    """Options of background-difference segmentation.
+
+    Attributes
+    ----------
+    chroma_sigma : float
+        Chroma distortion (sine of the colour angle) that counts as one unit of ``d``.
+    bright_sigma : float
+        Relative brightening that counts as one unit of ``d``.
+    shadow_min : float
+        Darkest brightness ratio a shadow can have; darker pixels are body.
+    dark_sigma : float
+        Brightness ratio below ``shadow_min`` that counts as one unit of ``d``.
+    dark_level : float
+        ``c0``, grey levels added to the chroma denominator to damp noise in the dark.
+    blur : float
+        Gaussian sigma (pixels) of the pre-blur; 0 for none.
+    floor : float
+        Lowest allowed high threshold on ``d`` (Otsu can only raise it).
+    low_ratio : float
+        Low hysteresis threshold as a fraction of the high one.
+    min_area : float
+        Smallest person, as a fraction of the image area; less is "no person".
+    keep_ratio : float
+        Other components are kept if at least this fraction of the largest...
+    keep_gap : float
+        ...and no farther from the largest one's bounding box than this
+        fraction of that box's diagonal.
+    hole_area : float
+        Holes smaller than this fraction of the person's area are filled.
+    grabcut_iterations : int
+        GrabCut iterations (0 disables refinement).
+    grabcut_band : float
+        Width of the probable-background band, as a fraction of the person's
+        bounding-box diagonal (at least 3 pixels).
+    """
+
+    chroma_sigma: float = 0.05
+    bright_sigma: float = 0.12
+    shadow_min: float = 0.4
+    dark_sigma: float = 0.1
+    dark_level: float = 12.0
+    blur: float = 1.0
+    floor: float = 1.0
+    low_ratio: float = 0.5
+    min_area: float = 0.002
+    keep_ratio: float = 0.02
+    keep_gap: float = 0.15
+    hole_area: float = 0.01
+    grabcut_iterations: int = 3
+    grabcut_band: float = 0.04
+
+    def __post_init__(self):
+        for name in ("chroma_sigma", "bright_sigma", "dark_sigma", "floor"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        for name in ("shadow_min", "low_ratio", "min_area", "keep_ratio", "hole_area",
+                     "grabcut_band"):
+            if not 0 < getattr(self, name) <= 1:
+                raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)!r}")
+        if self.dark_level < 0 or self.blur < 0 or self.keep_gap < 0:
+            raise ValueError("dark_level, blur and keep_gap must not be negative")
+        if int(self.grabcut_iterations) != self.grabcut_iterations or self.grabcut_iterations < 0:
+            raise ValueError("grabcut_iterations must be a non-negative integer, "
+                             f"got {self.grabcut_iterations!r}")
+
+
+@dataclass(frozen=True)
+class Segmentation:
+    """Result of :func:`segment`.
+
+    Attributes
+    ----------
+    masks : (T', H, W) ndarray of bool
+        Person pixels.
+    status : (T',) ndarray of uint8
+        :class:`FrameStatus` flags per frame.
+    background : (H, W, 3) ndarray of uint8
+        The plate used (given or estimated), RGB.
+    """
+
+    masks: np.ndarray
+    status: np.ndarray
+    background: np.ndarray
+
+    def __post_init__(self):
+        if self.masks.ndim != 3 or self.status.shape != self.masks.shape[:1]:
+            raise ValueError("masks must be (T', H, W) and status (T',)")
+
+
+# -- inputs -------------------------------------------------------------------
+def _source(frames):
+    return getattr(frames, "source", None)
+
+
+def _check_frame(frame, t, shape, source):
+    frame = np.asarray(frame)
+    if frame.dtype != np.uint8 or frame.ndim != 3 or frame.shape[2] != 3:
+        raise InputError(f"frame {t}: expected (H, W, 3) uint8, got {frame.dtype} "
+                         f"{frame.shape}", source=source)
+    if shape is not None and frame.shape != shape:
+        raise InputError(f"frame {t}: size {frame.shape[1]}x{frame.shape[0]} differs from "
+                         f"the background's {shape[1]}x{shape[0]}", source=source)
+    return frame
+
+
+def _check_plate(plate):
+    plate = np.asarray(plate)
+    if plate.dtype != np.uint8 or plate.ndim != 3 or plate.shape[2] != 3:
+        raise ValueError(f"plate must be (H, W, 3) uint8, got {plate.dtype} {plate.shape}")
+    return plate
+
+
+def _disk(radius):
+    r = max(0, int(round(radius)))
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+
+# -- the difference -----------------------------------------------------------
+class _Plate:
+    """Per-plate quantities computed once for all frames."""
+
+    def __init__(self, plate, params):
+        self.params = params
+        self.e = self._prep(plate) + 1.0
+        self.ee = np.einsum("ijk,ijk->ij", self.e, self.e)
+        self.norm = np.sqrt(self.ee)
+
+    def _prep(self, img):
+        s = self.params.blur
+        if s > 0:
+            img = cv2.GaussianBlur(img, (0, 0), s)
+        return img.astype(np.float32)
+
+    def difference(self, frame):
+        """(H, W) float32 difference ``d`` and brightness ratio ``α`` (gain-corrected)."""
+        p = self.params
+        i = self._prep(frame)
+        e = self.e
+        alpha = np.einsum("ijk,ijk->ij", i, e) / self.ee
+        gain = float(np.median(alpha[::4, ::4]))
+        if not gain > 0:
+            gain = 1.0
+        resid = i - alpha[..., None] * e
+        chroma = np.sqrt(np.einsum("ijk,ijk->ij", resid, resid)) / (alpha * self.norm
+                                                                      + p.dark_level)
+        rel = alpha / gain
+        d = chroma / p.chroma_sigma
+        np.maximum(d, (rel - 1.0) / p.bright_sigma, out=d)
+        np.maximum(d, (p.shadow_min - rel) / p.dark_sigma, out=d)
+        return d, rel
+
+
+def difference(frame, plate, *, params=SegmentParams()):
+    """Shadow- and flicker-tolerant difference of a frame from a background plate.
+
+    Parameters
+    ----------
+    frame, plate : (H, W, 3) ndarray of uint8
+        RGB images of one size.
+    params : SegmentParams
+
+    Returns
+    -------
+    (H, W) ndarray of float32
+        ``d`` in noise units (see the module notes): about 0 on the plate and
+        on its shadows, 1 at the default floor, large on the person.
+    """
+    plate = _check_plate(plate)
+    frame = _check_frame(frame, 0, plate.shape, None)
+    return _Plate(plate, params).difference(frame)[0]
+
+
+# -- cleaning -----------------------------------------------------------------
+def _thresholds(d, params):
+    scale = 255.0 / (8.0 * params.floor)          # d in [0, 8 floor] -> [0, 255]
+    u8 = np.clip(d * scale, 0, 255).astype(np.uint8)
+    otsu, _ = cv2.threshold(u8, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    high = max(params.floor, otsu / scale)
+    return high, params.low_ratio * high
+
+
+def _hysteresis(d, high, low):
+    weak = (d > low).astype(np.uint8)
+    n, labels = cv2.connectedComponents(weak, connectivity=8)
+    if n <= 1:
+        return np.zeros(d.shape, bool)
+    keep = np.zeros(n, bool)
+    keep[np.unique(labels[d > high])] = True
+    keep[0] = False
+    return keep[labels]
+
+
+def _fill_small_holes(mask, max_area):
+    inv = (~mask).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(inv, connectivity=4)
+    if n <= 1:
+        return mask
+    h, w = mask.shape
+    x, y, bw, bh, area = stats.T
+    on_border = (x == 0) | (y == 0) | (x + bw == w) | (y + bh == h)
+    fill = (area < max_area) & ~on_border
+    fill[0] = False                                  # label 0 is the mask itself
+    return mask | fill[labels]
+
+
+def _select_components(mask, params):
+    """Keep the largest component and the big-enough ones near it; [] if too small."""
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8),
+                                                           connectivity=8)
+    if n <= 1:
+        return np.zeros(mask.shape, bool)
+    area = stats[1:, cv2.CC_STAT_AREA]
+    big = int(np.argmax(area))
+    if area[big] < params.min_area * mask.size:
+        return np.zeros(mask.shape, bool)
+    x0, y0, bw, bh = stats[1 + big, :4]
+    gap = params.keep_gap * np.hypot(bw, bh)
+    x, y, w, h = stats[1:, 0], stats[1:, 1], stats[1:, 2], stats[1:, 3]
+    dx = np.maximum(0, np.maximum(x0 - (x + w), x - (x0 + bw)))
+    dy = np.maximum(0, np.maximum(y0 - (y + h), y - (y0 + bh)))
+    keep = (area >= params.keep_ratio * area[big]) & (np.hypot(dx, dy) <= gap)
+    keep[big] = True
+    return np.concatenate([[False], keep])[labels]
+
+
+def clean_mask(mask, *, params=SegmentParams()):
+    """Open, close, fill small holes and keep the person's components.
+
+    Parameters
+    ----------
+    mask : (H, W) array_like of bool
+    params : SegmentParams
+
+    Returns
+    -------
+    (H, W) ndarray of bool
+        Empty if no component reaches ``params.min_area``.
+    """
+    m = np.asarray(mask, dtype=np.uint8)
+    m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disk(1))
+    m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disk(2)).astype(bool)
+    m = _select_components(m, params)
+    if m.any():
+        m = _fill_small_holes(m, params.hole_area * m.sum())
+    return m
+
+
+def _grabcut(frame, d, mask, high, low, params):
+    """Refine ``mask`` with GrabCut on a crop around it."""
+    ys, xs = np.nonzero(mask)
+    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    diag = np.hypot(y1 - y0, x1 - x0)
+    band = max(3, int(round(params.grabcut_band * diag)))
+    pad = 3 * band
+    h, w = mask.shape
+    y0, y1 = max(0, y0 - pad), min(h, y1 + pad)
+    x0, x1 = max(0, x0 - pad), min(w, x1 + pad)
+    m = mask[y0:y1, x0:x1].astype(np.uint8)
+    dc = d[y0:y1, x0:x1]
+    gc = np.full(m.shape, cv2.GC_BGD, np.uint8)
+    gc[cv2.dilate(m, _disk(band)) > 0] = cv2.GC_PR_BGD
+    gc[m > 0] = cv2.GC_PR_FGD
+    plate_like = (dc < 0.5 * low) & (m == 0)         # plate or its shadow: never body
+    gc[plate_like] = cv2.GC_BGD
+    sure = (cv2.erode(m, _disk(band)) > 0) & (dc > high)
+    gc[sure] = cv2.GC_FGD
+    n_fg = np.count_nonzero((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD))
+    n_bg = gc.size - n_fg
+    if n_fg < 50 or n_bg < 50 or not np.any(gc == cv2.GC_FGD):
+        return mask
+    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    crop = np.ascontiguousarray(frame[y0:y1, x0:x1])
+    cv2.grabCut(crop, gc, None, bgd, fgd, int(params.grabcut_iterations),
+                cv2.GC_INIT_WITH_MASK)
+    refined = np.zeros_like(mask)
+    refined[y0:y1, x0:x1] = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+    refined = clean_mask(refined, params=params)
+    if mask_iou(refined, mask) < 0.5:                # refinement ran away: keep the coarse mask
+        return mask
+    return refined
+
+
+def _segment_frame(plate, frame, grabcut):
+    p = plate.params
+    d, _ = plate.difference(frame)
+    high, low = _thresholds(d, p)
+    mask = clean_mask(_hysteresis(d, high, low), params=p)
+    if grabcut and p.grabcut_iterations > 0 and mask.any():
+        mask = _grabcut(frame, d, mask, high, low, p)
+    return mask
+
+
+def segment_with_plate(frames, plate, *, grabcut=True, params=SegmentParams()):
+    """Segment the person in each frame against a clean background plate.
+
+    Parameters
+    ----------
+    frames : (T', H, W, 3) uint8 ndarray or iterable of (H, W, 3) uint8
+        RGB frames, e.g. a :class:`sportsreg.core.video.VideoReader` (streamed).
+    plate : (H, W, 3) ndarray of uint8
+        The empty scene, RGB, from the same camera.
+    grabcut : bool
+        Refine each mask with GrabCut (slower, better edges where the colour
+        difference is weak).
+    params : SegmentParams
+
+    Returns
+    -------
+    (T', H, W) ndarray of bool
+        Empty for frames without a person (see :func:`frame_status`).
+
+    Raises
+    ------
+    InputError
+        A frame that is not ``(H, W, 3) uint8`` of the plate's size.
+    SportsRegError
+        No person in any frame.
+    """
+    plate = _check_plate(plate)
+    model = _Plate(plate, params)
+    source = _source(frames)
+    masks = []
+    for t, frame in enumerate(frames):
+        masks.append(_segment_frame(model, _check_frame(frame, t, plate.shape, source),
+                                    grabcut))
+    if not masks:
+        raise InputError("no frames to segment", source=source)
+    masks = np.stack(masks)
+    if not masks.any():
+        raise SportsRegError(f"no person found in any frame of {source or 'the clip'}")
+    return masks
+
+
+# -- background from the clip -------------------------------------------------
+def _spread(n, k):
+    return np.unique(np.linspace(0, n - 1, min(n, k)).round().astype(int))
+
+
+def _sample_frames(frames, k):
+    """Up to k frames evenly spread over the clip, with their indices."""
+    source = _source(frames)
+    if isinstance(frames, np.ndarray) or hasattr(frames, "__len__"):
+        n = len(frames)
+        pick = _spread(n, k)
+        if isinstance(frames, np.ndarray) or hasattr(frames, "__getitem__"):
+            return [_check_frame(frames[i], i, None, source) for i in pick], pick, n
+        wanted = set(pick.tolist())
+        got = [_check_frame(f, t, None, source) for t, f in enumerate(frames) if t in wanted]
+        return got, pick[:len(got)], n
+    every = [_check_frame(f, t, None, source) for t, f in enumerate(frames)]
+    pick = _spread(len(every), k)
+    return [every[i] for i in pick], pick, len(every)
+
+
+def _masked_median(stack, exclude):
+    """Per-pixel median over frames not excluded; NaN where every frame is excluded."""
+    k, h, w, c = stack.shape
+    out = np.empty((h, w, c), np.float32)
+    rows = max(1, (1 << 22) // (k * w * c))          # about 16 MB of float32 at a time
+    for r in range(0, h, rows):
+        s = stack[:, r:r + rows].astype(np.float32)
+        s[np.broadcast_to(exclude[:, r:r + rows, :, None], s.shape)] = np.nan
+        with warnings.catch_warnings():               # all-NaN pixels are expected here
+            warnings.simplefilter("ignore", RuntimeWarning)
+            out[r:r + rows] = np.nanmedian(s, axis=0)
+    return out
+
+
+def estimate_background(frames, *, prior=None, method="median", samples=40, prior_margin=3):
+    """A background plate from the clip itself.
+
+    Parameters
+    ----------
+    frames : (T', H, W, 3) uint8 ndarray or iterable of (H, W, 3) uint8
+        RGB frames. A :class:`~sportsreg.core.video.VideoReader` is read twice
+        at most; a one-shot iterator is held in memory.
+    prior : (T', H, W) or (H, W) array_like of bool, optional
+        Where the person probably is (e.g. the projected reference posture),
+        per frame or one for all. Those pixels, grown by ``prior_margin``, are
+        left out of the median; a pixel covered in every sampled frame is
+        filled in from its surroundings (``cv2.inpaint``).
+    method : {"median", "mog2"}
+        Temporal median over ``samples`` frames spread over the clip, or
+        OpenCV's MOG2 background model run over the whole clip (no prior).
+    samples : int
+        Number of frames for the median.
+    prior_margin : int
+        Pixels by which the prior is grown.
+
+    Returns
+    -------
+    (H, W, 3) ndarray of uint8
+        RGB plate.
+    """
+    if method not in ("median", "mog2"):
+        raise ValueError(f"method must be 'median' or 'mog2', got {method!r}")
+    if int(samples) != samples or samples < 3:
+        raise ValueError(f"samples must be an integer >= 3, got {samples!r}")
+    source = _source(frames)
+    if method == "mog2":
+        if prior is not None:
+            raise ValueError("prior is only used by method='median'")
+        mog = cv2.createBackgroundSubtractorMOG2(history=500, detectShadows=True)
+        n = 0
+        for t, f in enumerate(frames):
+            mog.apply(_check_frame(f, t, None, source))
+            n += 1
+        if n == 0:
+            raise InputError("no frames", source=source)
+        return mog.getBackgroundImage()
+    picked, idx, n = _sample_frames(frames, samples)
+    if not picked:
+        raise InputError("no frames", source=source)
+    shape = picked[0].shape
+    for t, f in zip(idx, picked):
+        _check_frame(f, t, shape, source)
+    stack = np.stack(picked)
+    if prior is None:
+        return np.median(stack, axis=0).round().astype(np.uint8)
+    prior = np.asarray(prior, dtype=bool)
+    if prior.shape == shape[:2]:
+        prior = np.broadcast_to(prior, (len(idx),) + shape[:2])
+    elif prior.shape == (n,) + shape[:2]:
+        prior = prior[idx]
+    else:
+        raise ValueError(f"prior must be (H, W) or (T', H, W) = {(n,) + shape[:2]}, "
+                         f"got {prior.shape}")
+    if prior_margin > 0:
+        k = _disk(prior_margin)
+        prior = np.stack([cv2.dilate(p.astype(np.uint8), k) > 0 for p in prior])
+    med = _masked_median(stack, prior)
+    hole = np.isnan(med[..., 0])
+    plate = np.nan_to_num(med).round().clip(0, 255).astype(np.uint8)
+    if hole.all():
+        raise SportsRegError(f"the prior covers the whole image in every frame of "
+                             f"{source or 'the clip'}: no background to see")
+    if hole.any():
+        plate = cv2.inpaint(plate, hole.astype(np.uint8), 5, cv2.INPAINT_TELEA)
+    return plate
+
+
+# -- front door -----------------------------------------------------------------
+def frame_status(masks):
+    """Per-frame :class:`FrameStatus` flags of a mask stack.
+
+    Parameters
+    ----------
+    masks : (T', H, W) array_like of bool
+
+    Returns
+    -------
+    (T',) ndarray of uint8
+        ``NO_PERSON`` for an empty mask, ``AT_BORDER`` for a mask touching
+        the outermost row or column.
+    """
+    m = np.asarray(masks, dtype=bool)
+    if m.ndim != 3:
+        raise ValueError(f"masks must be (T', H, W), got shape {m.shape}")
+    status = np.zeros(m.shape[0], np.uint8)
+    status[~m.any(axis=(1, 2))] |= FrameStatus.NO_PERSON
+    border = (m[:, 0].any(1) | m[:, -1].any(1) | m[:, :, 0].any(1) | m[:, :, -1].any(1))
+    status[border] |= FrameStatus.AT_BORDER
+    return status
+
+
+def segment(frames, *, plate=None, prior=None, grabcut=True, method="median",
+            params=SegmentParams()):
+    """Segment the performer in a clip, with a plate if there is one.
+
+    Parameters
+    ----------
+    frames : (T', H, W, 3) uint8 ndarray or iterable of (H, W, 3) uint8
+        RGB frames (a :class:`~sportsreg.core.video.VideoReader` streams).
+    plate : (H, W, 3) ndarray of uint8, optional
+        Clean background; estimated from the clip when missing.
+    prior : (T', H, W) or (H, W) array_like of bool, optional
+        Where the person probably is; only used to estimate the background.
+    grabcut : bool
+        GrabCut refinement.
+    method : {"median", "mog2"}
+        Background estimation when there is no plate.
+    params : SegmentParams
+
+    Returns
+    -------
+    Segmentation
+        Masks, per-frame status and the plate used.
+
+    Raises
+    ------
+    SportsRegError
+        No person found in any frame.
+    """
+    if plate is None:
+        if not (isinstance(frames, np.ndarray) or hasattr(frames, "__len__")):
+            frames = list(frames)       # a one-shot iterator: two passes need it held
+        plate = estimate_background(frames, prior=prior, method=method)
+    masks = segment_with_plate(frames, plate, grabcut=grabcut, params=params)
+    return Segmentation(masks=masks, status=frame_status(masks),
+                        background=np.asarray(plate))
+
+
+def mask_iou(a, b):
+    """Intersection over union of masks, per frame for stacks.
+
+    Parameters
+    ----------
+    a, b : (..., H, W) array_like of bool
+        Same shape.
+
+    Returns
+    -------
+    float or (...) ndarray of float
+        1.0 where both masks are empty.
+    """
+    a, b = np.asarray(a, dtype=bool), np.asarray(b, dtype=bool)
+    if a.shape != b.shape or a.ndim < 2:
+        raise ValueError(f"masks must have one (..., H, W) shape, got {a.shape} and {b.shape}")
+    inter = np.logical_and(a, b).sum(axis=(-2, -1))
+    union = np.logical_or(a, b).sum(axis=(-2, -1))
+    iou = np.where(union > 0, inter / np.maximum(union, 1), 1.0)
+    return float(iou) if iou.ndim == 0 else iou
