@@ -523,6 +523,9 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
 # --------------------------------------------------------------------------
 # rigid transform by sampling
 
+_SPREAD = 0.7     # resampling noise relative to the elite's spread (tuned on two-basin scores)
+
+
 def _box(translation_px, scale_range, yaw_deg):
     """(4,) lower and upper corners of the (dx, dy, log-scale, yaw) box."""
     t = np.broadcast_to(np.asarray(translation_px, dtype=float), (2,)) \
@@ -541,15 +544,18 @@ def _box(translation_px, scale_range, yaw_deg):
     return lo, hi
 
 
-def sample_rigid(score_fn, *, rng=None, n=300, rounds=4, elite_fraction=0.1,
+def sample_rigid(score_fn, *, rng=None, n=300, rounds=4, elite_fraction=0.05,
                  translation_px=20.0, scale_range=(0.8, 1.25), yaw_deg=30.0, batch=None):
     """Rigid transform T minimising a score by sampling (§5), cross-entropy style.
 
     Round 0 draws ``n`` stratified (Latin hypercube) samples over the box,
-    one of them the identity. Each later round draws ``n`` samples from a
-    normal fitted to the elite (best ``elite_fraction``) of the samples so
-    far, clipped to the box; the search narrows onto the best region. The
-    best sample ever seen is returned.
+    one of them the identity. Each later round keeps the elite (the best
+    ``elite_fraction`` of all samples so far) and draws ``n`` new samples,
+    each an elite sample picked at random plus normal noise of 0.7 times
+    the elite's spread in each parameter, clipped to the box. The spread
+    shrinks as the elite gathers in the best basin; drawing around elite
+    samples rather than around their mean keeps separate basins alive
+    until one wins. The best sample ever seen is returned.
 
     Parameters
     ----------
@@ -609,9 +615,9 @@ def sample_rigid(score_fn, *, rng=None, n=300, rounds=4, elite_fraction=0.1,
     for _ in range(rounds - 1):
         order = np.argsort(pool_s, axis=1, kind="stable")[:, :n_elite]
         elite = pool_x[rows, order]
-        mean = elite.mean(axis=1, keepdims=True)
         std = np.maximum(elite.std(axis=1, keepdims=True), 1e-3 * span)
-        x = np.clip(mean + std * gen.standard_normal((m, n, 4)), lo, hi)
+        parents = elite[rows, gen.integers(0, n_elite, (m, n))]
+        x = np.clip(parents + _SPREAD * std * gen.standard_normal((m, n, 4)), lo, hi)
         s = score(x)
         pool_x = np.concatenate([elite, x], axis=1)
         pool_s = np.concatenate([pool_s[rows, order], s], axis=1)

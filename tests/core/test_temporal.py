@@ -1,0 +1,636 @@
+"""Tests of core.temporal: stage 2 (§5), the rigid sampler and the DTW baseline."""
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from sportsreg.core import temporal as tp
+from sportsreg.core.errors import InputError, SportsRegError, SportsRegWarning
+
+INF = np.inf
+
+
+# --------------------------------------------------------------------------
+# oracles: straight transcriptions, slow on purpose
+
+def naive_eq6(cost, w, *, start_max=0, end_min=None, allow_stay=False):
+    """Eq. 6 cell by cell, O(T' T w); ties to the smallest step. -> (D, back, C)."""
+    n_video, n_ref = cost.shape
+    big_d = np.full((n_video, n_ref), INF)
+    back = np.full((n_video, n_ref), -1)
+    for t in range(start_max + 1):
+        big_d[0, t] = cost[0, t]
+    for r in range(1, n_video):
+        for t in range(n_ref):
+            if not np.isfinite(cost[r, t]):
+                continue
+            best, arg = INF, -1
+            for i in range(-1 if allow_stay else 0, w + 1):
+                j = t - 1 - i
+                if 0 <= j < n_ref and big_d[r - 1, j] < best:
+                    best, arg = big_d[r - 1, j], j
+            if arg >= 0:
+                big_d[r, t] = cost[r, t] + best
+                back[r, t] = arg
+    end_min = n_ref - 1 if end_min is None else end_min
+    end = end_min + int(np.argmin(big_d[-1, end_min:]))
+    path = [end]
+    for r in range(n_video - 1, 0, -1):
+        path.append(back[r, path[-1]])
+    return big_d, back, np.array(path[::-1])
+
+
+def naive_dtw_total(cost):
+    n, m = cost.shape
+    acc = np.full((n + 1, m + 1), INF)
+    acc[0, 0] = 0.0
+    for i in range(n):
+        for j in range(m):
+            acc[i + 1, j + 1] = cost[i, j] + min(acc[i, j], acc[i, j + 1], acc[i + 1, j])
+    return acc[-1, -1]
+
+
+def warp(n_video, start, end, wiggle=0.08, phase=0.3):
+    """A smooth strictly increasing C_true from start to end."""
+    u = np.linspace(0.0, 1.0, n_video)
+    phi = u + wiggle * (np.sin(2 * np.pi * u + phase) - np.sin(phase)
+                        - u * (np.sin(2 * np.pi + phase) - np.sin(phase))) / (2 * np.pi)
+    c = np.rint(start + (end - start) * phi).astype(int)
+    assert np.all(np.diff(c) >= 1)
+    return c
+
+
+def warp_cost(c_true, n_ref, rng, noise=0.4):
+    t = np.arange(n_ref)
+    return np.abs(t[None, :] - c_true[:, None]) + noise * rng.random((c_true.size, n_ref))
+
+
+def cost_fn_of(matrix, calls=None):
+    def fn(tv, tr):
+        if calls is not None:
+            calls.append((tv.copy(), tr.copy()))
+        return matrix[tv, tr]
+    return fn
+
+
+# --------------------------------------------------------------------------
+# hand-worked tiny cases
+
+HAND = np.array([[0, 9, 9, 9, 9],
+                 [9, 1, 5, 2, 9],
+                 [9, 9, 9, 9, 0]], dtype=float)
+
+
+def test_hand_3x5_window_2():
+    # w = 2: C(1) may be 1, 2 or 3 -> the cheapest is 1 (cost 1), and 1 -> 4 is a step of 3 = w + 1
+    big_d, back = tp.accumulate(HAND, w=2)
+    np.testing.assert_array_equal(big_d[1], [INF, 1, 5, 2, INF])
+    assert big_d[2, 4] == 1
+    np.testing.assert_array_equal(tp.backtrack(big_d, back), [0, 1, 4])
+
+
+def test_hand_3x5_window_1():
+    # w = 1: steps of 1 or 2 only, so 0 -> C(1) -> 4 forces C(1) = 2 (cost 5)
+    big_d, back = tp.accumulate(HAND, w=1)
+    np.testing.assert_array_equal(big_d[1], [INF, 1, 5, INF, INF])
+    assert big_d[2, 4] == 5
+    np.testing.assert_array_equal(tp.backtrack(big_d, back), [0, 2, 4])
+
+
+OPEN = np.array([[5, 0, 9, 9, 9],
+                 [9, 9, 0, 9, 9],
+                 [9, 9, 9, 0, 5]], dtype=float)
+
+
+@pytest.mark.parametrize("start_max, end_min, expected, total", [
+    (0, 4, [0, 2, 4], 10),      # closed: C(0) = 0 and C(L') = L cost 5 each
+    (4, 4, [1, 2, 4], 5),       # open begin
+    (0, 0, [0, 2, 3], 5),       # open end
+    (4, 0, [1, 2, 3], 0),       # both open: the zero diagonal
+])
+def test_hand_3x5_open_ends(start_max, end_min, expected, total):
+    big_d, back = tp.accumulate(OPEN, w=2, start_max=start_max)
+    c = tp.backtrack(big_d, back, end_min=end_min)
+    np.testing.assert_array_equal(c, expected)
+    assert OPEN[np.arange(3), c].sum() == total
+
+
+def test_hand_stay_when_video_is_longer():
+    # 3 video frames, 2 reference frames: only possible with a step of 0
+    cost = np.array([[0, 9], [1, 0], [9, 0]], dtype=float)
+    big_d, back = tp.accumulate(cost, w=1)
+    assert not np.isfinite(big_d[-1, -1])
+    big_d, back = tp.accumulate(cost, w=1, allow_stay=True)
+    np.testing.assert_array_equal(big_d, [[0, INF], [1, 0], [10, 0]])
+    np.testing.assert_array_equal(tp.backtrack(big_d, back), [0, 1, 1])
+
+
+def test_hand_band_mask():
+    # L = 4, beta = 0.25 -> half-width 1 frame around the diagonal t = 2 t'
+    expected = np.array([[1, 1, 0, 0, 0],
+                         [0, 1, 1, 1, 0],
+                         [0, 0, 0, 1, 1]], dtype=bool)
+    np.testing.assert_array_equal(tp.band_mask(3, 5, beta=0.25), expected)
+
+
+def test_band_cuts_the_path():
+    # the cheap cell (1, 1) lies outside a band of half-width 0.5 around t = 2 t'
+    band = tp.band_mask(3, 5, beta=0.125)
+    assert not band[1, 1] and band[1, 2]
+    big_d, back = tp.accumulate(HAND, w=2, band=band)
+    np.testing.assert_array_equal(tp.backtrack(big_d, back), [0, 2, 4])
+
+
+def test_hand_window_size():
+    assert tp.window_size(3, 5, k=1) == 2           # k L / L' = 4 / 2
+    assert tp.window_size(340, 2250, k=10) == math.ceil(10 * 2249 / 339)
+    assert tp.window_size(101, 11, k=1) == 1        # never below 1
+
+
+def test_hand_dtw_3x3():
+    # the zero cells (0,0) (1,0) (2,1) (2,2): many-to-one at the start, one-to-many at the end
+    cost = np.array([[0, 5, 9],
+                     [0, 5, 9],
+                     [9, 0, 0]], dtype=float)
+    c, path = tp.dtw(cost, return_path=True)
+    np.testing.assert_array_equal(path, [[0, 0], [1, 0], [2, 1], [2, 2]])
+    np.testing.assert_array_equal(c, [0, 0, 1])     # row 2: cells 1 and 2 tie at 0 -> the earliest
+
+
+def test_hand_feature_cost():
+    fv = np.array([[0.0, 0.0], [3.0, 4.0]])
+    fr = np.array([[0.0, 0.0], [0.0, 1.0], [6.0, 8.0]])
+    np.testing.assert_allclose(tp.feature_cost(fv, fr), [[0, 1, 10], [5, math.sqrt(18), 5]])
+
+
+# --------------------------------------------------------------------------
+# the fast DP against the oracle
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("mode", ["full", "band", "open", "stay"])
+def test_accumulate_matches_naive(seed, mode):
+    rng = np.random.default_rng(seed)
+    n_video = int(rng.integers(2, 12))
+    n_ref = int(rng.integers(n_video, 40)) if mode != "stay" else int(rng.integers(2, 12))
+    w = int(rng.integers(0, 6))
+    # integer costs make many ties, so the tie rule is checked too
+    cost = rng.integers(0, 4, (n_video, n_ref)).astype(float) if seed % 2 else rng.random((n_video, n_ref))
+    start_max, end_min, allow_stay = 0, None, mode == "stay"
+    if mode in ("band", "open"):
+        if mode == "open":
+            start_max = int(rng.integers(0, n_ref))
+            end_min = int(rng.integers(0, n_ref))
+        band = tp.band_mask(n_video, n_ref, beta=float(rng.uniform(0.05, 0.5)),
+                            start_max=start_max, end_min=end_min)
+        cost = np.where(band, cost, INF)
+    big_d, back = tp.accumulate(cost, w=w, start_max=start_max, allow_stay=allow_stay)
+    nd, nb, nc = naive_eq6(cost, w, start_max=start_max, end_min=end_min, allow_stay=allow_stay)
+    np.testing.assert_array_equal(big_d, nd)
+    np.testing.assert_array_equal(back, nb)
+    if np.isfinite(nd[-1, (end_min or n_ref - 1):]).any():
+        np.testing.assert_array_equal(tp.backtrack(big_d, back, end_min=end_min), nc)
+    else:
+        with pytest.raises(SportsRegError):
+            tp.backtrack(big_d, back, end_min=end_min)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_correspondence_matches_naive_on_band(seed):
+    rng = np.random.default_rng(100 + seed)
+    n_video, n_ref = 15, 47
+    matrix = rng.random((n_video, n_ref))
+    for kwargs in ({}, {"open_begin": True}, {"open_end": True, "open_fraction": 0.5},
+                   {"open_begin": True, "open_end": True, "open_fraction": 1.0}):
+        res = tp.correspondence(cost_fn_of(matrix), n_video, n_ref, k=2, beta=0.3, **kwargs)
+        reach = math.floor(kwargs.get("open_fraction", 0.25) * (n_ref - 1))
+        start_max = reach if kwargs.get("open_begin") else 0
+        end_min = n_ref - 1 - reach if kwargs.get("open_end") else n_ref - 1
+        band = tp.band_mask(n_video, n_ref, beta=0.3, start_max=start_max, end_min=end_min)
+        _, _, c = naive_eq6(np.where(band, matrix, INF), res.window,
+                            start_max=start_max, end_min=end_min)
+        np.testing.assert_array_equal(res.C, c)
+        np.testing.assert_array_equal(res.band, band)
+        assert res.total_cost == pytest.approx(matrix[np.arange(n_video), c].sum())
+        assert res.mean_cost == pytest.approx(res.total_cost / n_video)
+        assert (res.start, res.end) == (c[0], c[-1])
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_sliding_min_matches_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    x = rng.integers(0, 5, 60).astype(float)
+    x[rng.random(60) < 0.2] = INF
+    for width in (1, 2, 3, 7, 60, 100):
+        vals, idx = tp._sliding_min(x, width)
+        for e in range(x.size):
+            seg = x[max(0, e - width + 1):e + 1]
+            assert vals[e] == seg.min()
+            if np.isfinite(vals[e]):
+                latest = max(0, e - width + 1) + seg.size - 1 - int(np.argmin(seg[::-1]))
+                assert idx[e] == latest
+
+
+def test_dtw_total_matches_naive():
+    rng = np.random.default_rng(7)
+    for shape in ((1, 1), (1, 6), (6, 1), (9, 14), (14, 9)):
+        cost = rng.random(shape)
+        c, path = tp.dtw(cost, return_path=True)
+        assert cost[path[:, 0], path[:, 1]].sum() == pytest.approx(naive_dtw_total(cost))
+        steps = np.diff(path, axis=0)
+        assert {tuple(s) for s in steps} <= {(0, 1), (1, 0), (1, 1)}
+        assert tuple(path[0]) == (0, 0) and tuple(path[-1]) == (shape[0] - 1, shape[1] - 1)
+        assert c.shape == (shape[0],) and np.all(np.diff(c) >= 0)
+
+
+# --------------------------------------------------------------------------
+# round trips with known ground truth
+
+def test_recovers_known_warp_closed():
+    rng = np.random.default_rng(1)
+    n_video, n_ref = 120, 400
+    c_true = warp(n_video, 0, n_ref - 1)
+    matrix = warp_cost(c_true, n_ref, rng)
+    res = tp.correspondence(cost_fn_of(matrix), n_video, n_ref)
+    np.testing.assert_array_equal(res.C, c_true)
+    assert res.mean_cost == pytest.approx(matrix[np.arange(n_video), c_true].mean())
+    assert np.all(res.band[np.arange(n_video), c_true])
+
+
+def test_recovers_clip_inside_reference_open_ends():
+    rng = np.random.default_rng(2)
+    n_video, n_ref, start, end = 100, 400, 60, 330
+    c_true = warp(n_video, start, end, wiggle=0.1)
+    matrix = warp_cost(c_true, n_ref, rng)
+    res = tp.correspondence(cost_fn_of(matrix), n_video, n_ref, open_begin=True, open_end=True)
+    np.testing.assert_array_equal(res.C, c_true)
+    assert (res.start, res.end) == (start, end)
+    closed = tp.correspondence(cost_fn_of(matrix), n_video, n_ref)
+    assert (closed.start, closed.end) == (0, n_ref - 1)
+    assert closed.mean_cost > res.mean_cost + 1
+
+
+def test_open_begin_only_keeps_the_end():
+    rng = np.random.default_rng(3)
+    c_true = warp(80, 40, 299)
+    matrix = warp_cost(c_true, 300, rng)
+    res = tp.correspondence(cost_fn_of(matrix), 80, 300, open_begin=True)
+    np.testing.assert_array_equal(res.C, c_true)
+    res = tp.correspondence(cost_fn_of(matrix), 80, 300, open_end=True)
+    assert res.start == 0                       # begin stays closed
+
+
+def test_start_outside_open_fraction_is_not_reached():
+    rng = np.random.default_rng(4)
+    c_true = warp(60, 150, 299)                 # starts at half the reference
+    matrix = warp_cost(c_true, 300, rng)
+    res = tp.correspondence(cost_fn_of(matrix), 60, 300, open_begin=True, open_fraction=0.25)
+    assert res.start <= math.floor(0.25 * 299)
+    res = tp.correspondence(cost_fn_of(matrix), 60, 300, open_begin=True, open_fraction=1.0)
+    np.testing.assert_array_equal(res.C, c_true)
+
+
+def test_recovers_warp_with_stays_when_video_is_longer():
+    rng = np.random.default_rng(5)
+    n_video, n_ref = 90, 40
+    c_true = np.rint(np.linspace(0, n_ref - 1, n_video) ** 1.0).astype(int)
+    matrix = warp_cost(c_true, n_ref, rng)
+    with pytest.warns(SportsRegWarning, match="allow_stay"):
+        res = tp.correspondence(cost_fn_of(matrix), n_video, n_ref)
+    assert res.allow_stay
+    np.testing.assert_array_equal(res.C, c_true)
+
+
+def test_cost_fn_called_on_band_cells_only_in_batches():
+    n_video, n_ref = 30, 200
+    calls = []
+    matrix = np.random.default_rng(6).random((n_video, n_ref))
+    res = tp.correspondence(cost_fn_of(matrix, calls), n_video, n_ref, batch_size=500)
+    cells = np.concatenate([np.stack(c, axis=1) for c in calls])
+    expected = np.argwhere(res.band)
+    np.testing.assert_array_equal(cells, expected)         # each band cell once, row-major
+    assert len(calls) == math.ceil(len(expected) / 500)
+    assert res.band.sum() < 0.5 * res.band.size
+    assert np.all(np.isinf(res.cost[~res.band]))
+    np.testing.assert_array_equal(res.cost[res.band], matrix[res.band])
+
+
+def test_dtw_recovers_one_to_many_warp():
+    rng = np.random.default_rng(8)
+    # steps of 0 or 1 only: the zero-cost cells then form a DTW path
+    steps = np.zeros(69, dtype=int)
+    steps[rng.choice(69, 49, replace=False)] = 1
+    c_true = np.concatenate([[0], np.cumsum(steps)])
+    matrix = warp_cost(c_true, 50, rng, noise=0.0)
+    c = tp.dtw(matrix)
+    np.testing.assert_array_equal(c, c_true)
+
+
+def test_dtw_on_features_recovers_time_warp():
+    rng = np.random.default_rng(9)
+    ref = np.cumsum(rng.normal(size=(200, 3)), axis=0)
+    c_true = warp(70, 0, 199)
+    video = ref[c_true] + 0.01 * rng.normal(size=(70, 3))
+    c = tp.dtw(tp.feature_cost(video, ref))
+    assert np.abs(c - c_true).max() <= 1
+
+
+def test_result_is_frozen_and_read_only():
+    res = tp.correspondence(lambda a, b: np.abs(b - 2 * a).astype(float), 10, 19)
+    with pytest.raises(AttributeError):
+        res.C = None
+    with pytest.raises(ValueError):
+        res.C[0] = 3
+    assert (res.n_video, res.n_ref) == (10, 19)
+
+
+def test_result_validation():
+    ok = tp.correspondence(lambda a, b: np.abs(b - 2 * a).astype(float), 10, 19)
+    fields = dict(C=ok.C, frame_cost=ok.frame_cost, total_cost=ok.total_cost,
+                  mean_cost=ok.mean_cost, start=ok.start, end=ok.end, window=ok.window,
+                  allow_stay=False, band=ok.band, cost=ok.cost)
+    tp.Correspondence(**fields)
+    bad_c = ok.C.copy()
+    bad_c[3] = bad_c[2]                                     # a stay without allow_stay
+    with pytest.raises(ValueError, match="temporal order"):
+        tp.Correspondence(**{**fields, "C": bad_c, "end": bad_c[-1]})
+    with pytest.raises(ValueError, match="start"):
+        tp.Correspondence(**{**fields, "start": 1})
+
+
+# --------------------------------------------------------------------------
+# band geometry
+
+def test_band_open_ends_holds_every_allowed_line():
+    n_video, n_ref, start_max, end_min = 25, 120, 30, 80
+    band = tp.band_mask(n_video, n_ref, beta=0.05, start_max=start_max, end_min=end_min)
+    u = np.arange(n_video) / (n_video - 1)
+    for s in (0, 10, start_max):
+        for e in (end_min, 100, n_ref - 1):
+            line = np.rint(s + (e - s) * u).astype(int)
+            assert band[np.arange(n_video), line].all()
+    closed = tp.band_mask(n_video, n_ref, beta=0.05)
+    assert np.all(band >= closed) and band.sum() > closed.sum()
+
+
+def test_band_full_at_beta_one():
+    assert tp.band_mask(7, 30, beta=1.0).all()
+    assert tp.band_mask(7, 30, beta=0.01, start_max=29, end_min=0).sum() > 0.5 * 7 * 30
+
+
+@pytest.mark.parametrize("n_video, n_ref", [(100, 300), (339, 2250), (51, 250), (40, 41)])
+def test_smallest_promised_beta_is_feasible(n_video, n_ref):
+    # the error message promises beta >= 0.5 / L always works
+    beta = 0.5 / (n_ref - 1)
+    res = tp.correspondence(lambda a, b: np.zeros(a.size), n_video, n_ref, beta=beta, k=1)
+    assert np.all(np.diff(res.C) >= 1)
+
+
+# --------------------------------------------------------------------------
+# complexity
+
+def test_accumulate_work_is_band_plus_window_per_row(monkeypatch):
+    seen = []
+    real = tp._sliding_min
+
+    def counting(x, width):
+        seen.append(x.size)
+        return real(x, width)
+
+    monkeypatch.setattr(tp, "_sliding_min", counting)
+    n_video, n_ref, w = 200, 3000, 20
+    band = tp.band_mask(n_video, n_ref, beta=40 / (n_ref - 1))
+    tp.accumulate(np.zeros((n_video, n_ref)), w=w, band=band)
+    widest = band.sum(axis=1).max()
+    assert len(seen) == n_video - 1
+    assert max(seen) <= widest + w + 1              # never the whole row of 3000
+    assert sum(seen) <= (n_video - 1) * (widest + w + 1)
+
+
+def _best_time(fn, repeat=3):
+    best = INF
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def test_accumulate_time_linear_in_video_and_flat_in_window():
+    rng = np.random.default_rng(10)
+    n_ref = 2000
+
+    def run(n_video, w):
+        band = tp.band_mask(n_video, n_ref, beta=50 / (n_ref - 1))
+        cost = np.where(band, rng.random((n_video, n_ref)), INF)
+        return _best_time(lambda: tp.accumulate(cost, w=w))
+
+    t_short, t_long = run(300, 8), run(1200, 8)
+    assert t_long < 8 * t_short                     # 4x the frames: ~4x, far from 16x
+    t_narrow, t_wide = run(300, 8), run(300, 400)
+    assert t_wide < 4 * t_narrow                    # a loop over the window would be ~50x
+
+
+# --------------------------------------------------------------------------
+# rigid transform by sampling
+
+def bowl(opt, scale=(20.0, 20.0, 0.2, 30.0)):
+    opt, scale = np.asarray(opt), np.asarray(scale)
+
+    def score(p):
+        return (((p - opt) / scale) ** 2).sum(axis=-1)
+    return score
+
+
+def test_sample_rigid_recovers_known_optimum():
+    opt = np.array([6.5, -4.2, math.log(1.1), 12.0])
+    params, score = tp.sample_rigid(bowl(opt), rng=0)
+    assert np.all(np.abs(params - opt) <= [1.0, 1.0, 0.02, 1.5])     # 5 % of the bowl's scale
+    assert score == pytest.approx(bowl(opt)(params))
+    assert score < 0.01
+
+
+def test_sample_rigid_finds_deeper_far_basin():
+    # a shallower basin at the identity (where the search starts) and a deeper one far off
+    near, far = np.zeros(4), np.array([-15.0, 12.0, math.log(0.85), -25.0])
+    width = (10.0, 10.0, 0.15, 15.0)
+
+    def score(p):
+        return np.minimum(bowl(near, width)(p) + 0.5, bowl(far, width)(p))
+    found = 0
+    for seed in range(20):
+        params, value = tp.sample_rigid(score, rng=seed)
+        found += value < 0.05 and np.all(np.abs(params - far) <= [3.0, 3.0, 0.05, 4.0])
+    assert found >= 18
+
+
+def test_sample_rigid_deterministic_given_rng():
+    f = bowl([3.0, 2.0, 0.05, -7.0])
+    a = tp.sample_rigid(f, rng=42)
+    b = tp.sample_rigid(f, rng=np.random.default_rng(42))
+    np.testing.assert_array_equal(a[0], b[0])
+    assert a[1] == b[1]
+    c = tp.sample_rigid(f, rng=43)
+    assert not np.array_equal(a[0], c[0])
+
+
+def test_sample_rigid_stays_in_box():
+    params, _ = tp.sample_rigid(bowl([50.0, 0.0, 0.0, 0.0]), rng=3, translation_px=20.0,
+                                scale_range=(0.9, 1.1), yaw_deg=10.0)
+    assert params[0] == pytest.approx(20.0, abs=0.5)
+    assert abs(params[1]) <= 20 and math.log(0.9) <= params[2] <= math.log(1.1)
+    assert abs(params[3]) <= 10
+
+
+def test_sample_rigid_identity_is_a_sample():
+    # a spike at the identity only: the coarse round holds it, so it is found
+    def spike(p):
+        return np.where(np.all(p == 0, axis=-1), 0.0, 1.0)
+    params, value = tp.sample_rigid(spike, rng=5, rounds=1)
+    np.testing.assert_array_equal(params, 0.0)
+    assert value == 0.0
+
+
+def test_sample_rigid_batch_solves_each_problem():
+    opts = np.array([[5.0, -3.0, 0.1, 10.0], [-8.0, 6.0, -0.1, -20.0], [0.0, 0.0, 0.0, 0.0]])
+    scale = np.array([20.0, 20.0, 0.2, 30.0])
+    seen = []
+
+    def score(p):
+        seen.append(p.shape)
+        return (((p - opts[:, None]) / scale) ** 2).sum(axis=-1)
+    params, values = tp.sample_rigid(score, rng=0, batch=3, n=200)
+    assert params.shape == (3, 4) and values.shape == (3,)
+    assert all(s == (3, 200, 4) for s in seen)
+    assert np.all(np.abs(params - opts) <= [0.6, 0.6, 0.012, 1.0])
+
+
+# --------------------------------------------------------------------------
+# bad input
+
+def zero_cost(a, b):
+    return np.zeros(a.size)
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    ({"k": float("nan")}, "k"),
+    ({"k": 0.5}, "k"),
+    ({"k": "ten"}, "k"),
+    ({"beta": 0.0}, "beta"),
+    ({"beta": -0.2}, "beta"),
+    ({"beta": float("nan")}, "beta"),
+    ({"beta": float("inf")}, "beta"),
+    ({"open_fraction": 0.0, "open_begin": True}, "open_fraction"),
+    ({"open_fraction": 1.5}, "open_fraction"),
+    ({"open_fraction": float("nan")}, "open_fraction"),
+    ({"batch_size": 0}, "batch_size"),
+])
+def test_bad_parameters(kwargs, name):
+    with pytest.raises(InputError, match=name):
+        tp.correspondence(zero_cost, 20, 60, **kwargs)
+
+
+@pytest.mark.parametrize("n_video, n_ref, name", [
+    (1, 60, "n_video"), (0, 60, "n_video"), (2.5, 60, "n_video"), (True, 60, "n_video"),
+    (20, 1, "n_ref"), (20, float("nan"), "n_ref"),
+])
+def test_bad_frame_counts(n_video, n_ref, name):
+    with pytest.raises(InputError, match=name):
+        tp.correspondence(zero_cost, n_video, n_ref)
+
+
+def test_impossible_band_names_beta():
+    with pytest.raises(InputError, match=r"beta=.*video longer than the band allows"):
+        tp.correspondence(zero_cost, 100, 300, beta=1e-4)
+
+
+def test_impossible_band_before_any_cost():
+    calls = []
+    with pytest.raises(InputError, match="beta"):
+        tp.correspondence(cost_fn_of(np.zeros((100, 300)), calls), 100, 300, beta=1e-4)
+    assert calls == []
+
+
+def test_video_longer_than_reference_without_stay():
+    with pytest.raises(InputError, match="allow_stay"):
+        tp.correspondence(zero_cost, 50, 30, allow_stay=False)
+
+
+def test_bad_cost_fn_output():
+    def nan_at(a, b):
+        d = np.zeros(a.size)
+        d[(a == 3) & (b == 5)] = np.nan
+        return d
+    with pytest.raises(InputError, match="video frame 3, reference frame 5"):
+        tp.correspondence(nan_at, 20, 60)
+    with pytest.raises(InputError, match="cost_fn must return"):
+        tp.correspondence(lambda a, b: np.zeros(3), 20, 60)
+    with pytest.raises(InputError, match="cost_fn"):
+        tp.correspondence("not callable", 20, 60)
+
+
+def test_infinite_costs_everywhere_is_no_answer():
+    with pytest.raises(SportsRegError, match="infinite"):
+        tp.correspondence(lambda a, b: np.full(a.size, INF), 20, 60)
+
+
+def test_bad_accumulate_input():
+    with pytest.raises(InputError, match="video frame 1, reference frame 2"):
+        nan_cell = np.zeros((3, 5))
+        nan_cell[1, 2] = np.nan
+        tp.accumulate(nan_cell, w=2)
+    with pytest.raises(InputError, match="w"):
+        tp.accumulate(HAND, w=-1)
+    with pytest.raises(InputError, match="band"):
+        tp.accumulate(HAND, w=1, band=np.ones((3, 4), bool))
+    with pytest.raises(InputError, match="start_max"):
+        tp.accumulate(HAND, w=1, start_max=5)
+    with pytest.raises(InputError, match="cost"):
+        tp.accumulate(np.zeros(5), w=1)
+    big_d, back = tp.accumulate(HAND, w=1)
+    with pytest.raises(InputError, match="end_min"):
+        tp.backtrack(big_d, back, end_min=5)
+
+
+def test_bad_band_mask_input():
+    with pytest.raises(InputError, match="beta"):
+        tp.band_mask(10, 20, beta=0)
+    with pytest.raises(InputError, match="start_max"):
+        tp.band_mask(10, 20, start_max=20)
+    with pytest.raises(InputError, match="end_min"):
+        tp.band_mask(10, 20, end_min=-1)
+    with pytest.raises(InputError, match="n_video"):
+        tp.band_mask(1, 20)
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    ({"n": 1}, "n"),
+    ({"rounds": 0}, "rounds"),
+    ({"elite_fraction": 0.0}, "elite_fraction"),
+    ({"translation_px": float("nan")}, "translation_px"),
+    ({"translation_px": -1.0}, "translation_px"),
+    ({"scale_range": (1.2, 0.8)}, "scale_range"),
+    ({"scale_range": (0.0, 1.0)}, "scale_range"),
+    ({"yaw_deg": float("nan")}, "yaw_deg"),
+    ({"batch": 0}, "batch"),
+])
+def test_bad_sample_rigid_input(kwargs, name):
+    with pytest.raises(InputError, match=name):
+        tp.sample_rigid(bowl(np.zeros(4)), rng=0, **kwargs)
+
+
+def test_bad_score_fn_output():
+    with pytest.raises(InputError, match="score_fn"):
+        tp.sample_rigid(lambda p: np.zeros(3), rng=0)
+    with pytest.raises(InputError, match="NaN"):
+        tp.sample_rigid(lambda p: np.full(p.shape[0], np.nan), rng=0)
+
+
+def test_bad_baseline_input():
+    with pytest.raises(InputError, match="feat_ref"):
+        tp.feature_cost(np.zeros((4, 3)), np.zeros((5, 2)))
+    with pytest.raises(InputError, match="feat_video.*frame 2"):
+        tp.feature_cost(np.array([[0.0], [1.0], [np.nan]]), np.zeros((5, 1)))
+    with pytest.raises(InputError, match="cost"):
+        tp.dtw(np.array([[0.0, np.nan]]))
