@@ -1,0 +1,415 @@
+"""The body model from Blender data: an armature's skeleton and motion, its skinned mesh.
+
+Conventions between Blender and core. A core joint frame is world-aligned at
+the rest pose (as in BVH); a Blender bone has its own rest orientation
+``Rest`` (``bone.matrix_local``) in armature space. With ``A`` the rotation of
+the armature object, a pose bone's armature-space matrix ``Pm`` and core's
+world rotation ``G`` of the same joint are related by::
+
+    G = A Pm Rest⁻¹ A⁻¹            (world-aligned core frame)
+    basis = Rest⁻¹ A⁻¹ L A Rest     (pose bone rotation from core local L)
+
+so :func:`read_motion` and :func:`pose_channels` are inverses. Bones move only
+by rotation, except the root, which also moves by location (as BVH does).
+
+numpy goes in and out of Blender through ``foreach_get`` / ``foreach_set``;
+the only Python loop over frames is the one ``scene.frame_set`` needs.
+"""
+
+import numpy as np
+
+import bpy
+
+from ..core import rotations as rot
+from ..core.errors import InputError
+from ..core.motion import Motion
+from ..core.skeleton import Skeleton
+
+__all__ = ["armature_action", "bone_order", "rest_matrices", "read_skeleton",
+           "read_motion", "pose_channels", "skinned_meshes", "part_vertices",
+           "capsule_mesh", "make_capsule_body"]
+
+
+def _check_armature(armature):
+    if armature is None or getattr(armature, "type", None) != "ARMATURE":
+        raise InputError(f"{getattr(armature, 'name', armature)!r} is not an armature: "
+                         "pick the armature that carries the reference motion")
+    if len(armature.data.bones) == 0:
+        raise InputError(f"armature {armature.name!r} has no bones")
+
+
+def armature_action(armature):
+    """The action animating `armature`; InputError that says what to do when none."""
+    _check_armature(armature)
+    ad = armature.animation_data
+    if ad is None or ad.action is None:
+        raise InputError(f"armature {armature.name!r} has no action: import a BVH "
+                         "(File > Import > Motion Capture) or assign the reference action")
+    return ad.action
+
+
+def bone_order(armature):
+    """Bones in topological order (parents first).
+
+    Returns
+    -------
+    names : list of str, (J,)
+    parents : (J,) intp, -1 for the root
+    index : (J,) intp, each joint's position in ``armature.pose.bones``
+    """
+    _check_armature(armature)
+    bones = armature.data.bones
+    pos = {b.name: k for k, b in enumerate(bones)}
+    children = {}
+    roots = []
+    for b in bones:
+        (children.setdefault(b.parent.name, []) if b.parent else roots).append(b.name)
+    if len(roots) != 1:
+        raise InputError(f"armature {armature.name!r} has {len(roots)} root bones "
+                         f"({', '.join(roots[:4])}); core needs one skeleton with one root")
+    names, stack = [], [roots[0]]
+    while stack:  # depth-first, children in Blender's order
+        n = stack.pop()
+        names.append(n)
+        stack.extend(reversed(children.get(n, [])))
+    order = {n: k for k, n in enumerate(names)}
+    parents = np.array([order[bones[n].parent.name] if bones[n].parent else -1
+                        for n in names], dtype=np.intp)
+    return names, parents, np.array([pos[n] for n in names], dtype=np.intp)
+
+
+def _matrices(collection, attr, n):
+    buf = np.empty(n * 16, dtype=np.float32)
+    collection.foreach_get(attr, buf)
+    # foreach_get gives Blender's column-major 4x4 storage
+    return buf.reshape(n, 4, 4).transpose(0, 2, 1).astype(float)
+
+
+def _vectors(collection, attr, n):
+    buf = np.empty(n * 3, dtype=np.float32)
+    collection.foreach_get(attr, buf)
+    return buf.reshape(n, 3).astype(float)
+
+
+def _object_frame(ob):
+    """(4, 4) world matrix and (3, 3) pure rotation A of an object."""
+    m = np.array(ob.matrix_world, dtype=float)
+    u, _, vt = np.linalg.svd(m[:3, :3])
+    return m, u @ vt
+
+
+def rest_matrices(armature):
+    """(B, 3, 3) rest rotations and (B, 3) heads, (B, 3) tails, armature space,
+    in ``armature.data.bones`` order."""
+    bones = armature.data.bones
+    n = len(bones)
+    rest = _matrices(bones, "matrix_local", n)[:, :3, :3]
+    u, _, vt = np.linalg.svd(rest)  # strip float32 noise
+    return u @ vt, _vectors(bones, "head_local", n), _vectors(bones, "tail_local", n)
+
+
+def read_skeleton(armature):
+    """The armature's rest skeleton as a core Skeleton, in world space (metres).
+
+    Offsets are rest head minus parent rest head; leaf bones get their tail as
+    end site; the root's offset is its rest head (as a BVH root's OFFSET).
+    """
+    names, parents, idx = bone_order(armature)
+    m, _ = _object_frame(armature)
+    _, heads, tails = rest_matrices(armature)
+    hw = heads[idx] @ m[:3, :3].T + m[:3, 3]
+    tw = tails[idx] @ m[:3, :3].T + m[:3, 3]
+    offsets = hw - np.where(parents[:, None] >= 0, hw[np.maximum(parents, 0)], 0.0)
+    leaf = np.ones(len(names), dtype=bool)
+    leaf[parents[parents >= 0]] = False
+    tips = np.where(leaf[:, None], tw - hw, np.nan)
+    return Skeleton(names, parents, offsets, tips)
+
+
+def _scene_fps(scene):
+    return scene.render.fps / scene.render.fps_base
+
+
+def read_motion(armature, *, frames=None, scene=None):
+    """The armature's animation as a core Motion.
+
+    Parameters
+    ----------
+    armature : bpy.types.Object, an armature with an action.
+    frames : sequence of int scene frames, keyword-only; default every frame
+        of the action's frame range.
+    scene : bpy.types.Scene, keyword-only; default the current scene.
+
+    Returns
+    -------
+    Motion whose joint world positions equal Blender's pose-bone heads.
+    """
+    action = armature_action(armature)
+    scene = bpy.context.scene if scene is None else scene
+    if frames is None:
+        a, b = action.frame_range
+        frames = range(int(round(a)), int(round(b)) + 1)
+    frames = [int(f) for f in frames]
+    if not frames:
+        raise InputError(f"action {action.name!r} has no frames")
+    skeleton = read_skeleton(armature)
+    names, parents, idx = bone_order(armature)
+    m, a = _object_frame(armature)
+    rest, _, _ = rest_matrices(armature)
+    rest = rest[idx]
+    n = len(armature.pose.bones)
+    pose = np.empty((len(frames), n, 4, 4))
+    current = scene.frame_current
+    try:
+        for k, f in enumerate(frames):
+            scene.frame_set(f)
+            pose[k] = _matrices(armature.pose.bones, "matrix", n)
+    finally:
+        scene.frame_set(current)
+    pose = pose[:, idx]
+    # G = A Pm Rest^T A^T, then local = G_parent^T G
+    g = a @ pose[..., :3, :3] @ np.swapaxes(rest, -1, -2) @ a.T
+    u, _, vt = np.linalg.svd(g)
+    g = u @ vt
+    local = g.copy()
+    child = parents >= 0
+    local[:, child] = np.swapaxes(g[:, parents[child]], -1, -2) @ g[:, child]
+    root = pose[:, 0, :3, 3] @ m[:3, :3].T + m[:3, 3]
+    return Motion(skeleton, local, root, _scene_fps(scene), source=armature.name)
+
+
+def pose_channels(armature, local_rotations, root):
+    """Pose-bone channels that put `armature` in given core postures.
+
+    Parameters
+    ----------
+    armature : bpy.types.Object
+    local_rotations : (T, J, 3, 3) core local rotations, joints in
+        :func:`bone_order`.
+    root : (T, 3) root joint world positions.
+
+    Returns
+    -------
+    quaternions : (T, J, 4) ``rotation_quaternion`` (w, x, y, z), sign-continuous
+        over time so that Blender's per-component interpolation is sound.
+    location : (T, 3) the root bone's ``location``.
+    """
+    _, parents, idx = bone_order(armature)
+    m, a = _object_frame(armature)
+    rest, heads, _ = rest_matrices(armature)
+    rest = rest[idx]
+    basis = (np.swapaxes(rest, -1, -2) @ a.T @ np.asarray(local_rotations, dtype=float)
+             @ a @ rest)
+    q = rot.matrix_to_quat(basis)
+    # keep each channel's sign continuous along time
+    flip = np.sign(np.einsum("tjk,tjk->tj", q[1:], q[:-1]))
+    flip = np.cumprod(np.where(flip == 0, 1.0, flip), axis=0)
+    q[1:] *= flip[..., None]
+    inv = np.linalg.inv(m)
+    arm_root = np.asarray(root, dtype=float) @ inv[:3, :3].T + inv[:3, 3]
+    location = (arm_root - heads[idx[0]]) @ rest[0]
+    return q, location
+
+
+def skinned_meshes(armature):
+    """Mesh objects deformed by `armature` (Armature modifier or armature parent)."""
+    out = []
+    for ob in bpy.data.objects:
+        if ob.type != "MESH":
+            continue
+        mod = any(md.type == "ARMATURE" and md.object == armature for md in ob.modifiers)
+        if mod or (ob.parent == armature and ob.parent_type == "ARMATURE"):
+            out.append(ob)
+    return out
+
+
+def _group_vertices(ob, group, threshold, depsgraph):
+    """(N, 3) world rest positions of `ob`'s vertices whose weight in `group` > threshold.
+
+    Blender has no bulk read of vertex weights, so a temporary object with only
+    a Mask modifier is evaluated (no Python loop per vertex); it is removed
+    before returning.
+    """
+    tmp = bpy.data.objects.new("~sportsreg_mask", ob.data)
+    try:
+        tmp.matrix_world = ob.matrix_world
+        bpy.context.scene.collection.objects.link(tmp)
+        # vertex group names live on the mesh, so `tmp` shares them
+        md = tmp.modifiers.new("mask", "MASK")
+        md.vertex_group = group
+        md.threshold = threshold
+        depsgraph.update()
+        ev = tmp.evaluated_get(depsgraph)
+        me = ev.to_mesh()
+        try:
+            co = _vectors(me.vertices, "co", len(me.vertices))
+        finally:
+            ev.to_mesh_clear()
+        m = np.array(ob.matrix_world, dtype=float)
+        return co @ m[:3, :3].T + m[:3, 3]
+    finally:
+        bpy.data.objects.remove(tmp)
+
+
+def part_vertices(armature, body, *, meshes=None, threshold=0.5):
+    """Per-part vertex sets of the skinned mesh, in each part's bone frame.
+
+    Parameters
+    ----------
+    armature : bpy.types.Object
+    body : core Body over :func:`read_skeleton` (names in its order).
+    meshes : list of mesh objects, keyword-only; default :func:`skinned_meshes`.
+    threshold : float, keyword-only; a vertex belongs to a bone when its weight
+        in the bone's vertex group exceeds this.
+
+    Returns
+    -------
+    dict part name -> (N, 3) ndarray, vertex positions relative to the part's
+    drive joint in its rest frame (world-aligned at rest, as core's frames).
+    InputError when a mesh has no vertex groups named after bones.
+    """
+    meshes = skinned_meshes(armature) if meshes is None else list(meshes)
+    if not meshes:
+        raise InputError(f"no mesh is skinned to armature {armature.name!r}: generate a "
+                         "capsule body (SportsReg > Body) or add an Armature modifier")
+    sk = body.skeleton
+    m = np.array(armature.matrix_world, dtype=float)
+    _, heads, _ = rest_matrices(armature)
+    _, _, idx = bone_order(armature)
+    joint_world = heads[idx] @ m[:3, :3].T + m[:3, 3]
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    out = {name: [] for name in body.names}
+    for ob in meshes:
+        groups = [vg.name for vg in ob.vertex_groups if vg.name in sk.names]
+        if not groups:
+            raise InputError(f"mesh {ob.name!r} has no vertex groups named after the bones "
+                             f"of {armature.name!r}: skin it (Ctrl+P > With Automatic "
+                             "Weights) or generate a capsule body")
+        for g in groups:
+            p = body.joint_part[sk.index(g)]
+            pts = _group_vertices(ob, g, threshold, depsgraph)
+            out[body.names[p]].append(pts - joint_world[body.joint[p]])
+    return {k: (np.concatenate(v) if v else np.empty((0, 3))) for k, v in out.items()}
+
+
+def capsule_mesh(p0, p1, radius, *, segments=12, rings=4):
+    """Triangle/quad mesh of capsules, vectorised over C capsules.
+
+    Parameters
+    ----------
+    p0, p1 : (C, 3) end points; radius : (C,)
+
+    Returns
+    -------
+    verts : (C*V, 3), faces : (C*F, 4) vertex indices (triangles repeat their
+    last index), capsule : (C*V,) intp, the capsule of each vertex.
+    """
+    p0, p1 = np.atleast_2d(p0).astype(float), np.atleast_2d(p1).astype(float)
+    radius = np.broadcast_to(np.asarray(radius, dtype=float), (len(p0),))
+    # unit capsule along +z: rings of latitude over two hemispheres
+    lat = np.concatenate([np.linspace(-np.pi / 2, 0, rings + 1)[1:],
+                          np.linspace(0, np.pi / 2, rings + 1)[:-1]])
+    top = np.concatenate([np.zeros(rings), np.ones(rings)])  # shifted to the far end
+    lon = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    ring = np.stack([np.cos(lat)[:, None] * np.cos(lon), np.cos(lat)[:, None] * np.sin(lon),
+                     np.broadcast_to(np.sin(lat)[:, None], (len(lat), segments))], -1)
+    unit = np.concatenate([[[0, 0, -1]], ring.reshape(-1, 3), [[0, 0, 1]]])
+    is_top = np.concatenate([[0.0], np.repeat(top, segments), [1.0]])
+    nv = len(unit)
+    # faces: bottom fan, quads between rings, top fan
+    r = np.arange(len(lat))[:, None] * segments + 1
+    s = np.arange(segments)
+    quads = np.stack([r[:-1] + s, r[:-1] + (s + 1) % segments, r[1:] + (s + 1) % segments,
+                      r[1:] + s], -1).reshape(-1, 4)
+    bottom = np.stack([np.zeros(segments, int), 1 + (s + 1) % segments, 1 + s, 1 + s], -1)
+    last = r[-1, 0]
+    topf = np.stack([last + s, last + (s + 1) % segments, np.full(segments, nv - 1),
+                     np.full(segments, nv - 1)], -1)
+    faces = np.concatenate([bottom, quads, topf])
+    # place each capsule: axis z along p1 - p0
+    d = p1 - p0
+    length = np.linalg.norm(d, axis=-1)
+    z = d / np.maximum(length, 1e-9)[:, None]
+    z[length < 1e-9] = (0.0, 0.0, 1.0)
+    helper = np.where(np.abs(z[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x, axis=-1, keepdims=True)
+    y = np.cross(z, x)
+    frame = np.stack([x, y, z], -1)  # columns
+    local = unit[None] * radius[:, None, None]
+    local[..., 2] += is_top[None] * length[:, None]
+    verts = np.einsum("cab,cvb->cva", frame, local) + p0[:, None]
+    c = len(p0)
+    faces = (faces[None] + (np.arange(c) * nv)[:, None, None]).reshape(-1, 4)
+    return verts.reshape(-1, 3), faces, np.repeat(np.arange(c), nv)
+
+
+def _capsules(armature, skeleton):
+    """(C, 3) p0, (C, 3) p1, (C,) radius, (C,) joint of each capsule, world rest."""
+    from ..core.body import Body
+    eye = np.tile(np.eye(3), (skeleton.n_joints, 1, 1))
+    g, x = skeleton.forward_kinematics(eye, skeleton.offsets[0])
+    try:
+        body = Body.from_skeleton(skeleton)
+    except InputError:
+        body = None
+    if body is not None:
+        pts = body.points(g, x, body.cap_points)
+        # a capsule moves with the bone of its first point
+        return pts[:, 0], pts[:, 1], body.cap_radius, body.cap_points[:, 0, 0]
+    # no part map fits: one capsule per bone, head to tail
+    _, heads, tails = rest_matrices(armature)
+    _, _, idx = bone_order(armature)
+    m = np.array(armature.matrix_world, dtype=float)
+    h = heads[idx] @ m[:3, :3].T + m[:3, 3]
+    t = tails[idx] @ m[:3, :3].T + m[:3, 3]
+    length = np.linalg.norm(t - h, axis=-1)
+    return h, t, np.clip(0.15 * length, 0.02, 0.12), np.arange(len(h))
+
+
+def make_capsule_body(armature, *, collection=None, name=None):
+    """A capsule mesh skinned to `armature` (rigidly, one bone per capsule).
+
+    Capsules follow the core part map when one fits the skeleton, else one per
+    bone. Returns the new mesh object, parented to the armature with an
+    Armature modifier, linked into `collection` (default: the armature's first
+    collection).
+    """
+    skeleton = read_skeleton(armature)
+    p0, p1, radius, joint = _capsules(armature, skeleton)
+    verts, faces, cap = capsule_mesh(p0, p1, radius)
+    m = np.array(armature.matrix_world, dtype=float)
+    inv = np.linalg.inv(m)
+    verts = verts @ inv[:3, :3].T + inv[:3, 3]  # armature object space
+    name = name or f"{armature.name} capsules"
+    me = bpy.data.meshes.new(name)
+    tri = faces[:, 2] == faces[:, 3]
+    sizes = np.where(tri, 3, 4)
+    # polygons in their original order, each with 3 or 4 loops
+    keep = np.ones(faces.shape, dtype=bool)
+    keep[tri, 3] = False
+    loops = faces[keep]
+    me.vertices.add(len(verts))
+    me.vertices.foreach_set("co", verts.astype(np.float32).ravel())
+    me.loops.add(len(loops))
+    me.loops.foreach_set("vertex_index", loops.astype(np.int32))
+    me.polygons.add(len(faces))
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int32)
+    me.polygons.foreach_set("loop_start", starts)
+    me.update(calc_edges=True)
+    me.validate()
+    ob = bpy.data.objects.new(name, me)
+    ob.matrix_world = armature.matrix_world
+    cols = [collection] if collection is not None else list(armature.users_collection)
+    (cols[0] if cols else bpy.context.scene.collection).objects.link(ob)
+    ob.parent = armature
+    ob.matrix_parent_inverse.identity()
+    ob.matrix_basis.identity()
+    names = skeleton.names
+    vertex_ids = np.arange(len(verts))
+    for j in np.unique(joint):
+        vg = ob.vertex_groups.new(name=names[j])
+        vg.add(vertex_ids[np.isin(cap, np.flatnonzero(joint == j))].tolist(), 1.0, "REPLACE")
+    md = ob.modifiers.new("Armature", "ARMATURE")
+    md.object = armature
+    return ob

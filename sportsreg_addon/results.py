@@ -1,0 +1,527 @@
+"""A registration result as keyframed annotations in Blender, and back.
+
+:func:`apply_result` reads a ``sportsreg.result/1`` dict (DESIGN.md) and adds,
+in a new collection "SportsReg Results" and without touching anything of the
+user's:
+
+* a performer armature (a copy of the reference's) keyframed with the
+  recovered posture per video frame, its bones coloured by error;
+* the expert's ghost (another copy) retimed by C: the reference motion sampled
+  at C(t') per video frame;
+* ``sportsreg_error_deg`` on every pose bone of the performer (its part's
+  error) and on the performer object (the total), keyframed per frame;
+* timeline markers ``sportsreg:seg N`` at the performer's segment boundaries;
+* an orthographic camera with the video as background image;
+* the per-part rows of the panel's results list.
+
+Keys are written through Blender 5.0's slotted actions (layer > keyframe strip >
+channelbag), in bulk: ``keyframe_points.add(n)`` + ``foreach_set("co", ...)``.
+
+Video frame t' is scene frame ``frame_start + t'``; reference frame t is
+scene frame ``reference_start + t`` (the reference action's first frame).
+
+The pure parts (posture solving, overlay drawing) need no bpy.
+"""
+
+import json
+import os
+
+import numpy as np
+
+from ..core import rotations as rot
+from ..core.errors import InputError
+
+__all__ = ["SCHEMA", "COLLECTION", "ERROR_PROP", "load_result", "check_result",
+           "result_arrays", "solve_rotations", "error_colours", "draw_overlay",
+           "write_overlay_video", "apply_result", "write_fcurves"]
+
+SCHEMA = "sportsreg.result/1"
+COLLECTION = "SportsReg Results"
+ERROR_PROP = "sportsreg_error_deg"
+MARKER_PREFIX = "sportsreg:seg"
+
+
+# ---------------------------------------------------------------------------
+# the result file (pure)
+
+def load_result(path):
+    """Read and check a result.json -> dict."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = json.load(f)
+    except OSError as e:
+        raise InputError(f"cannot read result: {e.strerror}", source=os.fspath(path)) from None
+    except json.JSONDecodeError as e:
+        raise InputError(f"not valid JSON: {e.msg}", source=os.fspath(path),
+                         line=e.lineno) from None
+    check_result(data, source=os.fspath(path))
+    return data
+
+
+def check_result(data, *, source="result"):
+    """InputError naming the first problem of a result dict."""
+    if not isinstance(data, dict) or data.get("schema") != SCHEMA:
+        got = data.get("schema") if isinstance(data, dict) else type(data).__name__
+        raise InputError(f"not a {SCHEMA} file (schema {got!r})", source=source)
+    for key in ("joints", "parts", "frames"):
+        if not data.get(key):
+            raise InputError(f"result has no {key!r}", source=source)
+    joints = data["joints"]
+    for k, fr in enumerate(data["frames"]):
+        for key in ("t", "reference_frame", "error_deg", "positions"):
+            if key not in fr:
+                raise InputError(f"frame {k} has no {key!r}", source=source)
+        missing = [j for j in joints if j not in fr["positions"]]
+        if missing:
+            raise InputError(f"frame {k} has no position for joint {missing[0]!r}",
+                             source=source)
+
+
+def result_arrays(data, names):
+    """Arrays of a result over joints `names` (in that order).
+
+    Returns
+    -------
+    dict with t (T',) int, reference_frame (T',) int, error (T',),
+    part_error (T', P) (NaN where missing), positions (T', J, 3),
+    reference_positions (T', J, 3) or None, rotations (T', J, 3, 3) or None
+    (from an optional per-frame ``"rotations": {joint: 3x3 or [w, x, y, z]}``).
+    """
+    frames = sorted(data["frames"], key=lambda f: f["t"])
+    parts = data["parts"]
+    t = np.array([f["t"] for f in frames], dtype=np.intp)
+    if len(np.unique(t)) != len(t):
+        raise InputError("result has two entries for one video frame")
+    pos = np.array([[f["positions"][n] for n in names] for f in frames], dtype=float)
+    ref = None
+    if all("reference_positions" in f for f in frames):
+        ref = np.array([[f["reference_positions"][n] for n in names] for f in frames],
+                       dtype=float)
+    rots = None
+    if all("rotations" in f for f in frames):
+        raw = np.array([[f["rotations"][n] for n in names] for f in frames], dtype=float)
+        rots = rot.quat_to_matrix(raw) if raw.shape[-1] == 4 else raw.reshape(
+            raw.shape[:2] + (3, 3))
+    part_error = np.array([[f.get("part_error_deg", {}).get(p, np.nan) for p in parts]
+                           for f in frames], dtype=float)
+    return {"t": t, "reference_frame": np.array([f["reference_frame"] for f in frames],
+                                                 dtype=np.intp),
+            "error": np.array([f["error_deg"] for f in frames], dtype=float),
+            "part_error": part_error, "positions": pos, "reference_positions": ref,
+            "rotations": rots}
+
+
+# ---------------------------------------------------------------------------
+# postures from joint positions (pure)
+
+def solve_rotations(skeleton, positions, reference_local, *, eps=1e-6):
+    """Local rotations that put `skeleton`'s joints at `positions`.
+
+    Each bone is aimed at its child (the smallest rotation from the reference's
+    bone direction, so the reference's twist is kept); a joint with several
+    non-collinear children takes the rotation that best fits all of them
+    (Kabsch); a leaf keeps the reference's local rotation.
+
+    Parameters
+    ----------
+    skeleton : core Skeleton (J joints)
+    positions : (T, J, 3) wanted world joint positions.
+    reference_local : (T, J, 3, 3) the reference's local rotations at the
+        matching frames (for twist and leaves).
+
+    Returns
+    -------
+    (T, J, 3, 3) local rotations; with ``positions[:, 0]`` as root, forward
+    kinematics gives back `positions` wherever the bone lengths agree.
+    """
+    positions = np.asarray(positions, dtype=float)
+    ref = np.asarray(reference_local, dtype=float)
+    sk = skeleton
+    g_ref, _ = sk.forward_kinematics(ref, positions[:, 0])
+    g = np.empty_like(ref)
+    local = np.empty_like(ref)
+    length = sk.bone_lengths()
+    for j in range(sk.n_joints):
+        q = sk.parents[j]
+        kids = [c for c in sk.children(j) if length[c] > eps]
+        if not kids:
+            g[:, j] = ref[:, j] if q < 0 else g[:, q] @ ref[:, j]
+        else:
+            want = positions[:, kids] - positions[:, j, None]          # (T, C, 3)
+            have = np.einsum("tab,cb->tca", g_ref[:, j], sk.offsets[kids])  # ref dirs
+            # Kabsch: rotation R with R have ~ want, for several children
+            h = np.einsum("tca,tcb->tab", want, have)
+            u, s, vt = np.linalg.svd(h)
+            d = np.sign(np.linalg.det(u @ vt))
+            fix = np.ones_like(s)
+            fix[:, 2] = d
+            kabsch = (u * fix[:, None, :]) @ vt
+            # one child (or collinear children): aim the mean direction
+            aim = rot.rotation_between(have.sum(1), want.sum(1))
+            multi = (len(kids) > 1) & (s[:, 1] > 1e-3 * np.maximum(s[:, 0], 1e-300))
+            r = np.where(multi[:, None, None], kabsch, aim)
+            g[:, j] = r @ g_ref[:, j]
+        local[:, j] = g[:, j] if q < 0 else np.swapaxes(g[:, q], -1, -2) @ g[:, j]
+    return local
+
+
+def error_colours(error_deg, *, worst=30.0):
+    """(...,) degrees -> (..., 3) RGB in [0, 1]: green (0) via yellow to red (>= worst)."""
+    u = np.clip(np.nan_to_num(np.asarray(error_deg, dtype=float)) / worst, 0.0, 1.0)
+    return np.stack([np.clip(2 * u, 0, 1), np.clip(2 - 2 * u, 0, 1), np.full_like(u, 0.1)],
+                    -1)
+
+
+# ---------------------------------------------------------------------------
+# overlay video (pure: OpenCV)
+
+def draw_overlay(image, performer_xy, parents, *, ghost_xy=None, label=None,
+                 performer_colour=(40, 220, 255), ghost_colour=(255, 160, 60),
+                 thickness=2):
+    """Draw skeletons on a BGR image (a copy is returned).
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 BGR (a (H, W) mask is converted).
+    performer_xy : (J, 2) pixel positions of the recovered posture.
+    parents : (J,) intp parent indices (-1 for the root).
+    ghost_xy : (J, 2), optional, the expert's posture, drawn beneath.
+    label : str, optional, written in the top-left corner.
+    """
+    import cv2
+    img = np.asarray(image)
+    if img.ndim == 2:
+        img = cv2.cvtColor(img.astype(np.uint8), cv2.COLOR_GRAY2BGR)
+    out = np.ascontiguousarray(img, dtype=np.uint8).copy()
+    parents = np.asarray(parents)
+    child = np.flatnonzero(parents >= 0)
+    for xy, colour, thick in ((ghost_xy, ghost_colour, max(1, thickness - 1)),
+                              (performer_xy, performer_colour, thickness)):
+        if xy is None:
+            continue
+        xy = np.asarray(xy, dtype=float)
+        ok = np.all(np.isfinite(xy), axis=1)
+        pts = np.round(np.nan_to_num(xy)).astype(np.int32)
+        for c in child[ok[child] & ok[parents[child]]]:
+            cv2.line(out, tuple(pts[parents[c]]), tuple(pts[c]), colour, thick, cv2.LINE_AA)
+        for p in pts[ok]:
+            cv2.circle(out, tuple(p), thick + 1, colour, -1, cv2.LINE_AA)
+    if label:
+        cv2.putText(out, label, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1,
+                    cv2.LINE_AA)
+    return out
+
+
+def write_overlay_video(data, video_path, out_path, parents, names):
+    """Write `video_path`'s frames with the result's skeletons drawn -> frame count.
+
+    The recovered posture and the expert's ghost (``reference_positions``) are
+    projected with the result's camera.
+    """
+    import cv2
+    from ..core.camera import Camera
+    cam = Camera.from_dict(data["camera"])
+    arr = result_arrays(data, names)
+    perf = cam.project(arr["positions"])
+    ghost = None if arr["reference_positions"] is None else cam.project(
+        arr["reference_positions"])
+    by_t = {int(t): k for k, t in enumerate(arr["t"])}
+    cap = cv2.VideoCapture(os.fspath(video_path))
+    if not cap.isOpened():
+        raise InputError("cannot open the video", source=os.fspath(video_path))
+    fps = cap.get(cv2.CAP_PROP_FPS) or float(data["video"].get("fps", 25.0))
+    writer, n, t = None, 0, 0
+    try:
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                break
+            k = by_t.get(t)
+            if k is not None:
+                frame = draw_overlay(frame, perf[k], parents,
+                                     ghost_xy=None if ghost is None else ghost[k],
+                                     label=f"t'={t}  C={arr['reference_frame'][k]}  "
+                                           f"err={arr['error'][k]:.1f} deg")
+            if writer is None:
+                h, w = frame.shape[:2]
+                writer = cv2.VideoWriter(os.fspath(out_path),
+                                         cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+                if not writer.isOpened():
+                    raise InputError("cannot write the video", source=os.fspath(out_path))
+            writer.write(frame)
+            n += 1
+            t += 1
+    finally:
+        cap.release()
+        if writer is not None:
+            writer.release()
+    if n == 0:
+        raise InputError("the video has no frames", source=os.fspath(video_path))
+    return n
+
+
+# ---------------------------------------------------------------------------
+# Blender
+
+def _slotted_action(ob, name):
+    """A new action with one layer, keyframe strip and slot for `ob`, assigned to it.
+
+    -> (action, channelbag).
+    """
+    import bpy
+    action = bpy.data.actions.new(name)
+    slot = action.slots.new(id_type="OBJECT", name=ob.name)
+    layer = action.layers.new("Layer")
+    strip = layer.strips.new(type="KEYFRAME")
+    bag = strip.channelbag(slot, ensure=True)
+    ad = ob.animation_data or ob.animation_data_create()
+    ad.action = action
+    ad.action_slot = slot
+    return action, bag
+
+
+def write_fcurves(bag, frames, channels, *, interpolation="LINEAR"):
+    """Bulk keyframes: one F-curve per channel, one key per frame.
+
+    Parameters
+    ----------
+    bag : bpy.types.ActionChannelbag
+    frames : (N,) scene frames.
+    channels : iterable of (data_path, index, group, (N,) values).
+    """
+    frames = np.asarray(frames, dtype=np.float32)
+    n = len(frames)
+    interp = {"CONSTANT": 0, "LINEAR": 1, "BEZIER": 2}[interpolation]
+    modes = np.full(n, interp, dtype=np.int32)
+    for path, index, group, values in channels:
+        fc = bag.fcurves.new(path, index=index, group_name=group)
+        fc.keyframe_points.add(n)
+        co = np.empty((n, 2), dtype=np.float32)
+        co[:, 0] = frames
+        co[:, 1] = values
+        fc.keyframe_points.foreach_set("co", co.ravel())
+        fc.keyframe_points.foreach_set("interpolation", modes)
+        fc.update()
+
+
+def _pose_channels(ob, names, quats, location, extra=()):
+    """Channels (for write_fcurves) of quaternion rotations + root location."""
+    for j, name in enumerate(names):
+        path = f'pose.bones["{_escape(name)}"]'
+        for i in range(4):
+            yield f"{path}.rotation_quaternion", i, name, quats[:, j, i]
+    root = f'pose.bones["{_escape(names[0])}"].location'
+    for i in range(3):
+        yield root, i, names[0], location[:, i]
+    yield from extra
+
+
+def _escape(name):
+    return name.replace("\\", "\\\\").replace('"', '\\"')
+
+
+def _copy_armature(reference, name, collection):
+    """A copy of the reference armature object and data, unanimated, rest pose."""
+    ob = reference.copy()
+    ob.data = reference.data.copy()
+    ob.data.name = name
+    ob.name = name
+    ob.animation_data_clear()
+    ob.parent = None
+    ob.matrix_world = reference.matrix_world
+    for key in list(ob.keys()):
+        del ob[key]
+    collection.objects.link(ob)
+    n = len(ob.pose.bones)
+    ob.pose.bones.foreach_set("rotation_mode", np.zeros(n, dtype=np.int32))  # QUATERNION
+    ob.pose.bones.foreach_set("location", np.zeros(3 * n, dtype=np.float32))
+    ob.pose.bones.foreach_set("scale", np.ones(3 * n, dtype=np.float32))
+    ob.show_in_front = True
+    return ob
+
+
+def _camera_object(cam_dict, clip, collection, name, distance=50.0):
+    """An orthographic camera following core.camera's conventions, video as background.
+
+    (render.make_camera does the same but links into the scene and makes it the
+    scene camera; here nothing of the scene changes.)
+    """
+    import bpy
+    from mathutils import Matrix
+    from ..core.camera import Camera
+    cam = Camera.from_dict(cam_dict)
+    w, h = cam.size
+    r, u, f = cam.rotation
+    a = ((w - 1) / 2.0 - cam.offset[0]) / cam.scale
+    b = (cam.offset[1] - (h - 1) / 2.0) / cam.scale
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = r, u, -f, a * r + b * u - distance * f
+    data = bpy.data.cameras.new(name)
+    data.type = "ORTHO"
+    data.sensor_fit = "HORIZONTAL"
+    data.ortho_scale = w / cam.scale
+    data.clip_start, data.clip_end = 0.01, 2 * distance
+    ob = bpy.data.objects.new(name, data)
+    ob.matrix_world = Matrix(m.tolist())
+    collection.objects.link(ob)
+    if clip is not None:
+        bg = data.background_images.new()
+        bg.source = "MOVIE_CLIP"
+        bg.clip = clip
+        bg.use_camera_clip = False
+        bg.alpha = 1.0
+        data.show_background_images = True
+    return ob
+
+
+def _part_of_joints(skeleton, parts):
+    """(J,) index into `parts` of each joint's body part (-1 where unknown)."""
+    from ..core.body import Body
+    try:
+        body = Body.from_skeleton(skeleton)
+    except InputError:
+        return -np.ones(skeleton.n_joints, dtype=np.intp)
+    where = {p: k for k, p in enumerate(parts)}
+    return np.array([where.get(body.names[p], -1) for p in body.joint_part], dtype=np.intp)
+
+
+def apply_result(context, result, reference_armature, *, clip=None, frame_start=None,
+                 rotations=None, collection_name=COLLECTION, source=""):
+    """Add a result to the file as keyframed annotations (see the module notes).
+
+    Parameters
+    ----------
+    context : bpy.types.Context
+    result : dict, ``sportsreg.result/1``.
+    reference_armature : bpy.types.Object, the expert's armature with its action;
+        joint names of the result must be its bones.
+    clip : bpy.types.MovieClip, optional; the video for the camera background.
+    frame_start : int, optional; scene frame of video frame 0 (default the
+        clip's frame_start, else the scene's).
+    rotations : (T', J, 3, 3), optional; performer local rotations in the
+        result's frame order and joint order of :func:`body_model.bone_order`.
+        Default: the result's own ``rotations`` when it has them, else solved
+        from ``positions`` (:func:`solve_rotations`).
+    collection_name : str; a new collection of this name (Blender adds .001...).
+
+    Returns
+    -------
+    dict: collection, performer, ghost, camera (objects), markers (list of
+    frames), warnings (list of str).
+    """
+    import bpy
+    from . import body_model
+
+    check_result(result, source=source or "result")
+    scene = context.scene
+    names, parents, _ = body_model.bone_order(reference_armature)
+    have = set(names)
+    missing = [j for j in result["joints"] if j not in have]
+    if missing:
+        raise InputError(f"the result's joint {missing[0]!r} is not a bone of "
+                         f"{reference_armature.name!r}: apply it to the armature it was "
+                         "registered against")
+    action = body_model.armature_action(reference_armature)
+    ref_start = int(round(action.frame_range[0]))
+    arr = result_arrays(result, names)
+    n_ref = int(result.get("reference", {}).get("frames", 0)) or \
+        int(round(action.frame_range[1])) - ref_start + 1
+    c = np.clip(arr["reference_frame"], 0, n_ref - 1)
+    if frame_start is None:
+        frame_start = clip.frame_start if clip is not None else scene.frame_start
+    frames = frame_start + arr["t"]
+    warnings = []
+
+    # the expert at C(t'), read from Blender (the keys of the reference action)
+    ref_motion = body_model.read_motion(reference_armature, frames=ref_start + c,
+                                        scene=scene)
+    skeleton = ref_motion.skeleton
+    if rotations is None:
+        rotations = arr["rotations"]
+    if rotations is None:
+        rotations = solve_rotations(skeleton, arr["positions"], ref_motion.rotations)
+    rotations = np.asarray(rotations, dtype=float)
+    if rotations.shape != ref_motion.rotations.shape:
+        raise InputError(f"rotations must be {ref_motion.rotations.shape}, got "
+                         f"{rotations.shape}")
+
+    collection = bpy.data.collections.new(collection_name)
+    scene.collection.children.link(collection)
+    collection["sportsreg_source"] = source
+
+    # performer: recovered posture + error properties
+    performer = _copy_armature(reference_armature, f"{reference_armature.name} performer",
+                               collection)
+    part_index = _part_of_joints(skeleton, result["parts"])
+    if (part_index < 0).all():
+        warnings.append("no part map matches the result's parts: per-bone errors not set")
+    bone_err = np.where(part_index[None] >= 0,
+                        arr["part_error"][:, np.maximum(part_index, 0)], np.nan)
+    error_channels = []
+    for j, name in enumerate(names):
+        if part_index[j] >= 0:
+            performer.pose.bones[name][ERROR_PROP] = 0.0
+            error_channels.append((f'pose.bones["{_escape(name)}"]["{ERROR_PROP}"]', 0,
+                                   "Error", np.nan_to_num(bone_err[:, j])))
+    performer[ERROR_PROP] = 0.0
+    error_channels.append((f'["{ERROR_PROP}"]', 0, "Error", arr["error"]))
+    q, loc = body_model.pose_channels(performer, rotations, arr["positions"][:, 0])
+    _, bag = _slotted_action(performer, f"{performer.name} (SportsReg)")
+    write_fcurves(bag, frames, _pose_channels(performer, names, q, loc, error_channels))
+
+    # bone colours by each part's mean error
+    mean_part = np.nanmean(np.where(np.isnan(arr["part_error"]), np.nan, arr["part_error"]),
+                           axis=0) if np.isfinite(arr["part_error"]).any() else \
+        np.full(len(result["parts"]), np.nan)
+    colours = error_colours(np.where(part_index >= 0, mean_part[np.maximum(part_index, 0)],
+                                     np.nan))
+    for j, name in enumerate(names):
+        if part_index[j] >= 0:
+            col = performer.pose.bones[name].color
+            col.palette = "CUSTOM"
+            col.custom.normal = colours[j]
+            col.custom.select = np.minimum(colours[j] + 0.3, 1.0)
+            col.custom.active = (1.0, 1.0, 1.0)
+
+    # ghost: the reference motion retimed by C
+    ghost = _copy_armature(reference_armature, f"{reference_armature.name} expert ghost",
+                           collection)
+    ghost.display_type = "WIRE"
+    gq, gloc = body_model.pose_channels(ghost, ref_motion.rotations, ref_motion.root)
+    _, gbag = _slotted_action(ghost, f"{ghost.name} (SportsReg)")
+    write_fcurves(gbag, frames, _pose_channels(ghost, names, gq, gloc))
+
+    # camera with the video behind
+    camera = None
+    if result.get("camera"):
+        try:
+            camera = _camera_object(result["camera"], clip, collection, "SportsReg Camera")
+        except (KeyError, TypeError, ValueError) as e:
+            warnings.append(f"camera not made: {e}")
+
+    # segment boundaries
+    markers = [int(frame_start + b) for b in result.get("boundaries", {}).get("performer", [])]
+    for k, f in enumerate(markers):
+        scene.timeline_markers.new(f"{MARKER_PREFIX} {k}", frame=f)
+
+    # the panel's list
+    settings = getattr(scene, "sportsreg", None)
+    if settings is not None:
+        settings.results.clear()
+        pe = arr["part_error"]
+        for p, part in enumerate(result["parts"]):
+            col = pe[:, p]
+            if not np.isfinite(col).any():
+                continue
+            row = settings.results.add()
+            row.name = part
+            row.mean_deg = float(np.nanmean(col))
+            worst = int(np.nanargmax(col))
+            row.worst_deg = float(col[worst])
+            row.worst_frame = int(frames[worst])
+        settings.results_index = 0
+        settings.mean_error_deg = float(result.get("summary", {}).get(
+            "mean_error_deg", np.mean(arr["error"])))
+        settings.result_path = source
+    return {"collection": collection, "performer": performer, "ghost": ghost,
+            "camera": camera, "markers": markers, "warnings": warnings}
