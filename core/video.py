@@ -139,8 +139,8 @@ class VideoReader:
         self._path = Path(path)
         if on_vfr not in ("warn", "raise"):
             raise ValueError(f"on_vfr must be 'warn' or 'raise', got {on_vfr!r}")
-        if not (0 < vfr_tolerance < 1):
-            raise ValueError(f"vfr_tolerance must be in (0, 1), got {vfr_tolerance!r}")
+        if not vfr_tolerance > 0:
+            raise ValueError(f"vfr_tolerance must be positive, got {vfr_tolerance!r}")
         if int(step) != step or step < 1:
             raise ValueError(f"step must be a positive integer, got {step!r}")
         if int(start) != start or start < 0:

@@ -1,0 +1,408 @@
+"""Tests of sportsreg.core.video: decoding, frame ranges, rotation, VFR, masks, writing."""
+
+import struct
+import warnings
+
+import cv2
+import numpy as np
+import pytest
+
+from sportsreg.core import video
+from sportsreg.core.errors import InputError, SportsRegWarning
+from sportsreg.core.video import VideoReader, open_video, read_masks, write_video
+
+W, H, N, FPS = 64, 48, 12, 25.0
+CODECS = {"mp4": "mp4v", "mov": "mp4v", "avi": "MJPG"}
+
+
+def _grey_frames(n=N, w=W, h=H):
+    """Frame i is flat grey 20 i with a white block at the top left (BGR, for cv2)."""
+    out = []
+    for i in range(n):
+        f = np.full((h, w, 3), 10 + 20 * i, np.uint8)
+        f[:10, :20] = 255
+        out.append(f)
+    return out
+
+
+def _write_cv2(path, frames, fps=FPS, fourcc=None):
+    """Write with cv2 directly, so reading is tested independently of write_video."""
+    code = fourcc or CODECS[path.suffix[1:]]
+    h, w = frames[0].shape[:2]
+    wr = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*code), fps, (w, h))
+    assert wr.isOpened()
+    for f in frames:
+        wr.write(f)
+    wr.release()
+    return path
+
+
+def _level(frame):
+    """Index i of a _grey_frames frame, from its grey level away from the block."""
+    return (float(frame[30:, 30:].mean()) - 10) / 20
+
+
+def _boxes(path):
+    """(offset, size) of the mp4 boxes on the path to stbl, by name."""
+    b = open(path, "rb").read()
+    found = {}
+
+    def walk(start, end):
+        i = start
+        while i < end:
+            size, name = struct.unpack(">I4s", b[i:i + 8])
+            found.setdefault(name, (i, size))
+            if name in (b"moov", b"trak", b"mdia", b"minf", b"stbl"):
+                walk(i + 8, i + size)
+            i += size
+    walk(0, len(b))
+    return found
+
+
+def _patch_rotation(src, dst, degrees=90):
+    """Copy an mp4 and set its track matrix to a rotation (as phones do)."""
+    b = bytearray(open(src, "rb").read())
+    i, _ = _boxes(src)[b"tkhd"]
+    version = b[i + 8]
+    off = i + 12 + (32 if version == 1 else 20) + 8 + 8  # times, reserved, layer/group/volume
+    one = 1 << 16
+    c, s = {90: (0, 1), 180: (-1, 0), 270: (0, -1)}[degrees]
+    b[off:off + 36] = struct.pack(">9i", c * one, s * one, 0, -s * one, c * one, 0, 0, 0,
+                                  1 << 30)
+    open(dst, "wb").write(b)
+    return dst
+
+
+def _patch_stts(src, dst, entries):
+    """Copy an mp4 (moov after mdat) with new sample durations: [(count, delta), ...]."""
+    boxes = _boxes(src)
+    b = bytearray(open(src, "rb").read())
+    i, n = boxes[b"stts"]
+    new = struct.pack(">I4sII", 16 + 8 * len(entries), b"stts", 0, len(entries))
+    new += b"".join(struct.pack(">II", c, d) for c, d in entries)
+    grow = len(new) - n
+    assert boxes[b"mdat"][0] < boxes[b"moov"][0]      # chunk offsets stay valid
+    for name in (b"moov", b"trak", b"mdia", b"minf", b"stbl"):
+        j, size = boxes[name]
+        b[j:j + 4] = struct.pack(">I", size + grow)
+    b[i:i + n] = new
+    open(dst, "wb").write(b)
+    return dst
+
+
+@pytest.fixture
+def clip(tmp_path):
+    return _write_cv2(tmp_path / "clip.mp4", _grey_frames())
+
+
+# -- decoding ---------------------------------------------------------------------
+@pytest.mark.parametrize("ext", ["mp4", "mov", "avi"])
+def test_reads_count_fps_size_and_order(tmp_path, ext):
+    path = _write_cv2(tmp_path / f"c.{ext}", _grey_frames())
+    r = open_video(path)
+    assert (len(r), r.fps, r.size, r.rotation) == (N, FPS, (W, H), 0)
+    frames = list(r)
+    assert len(frames) == N
+    assert all(f.shape == (H, W, 3) and f.dtype == np.uint8 for f in frames)
+    assert np.allclose([_level(f) for f in frames], np.arange(N), atol=0.2)
+    assert r.timestamps_ms == pytest.approx(1000 / FPS * np.arange(N), abs=1)
+
+
+def test_frames_are_rgb(tmp_path):
+    bgr = np.zeros((H, W, 3), np.uint8)
+    bgr[..., 2] = 200                                   # red in OpenCV's order
+    r = open_video(_write_cv2(tmp_path / "red.avi", [bgr] * 3))
+    f = next(iter(r))
+    assert f[..., 0].mean() > 150 and f[..., 2].mean() < 50
+
+
+def test_frame_range(clip):
+    r = open_video(clip, start=2, stop=11, step=3)
+    assert len(r) == 3 and list(r.frame_indices) == [2, 5, 8]
+    assert r.fps == pytest.approx(FPS / 3) and r.source_fps == FPS
+    assert np.allclose([_level(f) for f in r], [2, 5, 8], atol=0.2)
+    assert len(open_video(clip, start=10, stop=100)) == 2
+    assert list(open_video(clip, start=20)) == []
+
+
+def test_reader_streams_and_is_reiterable(clip):
+    r = open_video(clip)
+    it = iter(r)
+    assert not isinstance(it, list)
+    first = next(it)
+    again = next(iter(r))
+    assert np.array_equal(first, again)
+
+
+def test_downscale_keeps_aspect_and_never_enlarges(tmp_path):
+    path = _write_cv2(tmp_path / "big.avi", _grey_frames(3, 320, 240))
+    r = open_video(path, max_size=(100, 100))
+    assert r.size == (100, 75) and r.source_size == (320, 240)
+    assert r.scale == pytest.approx(100 / 320)
+    assert next(iter(r)).shape == (75, 100, 3)
+    assert open_video(path, max_size=(1000, 1000)).size == (320, 240)
+
+
+def test_fps_override(clip):
+    assert open_video(clip, fps=50).fps == 50
+
+
+def test_image_folder(tmp_path):
+    folder = tmp_path / "seq"
+    folder.mkdir()
+    for i, f in enumerate(_grey_frames(11)):
+        ext = "png" if i % 2 else "jpg"
+        cv2.imwrite(str(folder / f"frame{i}.{ext}"), f)        # frame2 < frame10 by number
+    (folder / "notes.txt").write_text("not an image")
+    with pytest.raises(InputError, match="pass fps"):
+        open_video(folder)
+    r = open_video(folder, fps=30, step=2)
+    assert (len(r), r.fps, r.size) == (6, 15, (W, H))
+    assert np.allclose([_level(f) for f in r], [0, 2, 4, 6, 8, 10], atol=0.3)
+
+
+def test_image_folder_size_change_names_file_and_frame(tmp_path):
+    folder = tmp_path / "seq"
+    folder.mkdir()
+    frames = _grey_frames(4)
+    frames[2] = cv2.resize(frames[2], (32, 24))
+    for i, f in enumerate(frames):
+        cv2.imwrite(str(folder / f"{i:03d}.png"), f)
+    r = open_video(folder, fps=25)
+    with pytest.raises(InputError, match=r"002\.png.*frame 2: size 32x24"):
+        list(r)
+
+
+def test_unreadable_image_in_folder(tmp_path):
+    folder = tmp_path / "seq"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "0.png"), _grey_frames(1)[0])
+    (folder / "1.png").write_bytes(b"\x89PNG broken")
+    with pytest.raises(InputError, match=r"1\.png.*frame 1: cannot read"):
+        list(open_video(folder, fps=25))
+
+
+class _ChangingCapture:
+    """A stand-in for cv2.VideoCapture whose 4th frame is smaller."""
+
+    def __init__(self, *args):
+        self.frames = _grey_frames(6)
+        self.frames[3] = self.frames[3][:24, :32]
+        self.i = -1
+
+    def isOpened(self):
+        return True
+
+    def get(self, prop):
+        return {cv2.CAP_PROP_FPS: FPS, cv2.CAP_PROP_FRAME_COUNT: 6,
+                cv2.CAP_PROP_POS_MSEC: 40.0 * self.i}.get(prop, 0.0)
+
+    def set(self, prop, value):
+        return False
+
+    def grab(self):
+        self.i += 1
+        return self.i < len(self.frames)
+
+    def retrieve(self):
+        return True, self.frames[self.i].copy()
+
+    def read(self):
+        return (self.grab() and self.retrieve()) or (False, None)
+
+    def release(self):
+        pass
+
+
+def test_video_size_change_names_file_and_frame(tmp_path, monkeypatch):
+    path = tmp_path / "odd.mp4"
+    path.write_bytes(b"x")
+    monkeypatch.setattr(video.cv2, "VideoCapture", _ChangingCapture)
+    r = open_video(path)
+    assert len(r) == 6
+    with pytest.raises(InputError, match=r"odd\.mp4: frame 3: size 32x24 differs"):
+        list(r)
+
+
+@pytest.mark.parametrize("content, message", [
+    (b"", "empty file"),
+    (b"this is not a video at all" * 40, "cannot be decoded"),
+    (np.random.default_rng(0).integers(0, 256, 5000, dtype=np.uint8).tobytes(),
+     "cannot be decoded|no frame"),
+])
+def test_bad_files(tmp_path, content, message):
+    path = tmp_path / "bad.mp4"
+    path.write_bytes(content)
+    with pytest.raises(InputError, match=message) as err:
+        open_video(path)
+    assert "bad.mp4" in str(err.value) and err.value.source == str(path)
+
+
+def test_missing_path_and_empty_folder(tmp_path):
+    with pytest.raises(InputError, match="no such file"):
+        open_video(tmp_path / "nope.mp4")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InputError, match="no png/jpg"):
+        open_video(tmp_path / "empty", fps=25)
+
+
+def test_bad_options(clip):
+    for kw in (dict(step=0), dict(start=-1), dict(max_size=(0, 10)), dict(on_vfr="ignore"),
+               dict(fps=-3)):
+        with pytest.raises(ValueError):
+            open_video(clip, **kw)
+
+
+# -- rotation -------------------------------------------------------------------------
+def test_rotation_metadata_is_applied(clip, tmp_path):
+    rotated = _patch_rotation(clip, tmp_path / "phone.mp4", 90)
+    cap = cv2.VideoCapture(str(rotated))
+    assert cap.get(cv2.CAP_PROP_ORIENTATION_META) == 90     # what OpenCV reports
+    cap.release()
+    r = open_video(rotated)
+    assert r.rotation == 90 and r.size == (H, W)
+    f = next(iter(r))
+    assert f.shape == (W, H, 3)
+    # the white block, stored top left, is top right after a clockwise quarter turn
+    assert f[:20, -10:].min() > 200 and f[:20, :10].max() < 100
+    raw = open_video(rotated, auto_rotate=False)
+    assert raw.rotation == 0 and next(iter(raw)).shape == (H, W, 3)
+
+
+def test_rotation_without_backend_support_is_done_by_hand(clip, tmp_path, monkeypatch):
+    rotated = _patch_rotation(clip, tmp_path / "phone.mp4", 90)
+    expected = next(iter(open_video(rotated)))
+    real = cv2.VideoCapture
+
+    class NoAuto:
+        def __init__(self, *a):
+            self.cap = real(*a)
+
+        def set(self, prop, value):
+            return False if prop == cv2.CAP_PROP_ORIENTATION_AUTO else self.cap.set(prop, value)
+
+        def __getattr__(self, name):
+            return getattr(self.cap, name)
+
+    monkeypatch.setattr(video.cv2, "VideoCapture", NoAuto)
+    r = open_video(rotated)
+    assert r.rotation == 90 and r.size == (H, W)
+    assert np.array_equal(next(iter(r)), expected)
+
+
+# -- variable frame rate -------------------------------------------------------------
+def test_constant_rate_does_not_warn(clip):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert len(list(open_video(clip))) == N
+
+
+def test_variable_frame_rate_warns_or_raises(clip, tmp_path):
+    # 12 frames at 512 ticks (12800/s -> 40 ms), one doubled and two halved: same length
+    vfr = _patch_stts(clip, tmp_path / "vfr.mp4", [(4, 512), (1, 1024), (2, 256), (5, 512)])
+    r = open_video(vfr)
+    with pytest.warns(SportsRegWarning, match=r"vfr\.mp4: frame 5: timestamp step 80\.0 ms"):
+        frames = list(r)
+    assert len(frames) == N
+    assert np.diff(r.timestamps_ms)[4] == pytest.approx(80, abs=1)
+    with pytest.raises(InputError, match=r"vfr\.mp4: frame 5: .*variable frame rate"):
+        list(open_video(vfr, on_vfr="raise"))
+    # a looser tolerance accepts it
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        list(open_video(vfr, vfr_tolerance=1.5))
+
+
+# -- masks --------------------------------------------------------------------------
+def _write_masks(folder, masks):
+    folder.mkdir(exist_ok=True)
+    for i, m in enumerate(masks):
+        cv2.imwrite(str(folder / f"mask_{i}.png"), m.astype(np.uint8) * 255)
+
+
+def test_read_masks_round_trip(tmp_path):
+    rng = np.random.default_rng(1)
+    masks = rng.random((12, H, W)) > 0.5
+    _write_masks(tmp_path / "m", masks)
+    got = read_masks(tmp_path / "m", size=(W, H), count=12)
+    assert got.dtype == bool and np.array_equal(got, masks)   # natural order: 2 before 10
+
+
+def test_read_masks_16bit_and_rgba(tmp_path):
+    folder = tmp_path / "m"
+    folder.mkdir()
+    m = np.zeros((H, W), bool)
+    m[10:20, 5:30] = True
+    cv2.imwrite(str(folder / "a.png"), m.astype(np.uint16) * 65535)
+    rgba = np.zeros((H, W, 4), np.uint8)
+    rgba[..., :3] = 255
+    rgba[..., 3] = m * 255
+    cv2.imwrite(str(folder / "b.png"), rgba)
+    got = read_masks(folder)
+    assert np.array_equal(got[0], m) and np.array_equal(got[1], m)
+
+
+def test_read_masks_errors_name_the_file(tmp_path):
+    folder = tmp_path / "m"
+    _write_masks(folder, np.zeros((3, H, W), bool))
+    with pytest.raises(InputError, match="3 masks where 4"):
+        read_masks(folder, count=4)
+    with pytest.raises(InputError, match=r"mask_0\.png: frame 0: mask is 64x48, expected 80x48"):
+        read_masks(folder, size=(80, H))
+    cv2.imwrite(str(folder / "mask_3.png"), np.zeros((H + 1, W), np.uint8))
+    with pytest.raises(InputError, match=r"mask_3\.png: frame 3: mask is 64x49"):
+        read_masks(folder)
+    colour = np.zeros((H + 1, W, 3), np.uint8)
+    colour[..., 2] = 255
+    cv2.imwrite(str(folder / "mask_3.png"), colour)
+    with pytest.raises(InputError, match=r"mask_3\.png.*coloured"):
+        read_masks(folder)
+    with pytest.raises(InputError, match="no png"):
+        (tmp_path / "e").mkdir()
+        read_masks(tmp_path / "e")
+
+
+# -- writing ---------------------------------------------------------------------------
+@pytest.mark.parametrize("ext", ["mp4", "avi"])
+def test_write_video_round_trip(tmp_path, ext):
+    frames = [cv2.cvtColor(f, cv2.COLOR_BGR2RGB) for f in _grey_frames()]
+    path = tmp_path / f"out.{ext}"
+    assert write_video(path, iter(frames), 30) == N
+    r = open_video(path)
+    assert (len(r), r.fps, r.size) == (N, 30, (W, H))
+    got = np.stack(list(r)).astype(int)
+    assert np.abs(got - np.stack(frames)).mean() < 3
+    assert [p.name for p in tmp_path.iterdir()] == [f"out.{ext}"]
+
+
+def test_write_masks_as_video(tmp_path):
+    masks = np.zeros((3, H, W), bool)
+    masks[:, 10:30, 10:40] = True
+    write_video(tmp_path / "m.avi", masks, 25)
+    f = next(iter(open_video(tmp_path / "m.avi")))
+    assert f[20, 20].min() > 200 and f[40, 50].max() < 50
+
+
+def test_write_video_is_atomic(tmp_path):
+    path = tmp_path / "out.avi"
+    path.write_bytes(b"previous result")
+
+    def failing():
+        yield np.zeros((H, W, 3), np.uint8)
+        yield np.zeros((H, W, 3), np.uint8)
+        raise RuntimeError("renderer crashed")
+
+    with pytest.raises(RuntimeError):
+        write_video(path, failing(), 25)
+    assert path.read_bytes() == b"previous result"
+    bad = [np.zeros((H, W, 3), np.uint8), np.zeros((H, W + 2, 3), np.uint8)]
+    with pytest.raises(InputError, match="frame 1: size 66x48 differs"):
+        write_video(path, bad, 25)
+    assert path.read_bytes() == b"previous result"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.avi"]
+    with pytest.raises(InputError, match="no frames"):
+        write_video(tmp_path / "none.avi", [], 25)
+    with pytest.raises(InputError, match="no codec"):
+        write_video(tmp_path / "x.webm", [np.zeros((H, W, 3), np.uint8)], 25)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.avi"]
+
