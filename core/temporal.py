@@ -119,6 +119,35 @@ def window_size(n_video, n_ref, *, k=10):
     return max(1, math.ceil(k * (n_ref - 1) / (n_video - 1) - 1e-9))
 
 
+def _band_span(n_video, n_ref, beta, start_max, end_min):
+    """(T', 2) first and last reference frame of the band in each row (checked input)."""
+    big_l, small_l = n_ref - 1, n_video - 1
+    half = beta * big_l
+    u = np.arange(n_video) / small_l
+    lower = u * end_min - half
+    upper = start_max + (big_l - start_max) * u + half
+    eps = 1e-9 * big_l
+    first = np.maximum(0, np.ceil(lower - eps)).astype(np.intp)
+    last = np.minimum(big_l, np.floor(upper + eps)).astype(np.intp)
+    empty = first > last
+    first[empty], last[empty] = 0, -1
+    return np.stack([first, last], axis=1)
+
+
+def _check_band_args(n_video, n_ref, beta, start_max, end_min):
+    n_video = _count("n_video", n_video, 2)
+    n_ref = _count("n_ref", n_ref, 2)
+    beta = _number("beta", beta, above=0.0)
+    big_l = n_ref - 1
+    start_max = _count("start_max", start_max, 0)
+    end_min = big_l if end_min is None else _count("end_min", end_min, 0)
+    if start_max > big_l:
+        raise InputError(f"start_max must be <= {big_l} (the last reference frame), got {start_max}")
+    if end_min > big_l:
+        raise InputError(f"end_min must be <= {big_l} (the last reference frame), got {end_min}")
+    return n_video, n_ref, beta, start_max, end_min
+
+
 def band_mask(n_video, n_ref, *, beta=0.2, start_max=0, end_min=None):
     """Cells of the correspondence matrix within the band (§5, Fig. 2).
 
@@ -127,7 +156,8 @@ def band_mask(n_video, n_ref, *, beta=0.2, start_max=0, end_min=None):
     ``(T'-1, T-1)``. With open ends it holds every cell within that distance
     of some straight line from an allowed start ``(0, s)``, ``s <= start_max``,
     to an allowed end ``(T'-1, e)``, ``e >= end_min`` (the region between the
-    two extreme lines, widened by ``beta * L``).
+    two extreme lines, widened by ``beta * L``). Each row of the band is one
+    run of reference frames.
 
     Parameters
     ----------
@@ -147,23 +177,30 @@ def band_mask(n_video, n_ref, *, beta=0.2, start_max=0, end_min=None):
     -------
     (T', T) ndarray of bool
     """
-    n_video = _count("n_video", n_video, 2)
-    n_ref = _count("n_ref", n_ref, 2)
-    beta = _number("beta", beta, above=0.0)
-    big_l, small_l = n_ref - 1, n_video - 1
-    start_max = _count("start_max", start_max, 0)
-    end_min = big_l if end_min is None else _count("end_min", end_min, 0)
-    if start_max > big_l:
-        raise InputError(f"start_max must be <= {big_l} (the last reference frame), got {start_max}")
-    if end_min > big_l:
-        raise InputError(f"end_min must be <= {big_l} (the last reference frame), got {end_min}")
-    half = beta * big_l
-    tv = np.arange(n_video) / small_l
-    lower = tv * end_min - half
-    upper = start_max + (big_l - start_max) * tv + half
-    eps = 1e-9 * big_l
+    args = _check_band_args(n_video, n_ref, beta, start_max, end_min)
+    return _span_mask(_band_span(*args), args[1])
+
+
+def _span_mask(span, n_ref):
+    """(T', 2) row runs -> (T', T) bool."""
     t = np.arange(n_ref)
-    return (t >= lower[:, None] - eps) & (t <= upper[:, None] + eps)
+    return (t >= span[:, :1]) & (t <= span[:, 1:])
+
+
+def _span_offsets(span):
+    """(T'+1,) start of each row's cells in the row-major flat storage."""
+    off = np.zeros(span.shape[0] + 1, dtype=np.intp)
+    np.cumsum(np.maximum(span[:, 1] - span[:, 0] + 1, 0), out=off[1:])
+    return off
+
+
+def _span_cells(span):
+    """Row-major (video, reference) frame of every cell of the runs, (N,) intp each."""
+    off = _span_offsets(span)
+    widths = np.diff(off)
+    rows = np.repeat(np.arange(span.shape[0]), widths)
+    cols = np.arange(off[-1]) - np.repeat(off[:-1] - span[:, 0], widths)
+    return rows, cols
 
 
 def _sliding_min(x, width):
@@ -202,43 +239,68 @@ def _sliding_min(x, width):
     return vals, idx
 
 
-def _accumulate(cost, w, start_max, allow_stay):
-    """Eq. 6 on a checked cost matrix (inf = outside band). -> (D, back)."""
-    n_video, n_ref = cost.shape
+def _accumulate(span, values, w, start_max, allow_stay):
+    """Eq. 6 on banded storage.
+
+    ``span`` (T', 2) is each row's run of reference frames and ``values``
+    the cell costs row-major (+inf allowed). Returns D and back in the same
+    flat storage; back holds the predecessor's reference frame (-1: none).
+    """
+    n_video = span.shape[0]
+    off = _span_offsets(span)
     stay = 1 if allow_stay else 0
     width = w + 1 + stay
-    big_d = np.full((n_video, n_ref), np.inf)
-    back = np.full((n_video, n_ref), -1, dtype=np.intp)
-    big_d[0, :start_max + 1] = cost[0, :start_max + 1]
-
-    finite = np.isfinite(cost)
-    has = finite.any(axis=1)
-    lo = np.where(has, finite.argmax(axis=1), n_ref)
-    hi = np.where(has, n_ref - 1 - finite[:, ::-1].argmax(axis=1), -1)
-
-    row = np.isfinite(big_d[0])
-    if not row.any():
+    big_d = np.full(values.size, np.inf)
+    back = np.full(values.size, -1, dtype=np.intp)
+    lo, hi = span[0]
+    n0 = min(hi, start_max) - lo + 1
+    if n0 > 0:
+        big_d[off[0]:off[0] + n0] = values[off[0]:off[0] + n0]
+    ok = np.isfinite(big_d[off[0]:off[1]])
+    if not ok.any():
         return big_d, back
-    p_lo, p_hi = int(row.argmax()), int(n_ref - 1 - row[::-1].argmax())
+    p_lo, p_hi = lo + int(ok.argmax()), lo + ok.size - 1 - int(ok[::-1].argmax())
     for r in range(1, n_video):
-        # columns that have a finite cost and a reachable predecessor
-        c_lo = max(int(lo[r]), p_lo + 1 - stay)
-        c_hi = min(int(hi[r]), p_hi + 1 + w)
+        lo, hi = span[r]
+        # columns with a cell and a reachable predecessor
+        c_lo = max(int(lo), p_lo + 1 - stay)
+        c_hi = min(int(hi), p_hi + 1 + w)
         if c_lo > c_hi:
             break
+        # the previous row over the predecessors of c_lo .. c_hi (overlaps [p_lo, p_hi])
         s_lo = max(0, c_lo - 1 - w)
         s_hi = c_hi - 1 + stay
-        vals, idx = _sliding_min(big_d[r - 1, s_lo:s_hi + 1], width)
+        seg = np.full(s_hi - s_lo + 1, np.inf)
+        a, b = max(s_lo, p_lo), min(s_hi, p_hi)
+        prev = off[r - 1] - span[r - 1, 0]
+        seg[a - s_lo:b - s_lo + 1] = big_d[prev + a:prev + b + 1]
+        vals, idx = _sliding_min(seg, width)
         p = np.arange(c_lo, c_hi + 1) - 1 + stay - s_lo
-        d_row = cost[r, c_lo:c_hi + 1] + vals[p]
+        here = off[r] - lo
+        d_row = values[here + c_lo:here + c_hi + 1] + vals[p]
         ok = np.isfinite(d_row)
         if not ok.any():
             break
-        big_d[r, c_lo:c_hi + 1] = d_row
-        back[r, c_lo:c_hi + 1] = np.where(ok, idx[p] + s_lo, -1)
+        big_d[here + c_lo:here + c_hi + 1] = d_row
+        back[here + c_lo:here + c_hi + 1] = np.where(ok, idx[p] + s_lo, -1)
         p_lo = c_lo + int(ok.argmax())
         p_hi = c_hi - int(ok[::-1].argmax())
     return big_d, back
+
+
+def _backtrack(span, big_d, back, end_min):
+    """Best end in [end_min, T-1] and the path to it, on banded storage."""
+    off = _span_offsets(span)
+    lo, hi = span[-1]
+    first = max(int(lo), end_min)
+    last = big_d[off[-2] + first - lo:off[-1]]
+    if last.size == 0 or not np.isfinite(last.min()):
+        raise SportsRegError(f"no path of finite cost ends at reference frames {end_min}..")
+    path = np.empty(span.shape[0], dtype=np.intp)
+    path[-1] = first + int(np.argmin(last))
+    for r in range(span.shape[0] - 1, 0, -1):
+        path[r - 1] = back[off[r] + path[r] - span[r, 0]]
+    return path
 
 
 def accumulate(cost, *, w, band=None, start_max=0, allow_stay=False):
@@ -282,7 +344,18 @@ def accumulate(cost, *, w, band=None, start_max=0, allow_stay=False):
         if m.shape != c.shape or m.dtype != bool:
             raise InputError(f"band must be a bool array of shape {c.shape}, got {m.dtype} {m.shape}")
         c = np.where(m, c, np.inf)
-    return _accumulate(c, w, start_max, bool(allow_stay))
+    finite = np.isfinite(c)
+    has = finite.any(axis=1)
+    span = np.stack([np.where(has, finite.argmax(axis=1), 0),
+                     np.where(has, c.shape[1] - 1 - finite[:, ::-1].argmax(axis=1), -1)],
+                    axis=1).astype(np.intp)
+    rows, cols = _span_cells(span)
+    flat_d, flat_back = _accumulate(span, c[rows, cols], w, start_max, bool(allow_stay))
+    big_d = np.full(c.shape, np.inf)
+    back = np.full(c.shape, -1, dtype=np.intp)
+    big_d[rows, cols] = flat_d
+    back[rows, cols] = flat_back
+    return big_d, back
 
 
 def backtrack(D, back, *, end_min=None):
@@ -343,6 +416,11 @@ def _readonly(a, dtype):
 class Correspondence:
     """Result of :func:`correspondence`.
 
+    The searched band is kept as one run of reference frames per video
+    frame (``band_span``) with the costs of its cells (``band_cost``), so
+    memory grows with the band, not with T' x T; :attr:`band` and
+    :attr:`cost` expand it to dense matrices for plotting (Fig. 6).
+
     Attributes
     ----------
     C : (T',) ndarray of intp
@@ -359,10 +437,12 @@ class Correspondence:
         The window w used.
     allow_stay : bool
         Whether step 0 was allowed (C non-decreasing rather than increasing).
-    band : (T', T) ndarray of bool
-        The searched cells.
-    cost : (T', T) ndarray of float
-        ``d(t', t)`` on the band, +inf outside (for plotting, Fig. 6).
+    n_ref : int
+        T.
+    band_span : (T', 2) ndarray of intp
+        First and last reference frame of the band in each row.
+    band_cost : (N,) ndarray of float
+        ``d(t', t)`` of the band cells, row by row (+inf: forbidden cell).
     """
 
     C: np.ndarray
@@ -373,32 +453,36 @@ class Correspondence:
     end: int
     window: int
     allow_stay: bool
-    band: np.ndarray
-    cost: np.ndarray
+    n_ref: int
+    band_span: np.ndarray
+    band_cost: np.ndarray
 
     def __post_init__(self):
         c = _readonly(self.C, np.intp)
-        band = _readonly(self.band, bool)
-        cost = _readonly(self.cost, float)
+        span = _readonly(self.band_span, np.intp)
+        cost = _readonly(self.band_cost, float)
         fc = _readonly(self.frame_cost, float)
+        n_ref = int(self.n_ref)
         if c.ndim != 1 or c.size < 2:
             raise ValueError(f"C must be (T',) with T' >= 2, got shape {c.shape}")
-        if band.shape != cost.shape or band.ndim != 2 or band.shape[0] != c.size:
-            raise ValueError(f"band {band.shape} and cost {cost.shape} must both be ({c.size}, T)")
+        if span.shape != (c.size, 2) or span.min() < -1 or span.max() >= n_ref:
+            raise ValueError(f"band_span must be ({c.size}, 2) within [0, {n_ref - 1}]")
+        if cost.shape != (_span_offsets(span)[-1],):
+            raise ValueError("band_cost must hold one cost per band cell")
         if fc.shape != c.shape or not np.all(np.isfinite(fc)):
             raise ValueError("frame_cost must be finite and shaped like C")
-        if c.min() < 0 or c.max() >= band.shape[1]:
-            raise ValueError(f"C must lie in [0, {band.shape[1] - 1}]")
+        if np.any(c < span[:, 0]) or np.any(c > span[:, 1]):
+            raise ValueError("C must lie in the band")
         steps = np.diff(c)
         if steps.min() < (0 if self.allow_stay else 1) or steps.max() > self.window + 1:
             raise ValueError("C breaks the temporal order or the window")
         if self.start != c[0] or self.end != c[-1]:
             raise ValueError("start and end must be C[0] and C[-1]")
-        for name, v in (("C", c), ("band", band), ("cost", cost), ("frame_cost", fc)):
+        for name, v in (("C", c), ("band_span", span), ("band_cost", cost), ("frame_cost", fc)):
             object.__setattr__(self, name, v)
         for name in ("total_cost", "mean_cost"):
             object.__setattr__(self, name, float(getattr(self, name)))
-        for name in ("start", "end", "window"):
+        for name in ("start", "end", "window", "n_ref"):
             object.__setattr__(self, name, int(getattr(self, name)))
         object.__setattr__(self, "allow_stay", bool(self.allow_stay))
 
@@ -408,9 +492,16 @@ class Correspondence:
         return self.C.size
 
     @property
-    def n_ref(self):
-        """T."""
-        return self.band.shape[1]
+    def band(self):
+        """(T', T) ndarray of bool: the searched cells (built on each access)."""
+        return _span_mask(self.band_span, self.n_ref)
+
+    @property
+    def cost(self):
+        """(T', T) ndarray of float: ``d(t', t)``, +inf off the band (built on each access)."""
+        full = np.full((self.n_video, self.n_ref), np.inf)
+        full[_span_cells(self.band_span)] = self.band_cost
+        return full
 
 
 def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
@@ -422,7 +513,7 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
     cost_fn : callable
         ``cost_fn(t_video, t_ref) -> d``, with ``t_video`` and ``t_ref``
         (N,) intp and ``d`` (N,) float: the cost ``d(t', t)`` of each pair.
-        Called on the band cells only, in row-major batches of at most
+        Called on the band cells only, row-major, in batches of at most
         ``batch_size`` cells. +inf forbids a cell; NaN is an error.
     n_video, n_ref : int
         T' video frames and T reference frames, both >= 2.
@@ -482,17 +573,17 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
     start_max = reach if open_begin else 0
     end_min = big_l - reach if open_end else big_l
 
-    band = band_mask(n_video, n_ref, beta=beta, start_max=start_max, end_min=end_min)
-    free = np.where(band, 0.0, np.inf)
-    d0, _ = _accumulate(free, w, start_max, allow_stay)
-    if not np.isfinite(d0[-1, end_min:]).any():
-        need = 0.5 / big_l
+    span = _band_span(n_video, n_ref, beta, start_max, end_min)
+    tv, tr = _span_cells(span)
+    free_d, free_back = _accumulate(span, np.zeros(tv.size), w, start_max, allow_stay)
+    try:
+        _backtrack(span, free_d, free_back, end_min)
+    except SportsRegError:
         raise InputError(
             f"beta={beta:g} gives a band of half-width {beta * big_l:.2f} reference frames, too "
             f"narrow for any path of {n_video} video frames (video longer than the band allows); "
-            f"raise beta (beta >= {need:.3g} always works)")
+            f"raise beta (beta >= {0.5 / big_l:.3g} always works)") from None
 
-    tv, tr = np.nonzero(band)
     values = np.empty(tv.size)
     for a in range(0, tv.size, batch_size):
         b = min(a + batch_size, tv.size)
@@ -505,19 +596,18 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
             raise InputError(f"cost_fn returned {d[i - a]} at video frame {tv[i]}, "
                              f"reference frame {tr[i]}")
         values[a:b] = d
-    cost = np.full((n_video, n_ref), np.inf)
-    cost[tv, tr] = values
 
-    big_d, back = _accumulate(cost, w, start_max, allow_stay)
+    big_d, back = _accumulate(span, values, w, start_max, allow_stay)
     try:
-        path = backtrack(big_d, back, end_min=end_min)
+        path = _backtrack(span, big_d, back, end_min)
     except SportsRegError:
         raise SportsRegError("every path in the band meets an infinite cost_fn value") from None
-    frame_cost = cost[np.arange(n_video), path]
+    frame_cost = values[_span_offsets(span)[:-1] + path - span[:, 0]]
     total = float(frame_cost.sum())
     return Correspondence(C=path, frame_cost=frame_cost, total_cost=total,
                           mean_cost=total / n_video, start=int(path[0]), end=int(path[-1]),
-                          window=w, allow_stay=allow_stay, band=band, cost=cost)
+                          window=w, allow_stay=allow_stay, n_ref=n_ref, band_span=span,
+                          band_cost=values)
 
 
 # --------------------------------------------------------------------------

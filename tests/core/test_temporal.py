@@ -349,7 +349,8 @@ def test_result_validation():
     ok = tp.correspondence(lambda a, b: np.abs(b - 2 * a).astype(float), 10, 19)
     fields = dict(C=ok.C, frame_cost=ok.frame_cost, total_cost=ok.total_cost,
                   mean_cost=ok.mean_cost, start=ok.start, end=ok.end, window=ok.window,
-                  allow_stay=False, band=ok.band, cost=ok.cost)
+                  allow_stay=False, n_ref=ok.n_ref, band_span=ok.band_span,
+                  band_cost=ok.band_cost)
     tp.Correspondence(**fields)
     bad_c = ok.C.copy()
     bad_c[3] = bad_c[2]                                     # a stay without allow_stay
@@ -357,6 +358,12 @@ def test_result_validation():
         tp.Correspondence(**{**fields, "C": bad_c, "end": bad_c[-1]})
     with pytest.raises(ValueError, match="start"):
         tp.Correspondence(**{**fields, "start": 1})
+    with pytest.raises(ValueError, match="band_cost"):
+        tp.Correspondence(**{**fields, "band_cost": ok.band_cost[:-1]})
+    narrow = ok.band_span.copy()
+    narrow[4] = ok.C[4] + 1, ok.C[4] + 1
+    with pytest.raises(ValueError, match="band"):
+        tp.Correspondence(**{**fields, "band_span": narrow})
 
 
 # --------------------------------------------------------------------------
@@ -417,18 +424,27 @@ def _best_time(fn, repeat=3):
     return best
 
 
-def test_accumulate_time_linear_in_video_and_flat_in_window():
+def test_time_linear_in_video_at_fixed_band_and_window():
+    # T = 4 T', band half-width 60 frames, w = 13: the band grows like T', the matrix like T'^2
+    def cheap(a, b):
+        return np.abs(b - 4.0 * a) * 0.01 + ((7 * a + 13 * b) % 17) * 0.001
+
+    def run(n_video):
+        n_ref = 4 * n_video
+        return _best_time(lambda: tp.correspondence(cheap, n_video, n_ref, k=3,
+                                                    beta=60 / (n_ref - 1)), repeat=2)
+
+    t_short, t_long = run(400), run(3200)
+    assert t_long < 16 * t_short                    # 8x the frames: ~8x, not the ~64x of T' x T
+
+
+def test_accumulate_time_flat_in_window():
     rng = np.random.default_rng(10)
-    n_ref = 2000
-
-    def run(n_video, w):
-        band = tp.band_mask(n_video, n_ref, beta=50 / (n_ref - 1))
-        cost = np.where(band, rng.random((n_video, n_ref)), INF)
-        return _best_time(lambda: tp.accumulate(cost, w=w))
-
-    t_short, t_long = run(300, 8), run(1200, 8)
-    assert t_long < 8 * t_short                     # 4x the frames: ~4x, far from 16x
-    t_narrow, t_wide = run(300, 8), run(300, 400)
+    n_video, n_ref = 300, 2000
+    band = tp.band_mask(n_video, n_ref, beta=50 / (n_ref - 1))
+    cost = np.where(band, rng.random((n_video, n_ref)), INF)
+    t_narrow = _best_time(lambda: tp.accumulate(cost, w=8))
+    t_wide = _best_time(lambda: tp.accumulate(cost, w=400))
     assert t_wide < 4 * t_narrow                    # a loop over the window would be ~50x
 
 
