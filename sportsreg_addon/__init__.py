@@ -1,15 +1,19 @@
-"""The Blender side of sportsreg: moves data between bpy and core, and draws."""
+"""The Blender side of sportsreg: moves data between bpy and core, and draws.
 
-classes = ()
+Modules register in order (settings, operators, panels, the headless command)
+and unregister in reverse. Core is imported only inside operators.
+"""
+
+from . import headless, operators, panels, props
+
+_modules = (props, operators, panels, headless)
 
 
 def register():
-    import bpy
-    for cls in classes:
-        bpy.utils.register_class(cls)
+    for mod in _modules:
+        mod.register()
 
 
 def unregister():
-    import bpy
-    for cls in reversed(classes):
-        bpy.utils.unregister_class(cls)
+    for mod in reversed(_modules):
+        mod.unregister()

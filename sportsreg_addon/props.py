@@ -38,6 +38,11 @@ def _reference_changed(self, context):
         self.reference_action = ad.action
 
 
+def _jump_to_worst(self, context):
+    if 0 <= self.results_index < len(self.results):
+        context.scene.frame_set(self.results[self.results_index].worst_frame)
+
+
 class SPORTSREG_PG_part_result(bpy.types.PropertyGroup):
     """One row of the results list: a body part's error over the clip."""
 
@@ -90,8 +95,13 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
         items=[("DETECT", "Detect", "Detect the reference's segment boundaries (§3.1)"),
                ("MARKERS", "Markers", "Use the 'sportsreg:ref' timeline markers as the "
                 "reference's segment boundaries")])
-    alpha: FloatProperty(name="α", default=0.5, min=0.0, soft_max=2.0,
-                         description="Velocity-direction change that marks a boundary")
+    alpha_deg: FloatProperty(
+        name="α", default=60.0, min=1.0, max=179.0,
+        description="Turn of the watched joint's motion direction that marks a boundary, "
+                    "degrees (paper: 60 for Tai Chi, 120 for golf)")
+    boundary_joint: StringProperty(name="Joint", default="RightHand",
+                                   description="Joint whose change of direction marks "
+                                               "segment boundaries (paper: right wrist)")
 
     # parameters
     preset: EnumProperty(
@@ -122,7 +132,7 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
     result_path: StringProperty(name="Result", subtype="FILE_PATH",
                                 description="The result.json last applied")
     results: CollectionProperty(type=SPORTSREG_PG_part_result)
-    results_index: IntProperty(name="Part", default=0)
+    results_index: IntProperty(name="Part", default=0, update=_jump_to_worst)
     mean_error_deg: FloatProperty(name="Mean Error", precision=1)
 
 
@@ -131,7 +141,8 @@ def settings_config(settings):
     return {"samples": settings.samples, "iterations": settings.iterations,
             "lam": settings.lam, "k": settings.k, "beta": settings.beta,
             "candidates": settings.candidates, "seed": settings.seed,
-            "alpha": settings.alpha, "open_ends": settings.open_ends}
+            "alpha_deg": settings.alpha_deg, "boundary_joint": settings.boundary_joint,
+            "open_ends": settings.open_ends}
 
 
 classes = (SPORTSREG_PG_part_result, SPORTSREG_PG_scene)

@@ -519,7 +519,6 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
             worst = int(np.nanargmax(col))
             row.worst_deg = float(col[worst])
             row.worst_frame = int(frames[worst])
-        settings.results_index = 0
         settings.mean_error_deg = float(result.get("summary", {}).get(
             "mean_error_deg", np.mean(arr["error"])))
         settings.result_path = source

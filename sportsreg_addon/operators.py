@@ -1,0 +1,514 @@
+"""Operators: gather settings, call one Blender I/O function or core, write back, report.
+
+Core and the heavy modules are imported inside ``execute`` / ``invoke``, so
+enabling the add-on is fast and a missing wheel gives a readable report.
+Domain errors (:class:`InputError`, :class:`SportsRegError`) become
+``self.report({'ERROR'}, ...)`` + ``{'CANCELLED'}``; anything else is a bug
+and keeps its traceback.
+"""
+
+import os
+import queue
+import threading
+
+import bpy
+from bpy.props import IntProperty, StringProperty
+
+__all__ = ["RegistrationJob", "Cancelled", "check_inputs", "registration_inputs",
+           "run_registration", "classes"]
+
+REF_MARKER = "sportsreg:ref"
+
+
+def _domain_errors():
+    from ..core.errors import InputError, SportsRegError
+    return (InputError, SportsRegError)
+
+
+def _abs(path):
+    return os.path.abspath(bpy.path.abspath(path)) if path else ""
+
+
+def _scene_fps(scene):
+    return scene.render.fps / scene.render.fps_base
+
+
+# ---------------------------------------------------------------------------
+# checks shared by the UI and the headless command line
+
+def check_inputs(context, settings):
+    """Problems that stop a registration, as messages that say what to do (list of str)."""
+    from . import body_model
+    problems = []
+    try:
+        body_model.armature_action(settings.reference)
+    except _domain_errors() as e:
+        problems.append(str(e) if settings.reference is not None else
+                        "no reference armature: pick the armature with the expert's motion")
+    scene = context.scene
+    if settings.source == "CLIP":
+        clip = settings.clip
+        if clip is None:
+            problems.append("no movie clip: open the performer's video in the Movie Clip "
+                            "editor and pick it")
+        else:
+            path = _abs(clip.filepath)
+            if not os.path.isfile(path) and not os.path.isdir(path):
+                problems.append(f"movie clip {clip.name!r}: cannot read {path!r}")
+            elif clip.frame_duration <= 0 or clip.size[0] == 0:
+                problems.append(f"movie clip {clip.name!r}: Blender cannot decode {path!r}")
+            elif abs(clip.fps - _scene_fps(scene)) > 1e-3 * max(clip.fps, 1.0):
+                problems.append(f"scene frame rate {_scene_fps(scene):g} fps differs from "
+                                f"the clip's {clip.fps:g} fps: set Output > Frame Rate to "
+                                "the clip's")
+    else:
+        if not os.path.isdir(_abs(settings.mask_dir)):
+            problems.append(f"mask folder {settings.mask_dir!r} does not exist")
+    if settings.camera_mode == "OBJECT":
+        cam = settings.camera
+        if cam is None:
+            problems.append("no camera object: pick one or choose Camera > Estimate")
+        elif cam.data.type != "ORTHO":
+            problems.append(f"camera {cam.name!r} is {cam.data.type.lower()}, not "
+                            "orthographic: the method's camera is scaled orthographic (§4)")
+    return problems
+
+
+def camera_from_object(ob, size):
+    """The core Camera of an orthographic camera object, for images of `size` (w, h)."""
+    import numpy as np
+    from ..core.camera import Camera
+    m = np.array(ob.matrix_world, dtype=float)
+    r, u, back = (m[:3, k] / np.linalg.norm(m[:3, k]) for k in range(3))
+    f = -back
+    elevation = np.degrees(-np.arcsin(np.clip(f[2], -1, 1)))
+    azimuth = np.degrees(np.arctan2(f[0], f[1]))
+    w, h = size
+    scale = w / ob.data.ortho_scale
+    p = m[:3, 3]
+    offset = ((w - 1) / 2.0 - scale * (p @ r), (h - 1) / 2.0 + scale * (p @ u))
+    return Camera(float(azimuth), float(elevation), float(scale), offset, (int(w), int(h)))
+
+
+def _reference_markers(scene, start):
+    return sorted(m.frame - start for m in scene.timeline_markers
+                  if m.name.startswith(REF_MARKER))
+
+
+def registration_inputs(context, settings):
+    """Everything the pipeline needs, read from bpy on the main thread (a dict).
+
+    InputError with every problem of :func:`check_inputs`.
+    """
+    from ..core.errors import InputError
+    from . import body_model
+    from .props import settings_config
+    problems = check_inputs(context, settings)
+    if problems:
+        raise InputError("; ".join(problems))
+    ref = settings.reference
+    motion = body_model.read_motion(ref, scene=context.scene)
+    config = settings_config(settings)
+    start = int(round(body_model.armature_action(ref).frame_range[0]))
+    if settings.boundaries == "MARKERS":
+        config["reference_boundaries"] = _reference_markers(context.scene, start)
+    inputs = {"motion": motion, "config": config, "armature": ref.name,
+              "output_dir": _abs(settings.output_dir) or os.path.abspath("sportsreg")}
+    if settings.source == "CLIP":
+        inputs["video"] = _abs(settings.clip.filepath)
+        inputs["clip"] = settings.clip.name
+        size = tuple(settings.clip.size)
+    else:
+        inputs["masks"] = _abs(settings.mask_dir)
+        size = None
+    inputs["background"] = _abs(settings.background) or None
+    if settings.camera_mode == "OBJECT":
+        if size is None:
+            from ..core.video import read_masks
+            size = read_masks(inputs["masks"], count=1).shape[1:][::-1]
+        inputs["camera"] = camera_from_object(settings.camera, size)
+    return inputs
+
+
+class Cancelled(Exception):
+    """Raised inside the worker by the progress callback once the user cancels."""
+
+
+def run_registration(inputs, progress):
+    """Run core's pipeline on `inputs` (from :func:`registration_inputs`) -> result dict.
+
+    Pure: no bpy, so it runs in a worker thread. `progress(stage, fraction)`
+    is called between steps (and raises :class:`Cancelled` to stop).
+    """
+    from ..core import pipeline
+    from ..core.errors import SportsRegError
+    if "video" in inputs:
+        from ..core.video import open_video
+        frames = open_video(inputs["video"])
+    else:
+        from ..core.video import read_masks
+        frames = read_masks(inputs["masks"])
+    progress("read", 0.0)
+    kwargs = {}
+    for key in ("camera", "background"):
+        if inputs.get(key) is not None:
+            kwargs[key] = inputs[key]
+    reg = pipeline.register(inputs["motion"], frames, inputs["config"], progress=progress,
+                            **kwargs)
+    result = reg.to_dict() if hasattr(reg, "to_dict") else reg
+    if not isinstance(result, dict):
+        raise SportsRegError("the pipeline gave no sportsreg.result/1 dict")
+    return result
+
+
+class RegistrationJob:
+    """A function run in a worker thread, reporting progress through a queue.
+
+    ``fn(progress)`` is called in the thread; ``progress(stage, fraction)``
+    queues a message and raises :class:`Cancelled` once :meth:`cancel` was
+    called. The main thread calls :meth:`poll` (e.g. from a modal timer).
+    The worker never touches bpy.
+    """
+
+    def __init__(self, fn):
+        self._fn = fn
+        self._queue = queue.Queue()
+        self._cancel = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="sportsreg", daemon=True)
+        self.result = None
+        self.error = None
+        self.stage, self.fraction = "start", 0.0
+
+    def _progress(self, stage, fraction=0.0):
+        if self._cancel.is_set():
+            raise Cancelled()
+        self._queue.put((str(stage), float(fraction)))
+
+    def _run(self):
+        try:
+            self.result = self._fn(self._progress)
+        except Cancelled:
+            pass
+        except BaseException as e:  # handed to the main thread, which reports it
+            self.error = e
+        finally:
+            self._queue.put(None)
+
+    def start(self):
+        self._thread.start()
+        return self
+
+    def cancel(self):
+        self._cancel.set()
+
+    @property
+    def cancelled(self):
+        return self._cancel.is_set()
+
+    def poll(self):
+        """Drain the queue -> True when the worker has finished."""
+        finished = False
+        while True:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                break
+            if item is None:
+                finished = True
+            else:
+                self.stage, self.fraction = item
+        return finished
+
+    def wait(self, timeout=None):
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+
+def _write_and_apply(context, settings, result):
+    """Write result.json to the output folder and apply it -> (path, apply_result info)."""
+    from ..core.io import write_json
+    from . import results
+    out = _abs(settings.output_dir) or os.path.abspath("sportsreg")
+    os.makedirs(out, exist_ok=True)
+    path = os.path.join(out, "result.json")
+    write_json(path, result)
+    info = results.apply_result(context, result, settings.reference,
+                                clip=settings.clip if settings.source == "CLIP" else None,
+                                source=path)
+    return path, info
+
+
+class SPORTSREG_OT_register_video(bpy.types.Operator):
+    """Register the reference motion against the performer's video (Esc cancels)"""
+
+    bl_idname = "sportsreg.register_video"
+    bl_label = "Register Video"
+    bl_options = {"REGISTER", "UNDO"}
+
+    _job = None
+    _timer = None
+
+    @classmethod
+    def poll(cls, context):
+        return getattr(context.scene, "sportsreg", None) is not None
+
+    def _finish(self, context, result):
+        settings = context.scene.sportsreg
+        try:
+            path, info = _write_and_apply(context, settings, result)
+        except _domain_errors() as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        for w in info["warnings"]:
+            self.report({"WARNING"}, w)
+        self.report({"INFO"}, f"registered {len(result['frames'])} frames, mean error "
+                              f"{settings.mean_error_deg:.1f}°: {path}")
+        return {"FINISHED"}
+
+    def execute(self, context):
+        # synchronous (headless, scripts): same steps, no thread
+        try:
+            inputs = registration_inputs(context, context.scene.sportsreg)
+            result = run_registration(inputs, lambda stage, fraction=0.0: None)
+        except _domain_errors() as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        return self._finish(context, result)
+
+    def invoke(self, context, event):
+        if context.window is None:
+            return self.execute(context)
+        try:
+            inputs = registration_inputs(context, context.scene.sportsreg)
+        except _domain_errors() as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        wm = context.window_manager
+        self._job = RegistrationJob(lambda progress: run_registration(inputs, progress)).start()
+        self._timer = wm.event_timer_add(0.2, window=context.window)
+        wm.progress_begin(0, 100)
+        wm.modal_handler_add(self)
+        self._status(context, "SportsReg: starting (Esc to cancel)")
+        return {"RUNNING_MODAL"}
+
+    def _status(self, context, text):
+        ws = getattr(context, "workspace", None)
+        if ws is not None:
+            ws.status_text_set(text)
+
+    def _cleanup(self, context):
+        wm = context.window_manager
+        if self._timer is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
+        wm.progress_end()
+        self._status(context, None)
+
+    def modal(self, context, event):
+        job = self._job
+        if event.type == "ESC":
+            job.cancel()
+            self._cleanup(context)
+            self.report({"WARNING"}, "registration cancelled; nothing was changed")
+            return {"CANCELLED"}
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        finished = job.poll()
+        context.window_manager.progress_update(int(100 * job.fraction))
+        self._status(context, f"SportsReg: {job.stage} {100 * job.fraction:.0f}% "
+                              "(Esc to cancel)")
+        if not finished:
+            return {"RUNNING_MODAL"}
+        self._cleanup(context)
+        if job.error is not None:
+            if isinstance(job.error, _domain_errors()):
+                self.report({"ERROR"}, str(job.error))
+                return {"CANCELLED"}
+            raise job.error
+        return self._finish(context, job.result)
+
+    def cancel(self, context):
+        if self._job is not None:
+            self._job.cancel()
+        self._cleanup(context)
+
+
+class SPORTSREG_OT_detect_boundaries(bpy.types.Operator):
+    """Detect the reference's segment boundaries (§3.1) as 'sportsreg:ref' timeline markers"""
+
+    bl_idname = "sportsreg.detect_boundaries"
+    bl_label = "Detect Boundaries"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        from ..core.boundaries import BoundaryParams, reference_boundaries
+        from . import body_model
+        settings = context.scene.sportsreg
+        try:
+            motion = body_model.read_motion(settings.reference, scene=context.scene)
+            params = BoundaryParams(alpha_deg=settings.alpha_deg,
+                                    joint=settings.boundary_joint)
+            found = reference_boundaries(motion, params=params)
+            start = int(round(body_model.armature_action(settings.reference).frame_range[0]))
+        except _domain_errors() as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        markers = context.scene.timeline_markers
+        for m in [m for m in markers if m.name.startswith(REF_MARKER)]:
+            markers.remove(m)  # ours from an earlier run
+        for k, b in enumerate(found):
+            markers.new(f"{REF_MARKER} {k}", frame=int(start + b))
+        settings.boundaries = "MARKERS"
+        self.report({"INFO"}, f"{len(found)} reference boundaries; move the markers to edit")
+        return {"FINISHED"}
+
+
+class SPORTSREG_OT_generate_capsule_body(bpy.types.Operator):
+    """Generate a capsule body skinned to the reference armature"""
+
+    bl_idname = "sportsreg.generate_capsule_body"
+    bl_label = "Generate Capsule Body"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        from . import body_model
+        try:
+            ob = body_model.make_capsule_body(context.scene.sportsreg.reference)
+        except _domain_errors() as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"made {ob.name!r} ({len(ob.data.vertices)} vertices)")
+        return {"FINISHED"}
+
+
+class _FileOperator:
+    filepath: StringProperty(subtype="FILE_PATH")
+    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
+
+    def invoke(self, context, event):
+        if not self.filepath:
+            self.filepath = getattr(self, "default_name", "")
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+
+class SPORTSREG_OT_load_result(_FileOperator, bpy.types.Operator):
+    """Load a result.json as keyframed annotations in a new collection"""
+
+    bl_idname = "sportsreg.load_result"
+    bl_label = "Load Result"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        from . import results
+        settings = context.scene.sportsreg
+        try:
+            data = results.load_result(_abs(self.filepath))
+            if settings.reference is None:
+                from ..core.errors import InputError
+                raise InputError("pick the reference armature the result was made with")
+            info = results.apply_result(context, data, settings.reference,
+                                        clip=settings.clip, source=_abs(self.filepath))
+        except _domain_errors() as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        for w in info["warnings"]:
+            self.report({"WARNING"}, w)
+        self.report({"INFO"}, f"loaded {len(data['frames'])} frames into "
+                              f"{info['collection'].name!r}")
+        return {"FINISHED"}
+
+
+class SPORTSREG_OT_export_result(_FileOperator, bpy.types.Operator):
+    """Save a copy of the current result.json"""
+
+    bl_idname = "sportsreg.export_result"
+    bl_label = "Export Result"
+    default_name = "result.json"
+
+    @classmethod
+    def poll(cls, context):
+        s = getattr(context.scene, "sportsreg", None)
+        return s is not None and bool(s.result_path)
+
+    def execute(self, context):
+        from ..core.io import write_json
+        from . import results
+        try:
+            data = results.load_result(context.scene.sportsreg.result_path)
+            write_json(_abs(self.filepath), data)
+        except _domain_errors() as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"wrote {self.filepath}")
+        return {"FINISHED"}
+
+
+class SPORTSREG_OT_export_overlay(_FileOperator, bpy.types.Operator):
+    """Write the video with the recovered skeleton and the expert's ghost drawn on it"""
+
+    bl_idname = "sportsreg.export_overlay"
+    bl_label = "Export Overlay Video"
+    filter_glob: StringProperty(default="*.mp4", options={"HIDDEN"})
+    default_name = "overlay.mp4"
+
+    @classmethod
+    def poll(cls, context):
+        s = getattr(context.scene, "sportsreg", None)
+        return s is not None and bool(s.result_path) and s.clip is not None
+
+    def execute(self, context):
+        from . import body_model, results
+        settings = context.scene.sportsreg
+        try:
+            data = results.load_result(settings.result_path)
+            names, parents, _ = body_model.bone_order(settings.reference)
+            n = results.write_overlay_video(data, _abs(settings.clip.filepath),
+                                            _abs(self.filepath), parents, names)
+        except _domain_errors() as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"wrote {n} frames to {self.filepath}")
+        return {"FINISHED"}
+
+
+class SPORTSREG_OT_jump_to_frame(bpy.types.Operator):
+    """Go to a frame of the results (a part's worst frame)"""
+
+    bl_idname = "sportsreg.jump_to_frame"
+    bl_label = "Jump to Frame"
+
+    frame: IntProperty(name="Frame", default=-1,
+                       description="Scene frame; -1: the selected part's worst frame")
+
+    def execute(self, context):
+        settings = context.scene.sportsreg
+        frame = self.frame
+        if frame < 0:
+            if not 0 <= settings.results_index < len(settings.results):
+                self.report({"ERROR"}, "no result row selected")
+                return {"CANCELLED"}
+            frame = settings.results[settings.results_index].worst_frame
+        context.scene.frame_set(frame)
+        return {"FINISHED"}
+
+
+classes = (
+    SPORTSREG_OT_register_video,
+    SPORTSREG_OT_detect_boundaries,
+    SPORTSREG_OT_generate_capsule_body,
+    SPORTSREG_OT_load_result,
+    SPORTSREG_OT_export_result,
+    SPORTSREG_OT_export_overlay,
+    SPORTSREG_OT_jump_to_frame,
+)
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+
+
+def unregister():
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)
