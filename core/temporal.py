@@ -40,6 +40,7 @@ __all__ = [
     "accumulate",
     "backtrack",
     "correspondence",
+    "correspondence_rigid",
     "sample_rigid",
     "dtw",
     "feature_cost",
@@ -295,7 +296,7 @@ def _backtrack(span, big_d, back, end_min):
     first = max(int(lo), end_min)
     last = big_d[off[-2] + first - lo:off[-1]]
     if last.size == 0 or not np.isfinite(last.min()):
-        raise SportsRegError(f"no path of finite cost ends at reference frames {end_min}..")
+        raise SportsRegError(f"no path of finite cost ends at reference frame {end_min} or later")
     path = np.empty(span.shape[0], dtype=np.intp)
     path[-1] = first + int(np.argmin(last))
     for r in range(span.shape[0] - 1, 0, -1):
@@ -310,8 +311,10 @@ def accumulate(cost, *, w, band=None, start_max=0, allow_stay=False):
     ``t = 0`` by default) and ``D(t', t) = d(t', t) + min D(t'-1, j)`` over
     predecessors ``j = t-1-w .. t-1`` (``.. t`` with ``allow_stay``). The
     work is a loop over t' only; each row is one sliding-window minimum over
-    the columns the band and the previous row leave open, so the cost is
-    O(T' (band width + w)), independent of w beyond that.
+    the columns the band and the previous row leave open, so the Python
+    work is O(T' (band width + w)), independent of w beyond that. (This
+    dense front end also copies the (T', T) arrays once at C speed;
+    :func:`correspondence` keeps only the band.)
 
     Parameters
     ----------
@@ -346,6 +349,7 @@ def accumulate(cost, *, w, band=None, start_max=0, allow_stay=False):
         c = np.where(m, c, np.inf)
     finite = np.isfinite(c)
     has = finite.any(axis=1)
+    # each row's run from its first to its last finite cell (holes stay +inf)
     span = np.stack([np.where(has, finite.argmax(axis=1), 0),
                      np.where(has, c.shape[1] - 1 - finite[:, ::-1].argmax(axis=1), -1)],
                     axis=1).astype(np.intp)
@@ -367,8 +371,8 @@ def backtrack(D, back, *, end_min=None):
     back : (T', T) array_like of intp
     end_min : int, optional
         Earliest reference frame the path may end at; the best end in
-        ``[end_min, T-1]`` is taken (default ``T - 1``: closed end, as in
-        the paper's ``C(L') = L``).
+        ``[end_min, T-1]`` is taken, the earliest among ties (default
+        ``T - 1``: closed end, as in the paper's ``C(L') = L``).
 
     Returns
     -------
@@ -443,6 +447,9 @@ class Correspondence:
         First and last reference frame of the band in each row.
     band_cost : (N,) ndarray of float
         ``d(t', t)`` of the band cells, row by row (+inf: forbidden cell).
+    rigid : (T', 4) ndarray of float, optional
+        T_t' as (dx, dy, log-scale, yaw) at ``(t', C(t'))``, when found by
+        :func:`correspondence_rigid`.
     """
 
     C: np.ndarray
@@ -456,6 +463,7 @@ class Correspondence:
     n_ref: int
     band_span: np.ndarray
     band_cost: np.ndarray
+    rigid: np.ndarray = None
 
     def __post_init__(self):
         c = _readonly(self.C, np.intp)
@@ -478,6 +486,11 @@ class Correspondence:
             raise ValueError("C breaks the temporal order or the window")
         if self.start != c[0] or self.end != c[-1]:
             raise ValueError("start and end must be C[0] and C[-1]")
+        if self.rigid is not None:
+            rigid = _readonly(self.rigid, float)
+            if rigid.shape != (c.size, 4) or not np.all(np.isfinite(rigid)):
+                raise ValueError(f"rigid must be finite ({c.size}, 4), got shape {rigid.shape}")
+            object.__setattr__(self, "rigid", rigid)
         for name, v in (("C", c), ("band_span", span), ("band_cost", cost), ("frame_cost", fc)):
             object.__setattr__(self, name, v)
         for name in ("total_cost", "mean_cost"):
@@ -608,6 +621,74 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
                           mean_cost=total / n_video, start=int(path[0]), end=int(path[-1]),
                           window=w, allow_stay=allow_stay, n_ref=n_ref, band_span=span,
                           band_cost=values)
+
+
+def correspondence_rigid(score_fn, n_video, n_ref, *, rng=None, iterations=2, sampling=None,
+                         **options):
+    """C and the rigid transforms T_t' together (§5), alternating DP and sampling.
+
+    Sampling T for every band cell would multiply the cost of the stage by
+    the samples per cell. Instead each pass runs the DP with one T per video
+    frame (the identity at first: stage 1's camera already places the
+    body), then samples T_t' afresh at the matched pairs ``(t', C(t'))``, all
+    video frames in one batched :func:`sample_rigid` call.
+
+    Parameters
+    ----------
+    score_fn : callable
+        ``score_fn(t_video, t_ref, params) -> d``: t_video and t_ref (N,)
+        intp, params (N, 4) as in :func:`sample_rigid`, d (N,) float, the
+        silhouette difference of reference frame t_ref moved by params
+        against video frame t_video.
+    n_video, n_ref : int
+        T' and T.
+    rng : None, int or numpy.random.Generator
+        For the sampling.
+    iterations : int, >= 1
+        DP passes; each is followed by sampling T_t' at its C.
+    sampling : dict, optional
+        Keyword options of :func:`sample_rigid` (n, rounds, elite_fraction,
+        translation_px, scale_range, yaw_deg).
+    **options
+        Keyword options of :func:`correspondence` (k, beta, open_begin,
+        open_end, open_fraction, allow_stay, batch_size).
+
+    Returns
+    -------
+    Correspondence
+        With ``rigid`` (T', 4) sampled at the returned C; ``frame_cost``
+        and the costs are those of the last DP pass.
+    """
+    if not callable(score_fn):
+        raise InputError(f"score_fn must be callable, got {type(score_fn).__name__}")
+    iterations = _count("iterations", iterations, 1)
+    sampling = dict(sampling or {})
+    unknown = set(sampling) - {"n", "rounds", "elite_fraction", "translation_px",
+                               "scale_range", "yaw_deg"}
+    if unknown:
+        raise InputError(f"sampling has unknown options: {', '.join(sorted(unknown))}")
+    n_video = _count("n_video", n_video, 2)
+    gen = np.random.default_rng(rng)
+    frames = np.arange(n_video)
+    rigid = np.zeros((n_video, 4))
+    for _ in range(iterations):
+        def cost_fn(tv, tr, rigid=rigid):
+            return score_fn(tv, tr, rigid[tv])
+        result = correspondence(cost_fn, n_video, n_ref, **options)
+        options["allow_stay"] = result.allow_stay       # warn once at most
+        c = result.C
+
+        def batch_score(params, c=c):
+            n = params.shape[1]
+            d = np.asarray(score_fn(np.repeat(frames, n), np.repeat(c, n),
+                                    params.reshape(-1, 4)), dtype=float)
+            if d.shape != (n_video * n,):
+                raise InputError(f"score_fn must return ({n_video * n},) scores, got shape {d.shape}")
+            return d.reshape(n_video, n)
+        rigid, _ = sample_rigid(batch_score, rng=gen, batch=n_video, **sampling)
+    fields = {name: getattr(result, name) for name in result.__dataclass_fields__}
+    fields["rigid"] = rigid
+    return Correspondence(**fields)
 
 
 # --------------------------------------------------------------------------

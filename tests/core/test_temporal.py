@@ -434,7 +434,7 @@ def test_time_linear_in_video_at_fixed_band_and_window():
         return _best_time(lambda: tp.correspondence(cheap, n_video, n_ref, k=3,
                                                     beta=60 / (n_ref - 1)), repeat=2)
 
-    t_short, t_long = run(400), run(3200)
+    t_short, t_long = run(250), run(2000)
     assert t_long < 16 * t_short                    # 8x the frames: ~8x, not the ~64x of T' x T
 
 
@@ -520,6 +520,52 @@ def test_sample_rigid_batch_solves_each_problem():
     assert params.shape == (3, 4) and values.shape == (3,)
     assert all(s == (3, 200, 4) for s in seen)
     assert np.all(np.abs(params - opts) <= [0.6, 0.6, 0.012, 1.0])
+
+
+# --------------------------------------------------------------------------
+# C and T_t' together
+
+def rigid_world(n_video=40, n_ref=150):
+    """A score whose best cell is (t', C_true(t')) moved by P_true(t'), like d_S."""
+    c_true = warp(n_video, 0, n_ref - 1)
+    p_true = np.column_stack([np.linspace(-8, 8, n_video), 4 * np.sin(np.arange(n_video) / 6),
+                              np.full(n_video, math.log(1.08)), np.linspace(10, -10, n_video)])
+    scale = np.array([10.0, 10.0, 0.1, 15.0])
+    calls = []
+
+    def score(tv, tr, params):
+        calls.append(tv.size)
+        mismatch = (((params - p_true[tv]) / scale) ** 2).sum(axis=-1)
+        noise = ((7 * tv + 13 * tr) % 17) / 1700         # fixed per cell, < 0.01
+        return mismatch + 0.05 * np.abs(tr - c_true[tv]) + noise
+    return score, c_true, p_true, calls
+
+
+def test_correspondence_rigid_recovers_warp_and_transforms():
+    score, c_true, p_true, calls = rigid_world()
+    res = tp.correspondence_rigid(score, 40, 150, rng=0)
+    np.testing.assert_array_equal(res.C, c_true)
+    assert res.rigid.shape == (40, 4)
+    assert np.all(np.abs(res.rigid - p_true) <= [1.5, 1.5, 0.015, 2.0])
+    # per iteration: one DP over the band plus one batched sampling of all frames per round
+    assert max(calls) <= 65536 and len(calls) <= 2 * (math.ceil(res.band_cost.size / 65536) + 4)
+
+
+def test_correspondence_rigid_deterministic_and_options_pass_through():
+    score, c_true, _, _ = rigid_world()
+    a = tp.correspondence_rigid(score, 40, 150, rng=3, iterations=1, beta=0.3,
+                                sampling={"n": 100, "rounds": 3})
+    b = tp.correspondence_rigid(score, 40, 150, rng=3, iterations=1, beta=0.3,
+                                sampling={"n": 100, "rounds": 3})
+    np.testing.assert_array_equal(a.rigid, b.rigid)
+    assert a.band.sum() == tp.band_mask(40, 150, beta=0.3).sum()
+    with pytest.raises(InputError, match="sampling.*bogus"):
+        tp.correspondence_rigid(score, 40, 150, sampling={"bogus": 1})
+    with pytest.raises(InputError, match="iterations"):
+        tp.correspondence_rigid(score, 40, 150, iterations=0)
+    with pytest.raises(InputError, match="score_fn must return"):
+        tp.correspondence_rigid(lambda tv, tr, p: np.zeros(tv.size) if p.ndim == 2 and
+                                np.all(p == 0) else np.zeros(2), 40, 150)
 
 
 # --------------------------------------------------------------------------
