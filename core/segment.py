@@ -18,7 +18,7 @@ Both images are lightly blurred. With ``I`` the frame's and ``E`` the plate's
 RGB colour, the *brightness ratio* ``α = I·E / E·E`` is how much darker or
 brighter ``I`` is than ``E`` along ``E``'s own colour, and the *chroma
 distortion* ``c = |I − αE| / (α|E| + c0)`` is how far ``I`` is from any
-scaled version of ``E`` (a sine of the colour angle, damped in the dark). A
+scaled version of ``E`` (the tangent of the colour angle, damped in the dark). A
 lighting flicker scales the whole frame: ``α`` is divided by its median over
 the frame. A cast shadow darkens the plate without changing its colour: ``c``
 stays small and ``α`` drops below 1. So the difference ``d`` (in units of the
@@ -68,7 +68,7 @@ class SegmentParams:
     Attributes
     ----------
     chroma_sigma : float
-        Chroma distortion (sine of the colour angle) that counts as one unit of ``d``.
+        Chroma distortion (tangent of the colour angle) that counts as one unit of ``d``.
     bright_sigma : float
         Relative brightening that counts as one unit of ``d``.
     shadow_min : float
@@ -104,9 +104,9 @@ class SegmentParams:
     shadow_min: float = 0.4
     dark_sigma: float = 0.1
     dark_level: float = 12.0
-    blur: float = 1.0
+    blur: float = 0.5
     floor: float = 1.0
-    low_ratio: float = 0.5
+    low_ratio: float = 0.4
     min_area: float = 0.002
     keep_ratio: float = 0.02
     keep_gap: float = 0.15
@@ -335,6 +335,9 @@ def _grabcut(frame, d, mask, high, low, params):
         return mask
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
     crop = np.ascontiguousarray(frame[y0:y1, x0:x1])
+    # GrabCut seeds its GMMs by k-means with OpenCV's (thread-local) RNG: reseed it per
+    # frame so that a frame's mask does not depend on what ran before.
+    cv2.setRNGSeed(0x5EED)
     cv2.grabCut(crop, gc, None, bgd, fgd, int(params.grabcut_iterations),
                 cv2.GC_INIT_WITH_MASK)
     refined = np.zeros_like(mask)

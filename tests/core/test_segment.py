@@ -1,0 +1,351 @@
+"""Tests of sportsreg.core.segment on synthetic scenes with a known body mask.
+
+The scene: a textured wall and a tiled floor, a stick figure with a red shirt,
+blue trousers and skin-coloured head and hands, swinging its arms, a soft
+cast shadow (half the light) on the floor from its feet, a global lighting
+flicker of ±10 % and sensor noise. It is drawn at twice the size and
+averaged down, so edges are mixed pixels; the true mask is coverage ≥ 0.5.
+"""
+
+import cv2
+import numpy as np
+import pytest
+
+from sportsreg.core import segment as seg
+from sportsreg.core.errors import InputError, SportsRegError
+from sportsreg.core.segment import (FrameStatus, SegmentParams, clean_mask, difference,
+                                    estimate_background, frame_status, mask_iou, segment,
+                                    segment_with_plate)
+from sportsreg.core.video import open_video
+
+W, H, SS = 320, 240, 2
+FLOOR = 0.62                                   # the floor starts at this height fraction
+COLOURS = {"trousers": (40, 50, 110), "shirt": (200, 40, 50), "skin": (225, 180, 150)}
+
+
+def _background(rng):
+    h, w = H * SS, W * SS
+    y, x = np.mgrid[0:h, 0:w].astype(np.float32)
+    img = np.empty((h, w, 3), np.float32)
+    img[..., 0] = 150 + 40 * x / w
+    img[..., 1] = 160 - 30 * y / h
+    img[..., 2] = 120 + 30 * np.sin(x / 37.0)
+    tile = ((x // 40 + y // 24) % 2)[..., None]
+    floor = np.array([170, 150, 110], np.float32) * (0.9 + 0.12 * tile)
+    img = np.where((y >= FLOOR * h)[..., None], floor, img)
+    img += 60 * cv2.GaussianBlur(rng.normal(0, 1, (h, w, 3)).astype(np.float32), (0, 0), 6)
+    img += 10 * cv2.GaussianBlur(rng.normal(0, 1, (h, w, 3)).astype(np.float32), (0, 0), 1.2)
+    return np.clip(img, 0, 255)
+
+
+def _figure(cx, arm_angle, lean):
+    """Supersampled coverage (h, w) float32 per colour, and the hip position."""
+    s = SS
+    hip = np.array([cx, 150.0]) * s
+    neck = hip + np.array([lean * 40, -62.0]) * s
+    layers = {k: np.zeros((H * s, W * s), np.uint8) for k in COLOURS}
+
+    def line(layer, a, b, width):
+        cv2.line(layers[layer], tuple(np.int32(a)), tuple(np.int32(b)), 255, int(width * s))
+
+    line("shirt", hip, neck, 30)
+    for dx in (-12, 12):
+        line("trousers", hip + [dx * s * 0.6, 0], hip + np.array([dx * 1.4, 68.0]) * s, 13)
+    shoulder = neck + np.array([0, 8.0]) * s
+    for sign in (-1, 1):
+        a = np.radians(arm_angle + sign * 12)
+        u = np.array([np.sin(a), np.cos(a)])
+        elbow, hand = shoulder + u * 30 * s, shoulder + u * 56 * s
+        line("shirt", shoulder, elbow, 11)
+        line("shirt", elbow, hand, 9)
+        cv2.circle(layers["skin"], tuple(np.int32(hand)), 6 * s, 255, -1)
+    cv2.circle(layers["skin"], tuple(np.int32(neck + [0, -14 * s])), 12 * s, 255, -1)
+    return {k: v.astype(np.float32) / 255 for k, v in layers.items()}, hip
+
+
+def _shadow(cover, hip):
+    """The body flattened onto the floor behind the feet, soft-edged."""
+    feet = hip[1] + 68 * SS
+    m = np.float32([[1, -0.9, 0.9 * feet], [0, 0.3, 0.7 * feet]])
+    sh = cv2.GaussianBlur(cv2.warpAffine(cover, m, cover.shape[::-1]), (0, 0), 2.0 * SS)
+    sh[: int(FLOOR * sh.shape[0])] = 0
+    return np.clip(sh, 0, 1)
+
+
+def _render(bg, cx, arm, lean, gain, rng, person=True):
+    img = bg.copy()
+    cover = shade = np.zeros(bg.shape[:2], np.float32)
+    if person:
+        layers, hip = _figure(cx, arm, lean)
+        cover = np.max(np.stack(list(layers.values())), axis=0)
+        shade = _shadow(cover, hip)
+        img *= (1 - 0.5 * shade)[..., None]
+        for k, a in layers.items():
+            img = img * (1 - a[..., None]) + np.float32(COLOURS[k]) * a[..., None]
+    small = cv2.resize(img * gain, (W, H), interpolation=cv2.INTER_AREA)
+    frame = np.clip(small + rng.normal(0, 2.0, small.shape), 0, 255).round().astype(np.uint8)
+    body = cv2.resize(cover, (W, H), interpolation=cv2.INTER_AREA) >= 0.5
+    shadow = (cv2.resize(shade, (W, H), interpolation=cv2.INTER_AREA) >= 0.25) & ~body
+    return frame, body, shadow
+
+
+def make_clip(n=12, seed=0, *, move=0.0, person=True, flicker=0.1):
+    """(frames (n, H, W, 3) uint8, plate (H, W, 3) uint8, body masks, shadow masks)."""
+    rng = np.random.default_rng(seed)
+    bg = _background(rng)
+    small = cv2.resize(bg, (W, H), interpolation=cv2.INTER_AREA)
+    plate = np.clip(small + rng.normal(0, 2.0, small.shape), 0, 255).round().astype(np.uint8)
+    out = []
+    for t in range(n):
+        u = t / max(1, n - 1)
+        out.append(_render(bg, 120 + move * (u - 0.5), 160 * np.sin(np.pi * u) - 20,
+                           0.2 * np.sin(3 * u), 1 + flicker * np.sin(2.3 * t), rng, person))
+    frames, bodies, shadows = (np.stack(x) for x in zip(*out))
+    return frames, plate, bodies, shadows
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return make_clip(12, seed=0)
+
+
+def _shadow_fraction(masks, shadows):
+    return (masks & shadows).sum() / shadows.sum()
+
+
+# -- the scene is what it claims to be ---------------------------------------------
+def test_scene_has_a_real_shadow_and_flicker(scene):
+    frames, plate, bodies, shadows = scene
+    assert shadows.sum(axis=(1, 2)).min() > 500                 # a big shadow every frame
+    naive = np.abs(frames.astype(int) - plate).max(axis=3) > 30  # plain RGB difference
+    assert naive[shadows].mean() > 0.8                           # ...would call it body
+    assert np.ptp(frames[:, :20, :20].mean(axis=(1, 2, 3))) > 20  # the light flickers
+
+
+# -- (b) with a plate ------------------------------------------------------------------
+def test_with_plate_matches_truth_and_ignores_shadow(scene):
+    frames, plate, bodies, shadows = scene
+    masks = segment_with_plate(frames, plate)
+    iou = mask_iou(masks, bodies)
+    assert iou.shape == (len(frames),)
+    assert iou.mean() >= 0.95 and iou.min() >= 0.93
+    assert _shadow_fraction(masks, shadows) < 0.01
+
+
+def test_with_plate_without_grabcut(scene):
+    frames, plate, bodies, shadows = scene
+    masks = segment_with_plate(frames, plate, grabcut=False)
+    assert mask_iou(masks, bodies).mean() >= 0.92
+    assert _shadow_fraction(masks, shadows) < 0.02
+
+
+def test_shadow_tolerance_is_what_keeps_the_shadow_out(scene):
+    frames, plate, bodies, shadows = scene
+    strict = SegmentParams(shadow_min=0.9, grabcut_iterations=0)   # no room for shadows
+    masks = segment_with_plate(frames[:3], plate, params=strict)
+    assert _shadow_fraction(masks, shadows[:3]) > 0.3
+
+
+def test_from_a_compressed_video_file(tmp_path, scene):
+    frames, plate, bodies, shadows = scene
+    path = tmp_path / "take.avi"
+    from sportsreg.core.video import write_video
+    write_video(path, list(frames) + [plate], 25)
+    decoded_plate = list(open_video(path, start=len(frames)))[0]
+    reader = open_video(path, stop=len(frames))
+    masks = segment_with_plate(reader, decoded_plate)
+    assert mask_iou(masks, bodies).mean() >= 0.93
+    assert _shadow_fraction(masks, shadows) < 0.02
+
+
+def test_difference_hand_worked():
+    plate = np.full((20, 20, 3), 200, np.uint8)
+    plate[..., 0] = 100                                  # colour (100, 200, 200)
+    frame = plate.copy()
+    frame[0, 0] = (60, 120, 120)                         # 0.6 x plate: a shadow
+    frame[0, 1] = (20, 40, 40)                           # 0.2 x plate: darker than shadows
+    frame[0, 2] = (124, 248, 248)                        # 1.24 x plate: brighter
+    frame[0, 3] = (200, 100, 100)                        # another hue
+    p = SegmentParams(blur=0, dark_level=0)
+    d = difference(frame, plate, params=p)
+    assert d[5, 5] == pytest.approx(0, abs=0.05)
+    assert d[0, 0] == pytest.approx(0, abs=0.05)
+    assert d[0, 1] == pytest.approx((0.4 - 0.2) / 0.1, abs=0.05)
+    assert d[0, 2] == pytest.approx(0.24 / 0.12, abs=0.05)
+    # (200,100,100) vs (100,200,200): alpha = 2/3, residual (133, -33, -33), |alpha E| = 200,
+    # their ratio the tangent of the angle between the colours
+    angle = np.arccos(6 / (np.sqrt(6) * 3))
+    assert d[0, 3] == pytest.approx(np.tan(angle) / 0.05, rel=0.01)
+    # a global change of light (gain 0.8) is not a difference
+    dim = difference((frame * 0.8).round().astype(np.uint8), plate, params=p)
+    assert dim[5, 5] == pytest.approx(0, abs=0.05) and dim[0, 0] == pytest.approx(0, abs=0.05)
+
+
+def test_flicker_and_noise_stay_below_the_floor(scene):
+    frames, plate, bodies, shadows = scene
+    gains = 1 + 0.1 * np.sin(2.3 * np.arange(len(frames)))
+    t = int(np.argmax(np.abs(gains - 1)))
+    d = difference(frames[t], plate)
+    empty = ~cv2.dilate(bodies[t].astype(np.uint8), np.ones((5, 5))).astype(bool) & ~shadows[t]
+    assert np.percentile(d[empty], 99) < SegmentParams().floor
+    assert np.percentile(d[bodies[t]], 10) > 1.5 * SegmentParams().floor
+
+
+def test_no_person_raises_and_names_the_file(tmp_path):
+    frames, plate, _, _ = make_clip(6, seed=4, person=False)
+    with pytest.raises(SportsRegError, match="no person found in any frame of the clip"):
+        segment_with_plate(frames, plate)
+    folder = tmp_path / "empty_scene"
+    folder.mkdir()
+    for i, f in enumerate(frames):
+        cv2.imwrite(str(folder / f"{i}.png"), cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
+    with pytest.raises(SportsRegError, match="empty_scene"):
+        segment(open_video(folder, fps=25), plate=plate)
+    with pytest.raises(SportsRegError, match="no person"):
+        segment(frames)                              # no plate either
+
+
+def test_status_flags_frames_without_person_and_at_border():
+    frames, plate, bodies, _ = make_clip(4, seed=5, move=0)
+    empty, _, _, _ = make_clip(2, seed=5, person=False)
+    edge, _, edge_bodies, _ = make_clip(3, seed=5, move=200)      # starts at x = 20
+    clip = np.concatenate([empty, frames, edge[:1]])
+    r = segment(clip, plate=plate)
+    assert r.masks.shape == clip.shape[:3] and r.background.shape == plate.shape
+    assert list(r.status[:2]) == [FrameStatus.NO_PERSON] * 2
+    assert not r.masks[:2].any()
+    assert list(r.status[2:6]) == [FrameStatus.OK] * 4
+    assert r.status[6] == FrameStatus.AT_BORDER
+    assert edge_bodies[0][:, 0].any()                        # the truth does touch it
+
+
+def test_frame_status_hand_worked():
+    m = np.zeros((3, 5, 6), bool)
+    m[1, 2, 2] = True
+    m[2, 4, 3] = True
+    assert list(frame_status(m)) == [FrameStatus.NO_PERSON, FrameStatus.OK,
+                                     FrameStatus.AT_BORDER]
+
+
+def test_bad_frames():
+    plate = np.zeros((24, 32, 3), np.uint8)
+    with pytest.raises(InputError, match="frame 1: size 30x24 differs"):
+        segment_with_plate([plate, np.zeros((24, 30, 3), np.uint8)], plate)
+    with pytest.raises(InputError, match=r"frame 0: expected \(H, W, 3\) uint8"):
+        segment_with_plate([plate.astype(float)], plate)
+    with pytest.raises(InputError, match="no frames"):
+        segment_with_plate([], plate)
+    with pytest.raises(ValueError, match="plate"):
+        segment_with_plate([plate], plate[..., 0])
+
+
+def test_params_are_checked():
+    with pytest.raises(ValueError, match="shadow_min"):
+        SegmentParams(shadow_min=1.5)
+    with pytest.raises(ValueError, match="grabcut_iterations"):
+        SegmentParams(grabcut_iterations=-1)
+    with pytest.raises(ValueError, match="floor"):
+        SegmentParams(floor=0)
+
+
+# -- cleaning -----------------------------------------------------------------------
+def test_clean_mask_keeps_a_split_limb_drops_far_blobs_and_speckle():
+    m = np.zeros((200, 200), bool)
+    m[50:150, 80:120] = True                 # body
+    m[60:66, 124:150] = True                 # forearm, cut off by a 4-pixel gap
+    m[10:22, 5:17] = True                    # a blob far away, 144 pixels
+    m[180, 180] = m[100, 30] = True          # speckle
+    m[100:104, 100:104] = False              # a small hole in the body
+    m[60:140, 95:97] = False                 # a long thin gap: stays (not small)... nearly
+    out = clean_mask(m)
+    assert out[62, 140] and out[102, 102]
+    assert not out[15, 10] and not out[180, 180] and not out[100, 30]
+    tiny = np.zeros((200, 200), bool)
+    tiny[5:8, 5:8] = True                    # below min_area: no person
+    assert not clean_mask(tiny).any()
+
+
+def test_clean_mask_keeps_a_big_hole():
+    m = np.zeros((200, 200), bool)
+    m[40:160, 60:140] = True
+    m[70:130, 80:120] = False                # the gap between arm and torso, 2400 pixels
+    out = clean_mask(m)
+    assert not out[100, 100] and out[50, 70]
+
+
+def test_mask_iou_hand_worked():
+    a = np.zeros((4, 4), bool)
+    b = np.zeros((4, 4), bool)
+    a[:2, :2] = True                          # 4 pixels
+    b[1:3, 1:3] = True                        # 4 pixels, 1 shared
+    assert mask_iou(a, b) == pytest.approx(1 / 7)
+    assert mask_iou(a, a) == 1.0
+    assert mask_iou(np.zeros((4, 4)), np.zeros((4, 4))) == 1.0
+    assert list(mask_iou(np.stack([a, a]), np.stack([b, a]))) == pytest.approx([1 / 7, 1])
+    with pytest.raises(ValueError):
+        mask_iou(a, b[:3])
+
+
+# -- (c) no plate ---------------------------------------------------------------------
+def test_background_from_a_moving_performer():
+    frames, plate, bodies, shadows = make_clip(24, seed=2, move=160)
+    est = estimate_background(frames)
+    assert np.abs(est.astype(int) - plate).mean() < 6
+    r = segment(frames)
+    iou = mask_iou(r.masks, bodies)
+    assert iou.mean() >= 0.85
+    assert _shadow_fraction(r.masks, shadows) < 0.05
+
+
+def test_a_still_performer_needs_the_prior():
+    frames, plate, bodies, shadows = make_clip(16, seed=3, move=0)
+    assert mask_iou(segment(frames, grabcut=False).masks, bodies).mean() < 0.5
+    # the caller's prior: the projected reference posture, here the truth grown by 6 px
+    grow = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (13, 13))
+    prior = np.stack([cv2.dilate(b.astype(np.uint8), grow) > 0 for b in bodies])
+    r = segment(frames, prior=prior)
+    assert mask_iou(r.masks, bodies).mean() >= 0.85
+    assert _shadow_fraction(r.masks, shadows) < 0.05
+    # one seed mask for the whole clip (where the person probably is)
+    r = segment(frames, prior=prior.any(axis=0))
+    assert mask_iou(r.masks, bodies).mean() >= 0.85
+
+
+def test_background_from_a_streamed_reader(tmp_path):
+    frames, plate, bodies, _ = make_clip(12, seed=6, move=160)
+    folder = tmp_path / "seq"
+    folder.mkdir()
+    for i, f in enumerate(frames):
+        cv2.imwrite(str(folder / f"{i}.png"), cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
+    reader = open_video(folder, fps=25)
+    assert np.array_equal(estimate_background(reader), estimate_background(frames))
+    assert np.array_equal(estimate_background(iter(frames)), estimate_background(frames))
+    r = segment(reader)
+    assert np.array_equal(r.masks, segment(frames).masks)
+
+
+def test_mog2_alternative():
+    frames, plate, bodies, _ = make_clip(24, seed=2, move=160)
+    est = estimate_background(frames, method="mog2")
+    assert est.shape == plate.shape and est.dtype == np.uint8
+    far = ~cv2.dilate(bodies.any(axis=0).astype(np.uint8), np.ones((9, 9))).astype(bool)
+    assert np.abs(est.astype(int) - plate)[far].mean() < 8
+    with pytest.raises(ValueError, match="prior"):
+        estimate_background(frames, method="mog2", prior=bodies)
+
+
+def test_estimate_background_bad_input():
+    frames, _, bodies, _ = make_clip(4, seed=7)
+    with pytest.raises(ValueError, match="prior must be"):
+        estimate_background(frames, prior=bodies[:, :10])
+    with pytest.raises(SportsRegError, match="no background"):
+        estimate_background(frames, prior=np.ones(frames.shape[1:3], bool))
+    with pytest.raises(ValueError, match="method"):
+        estimate_background(frames, method="mean")
+    with pytest.raises(InputError, match="frame 1: size"):
+        estimate_background([frames[0], frames[1, :100]])
+
+
+def test_module_exports():
+    for name in seg.__all__:
+        assert hasattr(seg, name)
