@@ -1,0 +1,434 @@
+"""Results as keyframed annotations, the body model from Blender, overlays, headless saving.
+
+The result files are built from a real take: 20 performer frames made from the
+golf reference (every 3rd frame, each joint bent by a random rotation, the
+whole body turned and moved), so the true postures, C and errors are known.
+"""
+
+import hashlib
+import json
+
+import numpy as np
+import pytest
+
+import bpy
+
+from sportsreg.core import rotations as rot
+from sportsreg.core.body import Body
+from sportsreg.core.bvh import read_bvh
+from sportsreg.core.errors import InputError
+
+TAKE = "golf_cmu64_01.bvh"
+SCALE = 0.05644
+T2 = 20
+TOL = 1e-3  # metres
+
+
+def _result(motion, c, rotations, root, *, camera=None):
+    sk = motion.skeleton
+    body = Body.from_skeleton(sk)
+    g, pos = sk.forward_kinematics(rotations, root)
+    gr, rpos = motion.forward_kinematics()
+    err = body.posture_error(body.part_frames(g, pos)[0],
+                             body.part_frames(gr[c], rpos[c])[0])
+    cam = camera or {"model": "scaled_orthographic", "azimuth_deg": 10.0,
+                     "elevation_deg": 5.0, "scale_px_per_m": 80.0,
+                     "offset_px": [160.0, 200.0], "size": [320, 240]}
+    frames = [{"t": t, "reference_frame": int(c[t]), "error_deg": float(err[t].mean()),
+               "part_error_deg": {p: float(err[t, k]) for k, p in enumerate(body.names)},
+               "positions": {n: pos[t, j].tolist() for j, n in enumerate(sk.names)},
+               "reference_positions": {n: rpos[c[t], j].tolist()
+                                       for j, n in enumerate(sk.names)},
+               "candidates": 20} for t in range(len(c))]
+    return {"schema": "sportsreg.result/1",
+            "reference": {"source": TAKE, "frames": motion.n_frames, "fps": motion.fps},
+            "video": {"source": "performer.mp4", "frames": len(c), "fps": 30.0,
+                      "size": cam["size"]},
+            "camera": cam, "parts": list(body.names), "joints": list(sk.names),
+            "boundaries": {"reference": [0, 60], "performer": [0, 7, 19]},
+            "frames": frames,
+            "summary": {"mean_error_deg": float(err.mean()), "seconds": {}}}, pos, err, body
+
+
+@pytest.fixture
+def take(mocap_dir, clean_scene):
+    """(armature, core motion, result dict, true positions, part errors, body, rotations)."""
+    from sportsreg.sportsreg_addon import blender_io
+    path = mocap_dir / TAKE
+    if not path.is_file():
+        pytest.skip(f"{path} is missing")
+    motion = read_bvh(path, scale=SCALE)
+    arm = blender_io.import_bvh(path, scale=SCALE)
+    rng = np.random.default_rng(7)
+    c = np.arange(T2) * 3
+    r = motion.rotations[c] @ rot.axis_angle_to_matrix(
+        rng.normal(scale=0.25, size=(T2, motion.skeleton.n_joints, 3)))
+    yaw = rot.axis_angle_to_matrix(np.array([0.0, 0.0, 0.4]))
+    r[:, 0] = yaw @ r[:, 0]
+    root = motion.root[c] @ yaw.T + np.array([0.6, -0.3, 0.0])
+    result, pos, err, body = _result(motion, c, r, root)
+    return arm, motion, result, pos, err, body, r
+
+
+def _bag(ob):
+    ad = ob.animation_data
+    return ad.action.layers[0].strips[0].channelbag(ad.action_slot)
+
+
+def _keys(fc):
+    co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
+    fc.keyframe_points.foreach_get("co", co)
+    return co.reshape(-1, 2)
+
+
+def _file_state():
+    """A digest of everything a registration might touch in the file."""
+    h = hashlib.sha1()
+    for name in ("objects", "actions", "collections", "meshes", "armatures", "cameras",
+                 "movieclips", "images"):
+        h.update(f"{name}:{sorted(x.name for x in getattr(bpy.data, name))}".encode())
+    scene = bpy.context.scene
+    h.update(repr([(m.name, m.frame) for m in scene.timeline_markers]).encode())
+    h.update(repr((scene.frame_current, scene.frame_start, scene.frame_end,
+                   scene.render.fps)).encode())
+    for ob in bpy.data.objects:
+        h.update(np.array(ob.matrix_world).tobytes())
+        if ob.type == "ARMATURE":
+            n = len(ob.pose.bones)
+            buf = np.empty(4 * n, dtype=np.float32)
+            ob.pose.bones.foreach_get("rotation_quaternion", buf)
+            h.update(buf.tobytes())
+            ad = ob.animation_data
+            if ad and ad.action:
+                for layer in ad.action.layers:
+                    for strip in layer.strips:
+                        for bag in strip.channelbags:
+                            for fc in bag.fcurves:
+                                h.update(fc.data_path.encode())
+                                h.update(_keys(fc).tobytes())
+    return h.hexdigest()
+
+
+# --- apply_result -----------------------------------------------------------
+
+def test_apply_result_keys_the_recovered_posture(take):
+    from sportsreg.sportsreg_addon import blender_io, results
+    arm, motion, result, pos, err, body, _ = take
+    names = list(motion.skeleton.names)
+    info = results.apply_result(bpy.context, result, arm)
+    assert info["warnings"] == []
+    col = info["collection"]
+    assert col.name == "SportsReg Results"
+    assert {info["performer"], info["ghost"], info["camera"]} <= set(col.objects)
+
+    perf = info["performer"]
+    bag = _bag(perf)
+    rot_curves = [fc for fc in bag.fcurves if fc.data_path.endswith("rotation_quaternion")]
+    assert len(rot_curves) == 4 * len(names)
+    for fc in bag.fcurves:  # one key per video frame, at scene frames 1..20
+        co = _keys(fc)
+        assert len(co) == T2
+        np.testing.assert_array_equal(co[:, 0], np.arange(T2) + bpy.context.scene.frame_start)
+
+    heads = blender_io.joint_positions(perf, names, np.arange(T2) + 1)
+    off = np.linalg.norm(heads - pos, axis=-1)
+    assert off.max() < TOL, f"joint {names[np.argmax(off.max(0))]} off by {off.max():.2e} m"
+    # the performer differs from the reference, so the check is not vacuous
+    assert np.linalg.norm(pos - motion.positions()[np.arange(T2) * 3], axis=-1).max() > 0.05
+
+    ghost = blender_io.joint_positions(info["ghost"], names, np.arange(T2) + 1)
+    ref = np.array([[f["reference_positions"][n] for n in names] for f in result["frames"]])
+    assert np.abs(ghost - ref).max() < TOL
+
+
+def test_apply_result_error_curves_and_markers(take):
+    from sportsreg.sportsreg_addon import results
+    arm, motion, result, pos, err, body, _ = take
+    info = results.apply_result(bpy.context, result, arm)
+    perf = info["performer"]
+    curves = {fc.data_path: fc for fc in _bag(perf).fcurves}
+    sk = motion.skeleton
+    for j, name in enumerate(sk.names):
+        fc = curves[f'pose.bones["{name}"]["sportsreg_error_deg"]']
+        p = body.joint_part[j]
+        np.testing.assert_allclose(_keys(fc)[:, 1], err[:, p], atol=1e-3)
+        # and Blender evaluates it: the property follows the frame
+    total = curves['["sportsreg_error_deg"]']
+    np.testing.assert_allclose(_keys(total)[:, 1], err.mean(1), atol=1e-3)
+    bpy.context.scene.frame_set(6)
+    assert perf["sportsreg_error_deg"] == pytest.approx(err[5].mean(), abs=1e-3)
+    hand = sk.names.index("RightHand")
+    assert perf.pose.bones["RightHand"]["sportsreg_error_deg"] == pytest.approx(
+        err[5, body.joint_part[hand]], abs=1e-3)
+
+    markers = sorted((m.name, m.frame) for m in bpy.context.scene.timeline_markers)
+    assert [f for _, f in markers] == [1, 8, 20]
+    # bones coloured: the worst part is redder than the best
+    mean = err.mean(0)
+    worst = sk.names[body.joint[np.argmax(mean)]]
+    best = sk.names[body.joint[np.argmin(mean)]]
+    cw = perf.pose.bones[worst].color
+    cb = perf.pose.bones[best].color
+    assert cw.palette == "CUSTOM"
+    assert cw.custom.normal[0] - cw.custom.normal[1] > cb.custom.normal[0] - cb.custom.normal[1]
+
+
+def test_apply_result_leaves_the_users_data_alone(take):
+    from sportsreg.sportsreg_addon import results
+    arm, motion, result, *_ = take
+    action = arm.animation_data.action
+    keys = [_keys(fc).copy() for fc in _bag(arm).fcurves]
+    frame = bpy.context.scene.frame_current
+    results.apply_result(bpy.context, result, arm)
+    assert arm.animation_data.action == action
+    after = [_keys(fc) for fc in _bag(arm).fcurves]
+    assert all(np.array_equal(a, b) for a, b in zip(keys, after)) and len(keys) == len(after)
+    assert bpy.context.scene.frame_current == frame
+    assert arm.data.users == 1  # the copies have their own armature data
+    # a second apply makes a second collection, never overwrites the first
+    info = results.apply_result(bpy.context, result, arm)
+    assert info["collection"].name == "SportsReg Results.001"
+
+
+def test_apply_result_with_explicit_rotations(take):
+    from sportsreg.sportsreg_addon import blender_io, results
+    arm, motion, result, pos, err, body, r = take
+    for f, rt in zip(result["frames"], r):
+        f["rotations"] = {n: rt[j].tolist() for j, n in enumerate(motion.skeleton.names)}
+    info = results.apply_result(bpy.context, result, arm)
+    heads = blender_io.joint_positions(info["performer"], motion.skeleton.names,
+                                       np.arange(T2) + 1)
+    assert np.abs(heads - pos).max() < TOL
+    # the twist is the given one: bone rotations equal the given local rotations
+    from sportsreg.sportsreg_addon import body_model
+    back = body_model.read_motion(info["performer"], frames=np.arange(T2) + 1)
+    assert rot.rotation_angle(back.rotations, r).max() < 0.05  # degrees
+
+
+def test_apply_result_bad_input(take):
+    from sportsreg.sportsreg_addon import results
+    arm, motion, result, *_ = take
+    with pytest.raises(InputError, match="schema"):
+        results.apply_result(bpy.context, {**result, "schema": "other/1"}, arm)
+    bad = json.loads(json.dumps(result))
+    bad["joints"][3] = "NoSuchBone"
+    for f in bad["frames"]:
+        f["positions"]["NoSuchBone"] = [0, 0, 0]
+    with pytest.raises(InputError, match="NoSuchBone"):
+        results.apply_result(bpy.context, bad, arm)
+    arm.animation_data.action = None
+    with pytest.raises(InputError, match="no action"):
+        results.apply_result(bpy.context, result, arm)
+    assert "SportsReg Results" not in bpy.data.collections
+
+
+def test_load_result_operator_and_file_roundtrip(take, tmp_path):
+    import sportsreg
+    from sportsreg.sportsreg_addon import results
+    arm, motion, result, pos, err, body, _ = take
+    path = tmp_path / "result.json"
+    path.write_text(json.dumps(result))
+    assert results.load_result(path)["joints"] == result["joints"]
+    sportsreg.register()
+    try:
+        bpy.context.scene.sportsreg.reference = arm
+        assert bpy.ops.sportsreg.load_result(filepath=str(path)) == {"FINISHED"}
+        assert "SportsReg Results" in bpy.data.collections
+        out = tmp_path / "copy.json"
+        assert bpy.ops.sportsreg.export_result(filepath=str(out)) == {"FINISHED"}
+        assert json.loads(out.read_text())["frames"][3] == result["frames"][3]
+        rows = bpy.context.scene.sportsreg.results
+        assert len(rows) == len(result["parts"])
+        row = rows[list(body.names).index("right_hand")]
+        k = list(body.names).index("right_hand")
+        assert row.name == "right_hand"
+        assert row.mean_deg == pytest.approx(err[:, k].mean(), abs=1e-3)
+        assert row.worst_frame == 1 + int(np.argmax(err[:, k]))
+        bpy.ops.sportsreg.jump_to_frame(frame=-1)
+        assert bpy.context.scene.frame_current == rows[0].worst_frame
+    finally:
+        sportsreg.unregister()
+
+
+# --- pure parts -------------------------------------------------------------
+
+def test_solve_rotations_recovers_positions_and_keeps_reference(mocap_dir):
+    from sportsreg.sportsreg_addon.results import solve_rotations
+    motion = read_bvh(mocap_dir / TAKE, scale=SCALE).frames(slice(0, 30))
+    sk = motion.skeleton
+    # the reference itself: rotations come back (up to the twist of leaf-less joints)
+    same = solve_rotations(sk, motion.positions(), motion.rotations)
+    assert rot.rotation_angle(same, motion.rotations).max() < 1e-3
+    rng = np.random.default_rng(1)
+    other = motion.rotations @ rot.axis_angle_to_matrix(rng.normal(scale=0.4,
+                                                                   size=(30, sk.n_joints, 3)))
+    _, want = sk.forward_kinematics(other, motion.root)
+    solved = solve_rotations(sk, want, motion.rotations)
+    _, got = sk.forward_kinematics(solved, motion.root)
+    assert np.abs(got - want).max() < 1e-9
+
+
+def test_draw_overlay_draws_both_skeletons():
+    from sportsreg.sportsreg_addon.results import draw_overlay
+    img = np.zeros((60, 80, 3), dtype=np.uint8)
+    parents = np.array([-1, 0, 1])
+    perf = np.array([[10, 10], [40, 10], [40, 50]], dtype=float)
+    ghost = perf + [20, 0]
+    out = draw_overlay(img, perf, parents, ghost_xy=ghost, performer_colour=(0, 0, 255),
+                       ghost_colour=(255, 0, 0))
+    assert img.max() == 0  # the input is untouched
+    # lines are anti-aliased: test the dominant channel
+    b, g, r = out[10, 25]                          # on the performer's first bone
+    assert r > 150 and b == g == 0
+    b, g, r = out[30, 60]                          # on the ghost's second bone
+    assert b > 150 and g == r == 0
+    assert out[30, 20].max() == 0                  # between: nothing
+    # a missing joint (NaN) drops its bones, not the frame
+    perf2 = perf.copy()
+    perf2[2] = np.nan
+    out2 = draw_overlay(img, perf2, parents)
+    assert out2[30, 40].max() == 0 and out2[10, 25].max() > 0
+
+
+def test_write_overlay_video(take, tmp_path):
+    import cv2
+    from sportsreg.sportsreg_addon.results import write_overlay_video
+    arm, motion, result, *_ = take
+    video = tmp_path / "in.mp4"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 30, (320, 240))
+    for _ in range(T2):
+        w.write(np.full((240, 320, 3), 30, np.uint8))
+    w.release()
+    out = tmp_path / "overlay.mp4"
+    sk = motion.skeleton
+    n = write_overlay_video(result, video, out, sk.parents, list(sk.names))
+    assert n == T2
+    cap = cv2.VideoCapture(str(out))
+    ok, frame = cap.read()
+    cap.release()
+    assert ok and (np.abs(frame.astype(int) - 30).max(axis=2) > 60).sum() > 100
+
+
+# --- body model ---------------------------------------------------------------
+
+def test_read_motion_matches_pose_bones_under_an_object_transform(take):
+    from sportsreg.sportsreg_addon import blender_io, body_model
+    arm, motion, *_ = take
+    arm.location = (1.0, -2.0, 0.3)
+    arm.rotation_euler = (0.0, 0.0, 0.8)
+    bpy.context.view_layer.update()
+    got = body_model.read_motion(arm, frames=range(1, 31))
+    assert got.skeleton.names == motion.skeleton.names
+    assert got.fps == pytest.approx(motion.fps)
+    heads = blender_io.joint_positions(arm, got.skeleton.names, range(1, 31))
+    assert np.abs(got.positions() - heads).max() < 1e-5
+    # the motion moves and the transform matters
+    assert np.abs(got.positions() - motion.positions()[:30]).max() > 0.5
+
+
+def test_capsule_body_and_part_vertices(take):
+    from sportsreg.sportsreg_addon import body_model
+    arm, motion, *_ = take
+    with pytest.raises(InputError, match="no mesh is skinned"):
+        body_model.part_vertices(arm, Body.from_skeleton(body_model.read_skeleton(arm)))
+    ob = body_model.make_capsule_body(arm)
+    assert ob.parent == arm and ob.modifiers[0].object == arm
+    assert len(ob.data.polygons) > 100 and ob.data.validate() is False
+    body = Body.from_skeleton(body_model.read_skeleton(arm))
+    parts = body_model.part_vertices(arm, body)
+    assert set(parts) == set(body.names)
+    assert all(len(v) > 0 for v in parts.values())
+    # the head's vertices sit around the head joint, in its (rest) frame
+    head = parts["head"]
+    assert np.linalg.norm(head.mean(0)) < 0.3
+    # a mesh without vertex groups is refused with a clear message
+    me = bpy.data.meshes.new("plain")
+    me.from_pydata([(0, 0, 0), (1, 0, 0), (0, 1, 0)], [], [(0, 1, 2)])
+    plain = bpy.data.objects.new("plain", me)
+    bpy.context.scene.collection.objects.link(plain)
+    plain.modifiers.new("Armature", "ARMATURE").object = arm
+    with pytest.raises(InputError, match="no vertex groups"):
+        body_model.part_vertices(arm, body, meshes=[plain])
+
+
+def test_body_model_bad_input(clean_scene):
+    from sportsreg.sportsreg_addon import body_model
+    data = bpy.data.armatures.new("rig")
+    ob = bpy.data.objects.new("rig", data)
+    clean_scene.collection.objects.link(ob)
+    with pytest.raises(InputError, match="no bones"):
+        body_model.read_motion(ob)
+    bpy.context.view_layer.objects.active = ob
+    bpy.ops.object.mode_set(mode="EDIT")
+    data.edit_bones.new("root").tail = (0, 0, 1)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    with pytest.raises(InputError, match="has no action"):
+        body_model.read_motion(ob)
+    cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+    with pytest.raises(InputError, match="not an armature"):
+        body_model.read_motion(cam)
+
+
+# --- headless -----------------------------------------------------------------
+
+def test_headless_saves_a_blend_that_reopens_with_the_results(take, tmp_path):
+    from sportsreg.sportsreg_addon import headless
+    arm, motion, result, pos, *_ = take
+    path = tmp_path / "result.json"
+    path.write_text(json.dumps(result))
+    blend = tmp_path / "out.blend"
+    saved = headless.apply_and_save(bpy.context, str(path), arm, blend=str(blend))
+    assert saved == str(blend) and blend.is_file()
+    from sportsreg.sportsreg_addon import blender_io
+    blender_io.reset_scene()
+    assert "SportsReg Results" not in bpy.data.collections
+    bpy.ops.wm.open_mainfile(filepath=str(blend))
+    col = bpy.data.collections["SportsReg Results"]
+    perf = next(ob for ob in col.objects if ob.name.endswith("performer"))
+    heads = blender_io.joint_positions(perf, motion.skeleton.names, [1, 10, 20])
+    assert np.abs(heads - pos[[0, 9, 19]]).max() < TOL
+
+
+def test_headless_command_checks_inputs(take, tmp_path, capsys):
+    import cv2
+    from sportsreg.sportsreg_addon import headless
+    arm, *_ = take
+    scene = bpy.context.scene
+    video = tmp_path / "clip.mp4"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 30, (64, 48))
+    for _ in range(5):
+        w.write(np.zeros((48, 64, 3), np.uint8))
+    w.release()
+    persp = bpy.data.objects.new("persp", bpy.data.cameras.new("persp"))
+    still = bpy.data.objects.new("still", arm.data)
+    scene.render.fps = 120
+    rc = headless.cli_command(["--armature", "still", "--clip", str(video),
+                               "--camera", "persp", "register", "x.bvh", "y.mp4"])
+    err = capsys.readouterr().err
+    assert rc == 1
+    assert "'still' has no action" in err
+    assert "differs from the clip's 30 fps" in err
+    assert "not orthographic" in err
+    rc = headless.cli_command(["--clip", str(tmp_path / "missing.mp4"), "register"])
+    assert rc == 1 and "no such video file" in capsys.readouterr().err
+    del persp, still
+
+
+def test_headless_command_applies_and_saves(take, tmp_path, monkeypatch):
+    from sportsreg import cli
+    from sportsreg.sportsreg_addon import headless
+    arm, motion, result, *_ = take
+    out = tmp_path / "run"
+
+    def fake_main(argv):  # the register command itself is core's; here it only writes
+        out.mkdir()
+        (out / "result.json").write_text(json.dumps(result))
+        return 0
+
+    monkeypatch.setattr(cli, "main", fake_main)
+    monkeypatch.setattr(headless, "find_result_path", lambda argv: str(out / "result.json"))
+    blend = tmp_path / "done.blend"
+    rc = headless.cli_command(["--armature", arm.name, "--blend", str(blend), "register",
+                               "--out", str(out)])
+    assert rc == 0 and blend.is_file()
+    assert "SportsReg Results" in bpy.data.collections
