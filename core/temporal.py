@@ -631,7 +631,8 @@ def correspondence_rigid(score_fn, n_video, n_ref, *, rng=None, iterations=2, sa
     the samples per cell. Instead each pass runs the DP with one T per video
     frame (the identity at first: stage 1's camera already places the
     body), then samples T_t' afresh at the matched pairs ``(t', C(t'))``, all
-    video frames in one batched :func:`sample_rigid` call.
+    video frames in one batched :func:`sample_rigid` call. ``score_fn`` sees
+    at most ``batch_size`` pairs a call, in the DP and in the sampling.
 
     Parameters
     ----------
@@ -668,6 +669,7 @@ def correspondence_rigid(score_fn, n_video, n_ref, *, rng=None, iterations=2, sa
     if unknown:
         raise InputError(f"sampling has unknown options: {', '.join(sorted(unknown))}")
     n_video = _count("n_video", n_video, 2)
+    chunk = _count("batch_size", options.get("batch_size", 65536), 1)
     gen = np.random.default_rng(rng)
     frames = np.arange(n_video)
     rigid = np.zeros((n_video, 4))
@@ -680,10 +682,14 @@ def correspondence_rigid(score_fn, n_video, n_ref, *, rng=None, iterations=2, sa
 
         def batch_score(params, c=c):
             n = params.shape[1]
-            d = np.asarray(score_fn(np.repeat(frames, n), np.repeat(c, n),
-                                    params.reshape(-1, 4)), dtype=float)
-            if d.shape != (n_video * n,):
-                raise InputError(f"score_fn must return ({n_video * n},) scores, got shape {d.shape}")
+            tv, tr, flat = np.repeat(frames, n), np.repeat(c, n), params.reshape(-1, 4)
+            d = np.empty(tv.size)
+            for a in range(0, tv.size, chunk):
+                b = min(a + chunk, tv.size)
+                part = np.asarray(score_fn(tv[a:b], tr[a:b], flat[a:b]), dtype=float)
+                if part.shape != (b - a,):
+                    raise InputError(f"score_fn must return ({b - a},) scores, got shape {part.shape}")
+                d[a:b] = part
             return d.reshape(n_video, n)
         rigid, _ = sample_rigid(batch_score, rng=gen, batch=n_video, **sampling)
     fields = {name: getattr(result, name) for name in result.__dataclass_fields__}

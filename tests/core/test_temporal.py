@@ -547,8 +547,17 @@ def test_correspondence_rigid_recovers_warp_and_transforms():
     np.testing.assert_array_equal(res.C, c_true)
     assert res.rigid.shape == (40, 4)
     assert np.all(np.abs(res.rigid - p_true) <= [1.5, 1.5, 0.015, 2.0])
-    # per iteration: one DP over the band plus one batched sampling of all frames per round
-    assert max(calls) <= 65536 and len(calls) <= 2 * (math.ceil(res.band_cost.size / 65536) + 4)
+    # per iteration: the band in batches, then each sampling round (40 frames x 300) in one call
+    assert max(calls) <= 65536
+    assert len(calls) == 2 * (math.ceil(res.band_cost.size / 65536) + 4)
+
+
+def test_correspondence_rigid_respects_batch_size():
+    score, c_true, _, calls = rigid_world()
+    res = tp.correspondence_rigid(score, 40, 150, rng=0, iterations=1, batch_size=1000,
+                                  sampling={"n": 50, "rounds": 2})
+    assert max(calls) <= 1000
+    assert len(calls) == math.ceil(res.band_cost.size / 1000) + 2 * math.ceil(40 * 50 / 1000)
 
 
 def test_correspondence_rigid_deterministic_and_options_pass_through():
