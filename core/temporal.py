@@ -568,6 +568,10 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
     beta = _number("beta", beta, above=0.0)
     open_fraction = _number("open_fraction", open_fraction, above=0.0, maximum=1.0)
     batch_size = _count("batch_size", batch_size, 1)
+    for name, flag in (("open_begin", open_begin), ("open_end", open_end)):
+        if not isinstance(flag, (bool, np.bool_)):
+            raise InputError(f"{name} must be True or False, got {flag!r} "
+                             "(how far it may reach is open_fraction)")
     if allow_stay is None:
         allow_stay = n_video > n_ref
         if allow_stay:

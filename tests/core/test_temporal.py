@@ -596,6 +596,8 @@ def zero_cost(a, b):
     ({"open_fraction": 1.5}, "open_fraction"),
     ({"open_fraction": float("nan")}, "open_fraction"),
     ({"batch_size": 0}, "batch_size"),
+    ({"open_begin": 0.3}, "open_begin.*open_fraction"),
+    ({"open_end": "yes"}, "open_end"),
 ])
 def test_bad_parameters(kwargs, name):
     with pytest.raises(InputError, match=name):
