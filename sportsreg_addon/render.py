@@ -450,7 +450,7 @@ class RenderTimes(dict):
     """Seconds per pass and per frame, filled in by the render functions."""
 
 
-def _workbench(scene, *, mask):
+def _workbench(scene, *, mask, aa="5"):
     scene.render.engine = "BLENDER_WORKBENCH"
     scene.view_settings.view_transform = "Standard"
     scene.view_settings.look = "None"
@@ -477,7 +477,7 @@ def _workbench(scene, *, mask):
         sh.light = "STUDIO"
         sh.single_color = (0.55, 0.33, 0.22)
         sh.show_specular_highlight = True
-        scene.display.render_aa = "8"
+        scene.display.render_aa = aa
         scene.render.film_transparent = True
     s = scene.render.image_settings
     s.file_format = "PNG"
@@ -547,6 +547,7 @@ def render_colour(frames, *, scene=None, times=None):
 def composite(rgba, background):
     """(..., H, W, 4) uint8 renders over an (H, W, 3) uint8 background -> (..., H, W, 3) uint8."""
     rgba = np.asarray(rgba)
-    a = rgba[..., 3:4].astype(float) / 255.0
-    out = rgba[..., :3] * a + np.asarray(background, dtype=float) * (1.0 - a)
-    return (out + 0.5).astype(np.uint8)
+    a = rgba[..., 3:4].astype(np.uint32)
+    bg = np.asarray(background, dtype=np.uint32)
+    out = rgba[..., :3] * a + bg * (255 - a) + 127  # rounded, in integers
+    return (out // 255).astype(np.uint8)

@@ -1,0 +1,1 @@
+"""Add-on tests, run on the bpy module (a package, so file names may repeat tests/core's)."""
