@@ -3,10 +3,12 @@
 The DP of eq. 6 is cut into pieces that are each usable alone, like tslearn's
 DTW: a band mask (:func:`band_mask`), an accumulated cost with back-pointers
 (:func:`accumulate`), and a backtracked path (:func:`backtrack`).
-:func:`correspondence` runs them in order and evaluates the costs
-``d(t', t)`` only on the band cells, through a caller's vectorised cost
-function (normally the silhouette difference d_S after the rigid transform
-T_t' found by :func:`sample_rigid`).
+:func:`correspondence` runs them in order, evaluates the costs ``d(t', t)``
+only on the band cells through a caller's vectorised cost function, and
+keeps only the band (one run of reference frames per video frame), so time
+and memory grow with T' x band, not T' x T. :func:`correspondence_rigid`
+adds the rigid transform T_t' of §5: it alternates that DP with batched
+sampling (:func:`sample_rigid`) of T_t' at the matched pairs.
 
 Frame numbering is zero-based: video frames ``t' = 0 .. T'-1`` and reference
 frames ``t = 0 .. T-1``, so the paper's ``L' = T' - 1`` and ``L = T - 1``.
