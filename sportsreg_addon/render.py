@@ -418,11 +418,11 @@ def background_image(size=(320, 240), *, rng=None):
     """
     rng = np.random.default_rng(rng)
     w, h = (int(v) for v in size)
-    y, x = np.mgrid[0:h, 0:w].astype(float)
+    ss = 3  # drawn supersampled, then averaged down: no aliasing at the horizon
+    y, x = np.mgrid[0:h * ss, 0:w * ss].astype(float) / ss
     horizon = int(h * rng.uniform(0.55, 0.7))
     wall_col = rng.uniform(0.45, 0.75, 3)
     floor_col = rng.uniform(0.25, 0.5, 3)
-    img = np.empty((h, w, 3))
     # wall: vertical wooden panels with a soft grain
     panel = w / rng.uniform(5, 9)
     grain = 0.06 * np.sin(2 * np.pi * x / panel * 7 + 3 * np.sin(y / 17.0))
@@ -433,12 +433,13 @@ def background_image(size=(320, 240), *, rng=None):
     fx = (x - w / 2) * depth / (h * 0.15) * 4
     checker = ((np.floor(fx) + np.floor(depth * 3)) % 2) * 0.22 - 0.11
     floor = floor_col * (1.0 + checker)[..., None]
-    img[:] = np.where((y < horizon)[..., None], wall, floor)
-    img[horizon - 2:horizon + 1] *= 0.5  # skirting board shadow
+    img = np.where((y < horizon)[..., None], wall, floor)
+    img[np.abs(y - horizon + 0.5) < 1.5] *= 0.5  # skirting board shadow
     # blotches of light, then fine noise
     for _ in range(4):
         cx, cy, s = rng.uniform(0, w), rng.uniform(0, h), rng.uniform(0.15, 0.4) * w
         img *= (1.0 + 0.12 * np.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * s * s)))[..., None]
+    img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
     img += rng.normal(0.0, 0.015, img.shape)
     return (np.clip(img, 0.0, 1.0) * 255 + 0.5).astype(np.uint8)
 

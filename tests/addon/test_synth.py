@@ -110,3 +110,34 @@ def test_failing_synth_leaves_no_output(golf, tmp_path, capsys):
     assert main(["synth", "--performer", str(golf), "--out", str(blocker / "clip")]) == 1
     assert str(blocker) in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "one_frame.bvh"]
+
+
+def test_synth_module_imports_bpy_only_inside_run():
+    import ast
+    import inspect
+    import sportsreg.sportsreg_addon.synth as mod
+    tree = ast.parse(inspect.getsource(mod))
+    top = [n for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))]
+    names = [a.name for n in top for a in n.names] + [n.module or "" for n in top
+                                                     if isinstance(n, ast.ImportFrom)]
+    assert not [n for n in names if n.split(".")[0] in ("bpy", "mathutils", "addon_utils")]
+    assert not [n for n in top if isinstance(n, ast.ImportFrom) and n.level and
+                n.module in ("blender_io", "render")]
+
+
+@pytest.mark.xfail(reason="sportsreg_addon/__init__.py imports headless (and so bpy) at "
+                   "import time; it should import its modules inside register()",
+                   strict=False)
+def test_synth_arguments_build_without_bpy():
+    # the CLI imports the command module to build its parser; that must not need bpy
+    import subprocess
+    import sys
+    code = ("import sys; sys.modules['bpy'] = None\n"
+            "from sportsreg.cli import _parser\n"
+            "p = _parser(['synth'])\n"
+            "a = p.parse_args(['synth', '--performer', 'x.bvh', '--out', 'o'])\n"
+            "assert a.fps == 30 and a.size == '320x240'\n"
+            "import sportsreg.sportsreg_addon.synth as s\n"
+            "assert 'bpy' not in [m for m in sys.modules if sys.modules[m] is not None]\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
