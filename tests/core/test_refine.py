@@ -1,0 +1,458 @@
+"""Stage 4 (§7): performer boundaries, the refinement DP, the whole stage."""
+
+import os
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sportsreg.core import rotations as rot
+from sportsreg.core.body import Body
+from sportsreg.core.boundaries import BoundaryParams, reference_boundaries
+from sportsreg.core.errors import InputError, SportsRegError, SportsRegWarning
+from sportsreg.core.motion import Motion, resample
+from sportsreg.core.refine import (RefineParams, Refinement, band_limits, performer_boundaries,
+                                   posture_costs, refine, refine_dp, refine_segments)
+from sportsreg.core.skeleton import Skeleton
+
+REPO = Path(__file__).resolve().parents[2]
+MOCAP = Path(os.environ.get("SPORTSREG_SHARED", REPO.parent / "shared")) / "data" / "mocap"
+
+
+def _take(name):
+    path = MOCAP / f"{name}.bvh"
+    if not path.is_file():
+        pytest.skip(f"no {path} (set SPORTSREG_SHARED to the shared folder)")
+    from sportsreg.core.bvh import read_bvh
+    return read_bvh(path, scale=0.05644)
+
+
+# ------------------------------------------------------------------ the oracle
+
+def naive_dp(cost, lo, w, lam):
+    """Eqs. 15–17 by plain loops over every (t', t, l) and predecessor (i, k')."""
+    nv, nb, k = cost.shape
+    D, back = {}, {}
+    for r in range(nb):
+        for l in range(k):
+            D[0, lo[0] + r, l] = cost[0, r, l]
+    for tp in range(1, nv):
+        for r in range(nb):
+            t = lo[tp] + r
+            for l in range(k):
+                a = cost[tp, r, l]
+                best, arg = np.inf, None
+                if np.isfinite(a):
+                    for i in range(w + 1):
+                        s = t - 1 - i
+                        if not 0 <= s - lo[tp - 1] < nb:
+                            continue
+                        for kk in range(k):
+                            prev = D[tp - 1, s, kk]
+                            if not np.isfinite(prev):
+                                continue
+                            v = prev + lam * (a - cost[tp - 1, s - lo[tp - 1], kk]) ** 2
+                            if v < best:
+                                best, arg = v, (s, kk)
+                D[tp, t, l] = a + best
+                back[tp, t, l] = arg
+    total, r, l = min((D[nv - 1, lo[nv - 1] + r, l], r, l) for r in range(nb) for l in range(k))
+    if not np.isfinite(total):
+        return None
+    C, S = [lo[nv - 1] + r], [l]
+    for tp in range(nv - 1, 0, -1):
+        s, kk = back[tp, C[-1], S[-1]]
+        C.append(s)
+        S.append(kk)
+    return np.array(C[::-1]), np.array(S[::-1]), total
+
+
+# ------------------------------------------------------------ hand-worked DP
+
+def test_dp_two_frames_by_hand():
+    # Two video frames, reference frames 0..2, two candidates, w = 1, λ = 0.5.
+    # Frame 0 is pinned to t = 0: d_c(0, 0, ·) = [10, 4].
+    # Frame 1 may be t = 1 or 2: d_c(1, 1, ·) = [5, 9], d_c(1, 2, ·) = [6, 3].
+    # D(1, t, l) = d_c + min_k' [D(0, 0, k') + 0.5 (d_c - d_c(0, 0, k'))^2]:
+    #   t=1 l=0: 5 + min(10 + 12.5, 4 + 0.5) = 9.5     t=1 l=1: 9 + min(10.5, 16.5) = 19.5
+    #   t=2 l=0: 6 + min(18, 6) = 12                     t=2 l=1: 3 + min(34.5, 4.5) = 7.5
+    # so the path is C = [0, 2], candidates [1, 1], total 7.5.
+    inf = np.inf
+    cost = np.array([[[10, 4], [inf, inf]],
+                     [[5, 9], [6, 3]]], dtype=float)
+    lo = np.array([0, 1])
+    C, sel, total = refine_dp(cost, lo, w=1, lam=0.5)
+    assert C.tolist() == [0, 2]
+    assert sel.tolist() == [1, 1]
+    assert total == pytest.approx(7.5)
+
+
+def test_dp_smoothness_changes_the_choice():
+    # Three frames pinned to t = 0, 1, 2 (w = 0), two candidates.
+    # d_c = [[2, 3], [9, 4], [2, 7]]. With λ = 0, each frame takes its lowest:
+    # candidates [0, 1, 0], total 2 + 4 + 2 = 8. With λ = 1 the jumps cost:
+    #   [0,1,0]: 8 + (4-2)^2 + (2-4)^2 = 16;  [1,1,1]: 3+4+7 + 1 + 9 = 24;
+    #   [0,1,1]: 13 + 4 + 9 = 26;  [1,1,0]: 9 + 1 + 4 = 14  <- best
+    #   [0,0,0]: 13 + 49 + 49;  the rest are worse.
+    cost = np.array([[[2, 3]], [[9, 4]], [[2, 7]]], dtype=float)
+    lo = np.array([0, 1, 2])
+    C, sel, total = refine_dp(cost, lo, w=0, lam=0.0)
+    assert sel.tolist() == [0, 1, 0] and total == pytest.approx(8.0)
+    C, sel, total = refine_dp(cost, lo, w=0, lam=1.0)
+    assert C.tolist() == [0, 1, 2]
+    assert sel.tolist() == [1, 1, 0] and total == pytest.approx(14.0)
+
+
+def test_dp_window_limits_the_step():
+    # Frame 1 would like t = 3 (cost 0) but w = 1 allows only t <= 2.
+    inf = np.inf
+    cost = np.array([[[0.0], [inf], [inf], [inf]],
+                     [[inf], [5.0], [7.0], [0.0]]])
+    lo = np.array([0, 0])
+    C, _, total = refine_dp(cost, lo, w=1, lam=0.0)
+    assert C.tolist() == [0, 1] and total == pytest.approx(5.0)
+    C, _, total = refine_dp(cost, lo, w=2, lam=0.0)
+    assert C.tolist() == [0, 3] and total == pytest.approx(0.0)
+
+
+def test_dp_no_path_is_an_error():
+    inf = np.inf
+    cost = np.array([[[1.0]], [[inf]]])
+    with pytest.raises(SportsRegError):
+        refine_dp(cost, np.array([0, 1]), w=1, lam=0.1)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_dp_matches_naive_oracle(seed):
+    rng = np.random.default_rng(seed)
+    nv, nb, k = int(rng.integers(2, 6)), int(rng.integers(1, 6)), int(rng.integers(1, 5))
+    w = int(rng.integers(0, 3))
+    lam = float(rng.choice([0.0, 0.01, 0.3, 2.0]))
+    lo = np.cumsum(rng.integers(0, 3, nv))
+    cost = rng.random((nv, nb, k)) * 30
+    cost[rng.random(cost.shape) < 0.15] = np.inf
+    want = naive_dp(cost, lo, w, lam)
+    if want is None:
+        with pytest.raises(SportsRegError):
+            refine_dp(cost, lo, w=w, lam=lam)
+        return
+    C, sel, total = refine_dp(cost, lo, w=w, lam=lam)
+    assert C.tolist() == want[0].tolist()
+    assert sel.tolist() == want[1].tolist()
+    assert total == pytest.approx(want[2], rel=1e-12)
+
+
+def test_dp_matches_oracle_on_bigger_band():
+    rng = np.random.default_rng(7)
+    nv, nb, k, w = 6, 12, 6, 3
+    lo = np.arange(nv) * 2
+    cost = rng.random((nv, nb, k)) * 40
+    for lam in (0.0, 0.05, 1.0):
+        want = naive_dp(cost, lo, w, lam)
+        C, sel, total = refine_dp(cost, lo, w=w, lam=lam)
+        assert (C.tolist(), sel.tolist()) == (want[0].tolist(), want[1].tolist())
+        assert total == pytest.approx(want[2], rel=1e-12)
+
+
+# ---------------------------------------------------------------- band limits
+
+def test_band_passes_through_pins_and_stays_reachable():
+    C = np.array([0, 3, 6, 9, 12, 15, 18])
+    rb, vb = np.array([0, 10, 18]), np.array([0, 2, 6])
+    lo, hi = band_limits(C, rb, vb, n_ref=19, band=2, w=4)
+    assert (lo[vb] == rb).all() and (hi[vb] == rb).all()
+    assert (lo <= hi).all()
+    # frame 1 is between the pins 0 and 10 with steps 1..5: t in [5, 5]
+    assert (lo[1], hi[1]) == (5, 5)
+    # segment 2..6 matches 10..18: the centre bends from 10 - 6 = +4 to 0
+    assert lo[3] >= 11 and hi[5] <= 17
+
+
+def test_band_rejects_impossible_segments():
+    C = np.arange(5) * 2
+    with pytest.raises(SportsRegError, match="segment 0"):
+        band_limits(C, np.array([0, 2, 8]), np.array([0, 3, 4]), n_ref=9, band=3, w=3)
+
+
+# ------------------------------------------------------------- a tiny body
+
+def _arm_skeleton():
+    names = ["Hips", "Spine", "RightArm", "RightForeArm", "RightHand"]
+    parents = [-1, 0, 1, 2, 3]
+    off = np.array([[0, 0, 0], [0, 0, 0.5], [0.2, 0, 0], [0.3, 0, 0], [0.25, 0, 0]])
+    tips = np.full((5, 3), np.nan)
+    tips[4] = [0.1, 0, 0]
+    tips[1] = [0, 0, 0.3]
+    return Skeleton(names, parents, off, tips)
+
+
+def _arm_body():
+    pm = {"parts": [
+        {"name": "torso", "joint": "Hips", "end": "Spine", "error": "frame",
+         "capsules": [["Hips", "Spine", 0.1]]},
+        {"name": "upper", "joint": "RightArm", "end": "RightForeArm",
+         "capsules": [["RightArm", "RightForeArm", 0.05]]},
+        {"name": "fore", "joint": "RightForeArm", "end": "RightHand",
+         "capsules": [["RightForeArm", "RightHand", 0.04]]},
+    ]}
+    return Body.from_skeleton(_arm_skeleton(), pm)
+
+
+def test_posture_costs_are_mean_part_errors():
+    body = _arm_body()
+    rng = np.random.default_rng(0)
+    ref_rot = rot.axis_angle_to_matrix(rng.normal(size=(6, 3, 3)))
+    cand_rot = rot.axis_angle_to_matrix(rng.normal(size=(2, 4, 3, 3)))
+    valid = np.array([[1, 1, 0, 1], [1, 1, 1, 1]], bool)
+    lo, hi = np.array([0, 2]), np.array([0, 5])
+    cost = posture_costs(body, ref_rot, cand_rot, valid, lo, hi)
+    assert cost.shape == (2, 4, 4)
+    want = body.posture_error(ref_rot[3], cand_rot[1, 2]).mean()
+    assert cost[1, 1, 2] == pytest.approx(want)
+    assert np.isinf(cost[0, 1:]).all() and np.isinf(cost[0, 0, 2])
+    assert np.isfinite(cost[1]).all()
+
+
+# --------------------------------------------------- round trip on golf takes
+
+def _flip(body, local, g, part, view=np.array([0.0, 1.0, 0.0])):
+    """Depth flip of one part about its parent joint (mirror its axis along the view)."""
+    r = g[..., body.joint[part], :, :]
+    axis = np.einsum("...ab,b->...a", r, body.axis_local()[part])
+    flipped = axis - 2 * (axis @ view)[..., None] * view
+    want = rot.rotation_between(axis, flipped) @ r
+    return body.pose_parts(local, want[..., None, :, :], parts=[part])
+
+
+def make_candidates(motion, body, k, rng):
+    """K candidates per frame: the true posture and K-1 flipped/perturbed ones.
+
+    Returns cand_rot (T', K, P, 3, 3), cand_pos (T', K, J, 3), valid (T', K),
+    truth (T',) index of the true posture in each frame.
+    """
+    sk = motion.skeleton
+    nv = motion.n_frames
+    local = np.repeat(motion.rotations[:, None], k, axis=1).copy()
+    for v in range(1, k):
+        parts = rng.choice(np.arange(1, body.n_parts), size=rng.integers(1, 4), replace=False)
+        for p in parts:
+            g, _ = sk.forward_kinematics(local[:, v], motion.root)
+            if rng.random() < 0.5:
+                local[:, v] = _flip(body, local[:, v], g, p)
+            else:
+                j = body.joint[p]
+                turn = rot.axis_angle_to_matrix(rng.normal(size=3) * np.radians(35))
+                local[:, v, j] = local[:, v, j] @ turn
+    # each frame lists the variants in its own order
+    perm = np.argsort(rng.random((nv, k)), axis=1)
+    local = local[np.arange(nv)[:, None], perm]
+    truth = np.argmax(perm == 0, axis=1)
+    g, x = sk.forward_kinematics(local, np.repeat(motion.root[:, None], k, axis=1))
+    cand_rot, _ = body.part_frames(g, x)
+    valid = np.ones((nv, k), bool)
+    # a few frames have fewer candidates (never the true one removed)
+    for t in rng.choice(nv, size=nv // 5, replace=False):
+        drop = [j for j in range(k) if j != truth[t]][: rng.integers(1, k - 1)]
+        valid[t, drop] = False
+    return cand_rot, x, valid, truth
+
+
+@pytest.fixture(scope="module")
+def golf():
+    ref = _take("golf_cmu64_01")
+    perf = resample(_take("golf_cmu64_02"), 30.0)
+    body = Body.from_skeleton(ref.skeleton)
+    rng = np.random.default_rng(3)
+    cand_rot, cand_pos, valid, truth = make_candidates(perf, body, 8, rng)
+    C = np.round(np.linspace(0, ref.n_frames - 1, perf.n_frames)).astype(np.intp)
+    return dict(ref=ref, perf=perf, body=body, cand_rot=cand_rot, cand_pos=cand_pos,
+                valid=valid, truth=truth, C=C)
+
+
+def test_candidates_are_what_they_claim(golf):
+    body, perf = golf["body"], golf["perf"]
+    g, x = perf.forward_kinematics()
+    true_rot, _ = body.part_frames(g, x)
+    t = np.arange(perf.n_frames)
+    picked = golf["cand_rot"][t, golf["truth"]]
+    assert np.allclose(picked, true_rot, atol=1e-9)
+    others = np.ones(golf["valid"].shape, bool)
+    others[t, golf["truth"]] = False
+    d = body.posture_error(true_rot[:, None], golf["cand_rot"]).mean(-1)
+    assert d[others].min() > 0.5            # every distractor differs
+
+
+def test_performer_boundaries_match_the_performers_own(golf):
+    ref, perf, body = golf["ref"], golf["perf"], golf["body"]
+    params = RefineParams(alpha_deg=90.0)
+    rb = reference_boundaries(ref, params=params.boundary_params())
+    own = reference_boundaries(perf, params=params.boundary_params())
+    assert len(rb) == len(own) == 4          # address, top, finish, end
+    g, x = ref.forward_kinematics()
+    ref_rot, _ = body.part_frames(g, x)
+    # the true postures only, then the true postures among distractors
+    t = np.arange(perf.n_frames)
+    tr = golf["truth"]
+    only = (golf["cand_rot"][t, tr][:, None], np.ones((perf.n_frames, 1), bool),
+            golf["cand_pos"][t, tr][:, None])
+    mixed = (golf["cand_rot"], golf["valid"], golf["cand_pos"])
+    for cr, va, cp in (only, mixed):
+        vb, rb_used = performer_boundaries(rb, golf["C"], cr, va, cp, ref_rot, body=body,
+                                           fps=perf.fps, params=params)
+        assert rb_used.tolist() == rb.tolist()
+        assert vb[0] == 0 and vb[-1] == perf.n_frames - 1
+        assert np.all(np.diff(vb) > 0)
+        assert np.abs(vb[1:-1] - own[1:-1]).max() <= 2, (vb, own)
+    # the initial estimates from the linear C are further off than that
+    init = [int(np.argmin(np.abs(golf["C"] - b))) for b in rb[1:-1]]
+    assert np.abs(np.array(init) - own[1:-1]).max() > 2
+
+
+def test_refinement_selects_the_true_postures(golf):
+    ref, perf, body = golf["ref"], golf["perf"], golf["body"]
+    params = RefineParams(alpha_deg=90.0)
+    res = refine(ref, golf["C"], golf["cand_rot"], golf["cand_pos"], golf["valid"], body=body,
+                 fps=perf.fps, params=params)
+    assert isinstance(res, Refinement)
+    nv = perf.n_frames
+    assert res.C.shape == res.selected.shape == res.error_deg.shape == (nv,)
+    assert res.part_error_deg.shape == (nv, body.n_parts)
+    assert np.all(np.diff(res.C) >= 1) and res.C[0] == 0 and res.C[-1] == ref.n_frames - 1
+    assert np.all(res.C[res.boundaries_video] == res.boundaries_ref)
+    assert golf["valid"][np.arange(nv), res.selected].all()
+    hit = np.mean(res.selected == golf["truth"])
+    assert hit > 0.9, hit
+    assert np.allclose(res.error_deg, res.part_error_deg.mean(axis=1))
+    # the refined C fits the postures better than the linear stage-2 C
+    g, x = ref.forward_kinematics()
+    ref_rot, _ = body.part_frames(g, x)
+    g2, x2 = perf.forward_kinematics()
+    true_rot, _ = body.part_frames(g2, x2)
+    before = body.posture_error(ref_rot[golf["C"]], true_rot).mean()
+    after = body.posture_error(ref_rot[res.C], true_rot).mean()
+    assert after < before
+
+
+def test_fallback_without_turns_warns(golf):
+    ref, perf, body = golf["ref"], golf["perf"], golf["body"]
+    g, x = ref.forward_kinematics()
+    ref_rot, _ = body.part_frames(g, x)
+    still = np.broadcast_to(golf["cand_pos"][0, 0], golf["cand_pos"].shape)  # nobody moves
+    with pytest.warns(SportsRegWarning, match="no candidate sequence turns"):
+        vb, rb = performer_boundaries(np.array([0, 258, ref.n_frames - 1]), golf["C"],
+                                      golf["cand_rot"], golf["valid"], still, ref_rot,
+                                      body=body, fps=perf.fps,
+                                      params=RefineParams(alpha_deg=90.0))
+    # the fallback is the frame whose best candidate is most like B_258
+    a, e = vb[1] - 10, vb[1] + 10
+    d = body.posture_error(ref_rot[258], golf["cand_rot"]).mean(-1)
+    d = np.where(golf["valid"], d, np.inf).min(axis=1)
+    lo, hi = max(a, 0), min(e, perf.n_frames - 1)
+    assert d[vb[1]] == d[lo:hi + 1].min()
+
+
+# ------------------------------------------------------------------- timing
+
+def test_speed_of_the_dp():
+    # T' = 339, L = 2250 reference frames, K = 25, w = ceil(10 L / L') = 67, band ±100
+    rng = np.random.default_rng(0)
+    nv, n_ref, k, band = 339, 2250, 25, 100
+    C = np.round(np.linspace(0, n_ref - 1, nv)).astype(np.intp)
+    from sportsreg.core.temporal import window_size
+    w = window_size(nv, n_ref, k=10)
+    lo, hi = band_limits(C, np.array([0, n_ref - 1]), np.array([0, nv - 1]), n_ref=n_ref,
+                         band=band, w=w)
+    # smooth costs, like real ones: a valley along the diagonal plus noise
+    t = lo[:, None] + np.arange(hi.max() - lo.min() + 1)[None, : (hi - lo).max() + 1]
+    valley = np.abs(t - C[:, None]) / 10.0
+    cost = valley[:, :, None] + 5 + 10 * rng.random((nv, t.shape[1], k))
+    cost[t > hi[:, None]] = np.inf
+    start = time.perf_counter()
+    C2, sel, total = refine_dp(cost, lo, w=w, lam=0.05)
+    seconds = time.perf_counter() - start
+    print(f"refine_dp T'={nv} L={n_ref} K={k} w={w} band=±{band}: {seconds:.2f} s")
+    assert np.all(np.diff(C2) >= 1)
+    assert seconds < 60
+
+
+# ---------------------------------------------------------------- bad input
+
+@pytest.mark.parametrize("field, value", [
+    ("lam", float("nan")), ("lam", -1.0), ("window", 0.5), ("band", -1), ("band", 2.5),
+    ("omega", -3), ("sequences", 0), ("alpha_deg", float("nan")), ("alpha_deg", 200.0),
+    ("lag", 0.0), ("smooth", -0.1), ("min_speed", float("inf")), ("joint", ""),
+])
+def test_bad_params_name_the_parameter(field, value):
+    with pytest.raises(InputError, match=field):
+        RefineParams(**{field: value})
+
+
+def _tiny_inputs():
+    body = _arm_body()
+    rng = np.random.default_rng(1)
+    ref_rot = rot.axis_angle_to_matrix(rng.normal(size=(20, 3, 3)) * 0.3)
+    cand_rot = rot.axis_angle_to_matrix(rng.normal(size=(6, 2, 3, 3)) * 0.3)
+    valid = np.ones((6, 2), bool)
+    C = np.array([0, 4, 8, 12, 16, 19])
+    return body, ref_rot, cand_rot, valid, C
+
+
+def test_refine_segments_bad_input():
+    body, ref_rot, cand_rot, valid, C = _tiny_inputs()
+    rb, vb = np.array([0, 19]), np.array([0, 5])
+    res = refine_segments(ref_rot, cand_rot, valid, C, rb, vb, body=body)
+    assert res.C[0] == 0 and res.C[-1] == 19
+    with pytest.raises(InputError, match="cand_rot"):
+        refine_segments(ref_rot, cand_rot[:, :, :2], valid, C, rb, vb, body=body)
+    with pytest.raises(InputError, match="valid"):
+        refine_segments(ref_rot, cand_rot, valid[:, :1], C, rb, vb, body=body)
+    with pytest.raises(InputError, match="ref_rot"):
+        refine_segments(ref_rot[:, :2], cand_rot, valid, C, rb, vb, body=body)
+    with pytest.raises(InputError, match="strictly increasing"):
+        refine_segments(ref_rot, cand_rot, valid, C[::-1].copy(), rb, vb, body=body)
+    with pytest.raises(InputError, match="C must"):
+        refine_segments(ref_rot, cand_rot, valid, C[:4], rb, vb, body=body)
+    with pytest.raises(InputError, match="boundaries_video must be strictly"):
+        refine_segments(ref_rot, cand_rot, valid, C, np.array([0, 9, 19]),
+                        np.array([0, 3, 3]), body=body)
+    with pytest.raises(InputError, match="boundaries_ref"):
+        refine_segments(ref_rot, cand_rot, valid, C, np.array([0, 25]), vb, body=body)
+    with pytest.raises(InputError, match="pair up"):
+        refine_segments(ref_rot, cand_rot, valid, C, np.array([0, 9, 19]), vb, body=body)
+    no = valid.copy()
+    no[3] = False
+    with pytest.raises(InputError, match="video frame 3"):
+        refine_segments(ref_rot, cand_rot, no, C, rb, vb, body=body)
+    nan = cand_rot.copy()
+    nan[2, :] = np.nan                   # NaN candidates count as missing
+    with pytest.raises(InputError, match="video frame 2"):
+        refine_segments(ref_rot, nan, valid, C, rb, vb, body=body)
+
+
+def test_performer_boundaries_bad_input():
+    body, ref_rot, cand_rot, valid, C = _tiny_inputs()
+    pos = np.zeros((6, 2, body.skeleton.n_joints, 3))
+    kw = dict(body=body, fps=30.0)
+    with pytest.raises(InputError, match="cand_pos"):
+        performer_boundaries([0, 19], C, cand_rot, valid, pos[:, :, :3], ref_rot, **kw)
+    with pytest.raises(InputError, match="LeftHand"):
+        performer_boundaries([0, 19], C, cand_rot, valid, pos, ref_rot, body=body, fps=30.0,
+                             params=RefineParams(joint="LeftHand"))
+    with pytest.raises(InputError, match="fps"):
+        performer_boundaries([0, 19], C, cand_rot, valid, pos, ref_rot, body=body,
+                             fps=float("nan"))
+    with pytest.raises(InputError, match="boundaries_ref must be strictly"):
+        performer_boundaries(np.array([0, 12, 9, 19]), C, cand_rot, valid, pos, ref_rot, **kw)
+
+
+def test_refine_dp_bad_input():
+    with pytest.raises(InputError, match="cost"):
+        refine_dp(np.zeros((3, 2)), np.zeros(3, int), w=1, lam=0.1)
+    with pytest.raises(InputError, match="lo"):
+        refine_dp(np.zeros((3, 2, 2)), np.zeros(2, int), w=1, lam=0.1)
+    with pytest.raises(InputError, match="lam"):
+        refine_dp(np.zeros((3, 2, 2)), np.zeros(3, int), w=1, lam=float("nan"))
+    with pytest.raises(InputError, match="NaN"):
+        refine_dp(np.full((3, 2, 2), np.nan), np.zeros(3, int), w=1, lam=0.1)
