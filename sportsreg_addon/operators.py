@@ -14,7 +14,7 @@ import threading
 import bpy
 from bpy.props import IntProperty, StringProperty
 
-__all__ = ["RegistrationJob", "Cancelled", "check_inputs", "registration_inputs",
+__all__ = ["RegistrationJob", "ModalRun", "Cancelled", "check_inputs", "registration_inputs",
            "run_registration", "classes"]
 
 REF_MARKER = "sportsreg:ref"
@@ -64,6 +64,11 @@ def check_inputs(context, settings):
     else:
         if not os.path.isdir(_abs(settings.mask_dir)):
             problems.append(f"mask folder {settings.mask_dir!r} does not exist")
+    if settings.output_dir.startswith("//") and not bpy.data.filepath:
+        problems.append("the output folder is relative to the .blend, which is not saved: "
+                        "save the file or choose an absolute output folder")
+    elif not settings.output_dir:
+        problems.append("no output folder")
     if settings.camera_mode == "OBJECT":
         cam = settings.camera
         if cam is None:
@@ -113,7 +118,7 @@ def registration_inputs(context, settings):
     if settings.boundaries == "MARKERS":
         config["reference_boundaries"] = _reference_markers(context.scene, start)
     inputs = {"motion": motion, "config": config, "armature": ref.name,
-              "output_dir": _abs(settings.output_dir) or os.path.abspath("sportsreg")}
+              "output_dir": _abs(settings.output_dir)}
     if settings.source == "CLIP":
         inputs["video"] = _abs(settings.clip.filepath)
         inputs["clip"] = settings.clip.name
@@ -228,7 +233,8 @@ def _write_and_apply(context, settings, result):
     """Write result.json to the output folder and apply it -> (path, apply_result info)."""
     from ..core.io import write_json
     from . import results
-    out = _abs(settings.output_dir) or os.path.abspath("sportsreg")
+    results.check_result(result, source="the pipeline's result")
+    out = _abs(settings.output_dir)
     os.makedirs(out, exist_ok=True)
     path = os.path.join(out, "result.json")
     write_json(path, result)
@@ -238,6 +244,64 @@ def _write_and_apply(context, settings, result):
     return path, info
 
 
+class ModalRun:
+    """The main-thread side of a registration in a worker: timer, progress bar, status.
+
+    :meth:`begin` starts the job; :meth:`tick` (on each timer event) updates the
+    progress and returns None while running, else ``("FINISHED", result)`` or
+    ``("ERROR", exception)``; :meth:`cancel` stops. Nothing of the file is
+    touched until the caller applies the result, so a cancelled run leaves the
+    file as it was. (Kept apart from the operator so that it can be tested:
+    background Blender never invokes operators.)
+    """
+
+    def __init__(self, job):
+        self.job = job
+        self._timer = None
+        self._wm = None
+        self._workspace = None
+
+    def begin(self, context, window):
+        self._wm = context.window_manager
+        self._workspace = getattr(context, "workspace", None)
+        self.job.start()
+        self._timer = self._wm.event_timer_add(0.2, window=window)
+        self._wm.progress_begin(0, 100)
+        self._status("SportsReg: starting (Esc to cancel)")
+        return self
+
+    def _status(self, text):
+        if self._workspace is not None:
+            self._workspace.status_text_set(text)
+
+    def end(self):
+        if self._wm is None:
+            return
+        if self._timer is not None:
+            self._wm.event_timer_remove(self._timer)
+            self._timer = None
+        self._wm.progress_end()
+        self._status(None)
+        self._wm = None
+
+    def tick(self):
+        job = self.job
+        finished = job.poll()
+        if self._wm is not None:
+            self._wm.progress_update(int(100 * job.fraction))
+        self._status(f"SportsReg: {job.stage} {100 * job.fraction:.0f}% (Esc to cancel)")
+        if not finished:
+            return None
+        self.end()
+        if job.error is not None:
+            return "ERROR", job.error
+        return "FINISHED", job.result
+
+    def cancel(self):
+        self.job.cancel()
+        self.end()
+
+
 class SPORTSREG_OT_register_video(bpy.types.Operator):
     """Register the reference motion against the performer's video (Esc cancels)"""
 
@@ -245,8 +309,7 @@ class SPORTSREG_OT_register_video(bpy.types.Operator):
     bl_label = "Register Video"
     bl_options = {"REGISTER", "UNDO"}
 
-    _job = None
-    _timer = None
+    _run = None
 
     @classmethod
     def poll(cls, context):
@@ -266,7 +329,7 @@ class SPORTSREG_OT_register_video(bpy.types.Operator):
         return {"FINISHED"}
 
     def execute(self, context):
-        # synchronous (headless, scripts): same steps, no thread
+        # synchronous (background Blender, scripts): the same steps, no thread
         try:
             inputs = registration_inputs(context, context.scene.sportsreg)
             result = run_registration(inputs, lambda stage, fraction=0.0: None)
@@ -283,54 +346,32 @@ class SPORTSREG_OT_register_video(bpy.types.Operator):
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        wm = context.window_manager
-        self._job = RegistrationJob(lambda progress: run_registration(inputs, progress)).start()
-        self._timer = wm.event_timer_add(0.2, window=context.window)
-        wm.progress_begin(0, 100)
-        wm.modal_handler_add(self)
-        self._status(context, "SportsReg: starting (Esc to cancel)")
+        job = RegistrationJob(lambda progress: run_registration(inputs, progress))
+        self._run = ModalRun(job).begin(context, context.window)
+        context.window_manager.modal_handler_add(self)
         return {"RUNNING_MODAL"}
 
-    def _status(self, context, text):
-        ws = getattr(context, "workspace", None)
-        if ws is not None:
-            ws.status_text_set(text)
-
-    def _cleanup(self, context):
-        wm = context.window_manager
-        if self._timer is not None:
-            wm.event_timer_remove(self._timer)
-            self._timer = None
-        wm.progress_end()
-        self._status(context, None)
-
     def modal(self, context, event):
-        job = self._job
         if event.type == "ESC":
-            job.cancel()
-            self._cleanup(context)
+            self._run.cancel()
             self.report({"WARNING"}, "registration cancelled; nothing was changed")
             return {"CANCELLED"}
         if event.type != "TIMER":
             return {"PASS_THROUGH"}
-        finished = job.poll()
-        context.window_manager.progress_update(int(100 * job.fraction))
-        self._status(context, f"SportsReg: {job.stage} {100 * job.fraction:.0f}% "
-                              "(Esc to cancel)")
-        if not finished:
+        done = self._run.tick()
+        if done is None:
             return {"RUNNING_MODAL"}
-        self._cleanup(context)
-        if job.error is not None:
-            if isinstance(job.error, _domain_errors()):
-                self.report({"ERROR"}, str(job.error))
+        kind, value = done
+        if kind == "ERROR":
+            if isinstance(value, _domain_errors()):
+                self.report({"ERROR"}, str(value))
                 return {"CANCELLED"}
-            raise job.error
-        return self._finish(context, job.result)
+            raise value
+        return self._finish(context, value)
 
     def cancel(self, context):
-        if self._job is not None:
-            self._job.cancel()
-        self._cleanup(context)
+        if self._run is not None:
+            self._run.cancel()
 
 
 class SPORTSREG_OT_detect_boundaries(bpy.types.Operator):

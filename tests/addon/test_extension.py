@@ -1,0 +1,319 @@
+"""The extension: registration, manifest, build and install, operators, the modal run."""
+
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import bpy
+
+from .conftest import REPO
+from .test_results import SCALE, TAKE, _file_state, _result
+
+sys.path.insert(0, str(REPO / "tools"))
+import build_extension  # noqa: E402
+
+
+@pytest.fixture
+def addon():
+    import sportsreg
+    sportsreg.register()
+    yield sportsreg
+    sportsreg.unregister()
+
+
+@pytest.fixture
+def golf(mocap_dir, clean_scene, addon, tmp_path):
+    """The golf reference in the scene, settings pointing at it, a mask folder."""
+    import cv2
+    from sportsreg.core.bvh import read_bvh
+    from sportsreg.sportsreg_addon import blender_io
+    arm = blender_io.import_bvh(mocap_dir / TAKE, scale=SCALE)
+    masks = tmp_path / "masks"
+    masks.mkdir()
+    for i in range(4):
+        cv2.imwrite(str(masks / f"{i:03d}.png"), np.zeros((48, 64), np.uint8))
+    s = clean_scene.sportsreg
+    s.reference = arm
+    s.source = "MASKS"
+    s.mask_dir = str(masks)
+    s.output_dir = str(tmp_path / "out")
+    return arm, read_bvh(mocap_dir / TAKE, scale=SCALE), s
+
+
+def _fake_result(motion, n=12):
+    c = np.arange(n) * 2
+    result, *_ = _result(motion, c, motion.rotations[c], motion.root[c])
+    return result
+
+
+# --- registration -------------------------------------------------------------
+
+def test_register_unregister_register():
+    import sportsreg
+    for _ in range(2):
+        sportsreg.register()
+        assert hasattr(bpy.types.Scene, "sportsreg")
+        assert bpy.context.scene.sportsreg.samples == 300
+        for name in ("SPORTSREG_OT_register_video", "SPORTSREG_PT_register",
+                     "SPORTSREG_PT_results", "SPORTSREG_UL_results"):
+            assert hasattr(bpy.types, name), name
+        assert bpy.ops.sportsreg.register_video.get_rna_type().name == "Register Video"
+        sportsreg.unregister()
+        assert not hasattr(bpy.types.Scene, "sportsreg")
+        assert not hasattr(bpy.types, "SPORTSREG_PT_register")
+        assert not hasattr(bpy.types, "SPORTSREG_OT_register_video")
+
+
+def test_presets_set_the_advanced_parameters(addon):
+    s = bpy.context.scene.sportsreg
+    s.preset = "FAST"
+    assert (s.samples, s.iterations, s.candidates) == (100, 10, 20)
+    s.preset = "PAPER"
+    assert (s.samples, s.iterations, s.lam, s.k) == (300, 40, pytest.approx(0.9), 10)
+    assert s.beta == pytest.approx(0.2)
+
+
+# --- manifest, build, install -----------------------------------------------
+
+def _ext(*args, **kw):
+    return subprocess.run([sys.executable, str(build_extension.blender_ext_script()), *args],
+                          capture_output=True, text=True, **kw)
+
+
+def test_manifest_validates():
+    r = _ext("validate", str(REPO))
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_manifest_wheels_fit_blender_5():
+    with open(REPO / "blender_manifest.toml", "rb") as f:
+        m = tomllib.load(f)
+    assert m["id"] == "sportsreg" and m["blender_version_min"] == "4.2.0"
+    assert "files" in m["permissions"]
+    names = {Path(w).name.split("-")[0]: Path(w).name for w in m["wheels"]}
+    assert set(names) == {"scipy", "opencv_python_headless"}
+    for wheel in names.values():
+        assert "cp311" in wheel or "abi3" in wheel
+        assert "manylinux" in wheel and "x86_64" in wheel
+    # numpy is Blender's own, never bundled
+    assert not any("numpy" in w for w in m["wheels"])
+    excluded = m["build"]["paths_exclude_pattern"]
+    for p in ("/tests/", "/.venv/", "/build/", "/.ci/", "/bench_cache/"):
+        assert p in excluded
+
+
+@pytest.fixture(scope="module")
+def built_zip(tmp_path_factory):
+    out = tmp_path_factory.mktemp("dist")
+    try:
+        build_extension.download_wheels()
+    except (subprocess.CalledProcessError, SystemExit) as e:
+        pytest.skip(f"the wheels could not be downloaded here: {e}")
+    zips = build_extension.build(out, download=False)
+    assert len(zips) == 1 and zips[0].name == "sportsreg-0.1.0-linux_x64.zip"
+    return zips[0]
+
+
+def test_built_zip_has_the_code_and_wheels_not_the_tests(built_zip):
+    import zipfile
+    names = zipfile.ZipFile(built_zip).namelist()
+    assert "blender_manifest.toml" in names and "sportsreg_addon/operators.py" in names
+    assert "core/skeleton.py" in names
+    assert sum(n.startswith("wheels/") for n in names) == 2
+    assert not any(n.startswith(("tests/", ".venv/", "build/", "tools/", ".git/"))
+                   for n in names)
+
+
+_INSTALL = r"""
+import json, sys, glob, os
+import bpy
+zip_path, bvh = sys.argv[1], sys.argv[2]
+r = bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
+                                             enable_on_install=True)
+out = {"install": sorted(r), "addons": sorted(bpy.context.preferences.addons.keys())}
+out["core_module"] = [m for m in sys.modules if m.endswith("sportsreg.core.skeleton")]
+import addon_utils
+addon_utils.enable("io_anim_bvh", default_set=False)
+bpy.ops.import_anim.bvh(filepath=bvh, global_scale=0.05644)
+bpy.context.scene.sportsreg.reference = bpy.context.object
+n_meshes = len(bpy.data.meshes)
+out["capsules"] = sorted(bpy.ops.sportsreg.generate_capsule_body())
+out["meshes"] = len(bpy.data.meshes) - n_meshes
+out["after"] = [m for m in sys.modules if m.startswith("bl_ext.") and m.endswith(".core.body")]
+root = os.environ["BLENDER_USER_RESOURCES"]
+out["scipy"] = glob.glob(os.path.join(root, "**", "site-packages", "scipy"), recursive=True,
+                         include_hidden=True)
+out["cv2"] = glob.glob(os.path.join(root, "**", "site-packages", "cv2"), recursive=True,
+                       include_hidden=True)
+print("RESULT " + json.dumps(out))
+"""
+
+
+def test_install_zip_and_run_an_operator(built_zip, tmp_path, mocap_dir):
+    env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "user"))
+    script = tmp_path / "install.py"
+    script.write_text(_INSTALL)
+    r = subprocess.run([sys.executable, str(script), str(built_zip), str(mocap_dir / TAKE)],
+                       capture_output=True, text=True, env=env, timeout=300,
+                       cwd=str(tmp_path))
+    line = [x for x in r.stdout.splitlines() if x.startswith("RESULT ")]
+    assert line, r.stdout[-2000:] + r.stderr[-2000:]
+    out = json.loads(line[0][7:])
+    assert out["install"] == ["FINISHED"]
+    assert "bl_ext.user_default.sportsreg" in out["addons"]
+    assert out["capsules"] == ["FINISHED"] and out["meshes"] == 1
+    # the operator ran the installed copy of core, not the checkout's
+    assert out["after"] == ["bl_ext.user_default.sportsreg.core.body"]
+    assert out["scipy"] and out["cv2"]  # wheels unpacked into the temporary user folder
+    assert all(p.startswith(str(tmp_path)) for p in out["scipy"])
+
+
+# --- operators ----------------------------------------------------------------
+
+def test_register_video_reports_bad_input_and_changes_nothing(golf):
+    arm, motion, s = golf
+    cam = bpy.data.objects.new("persp", bpy.data.cameras.new("persp"))
+    bpy.context.scene.collection.objects.link(cam)
+    s.camera_mode = "OBJECT"
+    s.camera = cam
+    arm.animation_data.action = None
+    before = _file_state()
+    with pytest.raises(RuntimeError) as e:
+        bpy.ops.sportsreg.register_video()
+    assert "has no action" in str(e.value) and "not orthographic" in str(e.value)
+    assert _file_state() == before
+    assert not os.path.exists(s.output_dir)
+
+
+def test_register_video_runs_and_applies(golf, monkeypatch):
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    seen = {}
+
+    def pipeline(inputs, progress):
+        seen.update(inputs)
+        progress("bp", 0.5)
+        return _fake_result(motion)
+
+    monkeypatch.setattr(operators, "run_registration", pipeline)
+    assert bpy.ops.sportsreg.register_video() == {"FINISHED"}
+    assert seen["motion"].n_frames == motion.n_frames and seen["masks"] == s.mask_dir
+    assert seen["config"]["samples"] == 300
+    path = Path(s.output_dir) / "result.json"
+    assert json.loads(path.read_text())["schema"] == "sportsreg.result/1"
+    assert s.result_path == str(path)
+    assert "SportsReg Results" in bpy.data.collections
+
+
+def test_modal_run_reports_progress_and_finishes(golf):
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    result = _fake_result(motion)
+    go = threading.Event()
+
+    def work(progress):
+        progress("candidates", 0.25)
+        go.wait(5)
+        progress("refine", 0.75)
+        return result
+
+    run = operators.ModalRun(operators.RegistrationJob(work))
+    run.begin(bpy.context, bpy.context.window_manager.windows[0])
+    deadline = time.time() + 5
+    while run.job.stage != "candidates" and time.time() < deadline:
+        assert run.tick() is None
+        time.sleep(0.01)
+    assert run.job.fraction == 0.25
+    go.set()
+    done = None
+    while done is None and time.time() < deadline:
+        done = run.tick()
+        time.sleep(0.01)
+    assert done == ("FINISHED", result)
+
+
+def test_cancel_leaves_the_file_unchanged(golf):
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    bpy.context.scene.frame_set(17)
+    before = _file_state()
+    inputs = operators.registration_inputs(bpy.context, s)  # reads bpy: frame loop
+    steps = []
+
+    def work(progress):
+        while True:
+            progress("candidates", len(steps) / 1000)
+            steps.append(1)
+            time.sleep(0.005)
+
+    run = operators.ModalRun(operators.RegistrationJob(work))
+    run.begin(bpy.context, bpy.context.window_manager.windows[0])
+    time.sleep(0.1)
+    assert run.tick() is None
+    run.cancel()
+    assert run.job.wait(5)
+    n = len(steps)
+    time.sleep(0.05)
+    assert len(steps) == n > 0  # the worker stopped
+    assert run.job.result is None and run.job.error is None
+    assert _file_state() == before
+    assert inputs["motion"].n_frames == motion.n_frames
+    assert not os.path.exists(s.output_dir)
+
+
+def test_worker_errors_come_back_to_the_main_thread():
+    from sportsreg.core.errors import InputError
+    from sportsreg.sportsreg_addon import operators
+
+    def work(progress):
+        raise InputError("no person in frame 3")
+
+    job = operators.RegistrationJob(work).start()
+    assert job.wait(5) and job.poll()
+    assert isinstance(job.error, InputError)
+
+
+def test_detect_boundaries_makes_editable_markers(golf):
+    arm, motion, s = golf
+    s.alpha_deg = 60.0
+    assert bpy.ops.sportsreg.detect_boundaries() == {"FINISHED"}
+    frames = sorted(m.frame for m in bpy.context.scene.timeline_markers
+                    if m.name.startswith("sportsreg:ref"))
+    assert frames[0] == 1 and frames[-1] == motion.n_frames and len(frames) >= 3
+    assert s.boundaries == "MARKERS"
+    # the run again replaces its own markers, keeps the user's
+    bpy.context.scene.timeline_markers.new("mine", frame=5)
+    bpy.ops.sportsreg.detect_boundaries()
+    names = [m.name for m in bpy.context.scene.timeline_markers]
+    assert names.count("mine") == 1 and len(names) == len(frames) + 1
+    from sportsreg.sportsreg_addon import operators
+    inputs = operators.registration_inputs(bpy.context, s)
+    assert inputs["config"]["reference_boundaries"] == [f - 1 for f in frames]
+
+
+def test_generate_capsule_body_operator(golf):
+    arm, motion, s = golf
+    assert bpy.ops.sportsreg.generate_capsule_body() == {"FINISHED"}
+    ob = next(o for o in bpy.data.objects if o.type == "MESH")
+    assert ob.find_armature() == arm
+    assert {vg.name for vg in ob.vertex_groups} <= set(motion.skeleton.names)
+
+
+def test_camera_object_round_trip(golf):
+    from sportsreg.core.camera import Camera
+    from sportsreg.sportsreg_addon import operators, results
+    col = bpy.data.collections.new("c")
+    bpy.context.scene.collection.children.link(col)
+    cam = Camera(25.0, 12.0, 90.0, (150.0, 190.0), (320, 240))
+    ob = results._camera_object(cam.to_dict(), None, col, "cam")
+    back = operators.camera_from_object(ob, (320, 240))
+    pts = np.random.default_rng(0).normal(size=(10, 3))
+    np.testing.assert_allclose(back.project(pts), cam.project(pts), atol=1e-3)  # float32
