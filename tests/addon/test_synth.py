@@ -141,3 +141,18 @@ def test_synth_arguments_build_without_bpy():
             "assert 'bpy' not in [m for m in sys.modules if sys.modules[m] is not None]\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
+
+
+@pytest.mark.parametrize("az,el", [(0, 0), (30, 5), (-100, 40)])
+def test_frame_camera_fits_points_with_margin(az, el):
+    from sportsreg.sportsreg_addon.synth import frame_camera
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(50, 3)) * [0.3, 0.8, 0.5] + [2.0, -1.0, 1.0]
+    cam = frame_camera(pts, azimuth=az, elevation=el, size=(160, 120), margin=0.1, pad=0.0)
+    uv = cam.project(pts)
+    lo, hi = uv.min(0), uv.max(0)
+    # the image spans [-0.5, W - 0.5]: 10 % of 160 px = 16 px free on each side
+    assert np.all(lo >= [15.5 - 1e-6, 11.5 - 1e-6]) and np.all(hi <= [143.5 + 1e-6, 107.5 + 1e-6])
+    # tight along one axis, centred on both
+    assert np.isclose(hi[0] - lo[0], 128) or np.isclose(hi[1] - lo[1], 96)
+    np.testing.assert_allclose((lo + hi) / 2, [79.5, 59.5], atol=1e-6)
