@@ -3,8 +3,8 @@
 The paper separates the body interactively; here it is automatic, in order of
 preference:
 
-(a) masks given: :func:`sportsreg.core.video.read_masks` validates them and
-    :func:`frame_status` tells which frames hold a person;
+(a) masks given (an array or a folder, read by
+    :func:`sportsreg.core.video.read_masks`): only checked against the frames;
 (b) a clean background plate given: :func:`segment_with_plate`;
 (c) neither: :func:`estimate_background` builds a plate from the clip itself
     (a temporal median over a spread of frames, leaving out a caller's prior
@@ -41,6 +41,7 @@ wherever the pixel matches the plate or its shadow.
 """
 
 import enum
+import os
 import warnings
 from dataclasses import dataclass
 
@@ -48,6 +49,7 @@ import cv2
 import numpy as np
 
 from .errors import InputError, SportsRegError
+from .video import read_masks
 
 __all__ = ["SegmentParams", "Segmentation", "FrameStatus", "segment", "segment_with_plate",
            "estimate_background", "difference", "clean_mask", "frame_status", "mask_iou"]
@@ -139,8 +141,8 @@ class Segmentation:
         Person pixels.
     status : (T',) ndarray of uint8
         :class:`FrameStatus` flags per frame.
-    background : (H, W, 3) ndarray of uint8
-        The plate used (given or estimated), RGB.
+    background : (H, W, 3) ndarray of uint8 or None
+        The plate used (given or estimated), RGB; None when masks were given.
     """
 
     masks: np.ndarray
@@ -316,7 +318,7 @@ def _grabcut(frame, d, mask, high, low, params):
     y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
     diag = np.hypot(y1 - y0, x1 - x0)
     band = max(3, int(round(params.grabcut_band * diag)))
-    pad = 3 * band
+    pad = band + 4                                    # the band plus a ring of sure background
     h, w = mask.shape
     y0, y1 = max(0, y0 - pad), min(h, y1 + pad)
     x0, x1 = max(0, x0 - pad), min(w, x1 + pad)
@@ -421,16 +423,27 @@ def _sample_frames(frames, k):
 
 
 def _masked_median(stack, exclude):
-    """Per-pixel median over frames not excluded; NaN where every frame is excluded."""
+    """Per-pixel median over frames not excluded; NaN where every frame is excluded.
+
+    stack (K, H, W, 3) uint8, exclude (K, H, W) bool -> (H, W, 3) float32. Excluded
+    values sort last (+inf), so the median of the n valid ones sits at (n - 1) // 2
+    and n // 2 of the sorted column.
+    """
     k, h, w, c = stack.shape
     out = np.empty((h, w, c), np.float32)
     rows = max(1, (1 << 22) // (k * w * c))          # about 16 MB of float32 at a time
     for r in range(0, h, rows):
         s = stack[:, r:r + rows].astype(np.float32)
-        s[np.broadcast_to(exclude[:, r:r + rows, :, None], s.shape)] = np.nan
-        with warnings.catch_warnings():               # all-NaN pixels are expected here
-            warnings.simplefilter("ignore", RuntimeWarning)
-            out[r:r + rows] = np.nanmedian(s, axis=0)
+        ex = exclude[:, r:r + rows]
+        s[np.broadcast_to(ex[..., None], s.shape)] = np.inf
+        s.sort(axis=0)
+        n = np.maximum(k - ex.sum(axis=0), 1)[None, ..., None]   # valid counts
+        shape = (1,) + s.shape[1:]
+        lo = np.take_along_axis(s, np.broadcast_to((n - 1) // 2, shape), axis=0)[0]
+        hi = np.take_along_axis(s, np.broadcast_to(n // 2, shape), axis=0)[0]
+        med = 0.5 * (lo + hi)
+        med[np.isinf(med)] = np.nan                  # no valid frame at this pixel
+        out[r:r + rows] = med
     return out
 
 
@@ -531,14 +544,52 @@ def frame_status(masks):
     return status
 
 
-def segment(frames, *, plate=None, prior=None, grabcut=True, method="median",
+def _frames_size(frames):
+    """(w, h) of a frame stack or reader, None if unknown."""
+    if isinstance(frames, np.ndarray) and frames.ndim == 4:
+        return (frames.shape[2], frames.shape[1])
+    return getattr(frames, "size", None)
+
+
+def _given_masks(masks, frames):
+    """Validate caller-supplied masks (a stack or a folder) against the frames."""
+    source = None
+    size = _frames_size(frames)
+    if isinstance(masks, (str, os.PathLike)):
+        source = str(masks)
+        count = len(frames) if frames is not None and hasattr(frames, "__len__") else None
+        return read_masks(masks, size=size, count=count), source
+    m = np.asarray(masks)
+    if m.ndim != 3:
+        raise InputError(f"masks must be (T', H, W), got shape {m.shape}", source=source)
+    if m.dtype != bool:
+        values = np.unique(m)
+        if not (set(values.tolist()) <= {0, 1} or set(values.tolist()) <= {0, 255}):
+            raise InputError("masks must be bool, 0/1 or 0/255, got values "
+                             f"{values[:6].tolist()}...", source=source)
+        m = m > 0
+    if frames is not None:
+        if hasattr(frames, "__len__") and len(frames) != len(m):
+            raise InputError(f"{len(m)} masks for {len(frames)} frames", source=_source(frames))
+        if size is not None and tuple(size) != (m.shape[2], m.shape[1]):
+            raise InputError(f"masks are {m.shape[2]}x{m.shape[1]}, frames "
+                             f"{size[0]}x{size[1]}", source=_source(frames))
+    return m, source
+
+
+def segment(frames, *, masks=None, plate=None, prior=None, grabcut=True, method="median",
             params=SegmentParams()):
-    """Segment the performer in a clip, with a plate if there is one.
+    """Segment the performer in a clip: given masks, else a plate, else the clip's own.
 
     Parameters
     ----------
-    frames : (T', H, W, 3) uint8 ndarray or iterable of (H, W, 3) uint8
-        RGB frames (a :class:`~sportsreg.core.video.VideoReader` streams).
+    frames : (T', H, W, 3) uint8 ndarray or iterable of (H, W, 3) uint8, or None
+        RGB frames (a :class:`~sportsreg.core.video.VideoReader` streams). May
+        be None when ``masks`` are given.
+    masks : (T', H, W) array_like or path of a mask folder, optional
+        Ready-made masks (bool, 0/1 or 0/255; a folder is read with
+        :func:`~sportsreg.core.video.read_masks`); they are only checked
+        against the frames' count and size.
     plate : (H, W, 3) ndarray of uint8, optional
         Clean background; estimated from the clip when missing.
     prior : (T', H, W) or (H, W) array_like of bool, optional
@@ -552,20 +603,29 @@ def segment(frames, *, plate=None, prior=None, grabcut=True, method="median",
     Returns
     -------
     Segmentation
-        Masks, per-frame status and the plate used.
+        Masks, per-frame status and the plate used (None for given masks).
 
     Raises
     ------
+    InputError
+        Masks of the wrong count, size or values; bad frames.
     SportsRegError
         No person found in any frame.
     """
+    if masks is not None:
+        m, source = _given_masks(masks, frames)
+        if not m.any():
+            where = source or _source(frames) or "the clip"
+            raise SportsRegError(f"no person in any mask of {where}")
+        return Segmentation(masks=m, status=frame_status(m), background=None)
+    if frames is None:
+        raise ValueError("segment needs frames, or masks")
     if plate is None:
         if not (isinstance(frames, np.ndarray) or hasattr(frames, "__len__")):
             frames = list(frames)       # a one-shot iterator: two passes need it held
         plate = estimate_background(frames, prior=prior, method=method)
-    masks = segment_with_plate(frames, plate, grabcut=grabcut, params=params)
-    return Segmentation(masks=masks, status=frame_status(masks),
-                        background=np.asarray(plate))
+    m = segment_with_plate(frames, plate, grabcut=grabcut, params=params)
+    return Segmentation(masks=m, status=frame_status(m), background=np.asarray(plate))
 
 
 def mask_iou(a, b):

@@ -349,3 +349,49 @@ def test_estimate_background_bad_input():
 def test_module_exports():
     for name in seg.__all__:
         assert hasattr(seg, name)
+
+
+# -- (a) masks given ------------------------------------------------------------------
+def test_given_masks_are_validated_not_recomputed(tmp_path):
+    frames = np.zeros((3, 24, 32, 3), np.uint8)
+    masks = np.zeros((3, 24, 32), np.uint8)
+    masks[1, 5:10, 5:10] = 255
+    masks[2, 0:4, 0:4] = 255
+    r = segment(frames, masks=masks)
+    assert r.masks.dtype == bool and r.background is None
+    assert np.array_equal(r.masks, masks > 0)
+    assert list(r.status) == [FrameStatus.NO_PERSON, FrameStatus.OK, FrameStatus.AT_BORDER]
+    assert segment(None, masks=masks > 0).masks.shape == (3, 24, 32)
+    with pytest.raises(InputError, match="2 masks for 3 frames"):
+        segment(frames, masks=masks[:2])
+    with pytest.raises(InputError, match="masks are 32x24, frames 30x24"):
+        segment(frames[:, :, :30], masks=masks)
+    with pytest.raises(InputError, match="0/255"):
+        segment(frames, masks=masks // 2)
+    with pytest.raises(SportsRegError, match="no person in any mask"):
+        segment(frames, masks=np.zeros_like(masks))
+    folder = tmp_path / "masks"
+    folder.mkdir()
+    for i, m in enumerate(masks):
+        cv2.imwrite(str(folder / f"{i}.png"), m)
+    assert np.array_equal(segment(frames, masks=folder).masks, masks > 0)
+    with pytest.raises(InputError, match=r"masks.*3 masks where 2"):
+        segment(frames[:2], masks=folder)
+    with pytest.raises(InputError, match=r"0\.png: frame 0: mask is 32x24, expected 30x24"):
+        segment(frames[:, :, :30], masks=str(folder))
+
+
+def test_masked_median_matches_nanmedian():
+    rng = np.random.default_rng(3)
+    stack = rng.integers(0, 256, (9, 30, 20, 3)).astype(np.uint8)
+    exclude = rng.random((9, 30, 20)) < 0.6
+    exclude[:, 4, 7] = True                                  # never seen
+    got = seg._masked_median(stack, exclude)
+    naive = np.full((30, 20, 3), np.nan)
+    for y in range(30):
+        for x in range(20):
+            keep = ~exclude[:, y, x]
+            if keep.any():
+                naive[y, x] = np.median(stack[keep, y, x].astype(float), axis=0)
+    assert np.allclose(got, naive, equal_nan=True)
+    assert np.isnan(got[4, 7]).all()
