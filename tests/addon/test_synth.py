@@ -125,9 +125,6 @@ def test_synth_module_imports_bpy_only_inside_run():
                 n.module in ("blender_io", "render")]
 
 
-@pytest.mark.xfail(reason="sportsreg_addon/__init__.py imports headless (and so bpy) at "
-                   "import time; it should import its modules inside register()",
-                   strict=False)
 def test_synth_arguments_build_without_bpy():
     # the CLI imports the command module to build its parser; that must not need bpy
     import subprocess
