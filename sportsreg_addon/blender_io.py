@@ -34,8 +34,7 @@ def reset_scene():
 
 def _enable_bvh_importer():
     import addon_utils  # after bpy, as Blender needs
-    if not hasattr(bpy.ops.import_anim, "bvh") or "io_anim_bvh" not in \
-            bpy.context.preferences.addons:
+    if "io_anim_bvh" not in bpy.context.preferences.addons:
         addon_utils.enable("io_anim_bvh", default_set=False)
 
 
@@ -49,6 +48,8 @@ def import_bvh(path, *, scale=1.0, frame_start=1, rotate_mode="NATIVE"):
         BVH units to metres (CMU: 0.05644).
     frame_start : int, keyword-only
         Scene frame of the file's first frame.
+    rotate_mode : str, keyword-only
+        Pose-bone rotation mode the importer keys ('NATIVE': the file's order).
 
     Returns
     -------
@@ -92,43 +93,45 @@ def _world_points(armature, attr):
     return local @ m[:3, :3].T + m[:3, 3]
 
 
-def joint_positions(armature, names, frames, *, tips=None, scene=None):
+def joint_positions(armature, names, frames, *, scene=None):
     """World joint positions of an armature over scene frames.
 
     Parameters
     ----------
     armature : bpy.types.Object of type 'ARMATURE'
-    names : sequence of J bone names, the order of the output.
+    names : sequence of J point names, the order of the output: a bone name
+        for its pose-bone head, or ``"Bone.tip"`` for its tail (the end site
+        of a leaf bone), as in core's part maps.
     frames : (T,) sequence of int scene frames.
-    tips : sequence of str, keyword-only
-        Bone names whose *tail* is wanted (end sites) instead of the head; the
-        result for them is in a second array.
     scene : bpy.types.Scene, keyword-only; default the current scene.
 
     Returns
     -------
-    heads : (T, J, 3) ndarray, pose-bone heads in world space, metres.
-    If `tips` is given, also tails : (T, len(tips), 3) ndarray.
+    (T, J, 3) ndarray, world positions, metres (the scene's frame is restored).
     """
-    if armature is None or armature.type != "ARMATURE":
+    if armature is None or getattr(armature, "type", None) != "ARMATURE":
         raise InputError(f"{getattr(armature, 'name', armature)!r} is not an armature")
     scene = bpy.context.scene if scene is None else scene
     order = {n: k for k, n in enumerate(bone_names(armature))}
-    missing = [n for n in list(names) + list(tips or ()) if n not in order]
-    if missing:
-        raise InputError(f"armature {armature.name!r} has no bone {missing[0]!r}")
-    idx = np.array([order[n] for n in names], dtype=np.intp)
-    tip_idx = np.array([order[n] for n in (tips or ())], dtype=np.intp)
+    idx, is_tail = [], []
+    for n in names:
+        bone, tail = n, False
+        if n not in order and n.endswith(".tip"):
+            bone, tail = n[:-4], True
+        if bone not in order:
+            raise InputError(f"armature {armature.name!r} has no bone {bone!r}")
+        idx.append(order[bone])
+        is_tail.append(tail)
+    idx, is_tail = np.array(idx, dtype=np.intp), np.array(is_tail, dtype=bool)
     frames = [int(f) for f in frames]
-    heads = np.empty((len(frames), len(idx), 3))
-    tails = np.empty((len(frames), len(tip_idx), 3))
+    out = np.empty((len(frames), len(idx), 3))
     current = scene.frame_current
     try:
         for k, f in enumerate(frames):
             scene.frame_set(f)
-            heads[k] = _world_points(armature, "head")[idx]
-            if len(tip_idx):
-                tails[k] = _world_points(armature, "tail")[tip_idx]
+            out[k] = _world_points(armature, "head")[idx]
+            if is_tail.any():
+                out[k, is_tail] = _world_points(armature, "tail")[idx[is_tail]]
     finally:
         scene.frame_set(current)
-    return (heads, tails) if tips is not None else heads
+    return out

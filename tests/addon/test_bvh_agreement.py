@@ -31,7 +31,9 @@ def test_core_positions_match_blender(bvh_name, mocap_dir, clean_scene):
 
     tip_names = [n for n, t in zip(sk.names, sk.tips) if not np.isnan(t[0])]
     frames = np.arange(motion.n_frames) + 1  # the importer's frame_start
-    heads, tails = blender_io.joint_positions(arm, sk.names, frames, tips=tip_names)
+    points = blender_io.joint_positions(arm, list(sk.names) + [n + ".tip" for n in tip_names],
+                                        frames)
+    heads, tails = points[:, :sk.n_joints], points[:, sk.n_joints:]
 
     g, pos = motion.forward_kinematics()
     err = np.linalg.norm(heads - pos, axis=-1)
@@ -42,3 +44,13 @@ def test_core_positions_match_blender(bvh_name, mocap_dir, clean_scene):
     assert np.linalg.norm(tails - tips, axis=-1).max() < TOL
     # the comparison is not vacuous: the motion moves
     assert np.ptp(pos, axis=0).max() > 0.1
+
+
+def test_unknown_bone_is_named(clean_scene, mocap_dir):
+    from sportsreg.core.errors import InputError
+    from sportsreg.sportsreg_addon import blender_io
+    arm = blender_io.import_bvh(mocap_dir / "golf_cmu64_01.bvh", scale=0.05644)
+    with pytest.raises(InputError, match="'Elbow'"):
+        blender_io.joint_positions(arm, ["Hips", "Elbow.tip"], [1])
+    with pytest.raises(InputError, match="no such BVH"):
+        blender_io.import_bvh(mocap_dir / "missing.bvh")
