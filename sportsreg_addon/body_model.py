@@ -130,7 +130,7 @@ def _scene_fps(scene):
     return scene.render.fps / scene.render.fps_base
 
 
-def read_motion(armature, *, frames=None, scene=None):
+def read_motion(armature, *, frames=None, scene=None, action=None):
     """The armature's animation as a core Motion.
 
     Parameters
@@ -139,11 +139,17 @@ def read_motion(armature, *, frames=None, scene=None):
     frames : sequence of int scene frames, keyword-only; default every frame
         of the action's frame range.
     scene : bpy.types.Scene, keyword-only; default the current scene.
+    action : bpy.types.Action, keyword-only; another action to read than the
+        assigned one (assigned while reading, then the assignment is restored).
 
     Returns
     -------
     Motion whose joint world positions equal Blender's pose-bone heads.
     """
+    if action is not None and armature.animation_data is not None and \
+            action != armature.animation_data.action:
+        with _assigned(armature, action):
+            return read_motion(armature, frames=frames, scene=scene)
     action = armature_action(armature)
     scene = bpy.context.scene if scene is None else scene
     if frames is None:
@@ -176,6 +182,25 @@ def read_motion(armature, *, frames=None, scene=None):
     local[:, child] = np.swapaxes(g[:, parents[child]], -1, -2) @ g[:, child]
     root = pose[:, 0, :3, 3] @ m[:3, :3].T + m[:3, 3]
     return Motion(skeleton, local, root, _scene_fps(scene), source=armature.name)
+
+
+class _assigned:
+    """Assign `action` to `armature` for a while; restore action and slot after."""
+
+    def __init__(self, armature, action):
+        self.ad, self.action = armature.animation_data, action
+
+    def __enter__(self):
+        self.old = (self.ad.action, self.ad.action_slot)
+        self.ad.action = self.action
+        if self.ad.action_slot is None and len(self.action.slots):
+            self.ad.action_slot = self.action.slots[0]
+
+    def __exit__(self, *exc):
+        self.ad.action = self.old[0]
+        if self.old[0] is not None:
+            self.ad.action_slot = self.old[1]
+        return False
 
 
 def pose_channels(armature, local_rotations, root):

@@ -112,9 +112,10 @@ def registration_inputs(context, settings):
     if problems:
         raise InputError("; ".join(problems))
     ref = settings.reference
-    motion = body_model.read_motion(ref, scene=context.scene)
+    action = settings.reference_action or body_model.armature_action(ref)
+    motion = body_model.read_motion(ref, scene=context.scene, action=action)
     config = settings_config(settings)
-    start = int(round(body_model.armature_action(ref).frame_range[0]))
+    start = int(round(action.frame_range[0]))
     if settings.boundaries == "MARKERS":
         config["reference_boundaries"] = _reference_markers(context.scene, start)
     inputs = {"motion": motion, "config": config, "armature": ref.name,
@@ -240,7 +241,7 @@ def _write_and_apply(context, settings, result):
     write_json(path, result)
     info = results.apply_result(context, result, settings.reference,
                                 clip=settings.clip if settings.source == "CLIP" else None,
-                                source=path)
+                                action=settings.reference_action, source=path)
     return path, info
 
 
@@ -386,11 +387,14 @@ class SPORTSREG_OT_detect_boundaries(bpy.types.Operator):
         from . import body_model
         settings = context.scene.sportsreg
         try:
-            motion = body_model.read_motion(settings.reference, scene=context.scene)
+            action = settings.reference_action or body_model.armature_action(
+                settings.reference)
+            motion = body_model.read_motion(settings.reference, scene=context.scene,
+                                            action=action)
             params = BoundaryParams(alpha_deg=settings.alpha_deg,
                                     joint=settings.boundary_joint)
             found = reference_boundaries(motion, params=params)
-            start = int(round(body_model.armature_action(settings.reference).frame_range[0]))
+            start = int(round(action.frame_range[0]))
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
@@ -449,7 +453,8 @@ class SPORTSREG_OT_load_result(_FileOperator, bpy.types.Operator):
                 from ..core.errors import InputError
                 raise InputError("pick the reference armature the result was made with")
             info = results.apply_result(context, data, settings.reference,
-                                        clip=settings.clip, source=_abs(self.filepath))
+                                        clip=settings.clip, action=settings.reference_action,
+                                        source=_abs(self.filepath))
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}

@@ -386,7 +386,7 @@ def _part_of_joints(skeleton, parts):
 
 
 def apply_result(context, result, reference_armature, *, clip=None, frame_start=None,
-                 rotations=None, collection_name=COLLECTION, source=""):
+                 rotations=None, action=None, collection_name=COLLECTION, source=""):
     """Add a result to the file as keyframed annotations (see the module notes).
 
     Parameters
@@ -402,6 +402,8 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
         result's frame order and joint order of :func:`body_model.bone_order`.
         Default: the result's own ``rotations`` when it has them, else solved
         from ``positions`` (:func:`solve_rotations`).
+    action : bpy.types.Action, optional; the reference motion when it is not the
+        armature's assigned action.
     collection_name : str; a new collection of this name (Blender adds .001...).
 
     Returns
@@ -421,7 +423,7 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
         raise InputError(f"the result's joint {missing[0]!r} is not a bone of "
                          f"{reference_armature.name!r}: apply it to the armature it was "
                          "registered against")
-    action = body_model.armature_action(reference_armature)
+    action = action or body_model.armature_action(reference_armature)
     ref_start = int(round(action.frame_range[0]))
     arr = result_arrays(result, names)
     n_ref = int(result.get("reference", {}).get("frames", 0)) or \
@@ -434,7 +436,7 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
 
     # the expert at C(t'), read from Blender (the keys of the reference action)
     ref_motion = body_model.read_motion(reference_armature, frames=ref_start + c,
-                                        scene=scene)
+                                        scene=scene, action=action)
     skeleton = ref_motion.skeleton
     if rotations is None:
         rotations = arr["rotations"]

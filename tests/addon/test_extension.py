@@ -317,3 +317,107 @@ def test_camera_object_round_trip(golf):
     back = operators.camera_from_object(ob, (320, 240))
     pts = np.random.default_rng(0).normal(size=(10, 3))
     np.testing.assert_allclose(back.project(pts), cam.project(pts), atol=1e-3)  # float32
+
+
+def test_undo_restores_the_file_after_loading_a_result(golf, tmp_path):
+    arm, motion, s = golf
+    path = tmp_path / "result.json"
+    path.write_text(json.dumps(_fake_result(motion)))
+    bpy.context.preferences.edit.undo_steps = 32
+    window = bpy.context.window_manager.windows[0]
+    before = _file_state()
+    with bpy.context.temp_override(window=window):
+        bpy.ops.ed.undo_push(message="before SportsReg")
+        assert bpy.ops.sportsreg.load_result(filepath=str(path)) == {"FINISHED"}
+        assert "SportsReg Results" in bpy.data.collections
+        assert _file_state() != before
+        # the UI pushes the step of an UNDO operator after it finishes; a script
+        # call in background Blender does not, so push it as the UI would
+        bpy.ops.ed.undo_push(message="Load Result")
+        bpy.ops.ed.undo()
+    assert "SportsReg Results" not in bpy.data.collections
+    assert _file_state() == before
+
+
+def test_reading_another_action_restores_the_assignment(golf):
+    from sportsreg.sportsreg_addon import body_model
+    arm, motion, s = golf
+    first = arm.animation_data.action
+    other = first.copy()
+    # move the copy's root by 1 m (along the root bone's z) so the motions differ
+    bag = other.layers[0].strips[0].channelbag(other.slots[0])
+    fc = bag.fcurves.find('pose.bones["Hips"].location', index=2)
+    co = np.empty(2 * len(fc.keyframe_points), np.float32)
+    fc.keyframe_points.foreach_get("co", co)
+    co[1::2] += 1.0
+    fc.keyframe_points.foreach_set("co", co)
+    fc.update()
+    a = body_model.read_motion(arm, frames=[1, 2])
+    b = body_model.read_motion(arm, frames=[1, 2], action=other)
+    assert arm.animation_data.action == first
+    assert arm.animation_data.action_slot == first.slots[0]
+    np.testing.assert_allclose(np.linalg.norm(b.root - a.root, axis=-1), 1.0, atol=1e-5)
+    np.testing.assert_allclose(b.rotations, a.rotations, atol=1e-6)
+
+
+class _Layout:
+    """Records what a panel's draw() asks for, to check the names exist."""
+
+    def __init__(self, calls):
+        self.calls = calls
+
+    def __getattr__(self, name):
+        if name in ("row", "column", "box", "split"):
+            return lambda *a, **k: _Layout(self.calls)
+        return self._record(name)
+
+    def __setattr__(self, name, value):
+        object.__setattr__(self, name, value)
+
+    def _record(self, name):
+        def call(*args, **kw):
+            self.calls.append((name, args, kw))
+            return _Layout(self.calls)
+        return call
+
+
+def test_panels_draw_existing_settings_and_operators(golf):
+    from sportsreg.sportsreg_addon import panels
+    arm, motion, s = golf
+    calls = []
+    for source, camera in (("CLIP", "OBJECT"), ("MASKS", "ESTIMATE")):
+        s.source, s.camera_mode = source, camera
+        for cls in panels.classes:
+            if hasattr(cls, "draw") and issubclass(cls, bpy.types.Panel):
+                cls.draw(type("P", (), {"layout": _Layout(calls)})(), bpy.context)
+    props = {a[1] for n, a, k in calls if n == "prop"}
+    ops = {a[0] for n, a, k in calls if n == "operator"}
+    assert {"reference", "clip", "mask_dir", "camera", "samples", "seed"} <= props
+    for p in props:
+        assert p in s.bl_rna.properties, p
+    for op in ops:
+        group, name = op.split(".")
+        assert hasattr(getattr(bpy.ops, group), name) and \
+            getattr(getattr(bpy.ops, group), name).get_rna_type(), op
+
+
+def test_export_overlay_operator(golf, tmp_path):
+    import cv2
+    arm, motion, s = golf
+    video = tmp_path / "clip.mp4"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 30, (320, 240))
+    for _ in range(12):
+        w.write(np.full((240, 320, 3), 20, np.uint8))
+    w.release()
+    s.clip = bpy.data.movieclips.load(str(video))
+    s.source = "CLIP"
+    path = tmp_path / "result.json"
+    path.write_text(json.dumps(_fake_result(motion)))
+    assert bpy.ops.sportsreg.load_result(filepath=str(path)) == {"FINISHED"}
+    cam = bpy.data.objects["SportsReg Camera"]
+    assert cam.data.type == "ORTHO" and cam.data.background_images[0].clip == s.clip
+    out = tmp_path / "overlay.mp4"
+    assert bpy.ops.sportsreg.export_overlay(filepath=str(out)) == {"FINISHED"}
+    cap = cv2.VideoCapture(str(out))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 12
+    cap.release()
