@@ -57,7 +57,8 @@ def add_arguments(parser):
     parser.add_argument("--fps", type=int, default=30, choices=_FPS_CHOICES,
                         help="video frame rate")
     parser.add_argument("--frames", type=int, metavar="N",
-                        help="render at most the first N video frames")
+                        help="render only the first N video frames (the warp is made for "
+                        "the whole take, then cut)")
     parser.add_argument("--margin", type=float, default=0.08,
                         help="image fraction left free on each side (default 0.08)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
@@ -272,9 +273,13 @@ def run(args):
                                              if k.endswith("per_frame")}
         synth.write_truth(tmp / "truth.json", truth)
 
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
+        if out.exists():  # empty, or --force: swap, then drop the old one
+            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+            os.replace(out, old)
+            os.replace(tmp, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
