@@ -10,7 +10,11 @@ preference:
     (a temporal median over a spread of frames, leaving out a caller's prior
     of where the person probably is, or OpenCV's MOG2), then (b).
 
-:func:`segment` picks (b) or (c) and reports per-frame status.
+:func:`segment` picks (a), (b) or (c) and reports per-frame status
+(:class:`FrameStatus`: no person, or touching the image border). With no
+plate and no prior, whatever does not move over the clip is background: a
+golfer who stands still at address for most of it loses the still parts, so
+the pipeline should pass the projected reference posture as ``prior``.
 
 How a frame is compared with the plate (all per pixel, vectorised)
 -----------------------------------------------------------------
@@ -37,12 +41,13 @@ it that are big enough (a limb can come apart from the body). GrabCut then
 refines it on a crop around the person, seeded from ``d``: sure foreground
 where ``d`` is high inside the eroded mask, probable foreground in the mask,
 probable background in a band around it, sure background elsewhere and
-wherever the pixel matches the plate or its shadow.
+wherever the pixel matches the plate or its shadow. GrabCut's k-means draws
+on OpenCV's thread-local RNG, which is reseeded before each frame so that the
+same frame always gives the same mask.
 """
 
 import enum
 import os
-import warnings
 from dataclasses import dataclass
 
 import cv2
@@ -199,7 +204,7 @@ class _Plate:
         return img.astype(np.float32)
 
     def difference(self, frame):
-        """(H, W) float32 difference ``d`` and brightness ratio ``α`` (gain-corrected)."""
+        """(H, W) float32 difference ``d`` of a frame from the plate."""
         p = self.params
         i = self._prep(frame)
         e = self.e
@@ -214,7 +219,7 @@ class _Plate:
         d = chroma / p.chroma_sigma
         np.maximum(d, (rel - 1.0) / p.bright_sigma, out=d)
         np.maximum(d, (p.shadow_min - rel) / p.dark_sigma, out=d)
-        return d, rel
+        return d
 
 
 def difference(frame, plate, *, params=SegmentParams()):
@@ -234,7 +239,7 @@ def difference(frame, plate, *, params=SegmentParams()):
     """
     plate = _check_plate(plate)
     frame = _check_frame(frame, 0, plate.shape, None)
-    return _Plate(plate, params).difference(frame)[0]
+    return _Plate(plate, params).difference(frame)
 
 
 # -- cleaning -----------------------------------------------------------------
@@ -352,7 +357,7 @@ def _grabcut(frame, d, mask, high, low, params):
 
 def _segment_frame(plate, frame, grabcut):
     p = plate.params
-    d, _ = plate.difference(frame)
+    d = plate.difference(frame)
     high, low = _thresholds(d, p)
     mask = clean_mask(_hysteresis(d, high, low), params=p)
     if grabcut and p.grabcut_iterations > 0 and mask.any():

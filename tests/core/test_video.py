@@ -100,6 +100,7 @@ def clip(tmp_path):
 def test_reads_count_fps_size_and_order(tmp_path, ext):
     path = _write_cv2(tmp_path / f"c.{ext}", _grey_frames())
     r = open_video(path)
+    assert isinstance(r, VideoReader)
     assert (len(r), r.fps, r.size, r.rotation) == (N, FPS, (W, H), 0)
     frames = list(r)
     assert len(frames) == N
