@@ -239,6 +239,27 @@ def test_bad_files(tmp_path, content, message):
     assert "bad.mp4" in str(err.value) and err.value.source == str(path)
 
 
+def test_a_file_without_frames(tmp_path):
+    path = tmp_path / "none.avi"
+    cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), FPS, (W, H)).release()
+    assert path.stat().st_size > 0
+    with pytest.raises(InputError, match=r"none\.avi: no frame could be decoded \(frame 0\)"):
+        open_video(path)
+
+
+def test_a_truncated_file_warns_and_stops(tmp_path):
+    rng = np.random.default_rng(0)                       # noise: big frames, small header
+    frames = [rng.integers(0, 256, (H, W, 3), dtype=np.uint8) for _ in range(N)]
+    path = _write_cv2(tmp_path / "full.avi", frames)
+    cut = tmp_path / "cut.avi"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    r = open_video(cut)
+    assert len(r) == N                                   # what the header says
+    with pytest.warns(SportsRegWarning, match=r"cut\.avi: the file ended at frame \d+"):
+        frames = list(r)
+    assert 0 < len(frames) < N
+
+
 def test_missing_path_and_empty_folder(tmp_path):
     with pytest.raises(InputError, match="no such file"):
         open_video(tmp_path / "nope.mp4")
