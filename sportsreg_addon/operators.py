@@ -7,6 +7,7 @@ Domain errors (:class:`InputError`, :class:`SportsRegError`) become
 and keeps its traceback.
 """
 
+import inspect
 import os
 import queue
 import threading
@@ -128,6 +129,11 @@ def registration_inputs(context, settings):
         inputs["masks"] = _abs(settings.mask_dir)
         size = None
     inputs["background"] = _abs(settings.background) or None
+    inputs["part_vertices"] = None
+    if body_model.skinned_meshes(ref):  # the user's own body mesh, else core's capsules
+        from ..core.body import Body
+        body = Body.from_skeleton(motion.skeleton)
+        inputs["part_vertices"] = body_model.part_vertices(ref, body)
     if settings.camera_mode == "OBJECT":
         if size is None:
             from ..core.video import read_masks
@@ -155,10 +161,11 @@ def run_registration(inputs, progress):
         from ..core.video import read_masks
         frames = read_masks(inputs["masks"])
     progress("read", 0.0)
-    kwargs = {}
-    for key in ("camera", "background"):
-        if inputs.get(key) is not None:
-            kwargs[key] = inputs[key]
+    # optional inputs, passed when given and when the pipeline takes them
+    params = inspect.signature(pipeline.register).parameters
+    takes_any = any(p.kind is p.VAR_KEYWORD for p in params.values())
+    kwargs = {key: inputs[key] for key in ("camera", "background", "part_vertices")
+              if inputs.get(key) is not None and (takes_any or key in params)}
     reg = pipeline.register(inputs["motion"], frames, inputs["config"], progress=progress,
                             **kwargs)
     result = reg.to_dict() if hasattr(reg, "to_dict") else reg

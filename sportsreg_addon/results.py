@@ -374,6 +374,12 @@ def _camera_object(cam_dict, clip, collection, name, distance=50.0):
     return ob
 
 
+def _error_property(owner, description):
+    owner[ERROR_PROP] = 0.0
+    owner.id_properties_ui(ERROR_PROP).update(description=f"SportsReg: {description}, "
+                                              "degrees", min=0.0, soft_max=90.0)
+
+
 def _part_of_joints(skeleton, parts):
     """(J,) index into `parts` of each joint's body part (-1 where unknown)."""
     from ..core.body import Body
@@ -462,16 +468,18 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
     error_channels = []
     for j, name in enumerate(names):
         if part_index[j] >= 0:
-            performer.pose.bones[name][ERROR_PROP] = 0.0
+            _error_property(performer.pose.bones[name],
+                            f"posture error of part {result['parts'][part_index[j]]!r}")
             error_channels.append((f'pose.bones["{_escape(name)}"]["{ERROR_PROP}"]', 0,
                                    "Error", np.nan_to_num(bone_err[:, j])))
-    performer[ERROR_PROP] = 0.0
+    _error_property(performer, "total posture error of the frame")
     error_channels.append((f'["{ERROR_PROP}"]', 0, "Error", arr["error"]))
     q, loc = body_model.pose_channels(performer, rotations, arr["positions"][:, 0])
     _, bag = _slotted_action(performer, f"{performer.name} (SportsReg)")
     write_fcurves(bag, frames, _pose_channels(performer, names, q, loc, error_channels))
 
     # bone colours by each part's mean error
+    performer.data.show_bone_colors = True
     mean_part = np.nanmean(np.where(np.isnan(arr["part_error"]), np.nan, arr["part_error"]),
                            axis=0) if np.isfinite(arr["part_error"]).any() else \
         np.full(len(result["parts"]), np.nan)
