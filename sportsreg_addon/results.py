@@ -392,7 +392,8 @@ def _part_of_joints(skeleton, parts):
 
 
 def apply_result(context, result, reference_armature, *, clip=None, frame_start=None,
-                 rotations=None, action=None, collection_name=COLLECTION, source=""):
+                 rotations=None, action=None, load_video=True, collection_name=COLLECTION,
+                 source=""):
     """Add a result to the file as keyframed annotations (see the module notes).
 
     Parameters
@@ -402,6 +403,8 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
     reference_armature : bpy.types.Object, the expert's armature with its action;
         joint names of the result must be its bones.
     clip : bpy.types.MovieClip, optional; the video for the camera background.
+    load_video : bool; without `clip`, load the result's video file (when it
+        exists) as a new movie clip for the background.
     frame_start : int, optional; scene frame of video frame 0 (default the
         clip's frame_start, else the scene's).
     rotations : (T', J, 3, 3), optional; performer local rotations in the
@@ -502,6 +505,12 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
     write_fcurves(gbag, frames, _pose_channels(ghost, names, gq, gloc))
 
     # camera with the video behind
+    video = result.get("video", {}).get("source", "")
+    if clip is None and load_video and video and os.path.isfile(video):
+        try:
+            clip = bpy.data.movieclips.load(video, check_existing=True)
+        except RuntimeError as e:
+            warnings.append(f"video not loaded as background: {e}")
     camera = None
     if result.get("camera"):
         try:

@@ -15,7 +15,6 @@ Edit > Preferences > Get Extensions > Install from Disk, or
 """
 
 import argparse
-import os
 import subprocess
 import sys
 import tomllib
