@@ -147,7 +147,7 @@ def _torso_hull(heads, parents, names, height):
         elif any(t in n for t in ("upperarm", "arm")) and not any(
                 t in n for t in ("forearm", "lowerarm")):
             centres.append(heads[b]); radii.append(0.06 * k)
-        elif "neck" in n and not "neck" in parent:
+        elif "neck" in n and "neck" not in parent:
             centres.append(heads[b]); radii.append(0.06 * k)
     if len(centres) < 4:
         return np.empty((0, 3)), np.empty(0, np.intp), np.empty(0, np.intp)

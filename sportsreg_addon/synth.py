@@ -118,7 +118,6 @@ def _build(args):
     from ..core import synth
     from ..core.bvh import read_bvh
     from ..core.errors import InputError
-    from ..core.motion import sample_at, Motion
 
     path = args.performer or args.reference
     if args.frames is not None and args.frames < 1:
