@@ -181,7 +181,27 @@ def read_motion(armature, *, frames=None, scene=None, action=None):
     child = parents >= 0
     local[:, child] = np.swapaxes(g[:, parents[child]], -1, -2) @ g[:, child]
     root = pose[:, 0, :3, 3] @ m[:3, :3].T + m[:3, 3]
-    return Motion(skeleton, local, root, _scene_fps(scene), source=armature.name)
+    motion = Motion(skeleton, local, root, _scene_fps(scene), source=armature.name)
+    _check_rigid(motion, pose[..., :3, 3] @ m[:3, :3].T + m[:3, 3], frames)
+    return motion
+
+
+def _check_rigid(motion, heads, frames, tol=1e-4):
+    """Warn when core's skeleton does not reproduce Blender's bone heads.
+
+    That happens when bones other than the root move by location or scale, or
+    do not inherit their parent's rotation; core models none of these.
+    """
+    off = np.linalg.norm(motion.positions() - heads, axis=-1)
+    if off.max() > tol:
+        import warnings
+        from ..core.errors import SportsRegWarning
+        t, j = np.unravel_index(np.argmax(off), off.shape)
+        warnings.warn(f"{motion.source}: bone {motion.skeleton.names[j]!r} is "
+                      f"{off[t, j]:.3g} m away from where its parent's rotation puts it at "
+                      f"frame {frames[t]} (it moves by location or scale, or does not "
+                      "inherit rotation); the registration treats bones as rigid",
+                      SportsRegWarning, stacklevel=3)
 
 
 class _assigned:

@@ -331,6 +331,10 @@ def _copy_armature(reference, name, collection):
     ob.matrix_world = reference.matrix_world
     for key in list(ob.keys()):
         del ob[key]
+    for pb in ob.pose.bones:  # the keys alone drive the copy (no IK, no drivers)
+        for con in list(pb.constraints):
+            pb.constraints.remove(con)
+    ob.constraints.clear()
     collection.objects.link(ob)
     n = len(ob.pose.bones)
     ob.pose.bones.foreach_set("rotation_mode", np.zeros(n, dtype=np.int32))  # QUATERNION

@@ -6,6 +6,7 @@ whole body turned and moved), so the true postures, C and errors are known.
 """
 
 import hashlib
+import warnings
 import json
 
 import numpy as np
@@ -432,3 +433,28 @@ def test_headless_command_applies_and_saves(take, tmp_path, monkeypatch):
                                "--out", str(out)])
     assert rc == 0 and blend.is_file()
     assert "SportsReg Results" in bpy.data.collections
+
+
+def test_read_motion_warns_when_bones_are_not_rigid(take):
+    from sportsreg.core.errors import SportsRegWarning
+    from sportsreg.sportsreg_addon import body_model
+    arm, *_ = take
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        body_model.read_motion(arm, frames=[1, 2])  # a BVH rig is rigid: no warning
+    arm.pose.bones["LeftForeArm"].location = (0.0, 0.05, 0.0)  # not keyed on this bone
+    with pytest.warns(SportsRegWarning, match="LeftForeArm"):
+        body_model.read_motion(arm, frames=[1, 2])
+
+
+def test_copies_ignore_the_references_constraints(take):
+    from sportsreg.sportsreg_addon import blender_io, results
+    arm, motion, result, pos, *_ = take
+    con = arm.pose.bones["RightForeArm"].constraints.new("COPY_ROTATION")
+    con.target = arm
+    con.subtarget = "Hips"
+    info = results.apply_result(bpy.context, result, arm)
+    assert len(arm.pose.bones["RightForeArm"].constraints) == 1  # the user's stays
+    assert not info["performer"].pose.bones["RightForeArm"].constraints
+    heads = blender_io.joint_positions(info["performer"], motion.skeleton.names, [1, 5])
+    assert np.abs(heads - pos[[0, 4]]).max() < TOL
