@@ -20,6 +20,8 @@ Decisions worth knowing
   ``FRAME_HEIGHT``; if a backend refuses the property, the reader rotates
   with ``cv2.rotate`` by the metadata angle instead. ``auto_rotate=False``
   gives the frames as stored. ``VideoReader.rotation`` says what was applied.
+  Images of a folder are read with ``cv2.imread``, which applies a JPEG's EXIF
+  orientation itself.
 * **Variable frame rate.** The registration treats video frames as evenly
   spaced. While decoding, the reader compares each frame's
   ``CAP_PROP_POS_MSEC`` timestamp step with ``1000 / fps``; a step off by more
