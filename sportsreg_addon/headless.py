@@ -9,6 +9,11 @@ few that name things in the open .blend::
     --blend OUT       save the file with the results to OUT (default: when a
                       .blend is open, save it in place)
 
+An argument ``@armature`` stands for the reference armature's motion: it is
+written to a temporary BVH (metres, read back by core) whose path replaces it,
+e.g. ``blender -b golf.blend -c sportsreg register @armature swing.mp4 ...
+--armature Expert``.
+
 Before anything runs, the inputs are checked (armature without action,
 unreadable clip, non-orthographic camera, scene fps different from the
 clip's); a problem is printed as ``sportsreg: error: ...`` and the exit code is
@@ -22,12 +27,14 @@ register ... --blend OUT`` on the bpy module, where no .blend is open.
 import argparse
 import os
 import sys
+import tempfile
 
 import bpy
 
-__all__ = ["cli_command", "check_scene_inputs", "find_result_path", "apply_and_save",
+__all__ = ["cli_command", "armature_bvh", "check_scene_inputs", "find_result_path", "apply_and_save",
            "save_result_blend", "register", "unregister"]
 
+ARMATURE_ARG = "@armature"
 _handle = None
 
 
@@ -156,6 +163,15 @@ def save_result_blend(result_path, blend, *, reference_bvh, scale=1.0, video=Non
     return apply_and_save(bpy.context, result_path, armature, clip=clip, blend=blend)
 
 
+def armature_bvh(armature, folder):
+    """Write `armature`'s motion as a BVH in `folder` (metres) -> its path."""
+    from ..core.bvh import write_bvh
+    from . import body_model
+    path = os.path.join(folder, f"{bpy.path.clean_name(armature.name)}.bvh")
+    write_bvh(path, body_model.read_motion(armature))
+    return path
+
+
 def cli_command(argv):
     """``blender -b [FILE.blend] -c sportsreg ARGS`` -> exit code."""
     from ..core.errors import InputError, SportsRegError
@@ -172,8 +188,18 @@ def cli_command(argv):
         for p in problems:
             _error(p)
         return 1
-    from .. import cli
-    rc = cli.main(rest)
+    with tempfile.TemporaryDirectory(prefix="sportsreg-") as tmp:
+        if ARMATURE_ARG in rest:
+            try:
+                if armature is None:
+                    raise InputError(f"{ARMATURE_ARG} needs --armature NAME")
+                bvh = armature_bvh(bpy.data.objects[armature], tmp)
+            except (InputError, SportsRegError) as e:
+                _error(e)
+                return 1
+            rest = [bvh if a == ARMATURE_ARG else a for a in rest]
+        from .. import cli
+        rc = cli.main(rest)
     if rc or not rest or rest[0] != "register":
         return rc
     if not (own.blend or bpy.data.filepath):
@@ -203,4 +229,5 @@ def unregister():
     global _handle
     if _handle is not None:
         bpy.utils.unregister_cli_command(_handle)
-        _handle = None
+        ARMATURE_ARG = "@armature"
+_handle = None

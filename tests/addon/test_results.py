@@ -458,3 +458,24 @@ def test_copies_ignore_the_references_constraints(take):
     assert not info["performer"].pose.bones["RightForeArm"].constraints
     heads = blender_io.joint_positions(info["performer"], motion.skeleton.names, [1, 5])
     assert np.abs(heads - pos[[0, 4]]).max() < TOL
+
+
+def test_headless_passes_the_armature_as_a_bvh(take, monkeypatch):
+    from sportsreg import cli
+    from sportsreg.sportsreg_addon import headless
+    arm, motion, *_ = take
+    seen = {}
+
+    def fake_main(argv):
+        seen["argv"] = list(argv)
+        seen["motion"] = read_bvh(argv[1])  # read while the temporary file exists
+        return 0
+
+    monkeypatch.setattr(cli, "main", fake_main)
+    rc = headless.cli_command(["register", "@armature", "clip.mp4", "--armature", arm.name])
+    assert rc == 0 and seen["argv"][0] == "register" and seen["argv"][2] == "clip.mp4"
+    assert seen["argv"][1].endswith(".bvh")
+    got = seen["motion"]
+    assert got.n_frames == motion.n_frames and got.skeleton.names == motion.skeleton.names
+    assert np.abs(got.positions() - motion.positions()).max() < 1e-4
+    assert headless.cli_command(["register", "@armature", "clip.mp4"]) == 1
