@@ -70,8 +70,9 @@ class RefineParams:
     band : int >= 0
         Half-width, in reference frames, of the band around stage 2's C in
         which the refined C is searched.
-    omega : int >= 0
-        ω of §7.1: video frames either side of the initial boundary estimate.
+    omega : float >= 0
+        ω of §7.1 in seconds: the window reaches ``round(omega * fps)``
+        video frames either side of the initial boundary estimate.
     sequences : int >= 1
         How many smooth candidate sequences are tried per boundary (§7.1
         step 2): the best path through each candidate at the initial
@@ -84,7 +85,7 @@ class RefineParams:
     lam: float = 0.05
     window: float = 10.0
     band: int = 100
-    omega: int = 10
+    omega: float = 0.5
     sequences: int = 3
     alpha_deg: float = BoundaryParams.alpha_deg
     joint: str = BoundaryParams.joint
@@ -96,14 +97,13 @@ class RefineParams:
     def __post_init__(self):
         _check_number("lam", self.lam, low=0.0)
         _check_number("window", self.window, low=1.0)
-        for name in ("band", "omega", "sequences"):
+        _check_number("omega", self.omega, low=0.0)
+        for name in ("band", "sequences"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
                 raise InputError(f"{name} must be a whole number, got {v!r}")
         if self.band < 0:
             raise InputError(f"band must be >= 0, got {self.band!r}")
-        if self.omega < 0:
-            raise InputError(f"omega must be >= 0, got {self.omega!r}")
         if self.sequences < 1:
             raise InputError(f"sequences must be >= 1, got {self.sequences!r}")
         self.boundary_params()
@@ -272,7 +272,8 @@ def performer_boundaries(boundaries_ref, C, cand_rot, valid, cand_pos, ref_rot, 
     For each inner reference boundary ``t_b``, in order:
 
     1. the initial estimate ``t'_0`` is the frame whose ``C`` is nearest
-       ``t_b``; the window is ``[t'_0 - ω, t'_0 + ω]``, cut so that the
+       ``t_b``; the window is ``[t'_0 - ω, t'_0 + ω]`` (``ω = omega * fps``
+       frames), cut so that the
        boundaries stay strictly increasing and every segment can be matched
        (``n' <= n <= (w+1) n'`` frames);
     2. smooth candidate sequences through the window (minimum summed d_B
@@ -337,6 +338,7 @@ def performer_boundaries(boundaries_ref, C, cand_rot, valid, cand_pos, ref_rot, 
     rb = _pinned_reference(_frames("boundaries_ref", boundaries_ref, n_ref), C)
     w = window_size(nv, n_ref, k=p.window) if nv >= 2 else 1
     h = _lag_frames(p.lag, fps) + int(math.ceil(3 * p.smooth * fps)) + 1
+    omega = int(round(p.omega * fps))
     vb = [0]
     for b in range(1, len(rb) - 1):
         tb, prev_t, prev_v = int(rb[b]), int(rb[b - 1]), vb[-1]
@@ -349,7 +351,7 @@ def performer_boundaries(boundaries_ref, C, cand_rot, valid, cand_pos, ref_rot, 
             raise SportsRegError(f"no performer frame can match reference boundary {tb}: "
                                  "the boundaries are too close for the clip")
         t0 = int(np.argmin(np.abs(C - tb)))
-        a, e = max(t0 - p.omega, lo), min(t0 + p.omega, hi)
+        a, e = max(t0 - omega, lo), min(t0 + omega, hi)
         if a > e:
             a = e = min(max(t0, lo), hi)
         centre = min(max(t0, a), e)
@@ -486,8 +488,11 @@ def _envelope(dc, D, lam, a_min, a_max):
 
     Returns
     -------
-    lines : (R, H) intp, the envelope's lines of each row (H the largest count).
-    m, c : (R, H) slopes and intercepts (c = inf for padding).
+    lines : (R, H) intp
+        The envelope's lines of each row from left to right (H: the largest
+        count; padded with lines that never win).
+    start : (R, H)
+        Where each starts (``-inf`` for the first, ``+inf`` for padding).
     """
     r, k = D.shape
     ok = np.isfinite(D)
@@ -507,10 +512,9 @@ def _envelope(dc, D, lam, a_min, a_max):
     twin = okj & (mj == mi) & ((cj < ci) | ((cj == ci) & (idx[None, None, :] < idx[None, :, None])))
     on = (ok & ~twin.any(axis=-1) & (start < stop) & (start <= a_max) & (stop >= a_min))
     h = max(int(on.sum(axis=1).max()), 1)
-    lines = np.argsort(np.where(on, start, np.inf), axis=1, kind="stable")[:, :h]
-    used = np.take_along_axis(on, lines, axis=1)
-    return (lines, np.where(used, np.take_along_axis(m, lines, axis=1), 0.0),
-            np.where(used, np.take_along_axis(c, lines, axis=1), np.inf))
+    start = np.where(on, start, np.inf)
+    lines = np.argsort(start, axis=1, kind="stable")[:, :h]
+    return lines, np.take_along_axis(start, lines, axis=1)
 
 
 def refine_dp(cost, lo, *, w, lam):
@@ -562,32 +566,39 @@ def refine_dp(cost, lo, *, w, lam):
     w = int(w)
     back_row = np.zeros((nv, nb, k), dtype=np.int32)
     back_cand = np.zeros((nv, nb, k), dtype=np.int32)
+    finite = np.isfinite(cost)
+    safe = np.where(finite, cost, 0.0)
     D = cost[0].copy()
     steps = np.arange(w + 1)
+    r_idx = np.arange(nb)
     for t in range(1, nv):
-        prev_dc = cost[t - 1]
-        a = cost[t]                                            # (nb, K)
-        fin = np.isfinite(a)
-        qa = np.where(fin, a, 0.0)
-        lines, m, c = _envelope(prev_dc, D, lam, qa[fin].min(initial=0.0),
-                                qa[fin].max(initial=0.0))
-        rows = (lo[t] + np.arange(nb))[:, None] - 1 - steps[None, :] - lo[t - 1]
-        inside = (rows >= 0) & (rows < nb)                     # (nb, w+1)
-        rows = np.where(inside, rows, 0)
-        # the envelope line of each previous row that is lowest at each query
-        lin = c[rows][:, :, None, :] + m[rows][:, :, None, :] * qa[:, None, :, None]
-        pick = np.argmin(lin, axis=-1)                         # (nb, w+1, K)
-        line = np.take_along_axis(lines[rows], pick.reshape(nb, w + 1, k), axis=-1)
-        rows3 = np.broadcast_to(rows[:, :, None], line.shape)
-        diff = qa[:, None, :] - np.where(np.isfinite(prev_dc), prev_dc, 0.0)[rows3, line]
-        val = D[rows3, line] + lam * diff * diff               # eq. 17, as written
-        val = np.where(inside[:, :, None], val, np.inf)
-        best = np.argmin(val, axis=1)                          # (nb, K)
-        nb_idx = np.arange(nb)[:, None]
-        k_idx = np.arange(k)[None, :]
-        back_row[t] = rows[nb_idx, best]
-        back_cand[t] = line[nb_idx, best, k_idx]
-        D = np.where(fin, a + val[nb_idx, best, k_idx], np.inf)
+        fin = finite[t]
+        qa = safe[t]                                           # (nb, K) queries a
+        a_min, a_max = qa[fin].min(initial=0.0), qa[fin].max(initial=0.0)
+        lines, start = _envelope(safe[t - 1], D, lam, a_min, a_max)
+        # previous row of each (row, step i); rows off the band point at an
+        # extra row nb whose cost is inf
+        rows = (lo[t] - 1 - lo[t - 1] + r_idx)[:, None, None] - steps[None, None, :]
+        rows = np.where((rows >= 0) & (rows < nb), rows, nb)   # (nb, 1, w+1)
+        # which envelope line of each previous row is lowest at each query:
+        # one sorted search over every row's breakpoints, rows kept apart by
+        # an offset of `span` each
+        span = a_max - a_min + 4.0
+        keys = (np.clip(start, a_min - 1.0, a_max + 1.0) - a_min + 1.0
+                + span * r_idx[:, None]).ravel()
+        keys = np.append(keys, span * (nb + 1))
+        query = (qa[:, :, None] - a_min + 1.0) + span * rows   # (nb, K, w+1)
+        pos = np.searchsorted(keys, query, side="right") - 1
+        line = np.append(lines.ravel(), 0)[pos]
+        flat = np.minimum(rows, nb) * k + line
+        d_prev = np.append(D.ravel(), np.full(k, np.inf))[flat]
+        b_prev = np.append(safe[t - 1].ravel(), np.zeros(k))[flat]
+        diff = qa[:, :, None] - b_prev
+        val = d_prev + lam * diff * diff                       # eq. 17, as written
+        best = np.argmin(val, axis=2)[:, :, None]              # (nb, K, 1)
+        back_row[t] = np.take_along_axis(np.broadcast_to(rows, val.shape), best, 2)[:, :, 0]
+        back_cand[t] = np.take_along_axis(line, best, 2)[:, :, 0]
+        D = np.where(fin, qa + np.take_along_axis(val, best, 2)[:, :, 0], np.inf)
     if not np.any(np.isfinite(D)):
         raise SportsRegError("no strictly increasing C with steps <= w + 1 fits the band; "
                              "widen the band or the window")

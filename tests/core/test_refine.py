@@ -345,12 +345,14 @@ def test_fallback_without_turns_warns(golf):
                                       golf["cand_rot"], golf["valid"], still, ref_rot,
                                       body=body, fps=perf.fps,
                                       params=RefineParams(alpha_deg=90.0))
-    # the fallback is the frame whose best candidate is most like B_258
-    a, e = vb[1] - 10, vb[1] + 10
+    # the fallback is the frame of the window (omega = 0.5 s around the frame
+    # where C is nearest 258) whose best candidate is most like B_258
+    t0 = int(np.argmin(np.abs(golf["C"] - 258)))
+    lo, hi = t0 - 15, t0 + 15
     d = body.posture_error(ref_rot[258], golf["cand_rot"]).mean(-1)
     d = np.where(golf["valid"], d, np.inf).min(axis=1)
-    lo, hi = max(a, 0), min(e, perf.n_frames - 1)
-    assert d[vb[1]] == d[lo:hi + 1].min()
+    assert vb[1] == lo + int(np.argmin(d[lo:hi + 1]))
+    assert vb.tolist() == [0, vb[1], perf.n_frames - 1] and rb.tolist() == [0, 258, 447]
 
 
 # ------------------------------------------------------------------- timing
@@ -381,7 +383,7 @@ def test_speed_of_the_dp():
 
 @pytest.mark.parametrize("field, value", [
     ("lam", float("nan")), ("lam", -1.0), ("window", 0.5), ("band", -1), ("band", 2.5),
-    ("omega", -3), ("sequences", 0), ("alpha_deg", float("nan")), ("alpha_deg", 200.0),
+    ("omega", -3.0), ("omega", float("nan")), ("sequences", 0), ("alpha_deg", float("nan")), ("alpha_deg", 200.0),
     ("lag", 0.0), ("smooth", -0.1), ("min_speed", float("inf")), ("joint", ""),
 ])
 def test_bad_params_name_the_parameter(field, value):
