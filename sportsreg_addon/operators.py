@@ -101,6 +101,18 @@ def _reference_markers(scene, start):
                   if m.name.startswith(REF_MARKER))
 
 
+def _first_image_size(folder):
+    """(w, h) of the first image of a folder."""
+    import cv2
+    from ..core.errors import InputError
+    from ..core.video import IMAGE_SUFFIXES
+    files = sorted(f for f in os.listdir(folder) if f.lower().endswith(tuple(IMAGE_SUFFIXES)))
+    img = cv2.imread(os.path.join(folder, files[0]), cv2.IMREAD_UNCHANGED) if files else None
+    if img is None:
+        raise InputError("no readable image in the mask folder", source=folder)
+    return img.shape[1], img.shape[0]
+
+
 def registration_inputs(context, settings):
     """Everything the pipeline needs, read from bpy on the main thread (a dict).
 
@@ -122,9 +134,13 @@ def registration_inputs(context, settings):
     inputs = {"motion": motion, "config": config, "armature": ref.name,
               "output_dir": _abs(settings.output_dir)}
     if settings.source == "CLIP":
-        inputs["video"] = _abs(settings.clip.filepath)
-        inputs["clip"] = settings.clip.name
-        size = tuple(settings.clip.size)
+        clip = settings.clip
+        inputs["video"] = _abs(clip.filepath)
+        if clip.source == "SEQUENCE":  # core reads an image sequence as its folder
+            inputs["video"] = os.path.dirname(inputs["video"])
+            inputs["fps"] = clip.fps
+        inputs["clip"] = clip.name
+        size = tuple(clip.size)
     else:
         inputs["masks"] = _abs(settings.mask_dir)
         size = None
@@ -136,8 +152,7 @@ def registration_inputs(context, settings):
         inputs["part_vertices"] = body_model.part_vertices(ref, body)
     if settings.camera_mode == "OBJECT":
         if size is None:
-            from ..core.video import read_masks
-            size = read_masks(inputs["masks"], count=1).shape[1:][::-1]
+            size = _first_image_size(inputs["masks"])
         inputs["camera"] = camera_from_object(settings.camera, size)
     return inputs
 
@@ -156,7 +171,7 @@ def run_registration(inputs, progress):
     from ..core.errors import SportsRegError
     if "video" in inputs:
         from ..core.video import open_video
-        frames = open_video(inputs["video"])
+        frames = open_video(inputs["video"], fps=inputs.get("fps"))
     else:
         from ..core.video import read_masks
         frames = read_masks(inputs["masks"])

@@ -421,3 +421,22 @@ def test_export_overlay_operator(golf, tmp_path):
     cap = cv2.VideoCapture(str(out))
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 12
     cap.release()
+
+
+def test_registration_inputs_take_an_orthographic_camera_object(golf):
+    from sportsreg.core.camera import Camera
+    from sportsreg.sportsreg_addon import operators, results
+    arm, motion, s = golf
+    cam = Camera(-30.0, 8.0, 40.0, (30.0, 40.0), (64, 48))
+    ob = results._camera_object(cam.to_dict(), None, bpy.context.scene.collection, "ortho")
+    s.camera_mode, s.camera = "OBJECT", ob
+    inputs = operators.registration_inputs(bpy.context, s)
+    got = inputs["camera"]
+    assert got.size == (64, 48)  # from the mask images
+    assert got.azimuth == pytest.approx(-30.0, abs=1e-3)
+    assert got.elevation == pytest.approx(8.0, abs=1e-3)
+    assert got.scale == pytest.approx(40.0, rel=1e-5)
+    assert inputs["part_vertices"] is None  # no mesh: core's capsules
+    bpy.ops.sportsreg.generate_capsule_body()
+    inputs = operators.registration_inputs(bpy.context, s)
+    assert set(inputs["part_vertices"]) >= {"torso", "head", "right_hand"}
