@@ -391,7 +391,7 @@ def write_video(path, frames, fps, *, fourcc=None):
     fps : float
         Frame rate of the file.
     fourcc : str, optional
-        Four-character codec code, e.g. ``"MJPG"``.
+        Four-character codec code, e.g. ``"MJPG"``, or ``"FFV1"`` (lossless, in .avi).
 
     Returns
     -------

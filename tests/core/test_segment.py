@@ -16,7 +16,7 @@ from sportsreg.core.errors import InputError, SportsRegError
 from sportsreg.core.segment import (FrameStatus, SegmentParams, clean_mask, difference,
                                     estimate_background, frame_status, mask_iou, segment,
                                     segment_with_plate)
-from sportsreg.core.video import open_video
+from sportsreg.core.video import open_video, write_video
 
 W, H, SS = 320, 240, 2
 FLOOR = 0.62                                   # the floor starts at this height fraction
@@ -146,15 +146,16 @@ def test_shadow_tolerance_is_what_keeps_the_shadow_out(scene):
     assert _shadow_fraction(masks, shadows[:3]) > 0.3
 
 
-def test_from_a_compressed_video_file(tmp_path, scene):
+@pytest.mark.parametrize("fourcc, bar", [("FFV1", 0.95), ("MJPG", 0.93)])
+def test_streamed_from_a_video_file(tmp_path, scene, fourcc, bar):
+    """Through a file: lossless (FFV1) must meet the plate bar; Motion-JPEG nearly."""
     frames, plate, bodies, shadows = scene
     path = tmp_path / "take.avi"
-    from sportsreg.core.video import write_video
-    write_video(path, list(frames) + [plate], 25)
-    decoded_plate = list(open_video(path, start=len(frames)))[0]
+    write_video(path, list(frames) + [plate], 25, fourcc=fourcc)
+    decoded_plate = next(iter(open_video(path, start=len(frames))))
     reader = open_video(path, stop=len(frames))
     masks = segment_with_plate(reader, decoded_plate)
-    assert mask_iou(masks, bodies).mean() >= 0.93
+    assert mask_iou(masks, bodies).mean() >= bar
     assert _shadow_fraction(masks, shadows) < 0.02
 
 
