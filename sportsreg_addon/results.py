@@ -25,6 +25,7 @@ The pure parts (posture solving, overlay drawing) need no bpy.
 
 import json
 import os
+import warnings as warnings_module
 
 import numpy as np
 
@@ -436,6 +437,11 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
         raise InputError(f"the result's joint {missing[0]!r} is not a bone of "
                          f"{reference_armature.name!r}: apply it to the armature it was "
                          "registered against")
+    extra = [n for n in names if n not in set(result["joints"])]
+    if extra:
+        raise InputError(f"armature {reference_armature.name!r} has bones the result does "
+                         f"not ({', '.join(extra[:4])}): apply it to the armature it was "
+                         "registered against")
     action = action or body_model.armature_action(reference_armature)
     ref_start = int(round(action.frame_range[0]))
     arr = result_arrays(result, names)
@@ -487,9 +493,9 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
 
     # bone colours by each part's mean error
     performer.data.show_bone_colors = True
-    mean_part = np.nanmean(np.where(np.isnan(arr["part_error"]), np.nan, arr["part_error"]),
-                           axis=0) if np.isfinite(arr["part_error"]).any() else \
-        np.full(len(result["parts"]), np.nan)
+    with warnings_module.catch_warnings():
+        warnings_module.simplefilter("ignore", RuntimeWarning)  # a part without values
+        mean_part = np.nanmean(arr["part_error"], axis=0)
     colours = error_colours(np.where(part_index >= 0, mean_part[np.maximum(part_index, 0)],
                                      np.nan))
     for j, name in enumerate(names):

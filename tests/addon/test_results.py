@@ -479,3 +479,16 @@ def test_headless_passes_the_armature_as_a_bvh(take, monkeypatch):
     assert got.n_frames == motion.n_frames and got.skeleton.names == motion.skeleton.names
     assert np.abs(got.positions() - motion.positions()).max() < 1e-4
     assert headless.cli_command(["register", "@armature", "clip.mp4"]) == 1
+
+
+def test_apply_result_refuses_an_armature_with_other_bones(take):
+    from sportsreg.sportsreg_addon import results
+    arm, motion, result, *_ = take
+    bpy.context.view_layer.objects.active = arm
+    bpy.ops.object.mode_set(mode="EDIT")
+    extra = arm.data.edit_bones.new("Prop")
+    extra.tail = (0, 0, 0.1)
+    extra.parent = arm.data.edit_bones["RightHand"]
+    bpy.ops.object.mode_set(mode="OBJECT")
+    with pytest.raises(InputError, match="Prop"):
+        results.apply_result(bpy.context, result, arm)
