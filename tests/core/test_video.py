@@ -291,8 +291,21 @@ def test_rotation_metadata_is_applied(clip, tmp_path):
     assert raw.rotation == 0 and next(iter(raw)).shape == (H, W, 3)
 
 
-def test_rotation_without_backend_support_is_done_by_hand(clip, tmp_path, monkeypatch):
-    rotated = _patch_rotation(clip, tmp_path / "phone.mp4", 90)
+@pytest.mark.parametrize("degrees", [90, 180, 270])
+def test_rotation_is_clockwise_by_the_metadata_angle(clip, tmp_path, degrees):
+    rotated = _patch_rotation(clip, tmp_path / "phone.mp4", degrees)
+    r = open_video(rotated)
+    assert r.rotation == degrees
+    stored = next(iter(open_video(rotated, auto_rotate=False)))
+    shown = next(iter(r))
+    assert np.array_equal(shown, np.rot90(stored, -degrees // 90))
+    assert r.size == (shown.shape[1], shown.shape[0])
+
+
+@pytest.mark.parametrize("degrees", [90, 180, 270])
+def test_rotation_without_backend_support_is_done_by_hand(clip, tmp_path, monkeypatch,
+                                                          degrees):
+    rotated = _patch_rotation(clip, tmp_path / "phone.mp4", degrees)
     expected = next(iter(open_video(rotated)))
     real = cv2.VideoCapture
 
@@ -308,7 +321,7 @@ def test_rotation_without_backend_support_is_done_by_hand(clip, tmp_path, monkey
 
     monkeypatch.setattr(video.cv2, "VideoCapture", NoAuto)
     r = open_video(rotated)
-    assert r.rotation == 90 and r.size == (H, W)
+    assert r.rotation == degrees and r.size == (expected.shape[1], expected.shape[0])
     assert np.array_equal(next(iter(r)), expected)
 
 
