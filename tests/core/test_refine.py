@@ -215,6 +215,75 @@ def test_posture_costs_are_mean_part_errors():
     assert np.isfinite(cost[1]).all()
 
 
+def test_smooth_sequences_by_hand():
+    from sportsreg.core.refine import _smooth_sequences
+    # step[τ][k, k'] is the cost from candidate k at τ to k' at τ+1.
+    # Forward to τ=1: k'=0 costs min(0+0, 0+1) = 0 (from 0), k'=1 min(5, 9) = 5 (from 0).
+    # Backward from τ=1: k=0 costs min(2, 0) = 0 (to 1), k=1 min(4, 3) = 3 (to 1).
+    # Through candidate 0 at τ=1: 0 + 0 -> [0, 0, 1]; through 1: 5 + 3 -> [0, 1, 1].
+    step = np.array([[[0, 5], [1, 9]], [[2, 0], [4, 3]]], dtype=float)
+    paths = _smooth_sequences(step, np.ones((3, 2), bool), 1, 5)
+    assert paths.tolist() == [[0, 0, 1], [0, 1, 1]]
+    assert _smooth_sequences(step, np.ones((3, 2), bool), 1, 1).tolist() == [[0, 0, 1]]
+
+
+def _two_arm_candidates():
+    """Candidate 0: rest pose, hand turns back at frame 12; candidate 1: forearm
+    turned 90 degrees, hand turns back at frame 8. 21 frames at 10 fps."""
+    body = _arm_body()
+    nv = 21
+    t = np.arange(nv)
+    cand_rot = np.tile(np.eye(3), (nv, 2, 3, 1, 1))
+    bent = rot.axis_rotation("Z", np.pi / 2)
+    cand_rot[:, 1, 2] = bent
+    pos = np.zeros((nv, 2, 5, 3))
+    pos[:, 0, 4, 0] = np.where(t <= 12, 0.1 * t, 0.1 * (24 - t))
+    pos[:, 1, 4, 0] = np.where(t <= 8, 0.1 * t, 0.1 * (16 - t))
+    return body, cand_rot, np.ones((nv, 2), bool), pos, bent
+
+
+def test_performer_boundary_by_eq12():
+    body, cand_rot, valid, pos, bent = _two_arm_candidates()
+    C = 2 * np.arange(21)                       # t_b = 20 -> initial estimate t' = 10
+    params = RefineParams(smooth=0.0, lag=0.1, min_speed=0.05, alpha_deg=60.0, omega=0.5,
+                          sequences=2)
+    ref_rot = np.tile(np.eye(3), (41, 3, 1, 1))
+    kw = dict(body=body, fps=10.0)
+    # both sequences are perfectly smooth; they turn at 12 and at 8. The
+    # reference posture at the boundary is candidate 0's: eq. 12 picks 12.
+    vb, rb = performer_boundaries([0, 20, 40], C, cand_rot, valid, pos, ref_rot, params=params,
+                                  **kw)
+    assert vb.tolist() == [0, 12, 20] and rb.tolist() == [0, 20, 40]
+    # a reference that looks like candidate 1 at the boundary: eq. 12 picks 8
+    ref_rot[20, 2] = bent
+    vb, _ = performer_boundaries([0, 20, 40], C, cand_rot, valid, pos, ref_rot, params=params,
+                                 **kw)
+    assert vb.tolist() == [0, 8, 20]
+    # with one sequence only (the first smoothest: candidate 0) there is no choice
+    one = RefineParams(smooth=0.0, lag=0.1, min_speed=0.05, alpha_deg=60.0, omega=0.5,
+                       sequences=1)
+    vb, _ = performer_boundaries([0, 20, 40], C, cand_rot, valid, pos, ref_rot, params=one,
+                                 **kw)
+    assert vb.tolist() == [0, 12, 20]
+    # a window of 0.2 s (frames 8..12) still holds both; of 0.1 s (9..11) neither
+    narrow = RefineParams(smooth=0.0, lag=0.1, min_speed=0.05, alpha_deg=60.0, omega=0.1,
+                          sequences=2)
+    with pytest.warns(SportsRegWarning):
+        vb, _ = performer_boundaries([0, 20, 40], C, cand_rot, valid, pos, ref_rot,
+                                     params=narrow, **kw)
+    assert 9 <= vb[1] <= 11
+
+
+def test_open_ended_correspondence_pins_its_own_ends():
+    body, ref_rot, cand_rot, valid, _ = _tiny_inputs()
+    C = np.array([3, 6, 9, 12, 14, 16])          # stage 2 left the ends open
+    vb, rb = np.array([0, 5]), np.array([3, 16])
+    res = refine_segments(ref_rot, cand_rot, valid, C, rb, vb, body=body)
+    assert res.C[0] == 3 and res.C[-1] == 16
+    from sportsreg.core.refine import _pinned_reference
+    assert _pinned_reference(np.array([0, 2, 10, 19]), C).tolist() == [3, 10, 16]
+
+
 # --------------------------------------------------- round trip on golf takes
 
 def _flip(body, local, g, part, view=np.array([0.0, 1.0, 0.0])):
