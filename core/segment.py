@@ -365,7 +365,7 @@ def _segment_frame(plate, frame, grabcut):
     return mask
 
 
-def segment_with_plate(frames, plate, *, grabcut=True, params=SegmentParams()):
+def segment_with_plate(frames, plate, *, grabcut=True, params=SegmentParams(), progress=None):
     """Segment the person in each frame against a clean background plate.
 
     Parameters
@@ -378,6 +378,9 @@ def segment_with_plate(frames, plate, *, grabcut=True, params=SegmentParams()):
         Refine each mask with GrabCut (slower, better edges where the colour
         difference is weak).
     params : SegmentParams
+    progress : callable, optional
+        Called as ``progress(done, total)`` after each frame; ``total`` is
+        None for an iterable without a length.
 
     Returns
     -------
@@ -394,13 +397,23 @@ def segment_with_plate(frames, plate, *, grabcut=True, params=SegmentParams()):
     plate = _check_plate(plate)
     model = _Plate(plate, params)
     source = _source(frames)
-    masks = []
+    total = len(frames) if hasattr(frames, "__len__") else None
+    out = [] if total is None else np.zeros((total,) + plate.shape[:2], bool)
+    n = 0
     for t, frame in enumerate(frames):
-        masks.append(_segment_frame(model, _check_frame(frame, t, plate.shape, source),
-                                    grabcut))
-    if not masks:
+        mask = _segment_frame(model, _check_frame(frame, t, plate.shape, source), grabcut)
+        if total is None:
+            out.append(mask)
+        elif t < total:
+            out[t] = mask
+        else:
+            raise InputError(f"more frames than the {total} stated", source=source)
+        n = t + 1
+        if progress is not None:
+            progress(n, total)
+    if n == 0:
         raise InputError("no frames to segment", source=source)
-    masks = np.stack(masks)
+    masks = np.stack(out) if total is None else out[:n]
     if not masks.any():
         raise SportsRegError(f"no person found in any frame of {source or 'the clip'}")
     return masks
@@ -583,7 +596,7 @@ def _given_masks(masks, frames):
 
 
 def segment(frames, *, masks=None, plate=None, prior=None, grabcut=True, method="median",
-            params=SegmentParams()):
+            params=SegmentParams(), progress=None):
     """Segment the performer in a clip: given masks, else a plate, else the clip's own.
 
     Parameters
@@ -604,6 +617,8 @@ def segment(frames, *, masks=None, plate=None, prior=None, grabcut=True, method=
     method : {"median", "mog2"}
         Background estimation when there is no plate.
     params : SegmentParams
+    progress : callable, optional
+        ``progress(done, total)`` after each segmented frame.
 
     Returns
     -------
@@ -629,7 +644,7 @@ def segment(frames, *, masks=None, plate=None, prior=None, grabcut=True, method=
         if not (isinstance(frames, np.ndarray) or hasattr(frames, "__len__")):
             frames = list(frames)       # a one-shot iterator: two passes need it held
         plate = estimate_background(frames, prior=prior, method=method)
-    m = segment_with_plate(frames, plate, grabcut=grabcut, params=params)
+    m = segment_with_plate(frames, plate, grabcut=grabcut, params=params, progress=progress)
     return Segmentation(masks=m, status=frame_status(m), background=np.asarray(plate))
 
 

@@ -139,6 +139,19 @@ def test_with_plate_without_grabcut(scene):
     assert _shadow_fraction(masks, shadows) < 0.02
 
 
+def test_progress_and_plain_iterables(scene):
+    frames, plate, bodies, _ = scene
+    calls = []
+    masks = segment_with_plate(frames[:3], plate, grabcut=False,
+                               progress=lambda done, total: calls.append((done, total)))
+    assert calls == [(1, 3), (2, 3), (3, 3)]
+    calls.clear()
+    again = segment_with_plate((f for f in frames[:3]), plate, grabcut=False,
+                               progress=lambda done, total: calls.append((done, total)))
+    assert calls == [(1, None), (2, None), (3, None)]
+    assert np.array_equal(masks, again)
+
+
 def test_shadow_tolerance_is_what_keeps_the_shadow_out(scene):
     frames, plate, bodies, shadows = scene
     strict = SegmentParams(shadow_min=0.9, grabcut_iterations=0)   # no room for shadows
