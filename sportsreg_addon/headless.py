@@ -229,5 +229,4 @@ def unregister():
     global _handle
     if _handle is not None:
         bpy.utils.unregister_cli_command(_handle)
-        ARMATURE_ARG = "@armature"
-_handle = None
+        _handle = None

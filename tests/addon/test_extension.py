@@ -66,7 +66,10 @@ def test_register_unregister_register():
                      "SPORTSREG_PT_results", "SPORTSREG_UL_results"):
             assert hasattr(bpy.types, name), name
         assert bpy.ops.sportsreg.register_video.get_rna_type().name == "Register Video"
+        from sportsreg.sportsreg_addon import headless
+        assert headless._handle is not None  # `blender -c sportsreg` is registered
         sportsreg.unregister()
+        assert headless._handle is None
         assert not hasattr(bpy.types.Scene, "sportsreg")
         assert not hasattr(bpy.types, "SPORTSREG_PT_register")
         assert not hasattr(bpy.types, "SPORTSREG_OT_register_video")
