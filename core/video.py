@@ -411,6 +411,8 @@ def write_video(path, frames, fps, *, fourcc=None):
     if code is None or len(code) != 4:
         raise InputError(f"no codec known for suffix {path.suffix!r}: pass fourcc",
                          source=str(path))
+    if not path.parent.is_dir():
+        raise InputError(f"folder {str(path.parent)!r} does not exist", source=str(path))
     tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
     writer = None
     n = 0

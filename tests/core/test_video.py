@@ -437,6 +437,8 @@ def test_write_video_is_atomic(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.avi"]
     with pytest.raises(InputError, match="no frames"):
         write_video(tmp_path / "none.avi", [], 25)
+    with pytest.raises(InputError, match="does not exist"):
+        write_video(tmp_path / "nope" / "x.avi", [np.zeros((H, W, 3), np.uint8)], 25)
     with pytest.raises(InputError, match="no codec"):
         write_video(tmp_path / "x.webm", [np.zeros((H, W, 3), np.uint8)], 25)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.avi"]
