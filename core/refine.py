@@ -64,7 +64,8 @@ class RefineParams:
     ----------
     lam : float >= 0
         λ of eq. 13, the weight of ``d_s`` (squared degrees) against ``d_c``
-        (degrees). The paper gives no value.
+        (degrees). The paper gives no value; at 0.5 a change of the error by
+        1.4° between frames costs as much as 1° of error.
     window : float >= 1
         k of the window ``w = ceil(k L / L')`` (as stage 2; paper §5: 10).
     band : int >= 0
@@ -82,7 +83,7 @@ class RefineParams:
         reference boundaries and (as α') for the performer's.
     """
 
-    lam: float = 0.05
+    lam: float = 0.5
     window: float = 10.0
     band: int = 100
     omega: float = 0.5

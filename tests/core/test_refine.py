@@ -404,6 +404,33 @@ def test_refinement_selects_the_true_postures(golf):
     assert after < before
 
 
+def test_smoothness_term_rejects_one_frame_spikes(golf):
+    # On some frames one distractor is moved 70 % of the way from the true
+    # posture to the reference: lower d_c than the truth, but a jump in the
+    # error. λ = 0 takes the spikes; a large λ keeps to the smooth truth.
+    ref, perf, body = golf["ref"], golf["perf"], golf["body"]
+    rng = np.random.default_rng(5)
+    g, x = ref.forward_kinematics()
+    ref_rot, _ = body.part_frames(g, x)
+    nv, k = golf["valid"].shape
+    first = refine(ref, golf["C"], golf["cand_rot"], golf["cand_pos"], golf["valid"],
+                   body=body, fps=perf.fps, params=RefineParams(lam=0.0))
+    spikes = rng.choice(np.arange(1, nv - 1), size=nv // 8, replace=False)
+    cand_rot, valid, truth = golf["cand_rot"].copy(), golf["valid"].copy(), golf["truth"]
+    for t in spikes:
+        slot = (truth[t] + 1) % k
+        qa = rot.matrix_to_quat(cand_rot[t, truth[t]])
+        qb = rot.matrix_to_quat(ref_rot[first.C[t]])
+        cand_rot[t, slot] = rot.quat_to_matrix(rot.slerp(qa, qb, np.full(qa.shape[:-1], 0.7)))
+        valid[t, slot] = True
+    hits = {}
+    for lam in (0.0, 3.0):
+        res = refine(ref, golf["C"], cand_rot, golf["cand_pos"], valid, body=body, fps=perf.fps,
+                     params=RefineParams(lam=lam))
+        hits[lam] = np.mean(res.selected[spikes] == truth[spikes])
+    assert hits[0.0] < 0.2 and hits[3.0] > 0.75, hits
+
+
 def test_fallback_without_turns_warns(golf):
     ref, perf, body = golf["ref"], golf["perf"], golf["body"]
     g, x = ref.forward_kinematics()
