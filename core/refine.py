@@ -37,8 +37,11 @@ Choices the paper leaves open
   reference frame ``s`` the K terms ``D(t'-1, s, k') + λ (a - d_c(t'-1, s, k'))²``
   are parabolas in ``a = d_c(t', t, l)`` with equal curvature, so their
   minimum is a lower envelope of K lines (plus ``λ a²``), built once per ``s``
-  in O(K²) and queried by binary search. Cost per video frame:
-  O(band · (w + 1) · K · log K + band · K²) instead of O(band · w · K²).
+  in O(K²), cut to the range of the frame's ``a`` values, and queried for all
+  ``(t, i, l)`` by one ``np.searchsorted`` over every row's breakpoints. Cost
+  per video frame: O(band · (w + 1) · K · log(band · K) + band · K²) instead
+  of O(band · (w + 1) · K²). The chosen term is then evaluated as eq. 17
+  writes it, so the result equals the naive loops' (tests/core/test_refine.py).
 """
 
 import math
@@ -47,8 +50,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .boundaries import BoundaryParams, _check_number, _lag_frames, direction_change, \
-    turn_peaks
+from .boundaries import (BoundaryParams, _check_number, _lag_frames, direction_change,
+                         reference_boundaries, turn_peaks)
 from .errors import InputError, SportsRegError, SportsRegWarning
 from .temporal import window_size
 
@@ -181,6 +184,8 @@ def _reference(ref_rot, n_parts):
 
 def _correspondence(C, n_video, n_ref):
     c = np.asarray(C)
+    if n_video < 2:
+        raise InputError(f"stage 4 needs at least 2 video frames, got {n_video}")
     if c.shape != (n_video,):
         raise InputError(f"C must be (T',) = ({n_video},), got {c.shape}")
     if not np.issubdtype(c.dtype, np.integer):
@@ -337,7 +342,7 @@ def performer_boundaries(boundaries_ref, C, cand_rot, valid, cand_pos, ref_rot, 
     joint = body.skeleton.index(p.joint)
     fps = _check_number("fps", fps, low=0.0, open_low=True)
     rb = _pinned_reference(_frames("boundaries_ref", boundaries_ref, n_ref), C)
-    w = window_size(nv, n_ref, k=p.window) if nv >= 2 else 1
+    w = window_size(nv, n_ref, k=p.window)
     h = _lag_frames(p.lag, fps) + int(math.ceil(3 * p.smooth * fps)) + 1
     omega = int(round(p.omega * fps))
     vb = [0]
@@ -674,7 +679,6 @@ def refine(reference, C, cand_rot, cand_pos, valid, *, body, fps, params=None,
     -------
     Refinement
     """
-    from .boundaries import reference_boundaries
     p = RefineParams() if params is None else params
     g, x = reference.forward_kinematics()
     ref_rot, _ = body.part_frames(g, x)
