@@ -652,7 +652,10 @@ def refine_segments(ref_rot, cand_rot, valid, C, boundaries_ref, boundaries_vide
     cost = posture_costs(body, ref_rot, cand_rot, valid, lo, hi)
     Cr, sel, total = refine_dp(cost, lo, w=w, lam=p.lam)
     parts = body.posture_error(ref_rot[Cr], cand_rot[np.arange(nv), sel])
-    return Refinement(Cr, sel, parts.mean(axis=-1), parts, rb, vb, total)
+    arrays = [Cr, sel, parts.mean(axis=-1), parts, rb.copy(), vb.copy()]
+    for a in arrays:
+        a.flags.writeable = False
+    return Refinement(*arrays, total)
 
 
 def refine(reference, C, cand_rot, cand_pos, valid, *, body, fps, params=None,
@@ -680,6 +683,10 @@ def refine(reference, C, cand_rot, cand_pos, valid, *, body, fps, params=None,
     Refinement
     """
     p = RefineParams() if params is None else params
+    if reference.skeleton.names != body.skeleton.names:
+        raise InputError("body must be built on the reference's skeleton "
+                         "(Body.from_skeleton(reference.skeleton))",
+                         source=reference.source or None)
     g, x = reference.forward_kinematics()
     ref_rot, _ = body.part_frames(g, x)
     rb = reference_boundaries(reference, params=p.boundary_params(), boundaries=boundaries)

@@ -394,6 +394,8 @@ def test_refinement_selects_the_true_postures(golf):
     hit = np.mean(res.selected == golf["truth"])
     assert hit > 0.9, hit
     assert np.allclose(res.error_deg, res.part_error_deg.mean(axis=1))
+    with pytest.raises(ValueError):
+        res.C[0] = 5                          # results are read-only
     # the refined C fits the postures better than the linear stage-2 C
     g, x = ref.forward_kinematics()
     ref_rot, _ = body.part_frames(g, x)
@@ -527,6 +529,13 @@ def test_refine_segments_bad_input():
     nan[2, :] = np.nan                   # NaN candidates count as missing
     with pytest.raises(InputError, match="video frame 2"):
         refine_segments(ref_rot, nan, valid, C, rb, vb, body=body)
+
+
+def test_refine_needs_the_reference_body(golf):
+    other = _arm_body()
+    with pytest.raises(InputError, match="reference's skeleton"):
+        refine(golf["ref"], golf["C"], golf["cand_rot"], golf["cand_pos"], golf["valid"],
+               body=other, fps=30.0)
 
 
 def test_performer_boundaries_bad_input():
