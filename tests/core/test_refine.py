@@ -254,6 +254,12 @@ def test_performer_boundary_by_eq12():
     vb, rb = performer_boundaries([0, 20, 40], C, cand_rot, valid, pos, ref_rot, params=params,
                                   **kw)
     assert vb.tolist() == [0, 12, 20] and rb.tolist() == [0, 20, 40]
+    # two reference boundaries one frame apart still get strictly increasing
+    # performer boundaries (a video segment may not outrun its reference one)
+    with pytest.warns(SportsRegWarning, match="boundary 21 \\(video frames 13..13\\)"):
+        vb, rb = performer_boundaries([0, 20, 21, 40], C, cand_rot, valid, pos, ref_rot,
+                                      params=params, **kw)
+    assert vb.tolist() == [0, 12, 13, 20] and rb.tolist() == [0, 20, 21, 40]
     # a reference that looks like candidate 1 at the boundary: eq. 12 picks 8
     ref_rot[20, 2] = bent
     vb, _ = performer_boundaries([0, 20, 40], C, cand_rot, valid, pos, ref_rot, params=params,
