@@ -196,7 +196,25 @@ class Body:
         r, o = self.part_frames(global_rotations, positions)
         pts = self.points(global_rotations, positions, self.cap_points)
         rp = r[..., self.cap_part, :, :]
-        return np.einsum("...cba,...cka->...ckb", rp, pts - o[..., self.cap_part, None, :])
+        return np.einsum("...cab,...cka->...ckb", rp, pts - o[..., self.cap_part, None, :])
+
+    def part_geometry(self, global_rotations, positions):
+        """Shapes of the rigid parts at one posture, each in its own part's frame.
+
+        Returns
+        -------
+        attach : (..., P, 3) each part's origin in its parent part's frame
+            (zeros for the root part).
+        end : (..., P, 3) each part's axis end point in its own frame.
+        capsules : (..., C, 2, 3) capsule end points in their part's frame.
+        """
+        r, o = self.part_frames(global_rotations, positions)
+        par = np.maximum(self.parent, 0)
+        attach = np.einsum("...pba,...pb->...pa", r[..., par, :, :], o - o[..., par, :])
+        attach[..., self.parent < 0, :] = 0.0
+        ends = self.points(global_rotations, positions, self.end)
+        end = np.einsum("...pba,...pb->...pa", r, ends - o)
+        return attach, end, self.capsules_local(global_rotations, positions)
 
     def posture_error(self, rot_a, rot_b):
         """d_B per part: (..., P, 3, 3) part rotations a, b -> (..., P) degrees.

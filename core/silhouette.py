@@ -101,6 +101,11 @@ class Observation:
         return cls(mask, edges, _distance_to(edges), float(max(mask.sum(), 1)))
 
     @property
+    def perimeter(self):
+        """Number of edge pixels of S' (at least 1)."""
+        return float(max(np.count_nonzero(self.edges), 1))
+
+    @property
     def size(self):
         """(W, H)."""
         return (self.mask.shape[1], self.mask.shape[0])
@@ -180,19 +185,23 @@ class PartScorer:
         self._n_arc = int(self._contour_kind.sum())
 
     @staticmethod
-    def maps(obs, others, *, blur=1.0):
+    def maps(obs, others, *, blur=1.0, edge_near=1.5, edge_far=6.0):
         """Per-frame lookup image for a part, given the other parts' (H, W) mask.
 
         Returns (H, W, 3) float32 [G, E, V]: G = (1 - 2·S') where no other part
         covers the pixel, else 0, blurred by `blur` pixels so that the
-        quadrature sum is smooth in the pose; E = distance to the observed
-        edges and V = 1 where no other part covers, else 0.
+        quadrature sum is smooth in the pose; E = min(distance to the observed
+        edges, edge_far) - edge_near where no other part covers, else 0, so a
+        visible contour on an observed edge lowers the score and a contour
+        hidden inside the other parts neither gains nor loses (a mean distance
+        over the visible contour would reward hiding); V = 1 where visible.
         """
         free = ~np.asarray(others, dtype=bool)
         g = (np.where(obs.mask, -1.0, 1.0) * free).astype(np.float32)
         if blur > 0:
             g = cv2.GaussianBlur(g, (0, 0), blur, borderType=cv2.BORDER_REPLICATE)
-        return np.dstack([g, obs.distance * free, free.astype(np.float32)])
+        e = (np.minimum(obs.distance, edge_far) - edge_near) * free
+        return np.dstack([g, e, free.astype(np.float32)])
 
     def score(self, ends, maps, obs, base_xor):
         """d_S of the whole body for N poses of this part.
@@ -240,8 +249,8 @@ class PartScorer:
         arc = ev[:, :, ns:].sum(-2) * (2.0 * np.pi * r / self._n_arc)[..., None]
         edge = (side + arc).sum(1)                          # (N, 2): [sum E, sum V]
         region = (base_xor + region.sum(1)) / obs.area
-        chamfer = np.where(edge[:, 1] > 1e-6, edge[:, 0] / np.maximum(edge[:, 1], 1e-6), 0.0)
-        return region + self.chamfer_weight * chamfer
+        # the part's share of the body's mean edge distance
+        return region + self.chamfer_weight * edge[:, 0] / obs.perimeter
 
     def _outside_siblings(self, pts, a, b, *, earlier_only):
         """(N, Cp, K) 1 where a point of capsule c lies outside the part's others."""

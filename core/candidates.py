@@ -1,0 +1,488 @@
+"""Stage 3: posture candidates by nonparametric belief propagation (§6).
+
+Each body part i is a rigid body with pose b_i = (R_i, x_i): world rotation of
+its drive joint and world position of its origin. Its belief is a weighted
+sample set {(s_il, π_il)}; contributions (eq. 9) and beliefs (eqs. 10–11) are
+kept in log space. The similarity φ(b_i, S') = exp(-d_S / τ) is computed with
+part i drawn together with the other parts at their poses from the previous
+iteration (so partial self-occlusion is handled, §6.1); the joint constraint
+ψ(b_j, b_i) = J · exp(-|x_i - x_j|² / σ²) ties a part's origin to its parent's
+attachment point, with J = a outside the joint's bend range; σ and a are
+annealed (step 1): σ_k = λ σ_{k-1}, a_k = a_{k-1}^{1/λ}.
+
+The posture candidates (§6.3) all share one frontal projection: the first puts
+each part's axis where its samples project, with the reference's depth sign;
+the others flip the depth of n parts about their parent joints, n = 1, 2, ...
+"""
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import rotations as rot
+from . import silhouette as sil
+from .errors import InputError
+
+__all__ = ["BPParams", "PartBeliefs", "Candidates", "estimate_parts", "posture_candidates",
+           "frame_candidates", "PRESETS"]
+
+
+@dataclass(frozen=True)
+class BPParams:
+    """Parameters of stage 3; defaults are the paper's where it gives them.
+
+    samples, iterations, lam : N_l = 300, N_k = 40, λ = 0.9 (§8.2).
+    sigma0 : joint-constraint σ at the first iteration, metres.
+    a0 : joint-angle-limit factor a at the first iteration.
+    rot_std0, rot_std_min : sampling noise of part rotations, degrees; it
+        shrinks with λ like σ.
+    temperature : τ of φ = exp(-d_S / τ).
+    neighbour_fraction : share of samples whose origin is proposed from a
+        connected part's belief rather than the part's own.
+    chamfer_weight : γ of d_S.
+    candidates : posture candidates per frame (paper: 20 to 50).
+    flip_min_deg : parts closer than this to the image plane are not flipped.
+    occluded_visible : a part with less than this visible fraction of its area
+        is totally occluded and kept at its initial (reference) pose (§10).
+    refine_rounds, refine_samples : after BP, rounds of a connected
+        coordinate-descent polish of the estimate (beyond the paper): each part
+        in turn, attached to its parent's end, tries this many small turns with
+        the other parts at their newest poses (0 rounds disables it).
+    prior_deg : s.d. of a Gaussian prior on each part's turn away from its
+        initial pose (beyond the paper: it seeks the smallest correction that
+        explains the image, in the spirit of minimising E_D; 0 disables it).
+    """
+
+    samples: int = 300
+    iterations: int = 40
+    lam: float = 0.9
+    sigma0: float = 0.08
+    a0: float = 0.5
+    rot_std0: float = 12.0
+    rot_std_min: float = 0.4
+    temperature: float = 0.004
+    neighbour_fraction: float = 0.3
+    chamfer_weight: float = 0.05
+    candidates: int = 30
+    flip_min_deg: float = 6.0
+    occluded_visible: float = 0.05
+    prior_deg: float = 25.0
+    refine_rounds: int = 3
+    refine_samples: int = 48
+
+    def __post_init__(self):
+        for name in ("samples", "iterations", "candidates", "refine_rounds", "refine_samples"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or v < (0 if name == "refine_rounds" else 1):
+                raise InputError(f"BP parameter {name} must be a whole number >= 1, got {v!r}")
+        checks = {"lam": (0, 1), "a0": (0, 1), "neighbour_fraction": (0, 1),
+                  "occluded_visible": (0, 1)}
+        for name, (lo, hi) in checks.items():
+            v = getattr(self, name)
+            if not (np.isfinite(v) and lo <= v <= hi) or (name in ("lam", "a0") and v == 0):
+                raise InputError(f"BP parameter {name} must be in ({lo}, {hi}], got {v!r}")
+        for name in ("sigma0", "rot_std0", "rot_std_min", "temperature", "chamfer_weight",
+                     "flip_min_deg", "prior_deg"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0) or (name in ("sigma0", "temperature") and v == 0):
+                raise InputError(f"BP parameter {name} must be a positive number, got {v!r}")
+
+
+PRESETS = {
+    "paper": BPParams(),
+    "fast": BPParams(samples=80, iterations=12, lam=0.75, candidates=24),
+}
+
+
+@dataclass(frozen=True, eq=False)
+class PartBeliefs:
+    """Final sample sets of every part.
+
+    rotations : (P, N, 3, 3); origins : (P, N, 3); log_weights : (P, N) normalised.
+    estimate_rotations : (P, 3, 3), estimate_origins : (P, 3) the pose
+        estimate of each part: its heaviest sample, polished by the connected
+        refinement when that is on.
+    occluded : (P,) bool, parts found totally occluded.
+    history : (iterations,) d_S of the estimate after each iteration.
+    """
+
+    rotations: np.ndarray
+    origins: np.ndarray
+    log_weights: np.ndarray
+    estimate_rotations: np.ndarray
+    estimate_origins: np.ndarray
+    occluded: np.ndarray
+    history: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Candidates:
+    """Posture candidates of one frame; they share one frontal projection.
+
+    part_rotations : (K, P, 3, 3); local_rotations : (K, J, 3, 3);
+    root : (K, 3); positions : (K, J, 3); flips : tuple of K tuples of parts.
+    """
+
+    part_rotations: np.ndarray
+    local_rotations: np.ndarray
+    root: np.ndarray
+    positions: np.ndarray
+    flips: tuple
+
+
+class _Frame:
+    """Everything about one frame that stays fixed during BP."""
+
+    def __init__(self, body, camera, obs, geometry, params):
+        self.body, self.camera, self.obs, self.params = body, camera, obs, params
+        self.attach, self.end, caps = geometry
+        self.order = np.argsort(body.joint, kind="stable")  # parents before children
+        radius = body.cap_radius * camera.scale
+        self.caps = [caps[body.cap_part == p] for p in range(body.n_parts)]
+        self.radius = [radius[body.cap_part == p] for p in range(body.n_parts)]
+        self.scorers = [sil.PartScorer(r, chamfer_weight=params.chamfer_weight)
+                        for r in self.radius]
+        self.children = [np.flatnonzero(body.parent == p) for p in range(body.n_parts)]
+        self.neighbours = [([body.parent[p]] if body.parent[p] >= 0 else [])
+                           + list(self.children[p]) for p in range(body.n_parts)]
+        self.axis = body.axis_local()
+
+    def part_ends(self, p, rotations, origins):
+        """(N, 3, 3), (N, 3) poses of part p -> (N, Cp, 2, 2) capsule ends in pixels."""
+        world = origins[:, None, None, :] + np.einsum("nab,ckb->ncka", rotations, self.caps[p])
+        return self.camera.project(world)
+
+    def part_masks(self, rotations, origins):
+        """Masks of every part at one pose each: (P, 3, 3), (P, 3) -> list of (H, W) bool."""
+        return [sil.render_mask(self.part_ends(p, rotations[p:p + 1], origins[p:p + 1])[0],
+                                self.radius[p], self.obs.size)
+                for p in range(self.body.n_parts)]
+
+
+def logsumexp(a, axis=None):
+    """log(sum(exp(a))) along `axis`, stable; -inf where every term is -inf."""
+    m = np.max(a, axis=axis, keepdims=True)
+    m = np.where(np.isfinite(m), m, 0.0)
+    out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
+    return out.squeeze(axis) if axis is not None else float(out.squeeze())
+
+
+def _systematic(log_w, n, rng):
+    """n indices drawn from normalised log weights by systematic resampling."""
+    w = np.exp(log_w - logsumexp(log_w))
+    c = np.cumsum(w)
+    c[-1] = 1.0
+    return np.searchsorted(c, (rng.random() + np.arange(n)) / n)
+
+
+def _score_all(frame, est_r, est_o, rots, origs, prior, temperature):
+    """log φ + log prior of sample poses of every part, the others at the estimate.
+
+    rots : (P, N, 3, 3), origs : (P, N, 3) -> (P, N).
+    """
+    obs = frame.obs
+    masks = frame.part_masks(est_r, est_o)
+    count = np.sum(masks, axis=0, dtype=np.uint8)
+    out = np.empty(rots.shape[:2])
+    for p in range(frame.body.n_parts):
+        others = (count - masks[p]) > 0
+        out[p] = _score_part(frame, p, others, rots[p], origs[p], prior, temperature)
+    return out
+
+
+def _score_part(frame, p, others, rots, origs, prior, temperature):
+    """(N,) log φ + log prior of poses (N, 3, 3), (N, 3) of part p, given the others' mask."""
+    obs = frame.obs
+    scorer = frame.scorers[p]
+    base = float(np.count_nonzero(others ^ obs.mask))
+    d = scorer.score(frame.part_ends(p, rots, origs), scorer.maps(obs, others), obs, base)
+    return -d / temperature + prior(p, rots)
+
+
+def _refine_connected(frame, est_r, est_o, prior, params, rng):
+    """Coordinate descent on the estimate with every part attached to its parent.
+
+    Each round visits the parts parents-first; a part's origin is its
+    parent's attachment point, it tries `refine_samples` turns around its pose
+    (spread shrinking over rounds) scored with the other parts at their newest
+    poses, and keeps the best if it beats the current one. Returns new arrays.
+    """
+    body = frame.body
+    est_r, est_o = est_r.copy(), est_o.copy()
+    view = frame.camera.rotation
+    for k in range(params.refine_rounds):
+        std = np.radians(4.0) * 0.5 ** k
+        for p in frame.order:
+            q = body.parent[p]
+            if q >= 0:
+                est_o[p] = est_o[q] + est_r[q] @ frame.attach[p]
+            masks = frame.part_masks(est_r, est_o)
+            others = np.any([mk for i, mk in enumerate(masks) if i != p], axis=0)
+            n = params.refine_samples
+            r = rot.axis_angle_to_matrix(rng.normal(0, std, (n, 3))) @ est_r[p]
+            r[0] = est_r[p]
+            o = np.tile(est_o[p], (n, 1))
+            if q < 0:  # the root also slides in the image plane
+                o[1:] += rng.normal(0, 1.0 / frame.camera.scale, (n - 1, 2)) @ view[:2]
+            score = _score_part(frame, p, others, r, o, prior, params.temperature)
+            best = int(np.argmax(score))
+            est_r[p], est_o[p] = r[best], o[best]
+    for p in frame.order:  # children follow their parents' last moves
+        q = body.parent[p]
+        if q >= 0:
+            est_o[p] = est_o[q] + est_r[q] @ frame.attach[p]
+    return est_r, est_o
+
+
+def _bend_ok(frame, parent, child, r_parent, r_child):
+    """(Np, Nc) bool: bend angle between the two axes within the child's range."""
+    lo, hi = frame.body.bend_range[child]
+    if np.isnan(lo):
+        return None
+    ap = r_parent @ frame.axis[parent]
+    ac = r_child @ frame.axis[child]
+    cos = np.clip(ap @ ac.T, -1.0, 1.0)
+    ang = np.degrees(np.arccos(cos))
+    return (ang >= lo) & (ang <= hi)
+
+
+def _log_psi(frame, parent, child, rp, xp, rc, xc, sigma, log_a):
+    """(Np, Nc) log ψ between parent samples and child samples."""
+    joint = xp + np.einsum("nab,b->na", rp, frame.attach[child])  # (Np, 3)
+    d2 = (np.sum(joint ** 2, 1)[:, None] + np.sum(xc ** 2, 1)[None, :]
+          - 2.0 * joint @ xc.T)
+    out = -np.maximum(d2, 0.0) / (sigma * sigma)
+    ok = _bend_ok(frame, parent, child, rp, rc)
+    if ok is not None:
+        out = out + np.where(ok, 0.0, log_a)
+    return out
+
+
+def estimate_parts(obs, camera, body, init_rotations, init_origins, geometry, params=None, *,
+                   rng=None):
+    """Belief propagation over the body parts of one frame (§6.1–6.2).
+
+    Parameters
+    ----------
+    obs : silhouette.Observation of the frame.
+    camera : Camera.
+    body : Body.
+    init_rotations : (M, P, 3, 3) initial part rotations (M initial postures:
+        the reference at C(t'), and optionally the previous frame's result).
+    init_origins : (M, P, 3) initial part origins.
+    geometry : (attach, end, capsules) from Body.part_geometry at the reference.
+    params : BPParams.
+    rng : seed or Generator.
+
+    Returns
+    -------
+    PartBeliefs
+    """
+    params = params or BPParams()
+    rng = np.random.default_rng(rng)
+    frame = _Frame(body, camera, obs, geometry, params)
+    n, n_parts = params.samples, body.n_parts
+    init_rotations = np.asarray(init_rotations, float).reshape(-1, n_parts, 3, 3)
+    init_origins = np.asarray(init_origins, float).reshape(-1, n_parts, 3)
+    m = len(init_rotations)
+    # iteration 0: every initial posture, jittered
+    pick = np.arange(n) % m
+    rots = np.swapaxes(init_rotations[pick], 0, 1).copy()  # (P, N, 3, 3)
+    orig = np.swapaxes(init_origins[pick], 0, 1).copy()    # (P, N, 3)
+    std0 = np.radians(params.rot_std0)
+    rots[:, m:] = rot.axis_angle_to_matrix(rng.normal(0, std0, (n_parts, n - m, 3))) @ rots[:, m:]
+    est_r, est_o = init_rotations[0].copy(), init_origins[0].copy()
+    log_phi = np.zeros((n_parts, n))
+    log_b = np.full((n_parts, n), -np.log(n))
+    msgs = {}  # (j, i) -> (N,) log contribution of j to the samples of i
+    sigma, log_a = params.sigma0, np.log(params.a0)
+    rot_std = std0
+    history = []
+    occluded = np.zeros(n_parts, dtype=bool)
+    axis0 = np.einsum("pab,pb->pa", init_rotations[0], frame.axis)
+
+    def prior(p, r):
+        """(N,) log prior of part p's sample rotations (N, 3, 3)."""
+        if params.prior_deg <= 0:
+            return 0.0
+        if body.full_frame[p]:
+            ang = rot.rotation_angle(r, init_rotations[0, p])
+        else:
+            ang = rot.direction_angle(r @ frame.axis[p], axis0[p])
+        return -0.5 * (ang / params.prior_deg) ** 2
+    for k in range(params.iterations):
+        if k > 0:
+            # step 1: harden the constraints
+            sigma *= params.lam
+            log_a /= params.lam
+            rot_std = max(rot_std * params.lam, np.radians(params.rot_std_min))
+            # step 2: new samples from the own belief and the neighbours' beliefs
+            new_r = np.empty_like(rots)
+            new_o = np.empty_like(orig)
+            pos_std = sigma * 0.5
+            for p in range(n_parts):
+                sel = _systematic(log_b[p], n, rng)
+                noise = rot.axis_angle_to_matrix(rng.normal(0, rot_std, (n, 3)))
+                new_r[p] = noise @ rots[p, sel]
+                # position noise in the image plane only: depth is not seen, and
+                # noise there would pull connected parts (through ψ) at random
+                o = orig[p, sel] + rng.normal(0, pos_std, (n, 2)) @ frame.camera.rotation[:2]
+                # the current estimate survives unchanged, so no iteration loses it
+                new_r[p, 0], o[0] = est_r[p], est_o[p]
+                nb = frame.neighbours[p]
+                if nb:
+                    use = rng.random(n) < params.neighbour_fraction
+                    use[0] = False
+                    src = rng.choice(nb, size=n)
+                    for q in nb:
+                        take = use & (src == q)
+                        if not take.any():
+                            continue
+                        sq = _systematic(log_b[q], int(take.sum()), rng)
+                        if q == body.parent[p]:  # parent's attachment point
+                            o[take] = orig[q, sq] + rots[q, sq] @ frame.attach[p]
+                        else:                    # a child's origin, back along it
+                            o[take] = orig[q, sq] - new_r[p, take] @ frame.attach[q]
+                new_o[p] = o
+            # step 3: contributions (eq. 9), from the previous iteration's samples
+            new_msgs = {}
+            for p in range(n_parts):
+                for q in frame.neighbours[p]:
+                    # q -> p: sum over q's old samples
+                    inc = log_phi[q].copy()
+                    for h in frame.neighbours[q]:
+                        if h != p and (h, q) in msgs:
+                            inc += msgs[(h, q)]
+                    if body.parent[p] == q:
+                        lp = _log_psi(frame, q, p, rots[q], orig[q], new_r[p], new_o[p],
+                                      sigma, log_a)            # (Nq, Np)
+                        new_msgs[(q, p)] = logsumexp(inc[:, None] + lp, axis=0)
+                    else:
+                        lp = _log_psi(frame, p, q, new_r[p], new_o[p], rots[q], orig[q],
+                                      sigma, log_a)            # (Np, Nq)
+                        new_msgs[(q, p)] = logsumexp(inc[None, :] + lp, axis=1)
+            msgs = new_msgs
+            rots, orig = new_r, new_o
+        # similarity of every sample, the other parts at the current estimate
+        log_phi = _score_all(frame, est_r, est_o, rots, orig, prior, params.temperature)
+        # step 4: beliefs (eqs. 10-11)
+        for p in range(n_parts):
+            lb = log_phi[p].copy()
+            for q in frame.neighbours[p]:
+                if (q, p) in msgs:
+                    lb += msgs[(q, p)]
+            log_b[p] = lb - logsumexp(lb)
+        best = np.argmax(log_b, axis=1)
+        est_r = rots[np.arange(n_parts), best]
+        est_o = orig[np.arange(n_parts), best]
+        est_mask = np.any(frame.part_masks(est_r, est_o), axis=0)
+        history.append(sil.silhouette_distance(est_mask, obs,
+                                               chamfer_weight=params.chamfer_weight))
+    if params.refine_rounds:
+        est_r, est_o = _refine_connected(frame, est_r, est_o, prior, params, rng)
+    # totally occluded parts (§10): visible fraction of each part's area
+    masks = frame.part_masks(est_r, est_o)
+    count = np.sum(masks, axis=0, dtype=np.uint8)
+    for p in range(n_parts):
+        area = masks[p].sum()
+        if area:
+            occluded[p] = np.count_nonzero(masks[p] & (count == 1)) / area < params.occluded_visible
+    return PartBeliefs(rots, orig, log_b, est_r, est_o, occluded, np.array(history))
+
+
+def posture_candidates(beliefs, body, camera, init_rotations, init_origins, init_local,
+                       geometry, *, count=30, flip_min_deg=6.0):
+    """Posture candidates from part beliefs (§6.3).
+
+    Parameters
+    ----------
+    beliefs : PartBeliefs.
+    init_rotations : (P, 3, 3), init_origins : (P, 3) the initial (reference)
+        part poses, whose depth signs the first candidate keeps.
+    init_local : (J, 3, 3) the initial posture's local rotations (internal
+        joints of rigid parts keep them).
+    geometry : (attach, end, capsules) as for estimate_parts.
+    count : number of candidates K.
+
+    Returns
+    -------
+    Candidates
+    """
+    attach, end, _ = geometry
+    n_parts = body.n_parts
+    view = camera.rotation  # rows right, up, forward
+    order = np.argsort(body.joint, kind="stable")
+    # each part's projected axis, from its estimate (occluded: the initial pose)
+    use_r = np.where(beliefs.occluded[:, None, None], init_rotations, beliefs.estimate_rotations)
+    e2d = np.einsum("pab,pb->pa", use_r, end) @ view[:2].T
+    root = order[0]
+    root_r, root_o = beliefs.estimate_rotations[root], beliefs.estimate_origins[root]
+    if beliefs.occluded[root]:
+        root_r, root_o = init_rotations[root], init_origins[root]
+    # the out-of-image-plane component of each axis, and the reference's sign
+    length = np.linalg.norm(end, axis=1)
+    inplane = np.linalg.norm(e2d, axis=1)
+    shrink = np.minimum(1.0, length / np.maximum(inplane, 1e-12))
+    e2d = e2d * shrink[:, None]
+    depth = np.sqrt(np.maximum(length ** 2 - np.sum(e2d ** 2, axis=1), 0.0))
+    ref_depth = np.einsum("pab,pb->pa", init_rotations, end) @ view[2]
+    sign = np.where(ref_depth >= 0, 1.0, -1.0)
+    out_of_plane = np.degrees(np.arcsin(np.clip(depth / np.maximum(length, 1e-12), 0, 1)))
+    flippable = [p for p in np.argsort(-out_of_plane)
+                 if p != root and out_of_plane[p] >= flip_min_deg]
+    flips = [()]
+    for k in range(1, len(flippable) + 1):
+        if len(flips) >= count:
+            break
+        combos = sorted(itertools.combinations(flippable, k),
+                        key=lambda c: -sum(out_of_plane[list(c)]))
+        flips.extend(combos[:count - len(flips)])
+    part_r = np.empty((len(flips), n_parts, 3, 3))
+    for c, flip in enumerate(flips):
+        s = sign.copy()
+        s[list(flip)] *= -1
+        for p in order:
+            if p == root:
+                part_r[c, p] = root_r
+                continue
+            want = e2d[p] @ view[:2] + s[p] * depth[p] * view[2]
+            have = init_rotations[p] @ end[p]
+            part_r[c, p] = rot.rotation_between(have, want) @ init_rotations[p]
+    local = body.pose_parts(init_local[None], part_r)
+    roots = np.tile(root_o, (len(flips), 1))
+    _, positions = body.skeleton.forward_kinematics(local, roots)
+    return Candidates(part_r, local, roots, positions, tuple(tuple(int(v) for v in f)
+                                                             for f in flips))
+
+
+def frame_candidates(obs, camera, body, local_rotations, root, params=None, *, previous=None,
+                     rng=None):
+    """Stage 3 for one frame: BP from the reference posture, then candidates.
+
+    Parameters
+    ----------
+    obs : Observation; camera : Camera; body : Body.
+    local_rotations : (J, 3, 3), root : (3,) the initial posture T(B_C(t')).
+    previous : optional (J, 3, 3), (3,) the previous frame's selected posture,
+        used as a second initial estimate (§10: when the reference is far off).
+
+    Returns
+    -------
+    (Candidates, PartBeliefs)
+    """
+    params = params or BPParams()
+    g, x = body.skeleton.forward_kinematics(local_rotations, root)
+    geometry = body.part_geometry(g, x)
+    r0, o0 = body.part_frames(g, x)
+    inits_r, inits_o = [r0], [o0]
+    if previous is not None:
+        gp, xp = body.skeleton.forward_kinematics(*previous)
+        rp, op = body.part_frames(gp, xp)
+        inits_r.append(rp)
+        inits_o.append(op)
+    beliefs = estimate_parts(obs, camera, body, np.stack(inits_r), np.stack(inits_o), geometry,
+                             params, rng=rng)
+    cands = posture_candidates(beliefs, body, camera, r0, o0, local_rotations, geometry,
+                               count=params.candidates, flip_min_deg=params.flip_min_deg)
+    return cands, beliefs

@@ -1,0 +1,110 @@
+"""d_S between every reference frame and every video frame, fast (stage 2, §5).
+
+Stage 2 needs d(t', t) = d_S(P(T_t'(B_t)), S'_t') on every cell of the band,
+hundreds of thousands of pairs for a long clip, each under several rigid
+transforms. Rendering a mask per pair is too slow, so both sides are reduced
+once, at a working resolution: each reference frame's rendered mask becomes a
+set of foreground points and edge points plus its edge distance map; each
+video mask becomes its foreground, edge distance map and edge points. A pair
+under a transform T = (dx, dy, log-scale) about the reference root's image
+position is then a few hundred look-ups:
+
+* region: |S xor S'| = |S| + |S'| - 2 |S ∩ S'|, with |S ∩ S'| summed over
+  the transformed foreground points of S;
+* chamfer: the mean of both directed mean edge distances, as in d_S.
+"""
+
+import cv2
+import numpy as np
+
+from . import silhouette as sil
+
+__all__ = ["FrameCost"]
+
+
+def _points(mask, count, rng):
+    """(H, W) bool -> (count, 2) float32 (x, y) of up to `count` pixels, weights (count,)."""
+    ys, xs = np.nonzero(mask)
+    n = len(xs)
+    out = np.zeros((count, 2), np.float32)
+    w = np.zeros(count, np.float32)
+    if n == 0:
+        return out, w
+    pick = rng.choice(n, size=count, replace=n < count) if n != count else np.arange(n)
+    out[:] = np.stack([xs[pick], ys[pick]], -1)
+    w[:] = n / count
+    return out, w
+
+
+class FrameCost:
+    """Batched d_S between reference frames and video frames.
+
+    Parameters
+    ----------
+    ref_masks : (T, h, w) bool reference silhouettes at the working resolution.
+    ref_anchor : (T, 2) image position (working resolution) of the reference root,
+        the centre about which a transform scales.
+    video_masks : (T', h, w) bool input silhouettes at the working resolution.
+    factor : working resolution / full resolution (distances are reported in
+        full-resolution pixels, as d_S is).
+    chamfer_weight : γ of d_S.
+    n_fg, n_edge : points kept per silhouette.
+    """
+
+    def __init__(self, ref_masks, ref_anchor, video_masks, *, factor=1.0, chamfer_weight=0.05,
+                 n_fg=256, n_edge=128, rng=0):
+        rng = np.random.default_rng(rng)
+        self.factor = float(factor)
+        self.gamma = float(chamfer_weight)
+        self.h, self.w = video_masks.shape[1:]
+        self.anchor = np.asarray(ref_anchor, np.float32)
+        ref_edges = [sil.mask_edges(m) for m in ref_masks]
+        vid_edges = [sil.mask_edges(m) for m in video_masks]
+        self.ref_fg, self.ref_fg_w = map(np.stack, zip(*(_points(m, n_fg, rng) for m in ref_masks)))
+        self.ref_edge, self.ref_edge_w = map(np.stack, zip(*(_points(e, n_edge, rng)
+                                                             for e in ref_edges)))
+        self.vid_edge, self.vid_edge_w = map(np.stack, zip(*(_points(e, n_edge, rng)
+                                                             for e in vid_edges)))
+        self.ref_area = ref_masks.reshape(len(ref_masks), -1).sum(1).astype(np.float32)
+        self.vid_area = np.maximum(video_masks.reshape(len(video_masks), -1).sum(1), 1).astype(
+            np.float32)
+        # look-up tables, one row per frame: foreground and edge distance
+        self.vid_fg = video_masks.reshape(len(video_masks), -1).astype(np.float32)
+        self.vid_dt = np.stack([sil._distance_to(e) for e in vid_edges]).reshape(
+            len(video_masks), -1)
+        self.ref_dt = np.stack([sil._distance_to(e) for e in ref_edges]).reshape(
+            len(ref_masks), -1)
+
+    def _look(self, table, rows, pts):
+        x = np.clip(np.rint(pts[..., 0]), 0, self.w - 1).astype(np.intp)
+        y = np.clip(np.rint(pts[..., 1]), 0, self.h - 1).astype(np.intp)
+        return table.reshape(-1)[rows[:, None] * (self.h * self.w) + y * self.w + x]
+
+    def __call__(self, t_video, t_ref, params=None):
+        """d_S of pairs (N,) video frames × (N,) reference frames under (N, >=3) params.
+
+        params rows are (dx, dy, log-scale, ...) in full-resolution pixels; None
+        is the identity. Returns (N,) float.
+        """
+        tv = np.asarray(t_video, np.intp).ravel()
+        tr = np.asarray(t_ref, np.intp).ravel()
+        n = len(tv)
+        if params is None:
+            shift = np.zeros((n, 2), np.float32)
+            s = np.ones(n, np.float32)
+        else:
+            params = np.asarray(params, np.float32).reshape(n, -1)
+            shift = params[:, :2] * self.factor
+            s = np.exp(params[:, 2])
+        c = self.anchor[tr][:, None, :]
+        fg = (self.ref_fg[tr] - c) * s[:, None, None] + c + shift[:, None, :]
+        inter = np.sum(self._look(self.vid_fg, tv, fg) * self.ref_fg_w[tr], 1) * s * s
+        area = self.ref_area[tr] * s * s
+        region = (area + self.vid_area[tv] - 2 * inter) / self.vid_area[tv]
+        ed = (self.ref_edge[tr] - c) * s[:, None, None] + c + shift[:, None, :]
+        to_obs = np.sum(self._look(self.vid_dt, tv, ed) * self.ref_edge_w[tr], 1) / np.maximum(
+            self.ref_edge_w[tr].sum(1), 1e-6)
+        back = (self.vid_edge[tv] - c - shift[:, None, :]) / s[:, None, None] + c
+        to_model = np.sum(self._look(self.ref_dt, tr, back) * self.vid_edge_w[tv], 1) * s \
+            / np.maximum(self.vid_edge_w[tv].sum(1), 1e-6)
+        return region + self.gamma * 0.5 * (to_obs + to_model) / self.factor

@@ -1,0 +1,415 @@
+"""The registration pipeline: stages 2–4 of the paper in order (§4).
+
+``register(reference, masks, camera=..., fps=...)`` runs
+
+2. temporal correspondence C and rigid transform T (§5): a global turn about
+   the vertical, then per video frame a translation and scale, found by
+   sampling at the matched pairs, with the banded DP run before and after;
+3. posture candidates per video frame by belief propagation from the
+   reference posture T_t'(B_C(t')) (§6), frames split over worker processes;
+4. segment boundaries, candidate selection and refined C, posture errors (§7).
+
+Every stage also runs alone (see the modules); the same inputs and seed give
+the same result whatever the number of workers.
+"""
+
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field, replace
+
+import cv2
+import numpy as np
+
+from . import rotations as rot
+from . import silhouette as sil
+from . import temporal
+from .body import Body
+from .camera import Camera
+from .candidates import PRESETS, BPParams, frame_candidates
+from .errors import InputError, SportsRegError
+from .framecost import FrameCost
+from .motion import Motion
+from .refine import RefineParams, refine
+
+__all__ = ["Config", "Registration", "register", "check_masks", "transform_reference"]
+
+
+@dataclass(frozen=True)
+class Config:
+    """Parameters of the whole pipeline.
+
+    preset : "paper" or "fast": the stage 3 parameters when `bp` is None.
+    bp : BPParams, or None for the preset's.
+    refine : RefineParams.
+    k, beta : stage 2 window factor and band (paper: 10, 20 %).
+    open_begin, open_end : the clip may start / end inside the reference (§10).
+    yaw_range_deg : the global turn of T is searched within ±this.
+    translation_px : the per-frame translation of T is searched within ±this.
+    work_height : image height at which stage 2 compares silhouettes.
+    chunk : video frames per stage 3 work unit; the previous-frame fallback
+        (§10) works inside a chunk, so results do not depend on `workers`.
+    workers : processes for stage 3 (0: all cores).
+    boundaries : the user's reference segment boundaries (None: detect).
+    """
+
+    preset: str = "paper"
+    bp: BPParams = None
+    refine: RefineParams = field(default_factory=RefineParams)
+    k: float = 10.0
+    beta: float = 0.2
+    open_begin: bool = False
+    open_end: bool = False
+    yaw_range_deg: float = 30.0
+    translation_px: float = 30.0
+    work_height: int = 80
+    chunk: int = 8
+    workers: int = 0
+    boundaries: tuple = None
+
+    def __post_init__(self):
+        if self.preset not in PRESETS:
+            raise InputError(f"preset must be one of {', '.join(PRESETS)}, got {self.preset!r}")
+        for name in ("k", "beta", "yaw_range_deg", "translation_px"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float, np.number)) and np.isfinite(v) and v >= 0):
+                raise InputError(f"parameter {name} must be a finite number >= 0, got {v!r}")
+        for name in ("work_height", "chunk"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or v < 1:
+                raise InputError(f"parameter {name} must be a whole number >= 1, got {v!r}")
+
+    @property
+    def bp_params(self):
+        return self.bp if self.bp is not None else PRESETS[self.preset]
+
+
+@dataclass(frozen=True, eq=False)
+class Registration:
+    """What the pipeline found; shapes use T' video frames, K candidates.
+
+    C : (T',) refined correspondence; C_stage2 : (T',) stage 2's.
+    yaw_deg : global turn of T; shift_px : (T', 2) per-frame image shift of T;
+    scale : (T',) per-frame scale of T.
+    cand_part_rotations : (T', K, P, 3, 3); cand_positions : (T', K, J, 3);
+    cand_valid : (T', K) bool.
+    selected : (T',); part_rotations : (T', P, 3, 3), positions : (T', J, 3)
+        and local_rotations : (T', J, 3, 3), root : (T', 3) of the selected
+        posture (world, including T).
+    reference_part_rotations : (T', P, 3, 3), reference_positions : (T', J, 3)
+        the expert at C(t') under T.
+    error_deg : (T',), part_error_deg : (T', P) the posture error ε_t'.
+    boundaries_reference, boundaries_video : segment boundaries.
+    occluded : (T', P) parts found totally occluded.
+    seconds : {stage: seconds}.
+    """
+
+    body: Body
+    camera: Camera
+    fps: float
+    reference: Motion
+    C: np.ndarray
+    C_stage2: np.ndarray
+    yaw_deg: float
+    shift_px: np.ndarray
+    scale: np.ndarray
+    cand_part_rotations: np.ndarray
+    cand_positions: np.ndarray
+    cand_valid: np.ndarray
+    selected: np.ndarray
+    part_rotations: np.ndarray
+    local_rotations: np.ndarray
+    root: np.ndarray
+    positions: np.ndarray
+    reference_part_rotations: np.ndarray
+    reference_positions: np.ndarray
+    error_deg: np.ndarray
+    part_error_deg: np.ndarray
+    boundaries_reference: np.ndarray
+    boundaries_video: np.ndarray
+    occluded: np.ndarray
+    stage2_cost: np.ndarray
+    seconds: dict
+
+    @property
+    def mean_error_deg(self):
+        return float(np.mean(self.error_deg))
+
+
+def check_masks(masks, *, size=None):
+    """Validate (T', H, W) silhouettes; InputError naming the frame that is bad."""
+    masks = np.asarray(masks)
+    if masks.ndim != 3:
+        raise InputError(f"masks must be (frames, height, width), got shape {masks.shape}")
+    if len(masks) < 2:
+        raise InputError(f"the video needs at least 2 frames, got {len(masks)}")
+    masks = masks.astype(bool, copy=False)
+    if size is not None and (masks.shape[2], masks.shape[1]) != tuple(size):
+        raise InputError(f"masks are {masks.shape[2]}x{masks.shape[1]} but the camera image "
+                         f"is {size[0]}x{size[1]}")
+    area = masks.reshape(len(masks), -1).mean(1)
+    empty = np.flatnonzero(area == 0)
+    if len(empty):
+        raise InputError(f"frame {int(empty[0])}: the silhouette is empty "
+                         f"({len(empty)} empty frames in all)")
+    full = np.flatnonzero(area > 0.9)
+    if len(full):
+        raise InputError(f"frame {int(full[0])}: the silhouette covers {area[full[0]]:.0%} of "
+                         "the image (foreground everywhere: wrong mask polarity or a failed "
+                         "segmentation?)")
+    return masks
+
+
+def transform_reference(motion, yaw_deg, pivot):
+    """The reference turned by yaw about the vertical through (3,) pivot -> Motion."""
+    r = rot.axis_rotation("Z", np.radians(yaw_deg))
+    rotations = motion.rotations.copy()
+    rotations[:, 0] = r @ rotations[:, 0]
+    root = (motion.root - pivot) @ r.T + pivot
+    return Motion(motion.skeleton, rotations, root, motion.fps, motion.source)
+
+
+def _work_camera(camera, factor):
+    w, h = camera.size
+    size = (max(1, int(round(w * factor))), max(1, int(round(h * factor))))
+    # pixel centres at whole numbers: x' + 0.5 = (x + 0.5) * factor
+    off = tuple((np.asarray(camera.offset) + 0.5) * factor - 0.5)
+    return Camera(camera.azimuth, camera.elevation, camera.scale * factor, off, size)
+
+
+def _downsample(masks, size):
+    return np.stack([cv2.resize(m.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.5
+                     for m in masks])
+
+
+def _reference_masks(body, motion, camera):
+    g, x = motion.forward_kinematics()
+    ends, radius = sil.project_capsules(body, g, x, camera)
+    masks = np.stack([sil.render_mask(e, radius, camera.size) for e in ends])
+    return masks, camera.project(x[:, 0])
+
+
+def _stage2(reference, body, masks, camera, config, rng, progress):
+    """-> (C, yaw, shift (T', 2), scale (T',), frame costs, reference under T)."""
+    n_video, n_ref = len(masks), reference.n_frames
+    factor = min(1.0, config.work_height / camera.size[1])
+    wcam = _work_camera(camera, factor)
+    video_small = _downsample(masks, wcam.size)
+    pivot = reference.root[0].copy()
+
+    def dp(cost):
+        return temporal.correspondence(cost, n_video, n_ref, k=config.k, beta=config.beta,
+                                       open_begin=config.open_begin, open_end=config.open_end)
+
+    # pass 1: identity transform
+    ref_masks, anchor = _reference_masks(body, reference, wcam)
+    cost = FrameCost(ref_masks, anchor, video_small, factor=factor, rng=rng)
+    corr = dp(cost)
+    if progress:
+        progress("stage2", 1, 4)
+    # global turn about the vertical: scored on the matched pairs
+    yaw = 0.0
+    if config.yaw_range_deg > 0:
+        pick = np.unique(np.linspace(0, n_video - 1, min(12, n_video)).astype(int))
+        best = (np.mean(cost(pick, corr.C[pick])), 0.0)
+        for y in np.arange(-config.yaw_range_deg, config.yaw_range_deg + 1e-9, 5.0):
+            if y == 0:
+                continue
+            turned = transform_reference(reference.frames(corr.C[pick]), y, pivot)
+            m, a = _reference_masks(body, turned, wcam)
+            c = FrameCost(m, a, video_small[pick], factor=factor, rng=rng)
+            score = np.mean(c(np.arange(len(pick)), np.arange(len(pick))))
+            best = min(best, (score, float(y)))
+        yaw = best[1]
+        if yaw != 0.0:
+            reference = transform_reference(reference, yaw, pivot)
+            ref_masks, anchor = _reference_masks(body, reference, wcam)
+            cost = FrameCost(ref_masks, anchor, video_small, factor=factor, rng=rng)
+            corr = dp(cost)
+    if progress:
+        progress("stage2", 2, 4)
+    # per-frame translation and scale, sampled at the matched pairs (yaw is global)
+    tv = np.arange(n_video)
+
+    def score(params):  # (M, N, 4) -> (M, N)
+        m, n = params.shape[:2]
+        return cost(np.repeat(tv, n), np.repeat(corr.C, n), params.reshape(m * n, 4)).reshape(m, n)
+
+    params, _ = temporal.sample_rigid(score, rng=rng, n=48, rounds=3, batch=n_video,
+                                      translation_px=config.translation_px,
+                                      scale_range=(0.9, 1.1), yaw_deg=1.0)
+    # the camera is static and the performer's size does not change: one scale;
+    # translations are smoothed over time
+    scale = np.full(n_video, float(np.exp(np.median(params[:, 2]))))
+    shift = np.stack([_smooth(params[:, 0]), _smooth(params[:, 1])], -1)
+    full = np.column_stack([shift, np.log(scale)])
+
+    def cost_t(t_video, t_ref):
+        return cost(t_video, t_ref, full[t_video])
+
+    corr = dp(cost_t)
+    if progress:
+        progress("stage2", 4, 4)
+    return corr.C, yaw, shift, scale, corr.frame_cost, reference
+
+
+def _smooth(x, radius=2):
+    """Median filter of a (T',) series, then a small moving average."""
+    from scipy.ndimage import median_filter, uniform_filter1d
+    return uniform_filter1d(median_filter(x, size=2 * radius + 1, mode="nearest"), 3,
+                            mode="nearest")
+
+
+def _frame_posture(reference, t, shift_px, scale, camera, pivot_img):
+    """Local rotations (J, 3, 3) and root (3,) of T_t'(B_t) in world metres.
+
+    The image shift becomes a world translation in the image plane; the scale
+    (about the root's image position) is left to the camera.
+    """
+    view = camera.rotation
+    delta = (shift_px[0] * view[0] - shift_px[1] * view[1]) / (camera.scale * scale)
+    return reference.rotations[t], reference.root[t] + delta
+
+
+def _frame_camera(camera, scale, anchor_world):
+    """The camera with its scale multiplied about the image position of a world point."""
+    if scale == 1.0:
+        return camera
+    a = camera.project(anchor_world)
+    cam = Camera(camera.azimuth, camera.elevation, camera.scale * scale, camera.offset,
+                 camera.size)
+    off = np.asarray(camera.offset) + (a - cam.project(anchor_world))
+    return Camera(camera.azimuth, camera.elevation, camera.scale * scale, tuple(off),
+                  camera.size)
+
+
+def _stage3_chunk(args):
+    """Stage 3 over consecutive video frames (one work unit)."""
+    (frames, masks, postures, camera, body, params, seed, reverse) = args
+    out = []
+    previous, previous_d = None, np.inf
+    order = range(len(frames) - 1, -1, -1) if reverse else range(len(frames))
+    res = [None] * len(frames)
+    for i in order:
+        obs = sil.Observation.from_mask(masks[i])
+        local, root = postures[i]
+        prev = None
+        if previous is not None:
+            # §10: fall back on the previous frame when the reference is far off
+            g, x = body.skeleton.forward_kinematics(local, root)
+            ends, radius = sil.project_capsules(body, g, x, camera)
+            d_ref = sil.silhouette_distance(sil.render_mask(ends, radius, camera.size), obs)
+            if d_ref > previous_d + 0.05:
+                prev = previous
+        cands, beliefs = frame_candidates(obs, camera, body, local, root, params,
+                                          previous=prev, rng=[seed, int(frames[i])])
+        ends, radius = sil.project_capsules(body, *body.skeleton.forward_kinematics(
+            cands.local_rotations[0], cands.root[0]), camera)
+        d0 = sil.silhouette_distance(sil.render_mask(ends, radius, camera.size), obs)
+        previous, previous_d = (cands.local_rotations[0], cands.root[0]), d0
+        res[i] = (cands, beliefs.occluded)
+    return res
+
+
+def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0,
+             reverse=False):
+    """Register a reference motion against a video's silhouettes.
+
+    Parameters
+    ----------
+    reference : Motion, the expert's motion (already retargeted to the performer).
+    masks : (T', H, W) bool silhouettes of the performer.
+    camera : Camera (scaled orthographic) of the video.
+    fps : float, video frame rate.
+    config : Config.
+    progress : optional callable(stage: str, done: int, total: int).
+    rng : int seed.
+    reverse : run stage 3 in reverse time order (the paper's §8.4 check).
+
+    Returns
+    -------
+    Registration
+    """
+    config = config or Config()
+    if not (isinstance(fps, (int, float, np.number)) and np.isfinite(fps) and fps > 0):
+        raise InputError(f"fps must be a positive number, got {fps!r}")
+    if not isinstance(rng, (int, np.integer)):
+        raise InputError(f"rng must be an integer seed, got {rng!r}")
+    masks = check_masks(masks, size=camera.size)
+    body = Body.from_skeleton(reference.skeleton)
+    seconds = {}
+    t0 = time.perf_counter()
+    C2, yaw, shift, scale, cost2, ref_t = _stage2(reference, body, masks, camera, config, rng,
+                                                 progress)
+    seconds["stage2"] = time.perf_counter() - t0
+
+    # stage 3
+    t1 = time.perf_counter()
+    n_video = len(masks)
+    params = config.bp_params
+    pivot = ref_t.root[0]
+    cam = _frame_camera(camera, float(scale[0]), ref_t.root[C2[0]])
+    postures = [_frame_posture(ref_t, C2[t], shift[t], scale[t], camera, None)
+                for t in range(n_video)]
+    chunks = [np.arange(s, min(s + config.chunk, n_video)) for s in range(0, n_video,
+                                                                          config.chunk)]
+    jobs = [(c, masks[c], [postures[t] for t in c], cam, body, params, rng, reverse)
+            for c in chunks]
+    workers = config.workers or os.cpu_count() or 1
+    results = []
+    if workers > 1 and len(jobs) > 1:
+        with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
+            for k, res in enumerate(pool.map(_stage3_chunk, jobs)):
+                results.extend(res)
+                if progress:
+                    progress("stage3", min((k + 1) * config.chunk, n_video), n_video)
+    else:
+        for k, job in enumerate(jobs):
+            results.extend(_stage3_chunk(job))
+            if progress:
+                progress("stage3", min((k + 1) * config.chunk, n_video), n_video)
+    seconds["stage3"] = time.perf_counter() - t1
+
+    # stage 4
+    t2 = time.perf_counter()
+    kmax = max(len(c.flips) for c, _ in results)
+    n_parts, n_joints = body.n_parts, reference.skeleton.n_joints
+    cand_rot = np.tile(np.eye(3), (n_video, kmax, n_parts, 1, 1))
+    cand_pos = np.zeros((n_video, kmax, n_joints, 3))
+    cand_local = np.tile(np.eye(3), (n_video, kmax, n_joints, 1, 1))
+    cand_root = np.zeros((n_video, kmax, 3))
+    valid = np.zeros((n_video, kmax), dtype=bool)
+    occluded = np.zeros((n_video, n_parts), dtype=bool)
+    for t, (c, occ) in enumerate(results):
+        k = len(c.flips)
+        cand_rot[t, :k], cand_pos[t, :k] = c.part_rotations, c.positions
+        cand_local[t, :k], cand_root[t, :k] = c.local_rotations, c.root
+        valid[t, :k] = True
+        occluded[t] = occ
+    ref_stage4 = ref_t
+    ref_fps_motion = ref_stage4
+    fin = refine(ref_fps_motion, C2, cand_rot, cand_pos, valid, body=body, fps=fps,
+                 params=config.refine,
+                 boundaries=None if config.boundaries is None else list(config.boundaries))
+    seconds["stage4"] = time.perf_counter() - t2
+    seconds["total"] = time.perf_counter() - t0
+    if progress:
+        progress("stage4", 1, 1)
+
+    tv = np.arange(n_video)
+    sel = fin.selected
+    g, x = ref_t.forward_kinematics()
+    ref_rot, _ = body.part_frames(g, x)
+    # the expert at C under T: the same image shift as the performer
+    ref_pos = x[fin.C] + np.stack([_frame_posture(ref_t, 0, shift[t], scale[t], camera, None)[1]
+                                   - ref_t.root[0] for t in tv])[:, None, :]
+    return Registration(
+        body=body, camera=cam, fps=float(fps), reference=ref_t, C=fin.C, C_stage2=C2,
+        yaw_deg=yaw, shift_px=shift, scale=scale, cand_part_rotations=cand_rot,
+        cand_positions=cand_pos, cand_valid=valid, selected=sel,
+        part_rotations=cand_rot[tv, sel], local_rotations=cand_local[tv, sel],
+        root=cand_root[tv, sel], positions=cand_pos[tv, sel],
+        reference_part_rotations=ref_rot[fin.C], reference_positions=ref_pos,
+        error_deg=fin.error_deg, part_error_deg=fin.part_error_deg,
+        boundaries_reference=fin.boundaries_ref, boundaries_video=fin.boundaries_video,
+        occluded=occluded, stage2_cost=cost2, seconds=seconds)
