@@ -580,7 +580,7 @@ def refine_dp(cost, lo, *, w, lam):
     for t in range(1, nv):
         fin = finite[t]
         qa = safe[t]                                           # (nb, K) queries a
-        a_min, a_max = qa[fin].min(initial=0.0), qa[fin].max(initial=0.0)
+        a_min, a_max = (float(qa[fin].min()), float(qa[fin].max())) if fin.any() else (0., 0.)
         lines, start = _envelope(safe[t - 1], D, lam, a_min, a_max)
         # previous row of each (row, step i); rows off the band point at an
         # extra row nb whose cost is inf
