@@ -7,7 +7,6 @@ Domain errors (:class:`InputError`, :class:`SportsRegError`) become
 and keeps its traceback.
 """
 
-import inspect
 import os
 import queue
 import threading
@@ -143,9 +142,10 @@ def registration_inputs(context, settings):
         size = tuple(clip.size)
     else:
         inputs["masks"] = _abs(settings.mask_dir)
+        inputs["fps"] = _scene_fps(context.scene)  # a mask folder has no frame rate
         size = None
     inputs["background"] = _abs(settings.background) or None
-    inputs["part_vertices"] = None
+    inputs["part_vertices"] = None  # (for core's mesh part shapes, when it takes them)
     if body_model.skinned_meshes(ref):  # the user's own body mesh, else core's capsules
         from ..core.body import Body
         body = Body.from_skeleton(motion.skeleton)
@@ -161,38 +161,74 @@ class Cancelled(Exception):
     """Raised inside the worker by the progress callback once the user cancels."""
 
 
-def run_registration(inputs, progress):
-    """Run core's pipeline on `inputs` (from :func:`registration_inputs`) -> result dict.
+def pipeline_config(config):
+    """Settings dict (:func:`props.settings_config`) -> (core Config, seed)."""
+    from ..core import pipeline
+    from ..core.candidates import BPParams
+    from ..core.refine import RefineParams
+    bp = None
+    if config["preset"] == "custom":
+        bp = BPParams(samples=config["samples"], iterations=config["iterations"],
+                      lam=config["lam"], candidates=config["candidates"])
+    refine = RefineParams(alpha_deg=config["alpha_deg"], joint=config["boundary_joint"])
+    boundaries = config.get("reference_boundaries")
+    return pipeline.Config(
+        preset="paper" if config["preset"] == "custom" else config["preset"], bp=bp,
+        refine=refine, k=float(config["k"]), beta=float(config["beta"]),
+        open_begin=config["open_ends"], open_end=config["open_ends"],
+        workers=config["workers"],
+        boundaries=None if boundaries is None else tuple(boundaries)), config["seed"]
 
-    Pure: no bpy, so it runs in a worker thread. `progress(stage, fraction)`
+
+def _read_plate(path):
+    import cv2
+    from ..core.errors import InputError
+    img = cv2.imread(path, cv2.IMREAD_COLOR)
+    if img is None:
+        raise InputError("cannot read the background image", source=path)
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def run_registration(inputs, progress):
+    """Run core on `inputs` (from :func:`registration_inputs`) -> result dict.
+
+    Pure: no bpy, so it runs in a worker thread. ``progress(stage, done, total)``
     is called between steps (and raises :class:`Cancelled` to stop).
+    Segments the clip (or reads the masks), then runs ``core.pipeline.register``.
     """
     from ..core import pipeline
-    from ..core.errors import SportsRegError
+    from ..core.errors import InputError
+    from ..core.segment import segment
+    from ..core.video import open_video, read_masks
+    from .results import registration_result
+    config, seed = pipeline_config(inputs["config"])
     if "video" in inputs:
-        from ..core.video import open_video
         frames = open_video(inputs["video"], fps=inputs.get("fps"))
+        fps, size, n = frames.fps, tuple(frames.size), len(frames)
+        plate = _read_plate(inputs["background"]) if inputs.get("background") else None
+        progress("segment", 0, n)
+        seg = segment(frames, plate=plate,
+                      progress=lambda done, total: progress("segment", done, total))
+        masks = seg.masks
+        source = inputs["video"]
     else:
-        from ..core.video import read_masks
-        frames = read_masks(inputs["masks"])
-    progress("read", 0.0)
-    # optional inputs, passed when given and when the pipeline takes them
-    params = inspect.signature(pipeline.register).parameters
-    takes_any = any(p.kind is p.VAR_KEYWORD for p in params.values())
-    kwargs = {key: inputs[key] for key in ("camera", "background", "part_vertices")
-              if inputs.get(key) is not None and (takes_any or key in params)}
-    reg = pipeline.register(inputs["motion"], frames, inputs["config"], progress=progress,
-                            **kwargs)
-    result = reg.to_dict() if hasattr(reg, "to_dict") else reg
-    if not isinstance(result, dict):
-        raise SportsRegError("the pipeline gave no sportsreg.result/1 dict")
-    return result
+        masks = read_masks(inputs["masks"])
+        fps, size, source = inputs["fps"], (masks.shape[2], masks.shape[1]), inputs["masks"]
+    camera = inputs.get("camera")
+    if camera is None:
+        raise InputError("core cannot estimate the camera yet: pick an orthographic camera "
+                         "object (Camera > Camera Object)")
+    progress("stage2", 0, 1)
+    reg = pipeline.register(inputs["motion"], masks, camera=camera, fps=fps, config=config,
+                            progress=progress, rng=seed)
+    return registration_result(reg, reference_source=inputs["armature"],
+                               video_source=source, video_size=size)
 
 
 class RegistrationJob:
     """A function run in a worker thread, reporting progress through a queue.
 
-    ``fn(progress)`` is called in the thread; ``progress(stage, fraction)``
+    ``fn(progress)`` is called in the thread; ``progress(stage, done, total)``
     queues a message and raises :class:`Cancelled` once :meth:`cancel` was
     called. The main thread calls :meth:`poll` (e.g. from a modal timer).
     The worker never touches bpy.
@@ -207,10 +243,10 @@ class RegistrationJob:
         self.error = None
         self.stage, self.fraction = "start", 0.0
 
-    def _progress(self, stage, fraction=0.0):
+    def _progress(self, stage, done=0.0, total=1.0):
         if self._cancel.is_set():
             raise Cancelled()
-        self._queue.put((str(stage), float(fraction)))
+        self._queue.put((str(stage), float(done) / max(float(total), 1e-12)))
 
     def _run(self):
         try:
@@ -355,7 +391,7 @@ class SPORTSREG_OT_register_video(bpy.types.Operator):
         # synchronous (background Blender, scripts): the same steps, no thread
         try:
             inputs = registration_inputs(context, context.scene.sportsreg)
-            result = run_registration(inputs, lambda stage, fraction=0.0: None)
+            result = run_registration(inputs, lambda stage, done=0, total=1: None)
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}

@@ -64,10 +64,14 @@ class SPORTSREG_PT_advanced(_Panel, bpy.types.Panel):
         s = context.scene.sportsreg
         layout = self.layout
         layout.use_property_split = True
-        layout.enabled = s.preset == "CUSTOM"
-        for name in ("samples", "iterations", "lam", "k", "beta", "candidates", "seed",
-                     "alpha_deg", "boundary_joint", "open_ends"):
-            layout.prop(s, name)
+        bp = layout.column()
+        bp.enabled = s.preset == "CUSTOM"  # the presets set these
+        for name in ("samples", "iterations", "lam", "candidates"):
+            bp.prop(s, name)
+        col = layout.column()
+        for name in ("k", "beta", "open_ends", "alpha_deg", "boundary_joint", "seed",
+                     "workers"):
+            col.prop(s, name)
 
 
 class SPORTSREG_PT_results(_Panel, bpy.types.Panel):

@@ -7,12 +7,12 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
 __all__ = ["SPORTSREG_PG_part_result", "SPORTSREG_PG_scene", "PRESETS", "settings_config",
            "classes", "register", "unregister"]
 
-# The paper's values (§8) and a quicker setting for a first look.
+# The paper's values (§8) and a quicker setting for a first look; the same as
+# core.candidates.PRESETS (a test keeps them equal; core is not imported here so
+# that enabling the add-on stays fast).
 PRESETS = {
-    "PAPER": {"samples": 300, "iterations": 40, "lam": 0.9, "k": 10, "beta": 0.2,
-              "candidates": 50},
-    "FAST": {"samples": 100, "iterations": 10, "lam": 0.9, "k": 10, "beta": 0.2,
-             "candidates": 20},
+    "PAPER": {"samples": 300, "iterations": 40, "lam": 0.9, "candidates": 30},
+    "FAST": {"samples": 80, "iterations": 12, "lam": 0.75, "candidates": 24},
 }
 
 
@@ -119,9 +119,13 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
                    description="Temporal window factor: w = kL/L'")
     beta: FloatProperty(name="β", default=0.2, min=0.01, max=1.0, subtype="FACTOR",
                         description="Band of the temporal DP, as a fraction of L")
-    candidates: IntProperty(name="Candidates", default=50, min=1, soft_max=100,
+    candidates: IntProperty(name="Candidates", default=30, min=1, soft_max=100,
                             description="Posture candidates kept per frame")
     seed: IntProperty(name="Seed", default=0, min=0, description="Random seed")
+    workers: IntProperty(
+        name="Workers", default=1, min=0, soft_max=16,
+        description="Processes for stage 3 (0: one per core). Each is a fork of Blender; "
+                    "1 runs inside this one")
     open_ends: BoolProperty(name="Open Ends", default=False,
                             description="The clip may start or stop off the reference")
 
@@ -138,11 +142,11 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
 
 def settings_config(settings):
     """The settings as a plain dict of pipeline parameters (for core and the CLI)."""
-    return {"samples": settings.samples, "iterations": settings.iterations,
+    return {"preset": settings.preset.lower(), "samples": settings.samples, "iterations": settings.iterations,
             "lam": settings.lam, "k": settings.k, "beta": settings.beta,
             "candidates": settings.candidates, "seed": settings.seed,
             "alpha_deg": settings.alpha_deg, "boundary_joint": settings.boundary_joint,
-            "open_ends": settings.open_ends}
+            "open_ends": settings.open_ends, "workers": settings.workers}
 
 
 classes = (SPORTSREG_PG_part_result, SPORTSREG_PG_scene)

@@ -75,13 +75,31 @@ def test_register_unregister_register():
         assert not hasattr(bpy.types, "SPORTSREG_OT_register_video")
 
 
-def test_presets_set_the_advanced_parameters(addon):
+def test_presets_are_cores(addon):
+    from sportsreg.core.candidates import PRESETS
     s = bpy.context.scene.sportsreg
-    s.preset = "FAST"
-    assert (s.samples, s.iterations, s.candidates) == (100, 10, 20)
-    s.preset = "PAPER"
-    assert (s.samples, s.iterations, s.lam, s.k) == (300, 40, pytest.approx(0.9), 10)
-    assert s.beta == pytest.approx(0.2)
+    for name in ("FAST", "PAPER"):
+        s.preset = name
+        want = PRESETS[name.lower()]
+        assert (s.samples, s.iterations, s.candidates) == (want.samples, want.iterations,
+                                                           want.candidates)
+        assert s.lam == pytest.approx(want.lam)
+    assert s.samples == 300  # the paper's N_l
+
+
+def test_settings_become_the_pipelines_config(addon):
+    from sportsreg.sportsreg_addon.operators import pipeline_config
+    from sportsreg.sportsreg_addon.props import settings_config
+    s = bpy.context.scene.sportsreg
+    s.preset, s.beta, s.open_ends, s.seed, s.alpha_deg = "FAST", 0.3, True, 7, 120.0
+    config, seed = pipeline_config(settings_config(s))
+    assert config.preset == "fast" and config.bp is None and seed == 7
+    assert config.beta == pytest.approx(0.3) and config.open_begin and config.open_end
+    assert config.refine.alpha_deg == pytest.approx(120.0)
+    s.preset = "CUSTOM"
+    s.samples = 55
+    config, _ = pipeline_config(settings_config(s))
+    assert config.bp.samples == 55 and config.bp_params.samples == 55
 
 
 # --- manifest, build, install -----------------------------------------------
