@@ -515,7 +515,8 @@ def _envelope(dc, D, lam, a_min, a_max):
     start = np.where(steeper, x, -np.inf).max(axis=-1)
     stop = np.where(flatter, x, np.inf).min(axis=-1)
     idx = np.arange(k)
-    twin = okj & (mj == mi) & ((cj < ci) | ((cj == ci) & (idx[None, None, :] < idx[None, :, None])))
+    earlier = idx[None, None, :] < idx[None, :, None]
+    twin = okj & (mj == mi) & ((cj < ci) | ((cj == ci) & earlier))   # same slope, lower
     on = (ok & ~twin.any(axis=-1) & (start < stop) & (start <= a_max) & (stop >= a_min))
     h = max(int(on.sum(axis=1).max()), 1)
     start = np.where(on, start, np.inf)

@@ -2,7 +2,6 @@
 
 import os
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -10,9 +9,9 @@ import pytest
 
 from sportsreg.core import rotations as rot
 from sportsreg.core.body import Body
-from sportsreg.core.boundaries import BoundaryParams, reference_boundaries
+from sportsreg.core.boundaries import reference_boundaries
 from sportsreg.core.errors import InputError, SportsRegError, SportsRegWarning
-from sportsreg.core.motion import Motion, resample
+from sportsreg.core.motion import resample
 from sportsreg.core.refine import (RefineParams, Refinement, band_limits, performer_boundaries,
                                    posture_costs, refine, refine_dp, refine_segments)
 from sportsreg.core.skeleton import Skeleton
@@ -487,7 +486,8 @@ def test_speed_of_the_dp():
 
 @pytest.mark.parametrize("field, value", [
     ("lam", float("nan")), ("lam", -1.0), ("window", 0.5), ("band", -1), ("band", 2.5),
-    ("omega", -3.0), ("omega", float("nan")), ("sequences", 0), ("alpha_deg", float("nan")), ("alpha_deg", 200.0),
+    ("omega", -3.0), ("omega", float("nan")), ("sequences", 0), ("alpha_deg", float("nan")),
+    ("alpha_deg", 200.0),
     ("lag", 0.0), ("smooth", -0.1), ("min_speed", float("inf")), ("joint", ""),
 ])
 def test_bad_params_name_the_parameter(field, value):
