@@ -15,6 +15,8 @@ import pytest
 import bpy
 
 from .conftest import REPO
+from sportsreg.core.body import Body
+
 from .test_results import SCALE, TAKE, _file_state, _result
 
 sys.path.insert(0, str(REPO / "tools"))
@@ -461,3 +463,37 @@ def test_registration_inputs_take_an_orthographic_camera_object(golf):
     bpy.ops.sportsreg.generate_capsule_body()
     inputs = operators.registration_inputs(bpy.context, s)
     assert set(inputs["part_vertices"]) >= {"torso", "head", "right_hand"}
+
+
+def test_register_video_end_to_end_with_core(golf):
+    """The real pipeline (fast preset) on silhouettes of the reference itself."""
+    import cv2
+    from sportsreg.core import silhouette as sil
+    from sportsreg.core.camera import Camera
+    from sportsreg.sportsreg_addon import blender_io, results
+    arm, motion, s = golf
+    body = Body.from_skeleton(motion.skeleton)
+    cam = Camera(0.0, 0.0, 50.0, (80.0, 110.0), (160, 120)).looking_at(motion.root[0])
+    picked = np.arange(0, 120, 12)
+    g, x = motion.frames(picked).forward_kinematics()
+    ends, radius = sil.project_capsules(body, g, x, cam)
+    for f in Path(s.mask_dir).iterdir():
+        f.unlink()
+    for k, e in enumerate(ends):
+        cv2.imwrite(str(Path(s.mask_dir) / f"{k:03d}.png"),
+                    sil.render_mask(e, radius, cam.size).astype(np.uint8) * 255)
+    s.preset, s.open_ends, s.camera_mode = "FAST", True, "OBJECT"
+    s.camera = results._camera_object(cam.to_dict(), None, bpy.context.scene.collection,
+                                      "video camera")
+    bpy.context.scene.render.fps = 10
+    assert bpy.ops.sportsreg.register_video() == {"FINISHED"}
+    data = results.load_result(Path(s.output_dir) / "result.json")
+    assert len(data["frames"]) == len(picked) and data["joints"] == list(motion.skeleton.names)
+    c = [f["reference_frame"] for f in data["frames"]]
+    assert all(b >= a for a, b in zip(c, c[1:]))  # C is monotone
+    perf = bpy.data.collections["SportsReg Results"].objects
+    perf = next(ob for ob in perf if ob.name.endswith("performer"))
+    pos = np.array([[f["positions"][n] for n in motion.skeleton.names] for f in data["frames"]])
+    heads = blender_io.joint_positions(perf, motion.skeleton.names,
+                                       np.arange(len(picked)) + bpy.context.scene.frame_start)
+    assert np.abs(heads - pos).max() < 1e-3
