@@ -6,8 +6,9 @@ user's:
 
 * a performer armature (a copy of the reference's) keyframed with the
   recovered posture per video frame, its bones coloured by error;
-* the expert's ghost (another copy) retimed by C: the reference motion sampled
-  at C(t') per video frame;
+* the expert's ghost (another copy) retimed by C: the reference action sampled
+  at C(t') per video frame, its root placed where the result's
+  ``reference_positions`` put it (the expert under the rigid transform T);
 * ``sportsreg_error_deg`` on every pose bone of the performer (its part's
   error) and on the performer object (the total), keyframed per frame;
 * timeline markers ``sportsreg:seg N`` at the performer's segment boundaries;
@@ -34,7 +35,7 @@ from ..core.errors import InputError
 
 __all__ = ["SCHEMA", "COLLECTION", "ERROR_PROP", "load_result", "check_result",
            "registration_result",
-           "result_arrays", "solve_rotations", "error_colours", "draw_overlay",
+           "result_arrays", "solve_rotations", "rigid_rotation", "error_colours", "draw_overlay",
            "write_overlay_video", "apply_result", "write_fcurves"]
 
 SCHEMA = "sportsreg.result/1"
@@ -202,6 +203,15 @@ def solve_rotations(skeleton, positions, reference_local, *, eps=1e-6):
             g[:, j] = r @ g_ref[:, j]
         local[:, j] = g[:, j] if q < 0 else np.swapaxes(g[:, q], -1, -2) @ g[:, j]
     return local
+
+
+def rigid_rotation(a, b):
+    """(T, 3, 3) rotations R minimising sum_j |R a_j - b_j|^2 (Kabsch), for (T, J, 3) a, b."""
+    h = np.einsum("tja,tjb->tab", np.asarray(b, dtype=float), np.asarray(a, dtype=float))
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(u @ vt))
+    u[:, :, 2] *= d[:, None]
+    return u @ vt
 
 
 def error_colours(error_deg, *, worst=30.0):
@@ -548,7 +558,17 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
     ghost = _copy_armature(reference_armature, f"{reference_armature.name} expert ghost",
                            collection)
     ghost.display_type = "WIRE"
-    gq, gloc = body_model.pose_channels(ghost, ref_motion.rotations, ref_motion.root)
+    ghost_rot, ghost_root = ref_motion.rotations, ref_motion.root
+    if arr["reference_positions"] is not None:
+        # placed where the result puts the expert (under the rigid transform T,
+        # beside the performer); every other joint keeps the action's rotation
+        want = arr["reference_positions"]
+        turn = rigid_rotation(ref_motion.positions() - ref_motion.root[:, None],
+                              want - want[:, :1])
+        ghost_rot = ghost_rot.copy()
+        ghost_rot[:, 0] = turn @ ghost_rot[:, 0]
+        ghost_root = want[:, 0]
+    gq, gloc = body_model.pose_channels(ghost, ghost_rot, ghost_root)
     _, gbag = _slotted_action(ghost, f"{ghost.name} (SportsReg)")
     write_fcurves(gbag, frames, _pose_channels(ghost, names, gq, gloc))
 

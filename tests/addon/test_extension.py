@@ -497,3 +497,10 @@ def test_register_video_end_to_end_with_core(golf):
     heads = blender_io.joint_positions(perf, motion.skeleton.names,
                                        np.arange(len(picked)) + bpy.context.scene.frame_start)
     assert np.abs(heads - pos).max() < 1e-3
+    ghost = next(ob for ob in bpy.data.collections["SportsReg Results"].objects
+                 if ob.name.endswith("ghost"))
+    ref = np.array([[f["reference_positions"][n] for n in motion.skeleton.names]
+                    for f in data["frames"]])
+    heads = blender_io.joint_positions(ghost, motion.skeleton.names,
+                                       np.arange(len(picked)) + bpy.context.scene.frame_start)
+    assert np.abs(heads - ref).max() < 1e-3

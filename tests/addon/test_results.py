@@ -492,3 +492,22 @@ def test_apply_result_refuses_an_armature_with_other_bones(take):
     bpy.ops.object.mode_set(mode="OBJECT")
     with pytest.raises(InputError, match="Prop"):
         results.apply_result(bpy.context, result, arm)
+
+
+def test_ghost_follows_the_transformed_expert(take):
+    from sportsreg.sportsreg_addon import blender_io, results
+    arm, motion, result, *_ = take
+    yaw = rot.axis_angle_to_matrix(np.array([0.0, 0.0, -0.6]))
+    names = motion.skeleton.names
+    for f in result["frames"]:
+        p = np.array([f["reference_positions"][n] for n in names]) @ yaw.T + [2.0, 1.0, 0.0]
+        f["reference_positions"] = {n: p[j].tolist() for j, n in enumerate(names)}
+    info = results.apply_result(bpy.context, result, arm)
+    heads = blender_io.joint_positions(info["ghost"], names, np.arange(T2) + 1)
+    want = np.array([[f["reference_positions"][n] for n in names] for f in result["frames"]])
+    assert np.abs(heads - want).max() < TOL
+    # retimed by C: the ghost's local rotations are the reference's at C(t')
+    from sportsreg.sportsreg_addon import body_model
+    back = body_model.read_motion(info["ghost"], frames=np.arange(T2) + 1)
+    c = [f["reference_frame"] for f in result["frames"]]
+    assert rot.rotation_angle(back.rotations[:, 1:], motion.rotations[c, 1:]).max() < 0.05
