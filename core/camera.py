@@ -62,21 +62,26 @@ class Camera:
             raise ValueError(f"camera size must be (width, height) > 0, got {self.size!r}")
         object.__setattr__(self, "offset", offset)
         object.__setattr__(self, "size", size)
+        r = view_matrix(self.azimuth, self.elevation)
+        r.flags.writeable = False
+        m = self.scale * np.stack([r[0], -r[1]])
+        m.flags.writeable = False
+        object.__setattr__(self, "_rotation", r)  # derived once: project() is hot
+        object.__setattr__(self, "_matrix", m)
 
     @property
     def rotation(self):
         """(3, 3) rows (right, up, forward)."""
-        return view_matrix(self.azimuth, self.elevation)
+        return self._rotation
 
     @property
     def matrix(self):
         """(2, 3) linear part of the projection: pixels per metre along x and y."""
-        r = self.rotation
-        return self.scale * np.stack([r[0], -r[1]])
+        return self._matrix
 
     def project(self, points):
         """(..., 3) world points -> (..., 2) pixel coordinates."""
-        return np.asarray(points, dtype=float) @ self.matrix.T + np.asarray(self.offset)
+        return np.asarray(points, dtype=float) @ self._matrix.T + self.offset
 
     def depth(self, points):
         """(..., 3) world points -> (...,) depth along the viewing direction, metres."""

@@ -45,10 +45,6 @@ class BPParams:
     flip_min_deg : parts closer than this to the image plane are not flipped.
     occluded_visible : a part with less than this visible fraction of its area
         is totally occluded and kept at its initial (reference) pose (§10).
-    refine_rounds, refine_samples : after BP, rounds of a connected
-        coordinate-descent polish of the estimate (beyond the paper): each part
-        in turn, attached to its parent's end, tries this many small turns with
-        the other parts at their newest poses (0 rounds disables it).
     prior_deg : s.d. of a Gaussian prior on each part's turn away from its
         initial pose (beyond the paper: it seeks the smallest correction that
         explains the image, in the spirit of minimising E_D; 0 disables it).
@@ -68,13 +64,11 @@ class BPParams:
     flip_min_deg: float = 6.0
     occluded_visible: float = 0.05
     prior_deg: float = 25.0
-    refine_rounds: int = 3
-    refine_samples: int = 48
 
     def __post_init__(self):
-        for name in ("samples", "iterations", "candidates", "refine_rounds", "refine_samples"):
+        for name in ("samples", "iterations", "candidates"):
             v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or v < (0 if name == "refine_rounds" else 1):
+            if not isinstance(v, (int, np.integer)) or v < 1:
                 raise InputError(f"BP parameter {name} must be a whole number >= 1, got {v!r}")
         checks = {"lam": (0, 1), "a0": (0, 1), "neighbour_fraction": (0, 1),
                   "occluded_visible": (0, 1)}
@@ -101,10 +95,9 @@ class PartBeliefs:
 
     rotations : (P, N, 3, 3); origins : (P, N, 3); log_weights : (P, N) normalised.
     estimate_rotations : (P, 3, 3), estimate_origins : (P, 3) the pose
-        estimate of each part: its heaviest sample, polished by the connected
-        refinement when that is on.
+        estimate of each part: its heaviest sample.
     occluded : (P,) bool, parts found totally occluded.
-    history : (iterations,) d_S of the estimate after each iteration.
+    history : (2,) d_S of the estimate after the first and the last iteration.
     """
 
     rotations: np.ndarray
@@ -196,43 +189,10 @@ def _score_part(frame, p, others, rots, origs, prior, temperature):
     obs = frame.obs
     scorer = frame.scorers[p]
     base = float(np.count_nonzero(others ^ obs.mask))
-    d = scorer.score(frame.part_ends(p, rots, origs), scorer.maps(obs, others), obs, base)
+    ends = frame.part_ends(p, rots, origs)
+    box = scorer.box(ends, frame.radius[p], obs.size)
+    d = scorer.score(ends, scorer.maps(obs, others, box), obs, base)
     return -d / temperature + prior(p, rots)
-
-
-def _refine_connected(frame, est_r, est_o, prior, params, rng):
-    """Coordinate descent on the estimate with every part attached to its parent.
-
-    Each round visits the parts parents-first; a part's origin is its
-    parent's attachment point, it tries `refine_samples` turns around its pose
-    (spread shrinking over rounds) scored with the other parts at their newest
-    poses, and keeps the best if it beats the current one. Returns new arrays.
-    """
-    body = frame.body
-    est_r, est_o = est_r.copy(), est_o.copy()
-    view = frame.camera.rotation
-    for k in range(params.refine_rounds):
-        std = np.radians(4.0) * 0.5 ** k
-        for p in frame.order:
-            q = body.parent[p]
-            if q >= 0:
-                est_o[p] = est_o[q] + est_r[q] @ frame.attach[p]
-            masks = frame.part_masks(est_r, est_o)
-            others = np.any([mk for i, mk in enumerate(masks) if i != p], axis=0)
-            n = params.refine_samples
-            r = rot.axis_angle_to_matrix(rng.normal(0, std, (n, 3))) @ est_r[p]
-            r[0] = est_r[p]
-            o = np.tile(est_o[p], (n, 1))
-            if q < 0:  # the root also slides in the image plane
-                o[1:] += rng.normal(0, 1.0 / frame.camera.scale, (n - 1, 2)) @ view[:2]
-            score = _score_part(frame, p, others, r, o, prior, params.temperature)
-            best = int(np.argmax(score))
-            est_r[p], est_o[p] = r[best], o[best]
-    for p in frame.order:  # children follow their parents' last moves
-        q = body.parent[p]
-        if q >= 0:
-            est_o[p] = est_o[q] + est_r[q] @ frame.attach[p]
-    return est_r, est_o
 
 
 def _bend_ok(frame, parent, child, r_parent, r_child):
@@ -376,11 +336,10 @@ def estimate_parts(obs, camera, body, init_rotations, init_origins, geometry, pa
         best = np.argmax(log_b, axis=1)
         est_r = rots[np.arange(n_parts), best]
         est_o = orig[np.arange(n_parts), best]
-        est_mask = np.any(frame.part_masks(est_r, est_o), axis=0)
-        history.append(sil.silhouette_distance(est_mask, obs,
-                                               chamfer_weight=params.chamfer_weight))
-    if params.refine_rounds:
-        est_r, est_o = _refine_connected(frame, est_r, est_o, prior, params, rng)
+        if k in (0, params.iterations - 1):
+            est_mask = np.any(frame.part_masks(est_r, est_o), axis=0)
+            history.append(sil.silhouette_distance(est_mask, obs,
+                                                   chamfer_weight=params.chamfer_weight))
     # totally occluded parts (§10): visible fraction of each part's area
     masks = frame.part_masks(est_r, est_o)
     count = np.sum(masks, axis=0, dtype=np.uint8)
@@ -438,17 +397,13 @@ def posture_candidates(beliefs, body, camera, init_rotations, init_origins, init
         combos = sorted(itertools.combinations(flippable, k),
                         key=lambda c: -sum(out_of_plane[list(c)]))
         flips.extend(combos[:count - len(flips)])
-    part_r = np.empty((len(flips), n_parts, 3, 3))
+    signs = np.tile(sign, (len(flips), 1))
     for c, flip in enumerate(flips):
-        s = sign.copy()
-        s[list(flip)] *= -1
-        for p in order:
-            if p == root:
-                part_r[c, p] = root_r
-                continue
-            want = e2d[p] @ view[:2] + s[p] * depth[p] * view[2]
-            have = init_rotations[p] @ end[p]
-            part_r[c, p] = rot.rotation_between(have, want) @ init_rotations[p]
+        signs[c, list(flip)] *= -1
+    want = (e2d @ view[:2])[None] + (signs * depth)[..., None] * view[2]   # (K, P, 3)
+    have = np.einsum("pab,pb->pa", init_rotations, end)
+    part_r = rot.rotation_between(np.broadcast_to(have, want.shape), want) @ init_rotations
+    part_r[:, root] = root_r
     local = body.pose_parts(init_local[None], part_r)
     roots = np.tile(root_o, (len(flips), 1))
     _, positions = body.skeleton.forward_kinematics(local, roots)

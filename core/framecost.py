@@ -22,17 +22,17 @@ from . import silhouette as sil
 __all__ = ["FrameCost"]
 
 
-def _points(mask, count, rng):
-    """(H, W) bool -> (count, 2) float32 (x, y) of up to `count` pixels, weights (count,)."""
+def _points(mask, count):
+    """(H, W) bool -> (count, 2) float32 (x, y) of its pixels, zero-padded, weights (count,)."""
     ys, xs = np.nonzero(mask)
-    n = len(xs)
+    n = min(len(xs), count)
     out = np.zeros((count, 2), np.float32)
     w = np.zeros(count, np.float32)
-    if n == 0:
-        return out, w
-    pick = rng.choice(n, size=count, replace=n < count) if n != count else np.arange(n)
-    out[:] = np.stack([xs[pick], ys[pick]], -1)
-    w[:] = n / count
+    if n:
+        # evenly thinned when a silhouette has more pixels than `count`
+        pick = np.linspace(0, len(xs) - 1, n).astype(np.intp)
+        out[:n] = np.stack([xs[pick], ys[pick]], -1)
+        w[:n] = len(xs) / n
     return out, w
 
 
@@ -48,23 +48,26 @@ class FrameCost:
     factor : working resolution / full resolution (distances are reported in
         full-resolution pixels, as d_S is).
     chamfer_weight : γ of d_S.
-    n_fg, n_edge : points kept per silhouette.
+    max_points : most points kept per silhouette (all of them, at the usual
+        working resolution).
     """
 
     def __init__(self, ref_masks, ref_anchor, video_masks, *, factor=1.0, chamfer_weight=0.05,
-                 n_fg=256, n_edge=128, rng=0):
-        rng = np.random.default_rng(rng)
+                 max_points=1500):
         self.factor = float(factor)
         self.gamma = float(chamfer_weight)
         self.h, self.w = video_masks.shape[1:]
         self.anchor = np.asarray(ref_anchor, np.float32)
         ref_edges = [sil.mask_edges(m) for m in ref_masks]
         vid_edges = [sil.mask_edges(m) for m in video_masks]
-        self.ref_fg, self.ref_fg_w = map(np.stack, zip(*(_points(m, n_fg, rng) for m in ref_masks)))
-        self.ref_edge, self.ref_edge_w = map(np.stack, zip(*(_points(e, n_edge, rng)
-                                                             for e in ref_edges)))
-        self.vid_edge, self.vid_edge_w = map(np.stack, zip(*(_points(e, n_edge, rng)
-                                                             for e in vid_edges)))
+
+        def points(masks):
+            count = min(max_points, max(1, max(int(m.sum()) for m in masks)))
+            return map(np.stack, zip(*(_points(m, count) for m in masks)))
+
+        self.ref_fg, self.ref_fg_w = points(ref_masks)
+        self.ref_edge, self.ref_edge_w = points(ref_edges)
+        self.vid_edge, self.vid_edge_w = points(vid_edges)
         self.ref_area = ref_masks.reshape(len(ref_masks), -1).sum(1).astype(np.float32)
         self.vid_area = np.maximum(video_masks.reshape(len(video_masks), -1).sum(1), 1).astype(
             np.float32)

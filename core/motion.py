@@ -7,7 +7,7 @@ import numpy as np
 from . import rotations as rot
 from .skeleton import Skeleton
 
-__all__ = ["Motion", "sample_at", "resample", "retarget"]
+__all__ = ["Motion", "sample_at", "resample", "retarget", "guess_units"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,6 +59,12 @@ class Motion:
         """A Motion of the frames picked by a slice or (T2,) index array."""
         return Motion(self.skeleton, self.rotations[index], self.root[index], self.fps,
                       self.source)
+
+    def scaled(self, factor):
+        """This motion with every length multiplied by `factor`."""
+        sk = self.skeleton
+        return Motion(Skeleton(sk.names, sk.parents, sk.offsets * factor, sk.tips * factor),
+                      self.rotations, self.root * factor, self.fps, self.source)
 
     def converted(self, m):
         """This motion expressed in a frame rotated by (3, 3) matrix `m`."""
@@ -124,3 +130,27 @@ def _leg_length(skeleton):
     g, p = skeleton.forward_kinematics(np.tile(np.eye(3), (skeleton.n_joints, 1, 1)),
                                        np.zeros(3))
     return float(max(p[0, 2] - p[:, 2].min(), 1e-9))
+
+
+# BVH length units and a standing adult's height in them
+_UNITS = (("metres", 1.0, 1.2, 2.3), ("CMU units", 0.05644, 21.0, 41.0),
+          ("centimetres", 0.01, 120.0, 230.0), ("inches", 0.0254, 47.0, 91.0),
+          ("millimetres", 0.001, 1200.0, 2300.0))
+
+
+def guess_units(motion):
+    """-> (metres per unit, unit name) from the skeleton's standing height.
+
+    Raises InputError when the height fits no known unit.
+    """
+    from .errors import InputError
+    sk = motion.skeleton
+    g, x = sk.forward_kinematics(np.tile(np.eye(3), (sk.n_joints, 1, 1)), np.zeros(3))
+    tips = sk.tip_positions(g, x)
+    pts = np.concatenate([x, tips[~np.isnan(tips[:, 0])]])
+    height = float(np.ptp(pts, axis=0).max())
+    for name, factor, lo, hi in _UNITS:
+        if lo <= height <= hi:
+            return factor, name
+    raise InputError(f"cannot tell the length unit: the skeleton is {height:.3g} units tall; "
+                     "give the scale (metres per unit) explicitly", source=motion.source or None)

@@ -203,7 +203,7 @@ def _stage2(reference, body, masks, camera, config, rng, progress):
 
     # pass 1: identity transform
     ref_masks, anchor = _reference_masks(body, reference, wcam)
-    cost = FrameCost(ref_masks, anchor, video_small, factor=factor, rng=rng)
+    cost = FrameCost(ref_masks, anchor, video_small, factor=factor)
     corr = dp(cost)
     if progress:
         progress("stage2", 1, 4)
@@ -217,14 +217,14 @@ def _stage2(reference, body, masks, camera, config, rng, progress):
                 continue
             turned = transform_reference(reference.frames(corr.C[pick]), y, pivot)
             m, a = _reference_masks(body, turned, wcam)
-            c = FrameCost(m, a, video_small[pick], factor=factor, rng=rng)
+            c = FrameCost(m, a, video_small[pick], factor=factor)
             score = np.mean(c(np.arange(len(pick)), np.arange(len(pick))))
             best = min(best, (score, float(y)))
         yaw = best[1]
         if yaw != 0.0:
             reference = transform_reference(reference, yaw, pivot)
             ref_masks, anchor = _reference_masks(body, reference, wcam)
-            cost = FrameCost(ref_masks, anchor, video_small, factor=factor, rng=rng)
+            cost = FrameCost(ref_masks, anchor, video_small, factor=factor)
             corr = dp(cost)
     if progress:
         progress("stage2", 2, 4)

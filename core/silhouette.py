@@ -185,23 +185,40 @@ class PartScorer:
         self._n_arc = int(self._contour_kind.sum())
 
     @staticmethod
-    def maps(obs, others, *, blur=1.0, edge_near=1.5, edge_far=6.0):
+    def maps(obs, others, box=None, *, blur=1.0, edge_near=1.5, edge_far=6.0):
         """Per-frame lookup image for a part, given the other parts' (H, W) mask.
 
-        Returns (H, W, 3) float32 [G, E, V]: G = (1 - 2·S') where no other part
-        covers the pixel, else 0, blurred by `blur` pixels so that the
-        quadrature sum is smooth in the pose; E = min(distance to the observed
-        edges, edge_far) - edge_near where no other part covers, else 0, so a
-        visible contour on an observed edge lowers the score and a contour
-        hidden inside the other parts neither gains nor loses (a mean distance
-        over the visible contour would reward hiding); V = 1 where visible.
+        Returns ((h, w, 3) float32 [G, E, V], (x0, y0)) over the pixel box
+        (x0, y0, x1, y1) (default: the whole image); points outside the box
+        read its border. G = (1 - 2·S') where no other part covers the pixel,
+        else 0, blurred by `blur` pixels so that the quadrature sum is smooth
+        in the pose; E = min(distance to the observed edges, edge_far) -
+        edge_near where no other part covers, else 0, so a visible contour on
+        an observed edge lowers the score and a contour hidden inside the
+        other parts neither gains nor loses (a mean distance over the visible
+        contour would reward hiding); V = 1 where visible.
         """
-        free = ~np.asarray(others, dtype=bool)
-        g = (np.where(obs.mask, -1.0, 1.0) * free).astype(np.float32)
-        if blur > 0:
-            g = cv2.GaussianBlur(g, (0, 0), blur, borderType=cv2.BORDER_REPLICATE)
-        e = (np.minimum(obs.distance, edge_far) - edge_near) * free
-        return np.dstack([g, e, free.astype(np.float32)])
+        w, h = obs.size
+        x0, y0, x1, y1 = (0, 0, w, h) if box is None else box
+        free = ~np.asarray(others[y0:y1, x0:x1], dtype=bool)
+        out = np.empty((y1 - y0, x1 - x0, 3), np.float32)
+        g = np.where(obs.mask[y0:y1, x0:x1], -1.0, 1.0).astype(np.float32) * free
+        out[..., 0] = cv2.GaussianBlur(g, (0, 0), blur, borderType=cv2.BORDER_REPLICATE) \
+            if blur > 0 else g
+        out[..., 1] = (np.minimum(obs.distance[y0:y1, x0:x1], edge_far) - edge_near) * free
+        out[..., 2] = free
+        return out, (x0, y0)
+
+    @staticmethod
+    def box(ends, radius, size, margin=4):
+        """Pixel box (x0, y0, x1, y1) around (..., 2, 2) capsule ends of radius (Cp,)."""
+        pts = np.asarray(ends).reshape(-1, 2)
+        r = float(np.max(radius)) + margin
+        lo = np.floor(pts.min(0) - r).astype(int)
+        hi = np.ceil(pts.max(0) + r).astype(int) + 1
+        w, h = size
+        x0, y0 = min(max(lo[0], 0), w - 1), min(max(lo[1], 0), h - 1)
+        return x0, y0, max(min(hi[0], w), x0 + 1), max(min(hi[1], h), y0 + 1)
 
     def score(self, ends, maps, obs, base_xor):
         """d_S of the whole body for N poses of this part.
@@ -209,7 +226,7 @@ class PartScorer:
         Parameters
         ----------
         ends : (N, Cp, 2, 2) the part's capsule end points in pixels.
-        maps : (H, W, 3) from `maps(obs, others)`.
+        maps : (lookup image, (x0, y0)) from `maps(obs, others, box)`.
         obs : Observation.
         base_xor : float, |S_others xor S'| in pixels.
 
@@ -219,6 +236,7 @@ class PartScorer:
         this part's visible edges.
         """
         ends = np.asarray(ends, dtype=np.float32)
+        maps, (x0, y0) = maps
         n, cp = ends.shape[:2]
         a, b = ends[:, :, 0], ends[:, :, 1]
         d = b - a
@@ -233,7 +251,8 @@ class PartScorer:
         ys = np.stack([a[..., 1], b[..., 1], nrm[..., 1], unit[..., 1]], -1).reshape(-1, 4)
         px = xs @ self._points_t
         py = ys @ self._points_t
-        look = cv2.remap(maps, px, py, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+        look = cv2.remap(maps, px - np.float32(x0), py - np.float32(y0), cv2.INTER_NEAREST,
+                         borderMode=cv2.BORDER_REPLICATE)
         look = look.reshape(n, cp, -1, 3)
         ka, nr, ns = self._n_area, self._n_rect, self._n_side
         ga = look[:, :, :ka, 0]

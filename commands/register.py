@@ -1,0 +1,215 @@
+"""``sportsreg register``: register a reference motion against a performer's video.
+
+    sportsreg register --reference REF.bvh --video V.mp4 (--masks DIR | --background BG.png)
+                       --out DIR [camera options] [parameters]
+
+Writes DIR/result.json (schema sportsreg.result/1), DIR/errors.csv and
+DIR/errors.png; with --blend OUT.blend (needs bpy) also a .blend with the
+results as keyframed annotations.
+"""
+
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+
+def _floats(text, n, name):
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        v = []
+    if len(v) != n or not np.all(np.isfinite(v)):
+        raise SystemExit(f"sportsreg register: error: --{name} needs {n} numbers "
+                         f"separated by commas, got {text!r}")
+    return v
+
+
+def add_arguments(p):
+    from ..core.candidates import BPParams
+    from ..core.refine import RefineParams
+    bp, rf = BPParams(), RefineParams()
+    io = p.add_argument_group("input and output")
+    io.add_argument("--reference", required=True, metavar="REF.bvh",
+                    help="the expert's reference motion (BVH)")
+    io.add_argument("--reference-scale", type=float, default=None, metavar="M",
+                    help="metres per BVH unit (default: guessed from the skeleton's height)")
+    io.add_argument("--performer-skeleton", metavar="BVH",
+                    help="retarget the reference onto this performer's skeleton (§3.1)")
+    io.add_argument("--video", metavar="V.mp4", help="the performer's video (file or image folder)")
+    io.add_argument("--masks", metavar="DIR", help="folder of silhouette masks (PNG, one per frame)")
+    io.add_argument("--background", metavar="BG.png", help="clean background plate for segmentation")
+    io.add_argument("--fps", type=float, help="video frame rate (needed for image folders and masks)")
+    io.add_argument("--frames", metavar="START:STOP", help="register only these video frames")
+    io.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    io.add_argument("--blend", metavar="OUT.blend", help="also write a .blend with the results (needs bpy)")
+    cam = p.add_argument_group("camera (scaled orthographic; estimated when not given)")
+    cam.add_argument("--camera-json", metavar="FILE",
+                     help="take the camera from a truth.json or result.json")
+    cam.add_argument("--azimuth", type=float, help="degrees about +Z")
+    cam.add_argument("--elevation", type=float, help="degrees, positive looks down")
+    cam.add_argument("--camera-scale", type=float, help="pixels per metre")
+    cam.add_argument("--offset", metavar="X,Y", help="image position of the world origin")
+    st = p.add_argument_group("parameters (paper defaults)")
+    st.add_argument("--preset", choices=["paper", "fast"], default="paper")
+    st.add_argument("--samples", type=int, help=f"BP samples per part (paper: {bp.samples})")
+    st.add_argument("--iterations", type=int, help=f"BP iterations (paper: {bp.iterations})")
+    st.add_argument("--lam", type=float, help=f"BP decreasing factor λ (paper: {bp.lam})")
+    st.add_argument("--candidates", type=int, help=f"posture candidates per frame ({bp.candidates})")
+    st.add_argument("--k", type=float, default=10.0, help="stage 2 window factor k (paper: 10)")
+    st.add_argument("--beta", type=float, default=0.2, help="stage 2 band β/L (paper: 0.2)")
+    st.add_argument("--open-begin", action="store_true", help="the clip may start inside the reference")
+    st.add_argument("--open-end", action="store_true", help="the clip may end inside the reference")
+    st.add_argument("--alpha", type=float, default=rf.alpha_deg,
+                    help=f"segment boundary direction change, degrees ({rf.alpha_deg:g})")
+    st.add_argument("--boundary-joint", default=rf.joint, help=f"joint watched for boundaries ({rf.joint})")
+    st.add_argument("--boundaries", metavar="F,F,...", help="reference segment boundaries (frames)")
+    st.add_argument("--smoothness", type=float, default=rf.lam, help=f"stage 4 λ ({rf.lam})")
+    st.add_argument("--seed", type=int, default=0)
+    st.add_argument("--workers", type=int, default=0, help="stage 3 processes (0: all cores)")
+    st.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+class _Bar:
+    """A one-line progress bar on stderr."""
+
+    def __init__(self, enabled):
+        self.enabled = enabled and sys.stderr.isatty() or os.environ.get("SPORTSREG_PROGRESS")
+        self.start = time.perf_counter()
+
+    def __call__(self, stage, done, total):
+        if not self.enabled:
+            return
+        frac = done / max(total, 1)
+        bar = "#" * int(30 * frac)
+        sys.stderr.write(f"\r{stage:<8} [{bar:<30}] {done}/{total}  "
+                         f"{time.perf_counter() - self.start:6.1f}s")
+        if stage == "stage4":
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def load_reference(path, scale=None, performer_skeleton=None):
+    """Reference Motion in metres (units guessed when `scale` is None), retargeted."""
+    from ..core import bvh
+    from ..core.motion import guess_units, retarget
+    motion = bvh.read_bvh(path)
+    factor = scale if scale is not None else guess_units(motion)[0]
+    motion = motion.scaled(factor)
+    if performer_skeleton:
+        perf = bvh.read_bvh(performer_skeleton)
+        perf = perf.scaled(guess_units(perf)[0])
+        motion = retarget(motion, perf.skeleton)
+    return motion
+
+
+def camera_from_json(path):
+    from ..core.camera import Camera
+    from ..core.errors import InputError
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = json.load(f)
+        return Camera.from_dict(data["camera"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise InputError(f"no camera in this file ({e})", source=path) from None
+
+
+def run(args):
+    from ..core import pipeline, report
+    from ..core.candidates import PRESETS
+    from ..core.camera import Camera
+    from ..core.errors import InputError
+    from ..core.refine import RefineParams
+    from dataclasses import replace
+
+    if not args.video and not args.masks:
+        raise InputError("give --video or --masks (or both)")
+    reference = load_reference(args.reference, args.reference_scale, args.performer_skeleton)
+    # frames and masks
+    start, stop = 0, None
+    if args.frames:
+        try:
+            a, b = args.frames.split(":")
+            start, stop = int(a or 0), (int(b) if b else None)
+        except ValueError:
+            raise InputError(f"--frames must be START:STOP, got {args.frames!r}") from None
+    fps = args.fps
+    video_source = args.video or args.masks
+    if args.masks:
+        from ..core.video import read_masks
+        masks = read_masks(args.masks)[start:stop]
+        if fps is None and args.video:
+            from ..core.video import open_video
+            fps = open_video(args.video).fps
+        status = None
+    else:
+        from ..core.segment import FrameStatus, segment
+        from ..core.video import open_video
+        import cv2
+        clip = open_video(args.video, fps=args.fps, start=start, stop=stop)
+        fps = clip.fps
+        plate = None
+        if args.background:
+            plate = cv2.imread(args.background, cv2.IMREAD_COLOR)
+            if plate is None:
+                raise InputError("cannot read the background plate", source=args.background)
+            plate = cv2.cvtColor(plate, cv2.COLOR_BGR2RGB)
+        seg = segment(clip, plate=plate)
+        masks, status = seg.masks, seg.status
+    if fps is None:
+        raise InputError("--fps is needed with --masks alone (the masks carry no frame rate)")
+    h, w = masks.shape[1:]
+    # camera
+    if args.camera_json:
+        camera = camera_from_json(args.camera_json)
+    elif None not in (args.azimuth, args.elevation, args.camera_scale, args.offset):
+        camera = Camera(args.azimuth, args.elevation, args.camera_scale,
+                        tuple(_floats(args.offset, 2, "offset")), (w, h))
+    else:
+        try:
+            from ..core.camera_fit import estimate_camera
+        except ImportError:
+            raise InputError("camera estimation is not available yet: give --camera-json or "
+                             "--azimuth, --elevation, --camera-scale and --offset") from None
+        offset = tuple(_floats(args.offset, 2, "offset")) if args.offset else None
+        camera = estimate_camera(masks, reference, azimuth=args.azimuth,
+                                 elevation=args.elevation, scale=args.camera_scale,
+                                 offset=offset, rng=args.seed).camera
+    if tuple(camera.size) != (w, h):
+        raise InputError(f"the camera image is {camera.size[0]}x{camera.size[1]} but the "
+                         f"video is {w}x{h}")
+    # lost frames are left out, and listed
+    keep = np.arange(len(masks))
+    if status is not None:
+        from ..core.segment import FrameStatus
+        keep = np.flatnonzero(np.asarray(status) != FrameStatus.NO_PERSON)
+    lost = np.setdiff1d(np.arange(len(masks)), keep)
+    bp = PRESETS[args.preset]
+    over = {k: getattr(args, k) for k in ("samples", "iterations", "lam", "candidates")
+            if getattr(args, k) is not None}
+    if over:
+        bp = replace(bp, **over)
+    boundaries = tuple(int(v) for v in _floats(args.boundaries, len(args.boundaries.split(",")),
+                                                "boundaries")) if args.boundaries else None
+    config = pipeline.Config(preset=args.preset, bp=bp, k=args.k, beta=args.beta,
+                             open_begin=args.open_begin, open_end=args.open_end,
+                             workers=args.workers, boundaries=boundaries,
+                             refine=RefineParams(alpha_deg=args.alpha, joint=args.boundary_joint,
+                                                 lam=args.smoothness))
+    reg = pipeline.register(reference, masks[keep], camera=camera, fps=fps, config=config,
+                            progress=_Bar(not args.quiet), rng=args.seed)
+    paths = report.write_report(args.out, reg, reference_source=args.reference,
+                                video_source=video_source, frame_index=keep + start,
+                                lost_frames=lost + start)
+    if args.blend:
+        from ..sportsreg_addon.headless import save_result_blend
+        save_result_blend(paths["result"], args.blend, reference_bvh=args.reference,
+                          scale=args.reference_scale or 1.0, video=args.video)
+    s = reg.seconds
+    print(f"registered {len(keep)} frames against {reference.n_frames} reference frames: "
+          f"mean posture error {reg.mean_error_deg:.1f} deg; "
+          f"{len(keep) / s['total']:.2f} frames/s ({s['total']:.1f} s)")
+    print(f"wrote {paths['result']}, {paths['csv']}, {paths['plot']}")
+    return 0

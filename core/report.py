@@ -1,0 +1,150 @@
+"""What every front end writes: result.json (schema sportsreg.result/1), a CSV of
+per-frame per-part errors, and a plot of error over time with the segment
+boundaries (like the paper's Fig. 14). All files are written atomically."""
+
+import csv
+import os
+
+import cv2
+import numpy as np
+
+from .io import atomic_path, write_json
+
+__all__ = ["SCHEMA", "result_dict", "write_csv", "plot_errors", "write_report"]
+
+SCHEMA = "sportsreg.result/1"
+
+
+def _xyz(p):
+    return [round(float(v), 6) for v in p]
+
+
+def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
+                lost_frames=()):
+    """Registration -> dict in the DESIGN.md result schema.
+
+    frame_index : optional (T',) video frame number of each registered frame
+        (when frames where the performer was lost were left out).
+    lost_frames : video frames where the performer was lost: listed under
+        ``video.lost_frames``, never given an invented posture.
+    """
+    names = reg.reference.skeleton.names
+    parts = list(reg.body.names)
+    index = np.arange(len(reg.C)) if frame_index is None else np.asarray(frame_index)
+    frames = []
+    for t in range(len(reg.C)):
+        f = {"t": int(index[t]), "reference_frame": int(reg.C[t]),
+             "error_deg": float(reg.error_deg[t]),
+             "part_error_deg": {p: float(v) for p, v in zip(parts, reg.part_error_deg[t])},
+             "positions": {n: _xyz(p) for n, p in zip(names, reg.positions[t])},
+             "reference_positions": {n: _xyz(p) for n, p in zip(names, reg.reference_positions[t])},
+             "candidates": int(np.count_nonzero(reg.cand_valid[t])),
+             "occluded_parts": [parts[p] for p in np.flatnonzero(reg.occluded[t])]}
+        frames.append(f)
+    w, h = reg.camera.size
+    camera = reg.camera.to_dict()
+    camera["rigid_transform"] = {"yaw_deg": float(reg.yaw_deg),
+                                 "shift_px": [[float(a), float(b)] for a, b in reg.shift_px],
+                                 "scale": [float(s) for s in reg.scale]}
+    return {
+        "schema": SCHEMA,
+        "reference": {"source": os.fspath(reference_source), "frames": reg.reference.n_frames,
+                      "fps": reg.reference.fps},
+        "video": {"source": os.fspath(video_source), "frames": len(reg.C) + len(lost_frames),
+                  "fps": reg.fps, "size": [w, h],
+                  "lost_frames": [int(t) for t in lost_frames]},
+        "camera": camera,
+        "parts": parts,
+        "joints": list(names),
+        "boundaries": {"reference": [int(b) for b in reg.boundaries_reference],
+                       "performer": [int(index[b]) for b in reg.boundaries_video]},
+        "frames": frames,
+        "summary": {"mean_error_deg": reg.mean_error_deg,
+                    "part_mean_error_deg": {p: float(v) for p, v in
+                                            zip(parts, reg.part_error_deg.mean(0))},
+                    "seconds": {k: float(v) for k, v in reg.seconds.items()}},
+    }
+
+
+def write_csv(path, reg):
+    """One row per video frame: t, C(t), total error, then one column per part."""
+    with atomic_path(path, ".csv") as tmp:
+        with open(tmp, "w", newline="", encoding="utf-8") as f:
+            out = csv.writer(f)
+            out.writerow(["t", "reference_frame", "error_deg"] + list(reg.body.names))
+            for t in range(len(reg.C)):
+                out.writerow([t, int(reg.C[t]), f"{reg.error_deg[t]:.3f}"]
+                             + [f"{v:.3f}" for v in reg.part_error_deg[t]])
+
+
+def plot_errors(error_deg, boundaries, *, size=(800, 300), reverse=None, algorithmic=None):
+    """(T',) errors -> (H, W, 3) uint8 BGR plot; vertical lines at boundaries.
+
+    reverse : optional (T',) errors of a reverse-time run, drawn dotted.
+    algorithmic : optional level (degrees) drawn as a horizontal line.
+    """
+    w, h = size
+    img = np.full((h, w, 3), 255, np.uint8)
+    left, right, top, bottom = 50, 15, 15, 35
+    e = np.asarray(error_deg, float)
+    n = len(e)
+    top_val = max(10.0, float(np.nanmax(e)) * 1.1 if n else 10.0)
+    if reverse is not None:
+        top_val = max(top_val, float(np.nanmax(reverse)) * 1.1)
+
+    def xy(t, v):
+        x = left + (w - left - right) * (t / max(n - 1, 1))
+        y = h - bottom - (h - top - bottom) * (v / top_val)
+        return int(round(x)), int(round(y))
+
+    cv2.rectangle(img, (left, top), (w - right, h - bottom), (0, 0, 0), 1)
+    step = 5 if top_val <= 40 else 10 if top_val <= 100 else 30
+    for v in np.arange(0, top_val, step):
+        _, y = xy(0, v)
+        cv2.line(img, (left - 4, y), (left, y), (0, 0, 0), 1)
+        cv2.putText(img, f"{v:g}", (5, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1,
+                    cv2.LINE_AA)
+    for b in boundaries:
+        x, _ = xy(b, 0)
+        cv2.line(img, (x, top), (x, h - bottom), (180, 120, 0), 1)
+    if algorithmic is not None:
+        y = xy(0, algorithmic)[1]
+        cv2.line(img, (left, y), (w - right, y), (120, 120, 120), 1)
+    pts = np.array([xy(t, v) for t, v in enumerate(e)], np.int32)
+    cv2.polylines(img, [pts], False, (0, 0, 200), 2, cv2.LINE_AA)
+    if reverse is not None:
+        for t, v in enumerate(reverse):
+            if t % 2 == 0:
+                cv2.circle(img, xy(t, v), 1, (0, 140, 0), -1)
+    cv2.putText(img, "video frame", (w // 2 - 40, h - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, "posture error (deg)", (left + 5, top + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                (0, 0, 0), 1, cv2.LINE_AA)
+    return img
+
+
+def _write_png(path, img):
+    with atomic_path(path, ".png") as tmp:
+        if not cv2.imwrite(tmp, img):
+            raise OSError(f"cannot write {path}")
+
+
+def write_report(out_dir, reg, *, reference_source="", video_source="", frame_index=None,
+                 lost_frames=()):
+    """Write result.json, errors.csv and errors.png into `out_dir` -> dict of paths.
+
+    Each file is written to a temporary name and renamed, so a failure leaves
+    the earlier files of the folder whole.
+    """
+    os.makedirs(out_dir, exist_ok=True)
+    paths = {"result": os.path.join(out_dir, "result.json"),
+             "csv": os.path.join(out_dir, "errors.csv"),
+             "plot": os.path.join(out_dir, "errors.png")}
+    data = result_dict(reg, reference_source=reference_source, video_source=video_source,
+                       frame_index=frame_index, lost_frames=lost_frames)
+    # build everything before replacing anything
+    img = plot_errors(reg.error_deg, reg.boundaries_video)
+    write_csv(paths["csv"], reg)
+    _write_png(paths["plot"], img)
+    write_json(paths["result"], data)
+    return paths
