@@ -1,28 +1,60 @@
 """``sportsreg bench``: accuracy and speed, measured on this machine.
 
-``sportsreg bench silhouette`` times the silhouette scoring that stages 2 and 3
-spend their time on: part-pose evaluations per second (the vectorised
-PartScorer) and full-body d_S evaluations per second (rasterise + d_S), at
-320×240, as medians over repeated runs.
+``sportsreg bench silhouette`` (the default) times the silhouette scoring that
+stages 2 and 3 spend their time on: part-pose evaluations per second (the
+vectorised PartScorer) and full-body d_S evaluations per second (rasterise +
+d_S), at 320×240, as medians over repeated runs.
+
+``sportsreg bench registration`` (or ``--quick``, ``--case NAME``) runs the
+whole pipeline on a fixed suite of cases rendered once by ``sportsreg synth``
+and cached (``--cache``, default ``<repo>/bench_cache``, one folder per case
+named by a hash of its parameters), and prints per case the paper's measures
+(§8.2 best-candidate posture error, Table 1 2-D joint error, Table 2 boundary
+error) plus the selected candidate's error, the computed-vs-true error, the
+C error, speed per stage, and two baselines (plain DTW on silhouette
+features for C; the reference posture itself, "no articulation", for the
+posture). All figures also go to bench.json (``--json``).
 """
 
+import dataclasses
+import hashlib
 import json
 import os
 import sys
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
-SAMPLE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                      "data", "sample", "golf_cmu64_01.bvh")
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SAMPLE = os.path.join(REPO, "data", "sample", "golf_cmu64_01.bvh")
 
 
 def add_arguments(parser):
-    parser.add_argument("suite", nargs="?", default="silhouette", choices=["silhouette"],
-                        help="what to measure (default: silhouette)")
-    parser.add_argument("--repeat", type=int, default=7, help="timed runs (median is reported)")
-    parser.add_argument("--samples", type=int, default=300, help="poses per part per call")
-    parser.add_argument("--json", metavar="FILE", help="also write the figures to FILE")
+    parser.add_argument("suite", nargs="?", default=None,
+                        choices=["silhouette", "registration"],
+                        help="what to measure (default: silhouette; registration with "
+                        "--quick or --case)")
+    parser.add_argument("--repeat", type=int, default=7,
+                        help="silhouette: timed runs (median is reported)")
+    parser.add_argument("--samples", type=int, default=300,
+                        help="silhouette: poses per part per call")
+    parser.add_argument("--json", metavar="FILE", help="also write the figures to FILE "
+                        "(registration: default <cache>/bench.json)")
+    reg = parser.add_argument_group("registration suite")
+    reg.add_argument("--quick", action="store_true",
+                     help=f"only the quick case(s) ({', '.join(QUICK)}): a few minutes")
+    reg.add_argument("--case", action="append", metavar="NAME",
+                     help="run this case (repeatable); cases: " + ", ".join(CASES))
+    reg.add_argument("--preset", choices=["paper", "fast"],
+                     help="stage 3 preset for every case (default: each case's own)")
+    reg.add_argument("--frames", type=int, metavar="N",
+                     help="register only the first N video frames of each case (the "
+                     "reference is cut where the true C of frame N-1 lies)")
+    reg.add_argument("--cache", metavar="DIR", default=os.path.join(REPO, "bench_cache"),
+                     help="folder of rendered cases (default <repo>/bench_cache)")
+    reg.add_argument("--seed", type=int, default=0, help="seed of the registration")
+    reg.add_argument("--list", action="store_true", help="list the cases and exit")
 
 
 def _median_rate(fn, count, repeat):
@@ -79,6 +111,23 @@ def bench_silhouette(*, samples=300, repeat=7, rng=0):
 
 
 def run(args):
+    registration = args.suite == "registration" or (
+        args.suite is None and (args.quick or args.case or args.list))
+    if not registration:
+        return run_silhouette(args)
+    if args.list:
+        for name, case in CASES.items():
+            tag = " (quick)" if name in QUICK else ""
+            print(f"{name:<18} preset {case.preset:<5} {case.note}{tag}")
+        return 0
+    names = list(args.case or (QUICK if args.quick else SUITE))
+    run_suite(names, cache=args.cache, preset=args.preset, frames=args.frames,
+              json_path=args.json, rng=args.seed)
+    sys.stdout.flush()
+    return 0
+
+
+def run_silhouette(args):
     figures = bench_silhouette(samples=args.samples, repeat=args.repeat)
     print("silhouette scoring at 320x240 (medians of %d runs)" % figures["repeat"])
     print(f"  part-pose evaluations/s   {figures['part_pose_evals_per_s']:>12,.0f}"
@@ -92,3 +141,721 @@ def run(args):
         write_json(args.json, figures)
     sys.stdout.flush()
     return 0
+
+
+# ==========================================================================
+# the registration suite: accuracy against rendered ground truth (§8)
+
+CASE_SCHEMA = "sportsreg.benchcase/1"
+BENCH_SCHEMA = "sportsreg.bench/1"
+# bump when the way cases are built changes (so cached renders are redone)
+CASE_VERSION = 1
+CMU_SCALE = 0.05644
+# Table 1's twelve joints, as (group, side, CMU / Neuron joint name)
+TABLE1_JOINTS = (
+    ("ankle", "R", "RightFoot"), ("knee", "R", "RightLeg"), ("hip", "R", "RightUpLeg"),
+    ("hip", "L", "LeftUpLeg"), ("knee", "L", "LeftLeg"), ("ankle", "L", "LeftFoot"),
+    ("wrist", "R", "RightHand"), ("elbow", "R", "RightForeArm"), ("shoulder", "R", "RightArm"),
+    ("shoulder", "L", "LeftArm"), ("elbow", "L", "LeftForeArm"), ("wrist", "L", "LeftHand"),
+)
+GROUPS = ("ankle", "knee", "hip", "wrist", "elbow", "shoulder")
+# lateral (left minus right) joints that fix the frame of a "frame" part across skeletons
+_LATERAL = {"pelvis": ("LeftUpLeg", "RightUpLeg")}
+_LATERAL_DEFAULT = ("LeftArm", "RightArm")
+
+
+def shared_dir():
+    """The shared data folder: $SPORTSREG_SHARED, default <repo>/../shared."""
+    return os.environ.get("SPORTSREG_SHARED", os.path.join(os.path.dirname(REPO), "shared"))
+
+
+def mocap_path(name):
+    """A mocap file: the shared folder's, else the bundled sample's."""
+    for folder in (os.path.join(shared_dir(), "data", "mocap"), os.path.dirname(SAMPLE)):
+        p = os.path.join(folder, name)
+        if os.path.isfile(p):
+            return p
+    from ..core.errors import InputError
+    raise InputError(f"mocap file {name} is in neither {shared_dir()}/data/mocap nor "
+                     f"{os.path.dirname(SAMPLE)} (set SPORTSREG_SHARED)")
+
+
+@dataclass(frozen=True)
+class Case:
+    """One named bench case; every field is part of the cache key.
+
+    kind : "warp" (the reference time-warped, with smooth random deviations on
+        the body parts' drive joints), "take" (a real performer take) or
+        "long" (a reference of several takes joined, performer a warped and
+        deviated copy of it).
+    reference : mocap file(s) of the reference (several for "long").
+    performer : mocap file of the performer ("take").
+    view : "side" or "face" (found from the performer's shoulder line at
+        frame 0), or an azimuth in degrees.
+    frames : render only the first N video frames ("warp", "long").
+    video_frames : length of the video ("long"; default: the reference's
+        duration at speed 1).
+    speed : local speed bounds of the time warp.
+    config : Config overrides for the pipeline (e.g. open_begin).
+    preset : default preset of the case (the command line may override).
+    """
+
+    name: str
+    kind: str
+    reference: tuple
+    performer: str = None
+    view: object = "side"
+    size: tuple = (320, 240)
+    fps: int = 30
+    seed: int = 1
+    deviation_deg: float = 20.0
+    frames: int = None
+    video_frames: int = None
+    speed: tuple = (0.6, 1.6)
+    reference_scale: float = CMU_SCALE
+    performer_scale: float = CMU_SCALE
+    elevation: float = 5.0
+    config: tuple = ()
+    preset: str = "paper"
+    note: str = ""
+
+    def key(self):
+        """Hash of the parameters that decide the rendered clip, and of the input files."""
+        d = {k: getattr(self, k) for k in ("kind", "reference", "performer", "view", "size",
+                                           "fps", "seed", "deviation_deg", "frames",
+                                           "video_frames", "speed", "reference_scale",
+                                           "performer_scale", "elevation")}
+        d["version"] = CASE_VERSION
+        h = hashlib.sha256(json.dumps(d, sort_keys=True).encode())
+        for name in self.reference + ((self.performer,) if self.performer else ()):
+            with open(mocap_path(name), "rb") as f:
+                h.update(hashlib.sha256(f.read()).digest())
+        return h.hexdigest()[:12]
+
+
+_GOLF = ("golf_cmu64_01.bvh",)
+CASES = {c.name: c for c in [
+    Case("golf_warp_side", "warp", _GOLF, view="side",
+         note="golf 64_01 time-warped + ±20° deviations, side view"),
+    Case("golf_warp_face", "warp", _GOLF, view="face",
+         note="golf 64_01 time-warped + ±20° deviations, face-on view"),
+    *[Case(f"golf_take_0{k}", "take", _GOLF, performer=f"golf_cmu64_0{k}.bvh", view="face",
+           note=f"golf 64_01 vs real take 64_0{k}, face-on") for k in range(2, 7)],
+    *[Case(f"kick_take_0{k}", "take", ("kick_cmu10_01.bvh",),
+           performer=f"kick_cmu10_0{k}.bvh", view="side", config=(("open_begin", True),),
+           note=f"kick 10_01 vs real take 10_0{k} (run-ups differ: open begin), side view")
+      for k in (2, 3)],
+    Case("pitch_warp", "warp", ("pitch_cmu124_01.bvh",), view="side",
+         note="pitch 124_01 time-warped + ±20° deviations, side view"),
+    Case("golf_cross59", "take", _GOLF, performer="golf_cmu64_01_retarget58.bvh",
+         view="face", performer_scale=0.01,
+         config=(("open_begin", True), ("yaw_range_deg", 180.0)),
+         note="golf 64_01 vs the 59-joint retarget of it (trimmed: open begin; it faces "
+              "another way: yaw searched over ±180°); parts compared by name"),
+    Case("golf_long", "long", tuple(f"golf_cmu64_0{k}.bvh" for k in range(1, 6)),
+         view="side", video_frames=340, speed=(1.0, 2.6), preset="fast",
+         note="Taichi-length: reference = golf 64_01..05 joined (2376 frames), performer "
+              "= it warped (x1.75) + ±20° deviations, 340 frames, side view"),
+    Case("golf_warp_quick", "warp", _GOLF, view="side", size=(160, 120), frames=48,
+         preset="fast", note="quick: the first 48 frames of golf 64_01 warped + deviated, "
+                             "160x120, fast preset"),
+]}
+QUICK = ("golf_warp_quick",)
+SUITE = tuple(n for n in CASES if n not in QUICK)
+
+
+# --------------------------------------------------------------------------
+# building the motions of a case (core only)
+
+def _read(name, scale):
+    from ..core.bvh import read_bvh
+    return read_bvh(mocap_path(name), scale=scale)
+
+
+def _join(motions, transition=0.4):
+    """Takes played one after another, with a slerp of `transition` seconds between."""
+    from ..core import rotations as rot
+    from ..core.motion import Motion
+    rots, roots = [motions[0].rotations], [motions[0].root]
+    fps = motions[0].fps
+    n = max(2, int(round(transition * fps)))
+    u = (np.arange(1, n + 1) / (n + 1))
+    for m in motions[1:]:
+        q0 = rot.matrix_to_quat(rots[-1][-1])
+        q1 = rot.matrix_to_quat(m.rotations[0])
+        uu = np.broadcast_to(u[:, None], (n, q0.shape[0]))
+        rots.append(rot.quat_to_matrix(rot.slerp(q0[None], q1[None], uu)))
+        roots.append(roots[-1][-1] * (1 - u[:, None]) + m.root[0] * u[:, None])
+        rots.append(m.rotations)
+        roots.append(m.root)
+    return Motion(motions[0].skeleton, np.concatenate(rots), np.concatenate(roots), fps,
+                  "+".join(os.path.basename(m.source) for m in motions))
+
+
+def view_azimuth(motion, view):
+    """Camera azimuth (degrees) of a "face" or "side" view of the motion's frame 0.
+
+    The performer faces ``up x (RightArm - LeftArm)``; the face-on camera looks
+    against that direction, the side camera 90° from it (for a right-handed
+    golfer: down the line, from behind the hands).
+    """
+    if not isinstance(view, str):
+        return float(view)
+    names = motion.skeleton.names
+    x = motion.positions()[0]
+    s = x[names.index("RightArm")] - x[names.index("LeftArm")]
+    fwd = np.cross([0.0, 0.0, 1.0], s)
+    face = float(np.degrees(np.arctan2(-fwd[0], -fwd[1])))
+    az = {"face": face, "side": face + 90.0}[view]
+    return float((az + 180.0) % 360.0 - 180.0)
+
+
+def _synthetic_performer(case, reference):
+    """-> (performer Motion at the video rate, true C (T',)) for "warp" and "long"."""
+    from ..core import synth
+    from ..core.body import Body
+    seeds = np.random.SeedSequence(case.seed).spawn(2)
+    n = case.video_frames or synth.video_frame_count(
+        reference.n_frames, reference_fps=reference.fps, video_fps=case.fps)
+    warp = synth.time_warp(reference.n_frames, n, reference_fps=reference.fps,
+                           video_fps=case.fps, speed=case.speed, rng=seeds[0])
+    body = Body.from_skeleton(reference.skeleton)
+    drive = [reference.skeleton.names[j] for j in body.joint[1:]]
+    dev = synth.random_deviations(n, reference.skeleton, max_deg=case.deviation_deg,
+                                  joints=drive, rng=seeds[1])
+    if case.frames:
+        warp, dev = warp[:case.frames], dev[:case.frames]
+    perf = synth.performer_motion(reference, warp, video_fps=case.fps, deviations=dev)
+    return perf, warp
+
+
+def _root_relative(motion, names):
+    """(T, len(names), 3) joint positions minus the root, turned to face +X at frame 0."""
+    from ..core import rotations as rot
+    x = motion.positions()
+    sk = motion.skeleton
+    s = x[0, sk.names.index("RightArm")] - x[0, sk.names.index("LeftArm")]
+    fwd = np.cross([0.0, 0.0, 1.0], s)
+    r = rot.axis_rotation("Z", -np.arctan2(fwd[1], fwd[0]))
+    p = x[:, [sk.names.index(n) for n in names]] - x[:, :1]
+    return p @ r.T
+
+
+def _common_joints(a, b):
+    names = [n for n in a.skeleton.names if n in b.skeleton.names]
+    if set(a.skeleton.names) == set(b.skeleton.names):
+        return names
+    return [j for _, _, j in TABLE1_JOINTS] + [n for n in ("Head", "Neck") if n in names]
+
+
+def true_correspondence(performer, reference, *, open_begin=False):
+    """Ground-truth C of a real take: 3-D DTW of root-relative joint positions.
+
+    Closed ends use :func:`core.temporal.dtw`; with `open_begin` the clip may
+    start anywhere in the reference, so the monotone DP of eq. 6 (steps of
+    0..w+1 frames) with a free start is used instead.
+
+    Returns
+    -------
+    (T',) ndarray of float, reference frame per video frame.
+    """
+    from ..core import temporal
+    names = _common_joints(performer, reference)
+    fv = _root_relative(performer, names).reshape(performer.n_frames, -1)
+    fr = _root_relative(reference, names).reshape(reference.n_frames, -1)
+    cost = temporal.feature_cost(fv, fr)
+    if not open_begin:
+        return temporal.dtw(cost).astype(float)
+    w = temporal.window_size(performer.n_frames, reference.n_frames, k=10)
+    big_d, back = temporal.accumulate(cost, w=w, start_max=reference.n_frames - 1,
+                                      allow_stay=True)
+    return temporal.backtrack(big_d, back).astype(float)
+
+
+def true_yaw(performer, reference, C):
+    """Turn about +Z (degrees) that best lays the reference at C onto the performer.
+
+    Least squares over every frame and common joint of the root-relative
+    horizontal positions (the rigid transform T of §5 has this turn).
+    """
+    names = _common_joints(performer, reference)
+
+    def rel(m, frames):
+        x = m.positions()[frames]
+        idx = [m.skeleton.names.index(n) for n in names]
+        return (x[:, idx] - x[:, :1])[..., :2].reshape(-1, 2)
+
+    p = rel(reference, np.round(C).astype(int))
+    q = rel(performer, np.arange(performer.n_frames))
+    return float(np.degrees(np.arctan2(np.sum(p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0]),
+                                       np.sum(p * q))))
+
+
+def true_boundaries(case_kind, performer, reference, C_true, params):
+    """Performer segment boundaries (video frames) of the truth.
+
+    Synthetic performers: the reference's boundaries (velocity-direction rule,
+    `params`) mapped through the true C. Real takes: the same rule on the
+    performer's own joint track (Table 2's ground truth).
+    """
+    from ..core import boundaries as bd
+    from ..core import synth
+    n = performer.n_frames
+    if case_kind in ("warp", "long"):
+        last = int(np.ceil(C_true[-1] - 1e-9))
+        ref = reference.frames(slice(0, last + 1))
+        b = synth.boundaries_to_video(bd.reference_boundaries(ref, params=params), C_true)
+    else:
+        b = bd.reference_boundaries(performer, params=params)
+    return np.unique(np.concatenate([[0], np.clip(b, 0, n - 1), [n - 1]])).astype(int)
+
+
+# --------------------------------------------------------------------------
+# rendering and caching
+
+def _render(case, folder, performer_bvh, scale, azimuth, log):
+    """Run ``sportsreg synth --performer`` (a subprocess: Blender stays out of this one)."""
+    import subprocess
+    cmd = [sys.executable, "-m", "sportsreg", "synth", "--performer", performer_bvh,
+           "--scale", repr(scale), "--fps", str(case.fps),
+           "--size", f"{case.size[0]}x{case.size[1]}", "--azimuth", f"{azimuth:.6f}",
+           "--elevation", repr(case.elevation), "--out", str(folder), "--force"]
+    log(f"  rendering {case.name} with sportsreg synth -> {folder}")
+    t = time.perf_counter()
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        from ..core.errors import SportsRegError
+        tail = "\n".join((res.stderr or res.stdout).strip().splitlines()[-8:])
+        raise SportsRegError(f"case {case.name}: sportsreg synth failed:\n{tail}")
+    return time.perf_counter() - t
+
+
+def prepare_case(case, cache, *, log=print):
+    """Render a case once into `cache` (keyed by its parameters) -> its folder (Path).
+
+    The folder holds sportsreg synth's output (video.mp4, background.png,
+    masks/, truth.json, performer.bvh), reference.bvh for a built reference,
+    and case.json (schema sportsreg.benchcase/1: the true C, the true
+    rigid turn, the true boundaries), written last: a folder without it is
+    rendered again.
+    """
+    import tempfile
+    from pathlib import Path
+    from ..core.bvh import write_bvh
+    from ..core.io import write_json
+    from ..core.pipeline import Config
+
+    cache = Path(cache)
+    cache.mkdir(parents=True, exist_ok=True)
+    folder = cache / f"{case.name}-{case.key()}"
+    if (folder / "case.json").is_file():
+        return folder
+    reference = _build_reference(case)
+    with tempfile.TemporaryDirectory(prefix=".src-", dir=cache) as tmp:
+        if case.kind == "take":
+            src, scale = mocap_path(case.performer), case.performer_scale
+            azimuth = view_azimuth(_read(case.performer, scale), case.view)
+            warp = None
+        else:
+            perf, warp = _synthetic_performer(case, reference)
+            src, scale = os.path.join(tmp, "performer.bvh"), case.reference_scale
+            write_bvh(src, perf, scale=scale)
+            azimuth = view_azimuth(perf, case.view)
+        seconds = _render(case, folder, src, scale, azimuth, log)
+    if case.kind == "long":
+        write_bvh(folder / "reference.bvh", reference, scale=case.reference_scale)
+    perf = _performer(folder)
+    if warp is None:
+        cfg = dict(case.config)
+        C = true_correspondence(perf, reference, open_begin=bool(cfg.get("open_begin")))
+        yaw = true_yaw(perf, reference, C)
+    else:
+        if len(warp) != perf.n_frames:
+            from ..core.errors import SportsRegError
+            raise SportsRegError(f"case {case.name}: rendered {perf.n_frames} frames, "
+                                 f"the warp has {len(warp)}")
+        C, yaw = warp, 0.0
+    params = Config().refine.boundary_params()
+    bounds = true_boundaries(case.kind, perf, reference, C, params)
+    write_json(folder / "case.json", {
+        "schema": CASE_SCHEMA, "name": case.name, "key": case.key(), "note": case.note,
+        "kind": case.kind, "view": case.view, "azimuth_deg": azimuth,
+        "reference": {"files": list(case.reference), "frames": reference.n_frames,
+                      "fps": reference.fps, "scale": case.reference_scale},
+        "video": {"frames": perf.n_frames, "fps": float(case.fps), "size": list(case.size)},
+        "C_true": [float(c) for c in C], "yaw_true_deg": yaw,
+        "boundaries_true": {"video": [int(b) for b in bounds], "params": dataclasses.asdict(params)},
+        "render_seconds": seconds})
+    return folder
+
+
+def _build_reference(case):
+    if case.kind == "long":
+        return _join([_read(n, case.reference_scale) for n in case.reference])
+    return _read(case.reference[0], case.reference_scale)
+
+
+def _performer(folder):
+    from ..core.bvh import read_bvh
+    with open(os.path.join(folder, "truth.json"), encoding="utf-8") as f:
+        scale = json.load(f).get("bvh_scale", CMU_SCALE)
+    return read_bvh(os.path.join(folder, "performer.bvh"), scale=scale)
+
+
+def load_masks(folder, n_frames):
+    """The silhouettes the registration sees: (T', H, W) bool.
+
+    Today the true masks synth rendered; issue 5 switches this one function to
+    segmenting the RGB video.
+    """
+    from ..core.video import read_masks
+    return read_masks(os.path.join(folder, "masks"), count=n_frames)
+
+
+def load_case(case, folder):
+    """-> dict: reference Motion, performer Motion, camera, masks, truth (case.json)."""
+    from ..core.bvh import read_bvh
+    from ..core.camera import Camera
+    from ..core.errors import InputError
+    path = os.path.join(folder, "case.json")
+    with open(path, encoding="utf-8") as f:
+        meta = json.load(f)
+    if meta.get("schema") != CASE_SCHEMA:
+        raise InputError(f"not a {CASE_SCHEMA} file", source=path)
+    with open(os.path.join(folder, "truth.json"), encoding="utf-8") as f:
+        truth = json.load(f)
+    if case.kind == "long":
+        reference = read_bvh(os.path.join(folder, "reference.bvh"), scale=case.reference_scale)
+    else:
+        reference = _build_reference(case)
+    perf = _performer(folder)
+    n = perf.n_frames
+    if len(meta["C_true"]) != n or truth["video"]["frames"] != n:
+        raise InputError(f"case {case.name}: {n} performer frames, {len(meta['C_true'])} in "
+                         f"C_true, {truth['video']['frames']} in truth.json", source=path)
+    return {"meta": meta, "reference": reference, "performer": perf,
+            "camera": Camera.from_dict(truth["camera"]), "masks": load_masks(folder, n),
+            "C_true": np.asarray(meta["C_true"], dtype=float),
+            "yaw_true_deg": float(meta["yaw_true_deg"]), "fps": float(truth["video"]["fps"])}
+
+
+# --------------------------------------------------------------------------
+# truth in the reference's body parts, baselines
+
+def part_conversion(body_ref, body_perf):
+    """(P, 3, 3) Q with R_perf @ Q the performer's part rotation in the reference's convention.
+
+    Parts are paired by name (InputError for a reference part the performer's
+    body lacks). For an axis part Q turns the reference's rest axis onto the
+    performer's; for a "frame" part it maps the rest frame (long axis, left-
+    right line of `_LATERAL` joints) of one onto the other's. For one
+    skeleton, every Q is the identity.
+    """
+    from ..core import rotations as rot
+    from ..core.errors import InputError
+    missing = [n for n in body_ref.names if n not in body_perf.names]
+    if missing:
+        raise InputError(f"the performer's body has no part {', '.join(missing)}")
+    idx = [body_perf.names.index(n) for n in body_ref.names]
+    a_ref, a_perf = body_ref.axis_local(), body_perf.axis_local()[idx]
+    q = rot.rotation_between(a_ref, a_perf)
+
+    def rest_frame(body, p, axis):
+        sk = body.skeleton
+        eye = np.tile(np.eye(3), (sk.n_joints, 1, 1))
+        x = sk.forward_kinematics(eye, np.zeros(3))[1]
+        left, right = _LATERAL.get(body.names[p], _LATERAL_DEFAULT)
+        lat = x[sk.index(left)] - x[sk.index(right)]
+        lat = lat - axis * (lat @ axis)
+        lat /= np.linalg.norm(lat)
+        return np.stack([axis, lat, np.cross(axis, lat)], axis=1)
+
+    for p in range(body_ref.n_parts):
+        if body_ref.full_frame[p]:
+            f_ref = rest_frame(body_ref, p, a_ref[p])
+            f_perf = rest_frame(body_perf, idx[p], a_perf[p])
+            q[p] = f_perf @ f_ref.T
+    return q
+
+
+def true_part_rotations(performer, body_ref):
+    """(T', P, 3, 3) true part rotations of the performer, in the reference body's parts."""
+    from ..core.body import Body
+    body = Body.from_skeleton(performer.skeleton)
+    rotations = body.part_frames(*performer.forward_kinematics())[0]
+    if body.skeleton.names == body_ref.skeleton.names:
+        return rotations
+    idx = [body.names.index(n) for n in body_ref.names]
+    return rotations[:, idx] @ part_conversion(body_ref, body)
+
+
+def reference_part_rotations(reference, body, C, yaw_deg):
+    """(T', P, 3, 3) the reference's parts at (fractional) frames C, turned by yaw about +Z."""
+    from ..core import rotations as rot
+    from ..core.motion import sample_at
+    m = sample_at(reference, np.asarray(C, dtype=float))
+    g, x = m.forward_kinematics()
+    r = rot.axis_rotation("Z", np.radians(yaw_deg))
+    return r @ body.part_frames(g, x)[0]
+
+
+def _features(masks, grid=24):
+    """(N, H, W) bool -> (N, grid*grid) silhouette shape features.
+
+    Each mask is cut to a square about its centroid, 1.2 x its height, and
+    averaged down to grid x grid: invariant to where and how big the person is.
+    """
+    import cv2
+    out = np.zeros((len(masks), grid * grid))
+    for k, m in enumerate(masks):
+        ys, xs = np.nonzero(m)
+        if not len(ys):
+            continue
+        side = 1.2 * (np.ptp(ys) + 1)
+        s = grid / side
+        cx, cy = xs.mean(), ys.mean()
+        a = np.array([[s, 0, grid / 2 - s * cx], [0, s, grid / 2 - s * cy]])
+        out[k] = cv2.warpAffine(m.astype(np.float32), a, (grid, grid),
+                                flags=cv2.INTER_AREA).ravel()
+    return out
+
+
+def silhouette_dtw(reference, masks, camera):
+    """The naive C baseline: plain DTW between the reference's rendered silhouettes
+    (core's capsule body, same view) and the video's, on :func:`_features`.
+
+    Returns
+    -------
+    (T',) ndarray of intp.
+    """
+    from ..core import silhouette as sil
+    from ..core import temporal
+    from ..core.body import Body
+    body = Body.from_skeleton(reference.skeleton)
+    g, x = reference.forward_kinematics()
+    ends, radius = sil.project_capsules(body, g, x, camera)
+    centre = np.array([(camera.size[0] - 1) / 2.0, (camera.size[1] - 1) / 2.0])
+    ends = ends - camera.project(x[:, 0])[:, None, None, :] + centre  # keep it in view
+    ref_masks = np.stack([sil.render_mask(e, radius, camera.size) for e in ends])
+    cost = temporal.feature_cost(_features(masks), _features(ref_masks))
+    return temporal.dtw(cost)
+
+
+# --------------------------------------------------------------------------
+# one case: register, measure
+
+def _cut(data, frames):
+    """The first `frames` video frames (all for None), with the reference cut where
+    the true C of the last one lies (so the closed end C(L') = L holds)."""
+    out = dict(data)
+    n = data["performer"].n_frames
+    if frames and frames < n:
+        out["C_true"] = data["C_true"][:frames]
+        out["masks"] = data["masks"][:frames]
+        out["performer"] = data["performer"].frames(slice(0, frames))
+    last = int(np.ceil(out["C_true"][-1] - 1e-9))
+    if last < data["reference"].n_frames - 1:
+        out["reference"] = data["reference"].frames(slice(0, last + 1))
+    return out
+
+
+def _reference_for(reference, performer):
+    """The reference on the performer's skeleton when both name the same joints (§3.1)."""
+    from ..core.motion import retarget
+    a, b = reference.skeleton, performer.skeleton
+    if a.names == b.names and not np.allclose(a.offsets, b.offsets, atol=1e-6):
+        return retarget(reference, b)
+    return reference
+
+
+def _joint_pairs(reg_names, perf_names):
+    """[(group, label, index in reg, index in performer)] for Table 1's joints."""
+    out = []
+    for group, side, name in TABLE1_JOINTS:
+        if name in reg_names and name in perf_names:
+            out.append((group, side + group[0].upper(), reg_names.index(name),
+                        perf_names.index(name)))
+    return out
+
+
+def evaluate(case, data, *, preset, rng=0, register=None, progress=None):
+    """Register one case and measure it against the truth -> dict of figures."""
+    from ..core import metrics as mt
+    from ..core.pipeline import Config
+    if register is None:
+        from ..core.pipeline import register
+    perf, C_true = data["performer"], data["C_true"]
+    reference = _reference_for(data["reference"], perf)
+    n = perf.n_frames
+    config = Config(preset=preset, **dict(case.config))
+    reg = register(reference, data["masks"], camera=data["camera"], fps=data["fps"],
+                   config=config, progress=progress, rng=rng)
+    body = reg.body
+    yaw = data["yaw_true_deg"]
+    true_rot = true_part_rotations(perf, body)
+
+    def err(rot_a):                       # (T', [K,] P, 3, 3) -> (T', [K,] P) degrees
+        b = true_rot if rot_a.ndim == 4 else true_rot[:, None]
+        return body.posture_error(rot_a, b)
+
+    best, _ = mt.best_candidate_error(err(reg.cand_part_rotations), reg.cand_valid)
+    selected = mt.mean_part_error(err(reg.part_rotations))
+    true_eps = mt.mean_part_error(err(reference_part_rotations(reference, body, C_true, yaw)))
+    C_dtw = silhouette_dtw(reference, data["masks"], data["camera"])
+    base_dtw = mt.mean_part_error(err(reference_part_rotations(reference, body, C_dtw, yaw)))
+
+    pairs = _joint_pairs(reference.skeleton.names, perf.skeleton.names)
+    true_px = data["camera"].project(perf.positions()[:, [p[3] for p in pairs]])
+    est_px = reg.camera.project(reg.positions[:, [p[2] for p in pairs]])
+    px = mt.pixel_errors(est_px, true_px)
+    groups = {g: [k for k, p in enumerate(pairs) if p[0] == g] for g in GROUPS}
+    groups = {g: v for g, v in groups.items() if v}
+    joints_px = {p[1]: float(px[:, k].mean()) for k, p in enumerate(pairs)}
+
+    params = config.refine.boundary_params()
+    b_true = true_boundaries(case.kind, perf, data["reference"], C_true, params)
+
+    return {
+        "case": case.name, "note": case.note, "preset": preset,
+        "video_frames": n, "reference_frames": reference.n_frames,
+        "size": list(data["camera"].size), "fps": data["fps"],
+        "azimuth_deg": data["meta"]["azimuth_deg"], "config": dict(case.config),
+        "candidates_per_frame": float(reg.cand_valid.sum(1).mean()),
+        "posture_deg": {
+            "best_candidate": mt.summary(best),
+            "selected": mt.summary(selected),
+            "no_articulation_true_C": mt.summary(true_eps),
+            "no_articulation_dtw_C": mt.summary(base_dtw),
+        },
+        "computed_vs_true_error": {**mt.error_agreement(reg.error_deg, true_eps),
+                                   "computed_mean": float(np.mean(reg.error_deg)),
+                                   "true_mean": float(np.mean(true_eps))},
+        "joint_px": {"groups": mt.group_errors(px, groups), "joints": joints_px},
+        "C_error_frames": {
+            "stage2": _drop(mt.correspondence_error(reg.C_stage2, C_true)),
+            "stage4": _drop(mt.correspondence_error(reg.C, C_true)),
+            "silhouette_dtw": _drop(mt.correspondence_error(C_dtw, C_true)),
+        },
+        "boundaries": {**mt.boundary_error(reg.boundaries_video, b_true),
+                       "true_frames": b_true.tolist(),
+                       "found_frames": np.asarray(reg.boundaries_video).tolist(),
+                       "reference_frames": np.asarray(reg.boundaries_reference).tolist()},
+        "yaw_deg": {"true": yaw, "found": float(reg.yaw_deg)},
+        "seconds": {k: float(v) for k, v in reg.seconds.items()},
+        "frames_per_second": mt.throughput(n, reg.seconds),
+    }
+
+
+def _drop(d):
+    return {k: v for k, v in d.items() if k != "per_frame"}
+
+
+# --------------------------------------------------------------------------
+# printing
+
+def _f(v, fmt="{:6.2f}"):
+    return "   n/a" if v is None or not np.isfinite(v) else fmt.format(v)
+
+
+def format_case(fig):
+    """One case's figures as the table the bench prints (str)."""
+    w, h = fig["size"]
+    lines = [f"== {fig['case']}: {fig['note']}",
+             f"   {fig['video_frames']} video frames {w}x{h} at {fig['fps']:g} fps, reference "
+             f"{fig['reference_frames']} frames, azimuth {fig['azimuth_deg']:.1f}°, preset "
+             f"{fig['preset']}, {fig['candidates_per_frame']:.1f} candidates/frame",
+             "   posture error vs truth, degrees        mean    min    max     sd"]
+    rows = [("best candidate (§8.2, Fig. 10)", "best_candidate"),
+            ("selected after stage 4", "selected"),
+            ("no articulation, reference at true C", "no_articulation_true_C"),
+            ("no articulation, at silhouette-DTW C", "no_articulation_dtw_C")]
+    for label, key in rows:
+        s = fig["posture_deg"][key]
+        lines.append(f"     {label:<36}{_f(s['mean'])} {_f(s['min'])} {_f(s['max'])} "
+                     f"{_f(s['sd'])}")
+    lines.append("     (paper, best candidate on synthetic Taichi: mean 7, range 2-15, s.d. 2.6)")
+    a = fig["computed_vs_true_error"]
+    lines.append(f"   computed eps vs true eps: mean {a['computed_mean']:.2f}° vs "
+                 f"{a['true_mean']:.2f}°, mean |diff| {a['mad']:.2f}°, bias "
+                 f"{a['bias']:+.2f}°, Pearson r {_f(a['pearson'], '{:.2f}').strip()}")
+    g = fig["joint_px"]["groups"]
+    head = "".join(f"{k:>9}" for k in list(g))
+    lines.append(f"   2-D joint error, px (Table 1: 2.0-6.1)  {head}")
+    lines.append("     selected posture, mean (s.d.)      "
+                 + "".join(f"{v['mean']:5.1f}({v['sd']:3.1f})" if v['sd'] < 10 else
+                           f"{v['mean']:5.1f}({v['sd']:3.0f})" for v in g.values()))
+    lines.append("   C error, reference frames        mean      max")
+    for label, key in (("stage 2", "stage2"), ("after stage 4", "stage4"),
+                       ("silhouette DTW baseline", "silhouette_dtw")):
+        c = fig["C_error_frames"][key]
+        lines.append(f"     {label:<28}{_f(c['mean'], '{:7.1f}')}  {_f(c['max'], '{:7.1f}')}")
+    b = fig["boundaries"]
+    lines.append("   performer boundaries, video frames (Table 2: within 2 frames)")
+    lines.append(f"     true {b['true_frames']}  found {b['found_frames']}")
+    lines.append(f"     error mean {_f(b['mean'], '{:.1f}').strip()}, max "
+                 f"{_f(b['max'], '{:.0f}').strip()} (pairs in order; {b['estimated']} found, "
+                 f"{b['true']} true)")
+    s, r = fig["seconds"], fig["frames_per_second"]
+    lines.append("   speed, video frames/s:  " + "  ".join(
+        f"{k} {r[k]:.2f} ({s[k]:.1f} s)" for k in ("stage2", "stage3", "stage4", "total")
+        if k in r))
+    lines.append(f"   rigid turn: true {fig['yaw_deg']['true']:.1f}°, found "
+                 f"{fig['yaw_deg']['found']:.1f}°")
+    return "\n".join(lines)
+
+
+def _json_safe(x):
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return float(x) if np.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+def run_suite(names, *, cache, preset=None, frames=None, json_path=None, rng=0, log=print,
+              register=None):
+    """Render (once) and register each named case; print its table; write bench.json.
+
+    Returns
+    -------
+    dict, the figures written (schema sportsreg.bench/1).
+    """
+    from ..core.errors import InputError
+    from ..core.io import write_json
+    unknown = [n for n in names if n not in CASES]
+    if unknown:
+        raise InputError(f"no bench case {', '.join(unknown)} (cases: {', '.join(CASES)})")
+    if frames is not None and frames < 2:
+        raise InputError(f"--frames must be at least 2, got {frames}")
+    out = {"schema": BENCH_SCHEMA, "cpu_count": os.cpu_count(), "cache": os.fspath(cache),
+           "frames_limit": frames, "cases": {}}
+    json_path = json_path or os.path.join(cache, "bench.json")
+    for name in names:
+        case = CASES[name]
+        t = time.perf_counter()
+        folder = prepare_case(case, cache, log=log)
+        data = _cut(load_case(case, folder), frames)
+        fig = evaluate(case, data, preset=preset or case.preset, rng=rng, register=register,
+                       progress=_progress(log))
+        fig["folder"] = os.fspath(folder)
+        fig["wall_seconds"] = time.perf_counter() - t
+        out["cases"][name] = fig
+        log(format_case(fig))
+        write_json(json_path, _json_safe(out))     # after every case: partial runs keep figures
+    log(f"figures written to {json_path}")
+    return _json_safe(out)
+
+
+def _progress(log):
+    last = {}
+
+    def report(stage, done, total):
+        now = time.perf_counter()
+        if done >= total or now - last.get(stage, 0) > 30:
+            last[stage] = now
+            print(f"   .. {stage} {done}/{total}", file=sys.stderr, flush=True)
+    return report
