@@ -505,6 +505,21 @@ def _envelope(dc, D, lam, a_min, a_max):
     b = np.where(ok, dc, 0.0)
     m = -2.0 * lam * b
     c = np.where(ok, D + lam * b * b, np.inf)
+    # a line that is nowhere lower than another one at both ends of the
+    # domain is never lowest inside it: keep the Pareto front of the values
+    # at (a_min, a_max) only (ties: the lowest index), then pair those up
+    u, v = c + m * a_min, c + m * a_max
+    order = np.lexsort((np.broadcast_to(np.arange(k), u.shape), v, u), axis=-1)
+    vs = np.take_along_axis(v, order, axis=1)
+    best_before = np.concatenate([np.full((r, 1), np.inf),
+                                  np.minimum.accumulate(vs, axis=1)[:, :-1]], axis=1)
+    front = vs < best_before
+    f = max(int(front.sum(axis=1).max()), 1)
+    pick = np.argsort(~front, axis=1, kind="stable")[:, :f]
+    sel = np.take_along_axis(order, pick, axis=1)            # (R, f) line indices
+    ok = np.take_along_axis(front, pick, axis=1)
+    m = np.take_along_axis(m, sel, axis=1)
+    c = np.where(ok, np.take_along_axis(c, sel, axis=1), np.inf)
     mi, mj = m[:, :, None], m[:, None, :]
     ci, cj = c[:, :, None], c[:, None, :]
     okj = ok[:, None, :]
@@ -514,14 +529,13 @@ def _envelope(dc, D, lam, a_min, a_max):
     flatter = okj & (mj < mi)   # line i is below line j for a <= x
     start = np.where(steeper, x, -np.inf).max(axis=-1)
     stop = np.where(flatter, x, np.inf).min(axis=-1)
-    idx = np.arange(k)
-    earlier = idx[None, None, :] < idx[None, :, None]
+    earlier = sel[:, None, :] < sel[:, :, None]
     twin = okj & (mj == mi) & ((cj < ci) | ((cj == ci) & earlier))   # same slope, lower
     on = (ok & ~twin.any(axis=-1) & (start < stop) & (start <= a_max) & (stop >= a_min))
     h = max(int(on.sum(axis=1).max()), 1)
     start = np.where(on, start, np.inf)
-    lines = np.argsort(start, axis=1, kind="stable")[:, :h]
-    return lines, np.take_along_axis(start, lines, axis=1)
+    hull = np.argsort(start, axis=1, kind="stable")[:, :h]
+    return np.take_along_axis(sel, hull, axis=1), np.take_along_axis(start, hull, axis=1)
 
 
 def refine_dp(cost, lo, *, w, lam):
