@@ -190,39 +190,50 @@ def _read_plate(path):
 
 
 def run_registration(inputs, progress):
-    """Run core on `inputs` (from :func:`registration_inputs`) -> result dict.
+    """Run core on `inputs` (from :func:`registration_inputs`).
 
     Pure: no bpy, so it runs in a worker thread. ``progress(stage, done, total)``
-    is called between steps (and raises :class:`Cancelled` to stop).
-    Segments the clip (or reads the masks), then runs ``core.pipeline.register``.
+    is called between steps (and raises :class:`Cancelled` to stop). Segments
+    the clip (or reads the masks), leaves out frames where the performer is
+    lost, estimates the camera unless one is given, runs
+    ``core.pipeline.register``.
+
+    Returns
+    -------
+    dict: registration (core Registration), frame_index (video frame of each
+    registered frame), lost_frames, video_source.
     """
+    import numpy as np
     from ..core import pipeline
-    from ..core.errors import InputError
-    from ..core.segment import segment
+    from ..core.segment import FrameStatus, segment
     from ..core.video import open_video, read_masks
-    from .results import registration_result
     config, seed = pipeline_config(inputs["config"])
+    motion = inputs["motion"]
     if "video" in inputs:
         frames = open_video(inputs["video"], fps=inputs.get("fps"))
-        fps, size, n = frames.fps, tuple(frames.size), len(frames)
+        fps = frames.fps
         plate = _read_plate(inputs["background"]) if inputs.get("background") else None
-        progress("segment", 0, n)
+        progress("segment", 0, max(len(frames), 1))
         seg = segment(frames, plate=plate,
                       progress=lambda done, total: progress("segment", done, total))
-        masks = seg.masks
-        source = inputs["video"]
+        masks, status, source = seg.masks, seg.status, inputs["video"]
     else:
         masks = read_masks(inputs["masks"])
-        fps, size, source = inputs["fps"], (masks.shape[2], masks.shape[1]), inputs["masks"]
+        fps, status, source = inputs["fps"], None, inputs["masks"]
+    keep = np.arange(len(masks))
+    if status is not None:
+        keep = np.flatnonzero(np.asarray(status) != FrameStatus.NO_PERSON)
+    lost = np.setdiff1d(np.arange(len(masks)), keep)
     camera = inputs.get("camera")
     if camera is None:
-        raise InputError("core cannot estimate the camera yet: pick an orthographic camera "
-                         "object (Camera > Camera Object)")
+        from ..core.camera_fit import estimate_camera
+        progress("camera", 0, 1)
+        camera = estimate_camera(masks[keep], motion, rng=seed).camera
     progress("stage2", 0, 1)
-    reg = pipeline.register(inputs["motion"], masks, camera=camera, fps=fps, config=config,
+    reg = pipeline.register(motion, masks[keep], camera=camera, fps=fps, config=config,
                             progress=progress, rng=seed)
-    return registration_result(reg, reference_source=inputs["armature"],
-                               video_source=source, video_size=size)
+    return {"registration": reg, "frame_index": keep, "lost_frames": lost,
+            "video_source": source}
 
 
 class RegistrationJob:
@@ -288,19 +299,23 @@ class RegistrationJob:
         return not self._thread.is_alive()
 
 
-def _write_and_apply(context, settings, result):
-    """Write result.json to the output folder and apply it -> (path, apply_result info)."""
-    from ..core.io import write_json
+def _write_and_apply(context, settings, run):
+    """Write the report (result.json, CSV, plot) and apply it -> (path, apply_result info).
+
+    `run` is what :func:`run_registration` returns.
+    """
+    from ..core.report import write_report
     from . import results
-    results.check_result(result, source="the pipeline's result")
-    out = _abs(settings.output_dir)
-    os.makedirs(out, exist_ok=True)
-    path = os.path.join(out, "result.json")
-    write_json(path, result)
-    info = results.apply_result(context, result, settings.reference,
+    reg = run["registration"]
+    paths = write_report(_abs(settings.output_dir), reg,
+                         reference_source=settings.reference.name,
+                         video_source=run["video_source"], frame_index=run["frame_index"],
+                         lost_frames=run["lost_frames"])
+    data = results.load_result(paths["result"])
+    info = results.apply_result(context, data, settings.reference,
                                 clip=settings.clip if settings.source == "CLIP" else None,
-                                action=settings.reference_action, source=path)
-    return path, info
+                                action=settings.reference_action, source=paths["result"])
+    return paths["result"], info
 
 
 class ModalRun:
@@ -383,7 +398,7 @@ class SPORTSREG_OT_register_video(bpy.types.Operator):
             return {"CANCELLED"}
         for w in info["warnings"]:
             self.report({"WARNING"}, w)
-        self.report({"INFO"}, f"registered {len(result['frames'])} frames, mean error "
+        self.report({"INFO"}, f"registered {len(result['frame_index'])} frames, mean error "
                               f"{settings.mean_error_deg:.1f}°: {path}")
         return {"FINISHED"}
 

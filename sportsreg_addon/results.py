@@ -34,7 +34,6 @@ from ..core import rotations as rot
 from ..core.errors import InputError
 
 __all__ = ["SCHEMA", "COLLECTION", "ERROR_PROP", "load_result", "check_result",
-           "registration_result",
            "result_arrays", "solve_rotations", "rigid_rotation", "error_colours", "draw_overlay",
            "write_overlay_video", "apply_result", "write_fcurves"]
 
@@ -112,43 +111,6 @@ def result_arrays(data, names):
             "error": np.array([f["error_deg"] for f in frames], dtype=float),
             "part_error": part_error, "positions": pos, "reference_positions": ref,
             "rotations": rots}
-
-
-def registration_result(reg, *, reference_source, video_source, video_size):
-    """A core ``pipeline.Registration`` as a ``sportsreg.result/1`` dict.
-
-    Besides the schema's fields each frame carries ``rotations``: the selected
-    posture's local joint rotations ((3, 3) per joint, core's convention), so
-    the add-on need not solve them from the positions.
-    """
-    names = list(reg.reference.skeleton.names)
-    parts = list(reg.body.names)
-    n = len(reg.C)
-
-    def joints(x):
-        return {name: [float(v) for v in x[j]] for j, name in enumerate(names)}
-
-    frames = []
-    for t in range(n):
-        frames.append({
-            "t": t, "reference_frame": int(reg.C[t]), "error_deg": float(reg.error_deg[t]),
-            "part_error_deg": {p: float(reg.part_error_deg[t, k]) for k, p in enumerate(parts)},
-            "positions": joints(reg.positions[t]),
-            "reference_positions": joints(reg.reference_positions[t]),
-            "rotations": {name: reg.local_rotations[t, j].tolist()
-                          for j, name in enumerate(names)},
-            "candidates": int(np.count_nonzero(reg.cand_valid[t]))})
-    return {"schema": SCHEMA,
-            "reference": {"source": str(reference_source), "frames": reg.reference.n_frames,
-                          "fps": float(reg.reference.fps)},
-            "video": {"source": str(video_source), "frames": n, "fps": float(reg.fps),
-                      "size": [int(v) for v in video_size]},
-            "camera": reg.camera.to_dict(), "parts": parts, "joints": names,
-            "boundaries": {"reference": [int(b) for b in reg.boundaries_reference],
-                           "performer": [int(b) for b in reg.boundaries_video]},
-            "frames": frames,
-            "summary": {"mean_error_deg": reg.mean_error_deg,
-                        "seconds": {k: float(v) for k, v in reg.seconds.items()}}}
 
 
 # ---------------------------------------------------------------------------

@@ -216,26 +216,6 @@ def test_register_video_reports_bad_input_and_changes_nothing(golf):
     assert not os.path.exists(s.output_dir)
 
 
-def test_register_video_runs_and_applies(golf, monkeypatch):
-    from sportsreg.sportsreg_addon import operators
-    arm, motion, s = golf
-    seen = {}
-
-    def pipeline(inputs, progress):
-        seen.update(inputs)
-        progress("bp", 0.5)
-        return _fake_result(motion)
-
-    monkeypatch.setattr(operators, "run_registration", pipeline)
-    assert bpy.ops.sportsreg.register_video() == {"FINISHED"}
-    assert seen["motion"].n_frames == motion.n_frames and seen["masks"] == s.mask_dir
-    assert seen["config"]["samples"] == 300
-    path = Path(s.output_dir) / "result.json"
-    assert json.loads(path.read_text())["schema"] == "sportsreg.result/1"
-    assert s.result_path == str(path)
-    assert "SportsReg Results" in bpy.data.collections
-
-
 def test_modal_run_reports_progress_and_finishes(golf):
     from sportsreg.sportsreg_addon import operators
     arm, motion, s = golf
@@ -465,9 +445,10 @@ def test_registration_inputs_take_an_orthographic_camera_object(golf):
     assert set(inputs["part_vertices"]) >= {"torso", "head", "right_hand"}
 
 
-def test_register_video_end_to_end_with_core(golf):
+def test_register_video_end_to_end_with_core(golf, monkeypatch):
     """The real pipeline (fast preset) on silhouettes of the reference itself."""
     import cv2
+    from sportsreg.sportsreg_addon import operators
     from sportsreg.core import silhouette as sil
     from sportsreg.core.camera import Camera
     from sportsreg.sportsreg_addon import blender_io, results
@@ -486,8 +467,22 @@ def test_register_video_end_to_end_with_core(golf):
     s.camera = results._camera_object(cam.to_dict(), None, bpy.context.scene.collection,
                                       "video camera")
     bpy.context.scene.render.fps = 10
+    seen, stages = {}, []
+    real = operators.run_registration
+
+    def spy(inputs, progress):
+        seen.update(inputs)
+        return real(inputs, lambda stage, *a: stages.append(stage))
+
+    monkeypatch.setattr(operators, "run_registration", spy)
     assert bpy.ops.sportsreg.register_video() == {"FINISHED"}
-    data = results.load_result(Path(s.output_dir) / "result.json")
+    assert seen["motion"].n_frames == motion.n_frames and seen["masks"] == s.mask_dir
+    assert seen["fps"] == 10 and seen["config"]["preset"] == "fast"
+    assert {"stage2", "stage3", "stage4"} <= set(stages)
+    path = Path(s.output_dir) / "result.json"
+    assert s.result_path == str(path)
+    assert (Path(s.output_dir) / "errors.csv").is_file()
+    data = results.load_result(path)
     assert len(data["frames"]) == len(picked) and data["joints"] == list(motion.skeleton.names)
     c = [f["reference_frame"] for f in data["frames"]]
     assert all(b >= a for a, b in zip(c, c[1:]))  # C is monotone
