@@ -155,6 +155,40 @@ def test_dp_matches_oracle_on_bigger_band():
         assert total == pytest.approx(want[2], rel=1e-12)
 
 
+@pytest.mark.parametrize("seed", range(5))
+def test_envelope_is_the_minimum_over_all_candidates(seed):
+    from sportsreg.core.refine import _envelope
+    rng = np.random.default_rng(seed)
+    rows, k, lam = 30, 40, 0.5
+    dc = rng.random((rows, k)) * 30
+    D = rng.random((rows, k)) * 60
+    D[rng.random(D.shape) < 0.2] = np.inf
+    D[:, 5] = D[:, 4]                       # exact twins
+    dc[:, 5] = dc[:, 4]
+    lines, start = _envelope(dc, D, lam, 3.0, 25.0)
+    a = np.linspace(3.0, 25.0, 301)
+    every = (D[:, None, :] + lam * (a[None, :, None] - dc[:, None, :]) ** 2).min(axis=2)
+    hull = np.take_along_axis(D, lines, 1)[:, None, :] + lam * (
+        a[None, :, None] - np.take_along_axis(dc, lines, 1)[:, None, :]) ** 2
+    assert np.allclose(hull.min(axis=2), every, rtol=0, atol=1e-9)
+    assert lines.shape[1] < k               # most lines are never lowest
+    both = np.isfinite(start[:, 1:]) & np.isfinite(start[:, :-1])
+    assert np.all(start[:, 1:][both] > start[:, :-1][both])   # left to right
+
+
+def test_dp_matches_oracle_with_many_candidates():
+    rng = np.random.default_rng(11)
+    nv, nb, k, w = 5, 7, 14, 2
+    lo = np.array([0, 1, 3, 4, 6])
+    cost = rng.random((nv, nb, k)) * 25
+    cost[rng.random(cost.shape) < 0.1] = np.inf
+    for lam in (0.02, 0.5):
+        want = naive_dp(cost, lo, w, lam)
+        C, sel, total = refine_dp(cost, lo, w=w, lam=lam)
+        assert (C.tolist(), sel.tolist()) == (want[0].tolist(), want[1].tolist())
+        assert total == pytest.approx(want[2], rel=1e-12)
+
+
 # ---------------------------------------------------------------- band limits
 
 def test_band_passes_through_pins_and_stays_reachable():
