@@ -149,7 +149,7 @@ def run_silhouette(args):
 CASE_SCHEMA = "sportsreg.benchcase/1"
 BENCH_SCHEMA = "sportsreg.bench/1"
 # bump when the way cases are built changes (so cached renders are redone)
-CASE_VERSION = 1
+CASE_VERSION = 2
 CMU_SCALE = 0.05644
 # Table 1's twelve joints, as (group, side, CMU / Neuron joint name)
 TABLE1_JOINTS = (
@@ -182,7 +182,7 @@ def mocap_path(name):
 
 @dataclass(frozen=True)
 class Case:
-    """One named bench case; every field is part of the cache key.
+    """One named bench case; every field but `preset` and `note` is part of the cache key.
 
     kind : "warp" (the reference time-warped, with smooth random deviations on
         the body parts' drive joints), "take" (a real performer take) or
@@ -224,7 +224,7 @@ class Case:
         d = {k: getattr(self, k) for k in ("kind", "reference", "performer", "view", "size",
                                            "fps", "seed", "deviation_deg", "frames",
                                            "video_frames", "speed", "reference_scale",
-                                           "performer_scale", "elevation")}
+                                           "performer_scale", "elevation", "config")}
         d["version"] = CASE_VERSION
         h = hashlib.sha256(json.dumps(d, sort_keys=True).encode())
         for name in self.reference + ((self.performer,) if self.performer else ()):
@@ -242,8 +242,10 @@ CASES = {c.name: c for c in [
     *[Case(f"golf_take_0{k}", "take", _GOLF, performer=f"golf_cmu64_0{k}.bvh", view="face",
            note=f"golf 64_01 vs real take 64_0{k}, face-on") for k in range(2, 7)],
     *[Case(f"kick_take_0{k}", "take", ("kick_cmu10_01.bvh",),
-           performer=f"kick_cmu10_0{k}.bvh", view="side", config=(("open_begin", True),),
-           note=f"kick 10_01 vs real take 10_0{k} (run-ups differ: open begin), side view")
+           performer=f"kick_cmu10_0{k}.bvh", view="side",
+           config=(("open_begin", True), ("open_end", True)),
+           note=f"kick 10_01 vs real take 10_0{k} (run-up and finish differ: open begin "
+                "and end), side view")
       for k in (2, 3)],
     Case("pitch_warp", "warp", ("pitch_cmu124_01.bvh",), view="side",
          note="pitch 124_01 time-warped + ±20° deviations, side view"),
@@ -329,47 +331,77 @@ def _synthetic_performer(case, reference):
     return perf, warp
 
 
-def _root_relative(motion, names):
-    """(T, len(names), 3) joint positions minus the root, turned to face +X at frame 0."""
+def _facing_x(motion):
+    """(3, 3) turn about +Z that makes the motion face +X at frame 0 (shoulder line)."""
     from ..core import rotations as rot
+    x = motion.positions()[0]
+    sk = motion.skeleton
+    s = x[sk.index("RightArm")] - x[sk.index("LeftArm")]
+    fwd = np.cross([0.0, 0.0, 1.0], s)
+    return rot.axis_rotation("Z", -np.arctan2(fwd[1], fwd[0]))
+
+
+def _root_relative(motion, names):
+    """(T, len(names) * 3) joint positions minus the root, turned to face +X at frame 0."""
+    x = motion.positions()
+    p = x[:, [motion.skeleton.index(n) for n in names]] - x[:, :1]
+    return (p @ _facing_x(motion).T).reshape(motion.n_frames, -1)
+
+
+# bone directions that two skeletons of one person share whatever their joint layout
+_SEGMENTS = (("LeftArm", "LeftForeArm"), ("LeftForeArm", "LeftHand"),
+             ("RightArm", "RightForeArm"), ("RightForeArm", "RightHand"),
+             ("LeftUpLeg", "LeftLeg"), ("LeftLeg", "LeftFoot"),
+             ("RightUpLeg", "RightLeg"), ("RightLeg", "RightFoot"),
+             ("RightArm", "LeftArm"), ("RightUpLeg", "LeftUpLeg"))
+
+
+def _directions(motion):
+    """(T, 30) unit directions of `_SEGMENTS`, turned to face +X at frame 0."""
     x = motion.positions()
     sk = motion.skeleton
-    s = x[0, sk.names.index("RightArm")] - x[0, sk.names.index("LeftArm")]
-    fwd = np.cross([0.0, 0.0, 1.0], s)
-    r = rot.axis_rotation("Z", -np.arctan2(fwd[1], fwd[0]))
-    p = x[:, [sk.names.index(n) for n in names]] - x[:, :1]
-    return p @ r.T
+    d = np.stack([x[:, sk.index(b)] - x[:, sk.index(a)] for a, b in _SEGMENTS], axis=1)
+    d /= np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-9)
+    return (d @ _facing_x(motion).T).reshape(motion.n_frames, -1)
 
 
 def _common_joints(a, b):
-    names = [n for n in a.skeleton.names if n in b.skeleton.names]
-    if set(a.skeleton.names) == set(b.skeleton.names):
-        return names
-    return [j for _, _, j in TABLE1_JOINTS] + [n for n in ("Head", "Neck") if n in names]
+    return [n for n in a.skeleton.names if n in b.skeleton.names]
 
 
-def true_correspondence(performer, reference, *, open_begin=False):
-    """Ground-truth C of a real take: 3-D DTW of root-relative joint positions.
+def _same_layout(a, b):
+    return a.skeleton.names == b.skeleton.names
 
-    Closed ends use :func:`core.temporal.dtw`; with `open_begin` the clip may
-    start anywhere in the reference, so the monotone DP of eq. 6 (steps of
-    0..w+1 frames) with a free start is used instead.
+
+def true_correspondence(performer, reference, *, open_begin=False, open_end=False):
+    """Ground-truth C of a real take: 3-D DTW of the performer's joints against the
+    reference's.
+
+    Features: root-relative joint positions (both facing +X at frame 0) when
+    the skeletons have one joint layout; unit bone directions of `_SEGMENTS`
+    across layouts (the bones differ in length and placement). Closed ends
+    use :func:`core.temporal.dtw`; with an open begin or end the clip may
+    start or stop inside the reference, so the monotone DP of eq. 6 (steps
+    of 1..w+1 reference frames, w = ceil(10 L / L')) with a free start or
+    end is used instead.
 
     Returns
     -------
     (T',) ndarray of float, reference frame per video frame.
     """
     from ..core import temporal
-    names = _common_joints(performer, reference)
-    fv = _root_relative(performer, names).reshape(performer.n_frames, -1)
-    fr = _root_relative(reference, names).reshape(reference.n_frames, -1)
+    if _same_layout(performer, reference):
+        names = reference.skeleton.names
+        fv, fr = _root_relative(performer, names), _root_relative(reference, names)
+    else:
+        fv, fr = _directions(performer), _directions(reference)
     cost = temporal.feature_cost(fv, fr)
-    if not open_begin:
+    if not (open_begin or open_end):
         return temporal.dtw(cost).astype(float)
     w = temporal.window_size(performer.n_frames, reference.n_frames, k=10)
-    big_d, back = temporal.accumulate(cost, w=w, start_max=reference.n_frames - 1,
-                                      allow_stay=True)
-    return temporal.backtrack(big_d, back).astype(float)
+    big_d, back = temporal.accumulate(cost, w=w,
+                                      start_max=reference.n_frames - 1 if open_begin else 0)
+    return temporal.backtrack(big_d, back, end_min=0 if open_end else None).astype(float)
 
 
 def true_yaw(performer, reference, C):
@@ -467,7 +499,8 @@ def prepare_case(case, cache, *, log=print):
     perf = _performer(folder)
     if warp is None:
         cfg = dict(case.config)
-        C = true_correspondence(perf, reference, open_begin=bool(cfg.get("open_begin")))
+        C = true_correspondence(perf, reference, open_begin=bool(cfg.get("open_begin")),
+                                open_end=bool(cfg.get("open_end")))
         yaw = true_yaw(perf, reference, C)
     else:
         if len(warp) != perf.n_frames:

@@ -1,0 +1,218 @@
+"""``sportsreg bench --quick`` end to end, and the bench's truth and measuring chain.
+
+The quick bench renders its case with Blender (``sportsreg synth``), so these
+tests live with the add-on tests. They check that the figures exist and are
+finite and that the truth files agree with each other, not that the stages
+are accurate; one test feeds the measures the truth itself and expects zeros.
+"""
+
+import json
+import math
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from sportsreg.cli import main
+from sportsreg.commands import bench
+from sportsreg.core.body import Body
+from sportsreg.core.camera import Camera
+from sportsreg.core.synth import read_truth
+from sportsreg.core.video import read_masks
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory, mocap_dir):
+    cache = tmp_path_factory.mktemp("bench_cache")
+    out = cache / "figures.json"
+    t = time.perf_counter()
+    rc = main(["bench", "--quick", "--cache", str(cache), "--json", str(out)])
+    seconds = time.perf_counter() - t
+    assert rc == 0
+    return SimpleNamespace(cache=cache, json=out, seconds=seconds,
+                           figures=json.loads(out.read_text()))
+
+
+def _numbers(x, path=""):
+    if isinstance(x, dict):
+        for k, v in x.items():
+            yield from _numbers(v, f"{path}.{k}")
+    elif isinstance(x, list):
+        for k, v in enumerate(x):
+            yield from _numbers(v, f"{path}[{k}]")
+    elif isinstance(x, (int, float)) and not isinstance(x, bool):
+        yield path, x
+
+
+def test_quick_bench_figures_are_finite(quick):
+    fig = quick.figures
+    assert fig["schema"] == "sportsreg.bench/1"
+    assert list(fig["cases"]) == list(bench.QUICK)
+    case = fig["cases"][bench.QUICK[0]]
+    for key in ("best_candidate", "selected", "no_articulation_true_C",
+                "no_articulation_dtw_C"):
+        s = case["posture_deg"][key]
+        assert all(math.isfinite(s[k]) for k in ("mean", "min", "max", "sd")), key
+        assert 0 <= s["min"] <= s["mean"] <= s["max"] <= 180
+    # the best candidate can never be worse than the selected one
+    assert case["posture_deg"]["best_candidate"]["mean"] <= \
+        case["posture_deg"]["selected"]["mean"] + 1e-9
+    a = case["computed_vs_true_error"]
+    assert math.isfinite(a["mad"]) and a["mad"] >= 0
+    assert a["pearson"] is None or -1 <= a["pearson"] <= 1
+    groups = case["joint_px"]["groups"]
+    assert set(groups) == set(bench.GROUPS) | {"all"}
+    assert all(math.isfinite(g["mean"]) and g["mean"] >= 0 for g in groups.values())
+    for key in ("stage2", "stage4", "silhouette_dtw"):
+        c = case["C_error_frames"][key]
+        assert 0 <= c["mean"] <= c["max"] <= case["reference_frames"]
+    rate = case["frames_per_second"]
+    assert set(rate) >= {"stage2", "stage3", "stage4", "total"}
+    assert all(math.isfinite(v) and v > 0 for v in rate.values())
+    assert rate["total"] <= min(rate["stage2"], rate["stage3"], rate["stage4"])
+    # only the Pearson r may be missing (a constant series); every other number is finite
+    bad = [p for p, v in _numbers(case) if not math.isfinite(v)]
+    assert bad == []
+    assert quick.seconds < 180, f"--quick took {quick.seconds:.0f} s"
+
+
+def test_quick_bench_truth_files_are_consistent(quick):
+    case = bench.CASES[bench.QUICK[0]]
+    folders = [p for p in quick.cache.iterdir() if p.is_dir() and p.name.startswith(case.name)]
+    assert len(folders) == 1 and folders[0].name == f"{case.name}-{case.key()}"
+    folder = folders[0]
+    meta = json.loads((folder / "case.json").read_text())
+    truth, pos, warp = read_truth(folder / "truth.json")
+    perf = bench._performer(folder)
+    masks = read_masks(folder / "masks")
+    n = case.frames
+    assert meta["schema"] == bench.CASE_SCHEMA
+    assert len(meta["C_true"]) == truth["video"]["frames"] == perf.n_frames == len(masks) == n
+    assert meta["video"]["size"] == truth["video"]["size"] == list(case.size)
+    assert masks.shape[1:] == (case.size[1], case.size[0])
+    # the true C is monotone, starts at 0 and stays in the reference
+    C = np.array(meta["C_true"])
+    assert C[0] == 0 and np.all(np.diff(C) > 0) and C[-1] <= meta["reference"]["frames"] - 1
+    # boundaries: increasing, in range, first and last frame included
+    b = meta["boundaries_true"]["video"]
+    assert b[0] == 0 and b[-1] == n - 1 and np.all(np.diff(b) > 0)
+    # the BVH the bench reads is the posture Blender rendered (truth.json)
+    np.testing.assert_allclose(perf.positions(), pos, atol=1e-4)
+    # and its projection lies on the masks
+    cam = Camera.from_dict(truth["camera"])
+    uv = np.round(cam.project(pos)).astype(int)
+    assert masks[np.arange(n)[:, None], uv[..., 1], uv[..., 0]].mean() > 0.9
+    # the synthetic performer is the reference warped by C_true, deviated by at most
+    # 20° on each drive joint of a body part below the root, and nowhere else
+    from sportsreg.core.motion import sample_at
+    data = bench.load_case(case, folder)
+    ref = data["reference"]
+    body = Body.from_skeleton(ref.skeleton)
+    e = body.posture_error(bench.reference_part_rotations(ref, body, C, 0.0),
+                           bench.true_part_rotations(perf, body))
+    depth = np.zeros(body.n_parts, int)       # deviated drive joints from the root part down
+    for p in range(1, body.n_parts):
+        depth[p] = depth[body.parent[p]] + 1
+    assert 1.0 < e.mean()
+    assert np.all(e <= 20.0 * depth + 1e-3)
+    assert e[:, 0].max() < 1e-3                # the root part is the rigid transform's
+    warped = sample_at(ref, C)
+    other = np.setdiff1d(np.arange(ref.skeleton.n_joints), body.joint)
+    np.testing.assert_allclose(perf.rotations[:, other], warped.rotations[:, other], atol=1e-4)
+    moved = np.abs(perf.rotations[:, body.joint[1:]] - warped.rotations[:, body.joint[1:]])
+    assert moved.max() > 0.05
+
+
+def test_cache_is_reused_and_keyed_by_parameters(quick, capsys):
+    case = bench.CASES[bench.QUICK[0]]
+    folder = bench.prepare_case(case, quick.cache, log=print)
+    assert "rendering" not in capsys.readouterr().out
+    assert folder.name.endswith(case.key())
+    other = bench.Case(**{**case.__dict__, "seed": case.seed + 1})
+    assert other.key() != case.key()
+    assert bench.Case(**{**case.__dict__, "note": "another text"}).key() == case.key()
+
+
+def test_measures_read_zero_on_the_truth(quick):
+    """A stand-in registration that returns the truth scores (near) zero everywhere
+    but the no-articulation baselines, which measure the deviations put in."""
+    case = bench.CASES[bench.QUICK[0]]
+    folder = bench.prepare_case(case, quick.cache)
+    data = bench._cut(bench.load_case(case, folder), None)
+    perf, ref = data["performer"], data["reference"]
+
+    def oracle(reference, masks, *, camera, fps, config, progress, rng):
+        body = Body.from_skeleton(reference.skeleton)
+        true_rot = bench.true_part_rotations(perf, body)
+        ref_rot = bench.reference_part_rotations(reference, body, data["C_true"], 0.0)
+        C = np.round(data["C_true"]).astype(int)
+        n = len(masks)
+        return SimpleNamespace(
+            body=body, camera=camera, C=C, C_stage2=C, yaw_deg=0.0,
+            cand_part_rotations=np.stack([ref_rot, true_rot], 1),
+            cand_valid=np.ones((n, 2), bool), part_rotations=true_rot,
+            positions=perf.positions(), error_deg=body.posture_error(ref_rot, true_rot).mean(-1),
+            boundaries_video=np.array([0, n - 1]), boundaries_reference=np.array([0, C[-1]]),
+            seconds={"stage2": 1.0, "stage3": 2.0, "stage4": 1.0, "total": 4.0})
+
+    fig = bench.evaluate(case, data, preset="fast", register=oracle)
+    assert fig["posture_deg"]["best_candidate"]["max"] < 1e-3
+    assert fig["posture_deg"]["selected"]["max"] < 1e-3
+    assert fig["joint_px"]["groups"]["all"]["mean"] < 1e-6
+    assert fig["C_error_frames"]["stage4"]["max"] <= 0.5
+    assert fig["computed_vs_true_error"]["mad"] < 1e-6
+    assert fig["computed_vs_true_error"]["pearson"] == pytest.approx(1.0)
+    # the reference at the true C differs from the performer by the deviations only
+    assert 3.0 < fig["posture_deg"]["no_articulation_true_C"]["mean"] < 20.0
+    assert fig["frames_per_second"]["total"] == pytest.approx(len(data["masks"]) / 4.0)
+    assert fig["reference_frames"] == ref.n_frames == int(np.ceil(data["C_true"][-1])) + 1
+
+
+def test_face_and_side_views_from_the_shoulder_line(mocap_dir):
+    golf = bench._read("golf_cmu64_01.bvh", bench.CMU_SCALE)
+    # the CMU golfer faces +X: the face-on camera looks along -X (azimuth -90),
+    # the side camera 90° on
+    face = bench.view_azimuth(golf, "face")
+    side = bench.view_azimuth(golf, "side")
+    assert abs(face + 90) < 10
+    assert abs((side - face) % 360 - 90) < 1e-9
+    assert bench.view_azimuth(golf, 33.0) == 33.0
+
+
+def test_cross_skeleton_truth_by_part_name(mocap_dir):
+    """The 59-joint retarget of 64_01, turned into 64_01's parts, is close to 64_01."""
+    from sportsreg.core.motion import resample
+    ref = bench._read("golf_cmu64_01.bvh", bench.CMU_SCALE)
+    p59 = resample(bench._read("golf_cmu64_01_retarget58.bvh", 0.01), 30)
+    body = Body.from_skeleton(ref.skeleton)
+    C = bench.true_correspondence(p59, ref, open_begin=True)
+    assert np.all(np.diff(C) > 0) and C[-1] > 400
+    # the file is 64_01 from about frame 48 on, at the same rate: 4 frames per video frame
+    assert np.median(np.diff(C)) == 4
+    yaw = bench.true_yaw(p59, ref, C)
+    assert 60 < abs(yaw) < 150                     # it faces another way
+    e = body.posture_error(bench.reference_part_rotations(ref, body, C, yaw),
+                           bench.true_part_rotations(p59, body)).mean(0)
+    legs = [body.names.index(n) for n in ("left_thigh", "right_thigh", "left_shank",
+                                          "right_shank", "pelvis")]
+    assert e[legs].max() < 8.0, dict(zip(body.names, e.round(1)))
+    assert e.mean() < 12.0
+    # without the turn the same comparison is far off
+    e0 = body.posture_error(bench.reference_part_rotations(ref, body, C, 0.0),
+                            bench.true_part_rotations(p59, body)).mean()
+    assert e0 > 2 * e.mean()
+
+
+def test_part_conversion_is_identity_on_one_skeleton(mocap_dir):
+    golf = bench._read("golf_cmu64_01.bvh", bench.CMU_SCALE)
+    body = Body.from_skeleton(golf.skeleton)
+    np.testing.assert_allclose(bench.part_conversion(body, body),
+                               np.tile(np.eye(3), (body.n_parts, 1, 1)), atol=1e-9)
+
+
+def test_unknown_case_is_named(tmp_path, capsys):
+    rc = main(["bench", "--case", "no_such_case", "--cache", str(tmp_path)])
+    assert rc == 1
+    assert "no_such_case" in capsys.readouterr().err
