@@ -97,7 +97,9 @@ def resample(motion, fps):
     if not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"fps must be positive, got {fps!r}")
     duration = (motion.n_frames - 1) / motion.fps
-    n = int(np.floor(duration * fps + 1e-9)) + 1
+    # BVH frame times are rounded (0.0083333333 s is 120.0000005 fps): a last frame
+    # that falls a hair past the end is still in
+    n = int(np.floor(duration * fps + 1e-6)) + 1
     out = sample_at(motion, np.arange(n) * motion.fps / fps)
     return Motion(out.skeleton, out.rotations, out.root, fps, motion.source)
 
