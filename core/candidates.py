@@ -45,6 +45,8 @@ class BPParams:
     flip_min_deg : parts closer than this to the image plane are not flipped.
     occluded_visible : a part with less than this visible fraction of its area
         is totally occluded and kept at its initial (reference) pose (§10).
+    message_samples : the contribution sum of eq. 9 runs over this many of
+        the sending part's heaviest samples (the rest weigh next to nothing).
     prior_deg : s.d. of a Gaussian prior on each part's turn away from its
         initial pose (beyond the paper: it seeks the smallest correction that
         explains the image, in the spirit of minimising E_D; 0 disables it).
@@ -55,18 +57,19 @@ class BPParams:
     lam: float = 0.9
     sigma0: float = 0.08
     a0: float = 0.5
-    rot_std0: float = 12.0
+    rot_std0: float = 6.0
     rot_std_min: float = 0.4
     temperature: float = 0.004
-    neighbour_fraction: float = 0.3
+    neighbour_fraction: float = 0.6
     chamfer_weight: float = 0.05
     candidates: int = 30
     flip_min_deg: float = 6.0
     occluded_visible: float = 0.05
     prior_deg: float = 25.0
+    message_samples: int = 64
 
     def __post_init__(self):
-        for name in ("samples", "iterations", "candidates"):
+        for name in ("samples", "iterations", "candidates", "message_samples"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v < 1:
                 raise InputError(f"BP parameter {name} must be a whole number >= 1, got {v!r}")
@@ -200,23 +203,31 @@ def _bend_ok(frame, parent, child, r_parent, r_child):
     lo, hi = frame.body.bend_range[child]
     if np.isnan(lo):
         return None
-    ap = r_parent @ frame.axis[parent]
-    ac = r_child @ frame.axis[child]
-    cos = np.clip(ap @ ac.T, -1.0, 1.0)
-    ang = np.degrees(np.arccos(cos))
-    return (ang >= lo) & (ang <= hi)
+    ap = (r_parent @ frame.axis[parent]).astype(np.float32)
+    ac = (r_child @ frame.axis[child]).astype(np.float32)
+    cos = ap @ ac.T  # angle in [lo, hi]  <=>  cos in [cos hi, cos lo]
+    return (cos <= np.cos(np.radians(lo)) + 1e-6) & (cos >= np.cos(np.radians(hi)) - 1e-6)
 
 
 def _log_psi(frame, parent, child, rp, xp, rc, xc, sigma, log_a):
-    """(Np, Nc) log ψ between parent samples and child samples."""
-    joint = xp + np.einsum("nab,b->na", rp, frame.attach[child])  # (Np, 3)
-    d2 = (np.sum(joint ** 2, 1)[:, None] + np.sum(xc ** 2, 1)[None, :]
+    """(Np, Nc) float32 log ψ between parent samples and child samples."""
+    joint = (xp + np.einsum("nab,b->na", rp, frame.attach[child])).astype(np.float32)
+    xc = xc.astype(np.float32)
+    d2 = (np.einsum("na,na->n", joint, joint)[:, None] + np.einsum("na,na->n", xc, xc)[None, :]
           - 2.0 * joint @ xc.T)
-    out = -np.maximum(d2, 0.0) / (sigma * sigma)
+    out = np.maximum(d2, 0.0)
+    out *= np.float32(-1.0 / (sigma * sigma))
     ok = _bend_ok(frame, parent, child, rp, rc)
     if ok is not None:
-        out = out + np.where(ok, 0.0, log_a)
+        out[~ok] += np.float32(log_a)
     return out
+
+
+def _top(weights, m):
+    """Indices of the m largest entries of (N,) weights (all when N <= m)."""
+    if len(weights) <= m:
+        return slice(None)
+    return np.argpartition(weights, -m)[-m:]
 
 
 def estimate_parts(obs, camera, body, init_rotations, init_origins, geometry, params=None, *,
@@ -294,7 +305,7 @@ def estimate_parts(obs, camera, body, init_rotations, init_origins, geometry, pa
                 if nb:
                     use = rng.random(n) < params.neighbour_fraction
                     use[0] = False
-                    src = rng.choice(nb, size=n)
+                    src = np.asarray(nb)[rng.integers(len(nb), size=n)]
                     for q in nb:
                         take = use & (src == q)
                         if not take.any():
@@ -314,13 +325,16 @@ def estimate_parts(obs, camera, body, init_rotations, init_origins, geometry, pa
                     for h in frame.neighbours[q]:
                         if h != p and (h, q) in msgs:
                             inc += msgs[(h, q)]
+                    # eq. 9's sum is carried by q's heaviest samples: keep those
+                    top = _top(inc, params.message_samples)
+                    inc = inc[top].astype(np.float32)
                     if body.parent[p] == q:
-                        lp = _log_psi(frame, q, p, rots[q], orig[q], new_r[p], new_o[p],
-                                      sigma, log_a)            # (Nq, Np)
+                        lp = _log_psi(frame, q, p, rots[q, top], orig[q, top], new_r[p],
+                                      new_o[p], sigma, log_a)  # (Mq, Np)
                         new_msgs[(q, p)] = logsumexp(inc[:, None] + lp, axis=0)
                     else:
-                        lp = _log_psi(frame, p, q, new_r[p], new_o[p], rots[q], orig[q],
-                                      sigma, log_a)            # (Np, Nq)
+                        lp = _log_psi(frame, p, q, new_r[p], new_o[p], rots[q, top],
+                                      orig[q, top], sigma, log_a)  # (Np, Mq)
                         new_msgs[(q, p)] = logsumexp(inc[None, :] + lp, axis=1)
             msgs = new_msgs
             rots, orig = new_r, new_o

@@ -272,18 +272,19 @@ class PartScorer:
         return region + self.chamfer_weight * edge[:, 0] / obs.perimeter
 
     def _outside_siblings(self, pts, a, b, *, earlier_only):
-        """(N, Cp, K) 1 where a point of capsule c lies outside the part's others."""
-        n, cp, _, k = pts.shape
-        keep = np.ones((n, cp, k), dtype=np.float32)
-        for c in range(cp):
-            for o in range(cp):
-                if o == c or (earlier_only and o > c):
-                    continue
-                p = pts[:, c] - a[:, o, :, None]          # (N, 2, K)
-                d = (b[:, o] - a[:, o])[:, :, None]        # (N, 2, 1)
-                dd = np.maximum(np.sum(d * d, axis=1), 1e-9)
-                u = np.clip(np.sum(p * d, axis=1) / dd, 0.0, 1.0)
-                q = p - u[:, None] * d
-                inside = np.sum(q * q, axis=1) < self.radius[o] ** 2
-                keep[:, c] *= ~inside
-        return keep
+        """(N, Cp, K) 1 where a point of capsule c lies outside the part's others.
+
+        pts (N, Cp, 2, K) points of each capsule; a, b (N, Cp, 2) capsule ends.
+        """
+        cp = pts.shape[1]
+        p = pts[:, :, None] - a[:, None, :, :, None]          # (N, Cp, Cp, 2, K): c vs o
+        d = (b - a)[:, None, :, :, None]                       # (N, 1, Cp, 2, 1)
+        dd = np.maximum(np.sum(d * d, axis=3), 1e-9)           # (N, 1, Cp, 1)
+        u = np.clip(np.sum(p * d, axis=3) / dd, 0.0, 1.0)      # (N, Cp, Cp, K)
+        q = p - u[:, :, :, None] * d
+        inside = np.sum(q * q, axis=3) < (self.radius ** 2)[None, None, :, None]
+        pair = ~np.eye(cp, dtype=bool)
+        if earlier_only:
+            pair &= np.tri(cp, k=-1, dtype=bool)               # o < c
+        inside &= pair[None, :, :, None]
+        return (~inside.any(axis=2)).astype(np.float32)
