@@ -1,0 +1,198 @@
+"""core.body: part maps on real skeletons, bad maps, pose_parts, d_B, part geometry."""
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sportsreg.core import rotations as rot
+from sportsreg.core.body import Body, load_part_map, part_maps
+from sportsreg.core.bvh import read_bvh
+from sportsreg.core.errors import InputError
+
+REPO = Path(__file__).resolve().parents[2]
+SAMPLE = REPO / "data" / "sample" / "golf_cmu64_01.bvh"
+MOCAP = Path(os.environ.get("SPORTSREG_SHARED", REPO.parent / "shared")) / "data" / "mocap"
+
+
+@pytest.fixture(scope="module")
+def golf():
+    return read_bvh(SAMPLE, scale=0.05644).frames(slice(0, 448, 16))
+
+
+@pytest.fixture(scope="module")
+def body(golf):
+    return Body.from_skeleton(golf.skeleton)
+
+
+def _cmu_map():
+    return next(p for p in part_maps() if p.endswith("parts_cmu31.json"))
+
+
+def _check_body(body, skeleton):
+    assert body.skeleton is skeleton
+    p = body.n_parts
+    assert body.joint.shape == (p,) and body.parent.shape == (p,)
+    assert body.parent[0] == -1 and body.joint[0] == 0
+    assert np.all(body.parent[1:] >= 0)
+    # a part's parent part holds the drive joint's parent joint
+    for k in range(1, p):
+        assert body.joint_part[skeleton.parents[body.joint[k]]] == body.parent[k]
+    # every joint belongs to its nearest drive ancestor's part
+    for j in range(skeleton.n_joints):
+        a = j
+        while a not in body.joint:
+            a = skeleton.parents[a]
+        assert body.names[body.joint_part[j]] == body.names[list(body.joint).index(a)]
+    assert np.all(body.cap_radius > 0) and len(body.cap_part) == len(body.cap_points)
+    axis = body.axis_local()
+    np.testing.assert_allclose(np.linalg.norm(axis, axis=1), 1.0)
+
+
+def test_from_skeleton_cmu(golf, body):
+    assert body.n_parts == 15
+    assert {"pelvis", "torso", "head", "left_forearm", "right_shank"} <= set(body.names)
+    _check_body(body, golf.skeleton)
+    # pelvis and torso compare whole rotations, limbs their axes
+    assert body.full_frame[body.names.index("pelvis")]
+    assert not body.full_frame[body.names.index("left_forearm")]
+    # radii scale with the skeleton's height: a twice-as-tall body, twice the radii
+    big = Body.from_skeleton(golf.scaled(2.0).skeleton)
+    np.testing.assert_allclose(big.cap_radius, 2.0 * body.cap_radius)
+
+
+def test_from_skeleton_retarget58():
+    path = MOCAP / "golf_cmu64_01_retarget58.bvh"
+    if not path.is_file():
+        pytest.skip(f"no {path} (set SPORTSREG_SHARED to the shared folder)")
+    m = read_bvh(path, scale=0.01)
+    assert m.skeleton.n_joints == 59
+    b = Body.from_skeleton(m.skeleton)
+    assert b.n_parts == 15
+    _check_body(b, m.skeleton)
+
+
+def test_part_map_naming_a_missing_joint(tmp_path, golf):
+    data = json.loads(Path(_cmu_map()).read_text())
+    data["parts"][4]["joint"] = "LeftElbowXYZ"
+    path = tmp_path / "parts_bad.json"
+    path.write_text(json.dumps(data))
+    with pytest.raises(InputError) as e:
+        Body.from_skeleton(golf.skeleton, path)
+    assert "'LeftElbowXYZ'" in str(e.value)
+    assert "parts_bad.json" in str(e.value)
+    # a capsule end naming a missing joint, passed as a dict
+    data = json.loads(Path(_cmu_map()).read_text())
+    data["parts"][2]["capsules"][0][1] = "Nose"
+    with pytest.raises(InputError, match="'Nose'"):
+        Body.from_skeleton(golf.skeleton, data)
+
+
+def test_part_map_structure_errors(tmp_path):
+    bad = tmp_path / "broken.json"
+    bad.write_text('{"parts": [\n  {"name": "x",}\n]}')
+    with pytest.raises(InputError) as e:
+        load_part_map(bad)
+    assert e.value.line == 2
+    empty = tmp_path / "empty.json"
+    empty.write_text('{"parts": []}')
+    with pytest.raises(InputError, match="no 'parts'"):
+        load_part_map(empty)
+    nojoint = tmp_path / "nojoint.json"
+    nojoint.write_text('{"parts": [{"name": "pelvis", "end": "Spine", "capsules": []}]}')
+    with pytest.raises(InputError, match="'joint'"):
+        load_part_map(nojoint)
+
+
+def test_pose_parts_with_current_rotations_is_identity(golf, body):
+    g, x = golf.forward_kinematics()
+    r, _ = body.part_frames(g, x)
+    out = body.pose_parts(golf.rotations, r)
+    np.testing.assert_allclose(out, golf.rotations, atol=1e-9)
+
+
+def test_pose_parts_puts_parts_where_wanted(golf, body):
+    g, x = golf.forward_kinematics()
+    r, _ = body.part_frames(g, x)
+    turn = rot.axis_angle_to_matrix(np.random.default_rng(0).normal(0, 0.5, r.shape[:-2] + (3,)))
+    want = turn @ r
+    out = body.pose_parts(golf.rotations, want)
+    g2, x2 = golf.skeleton.forward_kinematics(out, golf.root)
+    np.testing.assert_allclose(body.part_frames(g2, x2)[0], want, atol=1e-9)
+    # joints inside a part keep their local rotations
+    inner = np.setdiff1d(np.arange(golf.skeleton.n_joints), body.joint)
+    np.testing.assert_array_equal(out[:, inner], golf.rotations[:, inner])
+    # the parts are rigid: their shapes in their own frames do not change
+    for a, b in zip(body.part_geometry(g, x), body.part_geometry(g2, x2)):
+        np.testing.assert_allclose(a, b, atol=1e-9)
+
+
+def test_pose_parts_subset_moves_children_along(golf, body):
+    g, x = golf.forward_kinematics()
+    r, _ = body.part_frames(g, x)
+    p = body.names.index("left_upper_arm")
+    child = body.names.index("left_forearm")
+    turn = rot.axis_rotation("Z", np.radians(30.0))
+    out = body.pose_parts(golf.rotations, turn @ r[:, [p]], parts=[p])
+    g2, x2 = golf.skeleton.forward_kinematics(out, golf.root)
+    r2, _ = body.part_frames(g2, x2)
+    np.testing.assert_allclose(r2[:, p], turn @ r[:, p], atol=1e-9)
+    # the forearm keeps its local rotation, so it turns with the upper arm
+    np.testing.assert_allclose(r2[:, child], turn @ r[:, child], atol=1e-9)
+    others = [k for k in range(body.n_parts)
+              if not golf.skeleton.is_ancestor(body.joint[p], body.joint[k])]
+    np.testing.assert_allclose(r2[:, others], r[:, others], atol=1e-9)
+
+
+def test_posture_error_identical_is_zero(golf, body):
+    g, x = golf.forward_kinematics()
+    r, _ = body.part_frames(g, x)
+    err = body.posture_error(r, r)
+    assert err.shape == (golf.n_frames, body.n_parts)
+    np.testing.assert_allclose(err, 0.0, atol=1e-4)
+
+
+def test_posture_error_hand_worked_90_degrees(body):
+    p = body.n_parts
+    eye = np.tile(np.eye(3), (p, 1, 1))
+    axis = body.axis_local()
+    # a quarter turn of every part about its own long axis
+    twist = rot.axis_angle_to_matrix(axis * (np.pi / 2))
+    err = body.posture_error(eye, twist)
+    np.testing.assert_allclose(err[body.full_frame], 90.0, atol=1e-6)   # torso: seen
+    np.testing.assert_allclose(err[~body.full_frame], 0.0, atol=1e-4)   # limbs: not seen
+    # a quarter turn about an axis perpendicular to the long one
+    perp = np.cross(axis, np.where(np.abs(axis[:, :1]) < 0.9, [1.0, 0, 0], [0, 1.0, 0]))
+    perp /= np.linalg.norm(perp, axis=1, keepdims=True)
+    bend = rot.axis_angle_to_matrix(perp * (np.pi / 2))
+    np.testing.assert_allclose(body.posture_error(eye, bend), 90.0, atol=1e-6)
+    # 45° bend on one part only: only that part's error moves
+    k = body.names.index("right_forearm")
+    some = eye.copy()
+    some[k] = rot.axis_angle_to_matrix(perp[k] * (np.pi / 4))
+    want = np.zeros(p)
+    want[k] = 45.0
+    np.testing.assert_allclose(body.posture_error(eye, some), want, atol=1e-4)
+
+
+def test_part_geometry_consistency(golf, body):
+    g, x = golf.forward_kinematics()
+    attach, end, caps = body.part_geometry(g, x)
+    r, o = body.part_frames(g, x)
+    n = golf.n_frames
+    assert attach.shape == (n, body.n_parts, 3) and end.shape == (n, body.n_parts, 3)
+    assert caps.shape == (n, len(body.cap_part), 2, 3)
+    np.testing.assert_array_equal(attach[:, 0], 0.0)
+    for k in range(1, body.n_parts):
+        q = body.parent[k]
+        # the child's origin is the parent's origin plus the attach point in its frame
+        np.testing.assert_allclose(o[:, q] + np.einsum("nab,nb->na", r[:, q], attach[:, k]),
+                                   o[:, k], atol=1e-9)
+    # the end point, back in the world, is the named joint or tip
+    tips = golf.skeleton.tip_positions(g, x)
+    for k in range(body.n_parts):
+        j, is_tip = body.end[k]
+        world = o[:, k] + np.einsum("nab,nb->na", r[:, k], end[:, k])
+        np.testing.assert_allclose(world, tips[:, j] if is_tip else x[:, j], atol=1e-9)
