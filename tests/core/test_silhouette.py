@@ -1,0 +1,177 @@
+"""core.silhouette: capsule rasterising, edges, d_S, and PartScorer against exact rendering."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sportsreg.core import silhouette as sil
+from sportsreg.core.body import Body
+from sportsreg.core.bvh import read_bvh
+from sportsreg.core.camera import Camera
+
+REPO = Path(__file__).resolve().parents[2]
+SAMPLE = REPO / "data" / "sample" / "golf_cmu64_01.bvh"
+
+
+# ------------------------------------------------------------------ render_mask
+
+def test_capsule_area():
+    r, length = 7.5, 60.0
+    mask = sil.render_mask([[[20.3, 30.6], [20.3 + length, 30.6]]], [r], (100, 60))
+    assert mask.shape == (60, 100) and mask.dtype == bool
+    want = 2 * r * length + np.pi * r * r
+    assert mask.sum() == pytest.approx(want, rel=0.03)
+    # bounded by the capsule's box
+    ys, xs = np.nonzero(mask)
+    assert xs.min() >= 20.3 - r and xs.max() <= 20.3 + length + r
+    assert ys.min() >= 30.6 - r and ys.max() <= 30.6 + r
+
+
+def test_pixel_centre_convention_by_hand():
+    # a disk of radius 1 about pixel (x=5, y=3): the centre and its 4 neighbours
+    # (at distance exactly 1: inside), not the diagonals (sqrt 2)
+    mask = sil.render_mask([[[5.0, 3.0], [5.0, 3.0]]], [1.0], (9, 7))
+    want = np.zeros((7, 9), bool)
+    want[3, 4:7] = True
+    want[2:5, 5] = True
+    np.testing.assert_array_equal(mask, want)
+    # a disk of radius 0.6 half way between pixel centres x=5 and x=6 covers both
+    mask = sil.render_mask([[[5.5, 3.0], [5.5, 3.0]]], [0.6], (9, 7))
+    assert np.array_equal(np.argwhere(mask), [[3, 5], [3, 6]])
+    # a thin horizontal segment along y = 2 from x = 1 to x = 4
+    mask = sil.render_mask([[[1.0, 2.0], [4.0, 2.0]]], [0.4], (9, 7))
+    assert np.array_equal(np.argwhere(mask), [[2, 1], [2, 2], [2, 3], [2, 4]])
+
+
+def test_render_mask_clips_and_unions():
+    # partly outside the image, and two capsules overlapping
+    mask = sil.render_mask([[[-5.0, 5.0], [3.0, 5.0]], [[2.0, 5.0], [2.0, 5.0]]], [2.0, 3.0],
+                           (10, 10))
+    one = sil.render_mask([[[-5.0, 5.0], [3.0, 5.0]]], [2.0], (10, 10))
+    two = sil.render_mask([[[2.0, 5.0], [2.0, 5.0]]], [3.0], (10, 10))
+    np.testing.assert_array_equal(mask, one | two)
+    assert not sil.render_mask([[[-50.0, -50.0], [-40.0, -50.0]]], [3.0], (10, 10)).any()
+
+
+# ------------------------------------------------------------------ edges and d_S
+
+def test_mask_edges_on_a_square():
+    m = np.zeros((9, 9), bool)
+    m[2:7, 2:7] = True
+    e = sil.mask_edges(m)
+    want = m.copy()
+    want[3:6, 3:6] = False
+    np.testing.assert_array_equal(e, want)
+    assert e.sum() == 16
+    # the image border counts as background: a 4x3 block in the corner of a 4x4
+    # image has edges on the border rows and column too, only (1, 1), (2, 1) inside
+    block = np.zeros((4, 4), bool)
+    block[:, :3] = True
+    want = block.copy()
+    want[1:3, 1] = False
+    np.testing.assert_array_equal(sil.mask_edges(block), want)
+
+
+def _blob(size=(80, 60)):
+    return sil.render_mask([[[30.0, 20.0], [50.0, 40.0]], [[25.0, 40.0], [45.0, 25.0]]],
+                           [6.0, 4.0], size)
+
+
+def test_silhouette_distance_zero_for_identical():
+    m = _blob()
+    obs = sil.Observation.from_mask(m)
+    assert sil.silhouette_distance(m, obs) == 0.0
+    assert obs.area == m.sum()
+    assert obs.perimeter == sil.mask_edges(m).sum()
+
+
+def test_silhouette_distance_grows_with_shift():
+    m = _blob()
+    obs = sil.Observation.from_mask(m)
+    d = [sil.silhouette_distance(np.roll(m, s, axis=1), obs) for s in (0, 1, 2, 4, 8, 16)]
+    assert d[0] == 0.0
+    assert np.all(np.diff(d) > 0), d
+    # the region term alone for a shift of 2 is |S xor S'| / |S'|
+    shifted = np.roll(m, 2, axis=1)
+    region = np.count_nonzero(shifted ^ m) / m.sum()
+    assert sil.silhouette_distance(shifted, obs, chamfer_weight=0.0) == pytest.approx(region)
+
+
+def test_silhouette_distance_chamfer_by_hand():
+    # two squares, one 3 px to the right of the other: every edge pixel of one is 3 px
+    # or less from the other's edges; the vertical sides are exactly 3 px apart
+    a = np.zeros((30, 30), bool)
+    a[10:20, 5:15] = True
+    b = np.roll(a, 3, axis=1)
+    obs = sil.Observation.from_mask(a)
+    d = sil.silhouette_distance(b, obs, chamfer_weight=1.0)
+    region = np.count_nonzero(a ^ b) / a.sum()
+    chamfer = d - region
+    assert 0.5 < chamfer <= 3.0
+
+
+# ------------------------------------------------------------------ PartScorer vs exact
+
+@pytest.fixture(scope="module")
+def scene():
+    m = read_bvh(SAMPLE, scale=0.05644)
+    body = Body.from_skeleton(m.skeleton)
+    g, x = m.skeleton.forward_kinematics(m.rotations[200], m.root[200])
+    cam = Camera(azimuth=0, elevation=0, scale=100.0, size=(200, 240)).looking_at(x[0])
+    ends, radius = sil.project_capsules(body, g, x, cam)
+    mask = sil.render_mask(ends, radius, cam.size)
+    return body, cam, ends, radius, sil.Observation.from_mask(mask)
+
+
+def _moves(part_ends):
+    """The part's 2-D capsules shifted across its first capsule and turned about its start."""
+    a, b = part_ends[0, 0], part_ends[0, 1]
+    d = (b - a) / np.linalg.norm(b - a)
+    n = np.array([-d[1], d[0]])
+    out = [part_ends + s * n for s in (0.0, 2.0, 4.0, 7.0, 11.0, 16.0)]
+    for deg in (10.0, 25.0):
+        t = np.radians(deg)
+        r = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+        out.append((part_ends - a) @ r.T + a)
+    return np.stack(out)
+
+
+@pytest.mark.parametrize("part", ["head", "torso", "right_thigh"])
+def test_part_scorer_agrees_with_exact_rendering(scene, part):
+    body, cam, ends, radius, obs = scene
+    p = body.names.index(part)
+    sel = body.cap_part == p
+    others = sil.render_mask(ends[~sel], radius[~sel], cam.size)
+    base = float(np.count_nonzero(others ^ obs.mask))
+    moves = _moves(ends[sel])
+    scorer = sil.PartScorer(radius[sel], chamfer_weight=0.0)
+    box = scorer.box(moves, radius[sel], obs.size)
+    fast = scorer.score(moves, scorer.maps(obs, others, box), obs, base)
+    exact = []
+    for e in moves:
+        every = ends.copy()
+        every[sel] = e
+        exact.append(np.count_nonzero(sil.render_mask(every, radius, cam.size) ^ obs.mask)
+                     / obs.area)
+    exact = np.array(exact)
+    assert exact[0] == 0.0 and np.all(np.diff(exact[:6]) > 0)     # the case discriminates
+    np.testing.assert_array_equal(np.argsort(fast), np.argsort(exact))
+    # within 1.5 % of the body's area of the exact region term (the range is ~20 %)
+    np.testing.assert_allclose(fast, exact, atol=0.015)
+
+
+def test_part_scorer_chamfer_term_rewards_edges(scene):
+    # with the region term the same, contours lying on the observed edges score lower
+    body, cam, ends, radius, obs = scene
+    p = body.names.index("head")
+    sel = body.cap_part == p
+    others = sil.render_mask(ends[~sel], radius[~sel], cam.size)
+    base = float(np.count_nonzero(others ^ obs.mask))
+    moves = _moves(ends[sel])
+    plain = sil.PartScorer(radius[sel], chamfer_weight=0.0)
+    edged = sil.PartScorer(radius[sel], chamfer_weight=0.05)
+    box = plain.box(moves, radius[sel], obs.size)
+    maps = plain.maps(obs, others, box)
+    extra = edged.score(moves, maps, obs, base) - plain.score(moves, maps, obs, base)
+    assert extra[0] < 0 < extra[5]
