@@ -1,0 +1,163 @@
+"""core.candidates: BP parameters, frame_candidates on core-rendered golf frames."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sportsreg.core import rotations as rot
+from sportsreg.core import silhouette as sil
+from sportsreg.core.body import Body
+from sportsreg.core.bvh import read_bvh
+from sportsreg.core.camera import Camera
+from sportsreg.core.candidates import BPParams, frame_candidates
+from sportsreg.core.errors import InputError
+
+REPO = Path(__file__).resolve().parents[2]
+SAMPLE = REPO / "data" / "sample" / "golf_cmu64_01.bvh"
+SMALL = BPParams(samples=40, iterations=6)
+# parts with no joint of their own off their axis, whose child attaches at their end:
+# flipping them cannot move anything else in the image
+LIMBS = {"left_upper_arm", "left_forearm", "right_upper_arm", "right_forearm",
+         "left_thigh", "left_shank", "right_thigh", "right_shank"}
+
+
+# ------------------------------------------------------------------ parameters
+
+def test_defaults_are_the_papers():
+    p = BPParams()
+    assert (p.samples, p.iterations, p.lam) == (300, 40, 0.9)
+
+
+@pytest.mark.parametrize("name, value", [
+    ("samples", 0), ("samples", 2.5), ("iterations", 0), ("candidates", -1),
+    ("lam", 0.0), ("lam", 1.5), ("lam", float("nan")), ("lam", -0.1),
+    ("a0", 0.0), ("neighbour_fraction", 1.2),
+    ("sigma0", 0.0), ("temperature", float("nan")), ("rot_std0", -1.0),
+    ("prior_deg", float("inf")),
+])
+def test_bad_parameters_name_themselves(name, value):
+    with pytest.raises(InputError, match=name):
+        BPParams(**{name: value})
+
+
+def test_lam_one_is_allowed():
+    assert BPParams(lam=1.0).lam == 1.0
+
+
+# ------------------------------------------------------------------ one frame
+
+@pytest.fixture(scope="module")
+def golf():
+    m = read_bvh(SAMPLE, scale=0.05644)
+    body = Body.from_skeleton(m.skeleton)
+    cam = Camera(azimuth=0, elevation=0, scale=80.0, size=(160, 200)).looking_at(m.root[0])
+    return m, body, cam
+
+
+def _frame(golf, t):
+    m, body, cam = golf
+    local, root = m.rotations[t], m.root[t]
+    g, x = m.skeleton.forward_kinematics(local, root)
+    ends, radius = sil.project_capsules(body, g, x, cam)
+    obs = sil.Observation.from_mask(sil.render_mask(ends, radius, cam.size))
+    return obs, local, root, body.part_frames(g, x)[0]
+
+
+@pytest.fixture(scope="module")
+def run330(golf):
+    obs, local, root, truth = _frame(golf, 330)
+    cands, beliefs = frame_candidates(obs, golf[2], golf[1], local, root, SMALL, rng=1)
+    return cands, beliefs, truth
+
+
+def test_candidate_shapes_and_count(golf, run330):
+    m, body, _ = golf
+    cands, beliefs, _ = run330
+    k = len(cands.flips)
+    assert 1 < k <= SMALL.candidates
+    assert cands.part_rotations.shape == (k, body.n_parts, 3, 3)
+    assert cands.local_rotations.shape == (k, m.skeleton.n_joints, 3, 3)
+    assert cands.positions.shape == (k, m.skeleton.n_joints, 3) and cands.root.shape == (k, 3)
+    assert cands.flips[0] == ()
+    assert len(set(cands.flips)) == k
+    assert beliefs.rotations.shape == (body.n_parts, SMALL.samples, 3, 3)
+    np.testing.assert_allclose(np.exp(beliefs.log_weights).sum(1), 1.0, atol=1e-9)
+    # positions are the candidates' own forward kinematics
+    _, x = m.skeleton.forward_kinematics(cands.local_rotations, cands.root)
+    np.testing.assert_allclose(cands.positions, x, atol=1e-12)
+
+
+def test_fewer_candidates_when_asked(golf):
+    obs, local, root, _ = _frame(golf, 330)
+    params = BPParams(samples=20, iterations=2, candidates=4)
+    cands, _ = frame_candidates(obs, golf[2], golf[1], local, root, params, rng=0)
+    assert len(cands.flips) <= 4
+
+
+def test_limb_flips_share_one_frontal_projection(golf, run330):
+    _, body, cam = golf
+    cands, _, _ = run330
+    px = cam.project(cands.positions)
+    limb_only = [k for k, f in enumerate(cands.flips)
+                 if f and all(body.names[p] in LIMBS for p in f)]
+    assert limb_only, cands.flips
+    for k in limb_only:
+        np.testing.assert_allclose(px[k], px[0], atol=1e-6, err_msg=str(cands.flips[k]))
+    # and the flipped limbs really changed in depth
+    for k in limb_only:
+        p = cands.flips[k][0]
+        d0, d1 = cam.depth(cands.part_rotations[[0, k], p] @ body.axis_local()[p])
+        assert np.sign(d0) == -np.sign(d1) and abs(d0) > 0.05
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "posture_candidates flips rigid parts with joints off their axis (the torso's "
+    "shoulders, the head's Neck1/Head, the hands' fingers): flipping the torso moves both "
+    "arms by ~6 px in the image, so not every candidate shares the frontal projection"))
+def test_every_candidate_shares_one_frontal_projection(golf, run330):
+    _, _, cam = golf
+    cands, _, _ = run330
+    px = cam.project(cands.positions)
+    np.testing.assert_allclose(px, np.broadcast_to(px[:1], px.shape), atol=1e-6)
+
+
+def test_first_candidate_keeps_the_reference_depth_signs(golf, run330):
+    _, body, cam = golf
+    cands, _, truth = run330
+    ref_depth = cam.depth(body.part_axes(truth))
+    first = cam.depth(body.part_axes(cands.part_rotations[0]))
+    clear = (np.abs(ref_depth) > 0.1) & (np.abs(first) > 1e-6)
+    clear[0] = False                       # the root part keeps its estimate as is
+    assert clear.sum() >= 4
+    np.testing.assert_array_equal(np.sign(first[clear]), np.sign(ref_depth[clear]))
+
+
+def test_same_seed_same_result(golf, run330):
+    obs, local, root, _ = _frame(golf, 330)
+    cands, beliefs, _ = run330
+    again, b2 = frame_candidates(obs, golf[2], golf[1], local, root, SMALL, rng=1)
+    assert again.flips == cands.flips
+    np.testing.assert_array_equal(again.local_rotations, cands.local_rotations)
+    np.testing.assert_array_equal(b2.log_weights, beliefs.log_weights)
+    other, b3 = frame_candidates(obs, golf[2], golf[1], local, root, SMALL, rng=2)
+    assert not np.array_equal(b3.rotations, beliefs.rotations)
+
+
+def test_deviated_init_is_corrected(golf):
+    m, body, cam = golf
+    rng = np.random.default_rng(5)
+    init_err, best_err = [], []
+    for t in (100, 250, 330):
+        obs, local, root, truth = _frame(golf, t)
+        axis = rng.normal(size=(body.n_parts, 3))
+        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+        sign = rng.choice([-1.0, 1.0], body.n_parts)
+        start = rot.axis_angle_to_matrix(axis * sign[:, None] * np.radians(15.0)) @ truth
+        init_local = body.pose_parts(local, start)
+        cands, _ = frame_candidates(obs, cam, body, init_local, root, SMALL, rng=1)
+        init_err.append(body.posture_error(start, truth).mean())
+        best_err.append(body.posture_error(cands.part_rotations, truth[None]).mean(-1).min())
+    init_err, best_err = np.array(init_err), np.array(best_err)
+    assert np.all(best_err < init_err), (init_err, best_err)
+    assert np.mean(init_err - best_err) > 1.0, (init_err, best_err)
