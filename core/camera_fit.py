@@ -1,0 +1,659 @@
+"""Stage 1 (§4): the scaled orthographic camera, fitted from the first video frames.
+
+The paper assumes a scaled orthographic camera and skips its estimation. Here
+the camera's scale (pixels per metre), image offset, azimuth and elevation
+(conventions of :mod:`.camera`) are fitted to the first video masks, taking
+the performer to start like the reference (a golfer at address, a fighter
+on guard):
+
+1. *Static fit.* The first ``frames`` masks are merged by a per-pixel
+   majority into one silhouette S'. For a grid of views (azimuth every
+   ``azimuth_step`` degrees, a few elevations) the scale comes in closed form
+   from the heights of S' and of the projected capsule body of the reference's
+   first posture, and the offset from the centres of their bounding boxes;
+   each view is scored by d_S (:func:`.silhouette.silhouette_distance`).
+2. *Refinement.* The best local minima of the grid (over azimuth), and the
+   mirror twin of the best one (below), are refined by a small stochastic
+   local search over the free parameters, scored by d_S against S'.
+3. *The segment that follows.* Hypotheses whose static scores are close are
+   told apart on the following video frames: each is scored by a monotone
+   DTW of the video masks against the reference's frames from C(0) = 0 under
+   a speed bound, and the lowest mean d_S along the path wins.
+
+What a silhouette can and cannot tell
+-------------------------------------
+* *Exact:* under a scaled orthographic camera the view (θ + 180°, -φ) sees
+  the body from exactly the opposite direction, so its silhouette is the exact
+  left-right mirror image of the one at (θ, φ). The two are confused only when
+  the silhouette is itself mirror symmetric.
+* *Twin (approximate):* a body that is mirror symmetric in a vertical plane
+  containing its facing direction has, at (θ, φ), the same silhouette as at
+  (θ', -φ) with θ' the azimuth reflected through that plane (θ' = -θ for a
+  body facing ±X, as the CMU golfer; the plane is estimated from the
+  reference's first posture). Front view and back view are such twins. A
+  static, nearly symmetric start (address) cannot separate them; motion that
+  is not symmetric (which arm swings back, and towards which side) can, and
+  that is what step 3 uses. A motion that stays symmetric (a standing jump)
+  leaves the twin unresolved and the fit is flagged ``ambiguous``.
+* Near a side view the twin is nearly the same camera (θ' ≈ θ), so nothing
+  needs resolving but the sign of a small elevation, which changes the
+  silhouette little; the elevation is the least well determined parameter.
+* Scale and elevation trade against each other through the body's height
+  in the image (cos φ): an elevation error of 10° near φ = 10° moves the
+  scale by about 3 %.
+* The scale is that of the reference's body: if the performer is taller
+  than the reference by x %, the scale comes out x % higher. A body model
+  thicker than the performer biases it low (by about 2 % for core's capsule
+  body against the Blender body of ``sportsreg synth``).
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .body import Body
+from .camera import Camera, view_matrix
+from .errors import InputError, SportsRegError
+from .motion import Motion
+from .silhouette import Observation, project_capsules, render_mask
+
+__all__ = ["CameraHypothesis", "CameraFit", "estimate_camera", "twin_azimuth"]
+
+_ELEVATIONS = (-10.0, 0.0, 10.0, 20.0, 30.0)
+_MIN_PIXELS = 20          # fewer foreground pixels than this is "no person"
+_ELEVATION_LIMITS = (-60.0, 80.0)
+
+
+@dataclass(frozen=True)
+class CameraHypothesis:
+    """One view tried by :func:`estimate_camera`.
+
+    Attributes
+    ----------
+    camera : Camera
+    score : float, d_S of the reference's first posture against the merged
+        first masks (the static fit).
+    follow_score : float, mean d_S along the best DTW path over the
+        following frames (NaN when the hypothesis was not a contender).
+    origin : str, how it was found: ``"grid"`` (a local minimum of the grid)
+        or ``"twin"`` (the mirror twin of the best grid view).
+    """
+
+    camera: Camera
+    score: float
+    follow_score: float = float("nan")
+    origin: str = "grid"
+
+
+@dataclass(frozen=True)
+class CameraFit:
+    """Result of :func:`estimate_camera`.
+
+    Attributes
+    ----------
+    camera : Camera, the chosen camera.
+    score : float, its static d_S (first posture against the merged first masks).
+    follow_score : float, its mean d_S over the following frames (NaN if the
+        following frames were not needed or not available).
+    alternatives : tuple of CameraHypothesis, every refined hypothesis, the
+        chosen one first, then by the score that decided.
+    ambiguous : bool, True when a hypothesis with a clearly different view
+        (azimuth or elevation) scores within ``margin`` of the chosen one.
+    fixed : tuple of str, the parameters the user fixed.
+    """
+
+    camera: Camera
+    score: float
+    follow_score: float
+    alternatives: tuple
+    ambiguous: bool
+    fixed: tuple = field(default=())
+
+    def __post_init__(self):
+        if not isinstance(self.camera, Camera):
+            raise ValueError(f"camera must be a Camera, got {type(self.camera).__name__}")
+        object.__setattr__(self, "alternatives", tuple(self.alternatives))
+        object.__setattr__(self, "fixed", tuple(self.fixed))
+
+
+# --------------------------------------------------------------------------
+# input checks
+
+def _finite(name, value, *, positive=False):
+    if isinstance(value, (bool, np.bool_)):
+        raise InputError(f"{name} must be a number, got {value!r}")
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a number, got {value!r}") from None
+    if not np.isfinite(x):
+        raise InputError(f"{name} must be finite, got {value!r}")
+    if positive and x <= 0:
+        raise InputError(f"{name} must be positive, got {value!r}")
+    return x
+
+
+def _whole(name, value, minimum):
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise InputError(f"{name} must be a whole number, got {value!r}")
+    if value < minimum:
+        raise InputError(f"{name} must be at least {minimum}, got {value!r}")
+    return int(value)
+
+
+def _check_masks(masks):
+    """(T', H, W) bool, bool-like or numeric (person > 0.5) -> (T', H, W) bool."""
+    try:
+        m = np.asarray(masks)
+    except (TypeError, ValueError) as e:
+        raise InputError(f"masks must be a (T', H, W) array: {e}") from None
+    if m.ndim != 3:
+        raise InputError(f"masks must be a (T', H, W) array, got shape {m.shape}")
+    if m.shape[0] < 1 or m.shape[1] < 8 or m.shape[2] < 8:
+        raise InputError(f"masks must hold at least one 8x8 frame, got shape {m.shape}")
+    if m.dtype == bool:
+        return m
+    if not np.issubdtype(m.dtype, np.number):
+        raise InputError(f"masks must be boolean or numeric, got dtype {m.dtype}")
+    if np.issubdtype(m.dtype, np.floating) or np.issubdtype(m.dtype, np.complexfloating):
+        bad = ~np.isfinite(m)
+        if bad.any():
+            t = int(np.argwhere(bad)[0][0])
+            raise InputError(f"masks: frame {t} holds NaN or infinite values")
+    return np.real(m) > 0.5
+
+
+def _check_reference(reference):
+    if not isinstance(reference, Motion):
+        raise InputError(f"reference must be a Motion, got {type(reference).__name__}")
+    if reference.n_frames < 1:
+        raise InputError("reference has no frames", source=reference.source or None)
+    return reference
+
+
+# --------------------------------------------------------------------------
+# geometry
+
+def twin_azimuth(azimuth, facing):
+    """The azimuth that sees a mirror-symmetric body as `azimuth` does.
+
+    Parameters
+    ----------
+    azimuth : float or ndarray, degrees.
+    facing : float, the body's facing direction in the ground plane, degrees
+        from +X towards +Y (0 for a body facing +X).
+
+    Returns
+    -------
+    float or ndarray, degrees in [-180, 180): reflect the camera through the
+    vertical plane of the facing direction. With the elevation negated it
+    gives the twin view of the module notes.
+    """
+    # the reflection maps the image axes (right, up) of view (θ, φ) onto those
+    # of view (-θ - 2·facing, -φ), which looks from the other side of the plane
+    return _wrap(-np.asarray(azimuth, dtype=float) - 2.0 * facing)
+
+
+def _wrap(a):
+    return (np.asarray(a, dtype=float) + 180.0) % 360.0 - 180.0
+
+
+def _facing(positions, skeleton):
+    """Ground-plane facing of a posture, degrees from +X (0 when unknown).
+
+    The body's left-right axis is estimated from the two hip (or shoulder)
+    joints; the facing direction is perpendicular to it, chosen to point
+    where the head leans or the feet point.
+    """
+    names = [n.lower() for n in skeleton.names]
+
+    def pick(*keys):
+        for k, n in enumerate(names):
+            if all(key in n for key in keys):
+                return k
+        return None
+    pairs = [(pick("left", "upleg"), pick("right", "upleg")),
+             (pick("left", "arm"), pick("right", "arm")),
+             (pick("lhip"), pick("rhip"))]
+    for a, b in pairs:
+        if a is not None and b is not None:
+            lr = positions[a] - positions[b]                     # towards the left side
+            lr = np.array([lr[0], lr[1]])
+            if np.linalg.norm(lr) > 1e-6:
+                # facing = left-right axis turned clockwise by 90° (right-handed, +Z up)
+                forward = np.array([lr[1], -lr[0]])
+                return float(np.degrees(np.arctan2(forward[1], forward[0])))
+    return 0.0
+
+
+def _extent(ends, radius):
+    """(C, 2, 2) ends, (C,) radii -> (lo (2,), hi (2,)) bounding box of the capsules."""
+    r = np.asarray(radius, dtype=float)[:, None, None]
+    return (ends - r).reshape(-1, 2).min(0), (ends + r).reshape(-1, 2).max(0)
+
+
+def _mask_box(mask):
+    ys, xs = np.nonzero(mask)
+    return np.array([xs.min(), ys.min()], float), np.array([xs.max(), ys.max()], float)
+
+
+class _Window:
+    """The part of the image that scoring looks at: the person's box with a margin.
+
+    Renders and d_S are computed inside it only (pixels outside are ignored),
+    which is several times faster than the whole frame for a person that fills
+    a fraction of it.
+    """
+
+    def __init__(self, masks, size, *, margin=0.3):
+        lo, hi = _mask_box(np.any(masks, axis=0))
+        pad = margin * max(hi[1] - lo[1], hi[0] - lo[0]) + 4.0
+        w, h = size
+        self.x0, self.y0 = int(max(lo[0] - pad, 0)), int(max(lo[1] - pad, 0))
+        self.x1, self.y1 = int(min(hi[0] + pad, w - 1)), int(min(hi[1] + pad, h - 1))
+        self.shift = np.array([self.x0, self.y0], dtype=float)
+        self.size = (self.x1 - self.x0 + 1, self.y1 - self.y0 + 1)
+
+    def observe(self, mask):
+        return Observation.from_mask(mask[self.y0:self.y1 + 1, self.x0:self.x1 + 1])
+
+    def render(self, ends, radius):
+        """Capsules (C, 2, 2) px, (C,) px -> the model's Observation in the window."""
+        return Observation.from_mask(render_mask(ends - self.shift, radius, self.size))
+
+
+def _distance(model, obs, *, chamfer_weight=0.05):
+    """d_S between two Observations: `model` rendered, `obs` the video's.
+
+    The same number as :func:`.silhouette.silhouette_distance` of
+    ``model.mask`` against `obs` (a test holds them equal), with the model's
+    edge distance map computed once per render instead of once per pair.
+    """
+    region = np.count_nonzero(model.mask ^ obs.mask) / obs.area
+    if not model.edges.any():
+        return region + chamfer_weight * float(max(model.mask.shape))
+    to_obs = float(obs.distance[model.edges].mean())
+    to_model = float(model.distance[obs.edges].mean()) if obs.edges.any() else 0.0
+    return region + chamfer_weight * 0.5 * (to_obs + to_model)
+
+
+class _Problem:
+    """Postures paired with observed silhouettes, and the user's fixed values.
+
+    Parameter vector: [azimuth, elevation, log scale, anchor x, anchor y],
+    the anchor being the image position of the first posture's root (so that
+    turning or scaling the camera does not move the body off the mask).
+    """
+
+    def __init__(self, body, anchor, window, size, fixed, box):
+        self.body, self.anchor, self.window, self.size = body, anchor, window, size
+        self.fixed = fixed                    # name -> value
+        self.box = box                        # the static mask's bounding box
+        self.pairs = []                       # (G (J,3,3), X (J,3), Observation)
+        self.evaluations = 0
+
+    def camera(self, p):
+        az = self.fixed.get("azimuth", p[0])
+        el = float(np.clip(self.fixed.get("elevation", p[1]), *_ELEVATION_LIMITS))
+        s = self.fixed.get("scale", float(np.exp(p[2])))
+        if "offset" in self.fixed:
+            off = self.fixed["offset"]
+        else:
+            m = Camera(az, el, s, (0.0, 0.0), self.size).matrix
+            off = (p[3], p[4]) - m @ self.anchor
+        return Camera(float(_wrap(az)), el, s, tuple(off), self.size)
+
+    def initial(self, az, el):
+        """Closed-form log scale and anchor position for a view -> (5,) parameters.
+
+        The scale makes the first posture's projected height equal the static
+        mask's; the anchor puts the centres of their bounding boxes together.
+        """
+        g, x, _ = self.pairs[0]
+        unit = Camera(az, el, 1.0, (0.0, 0.0), self.size)
+        ends, radius = project_capsules(self.body, g, x, unit)
+        lo, hi = _extent(ends, radius)
+        mlo, mhi = self.box
+        s = self.fixed.get("scale")
+        if s is None:
+            s = (mhi[1] - mlo[1] + 1.0) / max(hi[1] - lo[1], 1e-6)
+        a0 = unit.matrix @ self.anchor                     # anchor at unit scale
+        if "offset" in self.fixed:
+            anchor_img = np.asarray(self.fixed["offset"]) + s * a0
+        else:
+            anchor_img = (mlo + mhi) / 2.0 - s * ((lo + hi) / 2.0 - a0)
+        return np.array([az, el, np.log(s), anchor_img[0], anchor_img[1]])
+
+    def score(self, p):
+        """Mean d_S over the pairs for parameters p (5,) -> float."""
+        self.evaluations += 1
+        cam = self.camera(p)
+        total = 0.0
+        for g, x, obs in self.pairs:
+            ends, radius = project_capsules(self.body, g, x, cam)
+            total += _distance(self.window.render(ends, radius), obs)
+        return total / len(self.pairs)
+
+
+def _free_mask(fixed):
+    """(5,) bool: which parameters the local search may move."""
+    free = np.ones(5, dtype=bool)
+    free[0] = "azimuth" not in fixed
+    free[1] = "elevation" not in fixed
+    free[2] = "scale" not in fixed
+    free[3:] = "offset" not in fixed
+    return free
+
+
+def _local_search(problem, p, score, *, rng, rounds=8, samples=12, shrink=0.65, spread=1.0):
+    """Stochastic local search around p: Gaussian steps that shrink after a round
+    without improvement. Returns the best (5,) parameters and their score.
+    """
+    free = _free_mask(problem.fixed)
+    if not free.any():
+        return p, score
+    height = problem.box[1][1] - problem.box[0][1] + 1.0
+    sigma = spread * np.array([6.0, 6.0, 0.04, 0.02 * height, 0.02 * height]) * free
+    best, best_score = np.array(p, dtype=float), score
+    for _ in range(rounds):
+        improved = False
+        for step in rng.normal(size=(samples, 5)) * sigma:
+            q = best + step
+            q[1] = np.clip(q[1], *_ELEVATION_LIMITS)
+            s = problem.score(q)
+            if s < best_score:
+                best, best_score, improved = q, s, True
+        if not improved:
+            sigma = sigma * shrink
+    return best, best_score
+
+
+# --------------------------------------------------------------------------
+# the segment that follows
+
+class _Segment:
+    """Video samples of the following frames and the reference frames they may match.
+
+    Video samples spread over the first ``seconds`` of the clip are matched
+    to reference frames by a DTW that starts at C(0) = 0, never goes back,
+    and advances at most ``max_speed`` reference seconds per video second.
+    """
+
+    def __init__(self, masks, reference, window, *, fps, samples, seconds, max_speed):
+        n_video = masks.shape[0]
+        last = min(n_video - 1, int(round(seconds * fps)))
+        vi = np.unique(np.round(np.linspace(0, last, samples)).astype(int))
+        self.vi = vi[masks[vi].reshape(len(vi), -1).sum(1) >= _MIN_PIXELS]
+        r_last = min(reference.n_frames - 1,
+                     int(np.ceil(max_speed * self.vi[-1] / fps * reference.fps))
+                     if len(self.vi) else 0)
+        self.ri = np.unique(np.round(np.linspace(0, r_last, 2 * len(self.vi))).astype(int))
+        self.obs = [window.observe(masks[i]) for i in self.vi]
+        self.g, self.x = reference.skeleton.forward_kinematics(
+            reference.rotations[self.ri], reference.root[self.ri])
+        self.times = self.ri / reference.fps
+        step = self.times[1] - self.times[0] if len(self.ri) > 1 else 0.0
+        self.reach = max_speed * np.diff(self.vi) / fps + 0.5 * step
+
+    @property
+    def usable(self):
+        return len(self.vi) >= 2 and len(self.ri) >= 2
+
+    def match(self, camera, body, window):
+        """-> (mean d_S along the best path, (M,) reference sample of each video sample)."""
+        cost = np.empty((len(self.vi), len(self.ri)))
+        for j in range(len(self.ri)):
+            ends, radius = project_capsules(body, self.g[j], self.x[j], camera)
+            model = window.render(ends, radius)
+            for i, o in enumerate(self.obs):
+                cost[i, j] = _distance(model, o)
+        total, path = monotone_path(cost, self.times, self.reach)
+        return total / len(self.vi), path
+
+
+def monotone_path(cost, times, reach):
+    """Cheapest path through a cost matrix that starts at column 0 and never goes back.
+
+    Parameters
+    ----------
+    cost : (M, N) float, rows are video samples, columns reference samples.
+    times : (N,) float, increasing times of the columns.
+    reach : (M-1,) float, the most the path may advance (in ``times`` units)
+        from row i to row i + 1; it may always stay.
+
+    Returns
+    -------
+    total : float, the sum of the costs on the path.
+    path : (M,) intp, the column of each row; ``path[0] == 0``.
+    """
+    cost = np.asarray(cost, dtype=float)
+    times = np.asarray(times, dtype=float)
+    m, n = cost.shape
+    acc = np.full(n, np.inf)
+    acc[0] = cost[0, 0]
+    back = np.zeros((m, n), dtype=np.intp)
+    for i in range(1, m):
+        lo = np.searchsorted(times, times - reach[i - 1] - 1e-9, side="left")
+        nxt = np.full(n, np.inf)
+        for j in range(n):
+            k = lo[j] + int(np.argmin(acc[lo[j]:j + 1]))
+            back[i, j] = k
+            nxt[j] = cost[i, j] + acc[k]
+        acc = nxt
+    path = np.empty(m, dtype=np.intp)
+    path[-1] = int(np.argmin(acc))
+    for i in range(m - 1, 0, -1):
+        path[i - 1] = back[i, path[i]]
+    return float(acc[path[-1]]), path
+
+
+# --------------------------------------------------------------------------
+
+def _different_view(a, b):
+    return (abs(_wrap(a.azimuth - b.azimuth)) > 20.0
+            or abs(a.elevation - b.elevation) > 15.0)
+
+
+def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elevation=None,
+                    scale=None, offset=None, fps=None, azimuth_step=10.0,
+                    elevations=_ELEVATIONS, candidates=3, contender_ratio=1.3,
+                    follow_samples=16, follow_seconds=3.0, max_speed=2.5, pairs=6, margin=0.05,
+                    rng=None):
+    """Fit the scaled orthographic camera of a video to a reference motion (§4 stage 1).
+
+    Parameters
+    ----------
+    masks : (T', H, W) bool (or numeric, person > 0.5) ndarray
+        The video's silhouettes. The first ``frames`` are taken to show the
+        performer in the reference's first posture; the frames after them
+        (up to ``follow_seconds``) resolve mirror ambiguities.
+    reference : Motion
+        The expert's motion; its frame 0 is the posture of the first masks.
+    body : Body, optional
+        Capsule body over the reference's skeleton (default
+        ``Body.from_skeleton(reference.skeleton)``).
+    frames : int, >= 1
+        How many first masks are merged (per-pixel majority) for the static fit.
+    azimuth, elevation : float, optional
+        Degrees; when given, fixed (the user's override).
+    scale : float, optional
+        Pixels per metre; when given, fixed.
+    offset : (2,) float, optional
+        Image position of the world origin, pixels; when given, fixed.
+    fps : float, optional
+        The video's frame rate; the following frames are matched under a
+        speed bound (``max_speed`` times the reference's tempo), which is
+        what keeps a mirrored backswing from matching the follow-through.
+        Without it the clip is taken to span the whole reference (stage 2's
+        default, C(L') = L); pass it whenever it is known.
+    azimuth_step : float
+        Grid step of the static fit, degrees.
+    elevations : sequence of float
+        Grid elevations of the static fit, degrees.
+    candidates : int, >= 1
+        Grid local minima refined (the best view's twin is added).
+    contender_ratio : float, >= 1
+        Hypotheses whose static score is within this factor of the best are
+        scored over the following frames.
+    follow_samples : int, >= 2
+        Video frames sampled from the following segment.
+    follow_seconds : float
+        Length of the following segment, seconds (with ``fps``).
+    max_speed : float
+        Fastest performer tempo relative to the reference's, for the match.
+    pairs : int, >= 1
+        Matched (video, reference) frame pairs added to the first posture
+        for the final refinement of the chosen view.
+    margin : float
+        Relative score difference under which two different views are
+        reported ``ambiguous``.
+    rng : None, int or numpy.random.Generator
+        For the local search.
+
+    Returns
+    -------
+    CameraFit
+
+    Raises
+    ------
+    InputError
+        Bad masks (shape, NaN), reference, body or overrides.
+    SportsRegError
+        No person in the first ``frames`` masks.
+    """
+    m = _check_masks(masks)
+    reference = _check_reference(reference)
+    frames = _whole("frames", frames, 1)
+    candidates = _whole("candidates", candidates, 1)
+    follow_samples = _whole("follow_samples", follow_samples, 2)
+    pairs = _whole("pairs", pairs, 1)
+    contender_ratio = _finite("contender_ratio", contender_ratio, positive=True)
+    margin = _finite("margin", margin)
+    max_speed = _finite("max_speed", max_speed, positive=True)
+    follow_seconds = _finite("follow_seconds", follow_seconds, positive=True)
+    azimuth_step = _finite("azimuth_step", azimuth_step, positive=True)
+    if fps is not None:
+        fps = _finite("fps", fps, positive=True)
+    if body is None:
+        body = Body.from_skeleton(reference.skeleton)
+    elif not isinstance(body, Body):
+        raise InputError(f"body must be a Body, got {type(body).__name__}")
+    elif body.skeleton.n_joints != reference.skeleton.n_joints:
+        raise InputError(f"body has {body.skeleton.n_joints} joints, the reference "
+                         f"{reference.skeleton.n_joints}")
+    fixed = {}
+    if azimuth is not None:
+        fixed["azimuth"] = _finite("azimuth", azimuth)
+    if elevation is not None:
+        fixed["elevation"] = _finite("elevation", elevation)
+        if not _ELEVATION_LIMITS[0] <= fixed["elevation"] <= _ELEVATION_LIMITS[1]:
+            raise InputError(f"elevation must be within {_ELEVATION_LIMITS} degrees, "
+                             f"got {elevation!r}")
+    if scale is not None:
+        fixed["scale"] = _finite("scale", scale, positive=True)
+    if offset is not None:
+        off = np.asarray(offset, dtype=float) if np.ndim(offset) == 1 else None
+        if off is None or off.shape != (2,) or not np.all(np.isfinite(off)):
+            raise InputError(f"offset must be two finite numbers (x, y), got {offset!r}")
+        fixed["offset"] = (float(off[0]), float(off[1]))
+    elevations = np.atleast_1d(np.asarray(elevations, dtype=float))
+    if elevations.ndim != 1 or not len(elevations) or not np.all(np.isfinite(elevations)):
+        raise InputError(f"elevations must be a non-empty list of finite degrees, "
+                         f"got {elevations!r}")
+    gen = np.random.default_rng(rng)
+
+    first = m[:frames]
+    present = first.reshape(len(first), -1).sum(1) >= _MIN_PIXELS
+    if not present.any():
+        raise SportsRegError(f"no person in the first {len(first)} masks "
+                             f"(fewer than {_MIN_PIXELS} foreground pixels each)")
+    static = first[present].mean(0) >= 0.5
+    if static.sum() < _MIN_PIXELS:
+        static = first[present][0]
+    size = (m.shape[2], m.shape[1])
+    if fps is None:  # as stage 2's default: the clip spans the whole reference
+        fps = reference.fps * (m.shape[0] - 1) / max(reference.n_frames - 1, 1)
+    follow_last = min(m.shape[0] - 1, int(round(follow_seconds * fps))) if fps > 0 else 0
+    window = _Window(np.concatenate([static[None], m[:follow_last + 1]]), size)
+    g, x = reference.skeleton.forward_kinematics(reference.rotations[0], reference.root[0])
+    problem = _Problem(body, x[0], window, size, fixed, _mask_box(static))
+    problem.pairs = [(g, x, window.observe(static))]
+
+    # 1. grid
+    azs = ([fixed["azimuth"]] if "azimuth" in fixed
+           else list(np.arange(-180.0, 180.0, azimuth_step)))
+    els = [fixed["elevation"]] if "elevation" in fixed else list(elevations)
+    grid = np.empty((len(azs), len(els)))
+    params = np.empty((len(azs), len(els), 5))
+    for a, az in enumerate(azs):
+        for e, el in enumerate(els):
+            params[a, e] = problem.initial(az, el)
+            grid[a, e] = problem.score(params[a, e])
+    profile = grid.min(1)
+    if len(azs) > 2:
+        minima = [a for a in range(len(azs))
+                  if profile[a] <= profile[a - 1] and profile[a] <= profile[(a + 1) % len(azs)]]
+    else:
+        minima = list(range(len(azs)))
+    minima = sorted(minima, key=lambda a: profile[a])[:candidates]
+    # minima far worse than the best cannot win the refinement: not refined
+    minima = [a for a in minima if profile[a] <= 1.5 * profile[minima[0]]]
+    starts = [(params[a, int(grid[a].argmin())], grid[a].min(), "grid") for a in minima]
+
+    # 2. refine each start; the best view's twin joins as one more start
+    refined = []
+    for p, score, origin in starts:  # (`starts` may grow by the twin)
+        refined.append((*_local_search(problem, p, score, rng=gen), origin))
+        if len(refined) == 1 and not {"azimuth", "elevation"} & set(fixed):
+            facing = _facing(x, reference.skeleton)
+            best = refined[0][0]
+            tp = problem.initial(float(twin_azimuth(best[0], facing)), float(-best[1]))
+            tcam = problem.camera(tp)
+            if all(_different_view(tcam, problem.camera(q)) for q, _, _ in starts):
+                starts.append((tp, problem.score(tp), "twin"))
+    refined.sort(key=lambda r: r[1])
+
+    # 3. the segment that follows: contenders matched over the following frames
+    segment = None
+    if m.shape[0] > frames:
+        segment = _Segment(m, reference, window, fps=fps, samples=follow_samples,
+                           seconds=follow_seconds, max_speed=max_speed)
+        if not segment.usable:
+            segment = None
+    best_static = refined[0][1]
+    follow = [None] * len(refined)
+    if segment is not None:
+        for k, (p, score, _) in enumerate(refined):
+            if k == 0 or score <= best_static * contender_ratio:
+                follow[k] = segment.match(problem.camera(p), body, window)
+    decide = [f[0] if f is not None else np.inf for f in follow] if segment is not None \
+        else [r[1] for r in refined]
+    order = sorted(range(len(refined)), key=lambda k: (decide[k], refined[k][1]))
+    chosen = order[0]
+
+    # 4. the chosen view refined over the first posture and the matched pairs
+    p, _, origin = refined[chosen]
+    if segment is not None:
+        path = follow[chosen][1]
+        keep = np.unique(np.linspace(1, len(segment.vi) - 1,
+                                     min(pairs, len(segment.vi) - 1)).round().astype(int))
+        problem.pairs += [(segment.g[path[i]], segment.x[path[i]], segment.obs[i])
+                          for i in keep]
+        p, _ = _local_search(problem, p, problem.score(p), rng=gen, rounds=5, samples=8,
+                             spread=0.5)
+        del problem.pairs[1:]
+    camera = problem.camera(p)
+    final = CameraHypothesis(camera, float(problem.score(p)),
+                             segment.match(camera, body, window)[0] if segment is not None
+                             else float("nan"), origin)
+
+    hyps = [final] + [CameraHypothesis(problem.camera(refined[k][0]), float(refined[k][1]),
+                                       float(follow[k][0]) if follow[k] is not None
+                                       else float("nan"), refined[k][2])
+                      for k in order[1:]]
+    mine = decide[chosen]
+    ambiguous = any(_different_view(hyps[n].camera, camera)
+                    and decide[k] <= mine * (1.0 + margin)
+                    for n, k in enumerate(order[1:], start=1))
+    return CameraFit(camera, final.score, final.follow_score, tuple(hyps), bool(ambiguous),
+                     tuple(sorted(fixed)))
