@@ -1,0 +1,161 @@
+"""core.pipeline: mask checks, and register() end to end on core-rendered golf frames."""
+
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sportsreg.core import silhouette as sil
+from sportsreg.core.body import Body
+from sportsreg.core.bvh import read_bvh
+from sportsreg.core.camera import Camera
+from sportsreg.core.candidates import BPParams
+from sportsreg.core.errors import InputError
+from sportsreg.core.motion import resample
+from sportsreg.core.pipeline import Config, Registration, check_masks, register
+
+REPO = Path(__file__).resolve().parents[2]
+SAMPLE = REPO / "data" / "sample" / "golf_cmu64_01.bvh"
+SMALL = BPParams(samples=30, iterations=4, candidates=8)
+
+
+# ------------------------------------------------------------------ check_masks
+
+def _masks(n=4, size=(20, 16)):
+    m = np.zeros((n, size[1], size[0]), bool)
+    m[:, 4:12, 6:14] = True
+    return m
+
+
+def test_check_masks_accepts_and_converts():
+    out = check_masks(_masks().astype(np.uint8) * 255, size=(20, 16))
+    assert out.dtype == bool and out.shape == (4, 16, 20)
+
+
+def test_check_masks_empty_frame():
+    m = _masks(5)
+    m[3] = False
+    with pytest.raises(InputError, match=r"^frame 3: .*empty"):
+        check_masks(m)
+
+
+def test_check_masks_all_foreground_frame():
+    m = _masks(5)
+    m[2] = True
+    with pytest.raises(InputError, match=r"^frame 2: .*100%"):
+        check_masks(m)
+
+
+def test_check_masks_one_frame():
+    with pytest.raises(InputError, match="at least 2 frames, got 1"):
+        check_masks(_masks(1))
+
+
+def test_check_masks_wrong_size_and_shape():
+    with pytest.raises(InputError, match="20x16 but the camera image is 32x16"):
+        check_masks(_masks(), size=(32, 16))
+    with pytest.raises(InputError, match="frames, height, width"):
+        check_masks(np.ones((16, 20), bool))
+
+
+# ------------------------------------------------------------------ register
+
+@pytest.fixture(scope="module")
+def case():
+    """A 45-frame slice of the golf swing (120 fps) and its 12 frames at 30 fps as video."""
+    m = read_bvh(SAMPLE, scale=0.05644)
+    ref = m.frames(slice(160, 205))
+    perf = resample(ref, 30.0)
+    body = Body.from_skeleton(m.skeleton)
+    cam = Camera(azimuth=0, elevation=0, scale=70.0, size=(120, 160)).looking_at(ref.root[0])
+    g, x = perf.forward_kinematics()
+    ends, radius = sil.project_capsules(body, g, x, cam)
+    masks = np.stack([sil.render_mask(e, radius, cam.size) for e in ends])
+    return ref, masks, cam
+
+
+def _run(case, workers=1, rng=0):
+    ref, masks, cam = case
+    config = Config(preset="fast", bp=SMALL, workers=workers)
+    return register(ref, masks, camera=cam, fps=30.0, config=config, rng=rng)
+
+
+@pytest.fixture(scope="module")
+def result(case):
+    return _run(case)
+
+
+def test_register_shapes(case, result):
+    ref, masks, _ = case
+    r = result
+    n, t = len(masks), ref.n_frames
+    j, p = ref.skeleton.n_joints, r.body.n_parts
+    k = r.cand_valid.shape[1]
+    assert 1 <= k <= SMALL.candidates
+    assert r.C.shape == (n,) and r.C_stage2.shape == (n,)
+    assert r.shift_px.shape == (n, 2) and r.scale.shape == (n,)
+    assert r.cand_part_rotations.shape == (n, k, p, 3, 3)
+    assert r.cand_positions.shape == (n, k, j, 3)
+    assert r.selected.shape == (n,) and np.all(r.cand_valid[np.arange(n), r.selected])
+    assert r.part_rotations.shape == (n, p, 3, 3)
+    assert r.local_rotations.shape == (n, j, 3, 3) and r.root.shape == (n, 3)
+    assert r.positions.shape == (n, j, 3) and r.reference_positions.shape == (n, j, 3)
+    assert r.reference_part_rotations.shape == (n, p, 3, 3)
+    assert r.error_deg.shape == (n,) and r.part_error_deg.shape == (n, p)
+    assert r.occluded.shape == (n, p)
+    assert np.all(np.isfinite(r.positions)) and np.all(np.isfinite(r.error_deg))
+    assert np.all(r.error_deg >= 0)
+    # the selected posture is the selected candidate, and its positions its FK
+    np.testing.assert_array_equal(r.positions, r.cand_positions[np.arange(n), r.selected])
+    _, x = ref.skeleton.forward_kinematics(r.local_rotations, r.root)
+    np.testing.assert_allclose(r.positions, x, atol=1e-9)
+    assert {"stage2", "stage3", "stage4", "total"} <= set(r.seconds)
+
+
+def test_register_correspondence(case, result):
+    ref, masks, _ = case
+    r = result
+    for c in (r.C, r.C_stage2):
+        assert np.all(np.diff(c) > 0), c
+        assert c[0] == 0 and c[-1] == ref.n_frames - 1      # closed ends by default
+    # the video is the reference at a quarter of its rate: C(t') is near 4 t'
+    truth = 4 * np.arange(len(masks))
+    assert np.abs(r.C - truth).max() <= 8 and np.abs(r.C - truth).mean() <= 3, r.C
+    assert np.all((0 <= r.boundaries_reference) & (r.boundaries_reference < ref.n_frames))
+    assert np.all((0 <= r.boundaries_video) & (r.boundaries_video < len(masks)))
+    assert np.all(np.diff(r.boundaries_video) > 0)
+
+
+def _same(a, b):
+    for f in fields(Registration):
+        if f.name in ("seconds", "body", "camera", "reference"):
+            continue
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        np.testing.assert_array_equal(x, y, err_msg=f.name)
+    assert a.camera == b.camera
+    np.testing.assert_array_equal(a.reference.rotations, b.reference.rotations)
+
+
+def test_register_repeatable(case, result):
+    _same(result, _run(case))
+
+
+def test_register_workers_do_not_change_the_result(case, result):
+    _same(result, _run(case, workers=2))
+
+
+def test_register_bad_input(case):
+    ref, masks, cam = case
+    with pytest.raises(InputError, match="fps"):
+        register(ref, masks, camera=cam, fps=0.0)
+    with pytest.raises(InputError, match="rng"):
+        register(ref, masks, camera=cam, fps=30.0, rng=np.random.default_rng(0))
+    bad = masks.copy()
+    bad[4] = False
+    with pytest.raises(InputError, match="^frame 4"):
+        register(ref, bad, camera=cam, fps=30.0)
+    with pytest.raises(InputError, match="preset"):
+        Config(preset="slow")
+    with pytest.raises(InputError, match="chunk"):
+        Config(chunk=0)
