@@ -4,21 +4,25 @@ The arguments are those of ``python -m sportsreg`` (``sportsreg.cli``), plus a
 few that name things in the open .blend::
 
     --armature NAME   the reference armature (its action is the reference motion)
-    --clip NAME|PATH  the performer's movie clip (a clip in the file or a video path)
-    --camera NAME     an orthographic camera object of the file
+    --clip NAME|PATH  the performer's movie clip (a clip in the file or a video
+                      path; default the command's --video); the camera background
+    --camera NAME     an orthographic camera object of the file, passed on as the
+                      command's camera (--camera-json)
     --blend OUT       save the file with the results to OUT (default: when a
                       .blend is open, save it in place)
 
 An argument ``@armature`` stands for the reference armature's motion: it is
-written to a temporary BVH (metres, read back by core) whose path replaces it,
-e.g. ``blender -b golf.blend -c sportsreg register @armature swing.mp4 ...
---armature Expert``.
+written to a temporary BVH (metres, read back by core) whose path replaces it::
 
-Before anything runs, the inputs are checked (armature without action,
-unreadable clip, non-orthographic camera, scene fps different from the
-clip's); a problem is printed as ``sportsreg: error: ...`` and the exit code is
-non-zero. After ``register`` succeeds, its result.json is applied to the scene
-(:func:`results.apply_result`) and the .blend is saved.
+    blender -b golf.blend -c sportsreg register --reference @armature \
+        --armature Expert --video swing.mp4 --camera Cam --out result/
+
+Without --armature the reference BVH is imported into the file (at the scale
+the registration used). Before anything runs, the inputs are checked
+(armature without action, unreadable clip, non-orthographic camera, scene fps
+different from the clip's); a problem is printed as ``sportsreg: error: ...``
+and the exit code is non-zero. After ``register`` succeeds, its result.json is
+applied to the scene (:func:`results.apply_result`) and the .blend is saved.
 
 :func:`save_result_blend` is the same last step for ``python -m sportsreg
 register ... --blend OUT`` on the bpy module, where no .blend is open.
@@ -29,9 +33,12 @@ import os
 import sys
 import tempfile
 
+import numpy as np
+
 import bpy
 
-__all__ = ["cli_command", "armature_bvh", "check_scene_inputs", "find_result_path", "apply_and_save",
+__all__ = ["cli_command", "armature_bvh", "check_scene_inputs", "register_args",
+           "find_result_path", "reference_scale", "import_reference", "apply_and_save",
            "save_result_blend", "register", "unregister"]
 
 ARMATURE_ARG = "@armature"
@@ -60,6 +67,12 @@ def _resolve_clip(spec):
     if clip is not None:
         return clip
     path = os.path.abspath(bpy.path.abspath(spec))
+    if os.path.isdir(path):  # an image sequence: Blender opens its first image
+        from ..core.video import IMAGE_SUFFIXES
+        images = sorted(f for f in os.listdir(path) if f.lower().endswith(IMAGE_SUFFIXES))
+        if not images:
+            raise InputError("no images in the video folder", source=path)
+        path = os.path.join(path, images[0])
     if not os.path.isfile(path):
         raise InputError(f"no movie clip {spec!r} in the file and no such video file")
     try:
@@ -112,23 +125,44 @@ def check_scene_inputs(context, *, armature=None, clip=None, camera=None):
     return problems
 
 
-def find_result_path(argv):
-    """Where ``sportsreg register ARGV`` writes its result.json (None if unknown).
-
-    Parses `argv` with the command line's own parser and looks for its output
-    option (a folder -> ``folder/result.json``, or a ``.json`` file).
-    """
+def register_args(argv):
+    """``sportsreg register ARGV`` parsed by the command line's own parser (None if not)."""
     from .. import cli
-    try:
-        args = cli._parser(argv).parse_args(argv)
-    except SystemExit:
+    if not argv or argv[0] != "register":
         return None
-    for key in ("out", "output", "out_dir", "output_dir", "result"):
-        value = getattr(args, key, None)
-        if value:
-            value = os.fspath(value)
-            return value if value.endswith(".json") else os.path.join(value, "result.json")
-    return None
+    try:
+        return cli._parser(argv).parse_args(argv)
+    except SystemExit:  # the command line itself reports the problem
+        return None
+
+
+def find_result_path(argv):
+    """Where ``sportsreg register ARGV`` writes its result.json (None if unknown)."""
+    args = register_args(argv)
+    out = getattr(args, "out", None)
+    return os.path.join(os.fspath(out), "result.json") if out else None
+
+
+def reference_scale(bvh_path, result):
+    """Metres per unit of a BVH, from the result's own bone lengths.
+
+    The result's ``reference_positions`` are the expert in metres; their bone
+    lengths over the file's raw offsets give the unit the registration used,
+    whatever the command line guessed.
+    """
+    from ..core.bvh import read_bvh
+    from ..core.errors import InputError
+    motion = read_bvh(bvh_path)
+    sk = motion.skeleton
+    first = result["frames"][0]["reference_positions"]
+    if any(n not in first for n in sk.names):
+        raise InputError("the result's joints are not this BVH's", source=os.fspath(bvh_path))
+    x = np.array([first[n] for n in sk.names], dtype=float)
+    raw = sk.bone_lengths()
+    ok = raw > 1e-9 * max(raw.max(), 1e-300)
+    ok[0] = False
+    got = np.linalg.norm(x - x[np.maximum(sk.parents, 0)], axis=-1)
+    return float(np.median(got[ok] / raw[ok]))
 
 
 def apply_and_save(context, result_path, armature, *, clip=None, blend=None):
@@ -151,14 +185,27 @@ def _input_error(message):
     return InputError(message)
 
 
-def save_result_blend(result_path, blend, *, reference_bvh, scale=1.0, video=None):
+def import_reference(bvh_path, result, *, scale=None):
+    """Import the reference BVH with Blender's importer at the result's scale -> armature."""
+    from . import blender_io
+    derived = reference_scale(bvh_path, result)
+    if scale is not None and abs(scale - derived) > 0.01 * derived:
+        print(f"sportsreg: warning: {os.fspath(bvh_path)} was registered at {derived:.6g} m "
+              f"per unit, not {scale:g}; importing it at {derived:.6g}", file=sys.stderr)
+    return blender_io.import_bvh(bvh_path, scale=derived)
+
+
+def save_result_blend(result_path, blend, *, reference_bvh, scale=None, video=None):
     """A new .blend with the reference (imported BVH) and the result applied.
 
-    For ``python -m sportsreg register ... --blend OUT`` on the bpy module.
+    For ``python -m sportsreg register ... --blend OUT`` on the bpy module. The
+    BVH is imported at the scale the registration used (read off the result;
+    a different `scale` only warns).
     """
-    from . import blender_io
+    from . import blender_io, results
+    data = results.load_result(result_path)
     blender_io.reset_scene()
-    armature = blender_io.import_bvh(reference_bvh, scale=scale)
+    armature = import_reference(reference_bvh, data, scale=scale)
     clip = _resolve_clip(video) if video else None
     return apply_and_save(bpy.context, result_path, armature, clip=clip, blend=blend)
 
@@ -172,6 +219,24 @@ def armature_bvh(armature, folder):
     return path
 
 
+def _camera_json(name, clip, args, folder):
+    """The camera object `name` as a core camera file for --camera-json -> path."""
+    import json
+    from ..core.errors import InputError
+    from .operators import _first_image_size, camera_from_object
+    mc = _resolve_clip(clip) if clip else None
+    if mc is not None:
+        size = tuple(mc.size)
+    elif getattr(args, "masks", None):
+        size = _first_image_size(args.masks)
+    else:
+        raise InputError("--camera needs the video's size: give --clip, --video or --masks")
+    path = os.path.join(folder, "camera.json")
+    with open(path, "w", encoding="utf-8") as f:
+        json.dump({"camera": camera_from_object(bpy.data.objects[name], size).to_dict()}, f)
+    return path
+
+
 def cli_command(argv):
     """``blender -b [FILE.blend] -c sportsreg ARGS`` -> exit code."""
     from ..core.errors import InputError, SportsRegError
@@ -182,8 +247,10 @@ def cli_command(argv):
     armature = own.armature
     if armature is None and settings is not None and settings.reference is not None:
         armature = settings.reference.name
-    problems = check_scene_inputs(context, armature=armature, clip=own.clip,
-                                  camera=own.camera)
+    args = register_args(rest)
+    to_blend = args is not None and bool(own.blend or bpy.data.filepath)
+    clip = own.clip or (getattr(args, "video", None) if to_blend else None)
+    problems = check_scene_inputs(context, armature=armature, clip=clip, camera=own.camera)
     if problems:
         for p in problems:
             _error(p)
@@ -198,21 +265,27 @@ def cli_command(argv):
                 _error(e)
                 return 1
             rest = [bvh if a == ARMATURE_ARG else a for a in rest]
+        if own.camera:
+            try:
+                rest += ["--camera-json", _camera_json(own.camera, clip, args, tmp)]
+            except (InputError, SportsRegError) as e:
+                _error(e)
+                return 1
         from .. import cli
         rc = cli.main(rest)
-    if rc or not rest or rest[0] != "register":
+    if rc or not to_blend:
         return rc
-    if not (own.blend or bpy.data.filepath):
-        return 0
     try:
-        if armature is None:
-            raise InputError("name the reference armature with --armature NAME to put "
-                             "the results in the .blend")
         path = find_result_path(rest)
         if path is None or not os.path.isfile(path):
             raise InputError(f"register wrote no result.json where expected ({path})")
-        saved = apply_and_save(context, path, bpy.data.objects[armature],
-                               clip=_resolve_clip(own.clip), blend=own.blend)
+        if armature is not None:
+            ob = bpy.data.objects[armature]
+        else:  # the reference BVH joins the open file
+            from . import results
+            ob = import_reference(args.reference, results.load_result(path),
+                                  scale=args.reference_scale)
+        saved = apply_and_save(context, path, ob, clip=_resolve_clip(clip), blend=own.blend)
     except (InputError, SportsRegError) as e:
         _error(e)
         return 1

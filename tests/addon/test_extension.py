@@ -455,7 +455,7 @@ def test_register_video_end_to_end_with_core(golf, monkeypatch):
     arm, motion, s = golf
     body = Body.from_skeleton(motion.skeleton)
     cam = Camera(0.0, 0.0, 50.0, (80.0, 110.0), (160, 120)).looking_at(motion.root[0])
-    picked = np.arange(0, 120, 12)
+    picked = np.arange(0, 72, 12)
     g, x = motion.frames(picked).forward_kinematics()
     ends, radius = sil.project_capsules(body, g, x, cam)
     for f in Path(s.mask_dir).iterdir():

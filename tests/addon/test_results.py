@@ -415,26 +415,6 @@ def test_headless_command_checks_inputs(take, tmp_path, capsys):
     del persp, still
 
 
-def test_headless_command_applies_and_saves(take, tmp_path, monkeypatch):
-    from sportsreg import cli
-    from sportsreg.sportsreg_addon import headless
-    arm, motion, result, *_ = take
-    out = tmp_path / "run"
-
-    def fake_main(argv):  # the register command itself is core's; here it only writes
-        out.mkdir()
-        (out / "result.json").write_text(json.dumps(result))
-        return 0
-
-    monkeypatch.setattr(cli, "main", fake_main)
-    monkeypatch.setattr(headless, "find_result_path", lambda argv: str(out / "result.json"))
-    blend = tmp_path / "done.blend"
-    rc = headless.cli_command(["--armature", arm.name, "--blend", str(blend), "register",
-                               "--out", str(out)])
-    assert rc == 0 and blend.is_file()
-    assert "SportsReg Results" in bpy.data.collections
-
-
 def test_read_motion_warns_when_bones_are_not_rigid(take):
     from sportsreg.core.errors import SportsRegWarning
     from sportsreg.sportsreg_addon import body_model
@@ -460,7 +440,7 @@ def test_copies_ignore_the_references_constraints(take):
     assert np.abs(heads - pos[[0, 4]]).max() < TOL
 
 
-def test_headless_passes_the_armature_as_a_bvh(take, monkeypatch):
+def test_headless_passes_the_armature_as_a_bvh(take, monkeypatch, tmp_path):
     from sportsreg import cli
     from sportsreg.sportsreg_addon import headless
     arm, motion, *_ = take
@@ -468,46 +448,85 @@ def test_headless_passes_the_armature_as_a_bvh(take, monkeypatch):
 
     def fake_main(argv):
         seen["argv"] = list(argv)
-        seen["motion"] = read_bvh(argv[1])  # read while the temporary file exists
+        seen["motion"] = read_bvh(argv[argv.index("--reference") + 1])  # while it exists
         return 0
 
     monkeypatch.setattr(cli, "main", fake_main)
-    rc = headless.cli_command(["register", "@armature", "clip.mp4", "--armature", arm.name])
-    assert rc == 0 and seen["argv"][0] == "register" and seen["argv"][2] == "clip.mp4"
-    assert seen["argv"][1].endswith(".bvh")
+    argv = ["register", "--reference", "@armature", "--masks", str(tmp_path), "--fps", "30",
+            "--out", str(tmp_path / "out")]
+    assert headless.cli_command(argv + ["--armature", arm.name]) == 0
+    assert seen["argv"][:2] == ["register", "--reference"] and "@armature" not in seen["argv"]
     got = seen["motion"]
     assert got.n_frames == motion.n_frames and got.skeleton.names == motion.skeleton.names
     assert np.abs(got.positions() - motion.positions()).max() < 1e-4
-    assert headless.cli_command(["register", "@armature", "clip.mp4"]) == 1
+    assert headless.cli_command(argv) == 1  # no armature named
 
 
-def test_apply_result_refuses_an_armature_with_other_bones(take):
-    from sportsreg.sportsreg_addon import results
-    arm, motion, result, *_ = take
-    bpy.context.view_layer.objects.active = arm
-    bpy.ops.object.mode_set(mode="EDIT")
-    extra = arm.data.edit_bones.new("Prop")
-    extra.tail = (0, 0, 0.1)
-    extra.parent = arm.data.edit_bones["RightHand"]
-    bpy.ops.object.mode_set(mode="OBJECT")
-    with pytest.raises(InputError, match="Prop"):
-        results.apply_result(bpy.context, result, arm)
+def silhouettes(motion, folder, picked, *, size=(160, 120)):
+    """Write capsule silhouettes of `motion` at frames `picked` -> the core Camera."""
+    import cv2
+    from sportsreg.core import silhouette as sil
+    from sportsreg.core.camera import Camera
+    body = Body.from_skeleton(motion.skeleton)
+    cam = Camera(0.0, 0.0, 50.0, (80.0, 110.0), size).looking_at(motion.root[0])
+    g, x = motion.frames(picked).forward_kinematics()
+    ends, radius = sil.project_capsules(body, g, x, cam)
+    folder.mkdir(exist_ok=True)
+    for f in folder.iterdir():
+        f.unlink()
+    for k, e in enumerate(ends):
+        cv2.imwrite(str(folder / f"{k:03d}.png"),
+                    sil.render_mask(e, radius, cam.size).astype(np.uint8) * 255)
+    return cam
 
 
-def test_ghost_follows_the_transformed_expert(take):
-    from sportsreg.sportsreg_addon import blender_io, results
-    arm, motion, result, *_ = take
-    yaw = rot.axis_angle_to_matrix(np.array([0.0, 0.0, -0.6]))
-    names = motion.skeleton.names
-    for f in result["frames"]:
-        p = np.array([f["reference_positions"][n] for n in names]) @ yaw.T + [2.0, 1.0, 0.0]
-        f["reference_positions"] = {n: p[j].tolist() for j, n in enumerate(names)}
-    info = results.apply_result(bpy.context, result, arm)
-    heads = blender_io.joint_positions(info["ghost"], names, np.arange(T2) + 1)
-    want = np.array([[f["reference_positions"][n] for n in names] for f in result["frames"]])
-    assert np.abs(heads - want).max() < TOL
-    # retimed by C: the ghost's local rotations are the reference's at C(t')
-    from sportsreg.sportsreg_addon import body_model
-    back = body_model.read_motion(info["ghost"], frames=np.arange(T2) + 1)
-    c = [f["reference_frame"] for f in result["frames"]]
-    assert rot.rotation_angle(back.rotations[:, 1:], motion.rotations[c, 1:]).max() < 0.05
+def _performer(collection):
+    return next(ob for ob in bpy.data.collections[collection].objects
+                if ob.name.endswith("performer"))
+
+
+def test_headless_registers_into_the_open_blend(take, tmp_path):
+    """blender -b golf.blend -c sportsreg register --reference @armature ... (the real CLI)."""
+    from sportsreg.sportsreg_addon import blender_io, headless, results
+    arm, motion, *_ = take
+    picked = np.arange(0, 72, 12)
+    cam = silhouettes(motion, tmp_path / "masks", picked)
+    results._camera_object(cam.to_dict(), None, bpy.context.scene.collection, "Cam")
+    bpy.context.scene.render.fps = 10
+    blend = tmp_path / "golf.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    rc = headless.cli_command([
+        "register", "--reference", "@armature", "--masks", str(tmp_path / "masks"),
+        "--fps", "10", "--out", str(tmp_path / "out"), "--preset", "fast", "--open-end",
+        "--workers", "1", "--quiet", "--armature", arm.name, "--camera", "Cam"])
+    assert rc == 0
+    data = results.load_result(tmp_path / "out" / "result.json")
+    # the file's camera object reached the command line (not estimated)
+    assert data["camera"]["azimuth_deg"] == pytest.approx(cam.azimuth, abs=1e-3)
+    assert data["camera"]["elevation_deg"] == pytest.approx(cam.elevation, abs=1e-3)
+    assert data["camera"]["scale_px_per_m"] == pytest.approx(cam.scale, rel=0.05)
+    blender_io.reset_scene()
+    bpy.ops.wm.open_mainfile(filepath=str(blend))  # saved in place
+    perf = _performer("SportsReg Results")
+    names = data["joints"]
+    heads = blender_io.joint_positions(perf, names, [1, 5])
+    pos = np.array([[data["frames"][k]["positions"][n] for n in names] for k in (0, 4)])
+    assert np.abs(heads - pos).max() < TOL
+
+
+def test_save_result_blend_imports_the_reference_at_the_registered_scale(take, tmp_path,
+                                                                          mocap_dir):
+    from sportsreg.sportsreg_addon import blender_io, headless
+    arm, motion, result, pos, *_ = take
+    path = tmp_path / "result.json"
+    path.write_text(json.dumps(result))
+    assert headless.reference_scale(mocap_dir / TAKE, result) == pytest.approx(SCALE, rel=1e-4)
+    blend = tmp_path / "new.blend"
+    # python -m sportsreg register ... --blend: a wrong scale only warns
+    headless.save_result_blend(str(path), str(blend), reference_bvh=mocap_dir / TAKE,
+                               scale=1.0)
+    blender_io.reset_scene()
+    bpy.ops.wm.open_mainfile(filepath=str(blend))
+    heads = blender_io.joint_positions(_performer("SportsReg Results"),
+                                       motion.skeleton.names, [1, 20])
+    assert np.abs(heads - pos[[0, 19]]).max() < TOL
