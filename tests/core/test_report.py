@@ -1,0 +1,164 @@
+"""core.report: the sportsreg.result/1 dict, and atomic result files."""
+
+import csv
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from sportsreg.core import report
+from sportsreg.core import silhouette as sil
+from sportsreg.core.body import Body
+from sportsreg.core.bvh import read_bvh
+from sportsreg.core.camera import Camera
+from sportsreg.core.candidates import BPParams
+from sportsreg.core.motion import resample
+from sportsreg.core.pipeline import Config, register
+
+REPO = Path(__file__).resolve().parents[2]
+SAMPLE = REPO / "data" / "sample" / "golf_cmu64_01.bvh"
+
+# DESIGN.md, "Result file": the keys of each level
+TOP = {"schema", "reference", "video", "camera", "parts", "joints", "boundaries", "frames",
+       "summary"}
+REFERENCE = {"source", "frames", "fps"}
+VIDEO = {"source", "frames", "fps", "size"}
+FRAME = {"t", "reference_frame", "error_deg", "part_error_deg", "positions",
+         "reference_positions", "candidates"}
+SUMMARY = {"mean_error_deg", "seconds"}
+# keys that report.py adds beyond DESIGN.md (documented in result_dict)
+EXTRA_VIDEO = {"lost_frames"}
+EXTRA_FRAME = {"occluded_parts"}
+EXTRA_SUMMARY = {"part_mean_error_deg"}
+
+
+@pytest.fixture(scope="module")
+def reg():
+    m = read_bvh(SAMPLE, scale=0.05644)
+    ref = m.frames(slice(200, 233))
+    perf = resample(ref, 30.0)
+    body = Body.from_skeleton(m.skeleton)
+    cam = Camera(azimuth=0, elevation=0, scale=60.0, size=(100, 130)).looking_at(ref.root[0])
+    g, x = perf.forward_kinematics()
+    ends, radius = sil.project_capsules(body, g, x, cam)
+    masks = np.stack([sil.render_mask(e, radius, cam.size) for e in ends])
+    config = Config(preset="fast", bp=BPParams(samples=20, iterations=3, candidates=6),
+                    workers=1)
+    return register(ref, masks, camera=cam, fps=30.0, config=config, rng=0)
+
+
+def _is_xyz(v):
+    return isinstance(v, list) and len(v) == 3 and all(isinstance(a, float) for a in v)
+
+
+def test_result_dict_follows_the_schema(reg):
+    d = json.loads(json.dumps(report.result_dict(reg, reference_source="golf.bvh",
+                                                 video_source="clip.mp4"), allow_nan=False))
+    assert set(d) == TOP
+    assert d["schema"] == "sportsreg.result/1"
+    assert set(d["reference"]) == REFERENCE
+    assert d["reference"] == {"source": "golf.bvh", "frames": reg.reference.n_frames,
+                              "fps": pytest.approx(reg.reference.fps)}
+    assert isinstance(d["reference"]["frames"], int) and isinstance(d["reference"]["fps"], float)
+    assert set(d["video"]) == VIDEO | EXTRA_VIDEO
+    n = len(reg.C)
+    assert d["video"]["source"] == "clip.mp4" and d["video"]["frames"] == n
+    assert isinstance(d["video"]["fps"], float) and d["video"]["fps"] == 30.0
+    assert d["video"]["size"] == list(reg.camera.size)
+    assert all(isinstance(v, int) for v in d["video"]["size"])
+    assert isinstance(d["camera"], dict) and d["camera"]["model"] == "scaled_orthographic"
+    joints, parts = list(reg.reference.skeleton.names), list(reg.body.names)
+    assert d["joints"] == joints and d["parts"] == parts
+    assert set(d["boundaries"]) == {"reference", "performer"}
+    for v in d["boundaries"].values():
+        assert isinstance(v, list) and all(isinstance(b, int) for b in v)
+    assert d["boundaries"]["performer"] == [int(b) for b in reg.boundaries_video]
+    assert len(d["frames"]) == n
+    for t, f in enumerate(d["frames"]):
+        assert set(f) == FRAME | EXTRA_FRAME
+        assert f["t"] == t and isinstance(f["t"], int)
+        assert f["reference_frame"] == int(reg.C[t]) and isinstance(f["reference_frame"], int)
+        assert isinstance(f["error_deg"], float)
+        assert f["error_deg"] == pytest.approx(reg.error_deg[t])
+        assert list(f["part_error_deg"]) == parts
+        assert all(isinstance(v, float) for v in f["part_error_deg"].values())
+        # every joint of the reference, in metres
+        for key, want in (("positions", reg.positions[t]),
+                          ("reference_positions", reg.reference_positions[t])):
+            assert list(f[key]) == joints
+            assert all(_is_xyz(v) for v in f[key].values())
+            np.testing.assert_allclose([f[key][j] for j in joints], want, atol=1e-6)
+        assert isinstance(f["candidates"], int)
+        assert f["candidates"] == int(reg.cand_valid[t].sum()) >= 1
+    assert set(d["summary"]) == SUMMARY | EXTRA_SUMMARY
+    assert d["summary"]["mean_error_deg"] == pytest.approx(np.mean(reg.error_deg))
+    assert all(isinstance(v, float) for v in d["summary"]["seconds"].values())
+
+
+def test_result_dict_with_lost_frames(reg):
+    n = len(reg.C)
+    index = np.r_[0, np.arange(2, n + 1)]        # video frame 1 was lost
+    d = report.result_dict(reg, frame_index=index, lost_frames=[1])
+    assert d["video"]["frames"] == n + 1 and d["video"]["lost_frames"] == [1]
+    assert [f["t"] for f in d["frames"]] == index.tolist()
+
+
+def _listing(folder):
+    return sorted(os.listdir(folder))
+
+
+def test_write_report(tmp_path, reg):
+    out = tmp_path / "run"
+    paths = report.write_report(out, reg, reference_source="golf.bvh")
+    assert _listing(out) == ["errors.csv", "errors.png", "result.json"]
+    assert paths == {"result": str(out / "result.json"), "csv": str(out / "errors.csv"),
+                     "plot": str(out / "errors.png")}
+    d = json.loads((out / "result.json").read_text())
+    assert d["schema"] == "sportsreg.result/1" and len(d["frames"]) == len(reg.C)
+    rows = list(csv.reader((out / "errors.csv").open()))
+    assert rows[0] == ["t", "reference_frame", "error_deg"] + list(reg.body.names)
+    assert len(rows) == len(reg.C) + 1
+    assert float(rows[1][2]) == pytest.approx(reg.error_deg[0], abs=1e-3)
+    img = cv2.imread(str(out / "errors.png"))
+    assert img is not None and img.shape == (300, 800, 3)
+
+
+def test_failed_json_leaves_the_old_result(tmp_path, reg):
+    report.write_report(tmp_path, reg)
+    before = (tmp_path / "result.json").read_bytes()
+    # a NaN position makes json.dump fail part way through result.json
+    positions = reg.positions.copy()
+    positions[-1, 3, 0] = np.nan
+    bad = dataclasses.replace(reg, positions=positions)
+    with pytest.raises(ValueError):
+        report.write_report(tmp_path, bad)
+    assert (tmp_path / "result.json").read_bytes() == before
+    assert _listing(tmp_path) == ["errors.csv", "errors.png", "result.json"]
+
+
+def test_failed_plot_leaves_the_old_result(tmp_path, reg, monkeypatch):
+    report.write_report(tmp_path, reg)
+    before = {p: (tmp_path / p).read_bytes() for p in ("result.json", "errors.png")}
+
+    def broken_imwrite(path, img):          # writes part of a file, then fails
+        Path(path).write_bytes(b"\x89PNG partial")
+        return False
+
+    monkeypatch.setattr(report.cv2, "imwrite", broken_imwrite)
+    with pytest.raises(OSError, match="errors.png"):
+        report.write_report(tmp_path, reg, reference_source="other.bvh")
+    assert {p: (tmp_path / p).read_bytes() for p in before} == before
+    assert _listing(tmp_path) == ["errors.csv", "errors.png", "result.json"]
+
+
+def test_plot_errors_marks_boundaries():
+    img = report.plot_errors(np.linspace(0, 20, 30), [0, 10, 29], size=(400, 200))
+    assert img.shape == (200, 400, 3) and img.dtype == np.uint8
+    # a boundary line in the boundary colour at frame 10's x
+    x = int(round(50 + (400 - 50 - 15) * 10 / 29))
+    col = img[60:140, x]
+    assert np.any(np.all(col == (180, 120, 0), axis=-1))
