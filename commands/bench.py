@@ -677,9 +677,10 @@ def silhouette_dtw(reference, masks, camera):
 # --------------------------------------------------------------------------
 # one case: register, measure
 
-def _cut(data, frames):
+def _cut(data, frames, *, open_end=False):
     """The first `frames` video frames (all for None), with the reference cut where
-    the true C of the last one lies (so the closed end C(L') = L holds)."""
+    the true C of the last one lies, so that the closed end C(L') = L holds
+    (not with `open_end`: then the pipeline finds the end itself)."""
     out = dict(data)
     n = data["performer"].n_frames
     if frames and frames < n:
@@ -687,7 +688,7 @@ def _cut(data, frames):
         out["masks"] = data["masks"][:frames]
         out["performer"] = data["performer"].frames(slice(0, frames))
     last = int(np.ceil(out["C_true"][-1] - 1e-9))
-    if last < data["reference"].n_frames - 1:
+    if not open_end and last < data["reference"].n_frames - 1:
         out["reference"] = data["reference"].frames(slice(0, last + 1))
     return out
 
@@ -817,6 +818,9 @@ def format_case(fig):
     lines.append("     selected posture, mean (s.d.)      "
                  + "".join(f"{v['mean']:5.1f}({v['sd']:3.1f})" if v['sd'] < 10 else
                            f"{v['mean']:5.1f}({v['sd']:3.0f})" for v in g.values()))
+    j = fig["joint_px"]["joints"]
+    lines.append("     per joint (paper's order)          "
+                 + " ".join(f"{k} {v:.1f}" for k, v in j.items()))
     lines.append("   C error, reference frames        mean      max")
     for label, key in (("stage 2", "stage2"), ("after stage 4", "stage4"),
                        ("silhouette DTW baseline", "silhouette_dtw")):
@@ -871,7 +875,8 @@ def run_suite(names, *, cache, preset=None, frames=None, json_path=None, rng=0, 
         case = CASES[name]
         t = time.perf_counter()
         folder = prepare_case(case, cache, log=log)
-        data = _cut(load_case(case, folder), frames)
+        data = _cut(load_case(case, folder), frames,
+                    open_end=bool(dict(case.config).get("open_end")))
         fig = evaluate(case, data, preset=preset or case.preset, rng=rng, register=register,
                        progress=_progress(log))
         fig["folder"] = os.fspath(folder)
