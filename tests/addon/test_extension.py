@@ -15,9 +15,8 @@ import pytest
 import bpy
 
 from .conftest import REPO
-from sportsreg.core.body import Body
 
-from .test_results import SCALE, TAKE, _file_state, _result
+from .test_results import SCALE, TAKE, _file_state, _result, silhouettes
 
 sys.path.insert(0, str(REPO / "tools"))
 import build_extension  # noqa: E402
@@ -447,22 +446,10 @@ def test_registration_inputs_take_an_orthographic_camera_object(golf):
 
 def test_register_video_end_to_end_with_core(golf, monkeypatch):
     """The real pipeline (fast preset) on silhouettes of the reference itself."""
-    import cv2
-    from sportsreg.sportsreg_addon import operators
-    from sportsreg.core import silhouette as sil
-    from sportsreg.core.camera import Camera
-    from sportsreg.sportsreg_addon import blender_io, results
+    from sportsreg.sportsreg_addon import blender_io, operators, results
     arm, motion, s = golf
-    body = Body.from_skeleton(motion.skeleton)
-    cam = Camera(0.0, 0.0, 50.0, (80.0, 110.0), (160, 120)).looking_at(motion.root[0])
     picked = np.arange(0, 72, 12)
-    g, x = motion.frames(picked).forward_kinematics()
-    ends, radius = sil.project_capsules(body, g, x, cam)
-    for f in Path(s.mask_dir).iterdir():
-        f.unlink()
-    for k, e in enumerate(ends):
-        cv2.imwrite(str(Path(s.mask_dir) / f"{k:03d}.png"),
-                    sil.render_mask(e, radius, cam.size).astype(np.uint8) * 255)
+    cam = silhouettes(motion, Path(s.mask_dir), picked)
     s.preset, s.open_ends, s.camera_mode = "FAST", True, "OBJECT"
     s.camera = results._camera_object(cam.to_dict(), None, bpy.context.scene.collection,
                                       "video camera")
