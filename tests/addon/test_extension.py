@@ -15,7 +15,6 @@ import pytest
 import bpy
 
 from .conftest import REPO
-
 from .test_results import SCALE, TAKE, _file_state, _result, silhouettes
 
 sys.path.insert(0, str(REPO / "tools"))
@@ -486,3 +485,34 @@ def test_register_video_end_to_end_with_core(golf, monkeypatch):
     heads = blender_io.joint_positions(ghost, motion.skeleton.names,
                                        np.arange(len(picked)) + bpy.context.scene.frame_start)
     assert np.abs(heads - ref).max() < 1e-3
+
+
+def test_register_video_from_a_movie_clip_with_an_estimated_camera(golf, tmp_path):
+    """Movie clip -> core segmentation against the plate -> camera fit -> pipeline."""
+    import cv2
+    from sportsreg.sportsreg_addon import results
+    arm, motion, s = golf
+    cam = silhouettes(motion, tmp_path / "truth", np.arange(0, 72, 12))
+    plate = np.full((120, 160, 3), 60, np.uint8)
+    plate[:, :, 1] = np.linspace(40, 120, 160).astype(np.uint8)  # some texture
+    cv2.imwrite(str(tmp_path / "plate.png"), plate)
+    video = tmp_path / "swing.avi"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (160, 120))
+    for f in sorted((tmp_path / "truth").iterdir()):
+        m = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) > 127
+        frame = plate.copy()
+        frame[m] = (200, 170, 150)
+        w.write(frame)
+    w.release()
+    s.source = "CLIP"
+    s.clip = bpy.data.movieclips.load(str(video))
+    s.background = str(tmp_path / "plate.png")
+    s.preset, s.open_ends, s.camera_mode = "FAST", True, "ESTIMATE"
+    bpy.context.scene.render.fps = 10
+    assert bpy.ops.sportsreg.register_video() == {"FINISHED"}
+    data = results.load_result(Path(s.output_dir) / "result.json")
+    assert len(data["frames"]) == 6 and data["video"]["source"] == str(video)
+    assert abs(data["camera"]["azimuth_deg"] - cam.azimuth) < 10.0
+    assert data["camera"]["scale_px_per_m"] == pytest.approx(cam.scale, rel=0.15)
+    camera = bpy.data.objects["SportsReg Camera"]
+    assert camera.data.background_images[0].clip == s.clip
