@@ -258,8 +258,10 @@ def write_bvh(path, motion, *, scale=1.0, order="ZYX", y_up=True):
     sk = m.skeleton
     chan = " ".join(f"{a}rotation" for a in order)
     out = ["HIERARCHY"]
+    written = []  # joints in the file's (depth-first) order
 
     def emit(j, depth):
+        written.append(j)
         pad = "  " * depth
         kind = "ROOT" if j == 0 else "JOINT"
         out.append(f"{pad}{kind} {sk.names[j]}")
@@ -280,10 +282,8 @@ def write_bvh(path, motion, *, scale=1.0, order="ZYX", y_up=True):
         out.append(pad + "}")
 
     emit(0, 0)
-    # children() order must match the file's joint order for a round trip
-    order_written = [ln.split()[1] for ln in out if ln.strip().split()[0] in ("ROOT", "JOINT")]
-    perm = [sk.names.index(n) for n in order_written]
-    angles = rot.matrix_to_euler(m.rotations[:, perm], order)
+    # the frame lines list the joints in the order the hierarchy wrote them
+    angles = rot.matrix_to_euler(m.rotations[:, written], order)
     values = np.concatenate([m.root / scale, angles.reshape(len(m.root), -1)], axis=1)
     out += ["MOTION", f"Frames: {m.n_frames}", f"Frame Time: {1.0 / m.fps:.10f}"]
     body = "\n".join(" ".join(f"{v:.6f}" for v in row) for row in values)
