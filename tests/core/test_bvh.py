@@ -196,3 +196,23 @@ def test_bad_scale():
         read_bvh(SAMPLE, scale=0.0)
     with pytest.raises(InputError, match="scale"):
         read_bvh(SAMPLE, scale=float("nan"))
+
+
+def test_round_trip_names_with_spaces_and_non_dfs_order(tmp_path):
+    # joints listed breadth first (not the file's depth-first order), one name with a space
+    from sportsreg.core.motion import Motion
+    from sportsreg.core.skeleton import Skeleton
+    from sportsreg.core import rotations as rot
+    nan = [np.nan] * 3
+    sk = Skeleton(("Hips", "Left Leg", "Spine", "Left Foot"), [-1, 0, 0, 1],
+                  [[0, 0, 0], [0.1, 0, -0.4], [0, 0, 0.3], [0, 0, -0.4]],
+                  [nan, nan, [0, 0, 0.2], [0, 0.1, 0]])
+    rng = np.random.default_rng(0)
+    m = Motion(sk, rot.quat_to_matrix(rng.normal(size=(5, 4, 4))), rng.normal(size=(5, 3)), 30.0)
+    out = tmp_path / "spaces.bvh"
+    write_bvh(out, m)
+    back = read_bvh(out)
+    assert set(back.skeleton.names) == set(sk.names)
+    x0, x1 = m.positions(), back.positions()
+    for j, name in enumerate(sk.names):
+        np.testing.assert_allclose(x1[:, back.skeleton.index(name)], x0[:, j], atol=1e-6)
