@@ -66,14 +66,19 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
     }
 
 
-def write_csv(path, reg):
-    """One row per video frame: t, C(t), total error, then one column per part."""
+def write_csv(path, reg, *, frame_index=None):
+    """One row per video frame: t, C(t), total error, then one column per part.
+
+    frame_index : optional (T',) video frame number of each registered frame, as
+        for result_dict (so the rows' t are result.json's).
+    """
+    index = np.arange(len(reg.C)) if frame_index is None else np.asarray(frame_index)
     with atomic_path(path, ".csv") as tmp:
         with open(tmp, "w", newline="", encoding="utf-8") as f:
             out = csv.writer(f)
             out.writerow(["t", "reference_frame", "error_deg"] + list(reg.body.names))
             for t in range(len(reg.C)):
-                out.writerow([t, int(reg.C[t]), f"{reg.error_deg[t]:.3f}"]
+                out.writerow([int(index[t]), int(reg.C[t]), f"{reg.error_deg[t]:.3f}"]
                              + [f"{v:.3f}" for v in reg.part_error_deg[t]])
 
 
@@ -144,7 +149,7 @@ def write_report(out_dir, reg, *, reference_source="", video_source="", frame_in
                        frame_index=frame_index, lost_frames=lost_frames)
     # build everything before replacing anything
     img = plot_errors(reg.error_deg, reg.boundaries_video)
-    write_csv(paths["csv"], reg)
+    write_csv(paths["csv"], reg, frame_index=frame_index)
     _write_png(paths["plot"], img)
     write_json(paths["result"], data)
     return paths
