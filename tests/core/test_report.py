@@ -162,3 +162,15 @@ def test_plot_errors_marks_boundaries():
     x = int(round(50 + (400 - 50 - 15) * 10 / 29))
     col = img[60:140, x]
     assert np.any(np.all(col == (180, 120, 0), axis=-1))
+
+
+def test_csv_rows_name_video_frames_like_the_json(tmp_path, reg):
+    # frames left out (performer lost) shift the registered frames' video numbers;
+    # errors.csv must use the same frame numbers as result.json
+    n = len(reg.C)
+    index = np.arange(n) * 2 + 5
+    report.write_report(tmp_path, reg, frame_index=index, lost_frames=[6, 8])
+    d = json.loads((tmp_path / "result.json").read_text())
+    rows = list(csv.reader((tmp_path / "errors.csv").open()))[1:]
+    assert [int(r[0]) for r in rows] == [f["t"] for f in d["frames"]] == index.tolist()
+    assert [int(r[1]) for r in rows] == [f["reference_frame"] for f in d["frames"]]
