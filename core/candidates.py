@@ -365,7 +365,8 @@ def estimate_parts(obs, camera, body, init_rotations, init_origins, geometry, pa
 
 
 def posture_candidates(beliefs, body, camera, init_rotations, init_origins, init_local,
-                       geometry, *, count=30, flip_min_deg=6.0):
+                       geometry, *, count=30, flip_min_deg=6.0, length_sigma_px=1.5,
+                       depth_prior_deg=15.0):
     """Posture candidates from part beliefs (§6.3).
 
     Parameters
@@ -377,6 +378,8 @@ def posture_candidates(beliefs, body, camera, init_rotations, init_origins, init
         joints of rigid parts keep them).
     geometry : (attach, end, capsules) as for estimate_parts.
     count : number of candidates K.
+    length_sigma_px, depth_prior_deg : how a part's depth is read from its
+        projected length (see `_depth`).
 
     Returns
     -------
@@ -395,12 +398,13 @@ def posture_candidates(beliefs, body, camera, init_rotations, init_origins, init
         root_r, root_o = init_rotations[root], init_origins[root]
     # the out-of-image-plane component of each axis, and the reference's sign
     length = np.linalg.norm(end, axis=1)
-    inplane = np.linalg.norm(e2d, axis=1)
-    shrink = np.minimum(1.0, length / np.maximum(inplane, 1e-12))
-    e2d = e2d * shrink[:, None]
-    depth = np.sqrt(np.maximum(length ** 2 - np.sum(e2d ** 2, axis=1), 0.0))
     ref_depth = np.einsum("pab,pb->pa", init_rotations, end) @ view[2]
     sign = np.where(ref_depth >= 0, 1.0, -1.0)
+    depth = _depth(np.linalg.norm(e2d, axis=1), length, np.abs(ref_depth),
+                   length_px=camera.scale, sigma_px=length_sigma_px, sigma_deg=depth_prior_deg)
+    inplane = np.linalg.norm(e2d, axis=1)
+    e2d = e2d * (np.sqrt(np.maximum(length ** 2 - depth ** 2, 0.0))
+                 / np.maximum(inplane, 1e-12))[:, None]
     out_of_plane = np.degrees(np.arcsin(np.clip(depth / np.maximum(length, 1e-12), 0, 1)))
     flippable = [p for p in np.argsort(-out_of_plane)
                  if p != root and out_of_plane[p] >= flip_min_deg]
@@ -423,6 +427,24 @@ def posture_candidates(beliefs, body, camera, init_rotations, init_origins, init
     _, positions = body.skeleton.forward_kinematics(local, roots)
     return Candidates(part_r, local, roots, positions, tuple(tuple(int(v) for v in f)
                                                              for f in flips))
+
+
+def _depth(projected, length, ref_depth, *, length_px, sigma_px, sigma_deg):
+    """Depth extent of each part's axis from its projected length, (P,) metres.
+
+    Foreshortening tells depth badly for a part near the image plane (a 40 px
+    limb turned 13° in depth is 1 px shorter), so the depth is the MAP value
+    between the projected length (noise `sigma_px` pixels) and the initial
+    posture's depth (prior s.d. `sigma_deg` of turn), on a grid.
+    """
+    u = np.linspace(0.0, 1.0, 129)                          # depth / length
+    d = length[:, None] * u[None, :]                        # (P, G)
+    proj = np.sqrt(np.maximum(length[:, None] ** 2 - d ** 2, 0.0))
+    fit = ((proj - projected[:, None]) * length_px / sigma_px) ** 2
+    ang = np.arcsin(u)[None, :] - np.arcsin(np.clip(ref_depth / np.maximum(length, 1e-12),
+                                                    0, 1))[:, None]
+    prior = (ang / np.radians(sigma_deg)) ** 2
+    return d[np.arange(len(length)), np.argmin(fit + prior, axis=1)]
 
 
 def frame_candidates(obs, camera, body, local_rotations, root, params=None, *, previous=None,

@@ -42,6 +42,10 @@ def add_arguments(parser):
     parser.add_argument("--deviation-deg", type=float, default=20.0, metavar="DEG",
                         help="bound of the smooth random joint deviations, degrees "
                         "(default 20, as the paper's §8.2; 0 for none)")
+    parser.add_argument("--deviation-joints", metavar="J1,J2|parts",
+                        help="joints that get the random deviations (default: all but the "
+                        "root; 'parts': the drive joints of the body parts, the articulations "
+                        "the posture error measures)")
     parser.add_argument("--coach-joints", metavar="J1,J2",
                         help="joints that get a systematic 'coaching' deviation")
     parser.add_argument("--coach-deg", type=float, default=25.0, metavar="DEG",
@@ -152,9 +156,17 @@ def _build(args):
                                rng=seeds[0])
         dev = np.zeros((n, take.skeleton.n_joints, 3))
         if args.deviation_deg > 0:
+            joints = None
+            if args.deviation_joints == "parts":
+                from ..core.body import Body
+                body = Body.from_skeleton(take.skeleton)
+                joints = [take.skeleton.names[j] for j in body.joint[1:]]
+            elif args.deviation_joints:
+                joints = _names(args.deviation_joints)
             dev += synth.random_deviations(n, take.skeleton, max_deg=args.deviation_deg,
-                                           rng=seeds[1])
+                                           joints=joints, rng=seeds[1])
             deviation["random_max_deg"] = args.deviation_deg
+            deviation["random_joints"] = joints or "all"
         if args.coach_joints:
             joints = _names(args.coach_joints)
             dev += synth.coaching_deviations(n, take.skeleton, joints,
