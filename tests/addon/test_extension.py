@@ -174,11 +174,23 @@ out["scipy"] = glob.glob(os.path.join(root, "**", "site-packages", "scipy"), rec
                          include_hidden=True)
 out["cv2"] = glob.glob(os.path.join(root, "**", "site-packages", "cv2"), recursive=True,
                        include_hidden=True)
+# the headless command of the installed copy, with the checkout's package hidden
+# (in a real Blender there is no top-level `sportsreg`)
+sys.modules["sportsreg"] = None
+headless = sys.modules["bl_ext.user_default.sportsreg.sportsreg_addon.headless"]
+try:
+    out["cli"] = headless.cli_command(["register", "--reference", "missing.bvh", "--masks",
+                                       root, "--fps", "10", "--out", root])
+except Exception as e:
+    out["cli"] = f"{type(e).__name__}: {e}"
 print("RESULT " + json.dumps(out))
 """
 
 
-def test_install_zip_and_run_an_operator(built_zip, tmp_path, mocap_dir):
+@pytest.fixture(scope="module")
+def installed(built_zip, tmp_path_factory, mocap_dir):
+    """Install the zip into a temporary user folder in a fresh process -> its findings."""
+    tmp_path = tmp_path_factory.mktemp("install")
     env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "user"))
     script = tmp_path / "install.py"
     script.write_text(_INSTALL)
@@ -187,7 +199,11 @@ def test_install_zip_and_run_an_operator(built_zip, tmp_path, mocap_dir):
                        cwd=str(tmp_path))
     line = [x for x in r.stdout.splitlines() if x.startswith("RESULT ")]
     assert line, r.stdout[-2000:] + r.stderr[-2000:]
-    out = json.loads(line[0][7:])
+    return json.loads(line[0][7:]), tmp_path
+
+
+def test_install_zip_and_run_an_operator(installed):
+    out, tmp_path = installed
     assert out["install"] == ["FINISHED"]
     assert "bl_ext.user_default.sportsreg" in out["addons"]
     assert out["capsules"] == ["FINISHED"] and out["meshes"] == 1
@@ -195,6 +211,14 @@ def test_install_zip_and_run_an_operator(built_zip, tmp_path, mocap_dir):
     assert out["after"] == ["bl_ext.user_default.sportsreg.core.body"]
     assert out["scipy"] and out["cv2"]  # wheels unpacked into the temporary user folder
     assert all(p.startswith(str(tmp_path)) for p in out["scipy"])
+
+
+@pytest.mark.xfail(reason="cli.py imports its commands by absolute name "
+                   "('sportsreg.commands.register'), which does not exist inside Blender "
+                   "(the package is bl_ext.<repo>.sportsreg)", strict=False)
+def test_headless_command_runs_inside_the_installed_extension(installed):
+    out, _ = installed
+    assert out["cli"] == 1  # missing.bvh reported as an input error, not an ImportError
 
 
 # --- operators ----------------------------------------------------------------
