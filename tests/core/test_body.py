@@ -90,6 +90,25 @@ def test_part_map_naming_a_missing_joint(tmp_path, golf):
         Body.from_skeleton(golf.skeleton, data)
 
 
+def test_part_map_bad_points(golf):
+    data = json.loads(Path(_cmu_map()).read_text())
+    data["parts"][3]["end"] = "LeftArm.tip"          # LeftArm has no end site
+    with pytest.raises(InputError, match="'LeftArm' has no end site"):
+        Body.from_skeleton(golf.skeleton, data)
+    data = json.loads(Path(_cmu_map()).read_text())
+    data["parts"][3]["end"] = "LeftForeArm.top"
+    with pytest.raises(InputError, match="'LeftForeArm.top'"):
+        Body.from_skeleton(golf.skeleton, data)
+    data = json.loads(Path(_cmu_map()).read_text())
+    data["parts"][4]["joint"] = data["parts"][3]["joint"]
+    with pytest.raises(InputError, match="share a drive joint"):
+        Body.from_skeleton(golf.skeleton, data)
+    data = json.loads(Path(_cmu_map()).read_text())
+    data["parts"] = data["parts"][1:]               # nothing drives the root
+    with pytest.raises(InputError, match="'Hips' must drive a part"):
+        Body.from_skeleton(golf.skeleton, data)
+
+
 def test_part_map_structure_errors(tmp_path):
     bad = tmp_path / "broken.json"
     bad.write_text('{"parts": [\n  {"name": "x",}\n]}')

@@ -126,6 +126,7 @@ def test_guess_units():
     assert guess_units(read_bvh(SAMPLE, scale=CMU)) == (1.0, "metres")
     assert guess_units(read_bvh(SAMPLE, scale=CMU * 100)) == (0.01, "centimetres")
     assert guess_units(read_bvh(SAMPLE, scale=CMU * 1000)) == (0.001, "millimetres")
+    assert guess_units(read_bvh(SAMPLE, scale=CMU / 0.0254)) == (0.0254, "inches")
 
 
 @pytest.mark.parametrize("factor", [10.0, 0.5 / 1.75])
