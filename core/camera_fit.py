@@ -634,9 +634,12 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
     # 4. the chosen view refined over the first posture and the matched pairs
     p, _, origin = refined[chosen]
     if segment is not None:
+        # one video sample per reference frame reached, past the start (the
+        # address is already the first pair), spread evenly along the path
         path = follow[chosen][1]
-        keep = np.unique(np.linspace(1, len(segment.vi) - 1,
-                                     min(pairs, len(segment.vi) - 1)).round().astype(int))
+        moved = np.flatnonzero(np.r_[False, np.diff(path) > 0])
+        keep = moved[np.unique(np.linspace(0, len(moved) - 1, min(pairs, len(moved)))
+                               .round().astype(int))] if len(moved) else moved
         problem.pairs += [(segment.g[path[i]], segment.x[path[i]], segment.obs[i])
                           for i in keep]
         p, _ = _local_search(problem, p, problem.score(p), rng=gen, rounds=5, samples=8,
