@@ -277,18 +277,33 @@ def write_overlay_video(data, video_path, out_path, parents, names):
 def _slotted_action(ob, name):
     """A new action with one layer, keyframe strip and slot for `ob`, assigned to it.
 
-    -> (action, channelbag).
+    -> (action, channelbag). (Blender 4.2/4.3 have no slotted actions; there
+    the legacy action's F-curves stand in for the channelbag.)
     """
     import bpy
     action = bpy.data.actions.new(name)
+    ad = ob.animation_data or ob.animation_data_create()
+    if not hasattr(action, "layers"):  # Blender < 4.4
+        ad.action = action
+        return action, _LegacyBag(action)
     slot = action.slots.new(id_type="OBJECT", name=ob.name)
     layer = action.layers.new("Layer")
     strip = layer.strips.new(type="KEYFRAME")
     bag = strip.channelbag(slot, ensure=True)
-    ad = ob.animation_data or ob.animation_data_create()
     ad.action = action
     ad.action_slot = slot
     return action, bag
+
+
+class _LegacyBag:
+    """The channelbag interface write_fcurves uses, over a Blender 4.2/4.3 action."""
+
+    def __init__(self, action):
+        self.fcurves = self
+        self._fcurves = action.fcurves
+
+    def new(self, data_path, index=0, group_name=""):
+        return self._fcurves.new(data_path, index=index, action_group=group_name)
 
 
 def write_fcurves(bag, frames, channels, *, interpolation="LINEAR"):
