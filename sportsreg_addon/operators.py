@@ -170,7 +170,8 @@ def pipeline_config(config):
     if config["preset"] == "custom":
         bp = BPParams(samples=config["samples"], iterations=config["iterations"],
                       lam=config["lam"], candidates=config["candidates"])
-    refine = RefineParams(alpha_deg=config["alpha_deg"], joint=config["boundary_joint"])
+    refine = RefineParams(alpha_deg=config["alpha_deg"], joint=config["boundary_joint"],
+                          lam=config["smoothness"])
     boundaries = config.get("reference_boundaries")
     return pipeline.Config(
         preset="paper" if config["preset"] == "custom" else config["preset"], bp=bp,

@@ -121,6 +121,10 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
                         description="Band of the temporal DP, as a fraction of L")
     candidates: IntProperty(name="Candidates", default=30, min=1, soft_max=100,
                             description="Posture candidates kept per frame")
+    smoothness: FloatProperty(
+        name="Smoothness", default=0.5, min=0.0, max=1.0,
+        description="Stage 4 λ: weight of posture smoothness against closeness to the "
+                    "expert when candidates are selected (eq. 13)")
     seed: IntProperty(name="Seed", default=0, min=0, description="Random seed")
     workers: IntProperty(
         name="Workers", default=1, min=0, soft_max=16,
@@ -146,7 +150,8 @@ def settings_config(settings):
             "lam": settings.lam, "k": settings.k, "beta": settings.beta,
             "candidates": settings.candidates, "seed": settings.seed,
             "alpha_deg": settings.alpha_deg, "boundary_joint": settings.boundary_joint,
-            "open_ends": settings.open_ends, "workers": settings.workers}
+            "open_ends": settings.open_ends, "workers": settings.workers,
+            "smoothness": settings.smoothness}
 
 
 classes = (SPORTSREG_PG_part_result, SPORTSREG_PG_scene)
