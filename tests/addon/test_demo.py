@@ -1,0 +1,76 @@
+"""``sportsreg demo --quick``: the bundled sample end to end, and what it leaves behind."""
+
+import json
+
+import cv2
+import numpy as np
+
+from sportsreg.cli import main
+from sportsreg.sportsreg_addon import demo
+
+
+def test_picture_frame_is_mid_swing():
+    # the downswing: between the first two inner boundaries
+    assert demo.picture_frame([0, 72, 95, 111, 123], 124) == 83
+    # no inner boundaries: the middle of the clip
+    assert demo.picture_frame([0, 15], 16) == 7
+    assert demo.picture_frame([0, 8, 15], 16) == 7
+
+
+def test_demo_quick(tmp_path, capsys):
+    import bpy
+    out = tmp_path / "demo"
+    assert main(["demo", "--quick", "--out", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert "mean posture error" in said and "frames/s" in said
+
+    for rel in ("performer/video.mp4", "performer/truth.json", "result/result.json",
+                "result/errors.csv", "result/errors.png", "sportsreg_demo.blend",
+                "result.png"):
+        assert (out / rel).is_file(), rel
+    assert not (out / "sportsreg_demo.blend1").exists()
+
+    result = json.loads((out / "result" / "result.json").read_text())
+    assert result["schema"] == "sportsreg.result/1"
+    assert result["video"]["frames"] == len(result["frames"]) == demo.QUICK_FRAMES
+    assert [f["t"] for f in result["frames"]] == list(range(demo.QUICK_FRAMES))
+    assert result["video"]["size"] == [320, 240]
+    assert np.isfinite(result["summary"]["mean_error_deg"])
+
+    # the picture: 640x480, Workbench's, with both body colours in it
+    img = cv2.imread(str(out / "result.png"), cv2.IMREAD_COLOR)
+    assert img is not None and img.shape == (480, 640, 3)
+    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 100
+    b, g, r = (img[..., k].astype(int) for k in range(3))
+    assert np.count_nonzero((b > r + 40) & (b > g + 10)) > 500      # blue performer
+    assert np.count_nonzero((g > r + 30) & (g > b - 10)) > 200      # green ghost (over it)
+
+    # the .blend reopens with the results, keyed over the video's frames at its rate
+    bpy.ops.wm.open_mainfile(filepath=str(out / "sportsreg_demo.blend"))
+    scene = bpy.context.scene
+    coll = bpy.data.collections["SportsReg Results"]
+    arms = {ob.name: ob for ob in coll.objects if ob.type == "ARMATURE"}
+    performer = next(ob for n, ob in arms.items() if n.endswith(" performer"))
+    ghost = next(ob for n, ob in arms.items() if n.endswith(" expert ghost"))
+    action = performer.animation_data.action
+    curves = [fc for layer in action.layers for strip in layer.strips
+              for bag in strip.channelbags for fc in bag.fcurves]
+    rot = [fc for fc in curves if fc.data_path.endswith("rotation_quaternion")]
+    assert rot and all(len(fc.keyframe_points) == demo.QUICK_FRAMES for fc in rot)
+    assert ghost.animation_data.action is not None
+    assert scene.render.fps / scene.render.fps_base == 30
+    assert (scene.frame_start, scene.frame_end) == (1, demo.QUICK_FRAMES)
+    bodies = [ob for ob in coll.objects if ob.type == "MESH" and ob.parent in (performer, ghost)]
+    assert {ob.parent.name for ob in bodies} == {performer.name, ghost.name}
+    cam = scene.camera
+    assert cam is not None and cam.data.type == "ORTHO"
+    assert any(bg.clip is not None for bg in cam.data.background_images)
+    # the reference armature is in the file too
+    assert any(ob.type == "ARMATURE" and ob.name not in coll.objects for ob in bpy.data.objects)
+
+
+def test_demo_refuses_a_full_folder(tmp_path, capsys):
+    (tmp_path / "keep.txt").write_text("mine")
+    assert main(["demo", "--quick", "--out", str(tmp_path)]) == 1
+    assert "--force" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.txt"]
