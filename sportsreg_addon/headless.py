@@ -89,6 +89,7 @@ def check_scene_inputs(context, *, armature=None, clip=None, camera=None):
     """
     from ..core.errors import InputError
     from . import body_model
+    from .operators import camera_problems, clip_problems
     problems = []
     scene = context.scene
     if armature is not None:
@@ -102,26 +103,11 @@ def check_scene_inputs(context, *, armature=None, clip=None, camera=None):
                 problems.append(str(e))
     if clip is not None:
         try:
-            mc = _resolve_clip(clip)
+            problems += clip_problems(_resolve_clip(clip), scene)
         except InputError as e:
             problems.append(str(e))
-        else:
-            if mc.frame_duration <= 0 or mc.size[0] == 0:
-                problems.append(f"movie clip {mc.name!r}: Blender cannot decode "
-                                f"{bpy.path.abspath(mc.filepath)!r}")
-            else:
-                fps = scene.render.fps / scene.render.fps_base
-                if abs(mc.fps - fps) > 1e-3 * max(mc.fps, 1.0):
-                    problems.append(f"scene frame rate {fps:g} fps differs from the clip's "
-                                    f"{mc.fps:g} fps: set the scene's frame rate to the "
-                                    "clip's")
     if camera is not None:
-        ob = bpy.data.objects.get(camera)
-        if ob is None or ob.type != "CAMERA":
-            problems.append(f"no camera object {camera!r} in the file")
-        elif ob.data.type != "ORTHO":
-            problems.append(f"camera {camera!r} is {ob.data.type.lower()}, not orthographic: "
-                            "the method's camera is scaled orthographic")
+        problems += camera_problems(bpy.data.objects.get(camera))
     return problems
 
 

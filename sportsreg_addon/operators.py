@@ -14,7 +14,8 @@ import threading
 import bpy
 from bpy.props import IntProperty, StringProperty
 
-__all__ = ["RegistrationJob", "ModalRun", "Cancelled", "check_inputs", "registration_inputs",
+__all__ = ["RegistrationJob", "ModalRun", "Cancelled", "check_inputs", "clip_problems",
+           "camera_problems", "registration_inputs",
            "run_registration", "classes"]
 
 REF_MARKER = "sportsreg:ref"
@@ -36,6 +37,30 @@ def _scene_fps(scene):
 # ---------------------------------------------------------------------------
 # checks shared by the UI and the headless command line
 
+def clip_problems(clip, scene):
+    """Why a movie clip cannot be registered in `scene` (list of str, empty if it can)."""
+    path = _abs(clip.filepath)
+    if not os.path.isfile(path) and not os.path.isdir(path):
+        return [f"movie clip {clip.name!r}: cannot read {path!r}"]
+    if clip.frame_duration <= 0 or clip.size[0] == 0:
+        return [f"movie clip {clip.name!r}: Blender cannot decode {path!r}"]
+    if abs(clip.fps - _scene_fps(scene)) > 1e-3 * max(clip.fps, 1.0):
+        return [f"scene frame rate {_scene_fps(scene):g} fps differs from the clip's "
+                f"{clip.fps:g} fps: set Output > Frame Rate to the clip's"]
+    return []
+
+
+def camera_problems(ob):
+    """Why an object cannot be the registration's camera (list of str)."""
+    if ob is None or ob.type != "CAMERA":
+        return [f"{getattr(ob, 'name', 'nothing')!r} is not a camera object: pick one or "
+                "choose Camera > Estimate"]
+    if ob.data.type != "ORTHO":
+        return [f"camera {ob.name!r} is {ob.data.type.lower()}, not orthographic: the "
+                "method's camera is scaled orthographic (§4)"]
+    return []
+
+
 def check_inputs(context, settings):
     """Problems that stop a registration, as messages that say what to do (list of str)."""
     from . import body_model
@@ -45,37 +70,21 @@ def check_inputs(context, settings):
     except _domain_errors() as e:
         problems.append(str(e) if settings.reference is not None else
                         "no reference armature: pick the armature with the expert's motion")
-    scene = context.scene
     if settings.source == "CLIP":
-        clip = settings.clip
-        if clip is None:
+        if settings.clip is None:
             problems.append("no movie clip: open the performer's video in the Movie Clip "
                             "editor and pick it")
         else:
-            path = _abs(clip.filepath)
-            if not os.path.isfile(path) and not os.path.isdir(path):
-                problems.append(f"movie clip {clip.name!r}: cannot read {path!r}")
-            elif clip.frame_duration <= 0 or clip.size[0] == 0:
-                problems.append(f"movie clip {clip.name!r}: Blender cannot decode {path!r}")
-            elif abs(clip.fps - _scene_fps(scene)) > 1e-3 * max(clip.fps, 1.0):
-                problems.append(f"scene frame rate {_scene_fps(scene):g} fps differs from "
-                                f"the clip's {clip.fps:g} fps: set Output > Frame Rate to "
-                                "the clip's")
-    else:
-        if not os.path.isdir(_abs(settings.mask_dir)):
-            problems.append(f"mask folder {settings.mask_dir!r} does not exist")
+            problems += clip_problems(settings.clip, context.scene)
+    elif not os.path.isdir(_abs(settings.mask_dir)):
+        problems.append(f"mask folder {settings.mask_dir!r} does not exist")
     if settings.output_dir.startswith("//") and not bpy.data.filepath:
         problems.append("the output folder is relative to the .blend, which is not saved: "
                         "save the file or choose an absolute output folder")
     elif not settings.output_dir:
         problems.append("no output folder")
     if settings.camera_mode == "OBJECT":
-        cam = settings.camera
-        if cam is None:
-            problems.append("no camera object: pick one or choose Camera > Estimate")
-        elif cam.data.type != "ORTHO":
-            problems.append(f"camera {cam.name!r} is {cam.data.type.lower()}, not "
-                            "orthographic: the method's camera is scaled orthographic (§4)")
+        problems += camera_problems(settings.camera)
     return problems
 
 
