@@ -47,6 +47,9 @@ class BPParams:
         is totally occluded and kept at its initial (reference) pose (§10).
     message_samples : the contribution sum of eq. 9 runs over this many of
         the sending part's heaviest samples (the rest weigh next to nothing).
+    chain_samples, chain_deg : before BP, each part turns together with the
+        parts below it, this many random turns of this spread (0 samples: off;
+        beyond the paper, see `_chain_search`).
     prior_deg : s.d. of a Gaussian prior on each part's turn away from its
         initial pose (beyond the paper: it seeks the smallest correction that
         explains the image, in the spirit of minimising E_D; 0 disables it).
@@ -59,19 +62,21 @@ class BPParams:
     a0: float = 0.5
     rot_std0: float = 6.0
     rot_std_min: float = 0.4
-    temperature: float = 0.004
+    temperature: float = 0.03
     neighbour_fraction: float = 0.6
     chamfer_weight: float = 0.05
     candidates: int = 30
     flip_min_deg: float = 6.0
     occluded_visible: float = 0.05
     prior_deg: float = 25.0
+    chain_samples: int = 150
+    chain_deg: float = 15.0
     message_samples: int = 64
 
     def __post_init__(self):
-        for name in ("samples", "iterations", "candidates", "message_samples"):
+        for name in ("samples", "iterations", "candidates", "message_samples", "chain_samples"):
             v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or v < 1:
+            if not isinstance(v, (int, np.integer)) or v < (0 if name == "chain_samples" else 1):
                 raise InputError(f"BP parameter {name} must be a whole number >= 1, got {v!r}")
         checks = {"lam": (0, 1), "a0": (0, 1), "neighbour_fraction": (0, 1),
                   "occluded_visible": (0, 1)}
@@ -80,7 +85,7 @@ class BPParams:
             if not (np.isfinite(v) and lo <= v <= hi) or (name in ("lam", "a0") and v == 0):
                 raise InputError(f"BP parameter {name} must be in ({lo}, {hi}], got {v!r}")
         for name in ("sigma0", "rot_std0", "rot_std_min", "temperature", "chamfer_weight",
-                     "flip_min_deg", "prior_deg"):
+                     "flip_min_deg", "prior_deg", "chain_deg"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0) or (name in ("sigma0", "temperature") and v == 0):
                 raise InputError(f"BP parameter {name} must be a positive number, got {v!r}")
@@ -143,6 +148,15 @@ class _Frame:
         self.neighbours = [([body.parent[p]] if body.parent[p] >= 0 else [])
                            + list(self.children[p]) for p in range(body.n_parts)]
         self.axis = body.axis_local()
+        # each part with all parts below it, and a scorer for their capsules together
+        below = [[p] for p in range(body.n_parts)]
+        for p in self.order[::-1]:
+            if body.parent[p] >= 0:
+                below[body.parent[p]].extend(below[p])
+        self.subtree = [np.array(sorted(b)) for b in below]
+        self.subtree_scorers = [sil.PartScorer(np.concatenate([self.radius[q] for q in b]),
+                                               chamfer_weight=params.chamfer_weight)
+                                for b in self.subtree]
 
     def part_ends(self, p, rotations, origins):
         """(N, 3, 3), (N, 3) poses of part p -> (N, Cp, 2, 2) capsule ends in pixels."""
@@ -196,6 +210,46 @@ def _score_part(frame, p, others, rots, origs, prior, temperature):
     box = scorer.box(ends, frame.radius[p], obs.size)
     d = scorer.score(ends, scorer.maps(obs, others, box), obs, base)
     return -d / temperature + prior(p, rots)
+
+
+def _chain_search(frame, est_r, est_o, prior, params, rng):
+    """Turn whole limbs before BP: each part with everything below it (§10 spirit).
+
+    BP moves one part at a time, so a leg that must swing as a whole (thigh,
+    shank and foot) is slow to find. Here, parents first, each part's subtree
+    turns rigidly about the part's origin by `chain_samples` random turns
+    (spread `chain_deg`, then a third of it), scored with the capsules of the
+    whole subtree against the other parts; the best turn is kept. Returns new
+    (P, 3, 3), (P, 3) estimates.
+    """
+    est_r, est_o = est_r.copy(), est_o.copy()
+    n = params.chain_samples
+    masks = frame.part_masks(est_r, est_o)
+    for spread in (params.chain_deg, params.chain_deg / 3.0):
+        for p in frame.order[1:]:
+            sub = frame.subtree[p]
+            others = np.any([masks[q] for q in range(len(masks)) if q not in set(sub)], axis=0)
+            turn = rot.axis_angle_to_matrix(rng.normal(0, np.radians(spread), (n, 3)))
+            turn[0] = np.eye(3)
+            o = est_o[p]
+            # world capsule ends of the subtree at its current pose, then turned
+            pts = np.concatenate([est_o[q] + np.einsum("ab,ckb->cka", est_r[q], frame.caps[q])
+                                  for q in sub])                       # (Cs, 2, 3)
+            moved = o + np.einsum("nab,ckb->ncka", turn, pts - o)       # (N, Cs, 2, 3)
+            ends = frame.camera.project(moved)
+            scorer = frame.subtree_scorers[p]
+            base = float(np.count_nonzero(others ^ frame.obs.mask))
+            box = scorer.box(ends, scorer.radius, frame.obs.size)
+            d = scorer.score(ends, scorer.maps(frame.obs, others, box), frame.obs, base)
+            score = -d / params.temperature + prior(p, turn @ est_r[p])
+            best = int(np.argmax(score))
+            if best:
+                r = turn[best]
+                for q in sub:
+                    est_r[q] = r @ est_r[q]
+                    est_o[q] = o + r @ (est_o[q] - o)
+                masks = frame.part_masks(est_r, est_o)
+    return est_r, est_o
 
 
 def _bend_ok(frame, parent, child, r_parent, r_child):
@@ -256,19 +310,10 @@ def estimate_parts(obs, camera, body, init_rotations, init_origins, geometry, pa
     n, n_parts = params.samples, body.n_parts
     init_rotations = np.asarray(init_rotations, float).reshape(-1, n_parts, 3, 3)
     init_origins = np.asarray(init_origins, float).reshape(-1, n_parts, 3)
-    m = len(init_rotations)
-    # iteration 0: every initial posture, jittered
-    pick = np.arange(n) % m
-    rots = np.swapaxes(init_rotations[pick], 0, 1).copy()  # (P, N, 3, 3)
-    orig = np.swapaxes(init_origins[pick], 0, 1).copy()    # (P, N, 3)
-    std0 = np.radians(params.rot_std0)
-    rots[:, m:] = rot.axis_angle_to_matrix(rng.normal(0, std0, (n_parts, n - m, 3))) @ rots[:, m:]
-    est_r, est_o = init_rotations[0].copy(), init_origins[0].copy()
     log_phi = np.zeros((n_parts, n))
     log_b = np.full((n_parts, n), -np.log(n))
     msgs = {}  # (j, i) -> (N,) log contribution of j to the samples of i
     sigma, log_a = params.sigma0, np.log(params.a0)
-    rot_std = std0
     history = []
     occluded = np.zeros(n_parts, dtype=bool)
     axis0 = np.einsum("pab,pb->pa", init_rotations[0], frame.axis)
@@ -282,6 +327,21 @@ def estimate_parts(obs, camera, body, init_rotations, init_origins, geometry, pa
         else:
             ang = rot.direction_angle(r @ frame.axis[p], axis0[p])
         return -0.5 * (ang / params.prior_deg) ** 2
+
+    starts_r, starts_o = init_rotations, init_origins
+    if params.chain_samples:
+        cr, co = _chain_search(frame, init_rotations[0], init_origins[0], prior, params, rng)
+        starts_r = np.concatenate([cr[None], init_rotations])
+        starts_o = np.concatenate([co[None], init_origins])
+    # iteration 0: every starting posture, jittered
+    m = len(starts_r)
+    pick = np.arange(n) % m
+    rots = np.swapaxes(starts_r[pick], 0, 1).copy()  # (P, N, 3, 3)
+    orig = np.swapaxes(starts_o[pick], 0, 1).copy()  # (P, N, 3)
+    rot_std = np.radians(params.rot_std0)
+    rots[:, m:] = rot.axis_angle_to_matrix(rng.normal(0, rot_std, (n_parts, n - m, 3))) \
+        @ rots[:, m:]
+    est_r, est_o = starts_r[0].copy(), starts_o[0].copy()
     for k in range(params.iterations):
         if k > 0:
             # step 1: harden the constraints
@@ -406,8 +466,17 @@ def posture_candidates(beliefs, body, camera, init_rotations, init_origins, init
     e2d = e2d * (np.sqrt(np.maximum(length ** 2 - depth ** 2, 0.0))
                  / np.maximum(inplane, 1e-12))[:, None]
     out_of_plane = np.degrees(np.arcsin(np.clip(depth / np.maximum(length, 1e-12), 0, 1)))
+    # a flip about the parent joint keeps the projection only when the part's
+    # children hang on its axis (not the torso, whose arms attach off it)
+    on_axis = np.ones(n_parts, dtype=bool)
+    unit = end / np.maximum(length, 1e-12)[:, None]
+    for c in range(n_parts):
+        p = body.parent[c]
+        if p >= 0:
+            a = attach[c]
+            on_axis[p] &= np.linalg.norm(a - (a @ unit[p]) * unit[p]) < 0.02
     flippable = [p for p in np.argsort(-out_of_plane)
-                 if p != root and out_of_plane[p] >= flip_min_deg]
+                 if p != root and on_axis[p] and out_of_plane[p] >= flip_min_deg]
     flips = [()]
     for k in range(1, len(flippable) + 1):
         if len(flips) >= count:

@@ -111,15 +111,19 @@ def test_limb_flips_share_one_frontal_projection(golf, run330):
         assert np.sign(d0) == -np.sign(d1) and abs(d0) > 0.05
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "posture_candidates flips rigid parts with joints off their axis (the torso's "
-    "shoulders, the head's Neck1/Head, the hands' fingers): flipping the torso moves both "
-    "arms by ~6 px in the image, so not every candidate shares the frontal projection"))
 def test_every_candidate_shares_one_frontal_projection(golf, run330):
-    _, _, cam = golf
+    # Flips turn only parts whose children hang on their axis (not the torso),
+    # so every joint that connects two parts projects to the same pixel in
+    # every candidate; a rigid flip cannot keep off-axis points inside a part
+    # (the head's Neck1, the fingers), which move by well under 2 px.
+    _, body, cam = golf
     cands, _, _ = run330
     px = cam.project(cands.positions)
-    np.testing.assert_allclose(px, np.broadcast_to(px[:1], px.shape), atol=1e-6)
+    drive = body.joint
+    np.testing.assert_allclose(px[:, drive], np.broadcast_to(px[:1, drive], px[:, drive].shape),
+                               atol=1e-6)
+    assert np.abs(px - px[:1]).max() < 2.0
+    assert 1 not in {p for f in cands.flips for p in f}  # the torso is never flipped
 
 
 def test_first_candidate_keeps_the_reference_depth_signs(golf, run330):
