@@ -607,9 +607,15 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
         if len(refined) == 1 and not {"azimuth", "elevation"} & set(fixed):
             facing = _facing(x, reference.skeleton)
             best = refined[0][0]
-            tp = problem.initial(float(twin_azimuth(best[0], facing)), float(-best[1]))
+            # the twin keeps the refined scale and anchor: for a symmetric body
+            # it starts exactly as good as the best view
+            tp = best.copy()
+            tp[0], tp[1] = float(twin_azimuth(best[0], facing)), -best[1]
             tcam = problem.camera(tp)
-            if all(_different_view(tcam, problem.camera(q)) for q, _, _ in starts):
+            if _different_view(tcam, problem.camera(best)):
+                # it takes the place of a grid start in the same basin
+                starts[1:] = [st for st in starts[1:]
+                              if _different_view(tcam, problem.camera(st[0]))]
                 starts.append((tp, problem.score(tp), "twin"))
     refined.sort(key=lambda r: r[1])
 

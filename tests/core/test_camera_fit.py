@@ -1,0 +1,310 @@
+"""Stage 1 camera estimation on masks rendered by core (no Blender)."""
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sportsreg.core import rotations as rot
+from sportsreg.core.body import Body
+from sportsreg.core.camera import Camera
+from sportsreg.core.camera_fit import (CameraFit, estimate_camera, monotone_path,
+                                       twin_azimuth, _distance)
+from sportsreg.core.errors import InputError, SportsRegError
+from sportsreg.core.motion import Motion, sample_at
+from sportsreg.core.silhouette import (Observation, project_capsules, render_mask,
+                                       silhouette_distance)
+from sportsreg.core.skeleton import Skeleton
+
+REPO = Path(__file__).resolve().parents[2]
+MOCAP = Path(os.environ.get("SPORTSREG_SHARED", REPO.parent / "shared")) / "data" / "mocap"
+
+
+def _take(name):
+    path = MOCAP / name
+    if not path.is_file():
+        pytest.skip(f"no {path} (set SPORTSREG_SHARED to the shared folder)")
+    from sportsreg.core.bvh import read_bvh
+    return read_bvh(path, scale=0.05644)
+
+
+def _render(motion, camera, body=None, *, fps, n):
+    """(n, H, W) core masks of `motion` seen by `camera`, at video rate `fps`."""
+    body = body or Body.from_skeleton(motion.skeleton)
+    video = sample_at(motion, np.arange(n) * motion.fps / fps)
+    g, x = video.forward_kinematics()
+    w, h = camera.size
+    out = np.zeros((n, h, w), dtype=bool)
+    for t in range(n):
+        ends, radius = project_capsules(body, g[t], x[t], camera)
+        out[t] = render_mask(ends, radius, camera.size)
+    return out
+
+
+def _az_error(a, b):
+    return abs((a - b + 180.0) % 360.0 - 180.0)
+
+
+# --- a symmetric toy body: the twin views are exact ------------------------
+
+_PARTS = {"name": "toy", "parts": [
+    {"name": "pelvis", "joint": "Hips", "end": "Spine", "error": "frame",
+     "capsules": [["LeftUpLeg", "RightUpLeg", 0.1], ["Hips", "Spine", 0.13]]},
+    {"name": "torso", "joint": "Spine", "end": "Head", "error": "frame",
+     "capsules": [["Spine", "Head", 0.14], ["LeftArm", "RightArm", 0.06]]},
+    {"name": "head", "joint": "Head", "end": "Head.tip",
+     "capsules": [["Head", "Head.tip", 0.09]]},
+    *[{"name": f"{s}_{p}", "joint": j, "end": e, "capsules": [[j, e, r]]}
+      for s, side in (("left", "Left"), ("right", "Right"))
+      for p, j, e, r in (("upper_arm", f"{side}Arm", f"{side}ForeArm", 0.05),
+                         ("forearm", f"{side}ForeArm", f"{side}ForeArm.tip", 0.04),
+                         ("thigh", f"{side}UpLeg", f"{side}Leg", 0.07),
+                         ("shank", f"{side}Leg", f"{side}Leg.tip", 0.05))]]}
+
+
+def _toy_skeleton():
+    """A person mirror symmetric in the plane y = 0, facing +X, left side at +Y."""
+    j = [("Hips", -1, (0, 0, 0)), ("Spine", 0, (0, 0, 0.25)), ("Head", 1, (0, 0, 0.3)),
+         ("LeftArm", 1, (0, 0.2, 0.25)), ("LeftForeArm", 3, (0, 0, -0.3)),
+         ("RightArm", 1, (0, -0.2, 0.25)), ("RightForeArm", 5, (0, 0, -0.3)),
+         ("LeftUpLeg", 0, (0, 0.1, 0)), ("LeftLeg", 7, (0, 0, -0.45)),
+         ("RightUpLeg", 0, (0, -0.1, 0)), ("RightLeg", 9, (0, 0, -0.45))]
+    tips = np.full((len(j), 3), np.nan)
+    for name, tip in (("Head", 0.2), ("LeftForeArm", -0.28), ("RightForeArm", -0.28),
+                      ("LeftLeg", -0.45), ("RightLeg", -0.45)):
+        tips[[n for n, _, _ in j].index(name)] = (0, 0, tip)
+    return Skeleton([n for n, _, _ in j], [p for _, p, _ in j], [o for _, _, o in j], tips)
+
+
+def _toy_motion(*, raise_right, raise_left, still=8, moving=22, fps=25.0):
+    """Arms hang still for `still` frames, then rise sideways (about ±X) to 100°."""
+    sk = _toy_skeleton()
+    n = still + moving
+    angle = np.radians(100.0) * np.clip((np.arange(n) - still + 1) / moving, 0.0, 1.0)
+    axes = np.zeros((n, sk.n_joints, 3))
+    axes[:, sk.names.index("RightArm"), 0] = -angle * raise_right   # towards -Y
+    axes[:, sk.names.index("LeftArm"), 0] = angle * raise_left      # towards +Y
+    # a small forward lean, so that the elevation shows in the silhouette
+    axes[:, sk.names.index("Spine"), 1] = np.radians(15.0)
+    rotations = rot.axis_angle_to_matrix(axes)
+    root = np.tile([0.0, 0.0, 1.0], (n, 1))
+    return Motion(sk, rotations, root, fps, "toy")
+
+
+def _toy_camera(azimuth, elevation=6.0):
+    return Camera(azimuth, elevation, 95.0, (0.0, 0.0), (200, 220)).looking_at([0, 0, 0.95])
+
+
+# --- hand-worked pieces ------------------------------------------------------
+
+def test_twin_azimuth_by_hand():
+    # a body facing +X is symmetric in y = 0: the twin of θ is -θ
+    assert twin_azimuth(30.0, 0.0) == pytest.approx(-30.0)
+    assert twin_azimuth(-90.0, 0.0) == pytest.approx(90.0)   # face-on <-> back view
+    assert twin_azimuth(0.0, 0.0) == pytest.approx(0.0)      # a side view is its own twin
+    # facing +Y: symmetric in x = 0, the twin of θ is 180 - θ
+    assert twin_azimuth(30.0, 90.0) == pytest.approx(150.0)
+
+
+def test_twin_view_of_a_symmetric_body_is_exact():
+    """S(θ, φ) == S(twin θ, -φ) pixel for pixel for a mirror-symmetric posture."""
+    m = _toy_motion(raise_right=0, raise_left=0)
+    body = Body.from_skeleton(m.skeleton, _PARTS)
+    g, x = m.skeleton.forward_kinematics(m.rotations[0], m.root[0])
+    for az, el in ((-90.0, 6.0), (30.0, 12.0), (135.0, -5.0)):
+        a = _toy_camera(az, el)
+        b = _toy_camera(float(twin_azimuth(az, 0.0)), -el)
+        ma = render_mask(*project_capsules(body, g, x, a), a.size)
+        mb = render_mask(*project_capsules(body, g, x, b), b.size)
+        assert ma.sum() > 1000
+        assert np.count_nonzero(ma ^ mb) <= 0.002 * ma.sum()
+        # and it is not the same view: the image of a point off the plane moves
+        assert _az_error(a.azimuth, b.azimuth) > 20 or abs(a.elevation - b.elevation) > 10
+
+
+def test_monotone_path_by_hand():
+    cost = np.array([[0.0, 5.0, 5.0],
+                     [4.0, 1.0, 0.0],
+                     [9.0, 9.0, 1.0]])
+    times = np.array([0.0, 1.0, 2.0])
+    # free to jump: 0 -> 2 -> 2
+    total, path = monotone_path(cost, times, np.array([5.0, 5.0]))
+    assert path.tolist() == [0, 2, 2] and total == pytest.approx(1.0)
+    # one column per step at most: 0 -> 1 -> 2
+    total, path = monotone_path(cost, times, np.array([1.0, 1.0]))
+    assert path.tolist() == [0, 1, 2] and total == pytest.approx(2.0)
+    # no step allowed: stays on column 0
+    total, path = monotone_path(cost, times, np.array([0.0, 0.0]))
+    assert path.tolist() == [0, 0, 0] and total == pytest.approx(13.0)
+
+
+def test_fast_distance_equals_silhouette_distance():
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        a = np.zeros((40, 50), bool)
+        b = np.zeros((40, 50), bool)
+        y, x = rng.integers(5, 25, 2)
+        a[y:y + 12, x:x + 15] = True
+        y, x = rng.integers(5, 25, 2)
+        b[y:y + 10, x:x + 20] = True
+        obs = Observation.from_mask(b)
+        assert _distance(Observation.from_mask(a), obs) == pytest.approx(
+            silhouette_distance(a, obs))
+
+
+# --- round trips ---------------------------------------------------------------
+
+@pytest.mark.parametrize("view,azimuth", [("side", 0.0), ("face", -90.0), ("oblique", 135.0)])
+def test_recovers_a_known_camera_on_golf(view, azimuth):
+    ref = _take("golf_cmu64_01.bvh")
+    truth = Camera(azimuth, 5.0, 100.0, (0.0, 0.0), (320, 240)).looking_at(
+        ref.root[0] + [0.0, 0.0, -0.15])
+    masks = _render(ref, truth, fps=25.0, n=70)   # address, then into the backswing
+    fit = estimate_camera(masks, ref, fps=25.0, rng=0)
+    assert isinstance(fit, CameraFit)
+    cam = fit.camera
+    assert _az_error(cam.azimuth, azimuth) < 2.0, fit
+    assert abs(cam.elevation - 5.0) < 4.0, fit
+    assert abs(cam.scale / truth.scale - 1) < 0.015, fit
+    # the world origin lands where it should (the body is 1-3 m from it)
+    assert np.allclose(cam.offset, truth.offset, atol=4.0), fit
+    assert cam.size == truth.size
+    assert fit.score < 0.06 and not fit.ambiguous
+    assert fit.alternatives[0].camera == cam
+    assert fit.fixed == ()
+
+
+def test_twin_is_resolved_by_the_motion_that_follows():
+    """Static frames are exactly ambiguous (front vs back); the right arm's rise decides."""
+    m = _toy_motion(raise_right=1, raise_left=0)
+    body = Body.from_skeleton(m.skeleton, _PARTS)
+    truth = _toy_camera(-90.0)
+    masks = _render(m, truth, body, fps=25.0, n=m.n_frames)
+    # from the still frames alone the twin scores the same: reported ambiguous
+    still = estimate_camera(masks[:6], m, body=body, frames=6, rng=1)
+    assert still.ambiguous
+    views = {round(h.camera.azimuth / 90.0) * 90 % 360 for h in still.alternatives}
+    assert {270, 90} <= views
+    # with the frames that follow, the front view wins clearly
+    fit = estimate_camera(masks, m, body=body, fps=25.0, rng=1)
+    assert _az_error(fit.camera.azimuth, -90.0) < 3.0, fit
+    assert not fit.ambiguous
+    twin = [h for h in fit.alternatives[1:] if _az_error(h.camera.azimuth, 90.0) < 10]
+    assert twin and twin[0].follow_score > 1.5 * fit.follow_score
+
+
+def test_symmetric_motion_leaves_the_twin_ambiguous():
+    m = _toy_motion(raise_right=1, raise_left=1)
+    body = Body.from_skeleton(m.skeleton, _PARTS)
+    masks = _render(m, _toy_camera(-90.0), body, fps=25.0, n=m.n_frames)
+    fit = estimate_camera(masks, m, body=body, fps=25.0, rng=1)
+    assert fit.ambiguous
+    views = sorted(round(h.camera.azimuth) for h in fit.alternatives[:2])
+    assert _az_error(views[0], -90) < 5 and _az_error(views[1], 90) < 5
+
+
+def test_same_seed_same_result():
+    m = _toy_motion(raise_right=1, raise_left=0)
+    body = Body.from_skeleton(m.skeleton, _PARTS)
+    masks = _render(m, _toy_camera(40.0), body, fps=25.0, n=m.n_frames)
+    a = estimate_camera(masks, m, body=body, fps=25.0, rng=7)
+    b = estimate_camera(masks, m, body=body, fps=25.0, rng=7)
+    assert a.camera == b.camera and a.score == b.score
+
+
+# --- user overrides --------------------------------------------------------------
+
+def test_user_overrides_are_kept_and_the_rest_is_fitted():
+    m = _toy_motion(raise_right=1, raise_left=0)
+    body = Body.from_skeleton(m.skeleton, _PARTS)
+    truth = _toy_camera(-60.0)
+    masks = _render(m, truth, body, fps=25.0, n=m.n_frames)
+    # a wrong azimuth is the user's choice: kept exactly
+    fit = estimate_camera(masks[:5], m, body=body, azimuth=-50.0, rng=0)
+    assert fit.camera.azimuth == -50.0 and fit.fixed == ("azimuth",)
+    assert all(h.camera.azimuth == -50.0 for h in fit.alternatives)
+    # the true elevation and scale given: azimuth and offset still found
+    fit = estimate_camera(masks, m, body=body, elevation=6.0, scale=95.0, fps=25.0, rng=0)
+    assert fit.camera.elevation == 6.0 and fit.camera.scale == 95.0
+    assert fit.fixed == ("elevation", "scale")
+    assert _az_error(fit.camera.azimuth, -60.0) < 3.0
+    assert np.allclose(fit.camera.offset, truth.offset, atol=3.0)
+    # the offset given: kept exactly, scale still found
+    fit = estimate_camera(masks[:5], m, body=body, offset=truth.offset, rng=0)
+    assert fit.camera.offset == truth.offset
+    assert abs(fit.camera.scale / 95.0 - 1) < 0.03
+    # everything given: that camera comes back
+    fit = estimate_camera(masks[:5], m, body=body, azimuth=-60.0, elevation=6.0,
+                          scale=95.0, offset=truth.offset, rng=0)
+    assert fit.camera == truth
+    assert fit.score < 0.05
+
+
+# --- bad input ------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def toy():
+    m = _toy_motion(raise_right=1, raise_left=0)
+    body = Body.from_skeleton(m.skeleton, _PARTS)
+    masks = _render(m, _toy_camera(-90.0), body, fps=25.0, n=6)
+    return m, body, masks
+
+
+def test_empty_masks_mean_no_person(toy):
+    m, body, masks = toy
+    with pytest.raises(SportsRegError, match="no person"):
+        estimate_camera(np.zeros_like(masks), m, body=body)
+    # a person appearing only after the first frames is not at the start
+    late = masks.copy()
+    late[:3] = False
+    with pytest.raises(SportsRegError, match="no person"):
+        estimate_camera(late, m, body=body, frames=3)
+
+
+@pytest.mark.parametrize("bad,word", [
+    (lambda mk: mk[0], "masks"),                         # (H, W), not (T', H, W)
+    (lambda mk: mk[:, :4, :4], "masks"),                 # too small
+    (lambda mk: mk[:0], "masks"),                        # no frames
+    (lambda mk: np.where(mk, np.nan, 0.0), "masks"),     # NaN
+    (lambda mk: mk.astype(str), "masks"),                # not numbers
+])
+def test_bad_masks_name_the_parameter(toy, bad, word):
+    m, body, masks = toy
+    with pytest.raises(InputError, match=word):
+        estimate_camera(bad(masks), m, body=body)
+
+
+def test_nan_masks_name_the_frame(toy):
+    m, body, masks = toy
+    f = masks.astype(float)
+    f[4, 10, 10] = np.nan
+    with pytest.raises(InputError, match="frame 4"):
+        estimate_camera(f, m, body=body)
+
+
+@pytest.mark.parametrize("kwargs,word", [
+    ({"frames": 0}, "frames"), ({"frames": 2.5}, "frames"),
+    ({"azimuth": np.nan}, "azimuth"), ({"elevation": 95.0}, "elevation"),
+    ({"scale": -3.0}, "scale"), ({"scale": "big"}, "scale"),
+    ({"offset": (1.0,)}, "offset"), ({"offset": (1.0, np.inf)}, "offset"),
+    ({"fps": 0.0}, "fps"), ({"body": "capsules"}, "body"),
+])
+def test_bad_options_name_the_parameter(toy, kwargs, word):
+    m, body, masks = toy
+    kwargs = {"body": body, **kwargs}
+    with pytest.raises(InputError, match=word):
+        estimate_camera(masks, m, **kwargs)
+
+
+def test_reference_must_be_a_motion(toy):
+    _, body, masks = toy
+    with pytest.raises(InputError, match="reference"):
+        estimate_camera(masks, np.zeros((3, 4)), body=body)
+
+
+def test_body_of_another_skeleton_is_refused(toy):
+    m, _, masks = toy
+    ref = _take("golf_cmu64_01.bvh")
+    with pytest.raises(InputError, match="body"):
+        estimate_camera(masks, m, body=Body.from_skeleton(ref.skeleton))
