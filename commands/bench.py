@@ -841,6 +841,25 @@ def format_case(fig):
     return "\n".join(lines)
 
 
+def format_summary(cases):
+    """One line per case (dict name -> figures) of the headline figures (str)."""
+    head = (f"{'case':<16}{'preset':>7}{'frames':>7}{'best':>7}{'sel':>7}{'noart':>7}"
+            f"{'px':>6}{'C2':>7}{'C4':>7}{'Cdtw':>7}{'bnd':>6}{'fps':>7}")
+    lines = ["== summary (degrees: best candidate, selected, no articulation at true C; "
+             "px: 2-D joint error; C: mean error in reference frames at stage 2 / 4 / "
+             "silhouette DTW; bnd: mean boundary error, video frames; fps: end to end)", head]
+    for name, f in cases.items():
+        p, c = f["posture_deg"], f["C_error_frames"]
+        lines.append(
+            f"{name:<16}{f['preset']:>7}{f['video_frames']:>7}"
+            f"{p['best_candidate']['mean']:7.1f}{p['selected']['mean']:7.1f}"
+            f"{p['no_articulation_true_C']['mean']:7.1f}"
+            f"{f['joint_px']['groups']['all']['mean']:6.1f}{c['stage2']['mean']:7.1f}"
+            f"{c['stage4']['mean']:7.1f}{c['silhouette_dtw']['mean']:7.1f}"
+            f"{_f(f['boundaries']['mean'], '{:6.1f}')}{f['frames_per_second']['total']:7.2f}")
+    return "\n".join(lines)
+
+
 def _json_safe(x):
     if isinstance(x, dict):
         return {k: _json_safe(v) for k, v in x.items()}
@@ -884,6 +903,8 @@ def run_suite(names, *, cache, preset=None, frames=None, json_path=None, rng=0, 
         out["cases"][name] = fig
         log(format_case(fig))
         write_json(json_path, _json_safe(out))     # after every case: partial runs keep figures
+    if len(out["cases"]) > 1:
+        log(format_summary(out["cases"]))
     log(f"figures written to {json_path}")
     return _json_safe(out)
 
