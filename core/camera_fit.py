@@ -618,6 +618,22 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
                               if _different_view(tcam, problem.camera(st[0]))]
                 starts.append((tp, problem.score(tp), "twin"))
     refined.sort(key=lambda r: r[1])
+    if not {"azimuth", "elevation"} & set(fixed):
+        # the exact mirror of the best refined view competes with its twin's
+        # own refinement, so that twins of a symmetric start tie exactly
+        facing = _facing(x, reference.skeleton)
+        mp = refined[0][0].copy()
+        mp[0], mp[1] = float(twin_azimuth(mp[0], facing)), -mp[1]
+        mcam = problem.camera(mp)
+        if _different_view(mcam, problem.camera(refined[0][0])):
+            ms = problem.score(mp)
+            same = [k for k in range(1, len(refined))
+                    if not _different_view(mcam, problem.camera(refined[k][0]))]
+            if not same:
+                refined.append((mp, ms, "twin"))
+            elif ms <= refined[same[0]][1]:
+                refined[same[0]] = (mp, ms, refined[same[0]][2])
+            refined.sort(key=lambda r: r[1])
 
     # 3. the segment that follows: contenders matched over the following frames
     segment = None
