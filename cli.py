@@ -10,15 +10,16 @@ import argparse
 import importlib
 import sys
 
-# name -> (module, one-line help)
+# name -> (module relative to this package, one-line help); relative because inside
+# Blender the package is bl_ext.<repo>.sportsreg, not sportsreg
 COMMANDS = {
-    "demo": ("sportsreg.sportsreg_addon.demo", "render a performer clip from the bundled "
+    "demo": (".sportsreg_addon.demo", "render a performer clip from the bundled "
              "golf sample, register it and write a .blend with the results"),
-    "synth": ("sportsreg.sportsreg_addon.synth", "render a performer video with ground "
+    "synth": (".sportsreg_addon.synth", "render a performer video with ground "
               "truth from mocap, with Blender"),
-    "register": ("sportsreg.commands.register", "register a reference motion against a "
+    "register": (".commands.register", "register a reference motion against a "
                  "video or masks"),
-    "bench": ("sportsreg.commands.bench", "measure accuracy and speed"),
+    "bench": (".commands.bench", "measure accuracy and speed"),
 }
 
 
@@ -29,7 +30,7 @@ def _parser(argv):
     for cmd, (module, text) in COMMANDS.items():
         p = sub.add_parser(cmd, help=text, description=text)
         if cmd == name:
-            mod = importlib.import_module(module)
+            mod = importlib.import_module(module, package=__package__)
             mod.add_arguments(p)
             p.set_defaults(_run=mod.run)
     return parser
