@@ -1,0 +1,83 @@
+"""Stage 1 camera estimation against Blender-rendered ground truth (``sportsreg synth``).
+
+The performer is a real golf take rendered by Workbench with the add-on's
+skinned body (not core's capsules); the reference is the same take or
+another take of the same golfer. Targets of the issue: azimuth within 5°,
+scale within 3 %, on a side view and a face-on view. Across takes the
+address postures differ (the golfer leans a little more or less), which the
+fit can only absorb in the elevation, and the scale follows it through
+cos(elevation); that case is held to 5 %.
+"""
+
+import time
+
+import numpy as np
+import pytest
+
+from sportsreg.cli import main
+from sportsreg.core.bvh import read_bvh
+from sportsreg.core.camera import Camera
+from sportsreg.core.camera_fit import estimate_camera
+from sportsreg.core.synth import read_truth
+from sportsreg.core.video import read_masks
+
+FPS, FRAMES = 25, 70          # 2.8 s: address, then into the backswing
+VIEWS = {"side": 0.0, "face": -90.0}   # the CMU golfer faces +X
+
+
+@pytest.fixture(scope="module")
+def clips(mocap_dir, tmp_path_factory):
+    take = mocap_dir / "golf_cmu64_02.bvh"
+    if not take.is_file():
+        pytest.skip(f"{take} is missing")
+    out = {}
+    for view, az in VIEWS.items():
+        folder = tmp_path_factory.mktemp("camfit") / view
+        rc = main(["synth", "--performer", str(take), "--azimuth", str(az),
+                   "--elevation", "5", "--fps", str(FPS), "--frames", str(FRAMES),
+                   "--size", "320x240", "--out", str(folder)])
+        assert rc == 0
+        truth, _, _ = read_truth(folder / "truth.json")
+        out[view] = (read_masks(folder / "masks", count=FRAMES, size=(320, 240)),
+                     Camera.from_dict(truth["camera"]))
+    return out
+
+
+@pytest.fixture(scope="module")
+def references(mocap_dir):
+    return {k: read_bvh(mocap_dir / f"golf_cmu64_{k}.bvh", scale=0.05644)
+            for k in ("01", "02")}
+
+
+def _az_error(a, b):
+    return abs((a - b + 180.0) % 360.0 - 180.0)
+
+
+@pytest.mark.parametrize("view", list(VIEWS))
+@pytest.mark.parametrize("reference,scale_tol", [("02", 0.03), ("01", 0.05)])
+def test_camera_of_a_rendered_golf_take(clips, references, view, reference, scale_tol):
+    masks, truth = clips[view]
+    t = time.perf_counter()
+    fit = estimate_camera(masks, references[reference], fps=FPS, rng=0)
+    seconds = time.perf_counter() - t
+    cam = fit.camera
+    az_err = _az_error(cam.azimuth, truth.azimuth)
+    scale_err = cam.scale / truth.scale - 1.0
+    print(f"\n64_02 rendered, reference 64_{reference}, {view} view: azimuth error "
+          f"{az_err:.1f} deg, elevation {cam.elevation:.1f} (true {truth.elevation:.1f}), "
+          f"scale error {100 * scale_err:+.1f} %, {seconds:.1f} s")
+    assert az_err < 5.0, fit
+    assert abs(scale_err) < scale_tol, fit
+    assert not fit.ambiguous
+    assert cam.size == truth.size
+    # the front/back twin, where it is a different view, was tried and lost
+    others = [h for h in fit.alternatives[1:] if _az_error(h.camera.azimuth, cam.azimuth) > 90]
+    assert all(h.score > fit.score for h in others)
+    # the body sits on the mask: the reference's first posture projected by the
+    # estimate covers most of the first mask
+    from sportsreg.core.body import Body
+    from sportsreg.core.silhouette import project_capsules, render_mask
+    ref = references[reference]
+    g, x = ref.skeleton.forward_kinematics(ref.rotations[0], ref.root[0])
+    model = render_mask(*project_capsules(Body.from_skeleton(ref.skeleton), g, x, cam), cam.size)
+    assert np.count_nonzero(model & masks[0]) > 0.85 * masks[0].sum()
