@@ -206,7 +206,7 @@ def run(args):
     if args.blend:
         from ..sportsreg_addon.headless import save_result_blend
         save_result_blend(paths["result"], args.blend, reference_bvh=args.reference,
-                          scale=args.reference_scale or 1.0, video=args.video)
+                          scale=args.reference_scale, video=args.video)
     s = reg.seconds
     print(f"registered {len(keep)} frames against {reference.n_frames} reference frames: "
           f"mean posture error {reg.mean_error_deg:.1f} deg; "

@@ -156,7 +156,7 @@ class _Frame:
         self.subtree = [np.array(sorted(b)) for b in below]
         self.subtree_scorers = [sil.PartScorer(np.concatenate([self.radius[q] for q in b]),
                                                chamfer_weight=params.chamfer_weight)
-                                for b in self.subtree]
+                                if len(b) <= 4 else None for b in self.subtree]
 
     def part_ends(self, p, rotations, origins):
         """(N, 3, 3), (N, 3) poses of part p -> (N, Cp, 2, 2) capsule ends in pixels."""
@@ -228,6 +228,8 @@ def _chain_search(frame, est_r, est_o, prior, params, rng):
     for spread in (params.chain_deg, params.chain_deg / 3.0):
         for p in frame.order[1:]:
             sub = frame.subtree[p]
+            if len(sub) > 4:  # limbs only: the trunk's subtree is the whole upper body
+                continue
             others = np.any([masks[q] for q in range(len(masks)) if q not in set(sub)], axis=0)
             turn = rot.axis_angle_to_matrix(rng.normal(0, np.radians(spread), (n, 3)))
             turn[0] = np.eye(3)

@@ -217,9 +217,6 @@ def test_install_zip_and_run_an_operator(installed):
     assert all(p.startswith(str(tmp_path)) for p in out["scipy"])
 
 
-@pytest.mark.xfail(reason="cli.py imports its commands by absolute name "
-                   "('sportsreg.commands.register'), which does not exist inside Blender "
-                   "(the package is bl_ext.<repo>.sportsreg)", strict=False)
 def test_headless_command_runs_inside_the_installed_extension(installed):
     out, _ = installed
     assert out["cli"] == 1  # missing.bvh reported as an input error, not an ImportError
