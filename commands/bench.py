@@ -159,6 +159,7 @@ TABLE1_JOINTS = (
     ("shoulder", "L", "LeftArm"), ("elbow", "L", "LeftForeArm"), ("wrist", "L", "LeftHand"),
 )
 GROUPS = ("ankle", "knee", "hip", "wrist", "elbow", "shoulder")
+MOVING_SPEED = 0.2   # m/s, mean root-relative joint speed of a "moving" frame
 # lateral (left minus right) joints that fix the frame of a "frame" part across skeletons
 _LATERAL = {"pelvis": ("LeftUpLeg", "RightUpLeg")}
 _LATERAL_DEFAULT = ("LeftArm", "RightArm")
@@ -746,6 +747,7 @@ def evaluate(case, data, *, preset, rng=0, register=None, progress=None):
     groups = {g: v for g, v in groups.items() if v}
     joints_px = {p[1]: float(px[:, k].mean()) for k, p in enumerate(pairs)}
 
+    moving = moving_frames(perf)
     params = config.refine.boundary_params()
     b_true = true_boundaries(case.kind, perf, data["reference"], C_true, params)
 
@@ -770,6 +772,13 @@ def evaluate(case, data, *, preset, rng=0, register=None, progress=None):
             "stage4": _drop(mt.correspondence_error(reg.C, C_true)),
             "silhouette_dtw": _drop(mt.correspondence_error(C_dtw, C_true)),
         },
+        # where the performer is still the true C of a real take is arbitrary
+        "C_error_frames_moving": {
+            "stage2": _drop(mt.correspondence_error(reg.C_stage2, C_true, moving)),
+            "stage4": _drop(mt.correspondence_error(reg.C, C_true, moving)),
+            "silhouette_dtw": _drop(mt.correspondence_error(C_dtw, C_true, moving)),
+            "min_speed_m_s": MOVING_SPEED,
+        },
         "boundaries": {**mt.boundary_error(reg.boundaries_video, b_true),
                        "true_frames": b_true.tolist(),
                        "found_frames": np.asarray(reg.boundaries_video).tolist(),
@@ -778,6 +787,15 @@ def evaluate(case, data, *, preset, rng=0, register=None, progress=None):
         "seconds": {k: float(v) for k, v in reg.seconds.items()},
         "frames_per_second": mt.throughput(n, reg.seconds),
     }
+
+
+def moving_frames(motion, min_speed=None):
+    """(T,) bool: frames where the joints move, relative to the root, faster than
+    `min_speed` m/s on average (default MOVING_SPEED)."""
+    x = motion.positions()
+    x = x - x[:, :1]
+    v = np.linalg.norm(np.gradient(x, axis=0), axis=-1).mean(axis=1) * motion.fps
+    return v > (MOVING_SPEED if min_speed is None else min_speed)
 
 
 def _drop(d):
@@ -821,11 +839,15 @@ def format_case(fig):
     j = fig["joint_px"]["joints"]
     lines.append("     per joint (paper's order)          "
                  + " ".join(f"{k} {v:.1f}" for k, v in j.items()))
-    lines.append("   C error, reference frames        mean      max")
+    nm = fig["C_error_frames_moving"]["stage2"]["frames"]
+    lines.append(f"   C error, reference frames        mean      max   | {nm} moving frames: "
+                 "mean    max")
     for label, key in (("stage 2", "stage2"), ("after stage 4", "stage4"),
                        ("silhouette DTW baseline", "silhouette_dtw")):
-        c = fig["C_error_frames"][key]
-        lines.append(f"     {label:<28}{_f(c['mean'], '{:7.1f}')}  {_f(c['max'], '{:7.1f}')}")
+        c, m = fig["C_error_frames"][key], fig["C_error_frames_moving"][key]
+        lines.append(f"     {label:<28}{_f(c['mean'], '{:7.1f}')}  {_f(c['max'], '{:7.1f}')}"
+                     f"   |                  {_f(m['mean'], '{:7.1f}')}"
+                     f"{_f(m['max'], '{:7.1f}')}")
     b = fig["boundaries"]
     lines.append("   performer boundaries, video frames (Table 2: within 2 frames)")
     lines.append(f"     true {b['true_frames']}  found {b['found_frames']}")

@@ -211,24 +211,34 @@ def group_errors(errors, groups):
     return out
 
 
-def correspondence_error(C, C_true):
+def correspondence_error(C, C_true, frames=None):
     """|C(t') - C_true(t')| in reference frames.
 
     Parameters
     ----------
     C : (T',) estimated reference frame per video frame.
     C_true : (T',) true (possibly fractional) reference frames.
+    frames : (T',) bool, optional
+        Frames that count (e.g. those where the performer moves: where a
+        still performer matches a still reference, the true C is arbitrary).
 
     Returns
     -------
-    dict: ``mean``, ``max`` (floats), ``per_frame`` ((T',) ndarray).
+    dict: ``mean``, ``max`` (floats; NaN when no frame counts), ``frames``
+    (int, how many counted), ``per_frame`` ((T',) ndarray, every frame).
     """
     c = _finite("C", C, 1)
     t = _finite("C_true", C_true, 1)
     if c.shape != t.shape or c.size == 0:
         raise InputError(f"C has {c.size} frames, C_true {t.size}; they must agree (>= 1)")
     d = np.abs(c - t)
-    return {"mean": float(d.mean()), "max": float(d.max()), "per_frame": d}
+    use = np.ones(d.shape, dtype=bool) if frames is None else np.asarray(frames, dtype=bool)
+    if use.shape != d.shape:
+        raise InputError(f"frames must be ({d.size},) bool, got shape {use.shape}")
+    if not use.any():
+        return {"mean": float("nan"), "max": float("nan"), "frames": 0, "per_frame": d}
+    return {"mean": float(d[use].mean()), "max": float(d[use].max()),
+            "frames": int(use.sum()), "per_frame": d}
 
 
 def _frames_1d(name, b):

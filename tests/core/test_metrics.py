@@ -107,8 +107,19 @@ def test_correspondence_error_by_hand():
     assert c["mean"] == pytest.approx(1.5 / 4)
     assert c["max"] == 1.0
     np.testing.assert_allclose(c["per_frame"], [0, 0.5, 1, 0])
+    assert c["frames"] == 4
     with pytest.raises(InputError, match="agree"):
         mt.correspondence_error([0, 1], [0.0])
+
+
+def test_correspondence_error_on_chosen_frames():
+    c = mt.correspondence_error([0, 4, 9, 12], [0.0, 4.5, 8.0, 12.0],
+                                [False, True, True, False])
+    assert c["mean"] == pytest.approx(0.75) and c["max"] == 1.0 and c["frames"] == 2
+    none = mt.correspondence_error([0, 4], [1.0, 4.0], [False, False])
+    assert none["frames"] == 0 and math.isnan(none["mean"])
+    with pytest.raises(InputError, match="frames must be"):
+        mt.correspondence_error([0, 4], [1.0, 4.0], [True])
 
 
 def test_match_boundaries_equal_counts_pairs_in_order():
