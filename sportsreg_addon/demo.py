@@ -11,10 +11,12 @@
    collection, the video as the camera background);
 3. the demo then gives the performer and the expert's ghost generated bodies
    (:func:`render.make_body`; solid blue performer, translucent green ghost),
-   a floor and an oblique camera, sets the scene to the video's frame rate and
-   range, and saves DIR/sportsreg_demo.blend;
-4. Workbench renders a mid-swing video frame from that camera, 640x480
-   -> DIR/result.png.
+   sets the scene to the video's frame rate and range, and saves
+   DIR/sportsreg_demo.blend, which opens on the picture's frame through the
+   results camera (the video behind);
+4. Workbench renders a mid-swing video frame, 640x480, from an oblique camera
+   over a checkered floor (both in a "SportsReg Demo Picture" collection,
+   hidden in the viewport afterwards) -> DIR/result.png (and ``--picture``).
 
 Only the sample files shipped in the package are used. ``--frames N`` (and
 ``--quick``, 20 frames) registers only the first N video frames, with an open
@@ -45,6 +47,7 @@ ELEVATION = 5.0
 QUICK_FRAMES = 20
 PICTURE_SIZE = (640, 480)
 BLEND_NAME = "sportsreg_demo.blend"
+PICTURE_COLLECTION = "SportsReg Demo Picture"
 PICTURE_NAME = "result.png"
 
 PERFORMER_COLOUR = (0.12, 0.32, 0.85, 1.0)
@@ -291,7 +294,11 @@ def _decorate_and_render(blend, result, picture, *, size=PICTURE_SIZE):
     ref = arr["reference_positions"] if arr["reference_positions"] is not None else pos
     everything = np.concatenate([pos, ref], axis=1).reshape(-1, 3)
     floor_z = float(np.percentile(everything[:, 2], 0.5)) - 0.03
-    _floor(collection, floor_z, everything.mean(axis=0)[:2])
+    # the picture's own things, hidden in the viewport afterwards (the floor
+    # would cover the video behind the results camera)
+    staging = bpy.data.collections.new(PICTURE_COLLECTION)
+    scene.collection.children.link(staging)
+    _floor(staging, floor_z, everything.mean(axis=0)[:2])
 
     k = picture_frame(result["boundaries"]["performer"], n)
     shown = int(arr["t"][k])
@@ -300,7 +307,7 @@ def _decorate_and_render(blend, result, picture, *, size=PICTURE_SIZE):
     here = np.concatenate([pos[k], ref[k]])
     pad = np.array([[dx, dy, dz] for dx in (-.15, .15) for dy in (-.15, .15) for dz in (-.1, .1)])
     azimuth = float(result["camera"].get("azimuth_deg", 0.0)) - 50.0
-    view = _view_camera(collection, (here[:, None] + pad).reshape(-1, 3),
+    view = _view_camera(staging, (here[:, None] + pad).reshape(-1, 3),
                         azimuth=azimuth, elevation=18.0)
     legend = _legend(view, [
         ("performer: recovered 3-D posture", (0.03, 0.15, 0.7, 1.0)),
@@ -315,6 +322,7 @@ def _decorate_and_render(blend, result, picture, *, size=PICTURE_SIZE):
     if not Path(picture).is_file():
         raise SportsRegError(f"Workbench wrote no picture {picture}")
     _remove(legend)  # for the picture only
+    bpy.context.view_layer.layer_collection.children[staging.name].hide_viewport = True
     # the saved file opens on the shown frame, through the video camera (video behind)
     scene.camera = video_camera or view
     scene.render.filepath = "//render_"

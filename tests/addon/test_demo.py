@@ -65,6 +65,8 @@ def test_demo_quick(tmp_path, capsys):
     cam = scene.camera
     assert cam is not None and cam.data.type == "ORTHO"
     assert any(bg.clip is not None for bg in cam.data.background_images)
+    staging = bpy.context.view_layer.layer_collection.children[demo.PICTURE_COLLECTION]
+    assert staging.hide_viewport  # its floor would hide the video behind the camera
     # the reference armature is in the file too
     assert any(ob.type == "ARMATURE" and ob.name not in coll.objects for ob in bpy.data.objects)
 
