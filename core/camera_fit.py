@@ -449,6 +449,31 @@ def monotone_path(cost, times, reach):
 
 # --------------------------------------------------------------------------
 
+def _shrink(masks, k):
+    """(T, H, W) bool -> (T, ceil(H/k), ceil(W/k)) bool: k x k blocks, majority.
+
+    Block (i, j) covers full pixels k·i .. k·i + k - 1, so a full-image x is
+    k·x_small + (k - 1)/2 (:func:`_enlarged`).
+    """
+    t, h, w = masks.shape
+    hh, ww = -(-h // k), -(-w // k)
+    pad = np.zeros((t, hh * k, ww * k), dtype=np.float32)
+    pad[:, :h, :w] = masks
+    return pad.reshape(t, hh, k, ww, k).mean(axis=(2, 4)) >= 0.5
+
+
+def _enlarged(camera, k, size, user):
+    """A camera fitted in images shrunk by k, for the full (W, H) `size`.
+
+    Values the user fixed are put back exactly as given.
+    """
+    if k == 1:
+        return camera
+    scale = user.get("scale", camera.scale * k)
+    offset = user.get("offset", tuple(np.asarray(camera.offset) * k + (k - 1) / 2.0))
+    return Camera(camera.azimuth, camera.elevation, scale, offset, size)
+
+
 def _different_view(a, b):
     return (abs(_wrap(a.azimuth - b.azimuth)) > 20.0
             or abs(a.elevation - b.elevation) > 15.0)
@@ -458,7 +483,7 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
                     scale=None, offset=None, fps=None, azimuth_step=10.0,
                     elevations=_ELEVATIONS, candidates=3, contender_ratio=1.3,
                     follow_samples=16, follow_seconds=3.0, max_speed=2.5, pairs=6, margin=0.05,
-                    rng=None):
+                    max_height=200, rng=None):
     """Fit the scaled orthographic camera of a video to a reference motion (§4 stage 1).
 
     Parameters
@@ -507,6 +532,10 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
     margin : float
         Relative score difference under which two different views are
         reported ``ambiguous``.
+    max_height : int, >= 16
+        A person taller than this (pixels, in the first masks) is fitted in
+        masks shrunk by a whole factor, for speed; the camera is returned
+        for the full image.
     rng : None, int or numpy.random.Generator
         For the local search.
 
@@ -527,6 +556,7 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
     candidates = _whole("candidates", candidates, 1)
     follow_samples = _whole("follow_samples", follow_samples, 2)
     pairs = _whole("pairs", pairs, 1)
+    max_height = _whole("max_height", max_height, 16)
     contender_ratio = _finite("contender_ratio", contender_ratio, positive=True)
     margin = _finite("margin", margin)
     max_speed = _finite("max_speed", max_speed, positive=True)
@@ -570,10 +600,22 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
     static = first[present].mean(0) >= 0.5
     if static.sum() < _MIN_PIXELS:
         static = first[present][0]
-    size = (m.shape[2], m.shape[1])
     if fps is None:  # as stage 2's default: the clip spans the whole reference
         fps = reference.fps * (m.shape[0] - 1) / max(reference.n_frames - 1, 1)
     follow_last = min(m.shape[0] - 1, int(round(follow_seconds * fps))) if fps > 0 else 0
+    # a tall person is fitted in images shrunk by a whole factor k (exact mapping)
+    full_size, user = (m.shape[2], m.shape[1]), dict(fixed)
+    lo, hi = _mask_box(static)
+    factor = max(1, int(np.ceil((hi[1] - lo[1] + 1) / max_height)))
+    if factor > 1:
+        m = _shrink(m[:follow_last + 1], factor)
+        static = _shrink(static[None], factor)[0]
+        if "scale" in fixed:
+            fixed["scale"] = fixed["scale"] / factor
+        if "offset" in fixed:
+            fixed["offset"] = tuple((np.asarray(fixed["offset"]) - (factor - 1) / 2.0)
+                                    / factor)
+    size = (m.shape[2], m.shape[1])
     window = _Window(np.concatenate([static[None], m[:follow_last + 1]]), size)
     g, x = reference.skeleton.forward_kinematics(reference.rotations[0], reference.root[0])
     problem = _Problem(body, x[0], window, size, fixed, _mask_box(static))
@@ -668,17 +710,20 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
                              spread=0.5)
         del problem.pairs[1:]
     camera = problem.camera(p)
-    final = CameraHypothesis(camera, float(problem.score(p)),
+    final = CameraHypothesis(_enlarged(camera, factor, full_size, user), float(problem.score(p)),
                              segment.match(camera, body, window)[0] if segment is not None
                              else float("nan"), origin)
 
-    hyps = [final] + [CameraHypothesis(problem.camera(refined[k][0]), float(refined[k][1]),
-                                       float(follow[k][0]) if follow[k] is not None
-                                       else float("nan"), refined[k][2])
-                      for k in order[1:]]
+    hyps = [final] + [CameraHypothesis(_enlarged(problem.camera(refined[n][0]), factor,
+                                                 full_size, user),
+                                       float(refined[n][1]),
+                                       float(follow[n][0]) if follow[n] is not None
+                                       else float("nan"), refined[n][2])
+                      for n in order[1:]]
+    camera = final.camera
     mine = decide[chosen]
     ambiguous = any(_different_view(hyps[n].camera, camera)
-                    and decide[k] <= mine * (1.0 + margin)
-                    for n, k in enumerate(order[1:], start=1))
+                    and decide[j] <= mine * (1.0 + margin)
+                    for n, j in enumerate(order[1:], start=1))
     return CameraFit(camera, final.score, final.follow_score, tuple(hyps), bool(ambiguous),
-                     tuple(sorted(fixed)))
+                     tuple(sorted(user)))

@@ -213,6 +213,23 @@ def test_same_seed_same_result():
     assert a.camera == b.camera and a.score == b.score
 
 
+def test_a_large_image_is_fitted_shrunk_and_answered_in_full_size():
+    m = _toy_motion(raise_right=1, raise_left=0)
+    body = Body.from_skeleton(m.skeleton, _PARTS)
+    masks = _render(m, _toy_camera(-60.0), body, fps=25.0, n=m.n_frames)
+    small = estimate_camera(masks, m, body=body, fps=25.0, rng=2)
+    big = masks.repeat(3, axis=1).repeat(3, axis=2)         # a person 3 x taller
+    fit = estimate_camera(big, m, body=body, fps=25.0, rng=2, max_height=200)
+    assert fit.camera.size == (600, 660)
+    assert fit.camera.azimuth == pytest.approx(small.camera.azimuth)
+    assert fit.camera.scale == pytest.approx(3 * small.camera.scale)
+    # pixel centres: full x = 3 x_small + 1
+    assert np.allclose(fit.camera.offset, 3 * np.asarray(small.camera.offset) + 1.0)
+    # a fixed offset comes back exactly as given
+    fit = estimate_camera(big[:5], m, body=body, offset=(301.25, 400.5), rng=2)
+    assert fit.camera.offset == (301.25, 400.5)
+
+
 # --- user overrides --------------------------------------------------------------
 
 def test_user_overrides_are_kept_and_the_rest_is_fitted():
