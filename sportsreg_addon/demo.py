@@ -69,7 +69,8 @@ def add_arguments(parser):
     parser.add_argument("--picture", metavar="PNG",
                         help="also save the result picture here (e.g. docs/demo_result.png)")
     parser.add_argument("--force", action="store_true",
-                        help="write into an output folder that is not empty")
+                        help="write into an output folder that holds other files (an "
+                        "earlier demo's output is replaced without it)")
 
 
 def _sample(name):
@@ -116,8 +117,9 @@ def _prepare(out, force):
     out = Path(out).resolve()
     if out.exists() and not out.is_dir():
         raise InputError("output exists and is not a folder", source=str(out))
-    if out.is_dir() and any(out.iterdir()) and not force:
-        raise InputError("output folder is not empty (pass --force to write into it)",
+    ours = {"performer", "result", BLEND_NAME, PICTURE_NAME}  # an earlier demo's: replaced
+    if out.is_dir() and not force and any(p.name not in ours for p in out.iterdir()):
+        raise InputError("output folder holds other files (pass --force to write into it)",
                          source=str(out))
     out.mkdir(parents=True, exist_ok=True)
     return out
@@ -357,6 +359,8 @@ def run(args):
     _cli(synth + (["--frames", str(frames)] if frames else []))
     times["synth"] = time.perf_counter() - t0
 
+    for old in (blend, picture):  # an earlier demo's (no .blend1 backups left behind)
+        old.unlink(missing_ok=True)
     t0 = time.perf_counter()
     register = ["register", "--reference", str(reference), "--reference-scale", str(CMU_SCALE),
                 "--masks", str(clip_dir / "masks"), "--video", str(clip_dir / "video.mp4"),

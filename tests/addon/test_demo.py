@@ -70,8 +70,15 @@ def test_demo_quick(tmp_path, capsys):
     # the reference armature is in the file too
     assert any(ob.type == "ARMATURE" and ob.name not in coll.objects for ob in bpy.data.objects)
 
+    # run again into the same folder: the earlier demo's output is replaced
+    assert main(["demo", "--frames", "6", "--out", str(out)]) == 0
+    result = json.loads((out / "result" / "result.json").read_text())
+    assert len(result["frames"]) == 6
+    assert sorted(p.name for p in out.iterdir()) == ["performer", "result", "result.png",
+                                                     "sportsreg_demo.blend"]
 
-def test_demo_refuses_a_full_folder(tmp_path, capsys):
+
+def test_demo_refuses_a_folder_of_other_files(tmp_path, capsys):
     (tmp_path / "keep.txt").write_text("mine")
     assert main(["demo", "--quick", "--out", str(tmp_path)]) == 1
     assert "--force" in capsys.readouterr().err
