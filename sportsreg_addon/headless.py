@@ -186,12 +186,20 @@ def save_result_blend(result_path, blend, *, reference_bvh, scale=None, video=No
 
     For ``python -m sportsreg register ... --blend OUT`` on the bpy module. The
     BVH is imported at the scale the registration used (read off the result;
-    a different `scale` only warns).
+    a different `scale` only warns). The scene plays at the video's frame rate
+    over the video's frames, as the results are keyed per video frame (the
+    importer leaves it at the BVH's rate and length).
     """
     from . import blender_io, results
     data = results.load_result(result_path)
-    blender_io.reset_scene()
+    scene = blender_io.reset_scene()
     armature = import_reference(reference_bvh, data, scale=scale)
+    fps = float(data.get("video", {}).get("fps") or 0)
+    if fps > 0:
+        scene.render.fps = max(1, round(fps))
+        scene.render.fps_base = scene.render.fps / fps
+    scene.frame_start = 1
+    scene.frame_end = 1 + max(int(f["t"]) for f in data["frames"])
     clip = _resolve_clip(video) if video else None
     return apply_and_save(bpy.context, result_path, armature, clip=clip, blend=blend)
 
