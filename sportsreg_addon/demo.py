@@ -10,10 +10,9 @@
    results .blend (the reference armature, the "SportsReg Results"
    collection, the video as the camera background);
 3. the demo then gives the performer and the expert's ghost generated bodies
-   (:func:`render.make_body`; solid blue performer, translucent green ghost),
-   sets the scene to the video's frame rate and range, and saves
-   DIR/sportsreg_demo.blend, which opens on the picture's frame through the
-   results camera (the video behind);
+   (:func:`render.make_body`; solid blue performer, translucent green ghost)
+   and saves DIR/sportsreg_demo.blend, which opens on the picture's frame
+   through the results camera (the video behind);
 4. Workbench renders a mid-swing video frame, 640x480, from an oblique camera
    over a checkered floor (both in a "SportsReg Demo Picture" collection,
    hidden in the viewport afterwards) -> DIR/result.png (and ``--picture``).
@@ -282,11 +281,7 @@ def _decorate_and_render(blend, result, picture, *, size=PICTURE_SIZE):
         raise SportsRegError(f"{blend} has no {results.COLLECTION!r} collection")
     performer, ghost, video_camera = _results_objects(collection)
 
-    # the scene plays the results at the video's rate (the BVH import set 120 fps)
     n = len(result["frames"])
-    fps = float(result["video"]["fps"])
-    scene.render.fps, scene.render.fps_base = int(round(fps)), round(fps) / fps
-    scene.frame_start, scene.frame_end = 1, n
 
     _give_body(performer, PERFORMER_COLOUR)
     _give_body(ghost, GHOST_COLOUR).show_in_front = True  # seen through the performer
