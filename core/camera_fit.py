@@ -201,29 +201,27 @@ def _wrap(a):
 def _facing(positions, skeleton):
     """Ground-plane facing of a posture, degrees from +X (0 when unknown).
 
-    The body's left-right axis is estimated from the two hip (or shoulder)
-    joints; the facing direction is perpendicular to it, chosen to point
-    where the head leans or the feet point.
+    The body's left-right axis is the sum of the hip line and the shoulder
+    line (left minus right joint, whichever pairs the skeleton names); the
+    facing direction is perpendicular to it. Only the vertical plane through
+    it matters here, so its sign is immaterial.
     """
     names = [n.lower() for n in skeleton.names]
 
     def pick(*keys):
         for k, n in enumerate(names):
-            if all(key in n for key in keys):
+            if all(key in n for key in keys) and "hand" not in n and "fore" not in n:
                 return k
         return None
-    pairs = [(pick("left", "upleg"), pick("right", "upleg")),
-             (pick("left", "arm"), pick("right", "arm")),
-             (pick("lhip"), pick("rhip"))]
-    for a, b in pairs:
+    lr = np.zeros(2)
+    for a, b in ((pick("left", "upleg"), pick("right", "upleg")),
+                 (pick("left", "arm"), pick("right", "arm"))):
         if a is not None and b is not None:
-            lr = positions[a] - positions[b]                     # towards the left side
-            lr = np.array([lr[0], lr[1]])
-            if np.linalg.norm(lr) > 1e-6:
-                # facing = left-right axis turned clockwise by 90° (right-handed, +Z up)
-                forward = np.array([lr[1], -lr[0]])
-                return float(np.degrees(np.arctan2(forward[1], forward[0])))
-    return 0.0
+            d = positions[a, :2] - positions[b, :2]
+            lr += d / max(np.linalg.norm(d), 1e-9)
+    if np.linalg.norm(lr) < 1e-6:
+        return 0.0
+    return float(np.degrees(np.arctan2(-lr[0], lr[1])))   # lr turned by -90°
 
 
 def _extent(ends, radius):
@@ -366,6 +364,23 @@ def _local_search(problem, p, score, *, rng, rounds=8, samples=12, shrink=0.65, 
         if not improved:
             sigma = sigma * shrink
     return best, best_score
+
+
+def _polish_scale(problem, p, *, span=0.05, steps=11):
+    """The log scale of p set to the vertex of a parabola fitted to d_S around it.
+
+    d_S is flat over about a pixel of body height (it counts pixels), so the
+    random search leaves the scale anywhere on a ±1 % plateau; the vertex of
+    a least-squares parabola over ±`span` is the middle of it.
+    """
+    if "scale" in problem.fixed:
+        return p
+    u = np.linspace(-span, span, steps)
+    d = np.array([problem.score(p + [0.0, 0.0, v, 0.0, 0.0]) for v in u])
+    a, b, _ = np.polyfit(u, d, 2)
+    if a <= 0:
+        return p + [0.0, 0.0, u[int(np.argmin(d))], 0.0, 0.0]
+    return p + [0.0, 0.0, float(np.clip(-b / (2 * a), -span, span)), 0.0, 0.0]
 
 
 # --------------------------------------------------------------------------
@@ -708,7 +723,8 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
                           for i in keep]
         p, _ = _local_search(problem, p, problem.score(p), rng=gen, rounds=5, samples=8,
                              spread=0.5)
-        del problem.pairs[1:]
+    p = _polish_scale(problem, p)
+    del problem.pairs[1:]
     camera = problem.camera(p)
     final = CameraHypothesis(_enlarged(camera, factor, full_size, user), float(problem.score(p)),
                              segment.match(camera, body, window)[0] if segment is not None
