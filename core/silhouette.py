@@ -275,16 +275,22 @@ class PartScorer:
         """(N, Cp, K) 1 where a point of capsule c lies outside the part's others.
 
         pts (N, Cp, 2, K) points of each capsule; a, b (N, Cp, 2) capsule ends.
+        With `earlier_only`, only capsules before c count (area is counted once).
         """
-        cp = pts.shape[1]
-        p = pts[:, :, None] - a[:, None, :, :, None]          # (N, Cp, Cp, 2, K): c vs o
-        d = (b - a)[:, None, :, :, None]                       # (N, 1, Cp, 2, 1)
-        dd = np.maximum(np.sum(d * d, axis=3), 1e-9)           # (N, 1, Cp, 1)
-        u = np.clip(np.sum(p * d, axis=3) / dd, 0.0, 1.0)      # (N, Cp, Cp, K)
-        q = p - u[:, :, :, None] * d
-        inside = np.sum(q * q, axis=3) < (self.radius ** 2)[None, None, :, None]
-        pair = ~np.eye(cp, dtype=bool)
-        if earlier_only:
-            pair &= np.tri(cp, k=-1, dtype=bool)               # o < c
-        inside &= pair[None, :, :, None]
-        return (~inside.any(axis=2)).astype(np.float32)
+        n, cp, _, k = pts.shape
+        keep = np.ones((n, cp, k), dtype=bool)
+        r2 = (self.radius ** 2).astype(np.float32)
+        for c in range(cp):
+            px, py = pts[:, c, 0], pts[:, c, 1]                  # (N, K)
+            for o in range(c if earlier_only else cp):
+                if o == c:
+                    continue
+                ax, ay = a[:, o, 0:1], a[:, o, 1:2]                # (N, 1)
+                dx, dy = b[:, o, 0:1] - ax, b[:, o, 1:2] - ay
+                dd = np.maximum(dx * dx + dy * dy, np.float32(1e-9))
+                qx, qy = px - ax, py - ay
+                u = np.clip((qx * dx + qy * dy) / dd, 0.0, 1.0)
+                qx -= u * dx
+                qy -= u * dy
+                keep[:, c] &= qx * qx + qy * qy >= r2[o]
+        return keep.astype(np.float32)
