@@ -910,7 +910,8 @@ def run_suite(names, *, cache, preset=None, frames=None, json_path=None, rng=0, 
     if frames is not None and frames < 2:
         raise InputError(f"--frames must be at least 2, got {frames}")
     out = {"schema": BENCH_SCHEMA, "cpu_count": os.cpu_count(), "cache": os.fspath(cache),
-           "frames_limit": frames, "cases": {}}
+           "frames_limit": frames, "git_commit": _git_commit(),
+           "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "cases": {}}
     json_path = json_path or os.path.join(cache, "bench.json")
     for name in names:
         case = CASES[name]
@@ -929,6 +930,17 @@ def run_suite(names, *, cache, preset=None, frames=None, json_path=None, rng=0, 
         log(format_summary(out["cases"]))
     log(f"figures written to {json_path}")
     return _json_safe(out)
+
+
+def _git_commit():
+    """The checkout's commit (None outside git): figures change with the code."""
+    import subprocess
+    try:
+        res = subprocess.run(["git", "-C", REPO, "rev-parse", "HEAD"], capture_output=True,
+                             text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return res.stdout.strip() or None
 
 
 def _progress(log):
