@@ -283,6 +283,11 @@ def _frame_camera(camera, scale, anchor_world):
                   camera.size)
 
 
+def _worker_init():
+    """One thread per worker process: the processes already use every core."""
+    cv2.setNumThreads(1)
+
+
 def _stage3_chunk(args):
     """Stage 3 over consecutive video frames (one work unit)."""
     (frames, masks, postures, camera, body, params, seed, reverse) = args
@@ -358,7 +363,8 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     workers = config.workers or os.cpu_count() or 1
     results = []
     if workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
+        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)),
+                                 initializer=_worker_init) as pool:
             for k, res in enumerate(pool.map(_stage3_chunk, jobs)):
                 results.extend(res)
                 if progress:
