@@ -43,8 +43,25 @@ What a silhouette can and cannot tell
   scale by about 3 %.
 * The scale is that of the reference's body: if the performer is taller
   than the reference by x %, the scale comes out x % higher. A body model
-  thicker than the performer biases it low (by about 2 % for core's capsule
-  body against the Blender body of ``sportsreg synth``).
+  taller than the performer's silhouette biases it low: core's capsule body
+  (head capsule centred on the head's end site) stands about 2.5 % taller
+  than the Blender body of ``sportsreg synth``, and the scale comes out
+  2.5-3.5 % low on every view.
+* The elevation trades against the performer's lean: a performer bent a
+  little more than the reference at the start looks like a camera a little
+  higher. Across takes of the same golfer this moved the elevation by up to
+  15° (and the scale by cos φ, up to 5 %).
+* The fit needs the performer to start in the reference's first posture. A
+  performer whose start differs by tens of degrees at several joints (the
+  ``--deviation-deg 20`` videos of ``sportsreg synth --reference``) gets
+  azimuth errors of 5-25° and scale errors of 5-15 %: give the camera, or
+  at least its azimuth, in that case.
+
+Measured on ``sportsreg synth`` videos of golf 64_01 and 64_02 (Workbench,
+320×240, 25 fps, 70 frames, elevation 5°), reference 64_01 or 64_02: azimuth
+error at most 2.5° on side and face-on views (at most 8° on the oblique
+views 30°, 60°, 135°, 200° but one at 13°), about 2-5 s an estimate on the
+shared 2-core machine.
 """
 
 from dataclasses import dataclass, field
