@@ -64,17 +64,18 @@ views 30°, 60°, 135°, 200° but one at 13°), about 2-5 s an estimate on the
 shared 2-core machine.
 """
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .body import Body
-from .camera import Camera, view_matrix
-from .errors import InputError, SportsRegError
+from .camera import Camera
+from .errors import InputError, SportsRegError, SportsRegWarning
 from .motion import Motion
 from .silhouette import Observation, project_capsules, render_mask
 
-__all__ = ["CameraHypothesis", "CameraFit", "estimate_camera", "twin_azimuth"]
+__all__ = ["CameraHypothesis", "CameraFit", "estimate_camera", "twin_azimuth", "monotone_path"]
 
 _ELEVATIONS = (-10.0, 0.0, 10.0, 20.0, 30.0)
 _MIN_PIXELS = 20          # fewer foreground pixels than this is "no person"
@@ -581,6 +582,11 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
         Bad masks (shape, NaN), reference, body or overrides.
     SportsRegError
         No person in the first ``frames`` masks.
+
+    Warns
+    -----
+    SportsRegWarning
+        The person touches the image border in the first masks.
     """
     m = _check_masks(masks)
     reference = _check_reference(reference)
@@ -632,12 +638,16 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
     static = first[present].mean(0) >= 0.5
     if static.sum() < _MIN_PIXELS:
         static = first[present][0]
+    lo, hi = _mask_box(static)
+    if lo.min() <= 0 or hi[0] >= m.shape[2] - 1 or hi[1] >= m.shape[1] - 1:
+        warnings.warn("the person touches the image border in the first masks: part of "
+                      "the body may be cut off, and the scale and offset with it",
+                      SportsRegWarning, stacklevel=2)
     if fps is None:  # as stage 2's default: the clip spans the whole reference
         fps = reference.fps * (m.shape[0] - 1) / max(reference.n_frames - 1, 1)
     follow_last = min(m.shape[0] - 1, int(round(follow_seconds * fps))) if fps > 0 else 0
     # a tall person is fitted in images shrunk by a whole factor k (exact mapping)
     full_size, user = (m.shape[2], m.shape[1]), dict(fixed)
-    lo, hi = _mask_box(static)
     factor = max(1, int(np.ceil((hi[1] - lo[1] + 1) / max_height)))
     if factor > 1:
         m = _shrink(m[:follow_last + 1], factor)

@@ -11,7 +11,7 @@ from sportsreg.core.body import Body
 from sportsreg.core.camera import Camera
 from sportsreg.core.camera_fit import (CameraFit, estimate_camera, monotone_path,
                                        twin_azimuth, _distance)
-from sportsreg.core.errors import InputError, SportsRegError
+from sportsreg.core.errors import InputError, SportsRegError, SportsRegWarning
 from sportsreg.core.motion import Motion, sample_at
 from sportsreg.core.silhouette import (Observation, project_capsules, render_mask,
                                        silhouette_distance)
@@ -312,6 +312,14 @@ def test_bad_options_name_the_parameter(toy, kwargs, word):
     kwargs = {"body": body, **kwargs}
     with pytest.raises(InputError, match=word):
         estimate_camera(masks, m, **kwargs)
+
+
+def test_a_person_cut_by_the_border_is_warned_about(toy):
+    m, body, masks = toy
+    cut = masks[:, :, 95:]                       # the left half of the body is gone
+    assert cut[0, :, 0].any()
+    with pytest.warns(SportsRegWarning, match="border"):
+        estimate_camera(cut, m, body=body, azimuth=-90.0, elevation=6.0)
 
 
 def test_reference_must_be_a_motion(toy):
