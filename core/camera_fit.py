@@ -43,10 +43,11 @@ What a silhouette can and cannot tell
   scale by about 3 %.
 * The scale is that of the reference's body: if the performer is taller
   than the reference by x %, the scale comes out x % higher. A body model
-  taller than the performer's silhouette biases it low: core's capsule body
-  (head capsule centred on the head's end site) stands about 2.5 % taller
-  than the Blender body of ``sportsreg synth``, and the scale comes out
-  2.5-3.5 % low on every view.
+  taller than the performer's silhouette biases it low: at the true camera
+  core's capsule body reaches about 2 px higher (head) and 2 px lower (feet)
+  than the Blender body of ``sportsreg synth`` at 100 px/m, and the scale
+  comes out 2.5-3.5 % low on every view (a smaller head capsule recovers
+  only 0.5-1 % of it).
 * The elevation trades against the performer's lean: a performer bent a
   little more than the reference at the start looks like a camera a little
   higher. Across takes of the same golfer this moved the elevation by up to

@@ -6,10 +6,9 @@ another take of the same golfer. Targets of the issue: azimuth within 5°,
 scale within 3 %, on a side view and a face-on view.
 
 The azimuth target is held. The scale is held to 4 % on the same take:
-core's capsule body stands about 2.5 % taller than the Blender body (its
-head capsule is centred on the head's end site), which biases the scale
-low by 2.5-3.5 % on every view, so the 3 % target is not met reliably until
-the body model's head is fixed. Across takes the address postures differ
+core's capsule body stands about 2.5 % taller than the Blender body (at
+the head and at the feet), which biases the scale low by 2.5-3.5 % on every
+view, so the 3 % target is not met reliably with core's default body. Across takes the address postures differ
 (the golfer leans a little more or less), which the fit can only absorb in
 the elevation, and the scale follows it through cos(elevation); that case
 is held to 5 %.
