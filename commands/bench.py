@@ -256,7 +256,7 @@ CASES = {c.name: c for c in [
          note="golf 64_01 vs the 59-joint retarget of it (trimmed: open begin; it faces "
               "another way: yaw searched over ±180°); parts compared by name"),
     Case("golf_long", "long", tuple(f"golf_cmu64_0{k}.bvh" for k in range(1, 6)),
-         view="side", video_frames=340, speed=(1.0, 2.6), preset="fast",
+         view="side", video_frames=340, speed=(1.0, 2.6),
          note="Taichi-length: reference = golf 64_01..05 joined (2376 frames), performer "
               "= it warped (x1.75) + ±20° deviations, 340 frames, side view"),
     Case("golf_warp_quick", "warp", _GOLF, view="side", size=(160, 120), frames=48,
