@@ -216,3 +216,15 @@ def test_unknown_case_is_named(tmp_path, capsys):
     rc = main(["bench", "--case", "no_such_case", "--cache", str(tmp_path)])
     assert rc == 1
     assert "no_such_case" in capsys.readouterr().err
+
+
+def test_frames_limit_cuts_video_truth_and_reference(quick):
+    case = bench.CASES[bench.QUICK[0]]
+    data = bench.load_case(case, bench.prepare_case(case, quick.cache))
+    cut = bench._cut(data, 10)
+    assert len(cut["masks"]) == cut["performer"].n_frames == len(cut["C_true"]) == 10
+    last = int(np.ceil(data["C_true"][9]))
+    assert cut["reference"].n_frames == last + 1 < data["reference"].n_frames
+    np.testing.assert_array_equal(cut["reference"].rotations, data["reference"].rotations[:last + 1])
+    # with an open end the pipeline must find the end itself: the reference stays whole
+    assert bench._cut(data, 10, open_end=True)["reference"].n_frames == data["reference"].n_frames
