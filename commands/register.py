@@ -168,15 +168,15 @@ def run(args):
         camera = Camera(args.azimuth, args.elevation, args.camera_scale,
                         tuple(_floats(args.offset, 2, "offset")), (w, h))
     else:
-        try:
-            from ..core.camera_fit import estimate_camera
-        except ImportError:
-            raise InputError("camera estimation is not available yet: give --camera-json or "
-                             "--azimuth, --elevation, --camera-scale and --offset") from None
+        from ..core.camera_fit import estimate_camera
         offset = tuple(_floats(args.offset, 2, "offset")) if args.offset else None
-        camera = estimate_camera(masks, reference, azimuth=args.azimuth,
-                                 elevation=args.elevation, scale=args.camera_scale,
-                                 offset=offset, rng=args.seed).camera
+        fit = estimate_camera(masks, reference, azimuth=args.azimuth,
+                              elevation=args.elevation, scale=args.camera_scale,
+                              offset=offset, fps=fps, rng=args.seed)
+        camera = fit.camera
+        note = " (ambiguous: give --azimuth to be sure)" if fit.ambiguous else ""
+        print(f"camera estimated: azimuth {camera.azimuth:.1f}, elevation "
+              f"{camera.elevation:.1f}, {camera.scale:.1f} px/m{note}")
     if tuple(camera.size) != (w, h):
         raise InputError(f"the camera image is {camera.size[0]}x{camera.size[1]} but the "
                          f"video is {w}x{h}")

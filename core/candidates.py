@@ -68,7 +68,7 @@ class BPParams:
     candidates: int = 30
     flip_min_deg: float = 6.0
     occluded_visible: float = 0.05
-    prior_deg: float = 25.0
+    prior_deg: float = 12.0
     chain_samples: int = 150
     chain_deg: float = 15.0
     message_samples: int = 64

@@ -13,7 +13,9 @@ Every stage also runs alone (see the modules); the same inputs and seed give
 the same result whatever the number of workers.
 """
 
+import multiprocessing
 import os
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
@@ -361,9 +363,15 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     jobs = [(c, masks[c], [postures[t] for t in c], cam, body, params, rng, reverse)
             for c in chunks]
     workers = config.workers or os.cpu_count() or 1
+    if "bpy" in sys.modules:
+        # inside Blender sys.executable is Blender itself: no worker processes
+        workers = 1
     results = []
     if workers > 1 and len(jobs) > 1:
+        # spawned, not forked: a fork taken while OpenCV's or BLAS's threads hold a
+        # lock leaves the child waiting on it for ever
         with ProcessPoolExecutor(max_workers=min(workers, len(jobs)),
+                                 mp_context=multiprocessing.get_context("spawn"),
                                  initializer=_worker_init) as pool:
             for k, res in enumerate(pool.map(_stage3_chunk, jobs)):
                 results.extend(res)

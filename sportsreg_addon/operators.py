@@ -238,7 +238,7 @@ def run_registration(inputs, progress):
     if camera is None:
         from ..core.camera_fit import estimate_camera
         progress("camera", 0, 1)
-        camera = estimate_camera(masks[keep], motion, rng=seed).camera
+        camera = estimate_camera(masks[keep], motion, fps=fps, rng=seed).camera
     progress("stage2", 0, 1)
     reg = pipeline.register(motion, masks[keep], camera=camera, fps=fps, config=config,
                             progress=progress, rng=seed)
