@@ -109,6 +109,12 @@ def plot_errors(error_deg, boundaries, *, size=(800, 300), reverse=None, algorit
         cv2.line(img, (left - 4, y), (left, y), (0, 0, 0), 1)
         cv2.putText(img, f"{v:g}", (5, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1,
                     cv2.LINE_AA)
+    xstep = next(s for s in (5, 10, 20, 50, 100, 200, 500, 1000) if n / s <= 12)
+    for t in range(0, n, xstep):
+        x, y = xy(t, 0)
+        cv2.line(img, (x, y), (x, y + 4), (0, 0, 0), 1)
+        cv2.putText(img, str(t), (x - 8, y + 16), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1,
+                    cv2.LINE_AA)
     for b in boundaries:
         x, _ = xy(b, 0)
         cv2.line(img, (x, top), (x, h - bottom), (180, 120, 0), 1)
@@ -121,7 +127,7 @@ def plot_errors(error_deg, boundaries, *, size=(800, 300), reverse=None, algorit
         for t, v in enumerate(reverse):
             if t % 2 == 0:
                 cv2.circle(img, xy(t, v), 1, (0, 140, 0), -1)
-    cv2.putText(img, "video frame", (w // 2 - 40, h - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+    cv2.putText(img, "video frame", (w // 2 - 40, h - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
                 (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(img, "posture error (deg)", (left + 5, top + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
                 (0, 0, 0), 1, cv2.LINE_AA)
