@@ -285,6 +285,39 @@ def _frame_camera(camera, scale, anchor_world):
                   camera.size)
 
 
+def _run_stage3(jobs, workers, progress, chunk, n_video):
+    """Run the stage 3 work units, in worker processes when there are several cores."""
+    from concurrent.futures.process import BrokenProcessPool
+    results = []
+
+    def done(k):
+        if progress:
+            progress("stage3", min((k + 1) * chunk, n_video), n_video)
+
+    if workers > 1 and len(jobs) > 1:
+        # spawned, not forked: a fork taken while OpenCV's or BLAS's threads hold a
+        # lock leaves the child waiting on it for ever
+        try:
+            with ProcessPoolExecutor(max_workers=min(workers, len(jobs)),
+                                     mp_context=multiprocessing.get_context("spawn"),
+                                     initializer=_worker_init) as pool:
+                for k, res in enumerate(pool.map(_stage3_chunk, jobs)):
+                    results.extend(res)
+                    done(k)
+            return results
+        except BrokenProcessPool:
+            import warnings
+            from .errors import SportsRegWarning
+            warnings.warn("stage 3 worker processes could not start (a script that calls "
+                          "register() outside `if __name__ == '__main__':`?); running them "
+                          "in this process", SportsRegWarning, stacklevel=3)
+            results = []
+    for k, job in enumerate(jobs):
+        results.extend(_stage3_chunk(job))
+        done(k)
+    return results
+
+
 def _worker_init():
     """One thread per worker process: the processes already use every core."""
     cv2.setNumThreads(1)
@@ -366,22 +399,7 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     if "bpy" in sys.modules:
         # inside Blender sys.executable is Blender itself: no worker processes
         workers = 1
-    results = []
-    if workers > 1 and len(jobs) > 1:
-        # spawned, not forked: a fork taken while OpenCV's or BLAS's threads hold a
-        # lock leaves the child waiting on it for ever
-        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)),
-                                 mp_context=multiprocessing.get_context("spawn"),
-                                 initializer=_worker_init) as pool:
-            for k, res in enumerate(pool.map(_stage3_chunk, jobs)):
-                results.extend(res)
-                if progress:
-                    progress("stage3", min((k + 1) * config.chunk, n_video), n_video)
-    else:
-        for k, job in enumerate(jobs):
-            results.extend(_stage3_chunk(job))
-            if progress:
-                progress("stage3", min((k + 1) * config.chunk, n_video), n_video)
+    results = _run_stage3(jobs, workers, progress, config.chunk, n_video)
     seconds["stage3"] = time.perf_counter() - t1
 
     # stage 4
