@@ -47,9 +47,10 @@ class BPParams:
         is totally occluded and kept at its initial (reference) pose (§10).
     message_samples : the contribution sum of eq. 9 runs over this many of
         the sending part's heaviest samples (the rest weigh next to nothing).
-    chain_samples, chain_deg : before BP, each part turns together with the
-        parts below it, this many random turns of this spread (0 samples: off;
-        beyond the paper, see `_chain_search`).
+    chain_samples, chain_deg, chain_rounds : before BP, each part turns
+        together with the parts below it: this many random turns, of this
+        spread halved every round (0 samples: off; beyond the paper, see
+        `_chain_search`).
     prior_deg : s.d. of a Gaussian prior on each part's turn away from its
         initial pose (beyond the paper: it seeks the smallest correction that
         explains the image, in the spirit of minimising E_D; 0 disables it).
@@ -71,12 +72,14 @@ class BPParams:
     prior_deg: float = 12.0
     chain_samples: int = 150
     chain_deg: float = 15.0
+    chain_rounds: int = 2
     message_samples: int = 64
 
     def __post_init__(self):
-        for name in ("samples", "iterations", "candidates", "message_samples", "chain_samples"):
+        for name in ("samples", "iterations", "candidates", "message_samples", "chain_samples",
+                     "chain_rounds"):
             v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or v < (0 if name == "chain_samples" else 1):
+            if not isinstance(v, (int, np.integer)) or v < (0 if name.startswith("chain") else 1):
                 raise InputError(f"BP parameter {name} must be a whole number >= 1, got {v!r}")
         checks = {"lam": (0, 1), "a0": (0, 1), "neighbour_fraction": (0, 1),
                   "occluded_visible": (0, 1)}
@@ -218,14 +221,14 @@ def _chain_search(frame, est_r, est_o, prior, params, rng):
     BP moves one part at a time, so a leg that must swing as a whole (thigh,
     shank and foot) is slow to find. Here, parents first, each part's subtree
     turns rigidly about the part's origin by `chain_samples` random turns
-    (spread `chain_deg`, then a third of it), scored with the capsules of the
+    (spread `chain_deg`, halved each of `chain_rounds` rounds), scored with the capsules of the
     whole subtree against the other parts; the best turn is kept. Returns new
     (P, 3, 3), (P, 3) estimates.
     """
     est_r, est_o = est_r.copy(), est_o.copy()
     n = params.chain_samples
     masks = frame.part_masks(est_r, est_o)
-    for spread in (params.chain_deg, params.chain_deg / 3.0):
+    for spread in params.chain_deg * 0.5 ** np.arange(params.chain_rounds):
         for p in frame.order[1:]:
             sub = frame.subtree[p]
             if len(sub) > 4:  # limbs only: the trunk's subtree is the whole upper body
