@@ -41,6 +41,8 @@ def add_arguments(p):
     io.add_argument("--video", metavar="V.mp4", help="the performer's video (file or image folder)")
     io.add_argument("--masks", metavar="DIR", help="folder of silhouette masks (PNG, one per frame)")
     io.add_argument("--background", metavar="BG.png", help="clean background plate for segmentation")
+    io.add_argument("--no-grabcut", action="store_true",
+                    help="segment without the GrabCut refinement (faster)")
     io.add_argument("--fps", type=float, help="video frame rate (needed for image folders and masks)")
     io.add_argument("--frames", metavar="START:STOP", help="register only these video frames")
     io.add_argument("--out", required=True, metavar="DIR", help="output folder")
@@ -116,6 +118,43 @@ def camera_from_json(path):
         raise InputError(f"no camera in this file ({e})", source=path) from None
 
 
+def reference_prior(reference, camera, n_video, *, margin_m=0.12):
+    """(T', H, W) bool: where the performer probably is, from the reference.
+
+    The reference at a linear time mapping, rendered with capsules widened by
+    `margin_m` metres, so that a segmentation without a plate can leave those
+    pixels out of its background model.
+    """
+    from dataclasses import replace
+    from ..core import silhouette as sil
+    from ..core.body import Body
+    body = Body.from_skeleton(reference.skeleton)
+    body = replace(body, cap_radius=body.cap_radius + margin_m)
+    t = np.round(np.linspace(0, reference.n_frames - 1, n_video)).astype(int)
+    g, x = reference.frames(t).forward_kinematics()
+    ends, radius = sil.project_capsules(body, g, x, camera)
+    return np.stack([sil.render_mask(e, radius, camera.size) for e in ends])
+
+
+def _camera(args, reference, masks, fps):
+    """The camera from --camera-json, from the camera options, or estimated."""
+    from ..core.camera import Camera
+    h, w = masks.shape[1:]
+    if args.camera_json:
+        return camera_from_json(args.camera_json)
+    if None not in (args.azimuth, args.elevation, args.camera_scale, args.offset):
+        return Camera(args.azimuth, args.elevation, args.camera_scale,
+                      tuple(_floats(args.offset, 2, "offset")), (w, h))
+    from ..core.camera_fit import estimate_camera
+    offset = tuple(_floats(args.offset, 2, "offset")) if args.offset else None
+    fit = estimate_camera(masks, reference, azimuth=args.azimuth, elevation=args.elevation,
+                          scale=args.camera_scale, offset=offset, fps=fps, rng=args.seed)
+    note = " (ambiguous: give --azimuth to be sure)" if fit.ambiguous else ""
+    print(f"camera estimated: azimuth {fit.camera.azimuth:.1f}, elevation "
+          f"{fit.camera.elevation:.1f}, {fit.camera.scale:.1f} px/m{note}")
+    return fit.camera
+
+
 def run(args):
     from ..core import pipeline, report
     from ..core.candidates import PRESETS
@@ -136,6 +175,7 @@ def run(args):
         except ValueError:
             raise InputError(f"--frames must be START:STOP, got {args.frames!r}") from None
     fps = args.fps
+    camera = None
     video_source = args.video or args.masks
     if args.masks:
         from ..core.video import read_masks
@@ -156,27 +196,20 @@ def run(args):
             if plate is None:
                 raise InputError("cannot read the background plate", source=args.background)
             plate = cv2.cvtColor(plate, cv2.COLOR_BGR2RGB)
-        seg = segment(clip, plate=plate)
+        seg = segment(clip, plate=plate, grabcut=not args.no_grabcut)
+        if plate is None:
+            # no clean plate: the clip's own background model, leaving out where the
+            # person probably is: the reference posture under the camera (given, or
+            # estimated from a first segmentation), at a linear time mapping (§3.2)
+            camera = _camera(args, reference, seg.masks, fps)
+            seg = segment(clip, prior=reference_prior(reference, camera, len(seg.masks)),
+                          grabcut=not args.no_grabcut)
         masks, status = seg.masks, seg.status
     if fps is None:
         raise InputError("--fps is needed with --masks alone (the masks carry no frame rate)")
     h, w = masks.shape[1:]
-    # camera
-    if args.camera_json:
-        camera = camera_from_json(args.camera_json)
-    elif None not in (args.azimuth, args.elevation, args.camera_scale, args.offset):
-        camera = Camera(args.azimuth, args.elevation, args.camera_scale,
-                        tuple(_floats(args.offset, 2, "offset")), (w, h))
-    else:
-        from ..core.camera_fit import estimate_camera
-        offset = tuple(_floats(args.offset, 2, "offset")) if args.offset else None
-        fit = estimate_camera(masks, reference, azimuth=args.azimuth,
-                              elevation=args.elevation, scale=args.camera_scale,
-                              offset=offset, fps=fps, rng=args.seed)
-        camera = fit.camera
-        note = " (ambiguous: give --azimuth to be sure)" if fit.ambiguous else ""
-        print(f"camera estimated: azimuth {camera.azimuth:.1f}, elevation "
-              f"{camera.elevation:.1f}, {camera.scale:.1f} px/m{note}")
+    if camera is None:
+        camera = _camera(args, reference, masks, fps)
     if tuple(camera.size) != (w, h):
         raise InputError(f"the camera image is {camera.size[0]}x{camera.size[1]} but the "
                          f"video is {w}x{h}")
