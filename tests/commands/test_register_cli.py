@@ -113,3 +113,55 @@ def test_existing_results_survive_a_failed_run(clip, tmp_path):
     (out / "result.json").write_text('{"keep": true}')
     assert _run(_common(folder, ref) + ["--out", out, "--k", "0.5"]) == 1
     assert json.loads((out / "result.json").read_text()) == {"keep": True}
+
+
+@pytest.fixture(scope="module")
+def video(clip, tmp_path_factory):
+    """The same frames as an RGB video: a textured wall, the body in a flat colour."""
+    folder, _ = clip
+    out = tmp_path_factory.mktemp("video")
+    rng = np.random.default_rng(0)
+    h, w = 120, 160
+    yy, xx = np.mgrid[0:h, 0:w]
+    plate = np.stack([120 + 40 * np.sin(xx / 5.0), 110 + 30 * np.cos(yy / 7.0),
+                      90 + 20 * np.sin((xx + yy) / 9.0)], -1)
+    plate = np.clip(plate + rng.normal(0, 3, plate.shape), 0, 255).astype(np.uint8)
+    frames = []
+    for name in sorted(os.listdir(folder / "masks")):
+        m = cv2.imread(str(folder / "masks" / name), cv2.IMREAD_GRAYSCALE) > 127
+        f = plate.copy()
+        f[m] = (200, 60, 40)
+        frames.append(f)
+    from sportsreg.core.video import write_video
+    write_video(out / "clip.avi", frames, 30.0, fourcc="FFV1")
+    cv2.imwrite(str(out / "plate.png"), cv2.cvtColor(plate, cv2.COLOR_RGB2BGR))
+    return out
+
+
+@pytest.mark.parametrize("with_plate", [True, False])
+def test_register_from_rgb_video(clip, video, tmp_path, with_plate):
+    folder, ref = clip
+    args = _common(folder, ref)
+    i = args.index("--masks")
+    args[i:i + 2] = ["--video", video / "clip.avi"]
+    if with_plate:
+        args += ["--background", video / "plate.png"]
+    out = tmp_path / "out"
+    assert _run(args + ["--out", out]) == 0
+    data = json.loads((out / "result.json").read_text())
+    assert len(data["frames"]) + len(data["video"]["lost_frames"]) == 12
+    assert data["video"]["source"].endswith("clip.avi")
+
+
+def test_reference_prior_covers_the_performer(clip):
+    """The prior for plate-less segmentation contains the true silhouette (same take)."""
+    from sportsreg.commands.register import camera_from_json, reference_prior
+    folder, _ = clip
+    ref = bvh.read_bvh(SAMPLE, scale=0.05644)
+    perf = resample(ref, 30.0).frames(slice(40, 52))
+    cam = camera_from_json(folder / "camera.json")
+    prior = reference_prior(perf, cam, 12)
+    masks = np.stack([cv2.imread(str(folder / "masks" / n), cv2.IMREAD_GRAYSCALE) > 127
+                      for n in sorted(os.listdir(folder / "masks"))])
+    inside = (prior & masks).sum() / masks.sum()
+    assert inside > 0.99 and prior.sum() < 4 * masks.sum()
