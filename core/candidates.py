@@ -51,6 +51,9 @@ class BPParams:
         together with the parts below it: this many random turns, of this
         spread halved every round (0 samples: off; beyond the paper, see
         `_chain_search`).
+    min_gain : a part's estimate replaces its initial pose only when it fits
+        the image better by this many nats of φ (0: always; see
+        `_keep_unless_better`).
     prior_deg : s.d. of a Gaussian prior on each part's turn away from its
         initial pose (beyond the paper: it seeks the smallest correction that
         explains the image, in the spirit of minimising E_D; 0 disables it).
@@ -73,6 +76,7 @@ class BPParams:
     chain_samples: int = 150
     chain_deg: float = 15.0
     chain_rounds: int = 2
+    min_gain: float = 0.0
     message_samples: int = 64
 
     def __post_init__(self):
@@ -88,7 +92,7 @@ class BPParams:
             if not (np.isfinite(v) and lo <= v <= hi) or (name in ("lam", "a0") and v == 0):
                 raise InputError(f"BP parameter {name} must be in ({lo}, {hi}], got {v!r}")
         for name in ("sigma0", "rot_std0", "rot_std_min", "temperature", "chamfer_weight",
-                     "flip_min_deg", "prior_deg", "chain_deg"):
+                     "flip_min_deg", "prior_deg", "chain_deg", "min_gain"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0) or (name in ("sigma0", "temperature") and v == 0):
                 raise InputError(f"BP parameter {name} must be a positive number, got {v!r}")
@@ -257,6 +261,27 @@ def _chain_search(frame, est_r, est_o, prior, params, rng):
     return est_r, est_o
 
 
+def _keep_unless_better(frame, est_r, est_o, init_r, params):
+    """Each part keeps its initial rotation unless its estimate fits the image better.
+
+    The smallest correction that explains the image (the spirit of E_D): a
+    part whose estimated pose beats the initial (reference) pose by less than
+    `min_gain` nats of φ, scored with the other parts at their estimates, goes
+    back to the initial rotation. Returns (P, 3, 3).
+    """
+    est_r = est_r.copy()
+    masks = frame.part_masks(est_r, est_o)
+    count = np.sum(masks, axis=0, dtype=np.uint8)
+    for p in frame.order:
+        others = (count - masks[p]) > 0
+        pair = np.stack([est_r[p], init_r[p]])
+        s = _score_part(frame, p, others, pair, np.stack([est_o[p]] * 2),
+                        lambda q, r: 0.0, params.temperature)
+        if s[0] - s[1] < params.min_gain:
+            est_r[p] = init_r[p]
+    return est_r
+
+
 def _bend_ok(frame, parent, child, r_parent, r_child):
     """(Np, Nc) bool: bend angle between the two axes within the child's range."""
     lo, hi = frame.body.bend_range[child]
@@ -419,6 +444,8 @@ def estimate_parts(obs, camera, body, init_rotations, init_origins, geometry, pa
             est_mask = np.any(frame.part_masks(est_r, est_o), axis=0)
             history.append(sil.silhouette_distance(est_mask, obs,
                                                    chamfer_weight=params.chamfer_weight))
+    if params.min_gain > 0:
+        est_r = _keep_unless_better(frame, est_r, est_o, init_rotations[0], params)
     # totally occluded parts (§10): visible fraction of each part's area
     masks = frame.part_masks(est_r, est_o)
     count = np.sum(masks, axis=0, dtype=np.uint8)

@@ -36,6 +36,12 @@ def _points(mask, count):
     return out, w
 
 
+def _centroids(pts, w):
+    """(T, K, 2) points with (T, K) weights -> (T, 2) weighted means."""
+    return (np.einsum("tk,tkx->tx", w, pts) / np.maximum(w.sum(1), 1e-6)[:, None]).astype(
+        np.float32)
+
+
 class FrameCost:
     """Batched d_S between reference frames and video frames.
 
@@ -68,6 +74,9 @@ class FrameCost:
         self.ref_fg, self.ref_fg_w = points(ref_masks)
         self.ref_edge, self.ref_edge_w = points(ref_edges)
         self.vid_edge, self.vid_edge_w = points(vid_edges)
+        self.ref_centroid = _centroids(self.ref_fg, self.ref_fg_w)
+        self.vid_fg_pts, vid_w = points(video_masks)
+        self.vid_centroid = _centroids(self.vid_fg_pts, vid_w)
         self.ref_area = ref_masks.reshape(len(ref_masks), -1).sum(1).astype(np.float32)
         self.vid_area = np.maximum(video_masks.reshape(len(video_masks), -1).sum(1), 1).astype(
             np.float32)
@@ -77,6 +86,12 @@ class FrameCost:
             len(video_masks), -1)
         self.ref_dt = np.stack([sil._distance_to(e) for e in ref_edges]).reshape(
             len(ref_masks), -1)
+
+    def centroid_shift(self, t_video, t_ref):
+        """(N, 3) params (dx, dy, 0) that move each reference silhouette's centroid
+        onto the video silhouette's, full-resolution pixels."""
+        d = (self.vid_centroid[np.asarray(t_video)] - self.ref_centroid[np.asarray(t_ref)])
+        return np.column_stack([d / self.factor, np.zeros(len(d))])
 
     def _look(self, table, rows, pts):
         x = np.clip(np.rint(pts[..., 0]), 0, self.w - 1).astype(np.intp)

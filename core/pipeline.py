@@ -46,7 +46,10 @@ class Config:
     refine : RefineParams.
     k, beta : stage 2 window factor and band (paper: 10, 20 %).
     open_begin, open_end : the clip may start / end inside the reference (§10).
-    yaw_range_deg : the global turn of T is searched within ±this.
+    yaw_range_deg : the global turn of T is searched within ±this. Off by
+        default: the camera's azimuth (stage 1) already turns the reference to the
+        performer, and on the bench a free turn took up differences of body
+        shape instead (30° found for takes whose true turn is under 5°).
     translation_px : the per-frame translation of T is searched within ±this.
     work_height : image height at which stage 2 compares silhouettes.
     chunk : video frames per stage 3 work unit; the previous-frame fallback
@@ -62,7 +65,7 @@ class Config:
     beta: float = 0.2
     open_begin: bool = False
     open_end: bool = False
-    yaw_range_deg: float = 30.0
+    yaw_range_deg: float = 0.0
     translation_px: float = 30.0
     work_height: int = 80
     chunk: int = 8
@@ -203,10 +206,11 @@ def _stage2(reference, body, masks, camera, config, rng, progress):
         return temporal.correspondence(cost, n_video, n_ref, k=config.k, beta=config.beta,
                                        open_begin=config.open_begin, open_end=config.open_end)
 
-    # pass 1: identity transform
+    # pass 1: each pair's silhouettes brought together by their centroids (the
+    # performer need not stand where the reference's root is)
     ref_masks, anchor = _reference_masks(body, reference, wcam)
     cost = FrameCost(ref_masks, anchor, video_small, factor=factor)
-    corr = dp(cost)
+    corr = dp(lambda tv, tr: cost(tv, tr, cost.centroid_shift(tv, tr)))
     if progress:
         progress("stage2", 1, 4)
     # global turn about the vertical: scored on the matched pairs
@@ -227,19 +231,23 @@ def _stage2(reference, body, masks, camera, config, rng, progress):
             reference = transform_reference(reference, yaw, pivot)
             ref_masks, anchor = _reference_masks(body, reference, wcam)
             cost = FrameCost(ref_masks, anchor, video_small, factor=factor)
-            corr = dp(cost)
+            corr = dp(lambda tv, tr: cost(tv, tr, cost.centroid_shift(tv, tr)))
     if progress:
         progress("stage2", 2, 4)
     # per-frame translation and scale, sampled at the matched pairs (yaw is global)
     tv = np.arange(n_video)
+    base = np.zeros((n_video, 4))
+    base[:, :2] = cost.centroid_shift(tv, corr.C)[:, :2]  # sampled about this
 
     def score(params):  # (M, N, 4) -> (M, N)
         m, n = params.shape[:2]
-        return cost(np.repeat(tv, n), np.repeat(corr.C, n), params.reshape(m * n, 4)).reshape(m, n)
+        p = (params + base[:, None, :]).reshape(m * n, 4)
+        return cost(np.repeat(tv, n), np.repeat(corr.C, n), p).reshape(m, n)
 
     params, _ = temporal.sample_rigid(score, rng=rng, n=48, rounds=3, batch=n_video,
                                       translation_px=config.translation_px,
                                       scale_range=(0.9, 1.1), yaw_deg=1.0)
+    params = params + base
     # the camera is static and the performer's size does not change: one scale;
     # translations are smoothed over time
     scale = np.full(n_video, float(np.exp(np.median(params[:, 2]))))
