@@ -32,7 +32,7 @@ SAMPLE = os.path.join(REPO, "data", "sample", "golf_cmu64_01.bvh")
 
 def add_arguments(parser):
     parser.add_argument("suite", nargs="?", default=None,
-                        choices=["silhouette", "registration"],
+                        choices=["silhouette", "registration", "segmentation", "reverse"],
                         help="what to measure (default: silhouette; registration with "
                         "--quick or --case)")
     parser.add_argument("--repeat", type=int, default=7,
@@ -55,6 +55,8 @@ def add_arguments(parser):
                      help="folder of rendered cases (default <repo>/bench_cache)")
     reg.add_argument("--seed", type=int, default=0, help="seed of the registration")
     reg.add_argument("--list", action="store_true", help="list the cases and exit")
+    parser.add_argument("--workers", type=int, default=2,
+                        help="silhouette: processes scoring at once (the machine's cores)")
 
 
 def _median_rate(fn, count, repeat):
@@ -113,6 +115,10 @@ def bench_silhouette(*, samples=300, repeat=7, rng=0):
 def run(args):
     registration = args.suite == "registration" or (
         args.suite is None and (args.quick or args.case or args.list))
+    if args.suite == "segmentation":
+        return run_segmentation(args)
+    if args.suite == "reverse":
+        return run_reverse(args)
     if not registration:
         return run_silhouette(args)
     if args.list:
@@ -127,11 +133,32 @@ def run(args):
     return 0
 
 
+def _silhouette_worker(args):
+    samples, repeat, seed = args
+    import cv2
+    cv2.setNumThreads(1)
+    return bench_silhouette(samples=samples, repeat=repeat, rng=seed)
+
+
 def run_silhouette(args):
     figures = bench_silhouette(samples=args.samples, repeat=args.repeat)
+    if args.workers > 1:
+        # every core scoring at once, as stage 3's worker processes do
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        with ProcessPoolExecutor(args.workers,
+                                 mp_context=multiprocessing.get_context("spawn")) as pool:
+            each = list(pool.map(_silhouette_worker,
+                                 [(args.samples, args.repeat, k) for k in range(args.workers)]))
+        figures["workers"] = args.workers
+        figures["part_pose_evals_per_s_all_workers"] = sum(f["part_pose_evals_per_s"]
+                                                           for f in each)
     print("silhouette scoring at 320x240 (medians of %d runs)" % figures["repeat"])
     print(f"  part-pose evaluations/s   {figures['part_pose_evals_per_s']:>12,.0f}"
           f"   ({figures['parts']} parts x {figures['samples']} poses per call)")
+    if "workers" in figures:
+        print(f"  part-pose evaluations/s   {figures['part_pose_evals_per_s_all_workers']:>12,.0f}"
+              f"   ({figures['workers']} processes at once, summed)")
     print(f"  full-body d_S evals/s     {figures['full_body_dS_per_s']:>12,.0f}"
           "   (rasterise capsules + region + chamfer)")
     print(f"  stage 3 at paper settings {figures['stage3_paper_seconds_per_frame']:>12.3f} s/frame"
@@ -892,6 +919,80 @@ def _json_safe(x):
     if isinstance(x, np.integer):
         return int(x)
     return x
+
+
+SEGMENT_CASES = ("golf_take_02", "golf_take_03", "golf_warp_side", "golf_warp_face")
+
+
+def run_segmentation(args):
+    """IoU of the performer's segmentation from the RGB video against the true masks."""
+    import cv2
+    from ..core.io import write_json
+    from ..core.segment import mask_iou, segment
+    from ..core.video import open_video
+    from .register import reference_prior
+    names = list(args.case or SEGMENT_CASES)
+    out = {"schema": BENCH_SCHEMA, "suite": "segmentation", "git_commit": _git_commit(),
+           "cases": {}}
+    print("segmentation from the RGB video vs the true masks (IoU per frame)")
+    print(f"  {'case':<16} {'plate mean':>10} {'min':>6} {'fps':>6}   "
+          f"{'no plate mean':>13} {'min':>6} {'fps':>6}")
+    for name in names:
+        case = CASES[name]
+        folder = prepare_case(case, args.cache, log=lambda *a: None)
+        data = load_case(case, folder)
+        truth = data["masks"]
+        frames = np.stack(list(open_video(os.path.join(folder, "video.mp4"))))[:len(truth)]
+        plate = cv2.cvtColor(cv2.imread(os.path.join(folder, "background.png")),
+                             cv2.COLOR_BGR2RGB)
+        row = {}
+        t = time.perf_counter()
+        with_plate = segment(frames, plate=plate).masks
+        row["plate"] = (mask_iou(with_plate, truth), len(truth) / (time.perf_counter() - t))
+        t = time.perf_counter()
+        prior = reference_prior(data["reference"], data["camera"], len(truth))
+        no_plate = segment(frames, prior=prior).masks
+        row["no_plate"] = (mask_iou(no_plate, truth), len(truth) / (time.perf_counter() - t))
+        out["cases"][name] = {k: {"iou_mean": float(v[0].mean()), "iou_min": float(v[0].min()),
+                                  "frames_per_s": float(v[1])} for k, v in row.items()}
+        p, q = row["plate"], row["no_plate"]
+        print(f"  {name:<16} {p[0].mean():>10.3f} {p[0].min():>6.3f} {p[1]:>6.1f}   "
+              f"{q[0].mean():>13.3f} {q[0].min():>6.3f} {q[1]:>6.1f}")
+    allp = [c["plate"]["iou_mean"] for c in out["cases"].values()]
+    alln = [c["no_plate"]["iou_mean"] for c in out["cases"].values()]
+    print(f"  {'mean':<16} {np.mean(allp):>10.3f} {'':>6} {'':>6}   {np.mean(alln):>13.3f}")
+    if args.json:
+        write_json(args.json, out)
+    return 0
+
+
+def run_reverse(args):
+    """§8.4: stage 3 in reverse time order must give the same per-frame errors."""
+    from ..core.io import write_json
+    from ..core.pipeline import Config, register
+    names = list(args.case or ("golf_take_02",))
+    out = {"schema": BENCH_SCHEMA, "suite": "reverse", "git_commit": _git_commit(),
+           "cases": {}}
+    for name in names:
+        case = CASES[name]
+        folder = prepare_case(case, args.cache, log=lambda *a: None)
+        data = _cut(load_case(case, folder), args.frames,
+                    open_end=bool(dict(case.config).get("open_end")))
+        config = Config(preset=args.preset or case.preset, **dict(case.config))
+        runs = [register(data["reference"], data["masks"], camera=data["camera"],
+                         fps=data["fps"], config=config, rng=args.seed, reverse=rev).error_deg
+                for rev in (False, True)]
+        diff = np.abs(runs[0] - runs[1])
+        out["cases"][name] = {"mean_abs_diff_deg": float(diff.mean()),
+                              "max_abs_diff_deg": float(diff.max()),
+                              "within_1deg": float(np.mean(diff <= 1.0)),
+                              "frames": len(diff)}
+        print(f"{name}: forward vs reverse-time stage 3, per-frame posture error: mean "
+              f"|diff| {diff.mean():.2f} deg, max {diff.max():.2f}, "
+              f"{100 * np.mean(diff <= 1.0):.0f}% of {len(diff)} frames within 1 deg")
+    if args.json:
+        write_json(args.json, out)
+    return 0
 
 
 def run_suite(names, *, cache, preset=None, frames=None, json_path=None, rng=0, log=print,
