@@ -55,6 +55,11 @@ def add_arguments(parser):
                      help="folder of rendered cases (default <repo>/bench_cache)")
     reg.add_argument("--seed", type=int, default=0, help="seed of the registration")
     reg.add_argument("--list", action="store_true", help="list the cases and exit")
+    reg.add_argument("--source", choices=["masks", "video", "video-noplate"], default="masks",
+                     help="silhouettes from the true masks (default), or segmented from the "
+                     "RGB video with / without the clean plate")
+    reg.add_argument("--estimate-camera", action="store_true",
+                     help="estimate the camera (stage 1) instead of giving the true one")
     parser.add_argument("--workers", type=int, default=2,
                         help="silhouette: processes scoring at once (the machine's cores)")
 
@@ -128,7 +133,8 @@ def run(args):
         return 0
     names = list(args.case or (QUICK if args.quick else SUITE))
     run_suite(names, cache=args.cache, preset=args.preset, frames=args.frames,
-              json_path=args.json, rng=args.seed)
+              json_path=args.json, rng=args.seed, source=args.source,
+              estimate=args.estimate_camera)
     sys.stdout.flush()
     return 0
 
@@ -750,7 +756,8 @@ def evaluate(case, data, *, preset, rng=0, register=None, progress=None):
     reference = _reference_for(data["reference"], perf)
     n = perf.n_frames
     config = Config(preset=preset, **dict(case.config))
-    reg = register(reference, data["masks"], camera=data["camera"], fps=data["fps"],
+    reg = register(reference, data["masks"], camera=data.get("register_camera", data["camera"]),
+                   fps=data["fps"],
                    config=config, progress=progress, rng=rng)
     body = reg.body
     yaw = data["yaw_true_deg"]
@@ -921,6 +928,11 @@ def _json_safe(x):
     return x
 
 
+def _estimated(data, rng):
+    from ..core.camera_fit import estimate_camera
+    return estimate_camera(data["masks"], data["reference"], fps=data["fps"], rng=rng).camera
+
+
 SEGMENT_CASES = ("golf_take_02", "golf_take_03", "golf_warp_side", "golf_warp_face")
 
 
@@ -995,9 +1007,34 @@ def run_reverse(args):
     return 0
 
 
+def from_video(case, folder, data, *, plate=True, estimate=False, rng=0):
+    """Replace the true masks by a segmentation of the case's RGB video (issue 5), and
+    optionally the true camera (kept for the truth) by an estimated one."""
+    import cv2
+    from ..core.segment import segment
+    from ..core.video import open_video
+    n = len(data["masks"])
+    frames = np.stack(list(open_video(os.path.join(folder, "video.mp4"))))[:n]
+    if plate:
+        bg = cv2.cvtColor(cv2.imread(os.path.join(folder, "background.png")), cv2.COLOR_BGR2RGB)
+        masks = segment(frames, plate=bg).masks
+    else:
+        from .register import reference_prior
+        masks = segment(frames, prior=reference_prior(data["reference"], data["camera"], n)).masks
+    data = dict(data, masks=masks)
+    if estimate:
+        from ..core.camera_fit import estimate_camera
+        data["register_camera"] = estimate_camera(masks, data["reference"], fps=data["fps"],
+                                                  rng=rng).camera
+    return data
+
+
 def run_suite(names, *, cache, preset=None, frames=None, json_path=None, rng=0, log=print,
-              register=None):
+              register=None, source="masks", estimate=False):
     """Render (once) and register each named case; print its table; write bench.json.
+
+    source : "masks" (the true masks), "video" (segmented from the RGB video with
+    the clean plate) or "video-noplate"; estimate : estimate the camera.
 
     Returns
     -------
@@ -1020,9 +1057,21 @@ def run_suite(names, *, cache, preset=None, frames=None, json_path=None, rng=0, 
         folder = prepare_case(case, cache, log=log)
         data = _cut(load_case(case, folder), frames,
                     open_end=bool(dict(case.config).get("open_end")))
+        if source != "masks" or estimate:
+            data = from_video(case, folder, data, plate=source != "video-noplate",
+                              estimate=estimate, rng=rng) if source != "masks" else dict(
+                data, register_camera=_estimated(data, rng))
         fig = evaluate(case, data, preset=preset or case.preset, rng=rng, register=register,
                        progress=_progress(log))
         fig["folder"] = os.fspath(folder)
+        fig["source"] = source
+        if "register_camera" in data:
+            est, true = data["register_camera"], data["camera"]
+            fig["camera_estimate"] = {
+                "azimuth_error_deg": float((est.azimuth - true.azimuth + 180) % 360 - 180),
+                "scale_error_pct": float(100 * (est.scale / true.scale - 1))}
+            log(f"   camera estimated: azimuth error {fig['camera_estimate']['azimuth_error_deg']:+.1f} "
+                f"deg, scale error {fig['camera_estimate']['scale_error_pct']:+.1f}%")
         fig["wall_seconds"] = time.perf_counter() - t
         out["cases"][name] = fig
         log(format_case(fig))
