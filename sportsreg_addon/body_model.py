@@ -347,7 +347,13 @@ def capsule_mesh(p0, p1, radius, *, segments=12, rings=4):
     Returns
     -------
     verts : (C*V, 3), faces : (C*F, 4) vertex indices (triangles repeat their
-    last index), capsule : (C*V,) intp, the capsule of each vertex.
+    last index), capsule : (C*V,) intp, the capsule of each vertex, end :
+    (C*V,) intp, the end (0 at p0, 1 at p1) whose half-capsule holds the vertex.
+
+    Vertices sit at ``radius * pi / (n sin(pi/n))`` from the axis (n =
+    `segments`): a regular n-gon of that size has the circle's mean width, so
+    the mesh's silhouette matches the capsule's on average instead of always
+    falling short of it (as an inscribed polygon does).
     """
     p0, p1 = np.atleast_2d(p0).astype(float), np.atleast_2d(p1).astype(float)
     radius = np.broadcast_to(np.asarray(radius, dtype=float), (len(p0),))
@@ -381,16 +387,39 @@ def capsule_mesh(p0, p1, radius, *, segments=12, rings=4):
     x /= np.linalg.norm(x, axis=-1, keepdims=True)
     y = np.cross(z, x)
     frame = np.stack([x, y, z], -1)  # columns
-    local = unit[None] * radius[:, None, None]
+    # rings are n-gons: widen the unit capsule to the circle's mean width
+    widen = np.pi / (segments * np.sin(np.pi / segments))
+    local = unit[None] * (widen * radius)[:, None, None]
     local[..., 2] += is_top[None] * length[:, None]
     verts = np.einsum("cab,cvb->cva", frame, local) + p0[:, None]
     c = len(p0)
     faces = (faces[None] + (np.arange(c) * nv)[:, None, None]).reshape(-1, 4)
-    return verts.reshape(-1, 3), faces, np.repeat(np.arange(c), nv)
+    return (verts.reshape(-1, 3), faces, np.repeat(np.arange(c), nv),
+            np.tile(is_top.astype(np.intp), c))
+
+
+def _end_bones(skeleton, cap_points):
+    """(C, 2) intp: the bone that carries each end of each capsule.
+
+    Core places a capsule's ends at their own points, each moving with its
+    joint. A point is rigid in two bones' frames: a joint's head in the joint's
+    bone and its parent's, a tip in its joint's bone only. Each end goes to the
+    bone of the first step along the skeleton towards the other end (the
+    joint's own bone when the other end lies below it, else its parent), so a
+    capsule whose ends share a bone moves rigidly with it, and one spanning
+    more joints (shoulder to shoulder, hips to spine) keeps both ends where
+    core puts them.
+    """
+    out = np.empty(cap_points.shape[:2], dtype=np.intp)
+    for c, ((a, tip_a), (b, tip_b)) in enumerate(cap_points):
+        for e, (j, tip, k) in enumerate(((a, tip_a, b), (b, tip_b, a))):
+            down = tip or skeleton.is_ancestor(j, k) or skeleton.parents[j] < 0
+            out[c, e] = j if down else skeleton.parents[j]
+    return out
 
 
 def _capsules(armature, skeleton):
-    """(C, 3) p0, (C, 3) p1, (C,) radius, (C,) joint of each capsule, world rest."""
+    """(C, 3) p0, (C, 3) p1, (C,) radius, (C, 2) bone of each end, world rest."""
     from ..core.body import Body
     eye = np.tile(np.eye(3), (skeleton.n_joints, 1, 1))
     g, x = skeleton.forward_kinematics(eye, skeleton.offsets[0])
@@ -400,8 +429,7 @@ def _capsules(armature, skeleton):
         body = None
     if body is not None:
         pts = body.points(g, x, body.cap_points)
-        # a capsule moves with the bone of its first point
-        return pts[:, 0], pts[:, 1], body.cap_radius, body.cap_points[:, 0, 0]
+        return pts[:, 0], pts[:, 1], body.cap_radius, _end_bones(skeleton, body.cap_points)
     # no part map fits: one capsule per bone, head to tail
     _, heads, tails = rest_matrices(armature)
     _, _, idx = bone_order(armature)
@@ -409,20 +437,23 @@ def _capsules(armature, skeleton):
     h = heads[idx] @ m[:3, :3].T + m[:3, 3]
     t = tails[idx] @ m[:3, :3].T + m[:3, 3]
     length = np.linalg.norm(t - h, axis=-1)
-    return h, t, np.clip(0.15 * length, 0.02, 0.12), np.arange(len(h))
+    own = np.repeat(np.arange(len(h))[:, None], 2, axis=1)
+    return h, t, np.clip(0.15 * length, 0.02, 0.12), own
 
 
 def make_capsule_body(armature, *, collection=None, name=None):
-    """A capsule mesh skinned to `armature` (rigidly, one bone per capsule).
+    """A capsule mesh skinned to `armature`, each half-capsule rigidly to one bone.
 
-    Capsules follow the core part map when one fits the skeleton, else one per
-    bone. Returns the new mesh object, parented to the armature with an
-    Armature modifier, linked into `collection` (default: the armature's first
-    collection).
+    Capsules follow the core part map when one fits the skeleton (the same end
+    points and radii as core's ``Body``; each end moves with a bone that keeps
+    it where core's forward kinematics puts it), else one per bone. Returns
+    the new mesh object, parented to the armature with an Armature modifier,
+    linked into `collection` (default: the armature's first collection).
     """
     skeleton = read_skeleton(armature)
-    p0, p1, radius, joint = _capsules(armature, skeleton)
-    verts, faces, cap = capsule_mesh(p0, p1, radius)
+    p0, p1, radius, end_bone = _capsules(armature, skeleton)
+    verts, faces, cap, end = capsule_mesh(p0, p1, radius)
+    bone = end_bone[cap, end]
     m = np.array(armature.matrix_world, dtype=float)
     inv = np.linalg.inv(m)
     verts = verts @ inv[:3, :3].T + inv[:3, 3]  # armature object space
@@ -452,9 +483,9 @@ def make_capsule_body(armature, *, collection=None, name=None):
     ob.matrix_basis.identity()
     names = skeleton.names
     vertex_ids = np.arange(len(verts))
-    for j in np.unique(joint):
+    for j in np.unique(bone):
         vg = ob.vertex_groups.new(name=names[j])
-        vg.add(vertex_ids[np.isin(cap, np.flatnonzero(joint == j))].tolist(), 1.0, "REPLACE")
+        vg.add(vertex_ids[bone == j].tolist(), 1.0, "REPLACE")
     md = ob.modifiers.new("Armature", "ARMATURE")
     md.object = armature
     return ob
