@@ -32,7 +32,8 @@ SAMPLE = os.path.join(REPO, "data", "sample", "golf_cmu64_01.bvh")
 
 def add_arguments(parser):
     parser.add_argument("suite", nargs="?", default=None,
-                        choices=["silhouette", "registration", "segmentation", "reverse"],
+                        choices=["silhouette", "registration", "segmentation", "reverse",
+                                 "workbench"],
                         help="what to measure (default: silhouette; registration with "
                         "--quick or --case)")
     parser.add_argument("--repeat", type=int, default=7,
@@ -122,6 +123,13 @@ def run(args):
         args.suite is None and (args.quick or args.case or args.list))
     if args.suite == "segmentation":
         return run_segmentation(args)
+    if args.suite == "workbench":
+        # Blender's Workbench silhouettes of the capsule body vs core's rasteriser
+        import argparse
+        from ..sportsreg_addon import silhouette_check
+        p = argparse.ArgumentParser(prog="sportsreg bench workbench")
+        silhouette_check.add_arguments(p)
+        return silhouette_check.run(p.parse_args(["--json", args.json] if args.json else []))
     if args.suite == "reverse":
         return run_reverse(args)
     if not registration:
