@@ -155,7 +155,13 @@ def _silhouette_worker(args):
 
 
 def run_silhouette(args):
-    figures = bench_silhouette(samples=args.samples, repeat=args.repeat)
+    import cv2
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # as in stage 3's worker processes
+    try:
+        figures = bench_silhouette(samples=args.samples, repeat=args.repeat)
+    finally:
+        cv2.setNumThreads(threads)
     if args.workers > 1:
         # every core scoring at once, as stage 3's worker processes do
         import multiprocessing

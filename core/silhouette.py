@@ -176,9 +176,8 @@ class PartScorer:
         self._area_kind = area_kind.astype(bool)
         self._contour = contour.astype(np.float32)
         self._contour_kind = contour_kind.astype(bool)
-        self._points_t = np.ascontiguousarray(
-            np.concatenate([self._area, self._contour]).T)  # (4, Ka + Kc)
-        self._n_area = len(self._area)
+        self._area_t = np.ascontiguousarray(self._area.T)        # (4, Ka)
+        self._contour_t = np.ascontiguousarray(self._contour.T)  # (4, Kc)
         self._n_rect = int((~self._area_kind).sum())
         self._n_cap = int(self._area_kind.sum())
         self._n_side = int((~self._contour_kind).sum())
@@ -188,26 +187,25 @@ class PartScorer:
     def maps(obs, others, box=None, *, blur=1.0, edge_near=1.5, edge_far=6.0):
         """Per-frame lookup image for a part, given the other parts' (H, W) mask.
 
-        Returns ((h, w, 3) float32 [G, E, V], (x0, y0)) over the pixel box
-        (x0, y0, x1, y1) (default: the whole image); points outside the box
+        Returns ((h, w) float32 G, (h, w) float32 E, (x0, y0)) over the pixel
+        box (x0, y0, x1, y1) (default: the whole image); points outside the box
         read its border. G = (1 - 2·S') where no other part covers the pixel,
         else 0, blurred by `blur` pixels so that the quadrature sum is smooth
         in the pose; E = min(distance to the observed edges, edge_far) -
         edge_near where no other part covers, else 0, so a visible contour on
         an observed edge lowers the score and a contour hidden inside the
         other parts neither gains nor loses (a mean distance over the visible
-        contour would reward hiding); V = 1 where visible.
+        contour would reward hiding).
         """
         w, h = obs.size
         x0, y0, x1, y1 = (0, 0, w, h) if box is None else box
         free = ~np.asarray(others[y0:y1, x0:x1], dtype=bool)
-        out = np.empty((y1 - y0, x1 - x0, 3), np.float32)
         g = np.where(obs.mask[y0:y1, x0:x1], -1.0, 1.0).astype(np.float32) * free
-        out[..., 0] = cv2.GaussianBlur(g, (0, 0), blur, borderType=cv2.BORDER_REPLICATE) \
-            if blur > 0 else g
-        out[..., 1] = (np.minimum(obs.distance[y0:y1, x0:x1], edge_far) - edge_near) * free
-        out[..., 2] = free
-        return out, (x0, y0)
+        if blur > 0:
+            g = cv2.GaussianBlur(g, (0, 0), blur, borderType=cv2.BORDER_REPLICATE)
+        e = ((np.minimum(obs.distance[y0:y1, x0:x1], edge_far) - edge_near) * free).astype(
+            np.float32)
+        return g, e, (x0, y0)
 
     @staticmethod
     def box(ends, radius, size, margin=4):
@@ -236,7 +234,7 @@ class PartScorer:
         this part's visible edges.
         """
         ends = np.asarray(ends, dtype=np.float32)
-        maps, (x0, y0) = maps
+        g_map, e_map, (x0, y0) = maps
         n, cp = ends.shape[:2]
         a, b = ends[:, :, 0], ends[:, :, 1]
         d = b - a
@@ -246,42 +244,46 @@ class PartScorer:
         rho = self.radius[None, :, None]
         nrm = np.stack([-unit[..., 1], unit[..., 0]], -1) * rho
         unit = unit * rho
-        # x and y of every quadrature point, each one contiguous matrix product
-        xs = np.stack([a[..., 0], b[..., 0], nrm[..., 0], unit[..., 0]], -1).reshape(-1, 4)
-        ys = np.stack([a[..., 1], b[..., 1], nrm[..., 1], unit[..., 1]], -1).reshape(-1, 4)
-        px = xs @ self._points_t
-        py = ys @ self._points_t
-        look = cv2.remap(maps, px - np.float32(x0), py - np.float32(y0), cv2.INTER_NEAREST,
-                         borderMode=cv2.BORDER_REPLICATE)
-        look = look.reshape(n, cp, -1, 3)
-        ka, nr, ns = self._n_area, self._n_rect, self._n_side
-        ga = look[:, :, :ka, 0]
-        ev = look[:, :, ka:, 1:]
+        # x and y of every quadrature point: contiguous matrix products, the area
+        # points looked up in G and the contour points in E, one remap each
+        xs = np.stack([a[..., 0] - x0, b[..., 0] - x0, nrm[..., 0], unit[..., 0]],
+                      -1).reshape(-1, 4)
+        ys = np.stack([a[..., 1] - y0, b[..., 1] - y0, nrm[..., 1], unit[..., 1]],
+                      -1).reshape(-1, 4)
+        ax, ay = xs @ self._area_t, ys @ self._area_t          # (N*Cp, Ka)
+        cx, cy = xs @ self._contour_t, ys @ self._contour_t    # (N*Cp, Kc)
+        ga = cv2.remap(g_map, ax, ay, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+        ec = cv2.remap(e_map, cx, cy, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+        ga = ga.reshape(n, cp, -1)
+        ec = ec.reshape(n, cp, -1)
+        nr, ns = self._n_rect, self._n_side
         if cp > 1:  # points of one capsule inside another of the same part
-            pts = np.stack([px, py], -2).reshape(n, cp, 2, -1)
-            ga = ga * self._outside_siblings(pts[..., :ka], a, b, earlier_only=True)
-            ev = ev * self._outside_siblings(pts[..., ka:], a, b, earlier_only=False)[..., None]
+            shift = np.float32([x0, y0])
+            a0, b0 = a - shift, b - shift
+            ga = ga * self._outside_siblings(ax.reshape(n, cp, -1), ay.reshape(n, cp, -1),
+                                             a0, b0, earlier_only=True)
+            ec = ec * self._outside_siblings(cx.reshape(n, cp, -1), cy.reshape(n, cp, -1),
+                                             a0, b0, earlier_only=False)
         r = self.radius[None, :]
         region = (2.0 / nr) * length * r * ga[:, :, :nr].sum(-1) \
             + (np.pi / self._n_cap) * r * r * ga[:, :, nr:].sum(-1)
-        side = ev[:, :, :ns].sum(-2) * (length / ns)[..., None]
-        arc = ev[:, :, ns:].sum(-2) * (2.0 * np.pi * r / self._n_arc)[..., None]
-        edge = (side + arc).sum(1)                          # (N, 2): [sum E, sum V]
+        edge = (ec[:, :, :ns].sum(-1) * (length / ns)
+                + ec[:, :, ns:].sum(-1) * (2.0 * np.pi * r / self._n_arc)).sum(1)
         region = (base_xor + region.sum(1)) / obs.area
         # the part's share of the body's mean edge distance
-        return region + self.chamfer_weight * edge[:, 0] / obs.perimeter
+        return region + self.chamfer_weight * edge / obs.perimeter
 
-    def _outside_siblings(self, pts, a, b, *, earlier_only):
+    def _outside_siblings(self, xs, ys, a, b, *, earlier_only):
         """(N, Cp, K) 1 where a point of capsule c lies outside the part's others.
 
-        pts (N, Cp, 2, K) points of each capsule; a, b (N, Cp, 2) capsule ends.
+        xs, ys (N, Cp, K) points of each capsule; a, b (N, Cp, 2) capsule ends.
         With `earlier_only`, only capsules before c count (area is counted once).
         """
-        n, cp, _, k = pts.shape
+        n, cp, k = xs.shape
         keep = np.ones((n, cp, k), dtype=bool)
         r2 = (self.radius ** 2).astype(np.float32)
         for c in range(cp):
-            px, py = pts[:, c, 0], pts[:, c, 1]                  # (N, K)
+            px, py = xs[:, c], ys[:, c]                           # (N, K)
             for o in range(c if earlier_only else cp):
                 if o == c:
                     continue
