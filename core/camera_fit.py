@@ -72,6 +72,7 @@ import numpy as np
 
 from .body import Body
 from .camera import Camera
+from .checks import number, whole_number
 from .errors import InputError, SportsRegError, SportsRegWarning
 from .motion import Motion
 from .silhouette import Observation, project_capsules, render_mask
@@ -139,25 +140,13 @@ class CameraFit:
 # input checks
 
 def _finite(name, value, *, positive=False):
-    if isinstance(value, (bool, np.bool_)):
-        raise InputError(f"{name} must be a number, got {value!r}")
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be a number, got {value!r}") from None
-    if not np.isfinite(x):
-        raise InputError(f"{name} must be finite, got {value!r}")
-    if positive and x <= 0:
-        raise InputError(f"{name} must be positive, got {value!r}")
-    return x
+    return number(name, value, above=0.0 if positive else None)
 
 
 def _whole(name, value, minimum):
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+    if not isinstance(value, (int, np.integer)) or isinstance(value, (bool, np.bool_)):
         raise InputError(f"{name} must be a whole number, got {value!r}")
-    if value < minimum:
-        raise InputError(f"{name} must be at least {minimum}, got {value!r}")
-    return int(value)
+    return whole_number(name, value, minimum)
 
 
 def _check_masks(masks):

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.distance import cdist
 
+from .checks import number, whole_number
 from .errors import InputError, SportsRegError, SportsRegWarning
 
 __all__ = [
@@ -52,38 +53,8 @@ __all__ = [
 # --------------------------------------------------------------------------
 # input checks
 
-def _count(name, value, minimum):
-    """An integer >= minimum (bools and non-whole floats rejected)."""
-    if isinstance(value, (bool, np.bool_)):
-        raise InputError(f"{name} must be a whole number, got {value!r}")
-    try:
-        as_int = int(value)
-    except (TypeError, ValueError, OverflowError):
-        raise InputError(f"{name} must be a whole number, got {value!r}") from None
-    if as_int != value:
-        raise InputError(f"{name} must be a whole number, got {value!r}")
-    if as_int < minimum:
-        raise InputError(f"{name} must be at least {minimum}, got {value!r}")
-    return as_int
-
-
-def _number(name, value, *, minimum=None, above=None, maximum=None):
-    """A finite float, optionally bounded (``above`` is strict)."""
-    if isinstance(value, (bool, np.bool_)):
-        raise InputError(f"{name} must be a number, got {value!r}")
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(x):
-        raise InputError(f"{name} must be finite, got {value!r}")
-    if minimum is not None and x < minimum:
-        raise InputError(f"{name} must be >= {minimum}, got {value!r}")
-    if above is not None and x <= above:
-        raise InputError(f"{name} must be > {above}, got {value!r}")
-    if maximum is not None and x > maximum:
-        raise InputError(f"{name} must be <= {maximum}, got {value!r}")
-    return x
+_count = whole_number
+_number = number
 
 
 def _cost_matrix(cost, name="cost"):

@@ -1,0 +1,43 @@
+"""Checks of scalar parameters at the public boundary: one InputError wording."""
+
+import math
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["whole_number", "number"]
+
+
+def whole_number(name, value, minimum):
+    """An integer >= minimum (bools and non-whole floats rejected)."""
+    if isinstance(value, (bool, np.bool_)):
+        raise InputError(f"{name} must be a whole number, got {value!r}")
+    try:
+        as_int = int(value)
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"{name} must be a whole number, got {value!r}") from None
+    if as_int != value:
+        raise InputError(f"{name} must be a whole number, got {value!r}")
+    if as_int < minimum:
+        raise InputError(f"{name} must be at least {minimum}, got {value!r}")
+    return as_int
+
+
+def number(name, value, *, minimum=None, above=None, maximum=None):
+    """A finite float, optionally bounded (``above`` is strict)."""
+    if isinstance(value, (bool, np.bool_)):
+        raise InputError(f"{name} must be a number, got {value!r}")
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(x):
+        raise InputError(f"{name} must be finite, got {value!r}")
+    if minimum is not None and x < minimum:
+        raise InputError(f"{name} must be >= {minimum}, got {value!r}")
+    if above is not None and x <= above:
+        raise InputError(f"{name} must be > {above}, got {value!r}")
+    if maximum is not None and x > maximum:
+        raise InputError(f"{name} must be <= {maximum}, got {value!r}")
+    return x
