@@ -158,7 +158,6 @@ def _camera(args, reference, masks, fps):
 def run(args):
     from ..core import pipeline, report
     from ..core.candidates import PRESETS
-    from ..core.camera import Camera
     from ..core.errors import InputError
     from ..core.refine import RefineParams
     from dataclasses import replace
@@ -185,7 +184,7 @@ def run(args):
             fps = open_video(args.video).fps
         status = None
     else:
-        from ..core.segment import FrameStatus, segment
+        from ..core.segment import segment
         from ..core.video import open_video
         import cv2
         clip = open_video(args.video, fps=args.fps, start=start, stop=stop)

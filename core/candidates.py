@@ -198,7 +198,6 @@ def _score_all(frame, est_r, est_o, rots, origs, prior, temperature):
 
     rots : (P, N, 3, 3), origs : (P, N, 3) -> (P, N).
     """
-    obs = frame.obs
     masks = frame.part_masks(est_r, est_o)
     count = np.sum(masks, axis=0, dtype=np.uint8)
     out = np.empty(rots.shape[:2])

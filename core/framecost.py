@@ -14,7 +14,6 @@ position is then a few hundred look-ups:
 * chamfer: the mean of both directed mean edge distances, as in d_S.
 """
 
-import cv2
 import numpy as np
 
 from . import silhouette as sil

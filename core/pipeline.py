@@ -18,7 +18,7 @@ import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -29,7 +29,7 @@ from . import temporal
 from .body import Body
 from .camera import Camera
 from .candidates import PRESETS, BPParams, frame_candidates
-from .errors import InputError, SportsRegError
+from .errors import InputError
 from .framecost import FrameCost
 from .motion import Motion
 from .refine import RefineParams, refine
@@ -270,7 +270,7 @@ def _smooth(x, radius=2):
                             mode="nearest")
 
 
-def _frame_posture(reference, t, shift_px, scale, camera, pivot_img):
+def _frame_posture(reference, t, shift_px, scale, camera):
     """Local rotations (J, 3, 3) and root (3,) of T_t'(B_t) in world metres.
 
     The image shift becomes a world translation in the image plane; the scale
@@ -334,7 +334,6 @@ def _worker_init():
 def _stage3_chunk(args):
     """Stage 3 over consecutive video frames (one work unit)."""
     (frames, masks, postures, camera, body, params, seed, reverse) = args
-    out = []
     previous, previous_d = None, np.inf
     order = range(len(frames) - 1, -1, -1) if reverse else range(len(frames))
     res = [None] * len(frames)
@@ -395,9 +394,8 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     t1 = time.perf_counter()
     n_video = len(masks)
     params = config.bp_params
-    pivot = ref_t.root[0]
     cam = _frame_camera(camera, float(scale[0]), ref_t.root[C2[0]])
-    postures = [_frame_posture(ref_t, C2[t], shift[t], scale[t], camera, None)
+    postures = [_frame_posture(ref_t, C2[t], shift[t], scale[t], camera)
                 for t in range(n_video)]
     chunks = [np.arange(s, min(s + config.chunk, n_video)) for s in range(0, n_video,
                                                                           config.chunk)]
@@ -426,9 +424,7 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
         cand_local[t, :k], cand_root[t, :k] = c.local_rotations, c.root
         valid[t, :k] = True
         occluded[t] = occ
-    ref_stage4 = ref_t
-    ref_fps_motion = ref_stage4
-    fin = refine(ref_fps_motion, C2, cand_rot, cand_pos, valid, body=body, fps=fps,
+    fin = refine(ref_t, C2, cand_rot, cand_pos, valid, body=body, fps=fps,
                  params=config.refine,
                  boundaries=None if config.boundaries is None else list(config.boundaries))
     seconds["stage4"] = time.perf_counter() - t2
@@ -441,7 +437,7 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     g, x = ref_t.forward_kinematics()
     ref_rot, _ = body.part_frames(g, x)
     # the expert at C under T: the same image shift as the performer
-    ref_pos = x[fin.C] + np.stack([_frame_posture(ref_t, 0, shift[t], scale[t], camera, None)[1]
+    ref_pos = x[fin.C] + np.stack([_frame_posture(ref_t, 0, shift[t], scale[t], camera)[1]
                                    - ref_t.root[0] for t in tv])[:, None, :]
     return Registration(
         body=body, camera=cam, fps=float(fps), reference=ref_t, C=fin.C, C_stage2=C2,
