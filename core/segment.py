@@ -556,9 +556,9 @@ def frame_status(masks):
     if m.ndim != 3:
         raise ValueError(f"masks must be (T', H, W), got shape {m.shape}")
     status = np.zeros(m.shape[0], np.uint8)
-    status[~m.any(axis=(1, 2))] |= FrameStatus.NO_PERSON
+    status[~m.any(axis=(1, 2))] |= np.uint8(FrameStatus.NO_PERSON)  # numpy 2: no int64 |= into uint8
     border = (m[:, 0].any(1) | m[:, -1].any(1) | m[:, :, 0].any(1) | m[:, :, -1].any(1))
-    status[border] |= FrameStatus.AT_BORDER
+    status[border] |= np.uint8(FrameStatus.AT_BORDER)
     return status
 
 

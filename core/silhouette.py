@@ -235,6 +235,8 @@ class PartScorer:
         """
         ends = np.asarray(ends, dtype=np.float32)
         g_map, e_map, (x0, y0) = maps
+        # numpy >= 2 promotes float32 - int64 to float64, which remap refuses
+        x0, y0 = np.float32(x0), np.float32(y0)
         n, cp = ends.shape[:2]
         a, b = ends[:, :, 0], ends[:, :, 1]
         d = b - a
@@ -258,7 +260,7 @@ class PartScorer:
         ec = ec.reshape(n, cp, -1)
         nr, ns = self._n_rect, self._n_side
         if cp > 1:  # points of one capsule inside another of the same part
-            shift = np.float32([x0, y0])
+            shift = np.array([x0, y0], dtype=np.float32)
             a0, b0 = a - shift, b - shift
             ga = ga * self._outside_siblings(ax.reshape(n, cp, -1), ay.reshape(n, cp, -1),
                                              a0, b0, earlier_only=True)
