@@ -488,6 +488,24 @@ def _workbench(scene, *, mask, aa="5"):
     scene.render.use_file_extension = True
 
 
+class _quiet_stdout:
+    """Blender prints a "Saved: ..." line per rendered frame on the C-level stdout;
+    send that stream to /dev/null while rendering (stderr, and errors, stay)."""
+
+    def __enter__(self):
+        import sys
+        sys.stdout.flush()
+        self.saved = os.dup(1)
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, 1)
+        os.close(null)
+
+    def __exit__(self, *exc):
+        os.dup2(self.saved, 1)
+        os.close(self.saved)
+        return False
+
+
 def _render_frames(scene, frames, folder):
     """Render scene frames as one animation into `folder`; -> list of (H, W, 4) uint8 RGBA."""
     frames = [int(f) for f in frames]
@@ -501,14 +519,16 @@ def _render_frames(scene, frames, folder):
         scene.render.filepath = os.path.join(folder, "f_####")
         if contiguous:
             scene.frame_start, scene.frame_end, scene.frame_step = frames[0], frames[-1], 1
-            bpy.ops.render.render(animation=True)
+            with _quiet_stdout():
+                bpy.ops.render.render(animation=True)
             files = [scene.render.frame_path(frame=f) for f in frames]
         else:
             files = []
             for f in frames:
                 scene.frame_set(f)
                 scene.render.filepath = os.path.join(folder, f"f_{f:04d}")
-                bpy.ops.render.render(write_still=True)
+                with _quiet_stdout():
+                    bpy.ops.render.render(write_still=True)
                 files.append(scene.render.filepath + ".png")
         for path in files:
             img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
