@@ -181,11 +181,16 @@ class Body:
         return global_rotations[..., self.joint, :, :], positions[..., self.joint, :]
 
     def axis_local(self):
-        """(P, 3) unit axis of each part in its own frame, at the rest pose."""
-        eye = np.tile(np.eye(3), (self.skeleton.n_joints, 1, 1))
-        g, x = self.skeleton.forward_kinematics(eye, np.zeros(3))
-        d = self.points(g, x, self.end) - x[self.joint]
-        return d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
+        """(P, 3) unit axis of each part in its own frame, at the rest pose (read-only)."""
+        axis = self.__dict__.get("_axis_local")
+        if axis is None:  # derived once: posture_error calls this on stage 4's hot path
+            eye = np.tile(np.eye(3), (self.skeleton.n_joints, 1, 1))
+            g, x = self.skeleton.forward_kinematics(eye, np.zeros(3))
+            d = self.points(g, x, self.end) - x[self.joint]
+            axis = d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
+            axis.flags.writeable = False
+            object.__setattr__(self, "_axis_local", axis)
+        return axis
 
     def part_axes(self, part_rotations):
         """(..., P, 3, 3) part rotations -> (..., P, 3) unit axis directions, world."""

@@ -12,6 +12,7 @@ import numpy as np
 
 from . import rotations as rot
 from .errors import InputError
+from .io import atomic_path
 from .motion import Motion
 from .skeleton import Skeleton
 
@@ -287,7 +288,6 @@ def write_bvh(path, motion, *, scale=1.0, order="ZYX", y_up=True):
     values = np.concatenate([m.root / scale, angles.reshape(len(m.root), -1)], axis=1)
     out += ["MOTION", f"Frames: {m.n_frames}", f"Frame Time: {1.0 / m.fps:.10f}"]
     body = "\n".join(" ".join(f"{v:.6f}" for v in row) for row in values)
-    tmp = src + ".tmp"
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write("\n".join(out) + "\n" + body + "\n")
-    os.replace(tmp, src)
+    with atomic_path(src, ".bvh") as tmp:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write("\n".join(out) + "\n" + body + "\n")
