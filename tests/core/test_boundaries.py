@@ -1,7 +1,5 @@
 """Segment boundaries from the turn of a joint's velocity (§3.1)."""
 
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,16 +9,7 @@ from sportsreg.core.boundaries import (BoundaryParams, check_boundaries, detect_
 from sportsreg.core.errors import InputError
 from sportsreg.core.motion import resample
 
-REPO = Path(__file__).resolve().parents[2]
-MOCAP = Path(os.environ.get("SPORTSREG_SHARED", REPO.parent / "shared")) / "data" / "mocap"
-
-
-def _take(name):
-    path = MOCAP / f"{name}.bvh"
-    if not path.is_file():
-        pytest.skip(f"no {path} (set SPORTSREG_SHARED to the shared folder)")
-    from sportsreg.core.bvh import read_bvh
-    return read_bvh(path, scale=0.05644)
+from mocap import take as _take  # tests/core/mocap.py
 
 
 def _polyline(corners, n_per_leg):

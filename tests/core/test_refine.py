@@ -1,8 +1,6 @@
 """Stage 4 (§7): performer boundaries, the refinement DP, the whole stage."""
 
-import os
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,16 +14,7 @@ from sportsreg.core.refine import (RefineParams, Refinement, band_limits, perfor
                                    posture_costs, refine, refine_dp, refine_segments)
 from sportsreg.core.skeleton import Skeleton
 
-REPO = Path(__file__).resolve().parents[2]
-MOCAP = Path(os.environ.get("SPORTSREG_SHARED", REPO.parent / "shared")) / "data" / "mocap"
-
-
-def _take(name):
-    path = MOCAP / f"{name}.bvh"
-    if not path.is_file():
-        pytest.skip(f"no {path} (set SPORTSREG_SHARED to the shared folder)")
-    from sportsreg.core.bvh import read_bvh
-    return read_bvh(path, scale=0.05644)
+from mocap import take as _take  # tests/core/mocap.py
 
 
 # ------------------------------------------------------------------ the oracle
