@@ -28,6 +28,7 @@ def _floats(text, n, name):
 
 
 def add_arguments(p):
+    from ..core import pipeline
     from ..core.candidates import BPParams
     from ..core.refine import RefineParams
     bp, rf = BPParams(), RefineParams()
@@ -62,6 +63,9 @@ def add_arguments(p):
     st.add_argument("--candidates", type=int, help=f"posture candidates per frame ({bp.candidates})")
     st.add_argument("--k", type=float, default=10.0, help="stage 2 window factor k (paper: 10)")
     st.add_argument("--beta", type=float, default=0.2, help="stage 2 band β/L (paper: 0.2)")
+    st.add_argument("--slope-weight", type=float, default=pipeline.Config.slope_weight,
+                    help="stage 2 prior on the clip's rate, relative to the frame cost "
+                         f"(0: the paper's eq. 6; {pipeline.Config.slope_weight:g})")
     st.add_argument("--open-begin", action="store_true", help="the clip may start inside the reference")
     st.add_argument("--open-end", action="store_true", help="the clip may end inside the reference")
     st.add_argument("--alpha", type=float, default=rf.alpha_deg,
@@ -226,6 +230,7 @@ def run(args):
     boundaries = tuple(int(v) for v in _floats(args.boundaries, len(args.boundaries.split(",")),
                                                 "boundaries")) if args.boundaries else None
     config = pipeline.Config(preset=args.preset, bp=bp, k=args.k, beta=args.beta,
+                             slope_weight=args.slope_weight,
                              open_begin=args.open_begin, open_end=args.open_end,
                              workers=args.workers, boundaries=boundaries,
                              refine=RefineParams(alpha_deg=args.alpha, joint=args.boundary_joint,

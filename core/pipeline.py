@@ -45,6 +45,12 @@ class Config:
     bp : BPParams, or None for the preset's.
     refine : RefineParams.
     k, beta : stage 2 window factor and band (paper: 10, 20 %).
+    slope_weight : stage 2's prior on the rate of C (temporal.step_costs),
+        relative to the typical frame cost; 0 is the paper's eq. 6. Beyond the
+        paper: where silhouettes cannot tell reference frames apart (address,
+        top of the backswing) eq. 6 alone creeps a frame at a time and then
+        jumps; on the bench the prior cut the C error of the warped cases by
+        half or more, and it changed the real takes' by under 2 frames.
     open_begin, open_end : the clip may start / end inside the reference (§10).
     yaw_range_deg : the global turn of T is searched within ±this. Off by
         default: the camera's azimuth (stage 1) already turns the reference to the
@@ -65,6 +71,7 @@ class Config:
     beta: float = 0.2
     open_begin: bool = False
     open_end: bool = False
+    slope_weight: float = 0.1
     yaw_range_deg: float = 0.0
     translation_px: float = 30.0
     work_height: int = 80
@@ -75,7 +82,7 @@ class Config:
     def __post_init__(self):
         if self.preset not in PRESETS:
             raise InputError(f"preset must be one of {', '.join(PRESETS)}, got {self.preset!r}")
-        for name in ("k", "beta", "yaw_range_deg", "translation_px"):
+        for name in ("k", "beta", "slope_weight", "yaw_range_deg", "translation_px"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.number)) and np.isfinite(v) and v >= 0):
                 raise InputError(f"parameter {name} must be a finite number >= 0, got {v!r}")
@@ -204,7 +211,8 @@ def _stage2(reference, body, masks, camera, config, rng, progress):
 
     def dp(cost):
         return temporal.correspondence(cost, n_video, n_ref, k=config.k, beta=config.beta,
-                                       open_begin=config.open_begin, open_end=config.open_end)
+                                       open_begin=config.open_begin, open_end=config.open_end,
+                                       slope_weight=config.slope_weight)
 
     # pass 1: each pair's silhouettes brought together by their centroids (the
     # performer need not stand where the reference's root is)

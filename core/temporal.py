@@ -45,6 +45,7 @@ __all__ = [
     "correspondence",
     "correspondence_rigid",
     "sample_rigid",
+    "step_costs",
     "dtw",
     "feature_cost",
 ]
@@ -213,12 +214,50 @@ def _sliding_min(x, width):
     return vals, idx
 
 
-def _accumulate(span, values, w, start_max, allow_stay):
+def _window_min_with_steps(x, step_cost, stay):
+    """The trailing-window minimum of :func:`_sliding_min` with a cost per step.
+
+    Output ``e`` looks at ``x[e - w - 1 + stay .. e]`` where position
+    ``e - j`` is the predecessor of a step ``j + 1 - stay``; each candidate
+    pays ``step_cost[step]``. Ties go to the latest position (smallest step),
+    as in :func:`_sliding_min`. O(len(x) w): one vectorised pass per step.
+    """
+    n = x.size
+    steps = np.arange(1 - stay, step_cost.size)
+    vals = np.full(n, np.inf)
+    idx = np.zeros(n, dtype=np.intp)
+    a = np.arange(n)
+    for j, step in enumerate(steps[:n]):  # j = e - predecessor position
+        cand = np.full(n, np.inf)
+        cand[j:] = x[:n - j] + step_cost[step]
+        better = cand < vals
+        vals[better] = cand[better]
+        idx[better] = a[better] - j
+    return vals, idx
+
+
+def step_costs(w, slope, weight):
+    """(w + 2,) slope prior on the steps 0 .. w + 1 of C: ``weight * log²(step / slope)``.
+
+    Where the silhouettes cannot tell reference frames apart (a golfer at
+    address, the top of the backswing) eq. 6 alone is indifferent between a
+    run of single steps and a jump, and takes whichever the noise prefers;
+    the prior makes it keep to the clip's mean rate ``slope = L / L'`` unless
+    the silhouettes say otherwise. Step 0 (``allow_stay``) pays as a step of
+    one half.
+    """
+    steps = np.maximum(np.arange(w + 2, dtype=float), 0.5)
+    return weight * np.log(steps / slope) ** 2
+
+
+def _accumulate(span, values, w, start_max, allow_stay, step_cost=None):
     """Eq. 6 on banded storage.
 
     ``span`` (T', 2) is each row's run of reference frames and ``values``
-    the cell costs row-major (+inf allowed). Returns D and back in the same
-    flat storage; back holds the predecessor's reference frame (-1: none).
+    the cell costs row-major (+inf allowed). ``step_cost`` (w + 2,), when
+    given, is added for each step 0 .. w + 1 (its entry 0 is unused without
+    ``allow_stay``). Returns D and back in the same flat storage; back holds
+    the predecessor's reference frame (-1: none).
     """
     n_video = span.shape[0]
     off = _span_offsets(span)
@@ -248,7 +287,10 @@ def _accumulate(span, values, w, start_max, allow_stay):
         a, b = max(s_lo, p_lo), min(s_hi, p_hi)
         prev = off[r - 1] - span[r - 1, 0]
         seg[a - s_lo:b - s_lo + 1] = big_d[prev + a:prev + b + 1]
-        vals, idx = _sliding_min(seg, width)
+        if step_cost is None:
+            vals, idx = _sliding_min(seg, width)
+        else:
+            vals, idx = _window_min_with_steps(seg, step_cost, stay)
         p = np.arange(c_lo, c_hi + 1) - 1 + stay - s_lo
         here = off[r] - lo
         d_row = values[here + c_lo:here + c_hi + 1] + vals[p]
@@ -277,7 +319,7 @@ def _backtrack(span, big_d, back, end_min):
     return path
 
 
-def accumulate(cost, *, w, band=None, start_max=0, allow_stay=False):
+def accumulate(cost, *, w, band=None, start_max=0, allow_stay=False, step_cost=None):
     """Accumulated cost and back-pointers of eq. 6.
 
     ``D(0, t) = d(0, t)`` for the allowed starts ``t <= start_max`` (only
@@ -302,6 +344,9 @@ def accumulate(cost, *, w, band=None, start_max=0, allow_stay=False):
     allow_stay : bool
         Also allow the step 0 (``i = -1``): C non-decreasing instead of
         strictly increasing.
+    step_cost : (w + 2,) array_like of float, optional
+        Added to ``D`` for each step 0 .. w + 1 of C (a slope prior, see
+        :func:`step_costs`); then each row costs O(columns x w).
 
     Returns
     -------
@@ -326,8 +371,14 @@ def accumulate(cost, *, w, band=None, start_max=0, allow_stay=False):
     span = np.stack([np.where(has, finite.argmax(axis=1), 0),
                      np.where(has, c.shape[1] - 1 - finite[:, ::-1].argmax(axis=1), -1)],
                     axis=1).astype(np.intp)
+    if step_cost is not None:
+        step_cost = np.asarray(step_cost, dtype=float)
+        if step_cost.shape != (w + 2,) or not np.all(np.isfinite(step_cost)):
+            raise InputError(f"step_cost must be {w + 2} finite numbers (steps 0 .. w + 1), "
+                             f"got shape {step_cost.shape}")
     rows, cols = _span_cells(span)
-    flat_d, flat_back = _accumulate(span, c[rows, cols], w, start_max, bool(allow_stay))
+    flat_d, flat_back = _accumulate(span, c[rows, cols], w, start_max, bool(allow_stay),
+                                    step_cost)
     big_d = np.full(c.shape, np.inf)
     back = np.full(c.shape, -1, dtype=np.intp)
     big_d[rows, cols] = flat_d
@@ -491,7 +542,8 @@ class Correspondence:
 
 
 def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
-                   open_end=False, open_fraction=0.25, allow_stay=None, batch_size=65536):
+                   open_end=False, open_fraction=0.25, allow_stay=None, slope_weight=0.0,
+                   batch_size=65536):
     """Temporal correspondence C of §5 (eqs. 5–6), costs evaluated on the band only.
 
     Parameters
@@ -518,6 +570,13 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
         Allow C to stay on a reference frame (step 0). Default: only when
         the video has more frames than the reference (T' > T), where a
         one-to-one C cannot exist; a SportsRegWarning says so.
+    slope_weight : float, >= 0
+        Weight of the slope prior (:func:`step_costs`) on each step of C,
+        relative to the typical cost of a matched pair (the median over
+        video frames of the least cost in the row's band), so that it means
+        the same whatever the units of ``cost_fn``. 0 is the paper's eq. 6
+        (and its O(T' band) sliding minimum); above 0 each row costs
+        O(band w).
     batch_size : int
         Most cells per ``cost_fn`` call.
 
@@ -541,6 +600,7 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
     beta = _number("beta", beta, above=0.0)
     open_fraction = _number("open_fraction", open_fraction, above=0.0, maximum=1.0)
     batch_size = _count("batch_size", batch_size, 1)
+    slope_weight = _number("slope_weight", slope_weight, minimum=0.0)
     for name, flag in (("open_begin", open_begin), ("open_end", open_end)):
         if not isinstance(flag, (bool, np.bool_)):
             raise InputError(f"{name} must be True or False, got {flag!r} "
@@ -587,7 +647,16 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
                              f"reference frame {tr[i]}")
         values[a:b] = d
 
-    big_d, back = _accumulate(span, values, w, start_max, allow_stay)
+    step_cost = None
+    if slope_weight > 0:
+        row_min = np.minimum.reduceat(values, _span_offsets(span)[:-1])
+        typical = float(np.median(row_min[np.isfinite(row_min)])) if np.isfinite(
+            row_min).any() else 0.0
+        # the mean rate of the clip; with open ends, halfway between the
+        # shortest and the longest coverage the ends allow
+        slope = 0.5 * (big_l + (end_min - start_max)) / (n_video - 1)
+        step_cost = step_costs(w, max(slope, 0.5), slope_weight * max(typical, 1e-12))
+    big_d, back = _accumulate(span, values, w, start_max, allow_stay, step_cost)
     try:
         path = _backtrack(span, big_d, back, end_min)
     except SportsRegError:

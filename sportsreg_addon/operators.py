@@ -185,6 +185,7 @@ def pipeline_config(config):
     return pipeline.Config(
         preset="paper" if config["preset"] == "custom" else config["preset"], bp=bp,
         refine=refine, k=float(config["k"]), beta=float(config["beta"]),
+        slope_weight=float(config.get("slope_weight", pipeline.Config.slope_weight)),
         open_begin=config["open_ends"], open_end=config["open_ends"],
         workers=config["workers"],
         boundaries=None if boundaries is None else tuple(boundaries)), config["seed"]

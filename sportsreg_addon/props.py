@@ -114,11 +114,16 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
     iterations: IntProperty(name="Iterations", default=40, min=1, soft_max=100,
                             description="Belief propagation iterations")
     lam: FloatProperty(name="λ", default=0.9, min=0.0, max=1.0,
-                       description="Weight of the silhouette term against smoothness")
+                       description="Belief propagation annealing: the sample spread and "
+                                   "the joint tolerance shrink by this each iteration")
     k: IntProperty(name="k", default=10, min=1, soft_max=50,
                    description="Temporal window factor: w = kL/L'")
     beta: FloatProperty(name="β", default=0.2, min=0.01, max=1.0, subtype="FACTOR",
                         description="Band of the temporal DP, as a fraction of L")
+    slope_weight: FloatProperty(
+        name="Rate Prior", default=0.1, min=0.0, soft_max=1.0,
+        description="Stage 2: how strongly the correspondence keeps to the clip's mean rate "
+                    "where the silhouettes cannot tell frames apart (0: the paper's DP)")
     candidates: IntProperty(name="Candidates", default=30, min=1, soft_max=100,
                             description="Posture candidates kept per frame")
     smoothness: FloatProperty(
@@ -148,6 +153,7 @@ def settings_config(settings):
     """The settings as a plain dict of pipeline parameters (for core and the CLI)."""
     return {"preset": settings.preset.lower(), "samples": settings.samples, "iterations": settings.iterations,
             "lam": settings.lam, "k": settings.k, "beta": settings.beta,
+            "slope_weight": settings.slope_weight,
             "candidates": settings.candidates, "seed": settings.seed,
             "alpha_deg": settings.alpha_deg, "boundary_joint": settings.boundary_joint,
             "open_ends": settings.open_ends, "workers": settings.workers,

@@ -15,8 +15,11 @@ INF = np.inf
 # --------------------------------------------------------------------------
 # oracles: straight transcriptions, slow on purpose
 
-def naive_eq6(cost, w, *, start_max=0, end_min=None, allow_stay=False):
-    """Eq. 6 cell by cell, O(T' T w); ties to the smallest step. -> (D, back, C)."""
+def naive_eq6(cost, w, *, start_max=0, end_min=None, allow_stay=False, step_cost=None):
+    """Eq. 6 cell by cell, O(T' T w); ties to the smallest step. -> (D, back, C).
+
+    step_cost (w + 2,): added per step 0 .. w + 1 (the slope prior)."""
+    pay = np.zeros(w + 2) if step_cost is None else np.asarray(step_cost, float)
     n_video, n_ref = cost.shape
     big_d = np.full((n_video, n_ref), INF)
     back = np.full((n_video, n_ref), -1)
@@ -29,8 +32,8 @@ def naive_eq6(cost, w, *, start_max=0, end_min=None, allow_stay=False):
             best, arg = INF, -1
             for i in range(-1 if allow_stay else 0, w + 1):
                 j = t - 1 - i
-                if 0 <= j < n_ref and big_d[r - 1, j] < best:
-                    best, arg = big_d[r - 1, j], j
+                if 0 <= j < n_ref and big_d[r - 1, j] + pay[i + 1] < best:
+                    best, arg = big_d[r - 1, j] + pay[i + 1], j
             if arg >= 0:
                 big_d[r, t] = cost[r, t] + best
                 back[r, t] = arg
@@ -185,8 +188,12 @@ def test_accumulate_matches_naive(seed, mode):
         band = tp.band_mask(n_video, n_ref, beta=float(rng.uniform(0.05, 0.5)),
                             start_max=start_max, end_min=end_min)
         cost = np.where(band, cost, INF)
-    big_d, back = tp.accumulate(cost, w=w, start_max=start_max, allow_stay=allow_stay)
-    nd, nb, nc = naive_eq6(cost, w, start_max=start_max, end_min=end_min, allow_stay=allow_stay)
+    # with and without a slope prior (integer step costs keep the ties)
+    step_cost = None if seed < 3 else rng.integers(0, 3, w + 2).astype(float)
+    big_d, back = tp.accumulate(cost, w=w, start_max=start_max, allow_stay=allow_stay,
+                                step_cost=step_cost)
+    nd, nb, nc = naive_eq6(cost, w, start_max=start_max, end_min=end_min, allow_stay=allow_stay,
+                           step_cost=step_cost)
     np.testing.assert_array_equal(big_d, nd)
     np.testing.assert_array_equal(back, nb)
     if np.isfinite(nd[-1, (end_min or n_ref - 1):]).any():
@@ -217,6 +224,46 @@ def test_correspondence_matches_naive_on_band(seed):
         assert (res.start, res.end) == (c[0], c[-1])
 
 
+def test_slope_prior_matches_naive_and_scales_with_the_cost():
+    rng = np.random.default_rng(7)
+    n_video, n_ref = 14, 50
+    matrix = rng.random((n_video, n_ref))
+    for scale in (1.0, 250.0):
+        res = tp.correspondence(cost_fn_of(scale * matrix), n_video, n_ref, k=2, beta=0.3,
+                                slope_weight=0.5)
+        band = tp.band_mask(n_video, n_ref, beta=0.3)
+        typical = np.median(np.where(band, scale * matrix, INF).min(1))
+        pay = tp.step_costs(res.window, (n_ref - 1) / (n_video - 1), 0.5 * typical)
+        _, _, c = naive_eq6(np.where(band, scale * matrix, INF), res.window, step_cost=pay)
+        np.testing.assert_array_equal(res.C, c)
+        # the prior is relative to the cost's own level: the same path at any units
+        if scale == 1.0:
+            first = res.C
+        else:
+            np.testing.assert_array_equal(res.C, first)
+
+
+def test_slope_prior_keeps_the_rate_where_the_cost_cannot_tell():
+    # reference frames 0..59 look alike (a golfer at address), then the move;
+    # the video holds the still part for 20 frames, then moves at 3 frames a frame
+    n_ref, n_video = 150, 50
+    c_true = np.concatenate([np.rint(np.linspace(0, 57, 20)), 60 + 3 * np.arange(30)])
+    c_true[-1] = n_ref - 1
+    t = np.arange(n_ref)
+    matrix = np.minimum(np.abs(t[None, :] - c_true[:, None]), 20.0) / 20.0
+    matrix[:20, :60] = 0.0                       # still: every pairing costs the same
+    plain = tp.correspondence(cost_fn_of(matrix), n_video, n_ref, k=10, beta=0.5)
+    prior = tp.correspondence(cost_fn_of(matrix), n_video, n_ref, k=10, beta=0.5,
+                              slope_weight=0.1)
+    still = slice(0, 20)
+    # eq. 6 alone creeps through the still part a frame at a time and jumps
+    assert np.abs(plain.C[still] - c_true[still]).mean() > 15
+    assert np.diff(plain.C).max() > 20
+    # the prior walks through it at the clip's rate, and the moving part still fits
+    assert np.abs(prior.C[still] - c_true[still]).mean() < 8
+    np.testing.assert_array_equal(prior.C[25:], c_true[25:])
+
+
 @pytest.mark.parametrize("seed", range(3))
 def test_sliding_min_matches_brute_force(seed):
     rng = np.random.default_rng(seed)
@@ -230,6 +277,26 @@ def test_sliding_min_matches_brute_force(seed):
             if np.isfinite(vals[e]):
                 latest = max(0, e - width + 1) + seg.size - 1 - int(np.argmin(seg[::-1]))
                 assert idx[e] == latest
+
+
+@pytest.mark.parametrize("stay", [0, 1])
+def test_window_min_with_steps_matches_brute_force(stay):
+    rng = np.random.default_rng(stay)
+    for n in (1, 2, 5, 40):
+        x = rng.integers(0, 5, n).astype(float)
+        x[rng.random(n) < 0.2] = INF
+        for w in (0, 1, 3, 60):
+            pay = rng.integers(0, 3, w + 2).astype(float)
+            vals, idx = tp._window_min_with_steps(x, pay, stay)
+            for e in range(n):
+                best, arg = INF, None
+                for step in range(1 - stay, w + 2):      # smallest step first: ties to it
+                    j = e - (step - 1 + stay)
+                    if j >= 0 and x[j] + pay[step] < best:
+                        best, arg = x[j] + pay[step], j
+                assert vals[e] == best
+                if arg is not None:
+                    assert idx[e] == arg
 
 
 def test_dtw_total_matches_naive():
@@ -598,6 +665,8 @@ def zero_cost(a, b):
     ({"batch_size": 0}, "batch_size"),
     ({"open_begin": 0.3}, "open_begin.*open_fraction"),
     ({"open_end": "yes"}, "open_end"),
+    ({"slope_weight": -0.1}, "slope_weight"),
+    ({"slope_weight": float("nan")}, "slope_weight"),
 ])
 def test_bad_parameters(kwargs, name):
     with pytest.raises(InputError, match=name):
@@ -661,6 +730,10 @@ def test_bad_accumulate_input():
         tp.accumulate(HAND, w=1, start_max=5)
     with pytest.raises(InputError, match="cost"):
         tp.accumulate(np.zeros(5), w=1)
+    with pytest.raises(InputError, match="step_cost must be 3 finite"):
+        tp.accumulate(HAND, w=1, step_cost=[0.0, 1.0])
+    with pytest.raises(InputError, match="step_cost"):
+        tp.accumulate(HAND, w=1, step_cost=[0.0, np.nan, 1.0])
     big_d, back = tp.accumulate(HAND, w=1)
     with pytest.raises(InputError, match="end_min"):
         tp.backtrack(big_d, back, end_min=5)
