@@ -53,7 +53,7 @@ import numpy as np
 from .boundaries import (BoundaryParams, _check_number, _lag_frames, direction_change,
                          reference_boundaries, turn_peaks)
 from .errors import InputError, SportsRegError, SportsRegWarning
-from .temporal import window_size
+from .temporal import step_costs, window_size
 
 __all__ = ["RefineParams", "Refinement", "performer_boundaries", "band_limits",
            "posture_costs", "refine_dp", "refine_segments", "refine"]
@@ -69,6 +69,12 @@ class RefineParams:
         λ of eq. 13, the weight of ``d_s`` (squared degrees) against ``d_c``
         (degrees). The paper gives no value; at 0.5 a change of the error by
         1.4° between frames costs as much as 1° of error.
+    slope_weight : float >= 0
+        Stage 2's prior on the rate of C (:func:`.temporal.step_costs`),
+        relative to the typical ``d_c`` of a frame (0: eqs. 13–17 alone).
+        Beyond the paper: without it, candidates that fit poorly let the
+        refined C wander off stage 2's (golf_warp_side: 8.8 -> 13.2 reference
+        frames of error).
     window : float >= 1
         k of the window ``w = ceil(k L / L')`` (as stage 2; paper §5: 10).
     band : int >= 0
@@ -87,6 +93,7 @@ class RefineParams:
     """
 
     lam: float = 0.5
+    slope_weight: float = 0.1
     window: float = 10.0
     band: int = 100
     omega: float = 0.5
@@ -100,6 +107,7 @@ class RefineParams:
 
     def __post_init__(self):
         _check_number("lam", self.lam, low=0.0)
+        _check_number("slope_weight", self.slope_weight, low=0.0)
         _check_number("window", self.window, low=1.0)
         _check_number("omega", self.omega, low=0.0)
         for name in ("band", "sequences"):
@@ -538,7 +546,7 @@ def _envelope(dc, D, lam, a_min, a_max):
     return np.take_along_axis(sel, hull, axis=1), np.take_along_axis(start, hull, axis=1)
 
 
-def refine_dp(cost, lo, *, w, lam):
+def refine_dp(cost, lo, *, w, lam, step_cost=None):
     """The DP of eqs. 13–17 over (t', t, l) on a band.
 
     ``D(0, t, l) = d_c(0, t, l)`` and::
@@ -559,6 +567,9 @@ def refine_dp(cost, lo, *, w, lam):
         ``C(t') - C(t'-1)`` is in ``[1, w + 1]``.
     lam : float, keyword-only
         λ.
+    step_cost : (w + 2,) array of float, optional, keyword-only
+        Added for each step ``C(t') - C(t'-1)`` = 0 .. w + 1 (entry 0
+        unused): the slope prior of stage 2 (:func:`.temporal.step_costs`).
 
     Returns
     -------
@@ -585,6 +596,13 @@ def refine_dp(cost, lo, *, w, lam):
     if np.any(np.isnan(cost)):
         raise InputError("cost has NaN (use inf for cells that are not allowed)")
     w = int(w)
+    pay = np.zeros(w + 1)
+    if step_cost is not None:
+        step_cost = np.asarray(step_cost, dtype=float)
+        if step_cost.shape != (w + 2,) or not np.all(np.isfinite(step_cost)):
+            raise InputError(f"step_cost must be {w + 2} finite numbers (steps 0 .. w + 1), "
+                             f"got shape {step_cost.shape}")
+        pay = step_cost[1:]                                    # steps 1 .. w + 1
     back_row = np.zeros((nv, nb, k), dtype=np.int32)
     back_cand = np.zeros((nv, nb, k), dtype=np.int32)
     finite = np.isfinite(cost)
@@ -615,7 +633,7 @@ def refine_dp(cost, lo, *, w, lam):
         d_prev = np.append(D.ravel(), np.full(k, np.inf))[flat]
         b_prev = np.append(safe[t - 1].ravel(), np.zeros(k))[flat]
         diff = qa[:, :, None] - b_prev
-        val = d_prev + lam * diff * diff                       # eq. 17, as written
+        val = d_prev + lam * diff * diff + pay                 # eq. 17, as written
         best = np.argmin(val, axis=2)[:, :, None]              # (nb, K, 1)
         back_row[t] = np.take_along_axis(np.broadcast_to(rows, val.shape), best, 2)[:, :, 0]
         back_cand[t] = np.take_along_axis(line, best, 2)[:, :, 0]
@@ -665,7 +683,14 @@ def refine_segments(ref_rot, cand_rot, valid, C, boundaries_ref, boundaries_vide
     vb = _frames("boundaries_video", boundaries_video, nv)
     lo, hi = band_limits(C, rb, vb, n_ref=n_ref, band=p.band, w=w)
     cost = posture_costs(body, ref_rot, cand_rot, valid, lo, hi)
-    Cr, sel, total = refine_dp(cost, lo, w=w, lam=p.lam)
+    step_cost = None
+    if p.slope_weight > 0:
+        row_min = np.min(cost.reshape(nv, -1), axis=1)
+        row_min = row_min[np.isfinite(row_min)]
+        typical = float(np.median(row_min)) if row_min.size else 0.0
+        step_cost = step_costs(w, max((n_ref - 1) / (nv - 1), 0.5),
+                               p.slope_weight * max(typical, 1e-12))
+    Cr, sel, total = refine_dp(cost, lo, w=w, lam=p.lam, step_cost=step_cost)
     parts = body.posture_error(ref_rot[Cr], cand_rot[np.arange(nv), sel])
     arrays = [Cr, sel, parts.mean(axis=-1), parts, rb.copy(), vb.copy()]
     for a in arrays:

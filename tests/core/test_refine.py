@@ -19,8 +19,11 @@ from mocap import take as _take  # tests/core/mocap.py
 
 # ------------------------------------------------------------------ the oracle
 
-def naive_dp(cost, lo, w, lam):
-    """Eqs. 15–17 by plain loops over every (t', t, l) and predecessor (i, k')."""
+def naive_dp(cost, lo, w, lam, step_cost=None):
+    """Eqs. 15–17 by plain loops over every (t', t, l) and predecessor (i, k').
+
+    step_cost (w + 2,): added per step C(t') - C(t'-1) (the slope prior)."""
+    pay = np.zeros(w + 2) if step_cost is None else step_cost
     nv, nb, k = cost.shape
     D, back = {}, {}
     for r in range(nb):
@@ -41,7 +44,8 @@ def naive_dp(cost, lo, w, lam):
                             prev = D[tp - 1, s, kk]
                             if not np.isfinite(prev):
                                 continue
-                            v = prev + lam * (a - cost[tp - 1, s - lo[tp - 1], kk]) ** 2
+                            v = (prev + lam * (a - cost[tp - 1, s - lo[tp - 1], kk]) ** 2
+                                 + pay[i + 1])
                             if v < best:
                                 best, arg = v, (s, kk)
                 D[tp, t, l] = a + best
@@ -121,12 +125,14 @@ def test_dp_matches_naive_oracle(seed):
     lo = np.cumsum(rng.integers(0, 3, nv))
     cost = rng.random((nv, nb, k)) * 30
     cost[rng.random(cost.shape) < 0.15] = np.inf
-    want = naive_dp(cost, lo, w, lam)
+    # half the cases with a slope prior (step costs of the size of the costs)
+    pay = None if seed % 2 else rng.random(w + 2) * 20
+    want = naive_dp(cost, lo, w, lam, pay)
     if want is None:
         with pytest.raises(SportsRegError):
-            refine_dp(cost, lo, w=w, lam=lam)
+            refine_dp(cost, lo, w=w, lam=lam, step_cost=pay)
         return
-    C, sel, total = refine_dp(cost, lo, w=w, lam=lam)
+    C, sel, total = refine_dp(cost, lo, w=w, lam=lam, step_cost=pay)
     assert C.tolist() == want[0].tolist()
     assert sel.tolist() == want[1].tolist()
     assert total == pytest.approx(want[2], rel=1e-12)
@@ -510,7 +516,7 @@ def test_speed_of_the_dp():
 @pytest.mark.parametrize("field, value", [
     ("lam", float("nan")), ("lam", -1.0), ("window", 0.5), ("band", -1), ("band", 2.5),
     ("omega", -3.0), ("omega", float("nan")), ("sequences", 0), ("alpha_deg", float("nan")),
-    ("alpha_deg", 200.0),
+    ("alpha_deg", 200.0), ("slope_weight", -0.5), ("slope_weight", float("nan")),
     ("lag", 0.0), ("smooth", -0.1), ("min_speed", float("inf")), ("joint", ""),
 ])
 def test_bad_params_name_the_parameter(field, value):
@@ -592,3 +598,5 @@ def test_refine_dp_bad_input():
         refine_dp(np.zeros((3, 2, 2)), np.zeros(3, int), w=1, lam=float("nan"))
     with pytest.raises(InputError, match="NaN"):
         refine_dp(np.full((3, 2, 2), np.nan), np.zeros(3, int), w=1, lam=0.1)
+    with pytest.raises(InputError, match="step_cost must be 3 finite"):
+        refine_dp(np.zeros((3, 2, 2)), np.zeros(3, int), w=1, lam=0.1, step_cost=[0.0, 1.0])
