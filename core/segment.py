@@ -27,23 +27,48 @@ lighting flicker scales the whole frame: ``α`` is divided by its median over
 the frame. A cast shadow darkens the plate without changing its colour: ``c``
 stays small and ``α`` drops below 1. So the difference ``d`` (in units of the
 noise) is the largest of ``c / chroma_sigma``, ``(α − 1) / bright_sigma``
-(brighter) and ``(shadow_min − α) / dark_sigma`` (darker than any shadow);
-``α`` between ``shadow_min`` and 1 with plate chroma counts as shadow, never
-body. The price: a body part that is just a darker version of the background
-behind it (grey trousers over a grey floor, between ``shadow_min`` and 1) is
-lost to the shadow rule; the silhouette score of later stages tolerates
-small holes better than a shadow glued to the feet.
+(brighter) and ``(shadow_min − α) / dark_sigma`` (darker than any shadow).
+
+Colour alone cannot tell a shadow from a body of the background's hue but
+darker (a brown golfer before a beige wall): both have ``α`` between
+``shadow_min`` and 1 and plate chroma. Texture can: a shadow only dims the
+light, so the surface under it, and the plate's texture with it, stays
+visible, and the shadow's brightness ratio varies smoothly; a body hides the
+texture. In the log of the brightness a shadow adds a smooth field (and a
+flicker a constant), so a fine band-pass (the log image minus its Gaussian
+blur of sigma ``texture_scale``) of the frame equals the plate's under a
+shadow, soft or hard-edged (but for the thin line of a hard edge, too thin to
+move the count below), and not under a body. Where the plate's band-pass
+stands out of the noise (more than 6 robust sigmas of the frame-minus-plate
+band-pass, over the frame), the plate is *textured*, and a textured pixel
+*keeps* its texture when the frame's band-pass is within 3 sigmas plus 30 % of
+the plate's. Around each pixel (a Gaussian window of sigma ``texture_window``)
+the fraction of the textured plate pixels that lost their texture is counted,
+with a pseudo-count of kept ones so that a flat plate gives no evidence. Near
+``texture_loss`` of them lost (a ramp ±0.2), the shadow exemption is
+withdrawn: ``d`` also takes ``(1 − α) / dark_sigma``. So ``α`` between
+``shadow_min`` and 1 with plate chroma counts as shadow, never body, unless
+the plate's texture is gone there. The price: over an untextured background (a
+plain painted wall, a grey floor) a body part that is just a darker version of
+it, between ``shadow_min`` and 1, is still lost to the shadow rule; the
+silhouette score of later stages tolerates small holes better than a shadow
+glued to the feet.
 
 The mask is ``d`` above a hysteresis pair of thresholds (the high one by Otsu
 on ``d`` with a floor, the low one a fraction of it), opened and closed, small
 holes filled, then reduced to the largest component plus the components near
 it that are big enough (a limb can come apart from the body). GrabCut then
 refines it on a crop around the person, seeded from ``d``: sure foreground
-where ``d`` is high inside the eroded mask, probable foreground in the mask,
-probable background in a band around it, sure background elsewhere and
-wherever the pixel matches the plate or its shadow. GrabCut's k-means draws
-on OpenCV's thread-local RNG, which is reseeded before each frame so that the
-same frame always gives the same mask.
+where ``d`` is high inside the mask eroded by the band's width and, with a
+clean plate, also inside the limbs too thin for that erosion (eroded by one
+pixel, the mixed edge; without such seeds GrabCut's smoothness can cut a
+shin or a forearm off), probable foreground in the mask, probable background
+in a band around it, sure background elsewhere and wherever the pixel
+matches the plate or its shadow. With a plate estimated from the clip, a
+high ``d`` next to the person may be a remnant of the person in the plate,
+so thin parts get no sure seeds there. GrabCut's k-means draws on OpenCV's
+thread-local RNG, which is reseeded before each frame so that the same frame
+always gives the same mask.
 """
 
 import enum
@@ -104,6 +129,17 @@ class SegmentParams:
     grabcut_band : float
         Width of the probable-background band, as a fraction of the person's
         bounding-box diagonal (at least 3 pixels).
+    texture_scale : float
+        Gaussian sigma (pixels) of the fine-scale band-pass in which the plate's
+        texture is compared; 0 turns the texture check off (every darker pixel
+        with the plate's chroma is then shadow).
+    texture_window : float
+        Gaussian sigma (pixels) of the neighbourhood over which the plate's
+        textured pixels are counted.
+    texture_loss : float
+        Fraction of the neighbourhood's textured plate pixels a darker pixel
+        must have lost to be body rather than shadow (the middle of a ramp
+        ±0.2 wide).
     """
 
     chroma_sigma: float = 0.05
@@ -120,6 +156,9 @@ class SegmentParams:
     hole_area: float = 0.01
     grabcut_iterations: int = 3
     grabcut_band: float = 0.04
+    texture_scale: float = 1.0
+    texture_window: float = 3.0
+    texture_loss: float = 0.5
 
     def __post_init__(self):
         for name in ("chroma_sigma", "bright_sigma", "dark_sigma", "floor"):
@@ -129,8 +168,12 @@ class SegmentParams:
                      "grabcut_band"):
             if not 0 < getattr(self, name) <= 1:
                 raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)!r}")
-        if self.dark_level < 0 or self.blur < 0 or self.keep_gap < 0:
-            raise ValueError("dark_level, blur and keep_gap must not be negative")
+        if self.dark_level < 0 or self.blur < 0 or self.keep_gap < 0 or self.texture_scale < 0:
+            raise ValueError("dark_level, blur, keep_gap and texture_scale must not be negative")
+        if not self.texture_window > 0:
+            raise ValueError(f"texture_window must be positive, got {self.texture_window!r}")
+        if not 0 < self.texture_loss < 1:
+            raise ValueError(f"texture_loss must be in (0, 1), got {self.texture_loss!r}")
         if int(self.grabcut_iterations) != self.grabcut_iterations or self.grabcut_iterations < 0:
             raise ValueError("grabcut_iterations must be a non-negative integer, "
                              f"got {self.grabcut_iterations!r}")
@@ -188,6 +231,13 @@ def _disk(radius):
 
 
 # -- the difference -----------------------------------------------------------
+_TEX_STRONG = 6.0     # plate band-pass above this many noise sigmas: textured
+_TEX_AGREE = 3.0      # frame within this many noise sigmas of the plate...
+_TEX_SLACK = 0.3      # ...plus this fraction of the plate's band-pass: texture kept
+_TEX_PRIOR = 0.1      # pseudo-count of kept texture: no texture, no evidence
+_TEX_NOISE_MIN = 1e-3  # log-brightness sigma of 8-bit rounding near full scale
+
+
 class _Plate:
     """Per-plate quantities computed once for all frames."""
 
@@ -196,12 +246,33 @@ class _Plate:
         self.e = self._prep(plate) + 1.0
         self.ee = np.einsum("ijk,ijk->ij", self.e, self.e)
         self.norm = np.sqrt(self.ee)
+        if params.texture_scale > 0:
+            self.band = self._band(self.e - 1.0)
+            self.band_abs = np.abs(self.band)
 
     def _prep(self, img):
         s = self.params.blur
         if s > 0:
             img = cv2.GaussianBlur(img, (0, 0), s)
         return img.astype(np.float32)
+
+    def _band(self, img):
+        """(H, W, 3) float32 -> (H, W) float32 fine-scale band-pass of log brightness."""
+        mean = cv2.transform(img, np.full((1, 3), 1 / 3, np.float32))    # of R, G, B
+        log = np.log(mean + np.float32(self.params.dark_level + 1.0))
+        return log - cv2.GaussianBlur(log, (0, 0), self.params.texture_scale)
+
+    def texture_lost(self, i):
+        """(H, W) float32 fraction of the nearby textured plate pixels whose texture
+        the (prepared) frame ``i`` does not show; about 0 where the plate is flat."""
+        p = self.params
+        diff = np.abs(self._band(i) - self.band)
+        noise = max(1.4826 * float(np.median(diff[::2, ::2])), _TEX_NOISE_MIN)  # robust sigma
+        strong = (self.band_abs > _TEX_STRONG * noise).astype(np.float32)
+        kept = strong * (diff < _TEX_AGREE * noise + _TEX_SLACK * self.band_abs)
+        n_strong = cv2.GaussianBlur(strong, (0, 0), p.texture_window)
+        n_kept = cv2.GaussianBlur(kept, (0, 0), p.texture_window)
+        return (n_strong - n_kept) / (n_strong + _TEX_PRIOR)
 
     def difference(self, frame):
         """(H, W) float32 difference ``d`` of a frame from the plate."""
@@ -219,6 +290,9 @@ class _Plate:
         d = chroma / p.chroma_sigma
         np.maximum(d, (rel - 1.0) / p.bright_sigma, out=d)
         np.maximum(d, (p.shadow_min - rel) / p.dark_sigma, out=d)
+        if p.texture_scale > 0:                      # a shadow keeps the plate's texture
+            body = np.clip((self.texture_lost(i) - p.texture_loss) / 0.4 + 0.5, 0, 1)
+            np.maximum(d, body * (1.0 - rel) / p.dark_sigma, out=d)
         return d
 
 
@@ -317,7 +391,27 @@ def clean_mask(mask, *, params=SegmentParams()):
     return m
 
 
-def _grabcut(frame, d, mask, high, low, params):
+def _grabcut_labels(m, d, high, low, band, limbs):
+    """GrabCut's initial labels: (H, W) uint8 mask, (H, W) d -> (H, W) uint8 ``cv2.GC_*``.
+
+    Sure foreground is ``d > high`` deep inside the mask (eroded by ``band``)
+    and, if ``limbs``, also inside the parts too thin to hold that erosion
+    (eroded by one pixel, the mixed edge).
+    """
+    gc = np.full(m.shape, cv2.GC_BGD, np.uint8)
+    gc[cv2.dilate(m, _disk(band)) > 0] = cv2.GC_PR_BGD
+    gc[m > 0] = cv2.GC_PR_FGD
+    plate_like = (d < 0.5 * low) & (m == 0)          # plate or its shadow: never body
+    gc[plate_like] = cv2.GC_BGD
+    inner = cv2.erode(m, _disk(band)) > 0
+    if limbs:
+        thin = (m > 0) & ~(cv2.dilate(inner.astype(np.uint8), _disk(band)) > 0)
+        inner |= thin & (cv2.erode(m, _disk(1)) > 0)
+    gc[inner & (d > high)] = cv2.GC_FGD
+    return gc
+
+
+def _grabcut(frame, d, mask, high, low, params, limbs=True):
     """Refine ``mask`` with GrabCut on a crop around it."""
     ys, xs = np.nonzero(mask)
     y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
@@ -327,15 +421,8 @@ def _grabcut(frame, d, mask, high, low, params):
     h, w = mask.shape
     y0, y1 = max(0, y0 - pad), min(h, y1 + pad)
     x0, x1 = max(0, x0 - pad), min(w, x1 + pad)
-    m = mask[y0:y1, x0:x1].astype(np.uint8)
-    dc = d[y0:y1, x0:x1]
-    gc = np.full(m.shape, cv2.GC_BGD, np.uint8)
-    gc[cv2.dilate(m, _disk(band)) > 0] = cv2.GC_PR_BGD
-    gc[m > 0] = cv2.GC_PR_FGD
-    plate_like = (dc < 0.5 * low) & (m == 0)         # plate or its shadow: never body
-    gc[plate_like] = cv2.GC_BGD
-    sure = (cv2.erode(m, _disk(band)) > 0) & (dc > high)
-    gc[sure] = cv2.GC_FGD
+    gc = _grabcut_labels(mask[y0:y1, x0:x1].astype(np.uint8), d[y0:y1, x0:x1], high, low,
+                         band, limbs)
     n_fg = np.count_nonzero((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD))
     n_bg = gc.size - n_fg
     if n_fg < 50 or n_bg < 50 or not np.any(gc == cv2.GC_FGD):
@@ -355,17 +442,18 @@ def _grabcut(frame, d, mask, high, low, params):
     return refined
 
 
-def _segment_frame(plate, frame, grabcut):
+def _segment_frame(plate, frame, grabcut, estimated):
     p = plate.params
     d = plate.difference(frame)
     high, low = _thresholds(d, p)
     mask = clean_mask(_hysteresis(d, high, low), params=p)
     if grabcut and p.grabcut_iterations > 0 and mask.any():
-        mask = _grabcut(frame, d, mask, high, low, p)
+        mask = _grabcut(frame, d, mask, high, low, p, limbs=not estimated)
     return mask
 
 
-def segment_with_plate(frames, plate, *, grabcut=True, params=SegmentParams(), progress=None):
+def segment_with_plate(frames, plate, *, grabcut=True, estimated=False, params=SegmentParams(),
+                       progress=None):
     """Segment the person in each frame against a clean background plate.
 
     Parameters
@@ -377,6 +465,11 @@ def segment_with_plate(frames, plate, *, grabcut=True, params=SegmentParams(), p
     grabcut : bool
         Refine each mask with GrabCut (slower, better edges where the colour
         difference is weak).
+    estimated : bool
+        The plate was estimated from the clip (:func:`estimate_background`)
+        rather than shot empty: a large difference next to the person may
+        then be a remnant of the person in the plate, so GrabCut takes it as
+        sure foreground only deep inside the mask, not along thin limbs.
     params : SegmentParams
     progress : callable, optional
         Called as ``progress(done, total)`` after each frame; ``total`` is
@@ -401,7 +494,8 @@ def segment_with_plate(frames, plate, *, grabcut=True, params=SegmentParams(), p
     out = [] if total is None else np.zeros((total,) + plate.shape[:2], bool)
     n = 0
     for t, frame in enumerate(frames):
-        mask = _segment_frame(model, _check_frame(frame, t, plate.shape, source), grabcut)
+        mask = _segment_frame(model, _check_frame(frame, t, plate.shape, source), grabcut,
+                              estimated)
         if total is None:
             out.append(mask)
         elif t < total:
@@ -640,11 +734,13 @@ def segment(frames, *, masks=None, plate=None, prior=None, grabcut=True, method=
         return Segmentation(masks=m, status=frame_status(m), background=None)
     if frames is None:
         raise ValueError("segment needs frames, or masks")
-    if plate is None:
+    estimated = plate is None
+    if estimated:
         if not (isinstance(frames, np.ndarray) or hasattr(frames, "__len__")):
             frames = list(frames)       # a one-shot iterator: two passes need it held
         plate = estimate_background(frames, prior=prior, method=method)
-    m = segment_with_plate(frames, plate, grabcut=grabcut, params=params, progress=progress)
+    m = segment_with_plate(frames, plate, grabcut=grabcut, estimated=estimated, params=params,
+                           progress=progress)
     return Segmentation(masks=m, status=frame_status(m), background=np.asarray(plate))
 
 

@@ -172,6 +172,114 @@ def test_streamed_from_a_video_file(tmp_path, scene, fourcc, bar):
     assert _shadow_fraction(masks, shadows) < 0.02
 
 
+# -- texture: a cast shadow keeps the plate's, a body hides it -------------------------
+WALL = np.array([205, 188, 160], np.float32)
+
+
+def textured_shadow_scene(seed=0, *, shadow_blur=3.0, textured=True, shape=(180, 240)):
+    """A beige wall with fine texture (stripes and grain), a figure of the wall's own
+    hue at half its brightness, smoothly shaded, and a cast shadow at its feet
+    that darkens the wall to 0.6 of its light (soft-edged by ``shadow_blur``).
+
+    Returns (frame, plate, body, shadow, factor): uint8 RGB images, bool masks
+    (the shadow where it is at least half as deep, outside the body) and the
+    shadow's brightness factor (H, W).
+    """
+    rng = np.random.default_rng(seed)
+    h, w = shape
+    y, x = np.mgrid[0:h, 0:w].astype(np.float32)
+    grain = cv2.GaussianBlur(rng.normal(0, 1, (h, w)).astype(np.float32), (0, 0), 0.8)
+    tex = 1 + 0.12 * np.sin(2 * np.pi * x / 5 + 0.8 * np.sin(y / 9)) + 0.23 * grain
+    wall = WALL * (tex if textured else np.ones_like(tex))[..., None]
+    body = np.zeros((h, w), np.uint8)
+    cv2.ellipse(body, (100, 70), (14, 30), 0, 0, 360, 1, -1)
+    cv2.circle(body, (100, 30), 10, 1, -1)
+    cv2.line(body, (94, 95), (86, 150), 1, 9)
+    cv2.line(body, (106, 95), (114, 150), 1, 9)
+    body = body.astype(bool)
+    cast = np.zeros((h, w), np.float32)
+    cv2.ellipse(cast, (160, 150), (55, 14), -10, 0, 360, 1, -1)
+    cv2.ellipse(cast, (130, 125), (12, 30), 50, 0, 360, 1, -1)
+    if shadow_blur > 0:
+        cast = cv2.GaussianBlur(cast, (0, 0), shadow_blur)
+    factor = 1 - 0.4 * cast
+    img = wall * factor[..., None]
+    figure = 0.5 * WALL * (1 + 0.06 * (x - 100) / 14)[..., None]    # lit from the right
+    img = np.where(body[..., None], figure, img)
+
+    def camera(a):
+        return np.clip(a + rng.normal(0, 2.0, a.shape), 0, 255).round().astype(np.uint8)
+
+    return camera(img), camera(wall), body, (cast > 0.5) & ~body, factor
+
+
+def test_textured_scene_is_what_it_claims():
+    frame, plate, body, shadow, factor = textured_shadow_scene()
+    assert shadow.sum() > 2500 and body.sum() > 2500
+    assert 0.55 < factor[shadow].mean() < 0.7                     # a real, deep shadow
+    assert np.ptp(plate[..., 1][~body & ~shadow]) > 100           # a textured wall
+    ratio = frame.astype(float).sum(axis=2) / (plate.astype(float).sum(axis=2) + 1)
+    assert 0.4 < np.median(ratio[body]) < 0.7                     # darker, inside the shadow range
+    # colour alone does not see the body: with the texture check off it is all "shadow"
+    d = difference(frame, plate, params=SegmentParams(texture_scale=0))
+    assert np.percentile(d[body], 90) < SegmentParams().floor
+
+
+@pytest.mark.parametrize("seed, shadow_blur", [(0, 3.0), (1, 3.0), (2, 0.5), (3, 0.0)])
+def test_darker_body_of_the_plates_hue_is_found_its_cast_shadow_is_not(seed, shadow_blur):
+    """The shadow keeps the wall's texture, soft-edged or hard; the figure hides it."""
+    frame, plate, body, shadow, _ = textured_shadow_scene(seed, shadow_blur=shadow_blur)
+    for grabcut in (True, False):
+        mask = segment_with_plate(frame[None], plate, grabcut=grabcut)[0]
+        assert mask_iou(mask, body) >= 0.95
+        assert _shadow_fraction(mask, shadow) < (0.02 if shadow_blur >= 3 else 0.03)
+    # the old rule (every darker pixel with the wall's chroma is shadow) loses the figure
+    with pytest.raises(SportsRegError, match="no person"):
+        segment_with_plate(frame[None], plate, params=SegmentParams(texture_scale=0))
+
+
+def test_flat_plate_gives_no_texture_evidence():
+    """Over a plain wall texture cannot tell a shadow from a darker body of its hue:
+    both stay shadow (the documented price), and noise is no evidence."""
+    frame, plate, body, shadow, _ = textured_shadow_scene(4, textured=False)
+    d = difference(frame, plate)
+    assert np.percentile(d[shadow], 99) < SegmentParams().floor
+    assert np.percentile(d[body], 90) < SegmentParams().floor
+
+
+def test_texture_check_leaves_the_flickering_scene_alone(scene):
+    """The stick-figure scene's soft shadow on tiles: texture kept, no change to d
+    there; and on the body d only grows."""
+    frames, plate, bodies, shadows = scene
+    for t in (0, 5):
+        d = difference(frames[t], plate)
+        d0 = difference(frames[t], plate, params=SegmentParams(texture_scale=0))
+        assert np.all(d >= d0)
+        assert np.percentile(d[shadows[t]], 99) < SegmentParams().floor
+
+
+def test_grabcut_seeds_thin_limbs_only_with_a_clean_plate():
+    """Sure foreground deep in the torso and, with a clean plate, along every thin
+    limb too: an unseeded shin can be cut off by GrabCut's smoothness."""
+    m = np.zeros((120, 100), np.uint8)
+    m[20:70, 35:65] = 1                                  # torso, 30 wide
+    cv2.line(m, (40, 70), (25, 115), 1, 5)               # legs, 5 wide
+    cv2.line(m, (60, 70), (75, 115), 1, 5)
+    d = np.where(m > 0, 5.0, 0.1).astype(np.float32)
+    d[50, 31] = 1.0                                      # near the body, not like the plate
+    legs = np.zeros(m.shape, bool)
+    legs[75:] = True
+    for limbs in (True, False):
+        gc = seg._grabcut_labels(m, d, high=2.0, low=0.8, band=6, limbs=limbs)
+        sure = gc == cv2.GC_FGD
+        assert sure[45, 50] and not sure[20, 35]         # the torso's core, not its edge
+        assert not (sure & (m == 0)).any()
+        n, labels = cv2.connectedComponents((legs & (m > 0)).astype(np.uint8))
+        seeded = [bool(sure[labels == k].any()) for k in range(1, n)]
+        assert seeded == [limbs, limbs]
+        assert gc[50, 31] == cv2.GC_PR_BGD and gc[50, 30] == cv2.GC_BGD and gc[0, 0] == cv2.GC_BGD
+
+
 def test_difference_hand_worked():
     plate = np.full((20, 20, 3), 200, np.uint8)
     plate[..., 0] = 100                                  # colour (100, 200, 200)
@@ -260,6 +368,12 @@ def test_params_are_checked():
         SegmentParams(grabcut_iterations=-1)
     with pytest.raises(ValueError, match="floor"):
         SegmentParams(floor=0)
+    with pytest.raises(ValueError, match="texture_loss"):
+        SegmentParams(texture_loss=1.0)
+    with pytest.raises(ValueError, match="texture_window"):
+        SegmentParams(texture_window=0)
+    with pytest.raises(ValueError, match="texture_scale"):
+        SegmentParams(texture_scale=-1)
 
 
 # -- cleaning -----------------------------------------------------------------------
