@@ -68,6 +68,9 @@ def add_arguments(p):
                          f"(0: the paper's eq. 6; {pipeline.Config.slope_weight:g})")
     st.add_argument("--open-begin", action="store_true", help="the clip may start inside the reference")
     st.add_argument("--open-end", action="store_true", help="the clip may end inside the reference")
+    st.add_argument("--overhang", type=float, default=0.0, metavar="F",
+                    help="part of the clip that may come before the move's start and (as much "
+                         "again) after its end; those frames are flagged outside_reference")
     st.add_argument("--alpha", type=float, default=rf.alpha_deg,
                     help=f"segment boundary direction change, degrees ({rf.alpha_deg:g})")
     st.add_argument("--boundary-joint", default=rf.joint, help=f"joint watched for boundaries ({rf.joint})")
@@ -232,6 +235,7 @@ def run(args):
     config = pipeline.Config(preset=args.preset, bp=bp, k=args.k, beta=args.beta,
                              slope_weight=args.slope_weight,
                              open_begin=args.open_begin, open_end=args.open_end,
+                             overhang=args.overhang,
                              workers=args.workers, boundaries=boundaries,
                              refine=RefineParams(alpha_deg=args.alpha, joint=args.boundary_joint,
                                                  lam=args.smoothness))

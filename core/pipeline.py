@@ -32,7 +32,7 @@ from .candidates import PRESETS, BPParams, frame_candidates
 from .errors import InputError
 from .framecost import FrameCost
 from .motion import Motion
-from .refine import RefineParams, refine
+from .refine import RefineParams, Refinement, refine
 
 __all__ = ["Config", "Registration", "register", "check_masks", "transform_reference"]
 
@@ -52,6 +52,10 @@ class Config:
         jumps; on the bench the prior cut the C error of the warped cases by
         half or more, and it changed the real takes' by under 2 frames.
     open_begin, open_end : the clip may start / end inside the reference (§10).
+    overhang : part of the clip that may come before the reference's start
+        and (as much again) after its end (temporal.correspondence); those
+        frames are matched to the reference's first / last frame and flagged
+        (Registration.inside).
     yaw_range_deg : the global turn of T is searched within ±this. Off by
         default: the camera's azimuth (stage 1) already turns the reference to the
         performer, and on the bench a free turn took up differences of body
@@ -71,6 +75,7 @@ class Config:
     beta: float = 0.2
     open_begin: bool = False
     open_end: bool = False
+    overhang: float = 0.0
     slope_weight: float = 0.1
     yaw_range_deg: float = 0.0
     translation_px: float = 30.0
@@ -82,7 +87,8 @@ class Config:
     def __post_init__(self):
         if self.preset not in PRESETS:
             raise InputError(f"preset must be one of {', '.join(PRESETS)}, got {self.preset!r}")
-        for name in ("k", "beta", "slope_weight", "yaw_range_deg", "translation_px"):
+        for name in ("k", "beta", "slope_weight", "overhang", "yaw_range_deg",
+                     "translation_px"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.number)) and np.isfinite(v) and v >= 0):
                 raise InputError(f"parameter {name} must be a finite number >= 0, got {v!r}")
@@ -110,6 +116,8 @@ class Registration:
         posture (world, including T).
     reference_part_rotations : (T', P, 3, 3), reference_positions : (T', J, 3)
         the expert at C(t') under T.
+    inside : (T',) bool, False for video frames before the reference's start
+        or after its end (Config.overhang): matched to its first / last frame.
     error_deg : (T',), part_error_deg : (T', P) the posture error ε_t'.
     boundaries_reference, boundaries_video : segment boundaries.
     occluded : (T', P) parts found totally occluded.
@@ -122,6 +130,7 @@ class Registration:
     reference: Motion
     C: np.ndarray
     C_stage2: np.ndarray
+    inside: np.ndarray
     yaw_deg: float
     shift_px: np.ndarray
     scale: np.ndarray
@@ -202,7 +211,7 @@ def _reference_masks(body, motion, camera):
 
 
 def _stage2(reference, body, masks, camera, config, rng, progress):
-    """-> (C, yaw, shift (T', 2), scale (T',), frame costs, reference under T)."""
+    """-> (C, inside (T',), yaw, shift (T', 2), scale (T',), frame costs, reference under T)."""
     n_video, n_ref = len(masks), reference.n_frames
     factor = min(1.0, config.work_height / camera.size[1])
     wcam = _work_camera(camera, factor)
@@ -212,7 +221,8 @@ def _stage2(reference, body, masks, camera, config, rng, progress):
     def dp(cost):
         return temporal.correspondence(cost, n_video, n_ref, k=config.k, beta=config.beta,
                                        open_begin=config.open_begin, open_end=config.open_end,
-                                       slope_weight=config.slope_weight)
+                                       slope_weight=config.slope_weight,
+                                       overhang=config.overhang)
 
     # pass 1: each pair's silhouettes brought together by their centroids (the
     # performer need not stand where the reference's root is)
@@ -268,7 +278,7 @@ def _stage2(reference, body, masks, camera, config, rng, progress):
     corr = dp(cost_t)
     if progress:
         progress("stage2", 4, 4)
-    return corr.C, yaw, shift, scale, corr.frame_cost, reference
+    return corr.C, corr.inside, yaw, shift, scale, corr.frame_cost, reference
 
 
 def _smooth(x, radius=2):
@@ -366,6 +376,29 @@ def _stage3_chunk(args):
     return res
 
 
+def _stage4(reference, C, inside, cand_rot, cand_pos, valid, body, fps, config):
+    """Stage 4 on the video frames inside the reference; outside them (overhang)
+    each frame takes its candidate nearest the reference frame it stays on.
+    -> Refinement over all T' frames."""
+    boundaries = None if config.boundaries is None else list(config.boundaries)
+    a = int(np.argmax(inside))
+    b = len(inside) - int(np.argmax(inside[::-1]))
+    part = slice(a, b)
+    fin = refine(reference, C[part], cand_rot[part], cand_pos[part], valid[part], body=body,
+                 fps=fps, params=config.refine, boundaries=boundaries)
+    if a == 0 and b == len(inside):
+        return fin
+    g, x = reference.forward_kinematics()
+    ref_rot, _ = body.part_frames(g[C], x[C])                    # (T', P, 3, 3)
+    parts = body.posture_error(cand_rot, ref_rot[:, None])        # (T', K, P)
+    sel = np.argmin(np.where(valid, parts.mean(-1), np.inf), 1)
+    part_err = parts[np.arange(len(C)), sel]
+    out_C = np.array(C)
+    out_C[part], sel[part], part_err[part] = fin.C, fin.selected, fin.part_error_deg
+    return Refinement(out_C, sel, part_err.mean(-1), part_err, fin.boundaries_ref,
+                      np.asarray(fin.boundaries_video) + a, fin.cost)
+
+
 def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0,
              reverse=False):
     """Register a reference motion against a video's silhouettes.
@@ -394,8 +427,8 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     body = Body.from_skeleton(reference.skeleton)
     seconds = {}
     t0 = time.perf_counter()
-    C2, yaw, shift, scale, cost2, ref_t = _stage2(reference, body, masks, camera, config, rng,
-                                                 progress)
+    C2, inside, yaw, shift, scale, cost2, ref_t = _stage2(reference, body, masks, camera,
+                                                         config, rng, progress)
     seconds["stage2"] = time.perf_counter() - t0
 
     # stage 3
@@ -432,9 +465,7 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
         cand_local[t, :k], cand_root[t, :k] = c.local_rotations, c.root
         valid[t, :k] = True
         occluded[t] = occ
-    fin = refine(ref_t, C2, cand_rot, cand_pos, valid, body=body, fps=fps,
-                 params=config.refine,
-                 boundaries=None if config.boundaries is None else list(config.boundaries))
+    fin = _stage4(ref_t, C2, inside, cand_rot, cand_pos, valid, body, fps, config)
     seconds["stage4"] = time.perf_counter() - t2
     seconds["total"] = time.perf_counter() - t0
     if progress:
@@ -449,6 +480,7 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
                                    - ref_t.root[0] for t in tv])[:, None, :]
     return Registration(
         body=body, camera=cam, fps=float(fps), reference=ref_t, C=fin.C, C_stage2=C2,
+        inside=inside,
         yaw_deg=yaw, shift_px=shift, scale=scale, cand_part_rotations=cand_rot,
         cand_positions=cand_pos, cand_valid=valid, selected=sel,
         part_rotations=cand_rot[tv, sel], local_rotations=cand_local[tv, sel],

@@ -39,6 +39,8 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
              "positions": {n: _xyz(p) for n, p in zip(names, reg.positions[t])},
              "reference_positions": {n: _xyz(p) for n, p in zip(names, reg.reference_positions[t])},
              "candidates": int(np.count_nonzero(reg.cand_valid[t])),
+             # False before the reference's start / after its end (overhang)
+             "inside_reference": bool(reg.inside[t]),
              "occluded_parts": [parts[p] for p in np.flatnonzero(reg.occluded[t])]}
         frames.append(f)
     w, h = reg.camera.size
@@ -52,7 +54,9 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
                       "fps": reg.reference.fps},
         "video": {"source": os.fspath(video_source), "frames": len(reg.C) + len(lost_frames),
                   "fps": reg.fps, "size": [w, h],
-                  "lost_frames": [int(t) for t in lost_frames]},
+                  "lost_frames": [int(t) for t in lost_frames],
+                  "outside_reference_frames": [int(index[t]) for t in
+                                               np.flatnonzero(~np.asarray(reg.inside))]},
         "camera": camera,
         "parts": parts,
         "joints": list(names),

@@ -94,13 +94,19 @@ def window_size(n_video, n_ref, *, k=10):
     return max(1, math.ceil(k * (n_ref - 1) / (n_video - 1) - 1e-9))
 
 
-def _band_span(n_video, n_ref, beta, start_max, end_min):
-    """(T', 2) first and last reference frame of the band in each row (checked input)."""
+def _band_span(n_video, n_ref, beta, start_max, end_min, lead=0, trail=0):
+    """(T', 2) first and last reference frame of the band in each row (checked input).
+
+    lead, trail: video frames that may come before the reference's first
+    frame / after its last (overhang); the extreme lines then start at
+    video frame ``lead`` and end at ``T' - 1 - trail``.
+    """
     big_l, small_l = n_ref - 1, n_video - 1
     half = beta * big_l
     u = np.arange(n_video) / small_l
-    lower = u * end_min - half
-    upper = start_max + (big_l - start_max) * u + half
+    u0, u1 = lead / small_l, 1.0 - trail / small_l
+    lower = np.clip((u - u0) / max(1.0 - u0, 1e-12), 0.0, 1.0) * end_min - half
+    upper = start_max + (big_l - start_max) * np.minimum(u / max(u1, 1e-12), 1.0) + half
     eps = 1e-9 * big_l
     first = np.maximum(0, np.ceil(lower - eps)).astype(np.intp)
     last = np.minimum(big_l, np.floor(upper + eps)).astype(np.intp)
@@ -250,14 +256,18 @@ def step_costs(w, slope, weight):
     return weight * np.log(steps / slope) ** 2
 
 
-def _accumulate(span, values, w, start_max, allow_stay, step_cost=None):
+def _accumulate(span, values, w, start_max, allow_stay, step_cost=None, lead=0, trail=0,
+                last=None):
     """Eq. 6 on banded storage.
 
     ``span`` (T', 2) is each row's run of reference frames and ``values``
     the cell costs row-major (+inf allowed). ``step_cost`` (w + 2,), when
     given, is added for each step 0 .. w + 1 (its entry 0 is unused without
-    ``allow_stay``). Returns D and back in the same flat storage; back holds
-    the predecessor's reference frame (-1: none).
+    ``allow_stay``). ``lead`` / ``trail``: the first ``lead`` video frames
+    may stay on reference frame 0 and the last ``trail`` on the last one
+    (overhang; such stays pay no step cost), ``last`` (default: the band's
+    last column) being that frame. Returns D and back in the same
+    flat storage; back holds the predecessor's reference frame (-1: none).
     """
     n_video = span.shape[0]
     off = _span_offsets(span)
@@ -273,32 +283,48 @@ def _accumulate(span, values, w, start_max, allow_stay, step_cost=None):
     if not ok.any():
         return big_d, back
     p_lo, p_hi = lo + int(ok.argmax()), lo + ok.size - 1 - int(ok[::-1].argmax())
+    last_col = int(span[:, 1].max()) if last is None else int(last)
     for r in range(1, n_video):
         lo, hi = span[r]
+        prev = off[r - 1] - span[r - 1, 0]
+        here = off[r] - lo
+        # overhang: stay on the first / last reference frame
+        stays = []
+        if r <= lead and p_lo == 0 and lo == 0:
+            stays.append(0)
+        if r >= n_video - trail and p_hi == last_col and lo <= last_col <= hi:
+            stays.append(last_col)
         # columns with a cell and a reachable predecessor
         c_lo = max(int(lo), p_lo + 1 - stay)
         c_hi = min(int(hi), p_hi + 1 + w)
-        if c_lo > c_hi:
+        if stays:
+            c_lo, c_hi = min(c_lo, stays[0]), max(c_hi, stays[-1])
+        elif c_lo > c_hi:
             break
         # the previous row over the predecessors of c_lo .. c_hi (overlaps [p_lo, p_hi])
         s_lo = max(0, c_lo - 1 - w)
         s_hi = c_hi - 1 + stay
-        seg = np.full(s_hi - s_lo + 1, np.inf)
+        seg = np.full(max(s_hi - s_lo + 1, 0), np.inf)
         a, b = max(s_lo, p_lo), min(s_hi, p_hi)
-        prev = off[r - 1] - span[r - 1, 0]
         seg[a - s_lo:b - s_lo + 1] = big_d[prev + a:prev + b + 1]
         if step_cost is None:
             vals, idx = _sliding_min(seg, width)
         else:
             vals, idx = _window_min_with_steps(seg, step_cost, stay)
         p = np.arange(c_lo, c_hi + 1) - 1 + stay - s_lo
-        here = off[r] - lo
-        d_row = values[here + c_lo:here + c_hi + 1] + vals[p]
+        # a stay column may have no ordinary predecessor: point it past the end
+        p = np.where((p >= 0) & (p < vals.size), p, vals.size)
+        d_row = values[here + c_lo:here + c_hi + 1] + np.append(vals, np.inf)[p]
+        b_row = np.append(idx + s_lo, -1)[p]
+        for col in stays:            # a stay wins ties (the smallest step)
+            stay_d = values[here + col] + big_d[prev + col]
+            if stay_d <= d_row[col - c_lo]:
+                d_row[col - c_lo], b_row[col - c_lo] = stay_d, col
         ok = np.isfinite(d_row)
         if not ok.any():
             break
         big_d[here + c_lo:here + c_hi + 1] = d_row
-        back[here + c_lo:here + c_hi + 1] = np.where(ok, idx[p] + s_lo, -1)
+        back[here + c_lo:here + c_hi + 1] = np.where(ok, b_row, -1)
         p_lo = c_lo + int(ok.argmax())
         p_hi = c_hi - int(ok[::-1].argmax())
     return big_d, back
@@ -474,6 +500,9 @@ class Correspondence:
     rigid : (T', 4) ndarray of float, optional
         T_t' as (dx, dy, log-scale, yaw) at ``(t', C(t'))``, when found by
         :func:`correspondence_rigid`.
+    overhang : (int, int)
+        How many first / last video frames were allowed to stay on the
+        reference's first / last frame (see :attr:`inside`).
     """
 
     C: np.ndarray
@@ -488,6 +517,7 @@ class Correspondence:
     band_span: np.ndarray
     band_cost: np.ndarray
     rigid: np.ndarray = None
+    overhang: tuple = (0, 0)
 
     def __post_init__(self):
         c = _readonly(self.C, np.intp)
@@ -506,8 +536,14 @@ class Correspondence:
         if np.any(c < span[:, 0]) or np.any(c > span[:, 1]):
             raise ValueError("C must lie in the band")
         steps = np.diff(c)
-        if steps.min() < (0 if self.allow_stay else 1) or steps.max() > self.window + 1:
+        lead, trail = (int(v) for v in self.overhang)
+        at_end = np.zeros(steps.size, dtype=bool)
+        at_end[:lead] = c[1:lead + 1] == 0
+        at_end[steps.size - trail:] |= c[c.size - trail:] == n_ref - 1
+        lowest = 0 if self.allow_stay else 1
+        if np.any(steps[~at_end] < lowest) or steps.min() < 0 or steps.max() > self.window + 1:
             raise ValueError("C breaks the temporal order or the window")
+        object.__setattr__(self, "overhang", (lead, trail))
         if self.start != c[0] or self.end != c[-1]:
             raise ValueError("start and end must be C[0] and C[-1]")
         if self.rigid is not None:
@@ -529,6 +565,22 @@ class Correspondence:
         return self.C.size
 
     @property
+    def inside(self):
+        """(T',) bool: video frames matched inside the reference, not stayed
+        on its first or last frame before or after it (overhang)."""
+        c = self.C
+        out = np.ones(c.size, dtype=bool)
+        lead, trail = self.overhang
+        if lead:
+            k = int(np.argmax(c != 0)) if np.any(c != 0) else c.size
+            out[:max(0, min(k, lead + 1) - 1)] = False
+        if trail:
+            last = self.n_ref - 1
+            k = int(np.argmax(c[::-1] != last)) if np.any(c != last) else c.size
+            out[c.size - max(0, min(k, trail + 1) - 1):] = False
+        return out
+
+    @property
     def band(self):
         """(T', T) ndarray of bool: the searched cells (built on each access)."""
         return _span_mask(self.band_span, self.n_ref)
@@ -543,7 +595,7 @@ class Correspondence:
 
 def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
                    open_end=False, open_fraction=0.25, allow_stay=None, slope_weight=0.0,
-                   batch_size=65536):
+                   overhang=0.0, batch_size=65536):
     """Temporal correspondence C of §5 (eqs. 5–6), costs evaluated on the band only.
 
     Parameters
@@ -577,6 +629,13 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
         the same whatever the units of ``cost_fn``. 0 is the paper's eq. 6
         (and its O(T' band) sliding minimum); above 0 each row costs
         O(band w).
+    overhang : float, in [0, 1)
+        Part of the clip that may lie before the reference's first frame and
+        (as much again) after its last: a performer still at address before
+        the move, or going on after the finish (§10, first limitation, from
+        the other side). Those video frames are matched to the reference's
+        first / last frame (C stays there, without the slope prior's cost);
+        the DP finds how many. 0: every video frame is inside the reference.
     batch_size : int
         Most cells per ``cost_fn`` call.
 
@@ -601,6 +660,9 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
     open_fraction = _number("open_fraction", open_fraction, above=0.0, maximum=1.0)
     batch_size = _count("batch_size", batch_size, 1)
     slope_weight = _number("slope_weight", slope_weight, minimum=0.0)
+    overhang = _number("overhang", overhang, minimum=0.0)
+    if overhang >= 1.0:
+        raise InputError(f"overhang must be below 1 (a fraction of the clip), got {overhang:g}")
     for name, flag in (("open_begin", open_begin), ("open_end", open_end)):
         if not isinstance(flag, (bool, np.bool_)):
             raise InputError(f"{name} must be True or False, got {flag!r} "
@@ -623,9 +685,11 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
     start_max = reach if open_begin else 0
     end_min = big_l - reach if open_end else big_l
 
-    span = _band_span(n_video, n_ref, beta, start_max, end_min)
+    lead = trail = int(math.floor(overhang * (n_video - 1) + 1e-9))
+    span = _band_span(n_video, n_ref, beta, start_max, end_min, lead, trail)
     tv, tr = _span_cells(span)
-    free_d, free_back = _accumulate(span, np.zeros(tv.size), w, start_max, allow_stay)
+    ends = {"lead": lead, "trail": trail, "last": big_l}
+    free_d, free_back = _accumulate(span, np.zeros(tv.size), w, start_max, allow_stay, **ends)
     try:
         _backtrack(span, free_d, free_back, end_min)
     except SportsRegError:
@@ -654,9 +718,9 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
             row_min).any() else 0.0
         # the mean rate of the clip; with open ends, halfway between the
         # shortest and the longest coverage the ends allow
-        slope = 0.5 * (big_l + (end_min - start_max)) / (n_video - 1)
+        slope = 0.5 * (big_l + (end_min - start_max)) / (n_video - 1 - 0.5 * (lead + trail))
         step_cost = step_costs(w, max(slope, 0.5), slope_weight * max(typical, 1e-12))
-    big_d, back = _accumulate(span, values, w, start_max, allow_stay, step_cost)
+    big_d, back = _accumulate(span, values, w, start_max, allow_stay, step_cost, **ends)
     try:
         path = _backtrack(span, big_d, back, end_min)
     except SportsRegError:
@@ -666,7 +730,7 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
     return Correspondence(C=path, frame_cost=frame_cost, total_cost=total,
                           mean_cost=total / n_video, start=int(path[0]), end=int(path[-1]),
                           window=w, allow_stay=allow_stay, n_ref=n_ref, band_span=span,
-                          band_cost=values)
+                          band_cost=values, overhang=(lead, trail))
 
 
 def correspondence_rigid(score_fn, n_video, n_ref, *, rng=None, iterations=2, sampling=None,

@@ -150,7 +150,7 @@ def test_measures_read_zero_on_the_truth(quick):
         C = np.round(data["C_true"]).astype(int)
         n = len(masks)
         return SimpleNamespace(
-            body=body, camera=camera, C=C, C_stage2=C, yaw_deg=0.0,
+            body=body, camera=camera, C=C, C_stage2=C, inside=np.ones(n, bool), yaw_deg=0.0,
             cand_part_rotations=np.stack([ref_rot, true_rot], 1),
             cand_valid=np.ones((n, 2), bool), part_rotations=true_rot,
             positions=perf.positions(), error_deg=body.posture_error(ref_rot, true_rot).mean(-1),

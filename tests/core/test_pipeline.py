@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sportsreg.core import report
 from sportsreg.core import silhouette as sil
 from sportsreg.core.body import Body
 from sportsreg.core.bvh import read_bvh
@@ -159,3 +160,32 @@ def test_register_bad_input(case):
         Config(preset="slow")
     with pytest.raises(InputError, match="chunk"):
         Config(chunk=0)
+
+
+def test_register_overhang_flags_frames_outside_the_reference(case):
+    # the performer holds the first posture 3 frames before the move and the
+    # last one 4 frames after it: with overhang those frames stay on the
+    # reference's first / last frame and are flagged, the rest is registered
+    ref, masks, cam = case
+    long = np.concatenate([masks[:1].repeat(3, 0), masks, masks[-1:].repeat(4, 0)])
+    config = Config(preset="fast", bp=SMALL, workers=1, overhang=0.3)
+    r = register(ref, long, camera=cam, fps=30.0, config=config, rng=0)
+    n = len(long)
+    before, after = int(np.argmax(r.inside)), int(np.argmax(r.inside[::-1]))
+    assert abs(before - 3) <= 1 and abs(after - 4) <= 1, r.inside
+    assert r.inside[before:n - after].all()
+    assert np.all(r.C[:before] == 0) and np.all(r.C[n - after:] == ref.n_frames - 1)
+    inner = r.C[before:n - after]
+    assert np.all(np.diff(inner) > 0)
+    truth = 4 * np.arange(len(masks))
+    assert np.abs(r.C[3:3 + len(masks)] - truth).mean() <= 3, r.C
+    # frames outside still get a valid candidate and a finite error
+    assert np.all(r.cand_valid[np.arange(n), r.selected]) and np.all(np.isfinite(r.error_deg))
+    assert np.all((r.boundaries_video >= before) & (r.boundaries_video < n - after))
+    d = report.result_dict(r)
+    assert d["video"]["outside_reference_frames"] == [t for t in range(n) if not r.inside[t]]
+    assert [f["inside_reference"] for f in d["frames"]] == r.inside.tolist()
+    # without overhang the same clip is forced inside: no frame is flagged
+    plain = register(ref, long, camera=cam, fps=30.0,
+                     config=Config(preset="fast", bp=SMALL, workers=1), rng=0)
+    assert plain.inside.all()

@@ -31,8 +31,8 @@ FRAME = {"t", "reference_frame", "error_deg", "part_error_deg", "positions",
          "reference_positions", "candidates"}
 SUMMARY = {"mean_error_deg", "seconds"}
 # keys that report.py adds beyond DESIGN.md (documented in result_dict)
-EXTRA_VIDEO = {"lost_frames"}
-EXTRA_FRAME = {"occluded_parts"}
+EXTRA_VIDEO = {"lost_frames", "outside_reference_frames"}
+EXTRA_FRAME = {"occluded_parts", "inside_reference"}
 EXTRA_SUMMARY = {"part_mean_error_deg"}
 
 

@@ -15,10 +15,13 @@ INF = np.inf
 # --------------------------------------------------------------------------
 # oracles: straight transcriptions, slow on purpose
 
-def naive_eq6(cost, w, *, start_max=0, end_min=None, allow_stay=False, step_cost=None):
+def naive_eq6(cost, w, *, start_max=0, end_min=None, allow_stay=False, step_cost=None,
+              lead=0, trail=0):
     """Eq. 6 cell by cell, O(T' T w); ties to the smallest step. -> (D, back, C).
 
-    step_cost (w + 2,): added per step 0 .. w + 1 (the slope prior)."""
+    step_cost (w + 2,): added per step 0 .. w + 1 (the slope prior).
+    lead, trail: rows 1..lead may stay on column 0, the last `trail` rows on
+    the last column, free of step cost (overhang)."""
     pay = np.zeros(w + 2) if step_cost is None else np.asarray(step_cost, float)
     n_video, n_ref = cost.shape
     big_d = np.full((n_video, n_ref), INF)
@@ -34,6 +37,9 @@ def naive_eq6(cost, w, *, start_max=0, end_min=None, allow_stay=False, step_cost
                 j = t - 1 - i
                 if 0 <= j < n_ref and big_d[r - 1, j] + pay[i + 1] < best:
                     best, arg = big_d[r - 1, j] + pay[i + 1], j
+            overhang = (t == 0 and r <= lead) or (t == n_ref - 1 and r >= n_video - trail)
+            if overhang and big_d[r - 1, t] <= best:
+                best, arg = big_d[r - 1, t], t
             if arg >= 0:
                 big_d[r, t] = cost[r, t] + best
                 back[r, t] = arg
@@ -241,6 +247,51 @@ def test_slope_prior_matches_naive_and_scales_with_the_cost():
             first = res.C
         else:
             np.testing.assert_array_equal(res.C, first)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_overhang_matches_naive(seed):
+    rng = np.random.default_rng(300 + seed)
+    n_video, n_ref = int(rng.integers(4, 14)), int(rng.integers(14, 40))
+    # integer costs: many ties, so the tie rule (a stay wins) is checked too
+    matrix = rng.integers(0, 4, (n_video, n_ref)).astype(float)
+    overhang = float(rng.choice([0.2, 0.5, 0.9]))
+    kwargs = {"k": 2, "beta": 1.0, "overhang": overhang}
+    if seed % 2:
+        kwargs["slope_weight"] = 0.5
+    res = tp.correspondence(cost_fn_of(matrix), n_video, n_ref, **kwargs)
+    lead = math.floor(overhang * (n_video - 1) + 1e-9)
+    pay = None
+    if seed % 2:
+        typical = np.median(matrix.min(1))
+        slope = (n_ref - 1) / (n_video - 1 - lead)
+        pay = tp.step_costs(res.window, slope, 0.5 * max(typical, 1e-12))
+    _, _, c = naive_eq6(matrix, res.window, step_cost=pay, lead=lead, trail=lead)
+    np.testing.assert_array_equal(res.C, c)
+    assert res.overhang == (lead, lead)
+
+
+def test_overhang_finds_the_frames_before_and_after_the_reference():
+    # the performer stands 8 frames before the move starts and goes on
+    # 12 frames after it ends; inside, a warp of 2-4 reference frames a frame
+    n_ref = 120
+    inner = warp(40, 0, n_ref - 1, wiggle=0.1)
+    c_true = np.concatenate([np.zeros(8, int), inner, np.full(12, n_ref - 1)])
+    n_video = c_true.size
+    t = np.arange(n_ref)
+    rng = np.random.default_rng(5)
+    matrix = np.minimum(np.abs(t[None, :] - c_true[:, None]), 30.0) / 30.0 \
+        + 0.05 * rng.random((n_video, n_ref))
+    res = tp.correspondence(cost_fn_of(matrix), n_video, n_ref, beta=0.3, overhang=0.3)
+    assert np.abs(res.C - c_true).max() <= 1
+    # 7 frames before reference frame 0 is reached, 11 after the last (±1: noise)
+    before, after = (~res.inside[:30]).sum(), (~res.inside[30:]).sum()
+    assert abs(before - 7) <= 1 and abs(after - 11) <= 1
+    assert res.inside[before:n_video - after].all()
+    # without it every frame must be inside: the move is stretched over the clip
+    plain = tp.correspondence(cost_fn_of(matrix), n_video, n_ref, beta=0.3)
+    assert np.abs(plain.C - c_true).max() >= 10
+    assert plain.inside.all()
 
 
 def test_slope_prior_keeps_the_rate_where_the_cost_cannot_tell():
@@ -667,6 +718,8 @@ def zero_cost(a, b):
     ({"open_end": "yes"}, "open_end"),
     ({"slope_weight": -0.1}, "slope_weight"),
     ({"slope_weight": float("nan")}, "slope_weight"),
+    ({"overhang": 1.0}, "overhang"),
+    ({"overhang": -0.1}, "overhang"),
 ])
 def test_bad_parameters(kwargs, name):
     with pytest.raises(InputError, match=name):
