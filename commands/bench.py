@@ -287,13 +287,16 @@ CASES = {c.name: c for c in [
          note="golf 64_01 time-warped + ±20° deviations, side view"),
     Case("golf_warp_face", "warp", _GOLF, view="face",
          note="golf 64_01 time-warped + ±20° deviations, face-on view"),
+    # real takes are untrimmed clips: the performer may stand before the swing
+    # or go on after it (overhang)
     *[Case(f"golf_take_0{k}", "take", _GOLF, performer=f"golf_cmu64_0{k}.bvh", view="face",
+           config=(("overhang", 0.25),),
            note=f"golf 64_01 vs real take 64_0{k}, face-on") for k in range(2, 7)],
     *[Case(f"kick_take_0{k}", "take", ("kick_cmu10_01.bvh",),
            performer=f"kick_cmu10_0{k}.bvh", view="side",
-           config=(("open_begin", True), ("open_end", True)),
+           config=(("open_begin", True), ("open_end", True), ("overhang", 0.25)),
            note=f"kick 10_01 vs real take 10_0{k} (run-up and finish differ: open begin "
-                "and end), side view")
+                "and end, and overhang), side view")
       for k in (2, 3)],
     Case("pitch_warp", "warp", ("pitch_cmu124_01.bvh",), view="side",
          note="pitch 124_01 time-warped + ±20° deviations, side view"),

@@ -69,7 +69,7 @@ class SPORTSREG_PT_advanced(_Panel, bpy.types.Panel):
         for name in ("samples", "iterations", "lam", "candidates"):
             bp.prop(s, name)
         col = layout.column()
-        for name in ("k", "beta", "slope_weight", "open_ends", "alpha_deg", "boundary_joint", "smoothness",
+        for name in ("k", "beta", "slope_weight", "open_ends", "overhang", "alpha_deg", "boundary_joint", "smoothness",
                      "seed", "workers"):
             col.prop(s, name)
 

@@ -137,6 +137,10 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
                     "1 runs inside this one")
     open_ends: BoolProperty(name="Open Ends", default=False,
                             description="The clip may start or stop off the reference")
+    overhang: FloatProperty(
+        name="Overhang", default=0.0, min=0.0, max=0.9, subtype="FACTOR",
+        description="Part of the clip that may come before the move starts and (as much "
+                    "again) after it ends; those frames are flagged, not registered")
 
     output_dir: StringProperty(name="Output", subtype="DIR_PATH", default="//sportsreg/",
                                description="Folder for result.json, the CSV and plots")
@@ -156,7 +160,7 @@ def settings_config(settings):
             "slope_weight": settings.slope_weight,
             "candidates": settings.candidates, "seed": settings.seed,
             "alpha_deg": settings.alpha_deg, "boundary_joint": settings.boundary_joint,
-            "open_ends": settings.open_ends, "workers": settings.workers,
+            "open_ends": settings.open_ends, "overhang": settings.overhang, "workers": settings.workers,
             "smoothness": settings.smoothness}
 
 
