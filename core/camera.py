@@ -81,7 +81,10 @@ class Camera:
 
     def project(self, points):
         """(..., 3) world points -> (..., 2) pixel coordinates."""
-        return np.asarray(points, dtype=float) @ self._matrix.T + self.offset
+        points = np.asarray(points, dtype=float)
+        # one (M, 3) @ (3, 2) product: matmul over leading axes makes one per 2-D slice
+        flat = points.reshape(-1, 3) @ self._matrix.T
+        return flat.reshape(points.shape[:-1] + (2,)) + self.offset
 
     def depth(self, points):
         """(..., 3) world points -> (...,) depth along the viewing direction, metres."""

@@ -148,13 +148,23 @@ class _Frame:
         self.order = np.argsort(body.joint, kind="stable")  # parents before children
         radius = body.cap_radius * camera.scale
         self.caps = [caps[body.cap_part == p] for p in range(body.n_parts)]
+        # (3, 2 Cp) each part's capsule end points as columns, for part_ends
+        self.cap_columns = [np.ascontiguousarray(c.reshape(-1, 3).T) for c in self.caps]
         self.radius = [radius[body.cap_part == p] for p in range(body.n_parts)]
         self.scorers = [sil.PartScorer(r, chamfer_weight=params.chamfer_weight)
                         for r in self.radius]
         self.children = [np.flatnonzero(body.parent == p) for p in range(body.n_parts)]
         self.neighbours = [([body.parent[p]] if body.parent[p] >= 0 else [])
                            + list(self.children[p]) for p in range(body.n_parts)]
+        # the messages q -> p of BP: from parent to child, and from child to parent
+        self.down = [(int(body.parent[p]), p) for p in range(body.n_parts) if body.parent[p] >= 0]
+        self.up = [(int(q), p) for p in range(body.n_parts) for q in self.children[p]]
         self.axis = body.axis_local()
+        # the bend limits as bounds on the cosine of the angle between the axes
+        lo, hi = body.bend_range.T
+        self.bend_cos = [None if np.isnan(lo[c]) else
+                         (np.cos(np.radians(lo[c])) + 1e-6, np.cos(np.radians(hi[c])) - 1e-6)
+                         for c in range(body.n_parts)]
         # each part with all parts below it, and a scorer for their capsules together
         below = [[p] for p in range(body.n_parts)]
         for p in self.order[::-1]:
@@ -167,76 +177,159 @@ class _Frame:
 
     def part_ends(self, p, rotations, origins):
         """(N, 3, 3), (N, 3) poses of part p -> (N, Cp, 2, 2) capsule ends in pixels."""
-        world = origins[:, None, None, :] + np.einsum("nab,ckb->ncka", rotations, self.caps[p])
-        return self.camera.project(world)
-
-    def part_masks(self, rotations, origins):
-        """Masks of every part at one pose each: (P, 3, 3), (P, 3) -> list of (H, W) bool."""
-        return [sil.render_mask(self.part_ends(p, rotations[p:p + 1], origins[p:p + 1])[0],
-                                self.radius[p], self.obs.size)
-                for p in range(self.body.n_parts)]
+        n = len(rotations)
+        # R c for every pose and end point c in one (3N, 3) @ (3, 2 Cp) product
+        turned = (rotations.reshape(-1, 3) @ self.cap_columns[p]).reshape(n, 3, -1)
+        world = origins[:, None, :] + turned.transpose(0, 2, 1)
+        return self.camera.project(world).reshape(n, -1, 2, 2)
 
 
-def logsumexp(a, axis=None):
-    """log(sum(exp(a))) along `axis`, stable; -inf where every term is -inf."""
+class _PartMasks:
+    """Every part's mask at one pose each, and how many parts cover each pixel.
+
+    `update` re-renders only the parts whose pose changed (BP keeps most
+    estimates from one iteration to the next); `others` and `others_xor` give
+    the mask of the parts not listed, working inside the listed parts' boxes.
+    """
+
+    def __init__(self, frame):
+        self.frame = frame
+        w, h = frame.obs.size
+        n = frame.body.n_parts
+        self.count = np.zeros((h, w), dtype=np.uint8)
+        self.crops = [np.zeros((0, 0), dtype=bool)] * n   # each part's mask in its box
+        self.boxes = [(0, 0, 0, 0)] * n                  # (x0, y0, x1, y1)
+        self.poses = [None] * n
+        self.union_xor = int(np.count_nonzero(frame.obs.mask))  # |union xor S'|
+
+    def update(self, rotations, origins):
+        """Poses (P, 3, 3), (P, 3) of every part -> self."""
+        changed = False
+        for p, pose in enumerate(self.poses):
+            if (pose is not None and np.array_equal(pose[0], rotations[p])
+                    and np.array_equal(pose[1], origins[p])):
+                continue
+            x0, y0, x1, y1 = self.boxes[p]
+            self.count[y0:y1, x0:x1] -= self.crops[p]
+            ends = self.frame.part_ends(p, rotations[p:p + 1], origins[p:p + 1])[0]
+            crop, box = sil.render_crop(ends, self.frame.radius[p], self.frame.obs.size)
+            x0, y0, x1, y1 = box
+            self.count[y0:y1, x0:x1] += crop
+            self.crops[p], self.boxes[p] = crop, box
+            self.poses[p] = (rotations[p].copy(), origins[p].copy())
+            changed = True
+        if changed:
+            self.union_xor = int(np.count_nonzero((self.count > 0) ^ self.frame.obs.mask))
+        return self
+
+    def others(self, parts, box):
+        """(y1 - y0, x1 - x0) bool over box (x0, y0, x1, y1): covered by a part not in `parts`."""
+        x0, y0, x1, y1 = box
+        count = self.count[y0:y1, x0:x1]
+        left = None
+        for q in parts:
+            qx0, qy0, qx1, qy1 = self.boxes[q]
+            ix0, iy0, ix1, iy1 = max(x0, qx0), max(y0, qy0), min(x1, qx1), min(y1, qy1)
+            if ix0 >= ix1 or iy0 >= iy1:
+                continue
+            if left is None:
+                left = count.copy()
+            left[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0] -= \
+                self.crops[q][iy0 - qy0:iy1 - qy0, ix0 - qx0:ix1 - qx0]
+        return (count if left is None else left) > 0
+
+    def others_xor(self, parts):
+        """|others xor S'| in pixels, others the mask of the parts not in `parts`."""
+        boxes = [self.boxes[q] for q in parts if self.crops[q].size]
+        if not boxes:
+            return self.union_xor
+        box = (min(b[0] for b in boxes), min(b[1] for b in boxes),
+               max(b[2] for b in boxes), max(b[3] for b in boxes))
+        x0, y0, x1, y1 = box
+        obs = self.frame.obs.mask[y0:y1, x0:x1]
+        before = np.count_nonzero((self.count[y0:y1, x0:x1] > 0) ^ obs)
+        return self.union_xor - before + int(np.count_nonzero(self.others(parts, box) ^ obs))
+
+    def union(self):
+        """(H, W) bool, the whole body's mask."""
+        return self.count > 0
+
+    def visible(self, p):
+        """(pixels of part p that no other part covers, pixels of part p)."""
+        crop = self.crops[p]
+        x0, y0, x1, y1 = self.boxes[p]
+        return (np.count_nonzero(crop & (self.count[y0:y1, x0:x1] == 1)),
+                np.count_nonzero(crop))
+
+
+def logsumexp(a, axis=None, *, overwrite=False):
+    """log(sum(exp(a))) along `axis`, stable; -inf where every term is -inf.
+
+    overwrite : use the array `a` as scratch space (saves two copies of it).
+    """
     m = np.max(a, axis=axis, keepdims=True)
     m = np.where(np.isfinite(m), m, 0.0)
-    out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
+    if overwrite:
+        a -= m
+        e = np.exp(a, out=a)
+    else:
+        e = np.exp(a - m)
+    out = np.log(np.sum(e, axis=axis, keepdims=True)) + m
     return out.squeeze(axis) if axis is not None else float(out.squeeze())
 
 
-def _systematic(log_w, n, rng):
-    """n indices drawn from normalised log weights by systematic resampling."""
-    w = np.exp(log_w - logsumexp(log_w))
-    c = np.cumsum(w)
-    c[-1] = 1.0
-    return np.searchsorted(c, (rng.random() + np.arange(n)) / n)
+def _cumulative(log_w):
+    """(..., N) log weights -> (..., N) cumulative normalised weights, the last exactly 1."""
+    c = np.cumsum(np.exp(log_w - logsumexp(log_w, axis=-1)[..., None]), axis=-1)
+    c[..., -1] = 1.0
+    return c
 
 
-def _score_all(frame, est_r, est_o, rots, origs, prior, temperature):
-    """log φ + log prior of sample poses of every part, the others at the estimate.
+def _systematic(cumulative, n, rng):
+    """n indices drawn by systematic resampling from (N,) cumulative weights."""
+    return np.searchsorted(cumulative, (rng.random() + np.arange(n)) / n)
 
-    rots : (P, N, 3, 3), origs : (P, N, 3) -> (P, N).
+
+def _score_all(frame, masks, rots, origs, prior, temperature):
+    """log φ + log prior of sample poses of every part, the others at `masks`' poses.
+
+    masks : _PartMasks at the estimate; rots : (P, N, 3, 3), origs : (P, N, 3) -> (P, N).
     """
-    masks = frame.part_masks(est_r, est_o)
-    count = np.sum(masks, axis=0, dtype=np.uint8)
     out = np.empty(rots.shape[:2])
     for p in range(frame.body.n_parts):
-        others = (count - masks[p]) > 0
-        out[p] = _score_part(frame, p, others, rots[p], origs[p], prior, temperature)
+        out[p] = _score_part(frame, masks, p, rots[p], origs[p], prior, temperature)
     return out
 
 
-def _score_part(frame, p, others, rots, origs, prior, temperature):
-    """(N,) log φ + log prior of poses (N, 3, 3), (N, 3) of part p, given the others' mask."""
+def _score_part(frame, masks, p, rots, origs, prior, temperature):
+    """(N,) log φ + log prior of poses (N, 3, 3), (N, 3) of part p, the others at `masks`."""
     obs = frame.obs
     scorer = frame.scorers[p]
-    base = float(np.count_nonzero(others ^ obs.mask))
     ends = frame.part_ends(p, rots, origs)
     box = scorer.box(ends, frame.radius[p], obs.size)
-    d = scorer.score(ends, scorer.maps(obs, others, box), obs, base)
+    base = float(masks.others_xor((p,)))
+    d = scorer.score(ends, scorer.maps(obs, masks.others((p,), box), box), obs, base)
     return -d / temperature + prior(p, rots)
 
 
-def _chain_search(frame, est_r, est_o, prior, params, rng):
+def _chain_search(frame, masks, est_r, est_o, prior, params, rng):
     """Turn whole limbs before BP: each part with everything below it (§10 spirit).
 
     BP moves one part at a time, so a leg that must swing as a whole (thigh,
     shank and foot) is slow to find. Here, parents first, each part's subtree
     turns rigidly about the part's origin by `chain_samples` random turns
     (spread `chain_deg`, halved each of `chain_rounds` rounds), scored with the capsules of the
-    whole subtree against the other parts; the best turn is kept. Returns new
-    (P, 3, 3), (P, 3) estimates.
+    whole subtree against the other parts; the best turn is kept. `masks`
+    (_PartMasks) follows the estimates. Returns new (P, 3, 3), (P, 3) estimates.
     """
     est_r, est_o = est_r.copy(), est_o.copy()
     n = params.chain_samples
-    masks = frame.part_masks(est_r, est_o)
+    masks.update(est_r, est_o)
     for spread in params.chain_deg * 0.5 ** np.arange(params.chain_rounds):
         for p in frame.order[1:]:
             sub = frame.subtree[p]
             if len(sub) > 4:  # limbs only: the trunk's subtree is the whole upper body
                 continue
-            others = np.any([masks[q] for q in range(len(masks)) if q not in set(sub)], axis=0)
             turn = rot.axis_angle_to_matrix(rng.normal(0, np.radians(spread), (n, 3)))
             turn[0] = np.eye(3)
             o = est_o[p]
@@ -246,9 +339,10 @@ def _chain_search(frame, est_r, est_o, prior, params, rng):
             moved = o + np.einsum("nab,ckb->ncka", turn, pts - o)       # (N, Cs, 2, 3)
             ends = frame.camera.project(moved)
             scorer = frame.subtree_scorers[p]
-            base = float(np.count_nonzero(others ^ frame.obs.mask))
+            base = float(masks.others_xor(sub))
             box = scorer.box(ends, scorer.radius, frame.obs.size)
-            d = scorer.score(ends, scorer.maps(frame.obs, others, box), frame.obs, base)
+            d = scorer.score(ends, scorer.maps(frame.obs, masks.others(sub, box), box),
+                             frame.obs, base)
             score = -d / params.temperature + prior(p, turn @ est_r[p])
             best = int(np.argmax(score))
             if best:
@@ -256,11 +350,11 @@ def _chain_search(frame, est_r, est_o, prior, params, rng):
                 for q in sub:
                     est_r[q] = r @ est_r[q]
                     est_o[q] = o + r @ (est_o[q] - o)
-                masks = frame.part_masks(est_r, est_o)
+                masks.update(est_r, est_o)
     return est_r, est_o
 
 
-def _keep_unless_better(frame, est_r, est_o, init_r, params):
+def _keep_unless_better(frame, masks, est_r, est_o, init_r, params):
     """Each part keeps its initial rotation unless its estimate fits the image better.
 
     The smallest correction that explains the image (the spirit of E_D): a
@@ -269,12 +363,10 @@ def _keep_unless_better(frame, est_r, est_o, init_r, params):
     back to the initial rotation. Returns (P, 3, 3).
     """
     est_r = est_r.copy()
-    masks = frame.part_masks(est_r, est_o)
-    count = np.sum(masks, axis=0, dtype=np.uint8)
+    masks.update(est_r, est_o)
     for p in frame.order:
-        others = (count - masks[p]) > 0
         pair = np.stack([est_r[p], init_r[p]])
-        s = _score_part(frame, p, others, pair, np.stack([est_o[p]] * 2),
+        s = _score_part(frame, masks, p, pair, np.stack([est_o[p]] * 2),
                         lambda q, r: 0.0, params.temperature)
         if s[0] - s[1] < params.min_gain:
             est_r[p] = init_r[p]
@@ -283,34 +375,67 @@ def _keep_unless_better(frame, est_r, est_o, init_r, params):
 
 def _bend_ok(frame, parent, child, r_parent, r_child):
     """(Np, Nc) bool: bend angle between the two axes within the child's range."""
-    lo, hi = frame.body.bend_range[child]
-    if np.isnan(lo):
+    if frame.bend_cos[child] is None:
         return None
+    cos_lo, cos_hi = frame.bend_cos[child]
     ap = (r_parent @ frame.axis[parent]).astype(np.float32)
     ac = (r_child @ frame.axis[child]).astype(np.float32)
     cos = ap @ ac.T  # angle in [lo, hi]  <=>  cos in [cos hi, cos lo]
-    return (cos <= np.cos(np.radians(lo)) + 1e-6) & (cos >= np.cos(np.radians(hi)) - 1e-6)
+    return (cos <= cos_lo) & (cos >= cos_hi)
 
 
 def _log_psi(frame, parent, child, rp, xp, rc, xc, sigma, log_a):
     """(Np, Nc) float32 log ψ between parent samples and child samples."""
     joint = (xp + np.einsum("nab,b->na", rp, frame.attach[child])).astype(np.float32)
     xc = xc.astype(np.float32)
-    d2 = (np.einsum("na,na->n", joint, joint)[:, None] + np.einsum("na,na->n", xc, xc)[None, :]
-          - 2.0 * joint @ xc.T)
-    out = np.maximum(d2, 0.0)
+    out = np.einsum("na,na->n", joint, joint)[:, None] + np.einsum("na,na->n", xc, xc)[None, :]
+    out -= 2.0 * joint @ xc.T
+    np.maximum(out, 0.0, out=out)
     out *= np.float32(-1.0 / (sigma * sigma))
     ok = _bend_ok(frame, parent, child, rp, rc)
     if ok is not None:
-        out[~ok] += np.float32(log_a)
+        np.add(out, np.float32(log_a), out=out, where=~ok)
+    return out
+
+
+def _messages(frame, msgs, log_phi, rots, orig, new_r, new_o, sigma, log_a, m):
+    """Contributions (eq. 9) to the new samples, from the old samples and messages.
+
+    msgs : {(q, p): (N,) log contribution of q to p's old samples}; log_phi :
+    (P, N) old similarities; rots, orig the old samples, new_r, new_o the new
+    ones; m : message_samples. Returns the same dict for the new samples.
+    """
+    out = {}
+    for links in (frame.down, frame.up):
+        # q -> p: a sum over q's old samples, weighted by q's other incoming messages
+        inc = np.empty((len(links), log_phi.shape[1]))
+        for i, (q, p) in enumerate(links):
+            inc[i] = log_phi[q]
+            for h in frame.neighbours[q]:
+                if h != p and (h, q) in msgs:
+                    inc[i] += msgs[(h, q)]
+        # eq. 9's sum is carried by q's heaviest samples: keep those
+        tops = _top(inc, m)
+        incs = np.take_along_axis(inc, tops, axis=1).astype(np.float32)     # (L, M)
+        for (q, p), top, w in zip(links, tops, incs):
+            if links is frame.down:  # q is p's parent
+                lp = _log_psi(frame, q, p, rots[q, top], orig[q, top], new_r[p], new_o[p],
+                              sigma, log_a)                                 # (M, N)
+                lp += w[:, None]
+                out[(q, p)] = logsumexp(lp, axis=0, overwrite=True)
+            else:
+                lp = _log_psi(frame, p, q, new_r[p], new_o[p], rots[q, top], orig[q, top],
+                              sigma, log_a)                                 # (N, M)
+                lp += w[None, :]
+                out[(q, p)] = logsumexp(lp, axis=1, overwrite=True)
     return out
 
 
 def _top(weights, m):
-    """Indices of the m largest entries of (N,) weights (all when N <= m)."""
-    if len(weights) <= m:
-        return slice(None)
-    return np.argpartition(weights, -m)[-m:]
+    """(L, min(m, N)) indices of the m largest entries of each row of (L, N) weights."""
+    if weights.shape[1] <= m:
+        return np.broadcast_to(np.arange(weights.shape[1]), weights.shape)
+    return np.argpartition(weights, -m, axis=1)[:, -m:]
 
 
 def estimate_parts(obs, camera, body, init_rotations, init_origins, geometry, params=None, *,
@@ -339,7 +464,6 @@ def estimate_parts(obs, camera, body, init_rotations, init_origins, geometry, pa
     n, n_parts = params.samples, body.n_parts
     init_rotations = np.asarray(init_rotations, float).reshape(-1, n_parts, 3, 3)
     init_origins = np.asarray(init_origins, float).reshape(-1, n_parts, 3)
-    log_phi = np.zeros((n_parts, n))
     log_b = np.full((n_parts, n), -np.log(n))
     msgs = {}  # (j, i) -> (N,) log contribution of j to the samples of i
     sigma, log_a = params.sigma0, np.log(params.a0)
@@ -357,9 +481,11 @@ def estimate_parts(obs, camera, body, init_rotations, init_origins, geometry, pa
             ang = rot.direction_angle(r @ frame.axis[p], axis0[p])
         return -0.5 * (ang / params.prior_deg) ** 2
 
+    masks = _PartMasks(frame)  # the parts at the current estimate
     starts_r, starts_o = init_rotations, init_origins
     if params.chain_samples:
-        cr, co = _chain_search(frame, init_rotations[0], init_origins[0], prior, params, rng)
+        cr, co = _chain_search(frame, masks, init_rotations[0], init_origins[0], prior, params,
+                               rng)
         starts_r = np.concatenate([cr[None], init_rotations])
         starts_o = np.concatenate([co[None], init_origins])
     # iteration 0: every starting posture, jittered
@@ -377,19 +503,17 @@ def estimate_parts(obs, camera, body, init_rotations, init_origins, geometry, pa
             sigma *= params.lam
             log_a /= params.lam
             rot_std = max(rot_std * params.lam, np.radians(params.rot_std_min))
-            # step 2: new samples from the own belief and the neighbours' beliefs
-            new_r = np.empty_like(rots)
-            new_o = np.empty_like(orig)
-            pos_std = sigma * 0.5
+            # step 2: new samples from the own belief and the neighbours' beliefs;
+            # first every random draw, part by part in a fixed order
+            cum = _cumulative(log_b)
+            sel = np.empty((n_parts, n), dtype=np.intp)
+            rot_noise = np.empty((n_parts, n, 3))
+            pos_noise = np.empty((n_parts, n, 2))
+            proposals = []  # (p, q, samples of p whose origin comes from q, q's samples)
             for p in range(n_parts):
-                sel = _systematic(log_b[p], n, rng)
-                noise = rot.axis_angle_to_matrix(rng.normal(0, rot_std, (n, 3)))
-                new_r[p] = noise @ rots[p, sel]
-                # position noise in the image plane only: depth is not seen, and
-                # noise there would pull connected parts (through ψ) at random
-                o = orig[p, sel] + rng.normal(0, pos_std, (n, 2)) @ frame.camera.rotation[:2]
-                # the current estimate survives unchanged, so no iteration loses it
-                new_r[p, 0], o[0] = est_r[p], est_o[p]
+                sel[p] = _systematic(cum[p], n, rng)
+                rot_noise[p] = rng.normal(0, rot_std, (n, 3))
+                pos_noise[p] = rng.normal(0, sigma * 0.5, (n, 2))
                 nb = frame.neighbours[p]
                 if nb:
                     use = rng.random(n) < params.neighbour_fraction
@@ -397,61 +521,49 @@ def estimate_parts(obs, camera, body, init_rotations, init_origins, geometry, pa
                     src = np.asarray(nb)[rng.integers(len(nb), size=n)]
                     for q in nb:
                         take = use & (src == q)
-                        if not take.any():
-                            continue
-                        sq = _systematic(log_b[q], int(take.sum()), rng)
-                        if q == body.parent[p]:  # parent's attachment point
-                            o[take] = orig[q, sq] + rots[q, sq] @ frame.attach[p]
-                        else:                    # a child's origin, back along it
-                            o[take] = orig[q, sq] - new_r[p, take] @ frame.attach[q]
-                new_o[p] = o
+                        if take.any():
+                            proposals.append((p, q, take,
+                                              _systematic(cum[q], int(take.sum()), rng)))
+            parts = np.arange(n_parts)[:, None]
+            new_r = rot.axis_angle_to_matrix(rot_noise) @ rots[parts, sel]
+            # position noise in the image plane only: depth is not seen, and
+            # noise there would pull connected parts (through ψ) at random
+            new_o = orig[parts, sel] + pos_noise @ frame.camera.rotation[:2]
+            # the current estimate survives unchanged, so no iteration loses it
+            new_r[:, 0], new_o[:, 0] = est_r, est_o
+            for p, q, take, sq in proposals:
+                if q == body.parent[p]:  # parent's attachment point
+                    new_o[p, take] = orig[q, sq] + rots[q, sq] @ frame.attach[p]
+                else:                    # a child's origin, back along it
+                    new_o[p, take] = orig[q, sq] - new_r[p, take] @ frame.attach[q]
             # step 3: contributions (eq. 9), from the previous iteration's samples
-            new_msgs = {}
-            for p in range(n_parts):
-                for q in frame.neighbours[p]:
-                    # q -> p: sum over q's old samples
-                    inc = log_phi[q].copy()
-                    for h in frame.neighbours[q]:
-                        if h != p and (h, q) in msgs:
-                            inc += msgs[(h, q)]
-                    # eq. 9's sum is carried by q's heaviest samples: keep those
-                    top = _top(inc, params.message_samples)
-                    inc = inc[top].astype(np.float32)
-                    if body.parent[p] == q:
-                        lp = _log_psi(frame, q, p, rots[q, top], orig[q, top], new_r[p],
-                                      new_o[p], sigma, log_a)  # (Mq, Np)
-                        new_msgs[(q, p)] = logsumexp(inc[:, None] + lp, axis=0)
-                    else:
-                        lp = _log_psi(frame, p, q, new_r[p], new_o[p], rots[q, top],
-                                      orig[q, top], sigma, log_a)  # (Np, Mq)
-                        new_msgs[(q, p)] = logsumexp(inc[None, :] + lp, axis=1)
-            msgs = new_msgs
+            msgs = _messages(frame, msgs, log_phi, rots, orig, new_r, new_o, sigma, log_a,
+                             params.message_samples)
             rots, orig = new_r, new_o
         # similarity of every sample, the other parts at the current estimate
-        log_phi = _score_all(frame, est_r, est_o, rots, orig, prior, params.temperature)
+        masks.update(est_r, est_o)
+        log_phi = _score_all(frame, masks, rots, orig, prior, params.temperature)
         # step 4: beliefs (eqs. 10-11)
+        log_b = log_phi.copy()
         for p in range(n_parts):
-            lb = log_phi[p].copy()
             for q in frame.neighbours[p]:
                 if (q, p) in msgs:
-                    lb += msgs[(q, p)]
-            log_b[p] = lb - logsumexp(lb)
+                    log_b[p] += msgs[(q, p)]
+        log_b -= logsumexp(log_b, axis=1)[:, None]
         best = np.argmax(log_b, axis=1)
         est_r = rots[np.arange(n_parts), best]
         est_o = orig[np.arange(n_parts), best]
         if k in (0, params.iterations - 1):
-            est_mask = np.any(frame.part_masks(est_r, est_o), axis=0)
-            history.append(sil.silhouette_distance(est_mask, obs,
+            history.append(sil.silhouette_distance(masks.update(est_r, est_o).union(), obs,
                                                    chamfer_weight=params.chamfer_weight))
     if params.min_gain > 0:
-        est_r = _keep_unless_better(frame, est_r, est_o, init_rotations[0], params)
+        est_r = _keep_unless_better(frame, masks, est_r, est_o, init_rotations[0], params)
     # totally occluded parts (§10): visible fraction of each part's area
-    masks = frame.part_masks(est_r, est_o)
-    count = np.sum(masks, axis=0, dtype=np.uint8)
+    masks.update(est_r, est_o)
     for p in range(n_parts):
-        area = masks[p].sum()
+        visible, area = masks.visible(p)
         if area:
-            occluded[p] = np.count_nonzero(masks[p] & (count == 1)) / area < params.occluded_visible
+            occluded[p] = visible / area < params.occluded_visible
     return PartBeliefs(rots, orig, log_b, est_r, est_o, occluded, np.array(history))
 
 

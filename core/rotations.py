@@ -128,17 +128,23 @@ def slerp(q0, q1, u):
 def rotation_angle(r0, r1):
     """Angle in degrees of the relative rotation r0^T r1; (..., 3, 3) pairs -> (...,)."""
     rel_trace = np.einsum("...ij,...ij->...", np.asarray(r0), np.asarray(r1))
-    return np.degrees(np.arccos(np.clip((rel_trace - 1.0) / 2.0, -1.0, 1.0)))
+    return np.degrees(np.arccos(_clip_unit((rel_trace - 1.0) / 2.0)))
 
 
 def direction_angle(a, b):
     """Angle in degrees between (..., 3) vectors a and b -> (...,)."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
-    na = np.linalg.norm(a, axis=-1)
-    nb = np.linalg.norm(b, axis=-1)
-    cos = np.sum(a * b, axis=-1) / np.maximum(na * nb, 1e-300)
-    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    # np.linalg.norm and np.sum, without their Python overhead (this is hot in stage 3)
+    na = np.sqrt(np.add.reduce(a * a, axis=-1))
+    nb = np.sqrt(np.add.reduce(b * b, axis=-1))
+    cos = np.add.reduce(a * b, axis=-1) / np.maximum(na * nb, 1e-300)
+    return np.degrees(np.arccos(_clip_unit(cos)))
+
+
+def _clip_unit(x):
+    """np.clip(x, -1, 1) for numbers, as two ufuncs (np.clip's wrapper costs more)."""
+    return np.minimum(np.maximum(x, -1.0), 1.0)
 
 
 def axis_angle_to_matrix(v):

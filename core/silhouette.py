@@ -16,13 +16,15 @@ change that the part makes to |S xor S'| (+1 for a pixel outside S', -1 inside,
 to the observed edges. All points of all poses are looked up in one gather.
 """
 
+import functools
+import math
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 __all__ = [
-    "project_capsules", "render_mask", "mask_edges", "Observation",
+    "project_capsules", "render_mask", "render_crop", "mask_edges", "Observation",
     "silhouette_distance", "PartScorer",
 ]
 
@@ -41,23 +43,44 @@ def render_mask(ends, radius, size):
     """
     w, h = int(size[0]), int(size[1])
     out = np.zeros((h, w), dtype=bool)
+    crop, (x0, y0, x1, y1) = render_crop(ends, radius, size)
+    out[y0:y1, x0:x1] = crop
+    return out
+
+
+def render_crop(ends, radius, size):
+    """`render_mask` cut to the pixels' box: -> ((y1 - y0, x1 - x0) bool, (x0, y0, x1, y1)).
+
+    The box is the union of the capsules' boxes inside the image; (0, 0, 0, 0)
+    when no capsule reaches the image.
+    """
+    w, h = int(size[0]), int(size[1])
     ends = np.asarray(ends, dtype=float)
+    spans = []
     for (a, b), r in zip(ends, np.asarray(radius, dtype=float)):
-        lo = np.floor(np.minimum(a, b) - r).astype(int)
-        hi = np.ceil(np.maximum(a, b) + r).astype(int)
-        x0, y0 = max(lo[0], 0), max(lo[1], 0)
-        x1, y1 = min(hi[0], w - 1), min(hi[1], h - 1)
-        if x0 > x1 or y0 > y1:
+        (ax, ay), (bx, by), r = a.tolist(), b.tolist(), float(r)  # scalar bounds in Python
+        if not math.isfinite(ax + ay + bx + by + r):
             continue
+        x0, y0 = max(math.floor(min(ax, bx) - r), 0), max(math.floor(min(ay, by) - r), 0)
+        x1, y1 = min(math.ceil(max(ax, bx) + r), w - 1), min(math.ceil(max(ay, by) + r), h - 1)
+        if x0 <= x1 and y0 <= y1:
+            spans.append((a, b, r, x0, y0, x1, y1))
+    if not spans:
+        return np.zeros((0, 0), dtype=bool), (0, 0, 0, 0)
+    bx0, by0 = min(s[3] for s in spans), min(s[4] for s in spans)
+    bx1, by1 = max(s[5] for s in spans) + 1, max(s[6] for s in spans) + 1
+    out = np.zeros((by1 - by0, bx1 - bx0), dtype=bool)
+    for a, b, r, x0, y0, x1, y1 in spans:
         xs = np.arange(x0, x1 + 1, dtype=float)
         ys = np.arange(y0, y1 + 1, dtype=float)[:, None]
         d = b - a
         dd = float(d @ d)
         px, py = xs - a[0], ys - a[1]
-        u = np.clip((px * d[0] + py * d[1]) / dd, 0.0, 1.0) if dd > 1e-12 else 0.0
+        # clip by minimum/maximum: np.clip's wrapper costs more than the work here
+        u = np.minimum(np.maximum((px * d[0] + py * d[1]) / dd, 0.0), 1.0) if dd > 1e-12 else 0.0
         dist2 = (px - u * d[0]) ** 2 + (py - u * d[1]) ** 2
-        out[y0:y1 + 1, x0:x1 + 1] |= dist2 <= r * r
-    return out
+        out[y0 - by0:y1 - by0 + 1, x0 - bx0:x1 - bx0 + 1] |= dist2 <= r * r
+    return out, (bx0, by0, bx1, by1)
 
 
 def mask_edges(mask):
@@ -100,7 +123,19 @@ class Observation:
         edges = mask_edges(mask)
         return cls(mask, edges, _distance_to(edges), float(max(mask.sum(), 1)))
 
-    @property
+    @functools.cached_property
+    def sign(self):
+        """(H, W) float32: -1 inside S', +1 outside (a pixel's change to |S xor S'|)."""
+        return np.where(self.mask, -1.0, 1.0).astype(np.float32)
+
+    def edge_cost(self, near, far):
+        """(H, W) float32 min(distance to the observed edges, far) - near (kept)."""
+        cache = self.__dict__.setdefault("_edge_cost", {})  # frozen: no attribute set
+        if (near, far) not in cache:
+            cache[(near, far)] = (np.minimum(self.distance, far) - near).astype(np.float32)
+        return cache[(near, far)]
+
+    @functools.cached_property
     def perimeter(self):
         """Number of edge pixels of S' (at least 1)."""
         return float(max(np.count_nonzero(self.edges), 1))
@@ -123,11 +158,13 @@ def silhouette_distance(mask, obs, *, chamfer_weight=0.05):
     return region + chamfer_weight * 0.5 * (to_obs + to_model)
 
 
+@functools.lru_cache(maxsize=8)
 def _capsule_template(n_along, n_across, n_cap):
     """Quadrature of a unit 2-D capsule in the basis (a, b, rho*n, rho*d).
 
     Returns area coefficients (Ka, 4) with per-point kind (0 rectangle, 1 cap),
-    and contour coefficients (Kc, 4) with kind (0 side, 1 arc).
+    and contour coefficients (Kc, 4) with kind (0 side, 1 arc); read-only, as
+    they are cached (every frame of stage 3 builds its scorers anew).
     """
     u = (np.arange(n_along) + 0.5) / n_along
     v = (np.arange(n_across) + 0.5) / n_across * 2.0 - 1.0
@@ -155,7 +192,10 @@ def _capsule_template(n_along, n_across, n_cap):
     arc_b = np.stack([0 * ta, np.ones_like(ta), -np.sin(ta), -np.cos(ta)], -1)
     contour = np.concatenate([side, arc_a, arc_b])
     contour_kind = np.r_[np.zeros(len(side)), np.ones(2 * len(arc_a))]
-    return area, area_kind, contour, contour_kind
+    out = (area, area_kind, contour, contour_kind)
+    for a in out:
+        a.flags.writeable = False
+    return out
 
 
 class PartScorer:
@@ -185,7 +225,8 @@ class PartScorer:
 
     @staticmethod
     def maps(obs, others, box=None, *, blur=1.0, edge_near=1.5, edge_far=6.0):
-        """Per-frame lookup image for a part, given the other parts' (H, W) mask.
+        """Per-frame lookup image for a part, given the other parts' (H, W) mask
+        (or that mask already cut to the box).
 
         Returns ((h, w) float32 G, (h, w) float32 E, (x0, y0)) over the pixel
         box (x0, y0, x1, y1) (default: the whole image); points outside the box
@@ -199,21 +240,25 @@ class PartScorer:
         """
         w, h = obs.size
         x0, y0, x1, y1 = (0, 0, w, h) if box is None else box
-        free = ~np.asarray(others[y0:y1, x0:x1], dtype=bool)
-        g = np.where(obs.mask[y0:y1, x0:x1], -1.0, 1.0).astype(np.float32) * free
+        others = np.asarray(others, dtype=bool)
+        if others.shape != (y1 - y0, x1 - x0):
+            others = others[y0:y1, x0:x1]
+        free = ~others
+        g = obs.sign[y0:y1, x0:x1] * free
         if blur > 0:
             g = cv2.GaussianBlur(g, (0, 0), blur, borderType=cv2.BORDER_REPLICATE)
-        e = ((np.minimum(obs.distance[y0:y1, x0:x1], edge_far) - edge_near) * free).astype(
-            np.float32)
+        e = obs.edge_cost(edge_near, edge_far)[y0:y1, x0:x1] * free
         return g, e, (x0, y0)
 
     @staticmethod
     def box(ends, radius, size, margin=4):
         """Pixel box (x0, y0, x1, y1) around (..., 2, 2) capsule ends of radius (Cp,)."""
         pts = np.asarray(ends).reshape(-1, 2)
-        r = float(np.max(radius)) + margin
-        lo = np.floor(pts.min(0) - r).astype(int)
-        hi = np.ceil(pts.max(0) + r).astype(int) + 1
+        r = float(max(radius)) + margin
+        # one 1-D reduction per coordinate: pts.min(0) takes ten times longer
+        xs, ys = pts[:, 0], pts[:, 1]
+        lo = np.floor(np.array([xs.min(), ys.min()]) - r).astype(int)
+        hi = np.ceil(np.array([xs.max(), ys.max()]) + r).astype(int) + 1
         w, h = size
         x0, y0 = min(max(lo[0], 0), w - 1), min(max(lo[1], 0), h - 1)
         return x0, y0, max(min(hi[0], w), x0 + 1), max(min(hi[1], h), y0 + 1)
@@ -242,16 +287,23 @@ class PartScorer:
         d = b - a
         length = np.sqrt(np.einsum("ncx,ncx->nc", d, d))  # (N, Cp)
         unit = d / np.maximum(length, 1e-3)[..., None]
-        unit[length <= 1e-3] = (1.0, 0.0)
-        rho = self.radius[None, :, None]
-        nrm = np.stack([-unit[..., 1], unit[..., 0]], -1) * rho
-        unit = unit * rho
-        # x and y of every quadrature point: contiguous matrix products, the area
-        # points looked up in G and the contour points in E, one remap each
-        xs = np.stack([a[..., 0] - x0, b[..., 0] - x0, nrm[..., 0], unit[..., 0]],
-                      -1).reshape(-1, 4)
-        ys = np.stack([a[..., 1] - y0, b[..., 1] - y0, nrm[..., 1], unit[..., 1]],
-                      -1).reshape(-1, 4)
+        short = length <= 1e-3
+        if short.any():
+            unit[short] = (1.0, 0.0)
+        unit *= self.radius[None, :, None]
+        # x and y of every quadrature point in the basis (a, b, rho*normal, rho*unit):
+        # contiguous matrix products, the area points looked up in G and the
+        # contour points in E, one remap each
+        basis = np.empty((2, n, cp, 4), dtype=np.float32)
+        np.subtract(a[..., 0], x0, out=basis[0, ..., 0])
+        np.subtract(b[..., 0], x0, out=basis[0, ..., 1])
+        np.negative(unit[..., 1], out=basis[0, ..., 2])
+        basis[0, ..., 3] = unit[..., 0]
+        np.subtract(a[..., 1], y0, out=basis[1, ..., 0])
+        np.subtract(b[..., 1], y0, out=basis[1, ..., 1])
+        basis[1, ..., 2] = unit[..., 0]
+        basis[1, ..., 3] = unit[..., 1]
+        xs, ys = basis.reshape(2, -1, 4)
         ax, ay = xs @ self._area_t, ys @ self._area_t          # (N*Cp, Ka)
         cx, cy = xs @ self._contour_t, ys @ self._contour_t    # (N*Cp, Kc)
         ga = cv2.remap(g_map, ax, ay, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
@@ -284,6 +336,7 @@ class PartScorer:
         n, cp, k = xs.shape
         keep = np.ones((n, cp, k), dtype=bool)
         r2 = (self.radius ** 2).astype(np.float32)
+        qx, qy, u, t = (np.empty((n, k), dtype=np.float32) for _ in range(4))
         for c in range(cp):
             px, py = xs[:, c], ys[:, c]                           # (N, K)
             for o in range(c if earlier_only else cp):
@@ -292,9 +345,19 @@ class PartScorer:
                 ax, ay = a[:, o, 0:1], a[:, o, 1:2]                # (N, 1)
                 dx, dy = b[:, o, 0:1] - ax, b[:, o, 1:2] - ay
                 dd = np.maximum(dx * dx + dy * dy, np.float32(1e-9))
-                qx, qy = px - ax, py - ay
-                u = np.clip((qx * dx + qy * dy) / dd, 0.0, 1.0)
-                qx -= u * dx
-                qy -= u * dy
-                keep[:, c] &= qx * qx + qy * qy >= r2[o]
+                # u = clip((q . d) / |d|^2, 0, 1) and q -= u d, in place
+                np.subtract(px, ax, out=qx)
+                np.subtract(py, ay, out=qy)
+                np.multiply(qx, dx, out=u)
+                np.multiply(qy, dy, out=t)
+                u += t
+                u /= dd
+                np.maximum(u, 0.0, out=u)
+                np.minimum(u, 1.0, out=u)
+                qx -= np.multiply(u, dx, out=t)
+                qy -= np.multiply(u, dy, out=t)
+                qx *= qx
+                qy *= qy
+                qx += qy
+                keep[:, c] &= qx >= r2[o]
         return keep.astype(np.float32)
