@@ -830,7 +830,9 @@ def evaluate(case, data, *, preset, rng=0, register=None, progress=None):
             "silhouette_dtw": _drop(mt.correspondence_error(C_dtw, C_true, moving)),
             "min_speed_m_s": MOVING_SPEED,
         },
-        "boundaries": {**mt.boundary_error(reg.boundaries_video, b_true),
+        # interior boundaries only: the clip's ends are pinned, not found (and
+        # with overhang the move's ends are not the clip's)
+        "boundaries": {**mt.boundary_error(np.asarray(reg.boundaries_video)[1:-1], b_true[1:-1]),
                        "true_frames": b_true.tolist(),
                        "found_frames": np.asarray(reg.boundaries_video).tolist(),
                        "reference_frames": np.asarray(reg.boundaries_reference).tolist()},
@@ -903,8 +905,8 @@ def format_case(fig):
     lines.append("   performer boundaries, video frames (Table 2: within 2 frames)")
     lines.append(f"     true {b['true_frames']}  found {b['found_frames']}")
     lines.append(f"     error mean {_f(b['mean'], '{:.1f}').strip()}, max "
-                 f"{_f(b['max'], '{:.0f}').strip()} (pairs in order; {b['estimated']} found, "
-                 f"{b['true']} true)")
+                 f"{_f(b['max'], '{:.0f}').strip()} (interior boundaries paired in order; "
+                 f"{b['estimated']} found, {b['true']} true)")
     s, r = fig["seconds"], fig["frames_per_second"]
     lines.append("   speed, video frames/s:  " + "  ".join(
         f"{k} {r[k]:.2f} ({s[k]:.1f} s)" for k in ("stage2", "stage3", "stage4", "total")
