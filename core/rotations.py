@@ -154,15 +154,17 @@ def axis_angle_to_matrix(v):
     small = theta < 1e-12
     k = v / np.where(small, 1.0, theta)[..., None]
     kx, ky, kz = k[..., 0], k[..., 1], k[..., 2]
-    zero = np.zeros_like(kx)
-    kmat = np.stack([
-        np.stack([zero, -kz, ky], -1),
-        np.stack([kz, zero, -kx], -1),
-        np.stack([-ky, kx, zero], -1),
-    ], -2)
-    s = np.sin(theta)[..., None, None]
-    c = (1.0 - np.cos(theta))[..., None, None]
-    return np.eye(3) + s * kmat + c * (kmat @ kmat)
+    kmat = np.zeros(v.shape[:-1] + (3, 3))
+    kmat[..., 0, 1], kmat[..., 0, 2] = -kz, ky
+    kmat[..., 1, 0], kmat[..., 1, 2] = kz, -kx
+    kmat[..., 2, 0], kmat[..., 2, 1] = -ky, kx
+    # I + sin(θ) K + (1 - cos(θ)) K², in place (stage 3 turns 4500 samples at once)
+    out = np.sin(theta)[..., None, None] * kmat
+    out += np.eye(3)
+    k2 = kmat @ kmat
+    k2 *= (1.0 - np.cos(theta))[..., None, None]
+    out += k2
+    return out
 
 
 def matrix_to_axis_angle(r):
