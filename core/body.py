@@ -3,14 +3,19 @@
 A part map (JSON data in ``core/data/parts_*.json``, or any file in that form)
 names, for each body part, its drive joint (whose world rotation is the part's
 orientation), the point that ends its long axis, and its shape as capsules
-between points. A point is a joint name or ``Joint.tip`` (the joint's end
-site). Every joint belongs to the part of its nearest drive ancestor, and keeps
-its own local rotation when the part moves (the part is rigid).
+between points. A point is a joint name, ``Joint.tip`` (the joint's end site)
+or ``Joint.tip*f``, the point a fraction f (0 < f <= 1) of the way from the
+joint to its end site: a capsule reaches its radius past its end points, so
+one whose round end must be where a body's end is (the top of the head) stops
+short of the end site. Every joint belongs to the part of its nearest drive
+ancestor, and keeps its own local rotation when the part moves (the part is
+rigid).
 """
 
 import json
+import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -85,13 +90,17 @@ class Body:
     joint : (P,) intp, drive joint of each part.
     parent : (P,) intp, parent part (-1 for the root part).
     joint_part : (J,) intp, the part each joint belongs to.
-    end : (P, 2) intp, (joint, is_tip) of each part's axis end point.
+    end : (P, 2) intp, (joint, point) of each part's axis end point: point 0
+        is the joint itself, 1 its end site, k >= 2 the fraction
+        ``tip_fraction[k]`` of the way to its end site.
     full_frame : (P,) bool, parts whose error is their full rotation (else axis).
     bend_range : (P, 2) float degrees, allowed angle between the parent's axis
         and this part's axis (NaN: no limit).
     cap_part : (C,) intp, the part of each capsule.
-    cap_points : (C, 2, 2) intp, (joint, is_tip) of each capsule end.
+    cap_points : (C, 2, 2) intp, (joint, point) of each capsule end, as ``end``.
     cap_radius : (C,) float metres.
+    tip_fraction : (K,) float, read-only: the share of its joint's end-site
+        offset that point code k adds (0 for the joint, 1 for the end site).
     """
 
     skeleton: Skeleton
@@ -105,6 +114,7 @@ class Body:
     cap_part: np.ndarray
     cap_points: np.ndarray
     cap_radius: np.ndarray
+    tip_fraction: np.ndarray = field(default_factory=lambda: _fractions([0.0, 1.0]))
 
     @classmethod
     def from_skeleton(cls, skeleton, part_map=None):
@@ -115,21 +125,34 @@ class Body:
             part_map = load_part_map(part_map)
         src = part_map.get("_source", "part map")
         have = {n: k for k, n in enumerate(skeleton.names)}
+        fractions = [0.0, 1.0]  # point codes: the joint, its end site, then others
 
         def point(spec, part):
+            if not isinstance(spec, str):
+                raise InputError(f"part {part!r}: point {spec!r} must be a string", source=src)
             name, _, tip = spec.partition(".")
             if name not in have:
                 raise InputError(f"part {part!r} names joint {name!r}, which the skeleton "
                                  "does not have", source=src)
             j = have[name]
-            if tip:
-                if tip != "tip":
-                    raise InputError(f"part {part!r}: point {spec!r} must be a joint or "
-                                     "'Joint.tip'", source=src)
-                if np.isnan(skeleton.tips[j, 0]):
-                    raise InputError(f"part {part!r}: joint {name!r} has no end site",
-                                     source=src)
-            return (j, 1 if tip else 0)
+            if not tip:
+                return (j, 0)
+            what, star, text = tip.partition("*")
+            f = 1.0
+            if star:
+                try:
+                    f = float(text)
+                except ValueError:
+                    f = math.nan
+            if what != "tip" or not 0.0 < f <= 1.0:
+                raise InputError(f"part {part!r}: point {spec!r} must be a joint, "
+                                 "'Joint.tip' or 'Joint.tip*f' with 0 < f <= 1", source=src)
+            if np.isnan(skeleton.tips[j, 0]):
+                raise InputError(f"part {part!r}: joint {name!r} has no end site",
+                                 source=src)
+            if f not in fractions:
+                fractions.append(f)
+            return (j, fractions.index(f))
 
         parts = part_map["parts"]
         joint = np.array([point(p["joint"], p["name"])[0] for p in parts], dtype=np.intp)
@@ -159,19 +182,19 @@ class Body:
         return cls(skeleton, tuple(p["name"] for p in parts), joint, parent, joint_part,
                    end, full, bend, np.array(cap_part, dtype=np.intp),
                    np.array(caps, dtype=np.intp),
-                   np.array(radius) * height / _NOMINAL_HEIGHT)
+                   np.array(radius) * height / _NOMINAL_HEIGHT, _fractions(fractions))
 
     @property
     def n_parts(self):
         return len(self.names)
 
     def points(self, global_rotations, positions, specs):
-        """World positions of (..., 2)-int specs (joint, is_tip): (...)+(3,)."""
+        """World positions of (..., 2)-int specs (joint, point) as in ``end``: (...)+(3,)."""
         specs = np.asarray(specs)
-        j, tip = specs[..., 0], specs[..., 1].astype(bool)
+        j, code = specs[..., 0], specs[..., 1]
         lead = global_rotations.shape[:-3]
         x = positions[..., j, :]
-        local = np.nan_to_num(self.skeleton.tips[j]) * tip[..., None]
+        local = np.nan_to_num(self.skeleton.tips[j]) * self.tip_fraction[code][..., None]
         return x + np.einsum("...kab,kb->...ka",
                              global_rotations[..., j.ravel(), :, :],
                              local.reshape(-1, 3)).reshape(lead + j.shape + (3,))
@@ -264,6 +287,12 @@ class Body:
                 g[..., j, :, :] = (out[..., j, :, :] if q < 0 else
                                    g[..., q, :, :] @ out[..., j, :, :])
         return out
+
+
+def _fractions(values):
+    out = np.array(values, dtype=float)
+    out.flags.writeable = False
+    return out
 
 
 def _height(skeleton):

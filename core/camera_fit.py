@@ -42,27 +42,44 @@ What a silhouette can and cannot tell
   in the image (cos φ): an elevation error of 10° near φ = 10° moves the
   scale by about 3 %.
 * The scale is that of the reference's body: if the performer is taller
-  than the reference by x %, the scale comes out x % higher. A body model
-  taller than the performer's silhouette biases it low: at the true camera
-  core's capsule body reaches about 2 px higher (head) and 2 px lower (feet)
-  than the Blender body of ``sportsreg synth`` at 100 px/m, and the scale
-  comes out 2.5-3.5 % low on every view (a smaller head capsule recovers
-  only 0.5-1 % of it).
-* The elevation trades against the performer's lean: a performer bent a
-  little more than the reference at the start looks like a camera a little
-  higher. Across takes of the same golfer this moved the elevation by up to
-  15° (and the scale by cos φ, up to 5 %).
+  than the reference by x %, the scale comes out x % higher. The body model
+  must end where a body ends: core's head capsule once reached a radius past
+  the CMU head's end site, 5 cm above a head's vertex, and its 6 cm thick
+  toes below the Blender body's, so it stood 2.1 % taller than the Blender
+  body of ``sportsreg synth`` and the scale came out 2.2-3.0 % low on every
+  view of the same take; the part map now puts the head's top at the vertex
+  (0.16 m above the skull base for a 1.75 m adult) and the toes at 3 cm,
+  within 0.3 % of that body's height.
+* d_S counts pixels, so a model thicker than the performer's silhouette also
+  biases the scale low (and a thinner one high). Core's capsules have an
+  adult's girths; the Blender body's limbs are about 10 % thinner (median
+  skin-to-bone distance 0.068 m at the thigh, 0.047 m at the shank, against
+  core's 0.075 and 0.052 m, at 1.75 m), which costs about 1 % of scale on
+  every view, and on face-on views about 1 % more through an elevation
+  fitted 3-4° low (with capsules 10 % thinner: -1.2 to -1.4 % instead of
+  -2.8 to -3.0 % there).
+* The elevation trades against the performer's posture on face-on views: a
+  performer bent a little more than the reference, or standing a little
+  wider, looks like a camera a little higher or lower. Across takes of the
+  same golfer this moved the elevation by up to 16° (and the scale by up to
+  5 %). Neither a width (elevation-free, but 10-16 % apart across takes'
+  address postures) nor the silhouette's height at the fitted view (4-7 %
+  high when the elevation is 10-14° off) measures the scale better than d_S
+  does there.
 * The fit needs the performer to start in the reference's first posture. A
   performer whose start differs by tens of degrees at several joints (the
   ``--deviation-deg 20`` videos of ``sportsreg synth --reference``) gets
   azimuth errors of 5-25° and scale errors of 5-15 %: give the camera, or
   at least its azimuth, in that case.
 
-Measured on ``sportsreg synth`` videos of golf 64_01 and 64_02 (Workbench,
-320×240, 25 fps, 70 frames, elevation 5°), reference 64_01 or 64_02: azimuth
-error at most 2.5° on side and face-on views (at most 8° on the oblique
-views 30°, 60°, 135°, 200° but one at 13°), about 2-5 s an estimate on the
-shared 2-core machine.
+Measured on ``sportsreg synth`` videos of golf 64_01, 64_02 and 64_03
+(Workbench, 320×240, 25 fps, 70 frames, elevation 5°), references 64_01 to
+64_06: azimuth error at most 2° on side and face-on views of the same
+take, at most 4.5° across takes; scale error -1.4 to -2.2 % on side views of
+the same take (-3.4 to +0.1 % across takes), -2.4 to -3.2 % face-on (-4.7 to
++2.5 % across takes); on oblique views (30°, 60°, 135°, 200°) azimuth error at
+most 1.4° and scale error -1.0 to -2.2 % on the same take, at most 11.5° and
+-3.0 % across takes. About 2-5 s an estimate on the shared 2-core machine.
 """
 
 import warnings

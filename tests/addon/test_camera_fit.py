@@ -5,13 +5,17 @@ skinned body (not core's capsules); the reference is the same take or
 another take of the same golfer. Targets of the issue: azimuth within 5°,
 scale within 3 %, on a side view and a face-on view.
 
-The azimuth target is held. The scale is held to 4 % on the same take:
-core's capsule body stands about 2.5 % taller than the Blender body (at
-the head and at the feet), which biases the scale low by 2.5-3.5 % on every
-view, so the 3 % target is not met reliably with core's default body. Across takes the address postures differ
-(the golfer leans a little more or less), which the fit can only absorb in
-the elevation, and the scale follows it through cos(elevation); that case
-is held to 5 %.
+The azimuth target is held. Core's capsule body now ends where the Blender
+body does (the head's top at a head's vertex, 3 cm thick toes: within 0.3 %
+of its height; it stood 2.1 % taller and biased the scale 2.5-3.3 % low),
+and the scale is held to the 3 % target on the side view (measured -2.2 %
+on the same take, -2.3 % across takes; -1.4 to -2.8 % over seeds). Face-on
+it is held to 4 %: the Blender body's limbs are about 10 % thinner than
+core's capsules (an adult's girths), and d_S, which counts pixels, answers
+with a scale about 1 % low and an elevation 3-4° low that costs about 1 %
+more (measured -3.0 %, -2.6 to -3.4 % over seeds); across takes the address
+postures differ and the elevation absorbs it (fitted 18-21° instead of 5°,
+scale +2.5 %, +0.6 to +2.9 % over seeds).
 """
 
 import time
@@ -58,9 +62,13 @@ def _az_error(a, b):
     return abs((a - b + 180.0) % 360.0 - 180.0)
 
 
+SCALE_TOLERANCE = {"side": 0.03, "face": 0.04}   # see the module notes
+
+
 @pytest.mark.parametrize("view", list(VIEWS))
-@pytest.mark.parametrize("reference,scale_tol", [("02", 0.04), ("01", 0.05)])
-def test_camera_of_a_rendered_golf_take(clips, references, view, reference, scale_tol):
+@pytest.mark.parametrize("reference", ["02", "01"])
+def test_camera_of_a_rendered_golf_take(clips, references, view, reference):
+    scale_tol = SCALE_TOLERANCE[view]
     masks, truth = clips[view]
     t = time.perf_counter()
     fit = estimate_camera(masks, references[reference], fps=FPS, rng=0)

@@ -109,6 +109,52 @@ def test_part_map_bad_points(golf):
         Body.from_skeleton(golf.skeleton, data)
 
 
+
+def test_fractional_tip_points(golf, body):
+    """'Joint.tip*f' is the point a fraction f of the way from the joint to its end site."""
+    g, x = golf.forward_kinematics()
+    tips = golf.skeleton.tip_positions(g, x)
+    sk = golf.skeleton
+    head = sk.index("Head")
+    data = json.loads(Path(_cmu_map()).read_text())
+    data["parts"][2]["capsules"] = [["Head", "Head.tip*0.25", 0.09], ["Head.tip*0.25", "Head.tip", 0.09],
+                                    ["Head", "Head.tip*1", 0.09]]
+    b = Body.from_skeleton(sk, data)
+    caps = b.points(g, x, b.cap_points[b.cap_part == 2])      # (T, 3, 2, 3)
+    quarter = x[:, head] + 0.25 * (tips[:, head] - x[:, head])
+    np.testing.assert_allclose(caps[:, 0, 1], quarter, atol=1e-12)
+    np.testing.assert_allclose(caps[:, 1, 0], quarter, atol=1e-12)
+    np.testing.assert_allclose(caps[:, 1, 1], tips[:, head], atol=1e-12)
+    np.testing.assert_allclose(caps[:, 2, 1], tips[:, head], atol=1e-12)  # *1 is the tip
+    assert b.cap_points[b.cap_part == 2][2, 1, 1] == 1
+    with pytest.raises(ValueError):
+        b.tip_fraction[0] = 0.5
+    for bad in ("Head.tip*0", "Head.tip*1.5", "Head.tip*x", "Head.tip*nan", "Head.top*0.5"):
+        data["parts"][2]["capsules"] = [["Head", bad, 0.09]]
+        with pytest.raises(InputError, match="0 < f <= 1"):
+            Body.from_skeleton(sk, data)
+    data["parts"][2]["capsules"] = [["Head", 7, 0.09]]
+    with pytest.raises(InputError, match="must be a string"):
+        Body.from_skeleton(sk, data)
+
+
+def test_cmu_head_and_toes_end_where_a_body_does(golf, body):
+    """The head capsule's top is a head's vertex, 0.16 m above the head joint for a
+    1.75 m adult (not a radius past Head.tip); the toes are 3 cm thick."""
+    sk = golf.skeleton
+    k = body.cap_radius[0] / 0.095          # the pelvis capsule: 0.095 m at 1.75 m
+    eye = np.tile(np.eye(3), (sk.n_joints, 1, 1))
+    g, x = sk.forward_kinematics(eye, np.zeros(3))
+    head = sk.index("Head")
+    axis = sk.tips[head] / np.linalg.norm(sk.tips[head])
+    caps = body.points(g, x, body.cap_points)
+    c = [i for i in range(len(caps)) if body.cap_points[i, 0, 0] == head][0]
+    top = max((caps[c] - x[head]) @ axis) + body.cap_radius[c]
+    assert abs(top - 0.16 * k) < 0.003 * k
+    assert top < np.linalg.norm(sk.tips[head]) + 0.05 * k
+    toe = [i for i in range(len(caps)) if sk.names[body.cap_points[i, 0, 0]] == "LeftToeBase"]
+    np.testing.assert_allclose(body.cap_radius[toe], 0.015 * k)
+
 def test_part_map_structure_errors(tmp_path):
     bad = tmp_path / "broken.json"
     bad.write_text('{"parts": [\n  {"name": "x",}\n]}')
