@@ -156,7 +156,14 @@ def test_part_scorer_agrees_with_exact_rendering(scene, part):
                      / obs.area)
     exact = np.array(exact)
     assert exact[0] == 0.0 and np.all(np.diff(exact[:6]) > 0)     # the case discriminates
-    np.testing.assert_array_equal(np.argsort(fast), np.argsort(exact))
+    # the same order wherever the exact scores differ by more than 1 % of the
+    # body's area (near-ties, like a 4 px shift against a 10° turn of the
+    # head, may go either way)
+    i, j = np.triu_indices(len(exact), 1)
+    clear = np.abs(exact[i] - exact[j]) > 0.01
+    assert clear.sum() >= 20
+    np.testing.assert_array_equal(np.sign(fast[i] - fast[j])[clear],
+                                  np.sign(exact[i] - exact[j])[clear])
     # within 1.5 % of the body's area of the exact region term (the range is ~20 %)
     np.testing.assert_allclose(fast, exact, atol=0.015)
 
