@@ -137,6 +137,35 @@ def test_first_candidate_keeps_the_reference_depth_signs(golf, run330):
     np.testing.assert_array_equal(np.sign(first[clear]), np.sign(ref_depth[clear]))
 
 
+def test_part_masks_bookkeeping_matches_full_images(golf):
+    # _PartMasks works inside the parts' boxes; the same masks drawn whole, moved about
+    from sportsreg.core.candidates import _Frame, _PartMasks
+    m, body, cam = golf
+    obs, local, root, _ = _frame(golf, 330)
+    g, x = body.skeleton.forward_kinematics(local, root)
+    frame = _Frame(body, cam, obs, body.part_geometry(g, x), SMALL)
+    masks = _PartMasks(frame)
+    r0, o0 = body.part_frames(g, x)
+    rng = np.random.default_rng(0)
+    for step in range(4):
+        r, o = r0.copy(), o0.copy()
+        moved = rng.choice(body.n_parts, 4, replace=False)
+        r[moved] = rot.axis_angle_to_matrix(rng.normal(0, 0.4, (4, 3))) @ r[moved]
+        o[moved] += rng.normal(0, 0.3, (4, 3)) * (step + 1)  # some leave the image
+        masks.update(r, o)
+        whole = [sil.render_mask(frame.part_ends(p, r[p:p + 1], o[p:p + 1])[0],
+                                 frame.radius[p], obs.size) for p in range(body.n_parts)]
+        np.testing.assert_array_equal(masks.union(), np.any(whole, axis=0))
+        for parts in ([0], [3], [9, 10, 11], list(moved)):
+            others = np.any([whole[q] for q in range(body.n_parts) if q not in parts], axis=0)
+            assert masks.others_xor(parts) == np.count_nonzero(others ^ obs.mask)
+            box = (20, 30, 120, 170)
+            np.testing.assert_array_equal(masks.others(parts, box), others[30:170, 20:120])
+        for p in range(body.n_parts):
+            alone = whole[p] & ~np.any([whole[q] for q in range(body.n_parts) if q != p], axis=0)
+            assert masks.visible(p) == (alone.sum(), whole[p].sum())
+
+
 def test_same_seed_same_result(golf, run330):
     obs, local, root, _ = _frame(golf, 330)
     cands, beliefs, _ = run330

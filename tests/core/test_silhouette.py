@@ -54,6 +54,24 @@ def test_render_mask_clips_and_unions():
     assert not sil.render_mask([[[-50.0, -50.0], [-40.0, -50.0]]], [3.0], (10, 10)).any()
 
 
+def test_render_crop_is_the_mask_in_its_box():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        ends = rng.uniform(-15, 45, (3, 2, 2))
+        radius = rng.uniform(0.5, 6.0, 3)
+        mask = sil.render_mask(ends, radius, (40, 30))
+        crop, (x0, y0, x1, y1) = sil.render_crop(ends, radius, (40, 30))
+        assert crop.shape == (y1 - y0, x1 - x0)
+        np.testing.assert_array_equal(mask[y0:y1, x0:x1], crop)
+        assert mask.sum() == crop.sum()
+    crop, box = sil.render_crop([[[-50.0, -50.0], [-40.0, -50.0]]], [3.0], (10, 10))
+    assert crop.size == 0 and box == (0, 0, 0, 0)
+    # a capsule with a non-finite end is not drawn (nor does it stop the others)
+    crop, box = sil.render_crop([[[np.nan, 2.0], [3.0, 2.0]], [[5.0, 5.0], [5.0, 5.0]]],
+                                [1.0, 1.0], (10, 10))
+    assert crop.sum() == 5 and box == (4, 4, 7, 7)
+
+
 # ------------------------------------------------------------------ edges and d_S
 
 def test_mask_edges_on_a_square():
