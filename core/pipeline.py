@@ -235,14 +235,17 @@ def _stage2(reference, body, masks, camera, config, rng, progress):
     yaw = 0.0
     if config.yaw_range_deg > 0:
         pick = np.unique(np.linspace(0, n_video - 1, min(12, n_video)).astype(int))
-        best = (np.mean(cost(pick, corr.C[pick])), 0.0)
+        # each pair brought together by its centroids, as in pass 1: a turn
+        # about the pivot also moves the silhouette, which is not what is scored
+        best = (np.mean(cost(pick, corr.C[pick], cost.centroid_shift(pick, corr.C[pick]))), 0.0)
+        own = np.arange(len(pick))
         for y in np.arange(-config.yaw_range_deg, config.yaw_range_deg + 1e-9, 5.0):
             if y == 0:
                 continue
             turned = transform_reference(reference.frames(corr.C[pick]), y, pivot)
             m, a = _reference_masks(body, turned, wcam)
             c = FrameCost(m, a, video_small[pick], factor=factor)
-            score = np.mean(c(np.arange(len(pick)), np.arange(len(pick))))
+            score = np.mean(c(own, own, c.centroid_shift(own, own)))
             best = min(best, (score, float(y)))
         yaw = best[1]
         if yaw != 0.0:

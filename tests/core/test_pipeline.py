@@ -189,3 +189,22 @@ def test_register_overhang_flags_frames_outside_the_reference(case):
     plain = register(ref, long, camera=cam, fps=30.0,
                      config=Config(preset="fast", bp=SMALL, workers=1), rng=0)
     assert plain.inside.all()
+
+
+def test_register_finds_the_global_turn(case):
+    # the performer faces 60° away from the reference and stands elsewhere:
+    # with the turn searched over ±180° the pipeline finds it (each pair scored
+    # with centroids aligned: a turn about the pipeline's pivot, the
+    # reference's root, moves the silhouette away from the performer's)
+    from sportsreg.core.pipeline import transform_reference
+    ref, _, cam = case
+    perf = transform_reference(resample(ref, 30.0), -60.0, ref.root[0] + [0.25, 0.25, 0.0])
+    body = Body.from_skeleton(ref.skeleton)
+    g, x = perf.forward_kinematics()
+    ends, radius = sil.project_capsules(body, g, x, cam)
+    masks = np.stack([sil.render_mask(e, radius, cam.size) for e in ends])
+    config = Config(preset="fast", bp=SMALL, workers=1, yaw_range_deg=180.0)
+    r = register(ref, masks, camera=cam, fps=30.0, config=config, rng=0)
+    assert abs(r.yaw_deg - (-60.0)) <= 5.0, r.yaw_deg
+    truth = 4 * np.arange(len(masks))
+    assert np.abs(r.C - truth).mean() <= 3, r.C
