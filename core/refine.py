@@ -53,7 +53,7 @@ import numpy as np
 from .boundaries import (BoundaryParams, _check_number, _lag_frames, direction_change,
                          reference_boundaries, turn_peaks)
 from .errors import InputError, SportsRegError, SportsRegWarning
-from .temporal import step_costs, window_size
+from .temporal import relative_step_costs, window_size
 
 __all__ = ["RefineParams", "Refinement", "performer_boundaries", "band_limits",
            "posture_costs", "refine_dp", "refine_segments", "refine"]
@@ -685,11 +685,8 @@ def refine_segments(ref_rot, cand_rot, valid, C, boundaries_ref, boundaries_vide
     cost = posture_costs(body, ref_rot, cand_rot, valid, lo, hi)
     step_cost = None
     if p.slope_weight > 0:
-        row_min = np.min(cost.reshape(nv, -1), axis=1)
-        row_min = row_min[np.isfinite(row_min)]
-        typical = float(np.median(row_min)) if row_min.size else 0.0
-        step_cost = step_costs(w, max((n_ref - 1) / (nv - 1), 0.5),
-                               p.slope_weight * max(typical, 1e-12))
+        step_cost = relative_step_costs(w, (n_ref - 1) / (nv - 1), p.slope_weight,
+                                        np.min(cost.reshape(nv, -1), axis=1))
     Cr, sel, total = refine_dp(cost, lo, w=w, lam=p.lam, step_cost=step_cost)
     parts = body.posture_error(ref_rot[Cr], cand_rot[np.arange(nv), sel])
     arrays = [Cr, sel, parts.mean(axis=-1), parts, rb.copy(), vb.copy()]

@@ -46,6 +46,7 @@ __all__ = [
     "correspondence_rigid",
     "sample_rigid",
     "step_costs",
+    "relative_step_costs",
     "dtw",
     "feature_cost",
 ]
@@ -256,8 +257,17 @@ def step_costs(w, slope, weight):
     return weight * np.log(steps / slope) ** 2
 
 
-def _accumulate(span, values, w, start_max, allow_stay, step_cost=None, lead=0, trail=0,
-                last=None):
+def relative_step_costs(w, slope, weight, row_min):
+    """:func:`step_costs` with `weight` relative to the typical cost of a matched
+    pair: the median of the finite (T',) least costs of the rows, so that the
+    prior means the same whatever the cost's units. -> (w + 2,)"""
+    row_min = np.asarray(row_min, dtype=float)
+    row_min = row_min[np.isfinite(row_min)]
+    typical = float(np.median(row_min)) if row_min.size else 0.0
+    return step_costs(w, max(slope, 0.5), weight * max(typical, 1e-12))
+
+
+def _accumulate(span, values, w, start_max, allow_stay, step_cost=None, lead=0, trail=0):
     """Eq. 6 on banded storage.
 
     ``span`` (T', 2) is each row's run of reference frames and ``values``
@@ -265,8 +275,8 @@ def _accumulate(span, values, w, start_max, allow_stay, step_cost=None, lead=0, 
     given, is added for each step 0 .. w + 1 (its entry 0 is unused without
     ``allow_stay``). ``lead`` / ``trail``: the first ``lead`` video frames
     may stay on reference frame 0 and the last ``trail`` on the last one
-    (overhang; such stays pay no step cost), ``last`` (default: the band's
-    last column) being that frame. Returns D and back in the same
+    (overhang; such stays pay no step cost), the band's last column being
+    that frame. Returns D and back in the same
     flat storage; back holds the predecessor's reference frame (-1: none).
     """
     n_video = span.shape[0]
@@ -283,7 +293,7 @@ def _accumulate(span, values, w, start_max, allow_stay, step_cost=None, lead=0, 
     if not ok.any():
         return big_d, back
     p_lo, p_hi = lo + int(ok.argmax()), lo + ok.size - 1 - int(ok[::-1].argmax())
-    last_col = int(span[:, 1].max()) if last is None else int(last)
+    last_col = int(span[:, 1].max())
     for r in range(1, n_video):
         lo, hi = span[r]
         prev = off[r - 1] - span[r - 1, 0]
@@ -688,7 +698,7 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
     lead = trail = int(math.floor(overhang * (n_video - 1) + 1e-9))
     span = _band_span(n_video, n_ref, beta, start_max, end_min, lead, trail)
     tv, tr = _span_cells(span)
-    ends = {"lead": lead, "trail": trail, "last": big_l}
+    ends = {"lead": lead, "trail": trail}
     free_d, free_back = _accumulate(span, np.zeros(tv.size), w, start_max, allow_stay, **ends)
     try:
         _backtrack(span, free_d, free_back, end_min)
@@ -714,12 +724,10 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
     step_cost = None
     if slope_weight > 0:
         row_min = np.minimum.reduceat(values, _span_offsets(span)[:-1])
-        typical = float(np.median(row_min[np.isfinite(row_min)])) if np.isfinite(
-            row_min).any() else 0.0
         # the mean rate of the clip; with open ends, halfway between the
         # shortest and the longest coverage the ends allow
         slope = 0.5 * (big_l + (end_min - start_max)) / (n_video - 1 - 0.5 * (lead + trail))
-        step_cost = step_costs(w, max(slope, 0.5), slope_weight * max(typical, 1e-12))
+        step_cost = relative_step_costs(w, slope, slope_weight, row_min)
     big_d, back = _accumulate(span, values, w, start_max, allow_stay, step_cost, **ends)
     try:
         path = _backtrack(span, big_d, back, end_min)
