@@ -206,8 +206,7 @@ def _downsample(masks, size):
 def _reference_masks(body, motion, camera):
     g, x = motion.forward_kinematics()
     ends, radius = sil.project_capsules(body, g, x, camera)
-    masks = np.stack([sil.render_mask(e, radius, camera.size) for e in ends])
-    return masks, camera.project(x[:, 0])
+    return sil.render_masks(ends, radius, camera.size), camera.project(x[:, 0])
 
 
 def _stage2(reference, body, masks, camera, config, rng, progress):
@@ -391,11 +390,14 @@ def _stage4(reference, C, inside, cand_rot, cand_pos, valid, body, fps, config):
                  fps=fps, params=config.refine, boundaries=boundaries)
     if a == 0 and b == len(inside):
         return fin
-    g, x = reference.forward_kinematics()
-    ref_rot, _ = body.part_frames(g[C], x[C])                    # (T', P, 3, 3)
-    parts = body.posture_error(cand_rot, ref_rot[:, None])        # (T', K, P)
-    sel = np.argmin(np.where(valid, parts.mean(-1), np.inf), 1)
-    part_err = parts[np.arange(len(C)), sel]
+    out = ~inside
+    ref_rot, _ = body.part_frames(*reference.frames(C[out]).forward_kinematics())
+    parts = body.posture_error(cand_rot[out], ref_rot[:, None])  # (outside, K, P)
+    n_parts = parts.shape[-1]
+    sel = np.zeros(len(C), dtype=np.intp)
+    part_err = np.zeros((len(C), n_parts))
+    sel[out] = np.argmin(np.where(valid[out], parts.mean(-1), np.inf), 1)
+    part_err[out] = parts[np.arange(len(sel[out])), sel[out]]
     out_C = np.array(C)
     out_C[part], sel[part], part_err[part] = fin.C, fin.selected, fin.part_error_deg
     return Refinement(out_C, sel, part_err.mean(-1), part_err, fin.boundaries_ref,
