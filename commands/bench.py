@@ -720,7 +720,7 @@ def silhouette_dtw(reference, masks, camera):
     ends, radius = sil.project_capsules(body, g, x, camera)
     centre = np.array([(camera.size[0] - 1) / 2.0, (camera.size[1] - 1) / 2.0])
     ends = ends - camera.project(x[:, 0])[:, None, None, :] + centre  # keep it in view
-    ref_masks = np.stack([sil.render_mask(e, radius, camera.size) for e in ends])
+    ref_masks = sil.render_masks(ends, radius, camera.size)
     cost = temporal.feature_cost(_features(masks), _features(ref_masks))
     return temporal.dtw(cost)
 

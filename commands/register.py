@@ -140,7 +140,7 @@ def reference_prior(reference, camera, n_video, *, margin_m=0.12):
     t = np.round(np.linspace(0, reference.n_frames - 1, n_video)).astype(int)
     g, x = reference.frames(t).forward_kinematics()
     ends, radius = sil.project_capsules(body, g, x, camera)
-    return np.stack([sil.render_mask(e, radius, camera.size) for e in ends])
+    return sil.render_masks(ends, radius, camera.size)
 
 
 def _camera(args, reference, masks, fps):

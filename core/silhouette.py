@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 __all__ = [
-    "project_capsules", "render_mask", "render_crop", "mask_edges", "Observation",
+    "project_capsules", "render_mask", "render_masks", "render_crop", "mask_edges", "Observation",
     "silhouette_distance", "PartScorer",
 ]
 
@@ -46,6 +46,11 @@ def render_mask(ends, radius, size):
     crop, (x0, y0, x1, y1) = render_crop(ends, radius, size)
     out[y0:y1, x0:x1] = crop
     return out
+
+
+def render_masks(ends, radius, size):
+    """:func:`render_mask` frame by frame: (T, C, 2, 2) ends -> (T, H, W) bool."""
+    return np.stack([render_mask(e, radius, size) for e in ends])
 
 
 def render_crop(ends, radius, size):

@@ -19,7 +19,7 @@ FRAMES = np.arange(0, 448, 40)
 def _render(m, body, cam):
     g, x = m.forward_kinematics()
     ends, radius = sil.project_capsules(body, g, x, cam)
-    return np.stack([sil.render_mask(e, radius, cam.size) for e in ends]), cam.project(x[:, 0])
+    return sil.render_masks(ends, radius, cam.size), cam.project(x[:, 0])
 
 
 @pytest.fixture(scope="module")

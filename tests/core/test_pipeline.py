@@ -1,7 +1,6 @@
 """core.pipeline: mask checks, and register() end to end on core-rendered golf frames."""
 
 from dataclasses import fields
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,15 +8,13 @@ import pytest
 from sportsreg.core import report
 from sportsreg.core import silhouette as sil
 from sportsreg.core.body import Body
-from sportsreg.core.bvh import read_bvh
-from sportsreg.core.camera import Camera
 from sportsreg.core.candidates import BPParams
 from sportsreg.core.errors import InputError
 from sportsreg.core.motion import resample
 from sportsreg.core.pipeline import Config, Registration, check_masks, register
 
-REPO = Path(__file__).resolve().parents[2]
-SAMPLE = REPO / "data" / "sample" / "golf_cmu64_01.bvh"
+from mocap import sample_clip  # tests/core/mocap.py
+
 SMALL = BPParams(samples=30, iterations=4, candidates=8)
 
 
@@ -65,15 +62,7 @@ def test_check_masks_wrong_size_and_shape():
 @pytest.fixture(scope="module")
 def case():
     """A 45-frame slice of the golf swing (120 fps) and its 12 frames at 30 fps as video."""
-    m = read_bvh(SAMPLE, scale=0.05644)
-    ref = m.frames(slice(160, 205))
-    perf = resample(ref, 30.0)
-    body = Body.from_skeleton(m.skeleton)
-    cam = Camera(azimuth=0, elevation=0, scale=70.0, size=(120, 160)).looking_at(ref.root[0])
-    g, x = perf.forward_kinematics()
-    ends, radius = sil.project_capsules(body, g, x, cam)
-    masks = np.stack([sil.render_mask(e, radius, cam.size) for e in ends])
-    return ref, masks, cam
+    return sample_clip(slice(160, 205), scale=70.0, size=(120, 160))
 
 
 def _run(case, workers=1, rng=0):
@@ -202,7 +191,7 @@ def test_register_finds_the_global_turn(case):
     body = Body.from_skeleton(ref.skeleton)
     g, x = perf.forward_kinematics()
     ends, radius = sil.project_capsules(body, g, x, cam)
-    masks = np.stack([sil.render_mask(e, radius, cam.size) for e in ends])
+    masks = sil.render_masks(ends, radius, cam.size)
     config = Config(preset="fast", bp=SMALL, workers=1, yaw_range_deg=180.0)
     r = register(ref, masks, camera=cam, fps=30.0, config=config, rng=0)
     assert abs(r.yaw_deg - (-60.0)) <= 5.0, r.yaw_deg

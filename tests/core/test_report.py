@@ -11,16 +11,11 @@ import numpy as np
 import pytest
 
 from sportsreg.core import report
-from sportsreg.core import silhouette as sil
-from sportsreg.core.body import Body
-from sportsreg.core.bvh import read_bvh
-from sportsreg.core.camera import Camera
 from sportsreg.core.candidates import BPParams
-from sportsreg.core.motion import resample
 from sportsreg.core.pipeline import Config, register
 
-REPO = Path(__file__).resolve().parents[2]
-SAMPLE = REPO / "data" / "sample" / "golf_cmu64_01.bvh"
+from mocap import sample_clip  # tests/core/mocap.py
+
 
 # DESIGN.md, "Result file": the keys of each level
 TOP = {"schema", "reference", "video", "camera", "parts", "joints", "boundaries", "frames",
@@ -38,14 +33,7 @@ EXTRA_SUMMARY = {"part_mean_error_deg"}
 
 @pytest.fixture(scope="module")
 def reg():
-    m = read_bvh(SAMPLE, scale=0.05644)
-    ref = m.frames(slice(200, 233))
-    perf = resample(ref, 30.0)
-    body = Body.from_skeleton(m.skeleton)
-    cam = Camera(azimuth=0, elevation=0, scale=60.0, size=(100, 130)).looking_at(ref.root[0])
-    g, x = perf.forward_kinematics()
-    ends, radius = sil.project_capsules(body, g, x, cam)
-    masks = np.stack([sil.render_mask(e, radius, cam.size) for e in ends])
+    ref, masks, cam = sample_clip(slice(200, 233), scale=60.0, size=(100, 130))
     config = Config(preset="fast", bp=BPParams(samples=20, iterations=3, candidates=6),
                     workers=1)
     return register(ref, masks, camera=cam, fps=30.0, config=config, rng=0)
