@@ -18,7 +18,20 @@ on guard):
 3. *The segment that follows.* Hypotheses whose static scores are close are
    told apart on the following video frames: each is scored by a monotone
    DTW of the video masks against the reference's frames from C(0) = 0 under
-   a speed bound, and the lowest mean d_S along the path wins.
+   a speed bound, and the lowest mean d_S along the path wins. The chosen
+   view is refined over the first posture and pairs matched on that path.
+4. *The whole clip.* Frames spread over the whole clip are matched by the
+   same DTW under the chosen view, and the view is fitted again to all of
+   them: azimuth within ±30° of it, elevation over the grid's range widened
+   by 10° each side, each pair placed on its own (box centre, then centroid)
+   and the scale taken as the median ratio of mask to model height. One
+   start posture decides steps 1-3; here every moment of the move has a
+   say, so a performer who starts unlike the reference (legs wider, back
+   more bent) no longer tilts the whole camera. The scale is measured by
+   height rather than by d_S: over the clip d_S prefers a model 5-9 % too
+   small wherever postures differ (a smaller body overlaps a mismatched one
+   less), while the median height ratio at the true view is within 1-4 % on
+   every bench case.
 
 What a silhouette can and cannot tell
 -------------------------------------
@@ -66,11 +79,16 @@ What a silhouette can and cannot tell
   address postures) nor the silhouette's height at the fitted view (4-7 %
   high when the elevation is 10-14° off) measures the scale better than d_S
   does there.
-* The fit needs the performer to start in the reference's first posture. A
-  performer whose start differs by tens of degrees at several joints (the
-  ``--deviation-deg 20`` videos of ``sportsreg synth --reference``) gets
-  azimuth errors of 5-25° and scale errors of 5-15 %: give the camera, or
-  at least its azimuth, in that case.
+* Steps 1-3 need the performer to start in the reference's first posture;
+  step 4 needs the performer's postures over the clip to scatter about the
+  reference's. A performer whose postures differ by up to 20° at every joint
+  all along (the ``--deviation-deg 20`` videos of ``sportsreg synth
+  --reference``) still gets azimuth errors of 8-19° on core renders of
+  golf 64_01, side and face-on, three seeds (10-46° without step 4), and
+  one of the six was taken from behind with or without it. One who differs
+  throughout in one way (golf 64_06 against 64_01, face-on) gets an
+  elevation 20-24° low from step 4 where the start alone was 8° low: give
+  the camera, or at least its azimuth and elevation, in such cases.
 
 Measured on ``sportsreg synth`` videos of golf 64_01, 64_02 and 64_03
 (Workbench, 320×240, 25 fps, 70 frames, elevation 5°), references 64_01 to
@@ -79,7 +97,8 @@ take, at most 4.5° across takes; scale error -1.4 to -2.2 % on side views of
 the same take (-3.4 to +0.1 % across takes), -2.4 to -3.2 % face-on (-4.7 to
 +2.5 % across takes); on oblique views (30°, 60°, 135°, 200°) azimuth error at
 most 1.4° and scale error -1.0 to -2.2 % on the same take, at most 11.5° and
--3.0 % across takes. About 2-5 s an estimate on the shared 2-core machine.
+-3.0 % across takes. About 2-5 s an estimate on the shared 2-core machine
+before step 4, which adds about 5 s (24 pairs, about 75 views scored).
 """
 
 import warnings
@@ -326,6 +345,11 @@ class _Problem:
             off = (p[3], p[4]) - m @ self.anchor
         return Camera(float(_wrap(az)), el, s, tuple(off), self.size)
 
+    def params(self, camera):
+        """The (5,) parameters of a Camera (the inverse of :meth:`camera`)."""
+        anchor = camera.matrix @ self.anchor + np.asarray(camera.offset)
+        return np.array([camera.azimuth, camera.elevation, np.log(camera.scale), *anchor])
+
     def initial(self, az, el):
         """Closed-form log scale and anchor position for a view -> (5,) parameters.
 
@@ -419,16 +443,21 @@ class _Segment:
     and advances at most ``max_speed`` reference seconds per video second.
     """
 
-    def __init__(self, masks, reference, window, *, fps, samples, seconds, max_speed):
-        n_video = masks.shape[0]
-        last = min(n_video - 1, int(round(seconds * fps)))
-        vi = np.unique(np.round(np.linspace(0, last, samples)).astype(int))
-        self.vi = vi[masks[vi].reshape(len(vi), -1).sum(1) >= _MIN_PIXELS]
+    def __init__(self, masks, reference, window, *, fps, samples=None, seconds=None,
+                 max_speed, frames=None):
+        # either the first `seconds` of (T', H, W) masks in `samples` frames, or
+        # given (M,) video `frames` with masks the (M, H, W) stack of just those
+        if frames is None:
+            last = min(masks.shape[0] - 1, int(round(seconds * fps)))
+            frames = np.unique(np.round(np.linspace(0, last, samples)).astype(int))
+            masks = masks[frames]
+        present = masks.reshape(len(frames), -1).sum(1) >= _MIN_PIXELS
+        self.vi, masks = np.asarray(frames)[present], masks[present]
         r_last = min(reference.n_frames - 1,
                      int(np.ceil(max_speed * self.vi[-1] / fps * reference.fps))
                      if len(self.vi) else 0)
         self.ri = np.unique(np.round(np.linspace(0, r_last, 2 * len(self.vi))).astype(int))
-        self.obs = [window.observe(masks[i]) for i in self.vi]
+        self.obs = [window.observe(mk) for mk in masks]
         self.g, self.x = reference.skeleton.forward_kinematics(
             reference.rotations[self.ri], reference.root[self.ri])
         self.times = self.ri / reference.fps
@@ -488,6 +517,115 @@ def monotone_path(cost, times, reach):
 
 
 # --------------------------------------------------------------------------
+# the whole clip
+
+class _Clip:
+    """Matched (video, reference) pairs spread over the whole clip, scored under a view.
+
+    Each pair is placed on its own: the model's bounding box centre onto the
+    mask's, then its centroid onto the mask's (a performer need not stand
+    where the reference's root is, nor stay there). The scale of a view is
+    the median over the pairs of the ratio of the mask's height to the
+    projected model's, from pairs whose mask keeps clear of the image border.
+    """
+
+    def __init__(self, segment, path, body, window, size):
+        self.body, self.window, self.size = body, window, size
+        self.g, self.x = segment.g[path], segment.x[path]
+        self.obs = segment.obs
+        self.box, self.centroid, clear = [], [], []
+        for o in self.obs:
+            lo, hi = _mask_box(o.mask)
+            self.box.append((lo + hi) / 2.0)
+            ys, xs = np.nonzero(o.mask)
+            self.centroid.append(np.array([xs.mean(), ys.mean()]))
+            lo, hi = lo + window.shift, hi + window.shift
+            clear.append(lo.min() > 0 and hi[0] < size[0] - 1 and hi[1] < size[1] - 1)
+            self.box[-1] = (self.box[-1], hi[1] - lo[1] + 1.0)
+        self.clear = np.array(clear)
+        self.evaluations = 0
+
+    def _projected(self, az, el, scale):
+        cam = Camera(az, el, scale, (0.0, 0.0), self.size)
+        return [project_capsules(self.body, g, x, cam) for g, x in zip(self.g, self.x)]
+
+    def scale(self, az, el):
+        """Median height ratio at view (az, el) -> pixels per metre (NaN: no clear pair)."""
+        if not self.clear.any():
+            return float("nan")
+        ratio = []
+        for (ends, radius), (_, height), ok in zip(self._projected(az, el, 1.0), self.box,
+                                                   self.clear):
+            if ok:
+                lo, hi = _extent(ends, radius)
+                ratio.append(height / max(hi[1] - lo[1], 1e-6))
+        return float(np.median(ratio))
+
+    def score(self, az, el, scale):
+        """-> (mean d_S over the pairs, (2,) median image offset of the world origin)."""
+        self.evaluations += 1
+        total, offsets = 0.0, []
+        for (ends, radius), (centre, _), mid, obs in zip(self._projected(az, el, scale),
+                                                         self.box, self.centroid, self.obs):
+            lo, hi = _extent(ends, radius)
+            shift = centre - (lo + hi) / 2.0
+            m = render_mask(ends + shift, radius, self.window.size)
+            ys, xs = np.nonzero(m)
+            if len(xs):
+                shift = shift + mid - (xs.mean(), ys.mean())
+            total += _distance(Observation.from_mask(render_mask(ends + shift, radius,
+                                                                 self.window.size)), obs)
+            offsets.append(shift + self.window.shift)
+        return total / len(self.obs), np.median(offsets, axis=0)
+
+
+def _clip_view(clip, camera, fixed, elevations, *, span=30.0, step=10.0):
+    """The view that fits the whole clip best, searched about `camera` -> Camera or None.
+
+    A grid of azimuths within ±`span` of the camera's and of elevations over
+    `elevations` widened by a step each side, then a pattern search that
+    halves its step three times; the scale is the clip's height ratio at each
+    view (or the user's), the offset the pairs' median placement (or the
+    user's). None when no pair keeps clear of the image border and the scale
+    is not fixed.
+    """
+    az0 = camera.azimuth
+
+    def view(az, el):
+        el = float(np.clip(el, *_ELEVATION_LIMITS))
+        s = fixed.get("scale") or clip.scale(az, el)
+        if not np.isfinite(s):
+            return None
+        d, off = clip.score(az, el, s)
+        return d, az, el, s, off
+
+    azs = ([fixed["azimuth"]] if "azimuth" in fixed
+           else list(az0 + np.arange(-span, span + 1e-9, step)))
+    els = ([fixed["elevation"]] if "elevation" in fixed
+           else list(np.arange(min(elevations) - step, max(elevations) + step + 1e-9, step)))
+    found = [v for v in (view(a, e) for a in azs for e in els) if v is not None]
+    if not found:
+        return None
+    best = min(found, key=lambda v: v[0])
+    da = 0.0 if "azimuth" in fixed else 1.0
+    de = 0.0 if "elevation" in fixed else 1.0
+    h = step / 2.0
+    for _ in range(3):
+        centre = best
+        for sa in (-h, 0.0, h):
+            for se in (-h, 0.0, h):
+                if (sa * da, se * de) == (0.0, 0.0) or (sa and not da) or (se and not de):
+                    continue
+                v = view(centre[1] + sa, centre[2] + se)
+                if v is not None and v[0] < best[0]:
+                    best = v
+        h /= 2.0
+    _, az, el, s, off = best
+    off = fixed.get("offset", tuple(off))
+    return Camera(float(_wrap(az)), el, s, tuple(off), camera.size)
+
+
+# --------------------------------------------------------------------------
 
 def _shrink(masks, k):
     """(T, H, W) bool -> (T, ceil(H/k), ceil(W/k)) bool: k x k blocks, majority.
@@ -523,7 +661,7 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
                     scale=None, offset=None, fps=None, azimuth_step=10.0,
                     elevations=_ELEVATIONS, candidates=3, contender_ratio=1.3,
                     follow_samples=16, follow_seconds=3.0, max_speed=2.5, pairs=6, margin=0.05,
-                    max_height=200, rng=None):
+                    clip_samples=24, max_height=200, rng=None):
     """Fit the scaled orthographic camera of a video to a reference motion (§4 stage 1).
 
     Parameters
@@ -572,6 +710,9 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
     margin : float
         Relative score difference under which two different views are
         reported ``ambiguous``.
+    clip_samples : int, >= 0
+        Video frames spread over the whole clip to which the chosen view is
+        finally fitted (0: fit to the first frames and the segment only).
     max_height : int, >= 16
         A person taller than this (pixels, in the first masks) is fitted in
         masks shrunk by a whole factor, for speed; the camera is returned
@@ -601,6 +742,9 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
     candidates = _whole("candidates", candidates, 1)
     follow_samples = _whole("follow_samples", follow_samples, 2)
     pairs = _whole("pairs", pairs, 1)
+    clip_samples = _whole("clip_samples", clip_samples, 0)
+    if clip_samples == 1:
+        raise InputError("clip_samples must be 0 (off) or at least 2, got 1")
     max_height = _whole("max_height", max_height, 16)
     contender_ratio = _finite("contender_ratio", contender_ratio, positive=True)
     margin = _finite("margin", margin)
@@ -655,6 +799,7 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
     follow_last = min(m.shape[0] - 1, int(round(follow_seconds * fps))) if fps > 0 else 0
     # a tall person is fitted in images shrunk by a whole factor k (exact mapping)
     full_size, user = (m.shape[2], m.shape[1]), dict(fixed)
+    whole = m
     factor = max(1, int(np.ceil((hi[1] - lo[1] + 1) / max_height)))
     if factor > 1:
         m = _shrink(m[:follow_last + 1], factor)
@@ -760,6 +905,22 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
     p = _polish_scale(problem, p)
     del problem.pairs[1:]
     camera = problem.camera(p)
+
+    # 5. the whole clip: pairs spread over it, matched under the chosen view,
+    # then the view fitted to all of them
+    if clip_samples and whole.shape[0] > frames:
+        vi = np.unique(np.round(np.linspace(0, whole.shape[0] - 1, clip_samples)).astype(int))
+        stack = _shrink(whole[vi], factor) if factor > 1 else whole[vi]
+        clip_window = _Window(stack, size)
+        spread = _Segment(stack, reference, clip_window, fps=fps, frames=vi,
+                          max_speed=max_speed)
+        if spread.usable:
+            _, path = spread.match(camera, body, clip_window)
+            clip = _Clip(spread, path, body, clip_window, size)
+            better = _clip_view(clip, camera, fixed, elevations)
+            if better is not None:
+                camera = better
+                p = problem.params(camera)
     final = CameraHypothesis(_enlarged(camera, factor, full_size, user), float(problem.score(p)),
                              segment.match(camera, body, window)[0] if segment is not None
                              else float("nan"), origin)

@@ -16,6 +16,7 @@ from sportsreg.core.motion import Motion, sample_at
 from sportsreg.core.silhouette import (Observation, project_capsules, render_mask,
                                        silhouette_distance)
 from sportsreg.core.skeleton import Skeleton
+from sportsreg.core.synth import performer_motion
 
 REPO = Path(__file__).resolve().parents[2]
 MOCAP = Path(os.environ.get("SPORTSREG_SHARED", REPO.parent / "shared")) / "data" / "mocap"
@@ -177,6 +178,34 @@ def test_recovers_a_known_camera_on_golf(view, azimuth):
     assert fit.fixed == ()
 
 
+@pytest.mark.parametrize("joints,axis,deg,azimuth", [
+    (("LeftUpLeg", "RightUpLeg"), 0, 20.0, 0.0),   # legs apart at the start, side on
+    (("LowerBack",), 1, 25.0, -90.0),              # the back bent at the start, face-on
+])
+def test_the_whole_clip_corrects_a_start_unlike_the_reference(joints, axis, deg, azimuth):
+    # the performer starts in another posture than the reference's (held for 10
+    # frames, gone by frame 20), then moves as the reference does
+    ref = _take("golf_cmu64_01.bvh")
+    fps = 25.0
+    n = int(ref.n_frames / ref.fps * fps)
+    t = np.arange(n)
+    dev = np.zeros((n, ref.skeleton.n_joints, 3))
+    for j in joints:
+        dev[:, ref.skeleton.names.index(j), axis] = np.radians(deg) * np.clip((20 - t) / 10, 0, 1)
+    perf = performer_motion(ref, t * ref.fps / fps, video_fps=fps, deviations=dev)
+    truth = Camera(azimuth, 5.0, 100.0, (0.0, 0.0), (320, 240)).looking_at(
+        ref.root[0] + [0.0, 0.0, -0.15])
+    masks = _render(perf, truth, fps=fps, n=n)
+    first = estimate_camera(masks, ref, fps=fps, rng=0, clip_samples=0).camera
+    # from the first frames and the segment alone the view is well off
+    assert (_az_error(first.azimuth, azimuth) > 10.0 or abs(first.elevation - 5.0) > 15.0
+            or abs(first.scale / truth.scale - 1) > 0.05), first
+    cam = estimate_camera(masks, ref, fps=fps, rng=0).camera
+    assert _az_error(cam.azimuth, azimuth) < 2.0, cam
+    assert abs(cam.elevation - 5.0) < 3.0, cam
+    assert abs(cam.scale / truth.scale - 1) < 0.015, cam
+
+
 def test_twin_is_resolved_by_the_motion_that_follows():
     """Static frames are exactly ambiguous (front vs back); the right arm's rise decides."""
     m = _toy_motion(raise_right=1, raise_left=0)
@@ -308,6 +337,7 @@ def test_nan_masks_name_the_frame(toy):
     ({"scale": -3.0}, "scale"), ({"scale": "big"}, "scale"),
     ({"offset": (1.0,)}, "offset"), ({"offset": (1.0, np.inf)}, "offset"),
     ({"fps": 0.0}, "fps"), ({"body": "capsules"}, "body"),
+    ({"clip_samples": 1}, "clip_samples"), ({"clip_samples": -2}, "clip_samples"),
 ])
 def test_bad_options_name_the_parameter(toy, kwargs, word):
     m, body, masks = toy
