@@ -194,3 +194,27 @@ def test_deviated_init_is_corrected(golf):
     init_err, best_err = np.array(init_err), np.array(best_err)
     assert np.all(best_err < init_err), (init_err, best_err)
     assert np.mean(init_err - best_err) > 1.0, (init_err, best_err)
+
+
+def test_a_bent_trunk_is_turned_back_with_the_arms(golf):
+    # the initial posture has the trunk bent 20° in the image plane, carrying the
+    # head and both arms with it; the rest is the truth
+    m, body, cam = golf
+    torso = body.names.index("torso")
+    j = body.joint[torso]
+    bend = rot.axis_angle_to_matrix(cam.rotation[2] * np.radians(20.0))
+    init_err, torso_err, err = [], [], []
+    for t in (100, 250, 330):
+        obs, local, root, truth = _frame(golf, t)
+        g, _ = m.skeleton.forward_kinematics(local, root)
+        init_local = local.copy()
+        init_local[j] = g[m.skeleton.parents[j]].T @ bend @ g[j]
+        gi, xi = m.skeleton.forward_kinematics(init_local, root)
+        init_err.append(body.posture_error(body.part_frames(gi, xi)[0], truth).mean())
+        cands, _ = frame_candidates(obs, cam, body, init_local, root, SMALL, rng=1)
+        e = body.posture_error(cands.part_rotations[0], truth)
+        torso_err.append(e[torso])
+        err.append(e.mean())
+    # moving the trunk alone (BP's part-by-part moves) left it 13-17° off
+    assert np.mean(torso_err) < 8.0, torso_err
+    assert np.mean(init_err) - np.mean(err) > 1.5, (init_err, err)
