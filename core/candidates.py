@@ -15,6 +15,7 @@ each part's axis where its samples project, with the reference's depth sign;
 the others flip the depth of n parts about their parent joints, n = 1, 2, ...
 """
 
+import dataclasses
 import itertools
 from dataclasses import dataclass
 
@@ -25,7 +26,7 @@ from . import silhouette as sil
 from .errors import InputError
 
 __all__ = ["BPParams", "PartBeliefs", "Candidates", "estimate_parts", "posture_candidates",
-           "frame_candidates", "PRESETS"]
+           "frame_candidates", "widened_prior", "PRESETS"]
 
 
 @dataclass(frozen=True)
@@ -57,6 +58,14 @@ class BPParams:
     prior_deg : s.d. of a Gaussian prior on each part's turn away from its
         initial pose (beyond the paper: it seeks the smallest correction that
         explains the image, in the spirit of minimising E_D; 0 disables it).
+    prior_widen, prior_widen_max : the prior widens for a frame whose initial
+        posture fits its silhouette badly: prior_deg is multiplied by the
+        region mismatch |S xor S'| / |S'| of the initial posture over
+        `prior_widen`, between 1 and `prior_widen_max` (0: a fixed prior).
+        A tight prior is right for a performer close to the expert and wrong
+        for one far from it; the mismatch tells them apart (on the bench, at
+        the true C, a median of 0.27-0.31 on the real golf takes and
+        0.56-0.65 on the ±20° deviated renders).
     """
 
     samples: int = 300
@@ -73,6 +82,8 @@ class BPParams:
     flip_min_deg: float = 6.0
     occluded_visible: float = 0.05
     prior_deg: float = 12.0
+    prior_widen: float = 0.3
+    prior_widen_max: float = 2.0
     chain_samples: int = 150
     chain_deg: float = 15.0
     chain_rounds: int = 2
@@ -92,10 +103,13 @@ class BPParams:
             if not (np.isfinite(v) and lo <= v <= hi) or (name in ("lam", "a0") and v == 0):
                 raise InputError(f"BP parameter {name} must be in ({lo}, {hi}], got {v!r}")
         for name in ("sigma0", "rot_std0", "rot_std_min", "temperature", "chamfer_weight",
-                     "flip_min_deg", "prior_deg", "chain_deg", "min_gain"):
+                     "flip_min_deg", "prior_deg", "chain_deg", "min_gain", "prior_widen"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0) or (name in ("sigma0", "temperature") and v == 0):
                 raise InputError(f"BP parameter {name} must be a positive number, got {v!r}")
+        if not (np.isfinite(self.prior_widen_max) and self.prior_widen_max >= 1):
+            raise InputError(f"BP parameter prior_widen_max must be a number >= 1, got "
+                             f"{self.prior_widen_max!r}")
 
 
 PRESETS = {
@@ -663,6 +677,18 @@ def _depth(projected, length, ref_depth, *, length_px, sigma_px, sigma_deg):
     return d[np.arange(len(length)), np.argmin(fit + prior, axis=1)]
 
 
+def widened_prior(params, obs, camera, body, local_rotations, root):
+    """`params` with prior_deg widened by the initial posture's mismatch (BPParams)."""
+    if params.prior_widen <= 0 or params.prior_deg <= 0:
+        return params
+    g, x = body.skeleton.forward_kinematics(local_rotations, root)
+    ends, radius = sil.project_capsules(body, g, x, camera)
+    mismatch = np.count_nonzero(sil.render_mask(ends, radius, camera.size) ^ obs.mask) / obs.area
+    factor = float(np.clip(mismatch / params.prior_widen, 1.0, params.prior_widen_max))
+    return params if factor == 1.0 else dataclasses.replace(params,
+                                                              prior_deg=params.prior_deg * factor)
+
+
 def frame_candidates(obs, camera, body, local_rotations, root, params=None, *, previous=None,
                      rng=None):
     """Stage 3 for one frame: BP from the reference posture, then candidates.
@@ -678,7 +704,7 @@ def frame_candidates(obs, camera, body, local_rotations, root, params=None, *, p
     -------
     (Candidates, PartBeliefs)
     """
-    params = params or BPParams()
+    params = widened_prior(params or BPParams(), obs, camera, body, local_rotations, root)
     g, x = body.skeleton.forward_kinematics(local_rotations, root)
     geometry = body.part_geometry(g, x)
     r0, o0 = body.part_frames(g, x)

@@ -1,5 +1,6 @@
 """core.candidates: BP parameters, frame_candidates on core-rendered golf frames."""
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +11,7 @@ from sportsreg.core import silhouette as sil
 from sportsreg.core.body import Body
 from sportsreg.core.bvh import read_bvh
 from sportsreg.core.camera import Camera
-from sportsreg.core.candidates import BPParams, frame_candidates
+from sportsreg.core.candidates import BPParams, frame_candidates, widened_prior
 from sportsreg.core.errors import InputError
 
 REPO = Path(__file__).resolve().parents[2]
@@ -34,7 +35,7 @@ def test_defaults_are_the_papers():
     ("lam", 0.0), ("lam", 1.5), ("lam", float("nan")), ("lam", -0.1),
     ("a0", 0.0), ("neighbour_fraction", 1.2),
     ("sigma0", 0.0), ("temperature", float("nan")), ("rot_std0", -1.0),
-    ("prior_deg", float("inf")),
+    ("prior_deg", float("inf")), ("prior_widen", -0.1), ("prior_widen_max", 0.5),
 ])
 def test_bad_parameters_name_themselves(name, value):
     with pytest.raises(InputError, match=name):
@@ -62,6 +63,15 @@ def _frame(golf, t):
     ends, radius = sil.project_capsules(body, g, x, cam)
     obs = sil.Observation.from_mask(sil.render_mask(ends, radius, cam.size))
     return obs, local, root, body.part_frames(g, x)[0]
+
+
+def _turned(rng, truth, deg, *, signs=False):
+    """(P, 3, 3) part rotations: each of `truth` turned by `deg` about a random axis."""
+    axis = rng.normal(size=(len(truth), 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    if signs:
+        axis *= rng.choice([-1.0, 1.0], len(truth))[:, None]
+    return rot.axis_angle_to_matrix(axis * np.radians(deg)) @ truth
 
 
 @pytest.fixture(scope="module")
@@ -183,10 +193,7 @@ def test_deviated_init_is_corrected(golf):
     init_err, best_err = [], []
     for t in (100, 250, 330):
         obs, local, root, truth = _frame(golf, t)
-        axis = rng.normal(size=(body.n_parts, 3))
-        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
-        sign = rng.choice([-1.0, 1.0], body.n_parts)
-        start = rot.axis_angle_to_matrix(axis * sign[:, None] * np.radians(15.0)) @ truth
+        start = _turned(rng, truth, 15.0, signs=True)
         init_local = body.pose_parts(local, start)
         cands, _ = frame_candidates(obs, cam, body, init_local, root, SMALL, rng=1)
         init_err.append(body.posture_error(start, truth).mean())
@@ -218,3 +225,33 @@ def test_a_bent_trunk_is_turned_back_with_the_arms(golf):
     # moving the trunk alone (BP's part-by-part moves) left it 13-17° off
     assert np.mean(torso_err) < 8.0, torso_err
     assert np.mean(init_err) - np.mean(err) > 1.5, (init_err, err)
+
+
+def test_the_prior_widens_only_for_a_posture_that_fits_badly(golf):
+    m, body, cam = golf
+    obs, local, root, truth = _frame(golf, 250)
+    params = BPParams(samples=40, iterations=6, prior_widen=0.3, prior_widen_max=2.0)
+    # the initial posture is the truth: it fits, the prior stays
+    assert widened_prior(params, obs, cam, body, local, root) is params
+    # every part turned 20°: it fits badly, the prior widens up to the cap
+    start = _turned(np.random.default_rng(2), truth, 20.0)
+    wide = widened_prior(params, obs, cam, body, body.pose_parts(local, start), root)
+    assert params.prior_deg < wide.prior_deg <= 2.0 * params.prior_deg
+    assert dataclasses.replace(wide, prior_deg=params.prior_deg) == params
+    # off: never
+    off = dataclasses.replace(params, prior_widen=0.0)
+    assert widened_prior(off, obs, cam, body, body.pose_parts(local, start), root) is off
+
+
+def test_a_widened_prior_corrects_a_badly_fitting_start_further(golf):
+    m, body, cam = golf
+    rng = np.random.default_rng(5)
+    fixed, widened = [], []
+    for t in (100, 250, 330):
+        obs, local, root, truth = _frame(golf, t)
+        init_local = body.pose_parts(local, _turned(rng, truth, 20.0))
+        for out, widen in ((fixed, 0.0), (widened, 0.3)):
+            params = BPParams(samples=40, iterations=6, prior_widen=widen)
+            cands, _ = frame_candidates(obs, cam, body, init_local, root, params, rng=1)
+            out.append(body.posture_error(cands.part_rotations, truth[None]).mean(-1).min())
+    assert np.mean(widened) < np.mean(fixed) - 0.3, (fixed, widened)
