@@ -90,6 +90,18 @@ class RefineParams:
     alpha_deg, joint, smooth, lag, min_speed, min_gap
         The turn test of :class:`.boundaries.BoundaryParams`, used for the
         reference boundaries and (as α') for the performer's.
+    stage2_contender, contender_ratio : bool, float >= 1
+        Beyond the paper: where every turning frame is unlike the reference
+        boundary's posture, the frame stage 2 matched to the boundary is
+        taken instead: when the turning frames' candidates nearest the
+        reference posture are all more than `contender_ratio` times as far
+        from it (d_B) as stage 2's frame's nearest. Where the candidates'
+        wrist track is noisy (an arm over the torso, seen side on) the
+        sequences can turn only away from the true boundary; eq. 12 then
+        takes a wrong turn (golf_warp_side's top of the backswing: 14 frames
+        late and 56° unlike the reference posture, against 4 frames and
+        6.6° at stage 2's frame; on the bench's real takes the ratio stays
+        under 2.5). False: eq. 12 over the turns only.
     """
 
     lam: float = 0.5
@@ -104,12 +116,18 @@ class RefineParams:
     lag: float = BoundaryParams.lag
     min_speed: float = BoundaryParams.min_speed
     min_gap: float = BoundaryParams.min_gap
+    stage2_contender: bool = True
+    contender_ratio: float = 3.0
 
     def __post_init__(self):
+        if not isinstance(self.stage2_contender, (bool, np.bool_)):
+            raise InputError(f"stage2_contender must be True or False, got "
+                             f"{self.stage2_contender!r}")
         _check_number("lam", self.lam, low=0.0)
         _check_number("slope_weight", self.slope_weight, low=0.0)
         _check_number("window", self.window, low=1.0)
         _check_number("omega", self.omega, low=0.0)
+        _check_number("contender_ratio", self.contender_ratio, low=1.0)
         for name in ("band", "sequences"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
@@ -296,7 +314,8 @@ def performer_boundaries(boundaries_ref, C, cand_rot, valid, cand_pos, ref_rot, 
     3. in each sequence, the frames where the watched joint's track (from
        ``cand_pos``) turns by more than α' (:func:`.boundaries.turn_peaks`);
     4. eq. 12: of those, the one whose candidate is closest by d_B to the
-       reference posture ``B_t_b``.
+       reference posture ``B_t_b``; with ``params.stage2_contender``, ``t'_0``
+       instead when every turning frame is far less like ``B_t_b``.
 
     When no sequence turns inside the window, the frame of the window whose
     closest candidate is closest to ``B_t_b`` is taken, with a
@@ -383,7 +402,17 @@ def performer_boundaries(boundaries_ref, C, cand_rot, valid, cand_pos, ref_rot, 
         if s_idx.size:
             picked = cand_rot[frames[f_idx], paths[s_idx, f_idx]]
             d = _mean_db(body, ref_rot[tb], picked)
-            vb.append(int(frames[f_idx[np.argmin(d)]]))      # eq. 12
+            found = int(frames[f_idx[np.argmin(d)]])         # eq. 12
+            if p.stage2_contender and found != centre:
+                # each frame by its candidate nearest the reference posture
+                turned = np.unique(frames[f_idx])
+                near = np.where(valid[turned], _mean_db(body, ref_rot[tb], cand_rot[turned]),
+                                np.inf).min(axis=1)
+                d0 = np.where(valid[centre], _mean_db(body, ref_rot[tb], cand_rot[centre]),
+                              np.inf).min()
+                if near.min() > p.contender_ratio * d0:
+                    found = int(centre)
+            vb.append(found)
         else:
             win = np.arange(a, e + 1)
             d = _mean_db(body, ref_rot[tb], cand_rot[win])

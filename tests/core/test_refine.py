@@ -308,6 +308,31 @@ def test_performer_boundary_by_eq12():
     assert 9 <= vb[1] <= 11
 
 
+def test_stage2_frame_wins_when_every_turn_is_unlike_the_reference():
+    body, cand_rot, valid, pos, bent = _two_arm_candidates()
+    t = np.arange(21)
+    pos[:, 0, 4, 0] = 0.1 * t                   # candidate 0 never turns; it is at rest
+    away = np.abs(t - 10) > 1                   # about frame 10 only, bent elsewhere
+    cand_rot[away, 0, 2] = rot.axis_rotation("Y", np.pi / 2)
+    C = 2 * np.arange(21)                       # stage 2 puts t_b = 20 at video frame 10
+    ref_rot = np.tile(np.eye(3), (41, 3, 1, 1))  # the reference at the boundary: at rest
+    kw = dict(body=body, fps=10.0)
+
+    def found(ref, **extra):
+        params = RefineParams(smooth=0.0, lag=0.1, min_speed=0.05, alpha_deg=60.0,
+                              omega=0.5, sequences=2, **extra)
+        return performer_boundaries([0, 20, 40], C, cand_rot, valid, pos, ref, params=params,
+                                    **kw)[0].tolist()
+    # only candidate 1 turns (at 8), where no candidate is within 30° of the
+    # reference posture; frame 10 has the rest pose itself
+    assert found(ref_rot, stage2_contender=False) == [0, 8, 20]     # eq. 12 alone
+    assert found(ref_rot) == [0, 10, 20]
+    # a reference bent as candidate 1 at the boundary: the turn is its posture
+    bent_ref = ref_rot.copy()
+    bent_ref[20, 2] = bent
+    assert found(bent_ref) == [0, 8, 20]
+
+
 def test_open_ended_correspondence_pins_its_own_ends():
     body, ref_rot, cand_rot, valid, _ = _tiny_inputs()
     C = np.array([3, 6, 9, 12, 14, 16])          # stage 2 left the ends open
@@ -518,6 +543,7 @@ def test_speed_of_the_dp():
     ("omega", -3.0), ("omega", float("nan")), ("sequences", 0), ("alpha_deg", float("nan")),
     ("alpha_deg", 200.0), ("slope_weight", -0.5), ("slope_weight", float("nan")),
     ("lag", 0.0), ("smooth", -0.1), ("min_speed", float("inf")), ("joint", ""),
+    ("contender_ratio", 0.5), ("contender_ratio", float("nan")), ("stage2_contender", 1),
 ])
 def test_bad_params_name_the_parameter(field, value):
     with pytest.raises(InputError, match=field):
