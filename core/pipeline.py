@@ -354,26 +354,25 @@ def _worker_init():
 def _stage3_chunk(args):
     """Stage 3 over consecutive video frames (one work unit)."""
     (frames, masks, postures, camera, body, params, seed, reverse) = args
-    previous, previous_d = None, np.inf
+    previous = None
     order = range(len(frames) - 1, -1, -1) if reverse else range(len(frames))
     res = [None] * len(frames)
+
+    def fit(posture, obs):
+        ends, radius = sil.project_capsules(body, *body.skeleton.forward_kinematics(*posture),
+                                            camera)
+        return sil.silhouette_distance(sil.render_mask(ends, radius, camera.size), obs)
+
     for i in order:
         obs = sil.Observation.from_mask(masks[i])
         local, root = postures[i]
-        prev = None
-        if previous is not None:
-            # §10: fall back on the previous frame when the reference is far off
-            g, x = body.skeleton.forward_kinematics(local, root)
-            ends, radius = sil.project_capsules(body, g, x, camera)
-            d_ref = sil.silhouette_distance(sil.render_mask(ends, radius, camera.size), obs)
-            if d_ref > previous_d + 0.05:
-                prev = previous
+        # §10: fall back on the previous frame's result when the reference is far
+        # off, both scored on this frame's silhouette
+        prev = previous if (previous is not None and
+                            fit((local, root), obs) > fit(previous, obs) + 0.05) else None
         cands, beliefs = frame_candidates(obs, camera, body, local, root, params,
                                           previous=prev, rng=[seed, int(frames[i])])
-        ends, radius = sil.project_capsules(body, *body.skeleton.forward_kinematics(
-            cands.local_rotations[0], cands.root[0]), camera)
-        d0 = sil.silhouette_distance(sil.render_mask(ends, radius, camera.size), obs)
-        previous, previous_d = (cands.local_rotations[0], cands.root[0]), d0
+        previous = (cands.local_rotations[0], cands.root[0])
         res[i] = (cands, beliefs.occluded)
     return res
 

@@ -197,3 +197,37 @@ def test_register_finds_the_global_turn(case):
     assert abs(r.yaw_deg - (-60.0)) <= 5.0, r.yaw_deg
     truth = 4 * np.arange(len(masks))
     assert np.abs(r.C - truth).mean() <= 3, r.C
+
+
+def test_stage3_falls_back_on_the_previous_frame_only_when_it_fits_better_here(monkeypatch):
+    from sportsreg.core import pipeline, rotations
+    from sportsreg.core.bvh import read_bvh
+    from sportsreg.core.camera import Camera
+    from mocap import SAMPLE
+    m = read_bvh(SAMPLE, scale=0.05644)
+    body = Body.from_skeleton(m.skeleton)
+    cam = Camera(azimuth=0, elevation=0, scale=70.0, size=(120, 160)).looking_at(m.root[0])
+    frames = np.array([0, 330, 331])             # address, then far into the swing
+    g, x = m.frames(frames).forward_kinematics()
+    ends, radius = sil.project_capsules(body, g, x, cam)
+    masks = sil.render_masks(ends, radius, cam.size)
+    # the reference at frame 330 is off (the arms turned); at 331 it is far off
+    off = m.rotations[frames].copy()
+    for name, deg in (("RightArm", 25.0), ("LeftArm", -25.0)):
+        j = m.skeleton.names.index(name)
+        off[1, j] = off[1, j] @ rotations.axis_rotation("Y", np.radians(deg))
+        off[2, j] = off[2, j] @ rotations.axis_rotation("Y", np.radians(4 * deg))
+    postures = [(off[k], m.root[frames[k]]) for k in range(3)]
+    seen = []
+    real = pipeline.frame_candidates
+
+    def spy(*args, previous=None, **kw):
+        seen.append(previous is not None)
+        return real(*args, previous=previous, **kw)
+    monkeypatch.setattr(pipeline, "frame_candidates", spy)
+    pipeline._stage3_chunk((frames, masks, postures, cam, body, BPParams(samples=20, iterations=2),
+                            0, False))
+    # frame 330: the address result fits it worse than the off reference does
+    # (it fitted its own frame well, which is not the question); frame 331: the
+    # result at 330, a frame before, fits better than the far-off reference
+    assert seen == [False, False, True]
