@@ -533,15 +533,17 @@ class _Clip:
         self.body, self.window, self.size = body, window, size
         self.g, self.x = segment.g[path], segment.x[path]
         self.obs = segment.obs
-        self.box, self.centroid, clear = [], [], []
+        # per pair, in window pixels: the mask's box centre and centroid; its
+        # height; whether it keeps clear of the image border (in image pixels)
+        self.centre, self.centroid, self.height, clear = [], [], [], []
         for o in self.obs:
             lo, hi = _mask_box(o.mask)
-            self.box.append((lo + hi) / 2.0)
             ys, xs = np.nonzero(o.mask)
+            self.centre.append((lo + hi) / 2.0)
             self.centroid.append(np.array([xs.mean(), ys.mean()]))
+            self.height.append(hi[1] - lo[1] + 1.0)
             lo, hi = lo + window.shift, hi + window.shift
             clear.append(lo.min() > 0 and hi[0] < size[0] - 1 and hi[1] < size[1] - 1)
-            self.box[-1] = (self.box[-1], hi[1] - lo[1] + 1.0)
         self.clear = np.array(clear)
         self.evaluations = 0
 
@@ -554,8 +556,8 @@ class _Clip:
         if not self.clear.any():
             return float("nan")
         ratio = []
-        for (ends, radius), (_, height), ok in zip(self._projected(az, el, 1.0), self.box,
-                                                   self.clear):
+        for (ends, radius), height, ok in zip(self._projected(az, el, 1.0), self.height,
+                                              self.clear):
             if ok:
                 lo, hi = _extent(ends, radius)
                 ratio.append(height / max(hi[1] - lo[1], 1e-6))
@@ -565,8 +567,8 @@ class _Clip:
         """-> (mean d_S over the pairs, (2,) median image offset of the world origin)."""
         self.evaluations += 1
         total, offsets = 0.0, []
-        for (ends, radius), (centre, _), mid, obs in zip(self._projected(az, el, scale),
-                                                         self.box, self.centroid, self.obs):
+        for (ends, radius), centre, mid, obs in zip(self._projected(az, el, scale),
+                                                    self.centre, self.centroid, self.obs):
             lo, hi = _extent(ends, radius)
             shift = centre - (lo + hi) / 2.0
             m = render_mask(ends + shift, radius, self.window.size)
