@@ -552,9 +552,7 @@ class _Clip:
         return [project_capsules(self.body, g, x, cam) for g, x in zip(self.g, self.x)]
 
     def scale(self, az, el):
-        """Median height ratio at view (az, el) -> pixels per metre (NaN: no clear pair)."""
-        if not self.clear.any():
-            return float("nan")
+        """Median height ratio at view (az, el) -> pixels per metre (needs a clear pair)."""
         ratio = []
         for (ends, radius), height, ok in zip(self._projected(az, el, 1.0), self.height,
                                               self.clear):
@@ -591,36 +589,29 @@ def _clip_view(clip, camera, fixed, elevations, *, span=30.0, step=10.0):
     user's). None when no pair keeps clear of the image border and the scale
     is not fixed.
     """
-    az0 = camera.azimuth
+    if "scale" not in fixed and not clip.clear.any():
+        return None
 
     def view(az, el):
         el = float(np.clip(el, *_ELEVATION_LIMITS))
         s = fixed.get("scale") or clip.scale(az, el)
-        if not np.isfinite(s):
-            return None
         d, off = clip.score(az, el, s)
         return d, az, el, s, off
 
     azs = ([fixed["azimuth"]] if "azimuth" in fixed
-           else list(az0 + np.arange(-span, span + 1e-9, step)))
+           else list(camera.azimuth + np.arange(-span, span + 1e-9, step)))
     els = ([fixed["elevation"]] if "elevation" in fixed
            else list(np.arange(min(elevations) - step, max(elevations) + step + 1e-9, step)))
-    found = [v for v in (view(a, e) for a in azs for e in els) if v is not None]
-    if not found:
-        return None
-    best = min(found, key=lambda v: v[0])
-    da = 0.0 if "azimuth" in fixed else 1.0
-    de = 0.0 if "elevation" in fixed else 1.0
+    best = min((view(a, e) for a in azs for e in els), key=lambda v: v[0])
     h = step / 2.0
     for _ in range(3):
+        moves_a = (0.0,) if "azimuth" in fixed else (-h, 0.0, h)
+        moves_e = (0.0,) if "elevation" in fixed else (-h, 0.0, h)
         centre = best
-        for sa in (-h, 0.0, h):
-            for se in (-h, 0.0, h):
-                if (sa * da, se * de) == (0.0, 0.0) or (sa and not da) or (se and not de):
-                    continue
-                v = view(centre[1] + sa, centre[2] + se)
-                if v is not None and v[0] < best[0]:
-                    best = v
+        for sa in moves_a:
+            for se in moves_e:
+                if sa or se:
+                    best = min(best, view(centre[1] + sa, centre[2] + se), key=lambda v: v[0])
         h /= 2.0
     _, az, el, s, off = best
     off = fixed.get("offset", tuple(off))
@@ -891,7 +882,7 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
     order = sorted(range(len(refined)), key=lambda k: (decide[k], refined[k][1]))
     chosen = order[0]
 
-    # 4. the chosen view refined over the first posture and the matched pairs
+    # (3, end) the chosen view refined over the first posture and the matched pairs
     p, _, origin = refined[chosen]
     if segment is not None:
         # one video sample per reference frame reached, past the start (the
@@ -908,7 +899,7 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
     del problem.pairs[1:]
     camera = problem.camera(p)
 
-    # 5. the whole clip: pairs spread over it, matched under the chosen view,
+    # 4. the whole clip: pairs spread over it, matched under the chosen view,
     # then the view fitted to all of them
     if clip_samples and whole.shape[0] > frames:
         vi = np.unique(np.round(np.linspace(0, whole.shape[0] - 1, clip_samples)).astype(int))
