@@ -6,7 +6,9 @@
    the vertical, then per video frame a translation and scale, found by
    sampling at the matched pairs, with the banded DP run before and after;
 3. posture candidates per video frame by belief propagation from the
-   reference posture T_t'(B_C(t')) (§6), frames split over worker processes;
+   reference posture T_t'(B_C(t')) (§6), with §10's fallback on a neighbouring
+   frame's result where the reference is far off; frames split over worker
+   processes;
 4. segment boundaries, candidate selection and refined C, posture errors (§7).
 
 Every stage also runs alone (see the modules); the same inputs and seed give
@@ -352,27 +354,39 @@ def _worker_init():
 
 
 def _stage3_chunk(args):
-    """Stage 3 over consecutive video frames (one work unit)."""
-    (frames, masks, postures, camera, body, params, seed, reverse) = args
-    previous = None
-    order = range(len(frames) - 1, -1, -1) if reverse else range(len(frames))
-    res = [None] * len(frames)
+    """Stage 3 over consecutive video frames (one work unit).
 
-    def fit(posture, obs):
+    §10's fallback chains the frames: a frame whose neighbour's result fits its
+    silhouette better than the reference does (by 0.05 of d_S, both scored on
+    this frame) gets that result as a second start. The chain runs outward from
+    the frame the reference fits best, so it has no time direction: `reverse`
+    only changes the order the frames are visited in, never a result.
+    """
+    (frames, masks, postures, camera, body, params, seed, reverse) = args
+    n = len(frames)
+    obs = [sil.Observation.from_mask(m) for m in masks]
+
+    def fit(posture, o):
         ends, radius = sil.project_capsules(body, *body.skeleton.forward_kinematics(*posture),
                                             camera)
-        return sil.silhouette_distance(sil.render_mask(ends, radius, camera.size), obs)
+        return sil.silhouette_distance(sil.render_mask(ends, radius, camera.size), o)
 
-    for i in order:
-        obs = sil.Observation.from_mask(masks[i])
-        local, root = postures[i]
-        # §10: fall back on the previous frame's result when the reference is far
-        # off, both scored on this frame's silhouette
-        prev = previous if (previous is not None and
-                            fit((local, root), obs) > fit(previous, obs) + 0.05) else None
-        cands, beliefs = frame_candidates(obs, camera, body, local, root, params,
+    own = [fit(postures[i], obs[i]) for i in range(n)]
+    anchor = int(np.argmin(own))
+    # (frame, the neighbour it may start from): the anchor, then each side outward
+    left = [(i, i + 1) for i in range(anchor - 1, -1, -1)]
+    right = [(i, i - 1) for i in range(anchor + 1, n)]
+    order = [(anchor, None)] + (right + left if reverse else left + right)
+    res = [None] * n
+    for i, j in order:
+        prev = None
+        if j is not None:
+            cands = res[j][0]
+            est = (cands.local_rotations[0], cands.root[0])
+            if own[i] > fit(est, obs[i]) + 0.05:
+                prev = est
+        cands, beliefs = frame_candidates(obs[i], camera, body, *postures[i], params,
                                           previous=prev, rng=[seed, int(frames[i])])
-        previous = (cands.local_rotations[0], cands.root[0])
         res[i] = (cands, beliefs.occluded)
     return res
 
@@ -416,7 +430,9 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     config : Config.
     progress : optional callable(stage: str, done: int, total: int).
     rng : int seed.
-    reverse : run stage 3 in reverse time order (the paper's §8.4 check).
+    reverse : visit stage 3's frames in reverse time order (the paper's §8.4
+        check); the fallback's chains have no time direction, so every
+        result is the same.
 
     Returns
     -------

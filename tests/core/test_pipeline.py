@@ -199,35 +199,68 @@ def test_register_finds_the_global_turn(case):
     assert np.abs(r.C - truth).mean() <= 3, r.C
 
 
-def test_stage3_falls_back_on_the_previous_frame_only_when_it_fits_better_here(monkeypatch):
-    from sportsreg.core import pipeline, rotations
+def _stage3_setup(frames, turns=(0.0, 25.0, 100.0)):
+    """Core renders of golf frames, and their postures with the arms turned by
+    `turns` (degrees, one per frame) as the reference."""
+    from sportsreg.core import rotations
     from sportsreg.core.bvh import read_bvh
     from sportsreg.core.camera import Camera
     from mocap import SAMPLE
     m = read_bvh(SAMPLE, scale=0.05644)
     body = Body.from_skeleton(m.skeleton)
     cam = Camera(azimuth=0, elevation=0, scale=70.0, size=(120, 160)).looking_at(m.root[0])
-    frames = np.array([0, 330, 331])             # address, then far into the swing
     g, x = m.frames(frames).forward_kinematics()
     ends, radius = sil.project_capsules(body, g, x, cam)
     masks = sil.render_masks(ends, radius, cam.size)
-    # the reference at frame 330 is off (the arms turned); at 331 it is far off
     off = m.rotations[frames].copy()
-    for name, deg in (("RightArm", 25.0), ("LeftArm", -25.0)):
-        j = m.skeleton.names.index(name)
-        off[1, j] = off[1, j] @ rotations.axis_rotation("Y", np.radians(deg))
-        off[2, j] = off[2, j] @ rotations.axis_rotation("Y", np.radians(4 * deg))
-    postures = [(off[k], m.root[frames[k]]) for k in range(3)]
+    for k, deg in enumerate(turns):
+        for name, sign in (("RightArm", 1.0), ("LeftArm", -1.0)):
+            j = m.skeleton.names.index(name)
+            off[k, j] = off[k, j] @ rotations.axis_rotation("Y", np.radians(sign * deg))
+    postures = [(off[k], m.root[frames[k]]) for k in range(len(frames))]
+    return masks, postures, cam, body
+
+
+def _spy_stage3(monkeypatch):
+    """-> list that records (frame, fell back?) for each frame_candidates call."""
+    from sportsreg.core import pipeline
     seen = []
     real = pipeline.frame_candidates
 
-    def spy(*args, previous=None, **kw):
-        seen.append(previous is not None)
-        return real(*args, previous=previous, **kw)
+    def spy(*args, previous=None, rng=None, **kw):
+        seen.append((rng[1], previous is not None))
+        return real(*args, previous=previous, rng=rng, **kw)
     monkeypatch.setattr(pipeline, "frame_candidates", spy)
+    return seen
+
+
+def test_stage3_falls_back_on_the_neighbour_only_when_it_fits_better_here(monkeypatch):
+    from sportsreg.core import pipeline
+    frames = np.array([0, 330, 331])             # address, then far into the swing
+    masks, postures, cam, body = _stage3_setup(frames)
+    seen = _spy_stage3(monkeypatch)
     pipeline._stage3_chunk((frames, masks, postures, cam, body, BPParams(samples=20, iterations=2),
                             0, False))
     # frame 330: the address result fits it worse than the off reference does
     # (it fitted its own frame well, which is not the question); frame 331: the
     # result at 330, a frame before, fits better than the far-off reference
-    assert seen == [False, False, True]
+    assert seen == [(0, False), (330, False), (331, True)]
+
+
+def test_stage3_chains_outward_from_the_best_fitting_frame_in_either_order(monkeypatch):
+    from sportsreg.core import pipeline
+    # the reference fits the middle frame exactly (address) and the others worse:
+    # the chain starts there and runs to both ends, whichever way frames are visited
+    frames = np.array([330, 0, 331])
+    masks, postures, cam, body = _stage3_setup(frames, turns=(25.0, 0.0, 100.0))
+    seen = _spy_stage3(monkeypatch)
+    args = (frames, masks, postures, cam, body, BPParams(samples=20, iterations=2), 0)
+    fwd = pipeline._stage3_chunk(args + (False,))
+    order, seen[:] = list(seen), []
+    rev = pipeline._stage3_chunk(args + (True,))
+    assert [f for f, _ in order] == [0, 330, 331]
+    assert [f for f, _ in seen] == [0, 331, 330]
+    assert sorted(order) == sorted(seen)
+    for (a, occ_a), (b, occ_b) in zip(fwd, rev):
+        np.testing.assert_array_equal(a.part_rotations, b.part_rotations)
+        np.testing.assert_array_equal(occ_a, occ_b)
