@@ -813,6 +813,11 @@ def evaluate(case, data, *, preset, rng=0, register=None, progress=None):
             "selected": mt.summary(selected),
             "no_articulation_true_C": mt.summary(true_eps),
             "no_articulation_dtw_C": mt.summary(base_dtw),
+            # where the clip runs past the reference (overhang), the frames the
+            # pipeline flags outside it, which have no expert posture to start from
+            **({"selected_inside": mt.summary(selected[reg.inside]),
+                "selected_outside": mt.summary(selected[~reg.inside])}
+               if 0 < reg.inside.sum() < n else {}),
         },
         "computed_vs_true_error": {**mt.error_agreement(reg.error_deg, true_eps),
                                    "computed_mean": float(np.mean(reg.error_deg)),
@@ -874,6 +879,11 @@ def format_case(fig):
             ("selected after stage 4", "selected"),
             ("no articulation, reference at true C", "no_articulation_true_C"),
             ("no articulation, at silhouette-DTW C", "no_articulation_dtw_C")]
+    if "selected_inside" in fig["posture_deg"]:
+        rows[2:2] = [(f"  frames flagged inside ({fig['posture_deg']['selected_inside']['n']})",
+                      "selected_inside"),
+                     (f"  flagged outside ({fig['posture_deg']['selected_outside']['n']})",
+                      "selected_outside")]
     for label, key in rows:
         s = fig["posture_deg"][key]
         lines.append(f"     {label:<36}{_f(s['mean'])} {_f(s['min'])} {_f(s['max'])} "

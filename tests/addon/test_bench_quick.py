@@ -135,13 +135,13 @@ def test_cache_is_reused_and_keyed_by_parameters(quick, capsys):
     assert bench.Case(**{**case.__dict__, "note": "another text"}).key() == case.key()
 
 
-def test_measures_read_zero_on_the_truth(quick):
-    """A stand-in registration that returns the truth scores (near) zero everywhere
-    but the no-articulation baselines, which measure the deviations put in."""
+def _oracle(quick, outside=0):
+    """The quick case and a stand-in registration that returns the truth, but for
+    the reference's posture on its last `outside` frames, flagged outside it."""
     case = bench.CASES[bench.QUICK[0]]
     folder = bench.prepare_case(case, quick.cache)
     data = bench._cut(bench.load_case(case, folder), None)
-    perf, ref = data["performer"], data["reference"]
+    perf = data["performer"]
 
     def oracle(reference, masks, *, camera, fps, config, progress, rng):
         body = Body.from_skeleton(reference.skeleton)
@@ -149,15 +149,25 @@ def test_measures_read_zero_on_the_truth(quick):
         ref_rot = bench.reference_part_rotations(reference, body, data["C_true"], 0.0)
         C = np.round(data["C_true"]).astype(int)
         n = len(masks)
+        inside = np.arange(n) < n - outside
+        sel_rot = np.where(inside[:, None, None, None], true_rot, ref_rot)
         return SimpleNamespace(
-            body=body, camera=camera, C=C, C_stage2=C, inside=np.ones(n, bool), yaw_deg=0.0,
+            body=body, camera=camera, C=C, C_stage2=C, inside=inside, yaw_deg=0.0,
             cand_part_rotations=np.stack([ref_rot, true_rot], 1),
-            cand_valid=np.ones((n, 2), bool), part_rotations=true_rot,
+            cand_valid=np.ones((n, 2), bool), part_rotations=sel_rot,
             positions=perf.positions(), error_deg=body.posture_error(ref_rot, true_rot).mean(-1),
             boundaries_video=np.array([0, n - 1]), boundaries_reference=np.array([0, C[-1]]),
             seconds={"stage2": 1.0, "stage3": 2.0, "stage4": 1.0, "total": 4.0})
+    return case, data, oracle
 
+
+def test_measures_read_zero_on_the_truth(quick):
+    """A stand-in registration that returns the truth scores (near) zero everywhere
+    but the no-articulation baselines, which measure the deviations put in."""
+    case, data, oracle = _oracle(quick)
+    ref = data["reference"]
     fig = bench.evaluate(case, data, preset="fast", register=oracle)
+    assert "selected_inside" not in fig["posture_deg"]
     assert fig["posture_deg"]["best_candidate"]["max"] < 1e-3
     assert fig["posture_deg"]["selected"]["max"] < 1e-3
     assert fig["joint_px"]["groups"]["all"]["mean"] < 1e-6
@@ -168,6 +178,20 @@ def test_measures_read_zero_on_the_truth(quick):
     assert 3.0 < fig["posture_deg"]["no_articulation_true_C"]["mean"] < 20.0
     assert fig["frames_per_second"]["total"] == pytest.approx(len(data["masks"]) / 4.0)
     assert fig["reference_frames"] == ref.n_frames == int(np.ceil(data["C_true"][-1])) + 1
+
+
+def test_selected_error_is_split_where_frames_are_flagged_outside(quick):
+    # the stand-in keeps the expert's posture on the 6 frames it flags outside
+    # the reference: the split puts all of the error there
+    case, data, oracle = _oracle(quick, outside=6)
+    fig = bench.evaluate(case, data, preset="fast", register=oracle)
+    p = fig["posture_deg"]
+    n = len(data["masks"])
+    assert (p["selected_inside"]["n"], p["selected_outside"]["n"]) == (n - 6, 6)
+    assert p["selected_inside"]["max"] < 1e-3 and p["selected_outside"]["mean"] > 3.0
+    assert p["selected"]["mean"] == pytest.approx(6 * p["selected_outside"]["mean"] / n)
+    text = bench.format_case(fig)
+    assert f"frames flagged inside ({n - 6})" in text and "flagged outside (6)" in text
 
 
 def test_face_and_side_views_from_the_shoulder_line(mocap_dir):
