@@ -430,9 +430,10 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     config : Config.
     progress : optional callable(stage: str, done: int, total: int).
     rng : int seed.
-    reverse : visit stage 3's frames in reverse time order (the paper's §8.4
-        check); the fallback's chains have no time direction, so every
-        result is the same.
+    reverse : the paper's §8.4 check: stage 3 visits its frames the other
+        way, each work unit's later frames before its earlier ones (after
+        the frame its chain starts from); the fallback's chains have no time
+        direction, so every result is the same.
 
     Returns
     -------
