@@ -9,7 +9,6 @@ are accurate; one test feeds the measures the truth itself and expects zeros.
 import json
 import math
 import time
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np

@@ -79,7 +79,7 @@ def result(case):
 def test_register_shapes(case, result):
     ref, masks, _ = case
     r = result
-    n, t = len(masks), ref.n_frames
+    n = len(masks)
     j, p = ref.skeleton.n_joints, r.body.n_parts
     k = r.cand_valid.shape[1]
     assert 1 <= k <= SMALL.candidates
