@@ -33,7 +33,7 @@ SAMPLE = os.path.join(REPO, "data", "sample", "golf_cmu64_01.bvh")
 def add_arguments(parser):
     parser.add_argument("suite", nargs="?", default=None,
                         choices=["silhouette", "registration", "segmentation", "reverse",
-                                 "workbench"],
+                                 "candidates", "workbench"],
                         help="what to measure (default: silhouette; registration with "
                         "--quick or --case)")
     parser.add_argument("--repeat", type=int, default=7,
@@ -132,6 +132,8 @@ def run(args):
         return silhouette_check.run(p.parse_args(["--json", args.json] if args.json else []))
     if args.suite == "reverse":
         return run_reverse(args)
+    if args.suite == "candidates":
+        return run_candidates(args)
     if not registration:
         return run_silhouette(args)
     if args.list:
@@ -1002,6 +1004,77 @@ def run_segmentation(args):
     allp = [c["plate"]["iou_mean"] for c in out["cases"].values()]
     alln = [c["no_plate"]["iou_mean"] for c in out["cases"].values()]
     print(f"  {'mean':<16} {np.mean(allp):>10.3f} {'':>6} {'':>6}   {np.mean(alln):>13.3f}")
+    if args.json:
+        write_json(args.json, out)
+    return 0
+
+
+def protocol_candidates(case, data, *, preset, rng=0, workers=0):
+    """The paper's §8.2 protocol on a synthetic case: stage 3 alone on every frame,
+    started from the reference at the true moment, so that the start differs from
+    the truth by the case's deviations only (stage 2's C plays no part).
+
+    Returns
+    -------
+    dict of (T',) float arrays, degrees against the truth: "best" (the best
+    candidate), "estimate" (the first candidate, BP's estimate) and "start".
+    """
+    from ..core.body import Body
+    from ..core.errors import InputError
+    from ..core.motion import sample_at
+    from ..core.pipeline import Config, _run_stage3, check_masks
+    if case.kind not in ("warp", "long"):
+        raise InputError(f"case {case.name} is a real take: the §8.2 protocol needs a "
+                         "synthetic case (warp or long), whose truth is the reference "
+                         "plus known deviations")
+    perf = data["performer"]
+    reference = _reference_for(data["reference"], perf)
+    body = Body.from_skeleton(reference.skeleton)
+    masks = check_masks(data["masks"], size=data["camera"].size)
+    start = sample_at(reference, data["C_true"])
+    params = Config(preset=preset).bp_params
+    chunk = 8
+    jobs = [(c, masks[c], [(start.rotations[t], start.root[t]) for t in c], data["camera"],
+             body, params, rng, False)
+            for c in np.array_split(np.arange(len(masks)), max(1, -(-len(masks) // chunk)))]
+    results = _run_stage3(jobs, workers or os.cpu_count() or 1, None, chunk, len(masks))
+    true_rot = true_part_rotations(perf, body)
+    g, x = start.forward_kinematics()
+    out = {"best": [], "estimate": [],
+           "start": body.posture_error(body.part_frames(g, x)[0], true_rot).mean(-1)}
+    for t, (cands, _) in enumerate(results):
+        err = body.posture_error(cands.part_rotations, true_rot[t][None]).mean(-1)
+        out["best"].append(err.min())
+        out["estimate"].append(err[0])
+    return {k: np.asarray(v, dtype=float) for k, v in out.items()}
+
+
+def run_candidates(args):
+    """§8.2: the best candidate of stage 3 started at the true moment."""
+    from ..core import metrics as mt
+    from ..core.io import write_json
+    names = list(args.case or ("golf_warp_side", "golf_warp_face"))
+    out = {"schema": BENCH_SCHEMA, "suite": "candidates", "git_commit": _git_commit(),
+           "cases": {}}
+    for name in names:
+        case = CASES[name]
+        folder = prepare_case(case, args.cache, log=lambda *a: None)
+        data = _cut(load_case(case, folder), args.frames)
+        preset = args.preset or case.preset
+        t0 = time.perf_counter()
+        err = protocol_candidates(case, data, preset=preset, rng=args.seed)
+        fig = {k: mt.summary(v) for k, v in err.items()}
+        fig.update(preset=preset, seconds=time.perf_counter() - t0)
+        out["cases"][name] = fig
+        print(f"{name}: stage 3 from the reference at the true moment (§8.2 protocol), "
+              f"preset {preset}, {fig['best']['n']} frames, degrees against the truth:")
+        for label, key in (("best candidate", "best"), ("BP estimate (first candidate)",
+                                                        "estimate"),
+                           ("start (the reference: the deviations)", "start")):
+            s = fig[key]
+            print(f"  {label:<40} mean {s['mean']:6.2f}  min {s['min']:6.2f}  max "
+                  f"{s['max']:6.2f}  sd {s['sd']:5.2f}")
+        print("  (paper, synthetic Taichi: mean 7, range 2-15, s.d. 2.6)", flush=True)
     if args.json:
         write_json(args.json, out)
     return 0

@@ -235,6 +235,49 @@ def test_part_conversion_is_identity_on_one_skeleton(mocap_dir):
                                np.tile(np.eye(3), (body.n_parts, 1, 1)), atol=1e-9)
 
 
+def test_protocol_starts_at_the_true_moment_and_reads_zero_on_the_truth(quick, monkeypatch):
+    # §8.2 protocol: stage 3 is handed the reference at the true moment; a stand-in
+    # that returns the truth as the only candidate scores zero, the start scores
+    # the deviations put in
+    case = bench.CASES[bench.QUICK[0]]
+    data = bench._cut(bench.load_case(case, bench.prepare_case(case, quick.cache)), None)
+    perf = data["performer"]
+    body = Body.from_skeleton(data["reference"].skeleton)
+    true_rot = bench.true_part_rotations(perf, body)
+    want = bench.reference_part_rotations(data["reference"], body, data["C_true"], 0.0)
+    seen = []
+
+    def stand_in(jobs, workers, progress, chunk, n_video):
+        out = []
+        for frames, _, postures, *_ in jobs:
+            for t, (local, root) in zip(frames, postures):
+                g, x = body.skeleton.forward_kinematics(local, root)
+                seen.append(np.abs(body.part_frames(g, x)[0] - want[t]).max())
+                out.append((SimpleNamespace(part_rotations=true_rot[t][None]), None))
+        return out
+    monkeypatch.setattr("sportsreg.core.pipeline._run_stage3", stand_in)
+    err = bench.protocol_candidates(case, data, preset="fast")
+    assert len(seen) == len(data["masks"]) and max(seen) < 1e-6
+    assert err["best"].max() < 1e-3 and err["estimate"].max() < 1e-3
+    assert 3.0 < err["start"].mean() < 20.0
+
+
+def test_protocol_stage3_corrects_part_of_the_deviations(quick):
+    case = bench.CASES[bench.QUICK[0]]
+    data = bench._cut(bench.load_case(case, bench.prepare_case(case, quick.cache)), None)
+    err = bench.protocol_candidates(case, data, preset="fast", workers=1)
+    assert np.all(err["best"] <= err["estimate"] + 1e-9)
+    # started at the true moment, the best candidate is nearer the truth than the start
+    assert err["best"].mean() < err["start"].mean() - 0.5, (err["best"].mean(),
+                                                             err["start"].mean())
+
+
+def test_protocol_refuses_a_real_take():
+    from sportsreg.core.errors import InputError
+    with pytest.raises(InputError, match="golf_take_02 is a real take"):
+        bench.protocol_candidates(bench.CASES["golf_take_02"], None, preset="fast")
+
+
 def test_unknown_case_is_named(tmp_path, capsys):
     rc = main(["bench", "--case", "no_such_case", "--cache", str(tmp_path)])
     assert rc == 1
