@@ -365,6 +365,14 @@ def view_azimuth(motion, view):
     return float((az + 180.0) % 360.0 - 180.0)
 
 
+def check_case_names(names):
+    """Raise InputError naming the `names` that are not bench cases."""
+    from ..core.errors import InputError
+    unknown = [n for n in names if n not in CASES]
+    if unknown:
+        raise InputError(f"no bench case {', '.join(unknown)} (cases: {', '.join(CASES)})")
+
+
 def _synthetic_performer(case, reference):
     """-> (performer Motion at the video rate, true C (T',)) for "warp" and "long"."""
     from ..core import synth
@@ -975,6 +983,7 @@ def run_segmentation(args):
     from ..core.video import open_video
     from .register import reference_prior
     names = list(args.case or SEGMENT_CASES)
+    check_case_names(names)
     out = {"schema": BENCH_SCHEMA, "suite": "segmentation", "git_commit": _git_commit(),
            "cases": {}}
     print("segmentation from the RGB video vs the true masks (IoU per frame)")
@@ -1009,6 +1018,14 @@ def run_segmentation(args):
     return 0
 
 
+def _check_synthetic(case):
+    from ..core.errors import InputError
+    if case.kind not in ("warp", "long"):
+        raise InputError(f"case {case.name} is a real take: the §8.2 protocol needs a "
+                         "synthetic case (warp or long), whose truth is the reference "
+                         "plus known deviations")
+
+
 def protocol_candidates(case, data, *, preset, rng=0, workers=0):
     """The paper's §8.2 protocol on a synthetic case: stage 3 alone on every frame,
     started from the reference at the true moment, so that the start differs from
@@ -1020,13 +1037,9 @@ def protocol_candidates(case, data, *, preset, rng=0, workers=0):
     candidate), "estimate" (the first candidate, BP's estimate) and "start".
     """
     from ..core.body import Body
-    from ..core.errors import InputError
     from ..core.motion import sample_at
     from ..core.pipeline import Config, _run_stage3, check_masks
-    if case.kind not in ("warp", "long"):
-        raise InputError(f"case {case.name} is a real take: the §8.2 protocol needs a "
-                         "synthetic case (warp or long), whose truth is the reference "
-                         "plus known deviations")
+    _check_synthetic(case)
     perf = data["performer"]
     reference = _reference_for(data["reference"], perf)
     body = Body.from_skeleton(reference.skeleton)
@@ -1054,6 +1067,9 @@ def run_candidates(args):
     from ..core import metrics as mt
     from ..core.io import write_json
     names = list(args.case or ("golf_warp_side", "golf_warp_face"))
+    check_case_names(names)
+    for name in names:
+        _check_synthetic(CASES[name])
     out = {"schema": BENCH_SCHEMA, "suite": "candidates", "git_commit": _git_commit(),
            "cases": {}}
     for name in names:
@@ -1085,6 +1101,7 @@ def run_reverse(args):
     from ..core.io import write_json
     from ..core.pipeline import Config, register
     names = list(args.case or ("golf_take_02",))
+    check_case_names(names)
     out = {"schema": BENCH_SCHEMA, "suite": "reverse", "git_commit": _git_commit(),
            "cases": {}}
     for name in names:
@@ -1144,9 +1161,7 @@ def run_suite(names, *, cache, preset=None, frames=None, json_path=None, rng=0, 
     """
     from ..core.errors import InputError
     from ..core.io import write_json
-    unknown = [n for n in names if n not in CASES]
-    if unknown:
-        raise InputError(f"no bench case {', '.join(unknown)} (cases: {', '.join(CASES)})")
+    check_case_names(names)
     if frames is not None and frames < 2:
         raise InputError(f"--frames must be at least 2, got {frames}")
     out = {"schema": BENCH_SCHEMA, "cpu_count": os.cpu_count(), "cache": os.fspath(cache),

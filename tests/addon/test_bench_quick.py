@@ -278,10 +278,19 @@ def test_protocol_refuses_a_real_take():
         bench.protocol_candidates(bench.CASES["golf_take_02"], None, preset="fast")
 
 
-def test_unknown_case_is_named(tmp_path, capsys):
-    rc = main(["bench", "--case", "no_such_case", "--cache", str(tmp_path)])
+@pytest.mark.parametrize("suite", [[], ["reverse"], ["candidates"], ["segmentation"]])
+def test_unknown_case_is_named(tmp_path, capsys, suite):
+    rc = main(["bench", *suite, "--case", "no_such_case", "--cache", str(tmp_path)])
     assert rc == 1
-    assert "no_such_case" in capsys.readouterr().err
+    assert "no bench case no_such_case" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # nothing rendered
+
+
+def test_protocol_refuses_a_real_take_before_rendering(tmp_path, capsys):
+    rc = main(["bench", "candidates", "--case", "golf_take_03", "--cache", str(tmp_path)])
+    assert rc == 1
+    assert "golf_take_03 is a real take" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
 
 
 def test_frames_limit_cuts_video_truth_and_reference(quick):
