@@ -545,7 +545,6 @@ class _Clip:
             lo, hi = lo + window.shift, hi + window.shift
             clear.append(lo.min() > 0 and hi[0] < size[0] - 1 and hi[1] < size[1] - 1)
         self.clear = np.array(clear)
-        self.evaluations = 0
 
     def _projected(self, az, el, scale):
         cam = Camera(az, el, scale, (0.0, 0.0), self.size)
@@ -563,7 +562,6 @@ class _Clip:
 
     def score(self, az, el, scale):
         """-> (mean d_S over the pairs, (2,) median image offset of the world origin)."""
-        self.evaluations += 1
         total, offsets = 0.0, []
         for (ends, radius), centre, mid, obs in zip(self._projected(az, el, scale),
                                                     self.centre, self.centroid, self.obs):
