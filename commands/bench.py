@@ -1038,19 +1038,16 @@ def protocol_candidates(case, data, *, preset, rng=0, workers=0):
     """
     from ..core.body import Body
     from ..core.motion import sample_at
-    from ..core.pipeline import Config, _run_stage3, check_masks
+    from ..core.pipeline import Config, check_masks, stage3
     _check_synthetic(case)
     perf = data["performer"]
     reference = _reference_for(data["reference"], perf)
     body = Body.from_skeleton(reference.skeleton)
     masks = check_masks(data["masks"], size=data["camera"].size)
     start = sample_at(reference, data["C_true"])
-    params = Config(preset=preset).bp_params
-    chunk = 8
-    jobs = [(c, masks[c], [(start.rotations[t], start.root[t]) for t in c], data["camera"],
-             body, params, rng, False)
-            for c in np.array_split(np.arange(len(masks)), max(1, -(-len(masks) // chunk)))]
-    results = _run_stage3(jobs, workers or os.cpu_count() or 1, None, chunk, len(masks))
+    config = Config(preset=preset)
+    results = stage3(masks, list(zip(start.rotations, start.root)), data["camera"], body,
+                     config.bp_params, seed=rng, workers=workers, chunk=config.chunk)
     true_rot = true_part_rotations(perf, body)
     g, x = start.forward_kinematics()
     out = {"best": [], "estimate": [],

@@ -36,7 +36,7 @@ from .framecost import FrameCost
 from .motion import Motion
 from .refine import RefineParams, Refinement, refine
 
-__all__ = ["Config", "Registration", "register", "check_masks", "transform_reference"]
+__all__ = ["Config", "Registration", "register", "stage3", "check_masks", "transform_reference"]
 
 
 @dataclass(frozen=True)
@@ -315,6 +315,29 @@ def _frame_camera(camera, scale, anchor_world):
                   camera.size)
 
 
+def stage3(masks, postures, camera, body, params, *, seed, workers=0, chunk=8, reverse=False,
+           progress=None):
+    """Posture candidates of every video frame, each from its initial posture.
+
+    masks : (T', H, W) bool; postures : T' (local rotations (J, 3, 3), root (3,)).
+    workers : processes (0: all cores; 1 inside Blender, whatever is asked).
+    chunk : frames per work unit (the results depend on it, not on `workers`).
+
+    Returns
+    -------
+    list of T' (Candidates, occluded (P,) bool)
+    """
+    n_video = len(masks)
+    chunks = [np.arange(s, min(s + chunk, n_video)) for s in range(0, n_video, chunk)]
+    jobs = [(c, masks[c], [postures[t] for t in c], camera, body, params, seed, reverse)
+            for c in chunks]
+    workers = workers or os.cpu_count() or 1
+    if "bpy" in sys.modules:
+        # inside Blender sys.executable is Blender itself: no worker processes
+        workers = 1
+    return _run_stage3(jobs, workers, progress, chunk, n_video)
+
+
 def _run_stage3(jobs, workers, progress, chunk, n_video):
     """Run the stage 3 work units, in worker processes when there are several cores."""
     from concurrent.futures.process import BrokenProcessPool
@@ -459,15 +482,8 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     cam = _frame_camera(camera, float(scale[0]), ref_t.root[C2[0]])
     postures = [_frame_posture(ref_t, C2[t], shift[t], scale[t], camera)
                 for t in range(n_video)]
-    chunks = [np.arange(s, min(s + config.chunk, n_video)) for s in range(0, n_video,
-                                                                          config.chunk)]
-    jobs = [(c, masks[c], [postures[t] for t in c], cam, body, params, rng, reverse)
-            for c in chunks]
-    workers = config.workers or os.cpu_count() or 1
-    if "bpy" in sys.modules:
-        # inside Blender sys.executable is Blender itself: no worker processes
-        workers = 1
-    results = _run_stage3(jobs, workers, progress, config.chunk, n_video)
+    results = stage3(masks, postures, cam, body, params, seed=rng, workers=config.workers,
+                     chunk=config.chunk, reverse=reverse, progress=progress)
     seconds["stage3"] = time.perf_counter() - t1
 
     # stage 4
