@@ -14,6 +14,11 @@ error) plus the selected candidate's error, the computed-vs-true error, the
 C error, speed per stage, and two baselines (plain DTW on silhouette
 features for C; the reference posture itself, "no articulation", for the
 posture). All figures also go to bench.json (``--json``).
+
+The other suites measure one stage alone on the same cases: ``segmentation``
+(IoU of the performer segmented from the RGB video), ``camera`` (stage 1's
+camera against the true one), ``candidates`` (stage 3 under the paper's §8.2
+protocol) and ``reverse`` (§8.4: stage 3 run backwards in time).
 """
 
 import dataclasses
@@ -32,8 +37,8 @@ SAMPLE = os.path.join(REPO, "data", "sample", "golf_cmu64_01.bvh")
 
 def add_arguments(parser):
     parser.add_argument("suite", nargs="?", default=None,
-                        choices=["silhouette", "registration", "segmentation", "reverse",
-                                 "candidates", "workbench"],
+                        choices=["silhouette", "registration", "segmentation", "camera",
+                                 "reverse", "candidates", "workbench"],
                         help="what to measure (default: silhouette; registration with "
                         "--quick or --case)")
     parser.add_argument("--repeat", type=int, default=7,
@@ -123,6 +128,8 @@ def run(args):
         args.suite is None and (args.quick or args.case or args.list))
     if args.suite == "segmentation":
         return run_segmentation(args)
+    if args.suite == "camera":
+        return run_camera(args)
     if args.suite == "workbench":
         # Blender's Workbench silhouettes of the capsule body vs core's rasteriser
         import argparse
@@ -968,8 +975,68 @@ def _json_safe(x):
 
 
 def _estimated(data, rng):
+    """Stage 1 on the case's masks, as `sportsreg register` runs it -> CameraFit."""
     from ..core.camera_fit import estimate_camera
-    return estimate_camera(data["masks"], data["reference"], fps=data["fps"], rng=rng).camera
+    return estimate_camera(data["masks"], data["reference"], fps=data["fps"], rng=rng)
+
+
+def camera_error(est, true):
+    """Estimated vs true Camera -> dict: azimuth and elevation error (degrees), scale error (%)."""
+    return {"azimuth_error_deg": float((est.azimuth - true.azimuth + 180) % 360 - 180),
+            "elevation_error_deg": float(est.elevation - true.elevation),
+            "scale_error_pct": float(100 * (est.scale / true.scale - 1))}
+
+
+CAMERA_TARGETS = {"azimuth_error_deg": 5.0, "scale_error_pct": 3.0}   # issue 5
+
+
+def run_camera(args):
+    """Stage 1 alone: the camera estimated from each case's silhouettes vs the true one.
+
+    Stage 1 takes the performer to start in the reference's first posture; an
+    open-begin case (the clip starts elsewhere in the reference) breaks that
+    assumption and is marked, and counted apart.
+    """
+    from ..core.io import write_json
+    names = list(args.case or SUITE)
+    check_case_names(names)
+    out = {"schema": BENCH_SCHEMA, "suite": "camera", "source": args.source,
+           "git_commit": _git_commit(), "targets": CAMERA_TARGETS, "cases": {}}
+    print(f"stage 1 (camera) from the {args.source}, estimated vs true; targets: azimuth "
+          f"within {CAMERA_TARGETS['azimuth_error_deg']:g} deg, scale within "
+          f"{CAMERA_TARGETS['scale_error_pct']:g} %")
+    print(f"  {'case':<16} {'azimuth':>8} {'elev.':>7} {'scale %':>8} {'s':>5}  note")
+    for name in names:
+        case = CASES[name]
+        folder = prepare_case(case, args.cache, log=lambda *a: None)
+        data = load_case(case, folder)
+        if args.source != "masks":
+            data = from_video(case, folder, data, plate=args.source != "video-noplate")
+        t0 = time.perf_counter()
+        fit = _estimated(data, args.seed)
+        fig = camera_error(fit.camera, data["camera"])
+        fig.update(seconds=time.perf_counter() - t0, ambiguous=fit.ambiguous,
+                   starts_elsewhere=bool(dict(case.config).get("open_begin")),
+                   met={k: abs(fig[k]) <= v for k, v in CAMERA_TARGETS.items()})
+        out["cases"][name] = fig
+        note = [k.split("_")[0] + " missed" for k, ok in fig["met"].items() if not ok]
+        if fig["starts_elsewhere"]:
+            note.append("open begin: starts elsewhere in the reference")
+        if fit.ambiguous:
+            note.append("flagged ambiguous")
+        print(f"  {name:<16} {fig['azimuth_error_deg']:>+8.2f} {fig['elevation_error_deg']:>+7.1f} "
+              f"{fig['scale_error_pct']:>+8.2f} {fig['seconds']:>5.1f}  {'; '.join(note)}",
+              flush=True)
+    for label, group in (("all cases", list(out["cases"].values())),
+                         ("cases that start as the reference does",
+                          [c for c in out["cases"].values() if not c["starts_elsewhere"]])):
+        if group:
+            print(f"  {label}: azimuth met on {sum(c['met']['azimuth_error_deg'] for c in group)}"
+                  f" of {len(group)}, scale on {sum(c['met']['scale_error_pct'] for c in group)}"
+                  f" of {len(group)}")
+    if args.json:
+        write_json(args.json, out)
+    return 0
 
 
 SEGMENT_CASES = ("golf_take_02", "golf_take_03", "golf_warp_side", "golf_warp_face")
@@ -1139,9 +1206,7 @@ def from_video(case, folder, data, *, plate=True, estimate=False, rng=0):
         masks = segment(frames, prior=reference_prior(data["reference"], data["camera"], n)).masks
     data = dict(data, masks=masks)
     if estimate:
-        from ..core.camera_fit import estimate_camera
-        data["register_camera"] = estimate_camera(masks, data["reference"], fps=data["fps"],
-                                                  rng=rng).camera
+        data["register_camera"] = _estimated(data, rng).camera
     return data
 
 
@@ -1174,16 +1239,13 @@ def run_suite(names, *, cache, preset=None, frames=None, json_path=None, rng=0, 
         if source != "masks" or estimate:
             data = from_video(case, folder, data, plate=source != "video-noplate",
                               estimate=estimate, rng=rng) if source != "masks" else dict(
-                data, register_camera=_estimated(data, rng))
+                data, register_camera=_estimated(data, rng).camera)
         fig = evaluate(case, data, preset=preset or case.preset, rng=rng, register=register,
                        progress=_progress(log))
         fig["folder"] = os.fspath(folder)
         fig["source"] = source
         if "register_camera" in data:
-            est, true = data["register_camera"], data["camera"]
-            fig["camera_estimate"] = {
-                "azimuth_error_deg": float((est.azimuth - true.azimuth + 180) % 360 - 180),
-                "scale_error_pct": float(100 * (est.scale / true.scale - 1))}
+            fig["camera_estimate"] = camera_error(data["register_camera"], data["camera"])
             log(f"   camera estimated: azimuth error {fig['camera_estimate']['azimuth_error_deg']:+.1f} "
                 f"deg, scale error {fig['camera_estimate']['scale_error_pct']:+.1f}%")
         fig["wall_seconds"] = time.perf_counter() - t

@@ -278,12 +278,40 @@ def test_protocol_refuses_a_real_take():
         bench.protocol_candidates(bench.CASES["golf_take_02"], None, preset="fast")
 
 
-@pytest.mark.parametrize("suite", [[], ["reverse"], ["candidates"], ["segmentation"]])
+@pytest.mark.parametrize("suite", [[], ["reverse"], ["candidates"], ["segmentation"],
+                                   ["camera"]])
 def test_unknown_case_is_named(tmp_path, capsys, suite):
     rc = main(["bench", *suite, "--case", "no_such_case", "--cache", str(tmp_path)])
     assert rc == 1
     assert "no bench case no_such_case" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())  # nothing rendered
+
+
+def test_camera_error_wraps_the_azimuth_and_is_relative_in_scale():
+    true = Camera(azimuth=358.0, elevation=5.0, scale=100.0, size=(320, 240))
+    est = Camera(azimuth=3.0, elevation=-2.5, scale=97.0, size=(320, 240))
+    err = bench.camera_error(est, true)
+    assert err["azimuth_error_deg"] == pytest.approx(5.0)
+    assert err["elevation_error_deg"] == pytest.approx(-7.5)
+    assert err["scale_error_pct"] == pytest.approx(-3.0)
+    assert bench.camera_error(true, est)["azimuth_error_deg"] == pytest.approx(-5.0)
+
+
+def test_camera_suite_measures_stage1_against_the_rendered_camera(quick, tmp_path, capsys):
+    out = tmp_path / "camera.json"
+    rc = main(["bench", "camera", "--case", bench.QUICK[0], "--cache", str(quick.cache),
+               "--json", str(out)])
+    assert rc == 0
+    fig = json.loads(out.read_text())["cases"][bench.QUICK[0]]
+    # the quick case is the side view of the reference itself, warped and
+    # deviated: stage 1 must find the view, if not to the 5 degrees
+    assert abs(fig["azimuth_error_deg"]) < 15.0
+    assert abs(fig["scale_error_pct"]) < 10.0
+    assert fig["met"]["azimuth_error_deg"] == (abs(fig["azimuth_error_deg"]) <= 5.0)
+    assert not fig["starts_elsewhere"]
+    printed = capsys.readouterr().out
+    assert f"{fig['azimuth_error_deg']:+.2f}" in printed
+    assert "cases that start as the reference does" in printed
 
 
 def test_protocol_refuses_a_real_take_before_rendering(tmp_path, capsys):
