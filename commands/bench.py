@@ -994,8 +994,15 @@ def run_camera(args):
     """Stage 1 alone: the camera estimated from each case's silhouettes vs the true one.
 
     Stage 1 takes the performer to start in the reference's first posture; an
-    open-begin case (the clip starts elsewhere in the reference) breaks that
-    assumption and is marked, and counted apart.
+    clip that truly starts more than a second into the reference (a golfer's
+    address may hold its first posture for a while) breaks that assumption and
+    is marked, and counted apart. It also takes the performer
+    to face as the reference does: a performer turned by ψ about the vertical
+    has the silhouettes of the reference seen from the azimuth ψ away, so
+    silhouettes fix only the azimuth relative to the performer's facing (stage
+    2 finds the turn). Besides the error against the rendering camera, the
+    table gives it relative to the true turn ("vs facing": the azimuth error
+    minus the turn); the targets are counted on the former.
     """
     from ..core.io import write_json
     names = list(args.case or SUITE)
@@ -1005,7 +1012,8 @@ def run_camera(args):
     print(f"stage 1 (camera) from the {args.source}, estimated vs true; targets: azimuth "
           f"within {CAMERA_TARGETS['azimuth_error_deg']:g} deg, scale within "
           f"{CAMERA_TARGETS['scale_error_pct']:g} %")
-    print(f"  {'case':<16} {'azimuth':>8} {'elev.':>7} {'scale %':>8} {'s':>5}  note")
+    print(f"  {'case':<16} {'azimuth':>8} {'vs facing':>9} {'elev.':>7} {'scale %':>8} "
+          f"{'s':>5}  note")
     for name in names:
         case = CASES[name]
         folder = prepare_case(case, args.cache, log=lambda *a: None)
@@ -1015,16 +1023,23 @@ def run_camera(args):
         t0 = time.perf_counter()
         fit = _estimated(data, args.seed)
         fig = camera_error(fit.camera, data["camera"])
-        fig.update(seconds=time.perf_counter() - t0, ambiguous=fit.ambiguous,
-                   starts_elsewhere=bool(dict(case.config).get("open_begin")),
+        turn = data["yaw_true_deg"]
+        fig.update(seconds=time.perf_counter() - t0, ambiguous=fit.ambiguous, turn_deg=turn,
+                   azimuth_vs_facing_deg=float((fig["azimuth_error_deg"] - turn + 180) % 360
+                                               - 180),
+                   start_seconds=float(data["C_true"][0] / data["reference"].fps),
                    met={k: abs(fig[k]) <= v for k, v in CAMERA_TARGETS.items()})
+        fig["starts_elsewhere"] = fig["start_seconds"] > 1.0
         out["cases"][name] = fig
         note = [k.split("_")[0] + " missed" for k, ok in fig["met"].items() if not ok]
         if fig["starts_elsewhere"]:
-            note.append("open begin: starts elsewhere in the reference")
+            note.append(f"starts {fig['start_seconds']:.1f} s into the reference")
         if fit.ambiguous:
             note.append("flagged ambiguous")
-        print(f"  {name:<16} {fig['azimuth_error_deg']:>+8.2f} {fig['elevation_error_deg']:>+7.1f} "
+        if abs(turn) > 20.0:
+            note.append(f"performer turned {turn:+.0f} deg from the reference")
+        print(f"  {name:<16} {fig['azimuth_error_deg']:>+8.2f} "
+              f"{fig['azimuth_vs_facing_deg']:>+9.2f} {fig['elevation_error_deg']:>+7.1f} "
               f"{fig['scale_error_pct']:>+8.2f} {fig['seconds']:>5.1f}  {'; '.join(note)}",
               flush=True)
     for label, group in (("all cases", list(out["cases"].values())),
