@@ -974,10 +974,11 @@ def _json_safe(x):
     return x
 
 
-def _estimated(data, rng):
+def _estimated(case, data, rng):
     """Stage 1 on the case's masks, as `sportsreg register` runs it -> CameraFit."""
-    from ..core.camera_fit import estimate_camera
-    return estimate_camera(data["masks"], data["reference"], fps=data["fps"], rng=rng)
+    from ..core.pipeline import Config, fit_camera
+    return fit_camera(data["reference"], data["masks"], fps=data["fps"],
+                      config=Config(**dict(case.config)), rng=rng)
 
 
 def camera_error(est, true):
@@ -1021,7 +1022,7 @@ def run_camera(args):
         if args.source != "masks":
             data = from_video(case, folder, data, plate=args.source != "video-noplate")
         t0 = time.perf_counter()
-        fit = _estimated(data, args.seed)
+        fit = _estimated(case, data, args.seed)
         fig = camera_error(fit.camera, data["camera"])
         turn = data["yaw_true_deg"]
         fig.update(seconds=time.perf_counter() - t0, ambiguous=fit.ambiguous, turn_deg=turn,
@@ -1221,7 +1222,7 @@ def from_video(case, folder, data, *, plate=True, estimate=False, rng=0):
         masks = segment(frames, prior=reference_prior(data["reference"], data["camera"], n)).masks
     data = dict(data, masks=masks)
     if estimate:
-        data["register_camera"] = _estimated(data, rng).camera
+        data["register_camera"] = _estimated(case, data, rng).camera
     return data
 
 
@@ -1254,7 +1255,7 @@ def run_suite(names, *, cache, preset=None, frames=None, json_path=None, rng=0, 
         if source != "masks" or estimate:
             data = from_video(case, folder, data, plate=source != "video-noplate",
                               estimate=estimate, rng=rng) if source != "masks" else dict(
-                data, register_camera=_estimated(data, rng).camera)
+                data, register_camera=_estimated(case, data, rng).camera)
         fig = evaluate(case, data, preset=preset or case.preset, rng=rng, register=register,
                        progress=_progress(log))
         fig["folder"] = os.fspath(folder)

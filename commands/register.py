@@ -143,7 +143,15 @@ def reference_prior(reference, camera, n_video, *, margin_m=0.12):
     return sil.render_masks(ends, radius, camera.size)
 
 
-def _camera(args, reference, masks, fps):
+def _kept(status, n):
+    """(K,) indices of the frames with a person (all n when there is no status)."""
+    if status is None:
+        return np.arange(n)
+    from ..core.segment import FrameStatus
+    return np.flatnonzero(np.asarray(status) != FrameStatus.NO_PERSON)
+
+
+def _camera(args, reference, masks, fps, config, status=None):
     """The camera from --camera-json, from the camera options, or estimated."""
     from ..core.camera import Camera
     h, w = masks.shape[1:]
@@ -152,22 +160,42 @@ def _camera(args, reference, masks, fps):
     if None not in (args.azimuth, args.elevation, args.camera_scale, args.offset):
         return Camera(args.azimuth, args.elevation, args.camera_scale,
                       tuple(_floats(args.offset, 2, "offset")), (w, h))
-    from ..core.camera_fit import estimate_camera
+    from ..core.pipeline import fit_camera
     offset = tuple(_floats(args.offset, 2, "offset")) if args.offset else None
-    fit = estimate_camera(masks, reference, azimuth=args.azimuth, elevation=args.elevation,
-                          scale=args.camera_scale, offset=offset, fps=fps, rng=args.seed)
+    fit = fit_camera(reference, masks[_kept(status, len(masks))], fps=fps, config=config,
+                     rng=args.seed, azimuth=args.azimuth, elevation=args.elevation,
+                     scale=args.camera_scale, offset=offset)
     note = " (ambiguous: give --azimuth to be sure)" if fit.ambiguous else ""
     print(f"camera estimated: azimuth {fit.camera.azimuth:.1f}, elevation "
           f"{fit.camera.elevation:.1f}, {fit.camera.scale:.1f} px/m{note}")
     return fit.camera
 
 
+def _config(args):
+    """The registration's pipeline.Config from the command line."""
+    from dataclasses import replace
+    from ..core import pipeline
+    from ..core.candidates import PRESETS
+    from ..core.refine import RefineParams
+    bp = PRESETS[args.preset]
+    over = {k: getattr(args, k) for k in ("samples", "iterations", "lam", "candidates")
+            if getattr(args, k) is not None}
+    if over:
+        bp = replace(bp, **over)
+    boundaries = tuple(int(v) for v in _floats(args.boundaries, len(args.boundaries.split(",")),
+                                                "boundaries")) if args.boundaries else None
+    return pipeline.Config(preset=args.preset, bp=bp, k=args.k, beta=args.beta,
+                           slope_weight=args.slope_weight,
+                           open_begin=args.open_begin, open_end=args.open_end,
+                           overhang=args.overhang,
+                           workers=args.workers, boundaries=boundaries,
+                           refine=RefineParams(alpha_deg=args.alpha, joint=args.boundary_joint,
+                                               lam=args.smoothness))
+
+
 def run(args):
     from ..core import pipeline, report
-    from ..core.candidates import PRESETS
     from ..core.errors import InputError
-    from ..core.refine import RefineParams
-    from dataclasses import replace
 
     if not args.video and not args.masks:
         raise InputError("give --video or --masks (or both)")
@@ -180,6 +208,7 @@ def run(args):
             start, stop = int(a or 0), (int(b) if b else None)
         except ValueError:
             raise InputError(f"--frames must be START:STOP, got {args.frames!r}") from None
+    config = _config(args)
     fps = args.fps
     camera = None
     video_source = args.video or args.masks
@@ -207,7 +236,7 @@ def run(args):
             # no clean plate: the clip's own background model, leaving out where the
             # person probably is: the reference posture under the camera (given, or
             # estimated from a first segmentation), at a linear time mapping (§3.2)
-            camera = _camera(args, reference, seg.masks, fps)
+            camera = _camera(args, reference, seg.masks, fps, config, seg.status)
             seg = segment(clip, prior=reference_prior(reference, camera, len(seg.masks)),
                           grabcut=not args.no_grabcut)
         masks, status = seg.masks, seg.status
@@ -215,30 +244,13 @@ def run(args):
         raise InputError("--fps is needed with --masks alone (the masks carry no frame rate)")
     h, w = masks.shape[1:]
     if camera is None:
-        camera = _camera(args, reference, masks, fps)
+        camera = _camera(args, reference, masks, fps, config, status)
     if tuple(camera.size) != (w, h):
         raise InputError(f"the camera image is {camera.size[0]}x{camera.size[1]} but the "
                          f"video is {w}x{h}")
     # lost frames are left out, and listed
-    keep = np.arange(len(masks))
-    if status is not None:
-        from ..core.segment import FrameStatus
-        keep = np.flatnonzero(np.asarray(status) != FrameStatus.NO_PERSON)
+    keep = _kept(status, len(masks))
     lost = np.setdiff1d(np.arange(len(masks)), keep)
-    bp = PRESETS[args.preset]
-    over = {k: getattr(args, k) for k in ("samples", "iterations", "lam", "candidates")
-            if getattr(args, k) is not None}
-    if over:
-        bp = replace(bp, **over)
-    boundaries = tuple(int(v) for v in _floats(args.boundaries, len(args.boundaries.split(",")),
-                                                "boundaries")) if args.boundaries else None
-    config = pipeline.Config(preset=args.preset, bp=bp, k=args.k, beta=args.beta,
-                             slope_weight=args.slope_weight,
-                             open_begin=args.open_begin, open_end=args.open_end,
-                             overhang=args.overhang,
-                             workers=args.workers, boundaries=boundaries,
-                             refine=RefineParams(alpha_deg=args.alpha, joint=args.boundary_joint,
-                                                 lam=args.smoothness))
     reg = pipeline.register(reference, masks[keep], camera=camera, fps=fps, config=config,
                             progress=_Bar(not args.quiet), rng=args.seed)
     paths = report.write_report(args.out, reg, reference_source=args.reference,

@@ -31,7 +31,16 @@ on guard):
    height rather than by d_S: over the clip d_S prefers a model 5-9 % too
    small wherever postures differ (a smaller body overlaps a mismatched one
    less), while the median height ratio at the true view is within 1-4 % on
-   every bench case.
+   every bench case. The azimuth is the vertex of a parabola fitted to the
+   profile about the best view found: the clip's mean d_S is flat and bumpy
+   there, and the best grid point alone moved by up to 5° with the number of
+   pairs.
+5. *Stage 2's correspondence* (:func:`refit_camera`, run by
+   :func:`.pipeline.fit_camera`). Step 4's coarse DTW also pairs the frames
+   a performer spends outside the reference (walking off after the finish)
+   with its last postures; stage 2, run under the camera of steps 1-4, matches
+   every frame and flags those outside, and the view is fitted once more, as
+   in step 4, to frames spread over those matched inside.
 
 What a silhouette can and cannot tell
 -------------------------------------
@@ -98,7 +107,14 @@ the same take (-3.4 to +0.1 % across takes), -2.4 to -3.2 % face-on (-4.7 to
 +2.5 % across takes); on oblique views (30°, 60°, 135°, 200°) azimuth error at
 most 1.4° and scale error -1.0 to -2.2 % on the same take, at most 11.5° and
 -3.0 % across takes. About 2-5 s an estimate on the shared 2-core machine
-before step 4, which adds about 5 s (24 pairs, about 75 views scored).
+before step 4, which adds about 5 s (24 pairs, about 85 views scored).
+
+On the bench's cases (``sportsreg bench camera``, Blender renders, steps 1-5)
+the azimuth is within 5° and the scale within 3 % on every case that starts
+as the reference does from the true masks, but for the 59-joint retarget
+(another skeleton, turned 110°: +2.5° from its facing, scale +5.4 %); from
+masks segmented from the video, the warped and deviated cases' scale comes
+out 3.3-4.7 % low and the pitch's azimuth 7° off.
 """
 
 import warnings
@@ -113,7 +129,8 @@ from .errors import InputError, SportsRegError, SportsRegWarning
 from .motion import Motion
 from .silhouette import Observation, project_capsules, render_mask
 
-__all__ = ["CameraHypothesis", "CameraFit", "estimate_camera", "twin_azimuth", "monotone_path"]
+__all__ = ["CameraHypothesis", "CameraFit", "estimate_camera", "refit_camera", "twin_azimuth",
+           "monotone_path"]
 
 _ELEVATIONS = (-10.0, 0.0, 10.0, 20.0, 30.0)
 _MIN_PIXELS = 20          # fewer foreground pixels than this is "no person"
@@ -183,6 +200,34 @@ def _whole(name, value, minimum):
     if not isinstance(value, (int, np.integer)) or isinstance(value, (bool, np.bool_)):
         raise InputError(f"{name} must be a whole number, got {value!r}")
     return whole_number(name, value, minimum)
+
+
+def _overrides(azimuth, elevation, scale, offset):
+    """The user's fixed camera values, checked -> dict of the given ones."""
+    fixed = {}
+    if azimuth is not None:
+        fixed["azimuth"] = _finite("azimuth", azimuth)
+    if elevation is not None:
+        fixed["elevation"] = _finite("elevation", elevation)
+        if not _ELEVATION_LIMITS[0] <= fixed["elevation"] <= _ELEVATION_LIMITS[1]:
+            raise InputError(f"elevation must be within {_ELEVATION_LIMITS} degrees, "
+                             f"got {elevation!r}")
+    if scale is not None:
+        fixed["scale"] = _finite("scale", scale, positive=True)
+    if offset is not None:
+        off = np.asarray(offset, dtype=float) if np.ndim(offset) == 1 else None
+        if off is None or off.shape != (2,) or not np.all(np.isfinite(off)):
+            raise InputError(f"offset must be two finite numbers (x, y), got {offset!r}")
+        fixed["offset"] = (float(off[0]), float(off[1]))
+    return fixed
+
+
+def _elevations(elevations):
+    elevations = np.atleast_1d(np.asarray(elevations, dtype=float))
+    if elevations.ndim != 1 or not len(elevations) or not np.all(np.isfinite(elevations)):
+        raise InputError(f"elevations must be a non-empty list of finite degrees, "
+                         f"got {elevations!r}")
+    return elevations
 
 
 def _check_masks(masks):
@@ -529,10 +574,10 @@ class _Clip:
     projected model's, from pairs whose mask keeps clear of the image border.
     """
 
-    def __init__(self, segment, path, body, window, size):
+    def __init__(self, g, x, obs, body, window, size):
+        # (M, J, 3, 3), (M, J, 3) the reference posture of each pair; (M,) Observations
         self.body, self.window, self.size = body, window, size
-        self.g, self.x = segment.g[path], segment.x[path]
-        self.obs = segment.obs
+        self.g, self.x, self.obs = g, x, obs
         # per pair, in window pixels: the mask's box centre and centroid; its
         # height; whether it keeps clear of the image border (in image pixels)
         self.centre, self.centroid, self.height, clear = [], [], [], []
@@ -582,10 +627,11 @@ def _clip_view(clip, camera, fixed, elevations, *, span=30.0, step=10.0):
 
     A grid of azimuths within ±`span` of the camera's and of elevations over
     `elevations` widened by a step each side, then a pattern search that
-    halves its step three times; the scale is the clip's height ratio at each
-    view (or the user's), the offset the pairs' median placement (or the
-    user's). None when no pair keeps clear of the image border and the scale
-    is not fixed.
+    halves its step three times, then the vertex of a parabola fitted to the
+    azimuth profile within a step either side; the scale is the clip's height
+    ratio at each view (or the user's), the offset the pairs' median placement
+    (or the user's). None when no pair keeps clear of the image border and
+    the scale is not fixed.
     """
     if "scale" not in fixed and not clip.clear.any():
         return None
@@ -611,6 +657,18 @@ def _clip_view(clip, camera, fixed, elevations, *, span=30.0, step=10.0):
                 if sa or se:
                     best = min(best, view(centre[1] + sa, centre[2] + se), key=lambda v: v[0])
         h /= 2.0
+    if "azimuth" not in fixed:
+        # the clip's mean d_S is flat and bumpy in azimuth near its minimum (a
+        # few degrees either way score within noise of each other, and which
+        # grid point wins moved by up to 5° with the number of pairs): the
+        # vertex of a parabola fitted to the profile about the pattern
+        # search's best is the steadier answer
+        offsets = np.arange(-step, step + 1e-9, step / 4)
+        profile = [view(best[1] + o, best[2])[0] for o in offsets]
+        a, b, _ = np.polyfit(offsets, profile, 2)
+        o = (float(np.clip(-b / (2 * a), offsets[0], offsets[-1])) if a > 0
+             else float(offsets[int(np.argmin(profile))]))
+        best = view(best[1] + o, best[2])
     _, az, el, s, off = best
     off = fixed.get("offset", tuple(off))
     return Camera(float(_wrap(az)), el, s, tuple(off), camera.size)
@@ -629,6 +687,16 @@ def _shrink(masks, k):
     pad = np.zeros((t, hh * k, ww * k), dtype=np.float32)
     pad[:, :h, :w] = masks
     return pad.reshape(t, hh, k, ww, k).mean(axis=(2, 4)) >= 0.5
+
+
+def _shrunk(values, k):
+    """Camera values (a dict with any of scale, offset) for images shrunk by k."""
+    out = dict(values)
+    if "scale" in out:
+        out["scale"] = out["scale"] / k
+    if "offset" in out:
+        out["offset"] = tuple((np.asarray(out["offset"], dtype=float) - (k - 1) / 2.0) / k)
+    return out
 
 
 def _enlarged(camera, k, size, user):
@@ -751,25 +819,8 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
     elif body.skeleton.n_joints != reference.skeleton.n_joints:
         raise InputError(f"body has {body.skeleton.n_joints} joints, the reference "
                          f"{reference.skeleton.n_joints}")
-    fixed = {}
-    if azimuth is not None:
-        fixed["azimuth"] = _finite("azimuth", azimuth)
-    if elevation is not None:
-        fixed["elevation"] = _finite("elevation", elevation)
-        if not _ELEVATION_LIMITS[0] <= fixed["elevation"] <= _ELEVATION_LIMITS[1]:
-            raise InputError(f"elevation must be within {_ELEVATION_LIMITS} degrees, "
-                             f"got {elevation!r}")
-    if scale is not None:
-        fixed["scale"] = _finite("scale", scale, positive=True)
-    if offset is not None:
-        off = np.asarray(offset, dtype=float) if np.ndim(offset) == 1 else None
-        if off is None or off.shape != (2,) or not np.all(np.isfinite(off)):
-            raise InputError(f"offset must be two finite numbers (x, y), got {offset!r}")
-        fixed["offset"] = (float(off[0]), float(off[1]))
-    elevations = np.atleast_1d(np.asarray(elevations, dtype=float))
-    if elevations.ndim != 1 or not len(elevations) or not np.all(np.isfinite(elevations)):
-        raise InputError(f"elevations must be a non-empty list of finite degrees, "
-                         f"got {elevations!r}")
+    fixed = _overrides(azimuth, elevation, scale, offset)
+    elevations = _elevations(elevations)
     gen = np.random.default_rng(rng)
 
     first = m[:frames]
@@ -795,11 +846,7 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
     if factor > 1:
         m = _shrink(m[:follow_last + 1], factor)
         static = _shrink(static[None], factor)[0]
-        if "scale" in fixed:
-            fixed["scale"] = fixed["scale"] / factor
-        if "offset" in fixed:
-            fixed["offset"] = tuple((np.asarray(fixed["offset"]) - (factor - 1) / 2.0)
-                                    / factor)
+        fixed = _shrunk(fixed, factor)
     size = (m.shape[2], m.shape[1])
     window = _Window(np.concatenate([static[None], m[:follow_last + 1]]), size)
     g, x = reference.skeleton.forward_kinematics(reference.rotations[0], reference.root[0])
@@ -907,7 +954,7 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
                           max_speed=max_speed)
         if spread.usable:
             _, path = spread.match(camera, body, clip_window)
-            clip = _Clip(spread, path, body, clip_window, size)
+            clip = _Clip(spread.g[path], spread.x[path], spread.obs, body, clip_window, size)
             better = _clip_view(clip, camera, fixed, elevations)
             if better is not None:
                 camera = better
@@ -929,3 +976,82 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
                     for n, j in enumerate(order[1:], start=1))
     return CameraFit(camera, final.score, final.follow_score, tuple(hyps), bool(ambiguous),
                      tuple(sorted(user)))
+
+
+def refit_camera(masks, reference, camera, matched, *, body=None, samples=24, azimuth=None,
+                 elevation=None, scale=None, offset=None, elevations=_ELEVATIONS,
+                 max_height=200):
+    """Step 4 again, on the video frames a temporal correspondence matched -> Camera.
+
+    Step 4 pairs its clip samples with reference frames by a coarse DTW of
+    its own, which also pairs the frames a performer spends outside the
+    reference (a golfer walking off after the finish) with the reference's
+    last postures. Stage 2's correspondence, found under the camera of
+    steps 1-4, is finer and says which frames are outside; the view is
+    fitted again (as in step 4: about ``camera``, azimuth within ±30°) to
+    ``samples`` frames spread over those matched inside.
+
+    Parameters
+    ----------
+    masks : (T', H, W) bool ndarray, the video's silhouettes.
+    reference : Motion, the reference ``matched`` refers to.
+    camera : Camera, the camera to search about (``estimate_camera``'s).
+    matched : (T',) float, the reference frame matched to each video frame;
+        NaN for a frame outside the reference, which is not used.
+    body : Body, optional (default ``Body.from_skeleton(reference.skeleton)``).
+    samples : int, >= 2, matched frames used.
+    azimuth, elevation, scale, offset : optional, the user's fixed values
+        (as in :func:`estimate_camera`), kept as given.
+    elevations : the grid elevations of step 1 (the search spans them and
+        10° beyond).
+    max_height : int, >= 16; a taller person is fitted in shrunk masks.
+
+    Returns
+    -------
+    Camera, ``camera`` itself when fewer than 2 frames are matched or no
+    matched frame keeps clear of the image border (and the scale is free).
+    """
+    m = _check_masks(masks)
+    reference = _check_reference(reference)
+    if not isinstance(camera, Camera):
+        raise InputError(f"camera must be a Camera, got {type(camera).__name__}")
+    if tuple(camera.size) != (m.shape[2], m.shape[1]):
+        raise InputError(f"masks are {m.shape[2]}x{m.shape[1]} but the camera image is "
+                         f"{camera.size[0]}x{camera.size[1]}")
+    samples = _whole("samples", samples, 2)
+    max_height = _whole("max_height", max_height, 16)
+    user = _overrides(azimuth, elevation, scale, offset)
+    elevations = _elevations(elevations)
+    body = body or Body.from_skeleton(reference.skeleton)
+    matched = np.asarray(matched, dtype=float)
+    if matched.shape != (len(m),):
+        raise InputError(f"matched must give one reference frame per video frame "
+                         f"({len(m)}), got shape {matched.shape}")
+    inside = np.isfinite(matched)
+    bad = np.flatnonzero(inside & ((matched < 0) | (matched > reference.n_frames - 1)))
+    if len(bad):
+        raise InputError(f"frame {int(bad[0])}: matched reference frame "
+                         f"{matched[bad[0]]:g} is outside 0..{reference.n_frames - 1}")
+    idx = np.flatnonzero(inside & (m.reshape(len(m), -1).sum(1) >= _MIN_PIXELS))
+    if len(idx) < 2:
+        return camera
+    vi = idx[np.unique(np.round(np.linspace(0, len(idx) - 1, samples)).astype(int))]
+    stack = m[vi]
+    boxes = [_mask_box(mk) for mk in stack]
+    height = np.median([hi[1] - lo[1] + 1 for lo, hi in boxes])
+    factor = max(1, int(np.ceil(height / max_height)))
+    full_size = camera.size
+    fixed, start = user, camera
+    if factor > 1:
+        stack = _shrink(stack, factor)
+        fixed = _shrunk(user, factor)
+        small = _shrunk({"scale": camera.scale, "offset": camera.offset}, factor)
+        start = Camera(camera.azimuth, camera.elevation, small["scale"], small["offset"],
+                       (stack.shape[2], stack.shape[1]))
+    size = (stack.shape[2], stack.shape[1])
+    window = _Window(stack, size)
+    ci = np.round(matched[vi]).astype(int)
+    g, x = reference.skeleton.forward_kinematics(reference.rotations[ci], reference.root[ci])
+    clip = _Clip(g, x, [window.observe(mk) for mk in stack], body, window, size)
+    better = _clip_view(clip, start, fixed, elevations)
+    return camera if better is None else _enlarged(better, factor, full_size, user)

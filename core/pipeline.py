@@ -13,8 +13,13 @@
 
 Every stage also runs alone (see the modules); the same inputs and seed give
 the same result whatever the number of workers.
+
+``fit_camera(reference, masks, fps=...)`` is stage 1 for a video whose camera
+is not given: :func:`.camera_fit.estimate_camera`, then the view fitted again
+on the frames stage 2 matches inside the reference under that camera.
 """
 
+import dataclasses
 import multiprocessing
 import os
 import sys
@@ -30,13 +35,15 @@ from . import silhouette as sil
 from . import temporal
 from .body import Body
 from .camera import Camera
+from .camera_fit import estimate_camera, refit_camera
 from .candidates import PRESETS, BPParams, frame_candidates
 from .errors import InputError
 from .framecost import FrameCost
 from .motion import Motion
 from .refine import RefineParams, Refinement, refine
 
-__all__ = ["Config", "Registration", "register", "stage3", "check_masks", "transform_reference"]
+__all__ = ["Config", "Registration", "register", "fit_camera", "stage3", "check_masks",
+           "transform_reference"]
 
 
 @dataclass(frozen=True)
@@ -438,6 +445,39 @@ def _stage4(reference, C, inside, cand_rot, cand_pos, valid, body, fps, config):
     out_C[part], sel[part], part_err[part] = fin.C, fin.selected, fin.part_error_deg
     return Refinement(out_C, sel, part_err.mean(-1), part_err, fin.boundaries_ref,
                       np.asarray(fin.boundaries_video) + a, fin.cost)
+
+
+def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, elevation=None,
+               scale=None, offset=None):
+    """Stage 1 for a video without a camera, with stage 2's help -> CameraFit.
+
+    :func:`.camera_fit.estimate_camera` fits the view to the first frames and
+    to a coarse DTW over the clip; stage 2 (as :func:`register` runs it, with
+    ``config``'s band, open ends and overhang) then matches every frame under
+    that camera, and :func:`.camera_fit.refit_camera` fits the view again to
+    the frames matched inside the reference. On the bench's true masks
+    (``sportsreg bench camera``) this took the azimuth error from 8.8° to 3.8°
+    on golf 64_06, whose golfer walks off after the finish (frames the coarse
+    DTW had paired with the finish), and from 3.7-4.7° to 1.2-2.2° on the
+    warped side views. It costs one run of stage 2. The result's
+    ``alternatives[0]`` keeps the camera before the refit; its scores are
+    those of ``estimate_camera``.
+
+    reference : Motion (retargeted to the performer); masks : (T', H, W) bool;
+    fps : the video's frame rate; azimuth, elevation, scale, offset: the
+    user's fixed values, kept as given.
+    """
+    config = config or Config()
+    masks = check_masks(masks)
+    fixed = dict(azimuth=azimuth, elevation=elevation, scale=scale, offset=offset)
+    fit = estimate_camera(masks, reference, fps=fps, rng=rng, **fixed)
+    if None not in fixed.values():
+        return fit
+    body = Body.from_skeleton(reference.skeleton)
+    C, inside, *_ = _stage2(reference, body, masks, fit.camera, config, rng, None)
+    camera = refit_camera(masks, reference, fit.camera, np.where(inside, C, np.nan),
+                          body=body, **fixed)
+    return dataclasses.replace(fit, camera=camera)
 
 
 def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0,

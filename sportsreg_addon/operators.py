@@ -238,9 +238,9 @@ def run_registration(inputs, progress):
     lost = np.setdiff1d(np.arange(len(masks)), keep)
     camera = inputs.get("camera")
     if camera is None:
-        from ..core.camera_fit import estimate_camera
         progress("camera", 0, 1)
-        camera = estimate_camera(masks[keep], motion, fps=fps, rng=seed).camera
+        camera = pipeline.fit_camera(motion, masks[keep], fps=fps, config=config,
+                                     rng=seed).camera
     progress("stage2", 0, 1)
     reg = pipeline.register(motion, masks[keep], camera=camera, fps=fps, config=config,
                             progress=progress, rng=seed)

@@ -10,7 +10,7 @@ from sportsreg.core import rotations as rot
 from sportsreg.core.body import Body
 from sportsreg.core.camera import Camera
 from sportsreg.core.camera_fit import (CameraFit, estimate_camera, monotone_path,
-                                       twin_azimuth, _distance)
+                                       refit_camera, twin_azimuth, _distance)
 from sportsreg.core.errors import InputError, SportsRegError, SportsRegWarning
 from sportsreg.core.motion import Motion, sample_at
 from sportsreg.core.silhouette import (Observation, project_capsules, render_mask,
@@ -259,6 +259,109 @@ def test_a_large_image_is_fitted_shrunk_and_answered_in_full_size():
     # a fixed offset comes back exactly as given
     fit = estimate_camera(big[:5], m, body=body, offset=(301.25, 400.5), rng=2)
     assert fit.camera.offset == (301.25, 400.5)
+
+
+# --- the refit on a temporal correspondence ----------------------------------------
+
+def _walk_off_clip(azimuth, *, n_off=30, fps=25.0):
+    """Golf 64_01 seen by a known camera, then 30 frames of the golfer turning away
+    and walking off -> (reference, camera, masks, (T',) matched frame, NaN off it)."""
+    ref = _take("golf_cmu64_01.bvh")
+    truth = Camera(azimuth, 5.0, 100.0, (0.0, 0.0), (320, 240)).looking_at(
+        ref.root[0] + [0.0, 0.0, -0.15])
+    n = int(ref.n_frames / ref.fps * fps)
+    last = ref.frames(np.full(n_off, ref.n_frames - 1))
+    k = np.linspace(0.0, 1.0, n_off)
+    rotations = last.rotations.copy()
+    rotations[:, 0] = rot.axis_rotation("Z", np.radians(90.0 * k)) @ rotations[:, 0]
+    off = Motion(ref.skeleton, rotations, last.root + np.outer(k, [0.0, 0.6, 0.0]), fps)
+    masks = np.concatenate([_render(ref, truth, fps=fps, n=n),
+                            _render(off, truth, fps=fps, n=n_off)])
+    matched = np.concatenate([np.arange(n) * ref.fps / fps, np.full(n_off, np.nan)])
+    return ref, truth, masks, matched
+
+
+@pytest.mark.parametrize("azimuth", [0.0, -90.0])
+def test_refit_finds_the_view_from_the_matched_frames_alone(azimuth):
+    ref, truth, masks, matched = _walk_off_clip(azimuth)
+    off = Camera(truth.azimuth + 7.0, truth.elevation + 8.0, 0.95 * truth.scale,
+                 truth.offset, truth.size)
+    cam = refit_camera(masks, ref, off, matched)
+    assert _az_error(cam.azimuth, azimuth) < 1.5, cam
+    assert abs(cam.elevation - 5.0) < 2.0, cam
+    assert abs(cam.scale / truth.scale - 1) < 0.015, cam
+    assert np.allclose(cam.offset, truth.offset, atol=4.0), cam
+    # the frames marked outside (NaN) play no part: without them, the same camera
+    inside = np.isfinite(matched)
+    assert refit_camera(masks[inside], ref, off, matched[inside]) == cam
+
+
+def test_refit_keeps_the_users_values_and_answers_in_full_size():
+    ref, truth, masks, matched = _walk_off_clip(0.0)
+    off = Camera(truth.azimuth + 7.0, truth.elevation + 8.0, 0.95 * truth.scale,
+                 truth.offset, truth.size)
+    cam = refit_camera(masks, ref, off, matched, azimuth=3.0, scale=101.5)
+    assert cam.azimuth == 3.0 and cam.scale == 101.5
+    assert abs(cam.elevation - 5.0) < 3.0, cam
+    small = refit_camera(masks, ref, off, matched)
+    big = masks[::4].repeat(3, axis=1).repeat(3, axis=2)       # a person 3 x taller
+    start = Camera(off.azimuth, off.elevation, 3 * off.scale,
+                   tuple(3 * np.asarray(off.offset) + 1.0), (960, 720))
+    cam = refit_camera(big, ref, start, matched[::4], max_height=200)
+    assert cam.size == (960, 720)
+    assert _az_error(cam.azimuth, small.azimuth) < 1.5
+    assert abs(cam.scale / (3 * small.scale) - 1) < 0.015
+
+
+def test_refit_without_matched_frames_keeps_the_camera():
+    ref, truth, masks, matched = _walk_off_clip(0.0, n_off=2)
+    none = np.full(len(masks), np.nan)
+    none[5] = 10.0
+    assert refit_camera(masks, ref, truth, none) is truth
+
+
+def test_fit_camera_refits_on_the_frames_stage2_matches_inside(monkeypatch):
+    from sportsreg.core import pipeline
+    ref, truth, masks, walk_matched = _walk_off_clip(-90.0)
+    seen = {}
+    real = pipeline.refit_camera
+
+    def spy(masks, reference, camera, matched, **kw):
+        seen.update(camera=camera, matched=matched, fixed=kw)
+        return real(masks, reference, camera, matched, **kw)
+
+    monkeypatch.setattr(pipeline, "refit_camera", spy)
+    fit = pipeline.fit_camera(ref, masks, fps=25.0, config=pipeline.Config(overhang=0.3),
+                              rng=0)
+    first = estimate_camera(masks, ref, fps=25.0, rng=0)
+    assert fit.alternatives[0].camera == first.camera == seen["camera"]
+    walk = np.isnan(walk_matched)
+    assert np.isnan(seen["matched"][walk]).mean() > 0.8        # stage 2 flags the walk-off
+    assert np.isfinite(seen["matched"][~walk]).mean() > 0.9
+    assert _az_error(fit.camera.azimuth, -90.0) < 2.0, fit.camera
+    assert abs(fit.camera.scale / truth.scale - 1) < 0.015, fit.camera
+    # the user's values reach the refit; all four given, stage 1's answer is final
+    seen.clear()
+    fit = pipeline.fit_camera(ref, masks, fps=25.0, rng=0, elevation=5.0)
+    assert fit.camera.elevation == 5.0 and seen["fixed"]["elevation"] == 5.0
+    seen.clear()
+    fit = pipeline.fit_camera(ref, masks, fps=25.0, rng=0, azimuth=-90.0, elevation=5.0,
+                              scale=100.0, offset=truth.offset)
+    assert fit.camera == truth and not seen
+
+
+def test_refit_bad_input_names_the_frame_or_parameter():
+    ref, truth, masks, matched = _walk_off_clip(0.0, n_off=2)
+    with pytest.raises(InputError, match="one reference frame per video frame"):
+        refit_camera(masks, ref, truth, matched[:-1])
+    bad = matched.copy()
+    bad[3] = ref.n_frames + 5
+    with pytest.raises(InputError, match="frame 3: matched reference frame"):
+        refit_camera(masks, ref, truth, bad)
+    with pytest.raises(InputError, match="camera image is 160x120"):
+        refit_camera(masks, ref, Camera(0.0, 5.0, 50.0, (0.0, 0.0), (160, 120)), matched)
+    with pytest.raises(InputError, match="samples"):
+        refit_camera(masks, ref, truth, matched, samples=1)
 
 
 # --- user overrides --------------------------------------------------------------
