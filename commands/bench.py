@@ -1019,10 +1019,14 @@ def run_camera(args):
         case = CASES[name]
         folder = prepare_case(case, args.cache, log=lambda *a: None)
         data = load_case(case, folder)
-        if args.source != "masks":
-            data = from_video(case, folder, data, plate=args.source != "video-noplate")
         t0 = time.perf_counter()
-        fit = _estimated(case, data, args.seed)
+        if args.source != "masks":
+            # the segmentation without a plate needs a camera for its prior: timed too
+            data = from_video(case, folder, data, plate=args.source != "video-noplate",
+                              estimate=True, rng=args.seed)
+            fit = data["register_fit"]
+        else:
+            fit = _estimated(case, data, args.seed)
         fig = camera_error(fit.camera, data["camera"])
         turn = data["yaw_true_deg"]
         fig.update(seconds=time.perf_counter() - t0, ambiguous=fit.ambiguous, turn_deg=turn,
@@ -1208,21 +1212,33 @@ def run_reverse(args):
 
 def from_video(case, folder, data, *, plate=True, estimate=False, rng=0):
     """Replace the true masks by a segmentation of the case's RGB video (issue 5), and
-    optionally the true camera (kept for the truth) by an estimated one."""
+    optionally the true camera (kept for the truth) by an estimated one
+    (``register_fit``, ``register_camera``).
+
+    Without the plate, the segmentation's prior is the reference projected by
+    the camera as `sportsreg register` has it: the true one when it is given,
+    else one estimated from a first segmentation without the prior.
+    """
     import cv2
     from ..core.segment import segment
     from ..core.video import open_video
+    from .register import _kept, reference_prior
     n = len(data["masks"])
     frames = np.stack(list(open_video(os.path.join(folder, "video.mp4"))))[:n]
     if plate:
         bg = cv2.cvtColor(cv2.imread(os.path.join(folder, "background.png")), cv2.COLOR_BGR2RGB)
         masks = segment(frames, plate=bg).masks
     else:
-        from .register import reference_prior
-        masks = segment(frames, prior=reference_prior(data["reference"], data["camera"], n)).masks
+        camera = data["camera"]
+        if estimate:
+            first = segment(frames)
+            keep = _kept(first.status, n)
+            camera = _estimated(case, dict(data, masks=first.masks[keep]), rng).camera
+        masks = segment(frames, prior=reference_prior(data["reference"], camera, n)).masks
     data = dict(data, masks=masks)
     if estimate:
-        data["register_camera"] = _estimated(case, data, rng).camera
+        data["register_fit"] = _estimated(case, data, rng)
+        data["register_camera"] = data["register_fit"].camera
     return data
 
 

@@ -314,6 +314,32 @@ def test_camera_suite_measures_stage1_against_the_rendered_camera(quick, tmp_pat
     assert "cases that start as the reference does" in printed
 
 
+def test_camera_suite_without_a_plate_seeds_the_segmentation_with_an_estimate(quick, tmp_path,
+                                                                             monkeypatch):
+    # stage 1 must not see the true camera: the prior of the segmentation
+    # without a plate comes from a camera fitted to a first segmentation
+    from sportsreg.commands import register
+    seen = []
+    real = register.reference_prior
+
+    def spy(reference, camera, n):
+        seen.append(camera)
+        return real(reference, camera, n)
+
+    monkeypatch.setattr(register, "reference_prior", spy)
+    out = tmp_path / "camera.json"
+    rc = main(["bench", "camera", "--source", "video-noplate", "--case", bench.QUICK[0],
+               "--cache", str(quick.cache), "--json", str(out)])
+    assert rc == 0
+    case = bench.CASES[bench.QUICK[0]]
+    truth = bench.load_case(case, bench.prepare_case(case, quick.cache))["camera"]
+    assert len(seen) == 1 and seen[0] != truth
+    # (how good that camera is, the suite measures: on this small clip the
+    # first segmentation loses the still golfer and the view comes out mirrored)
+    fig = json.loads(out.read_text())["cases"][bench.QUICK[0]]
+    assert math.isfinite(fig["azimuth_error_deg"]) and math.isfinite(fig["scale_error_pct"])
+
+
 def test_protocol_refuses_a_real_take_before_rendering(tmp_path, capsys):
     rc = main(["bench", "candidates", "--case", "golf_take_03", "--cache", str(tmp_path)])
     assert rc == 1
