@@ -981,9 +981,13 @@ def _estimated(case, data, rng):
                       config=Config(**dict(case.config)), rng=rng)
 
 
+def _wrap180(deg):
+    return float((deg + 180.0) % 360.0 - 180.0)
+
+
 def camera_error(est, true):
     """Estimated vs true Camera -> dict: azimuth and elevation error (degrees), scale error (%)."""
-    return {"azimuth_error_deg": float((est.azimuth - true.azimuth + 180) % 360 - 180),
+    return {"azimuth_error_deg": _wrap180(est.azimuth - true.azimuth),
             "elevation_error_deg": float(est.elevation - true.elevation),
             "scale_error_pct": float(100 * (est.scale / true.scale - 1))}
 
@@ -994,11 +998,11 @@ CAMERA_TARGETS = {"azimuth_error_deg": 5.0, "scale_error_pct": 3.0}   # issue 5
 def run_camera(args):
     """Stage 1 alone: the camera estimated from each case's silhouettes vs the true one.
 
-    Stage 1 takes the performer to start in the reference's first posture; an
+    Stage 1 takes the performer to start in the reference's first posture: a
     clip that truly starts more than a second into the reference (a golfer's
     address may hold its first posture for a while) breaks that assumption and
-    is marked, and counted apart. It also takes the performer
-    to face as the reference does: a performer turned by ψ about the vertical
+    is marked, and counted apart. It also takes the performer to face as the
+    reference does: a performer turned by ψ about the vertical
     has the silhouettes of the reference seen from the azimuth ψ away, so
     silhouettes fix only the azimuth relative to the performer's facing (stage
     2 finds the turn). Besides the error against the rendering camera, the
@@ -1014,7 +1018,7 @@ def run_camera(args):
           f"within {CAMERA_TARGETS['azimuth_error_deg']:g} deg, scale within "
           f"{CAMERA_TARGETS['scale_error_pct']:g} %")
     print(f"  {'case':<16} {'azimuth':>8} {'vs facing':>9} {'elev.':>7} {'scale %':>8} "
-          f"{'s':>5}  note")
+          f"{'s':>5}  note   (errors: degrees, %; s: seconds)")
     for name in names:
         case = CASES[name]
         folder = prepare_case(case, args.cache, log=lambda *a: None)
@@ -1030,8 +1034,7 @@ def run_camera(args):
         fig = camera_error(fit.camera, data["camera"])
         turn = data["yaw_true_deg"]
         fig.update(seconds=time.perf_counter() - t0, ambiguous=fit.ambiguous, turn_deg=turn,
-                   azimuth_vs_facing_deg=float((fig["azimuth_error_deg"] - turn + 180) % 360
-                                               - 180),
+                   azimuth_vs_facing_deg=_wrap180(fig["azimuth_error_deg"] - turn),
                    start_seconds=float(data["C_true"][0] / data["reference"].fps),
                    met={k: abs(fig[k]) <= v for k, v in CAMERA_TARGETS.items()})
         fig["starts_elsewhere"] = fig["start_seconds"] > 1.0
