@@ -456,10 +456,11 @@ def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, eleva
     ``config``'s band, open ends and overhang) then matches every frame under
     that camera, and :func:`.camera_fit.refit_camera` fits the view again to
     the frames matched inside the reference. On the bench's true masks
-    (``sportsreg bench camera``) this took the azimuth error from 8.8° to 3.8°
-    on golf 64_06, whose golfer walks off after the finish (frames the coarse
-    DTW had paired with the finish), and from 3.7-4.7° to 1.2-2.2° on the
-    warped side views. It costs one run of stage 2. The result's
+    (``sportsreg bench camera``, with step 4's parabola) this took the azimuth
+    error from 8.8° to 3.6° on golf 64_06, whose golfer walks off after the
+    finish (frames the coarse DTW had paired with the finish), and from
+    3.7-4.7° to 0.9-1.9° on the warped side views. It costs one run of stage
+    2. The result's
     ``alternatives[0]`` keeps the camera before the refit; its scores are
     those of ``estimate_camera``.
 
