@@ -162,6 +162,8 @@ def _camera(args, reference, masks, fps, config, status=None):
                       tuple(_floats(args.offset, 2, "offset")), (w, h))
     from ..core.pipeline import fit_camera
     offset = tuple(_floats(args.offset, 2, "offset")) if args.offset else None
+    if not args.quiet:  # stage 1 runs stage 2 once too: tens of seconds on a long clip
+        print("estimating the camera (stage 1)...", flush=True)
     fit = fit_camera(reference, masks[_kept(status, len(masks))], fps=fps, config=config,
                      rng=args.seed, azimuth=args.azimuth, elevation=args.elevation,
                      scale=args.camera_scale, offset=offset)
