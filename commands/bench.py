@@ -1223,9 +1223,9 @@ def from_video(case, folder, data, *, plate=True, estimate=False, rng=0):
     else one estimated from a first segmentation without the prior.
     """
     import cv2
-    from ..core.segment import segment
+    from ..core.segment import person_frames, segment
     from ..core.video import open_video
-    from .register import _kept, reference_prior
+    from .register import reference_prior
     n = len(data["masks"])
     frames = np.stack(list(open_video(os.path.join(folder, "video.mp4"))))[:n]
     if plate:
@@ -1235,7 +1235,7 @@ def from_video(case, folder, data, *, plate=True, estimate=False, rng=0):
         camera = data["camera"]
         if estimate:
             first = segment(frames)
-            keep = _kept(first.status, n)
+            keep = person_frames(first.status, n)
             camera = _estimated(case, dict(data, masks=first.masks[keep]), rng).camera
         masks = segment(frames, prior=reference_prior(data["reference"], camera, n)).masks
     data = dict(data, masks=masks)

@@ -143,14 +143,6 @@ def reference_prior(reference, camera, n_video, *, margin_m=0.12):
     return sil.render_masks(ends, radius, camera.size)
 
 
-def _kept(status, n):
-    """(K,) indices of the frames with a person (all n when there is no status)."""
-    if status is None:
-        return np.arange(n)
-    from ..core.segment import FrameStatus
-    return np.flatnonzero(np.asarray(status) != FrameStatus.NO_PERSON)
-
-
 def _camera(args, reference, masks, fps, config, status=None):
     """The camera from --camera-json, from the camera options, or estimated."""
     from ..core.camera import Camera
@@ -161,11 +153,12 @@ def _camera(args, reference, masks, fps, config, status=None):
         return Camera(args.azimuth, args.elevation, args.camera_scale,
                       tuple(_floats(args.offset, 2, "offset")), (w, h))
     from ..core.pipeline import fit_camera
+    from ..core.segment import person_frames
     offset = tuple(_floats(args.offset, 2, "offset")) if args.offset else None
     if not args.quiet:  # stage 1 runs stage 2 once too: tens of seconds on a long clip
         print("estimating the camera (stage 1)...", flush=True)
-    fit = fit_camera(reference, masks[_kept(status, len(masks))], fps=fps, config=config,
-                     rng=args.seed, azimuth=args.azimuth, elevation=args.elevation,
+    fit = fit_camera(reference, masks[person_frames(status, len(masks))], fps=fps,
+                     config=config, rng=args.seed, azimuth=args.azimuth, elevation=args.elevation,
                      scale=args.camera_scale, offset=offset)
     note = " (ambiguous: give --azimuth to be sure)" if fit.ambiguous else ""
     print(f"camera estimated: azimuth {fit.camera.azimuth:.1f}, elevation "
@@ -251,7 +244,8 @@ def run(args):
         raise InputError(f"the camera image is {camera.size[0]}x{camera.size[1]} but the "
                          f"video is {w}x{h}")
     # lost frames are left out, and listed
-    keep = _kept(status, len(masks))
+    from ..core.segment import person_frames
+    keep = person_frames(status, len(masks))
     lost = np.setdiff1d(np.arange(len(masks)), keep)
     reg = pipeline.register(reference, masks[keep], camera=camera, fps=fps, config=config,
                             progress=_Bar(not args.quiet), rng=args.seed)

@@ -664,7 +664,7 @@ def _clip_view(clip, camera, fixed, elevations, *, span=30.0, step=10.0):
         # vertex of a parabola fitted to the profile about the pattern
         # search's best is the steadier answer
         offsets = np.arange(-step, step + 1e-9, step / 4)
-        profile = [view(best[1] + o, best[2])[0] for o in offsets]
+        profile = [best[0] if o == 0 else view(best[1] + o, best[2])[0] for o in offsets]
         a, b, _ = np.polyfit(offsets, profile, 2)
         o = (float(np.clip(-b / (2 * a), offsets[0], offsets[-1])) if a > 0
              else float(offsets[int(np.argmin(profile))]))

@@ -459,10 +459,9 @@ def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, eleva
     (``sportsreg bench camera``, with step 4's parabola) this took the azimuth
     error from 8.8° to 3.6° on golf 64_06, whose golfer walks off after the
     finish (frames the coarse DTW had paired with the finish), and from
-    3.7-4.7° to 0.9-1.9° on the warped side views. It costs one run of stage
-    2. The result's
-    ``alternatives[0]`` keeps the camera before the refit; its scores are
-    those of ``estimate_camera``.
+    3.7-4.7° to 0.9-1.9° on the warped side views. It costs one run of
+    stage 2. The result's ``alternatives[0]`` keeps the camera before the
+    refit; its scores are those of ``estimate_camera``.
 
     reference : Motion (retargeted to the performer); masks : (T', H, W) bool;
     fps : the video's frame rate; azimuth, elevation, scale, offset: the

@@ -82,7 +82,8 @@ from .errors import InputError, SportsRegError
 from .video import read_masks
 
 __all__ = ["SegmentParams", "Segmentation", "FrameStatus", "segment", "segment_with_plate",
-           "estimate_background", "difference", "clean_mask", "frame_status", "mask_iou"]
+           "estimate_background", "difference", "clean_mask", "frame_status", "person_frames",
+           "mask_iou"]
 
 
 class FrameStatus(enum.IntFlag):
@@ -654,6 +655,13 @@ def frame_status(masks):
     border = (m[:, 0].any(1) | m[:, -1].any(1) | m[:, :, 0].any(1) | m[:, :, -1].any(1))
     status[border] |= np.uint8(FrameStatus.AT_BORDER)
     return status
+
+
+def person_frames(status, n):
+    """(K,) indices of the frames with a person: all n when `status` (T',) is None."""
+    if status is None:
+        return np.arange(n)
+    return np.flatnonzero((np.asarray(status) & FrameStatus.NO_PERSON) == 0)
 
 
 def _frames_size(frames):

@@ -217,7 +217,7 @@ def run_registration(inputs, progress):
     """
     import numpy as np
     from ..core import pipeline
-    from ..core.segment import FrameStatus, segment
+    from ..core.segment import person_frames, segment
     from ..core.video import open_video, read_masks
     config, seed = pipeline_config(inputs["config"])
     motion = inputs["motion"]
@@ -232,9 +232,7 @@ def run_registration(inputs, progress):
     else:
         masks = read_masks(inputs["masks"])
         fps, status, source = inputs["fps"], None, inputs["masks"]
-    keep = np.arange(len(masks))
-    if status is not None:
-        keep = np.flatnonzero(np.asarray(status) != FrameStatus.NO_PERSON)
+    keep = person_frames(status, len(masks))
     lost = np.setdiff1d(np.arange(len(masks)), keep)
     camera = inputs.get("camera")
     if camera is None:

@@ -14,8 +14,8 @@ import pytest
 from sportsreg.core import segment as seg
 from sportsreg.core.errors import InputError, SportsRegError
 from sportsreg.core.segment import (FrameStatus, SegmentParams, clean_mask, difference,
-                                    estimate_background, frame_status, mask_iou, segment,
-                                    segment_with_plate)
+                                    estimate_background, frame_status, mask_iou,
+                                    person_frames, segment, segment_with_plate)
 from sportsreg.core.video import open_video, write_video
 
 W, H, SS = 320, 240, 2
@@ -347,6 +347,8 @@ def test_frame_status_hand_worked():
     m[2, 4, 3] = True
     assert list(frame_status(m)) == [FrameStatus.NO_PERSON, FrameStatus.OK,
                                      FrameStatus.AT_BORDER]
+    assert list(person_frames(frame_status(m), 3)) == [1, 2]
+    assert list(person_frames(None, 3)) == [0, 1, 2]
 
 
 def test_bad_frames():
