@@ -66,6 +66,9 @@ def add_arguments(parser):
                      "RGB video with / without the clean plate")
     reg.add_argument("--estimate-camera", action="store_true",
                      help="estimate the camera (stage 1) instead of giving the true one")
+    reg.add_argument("--descent", type=int, default=0, metavar="N",
+                     help="candidates: also take each frame's first candidate N greedy "
+                     "steps down the exact d_S, to see what the objective prefers")
     parser.add_argument("--workers", type=int, default=2,
                         help="silhouette: processes scoring at once (the machine's cores)")
 
@@ -1116,16 +1119,27 @@ def _check_synthetic(case):
                          "plus known deviations")
 
 
-def protocol_candidates(case, data, *, preset, rng=0, workers=0):
+def protocol_candidates(case, data, *, preset, rng=0, workers=0, descent=0):
     """The paper's §8.2 protocol on a synthetic case: stage 3 alone on every frame,
     started from the reference at the true moment, so that the start differs from
     the truth by the case's deviations only (stage 2's C plays no part).
 
+    With `descent` > 0, each frame's first candidate is also taken further by a
+    greedy search on the exact d_S (`_descent`, that many proposals): whether
+    a posture that explains the silhouette better is nearer the truth tells a
+    search that stops short from an objective that cannot tell.
+
     Returns
     -------
-    dict of (T',) float arrays, degrees against the truth: "best" (the best
-    candidate), "estimate" (the first candidate, BP's estimate) and "start".
+    dict of float arrays, degrees against the truth unless noted: (T',)
+    "best" (the best candidate), "estimate" (the first candidate, BP's
+    estimate), "start"; (T', P) "parts_start", "parts_best" (per part);
+    (T', P) "image_start", "image_first": the angle in the image between
+    each part's projected axis and the truth's; (T',) "fit_truth",
+    "fit_start", "fit_first": d_S of those postures drawn by core's body.
+    With `descent`: "descent" (T',), "image_descent" (T', P), "fit_descent".
     """
+    from ..core import silhouette as sil
     from ..core.body import Body
     from ..core.motion import sample_at
     from ..core.pipeline import Config, check_masks, stage3
@@ -1133,25 +1147,90 @@ def protocol_candidates(case, data, *, preset, rng=0, workers=0):
     perf = data["performer"]
     reference = _reference_for(data["reference"], perf)
     body = Body.from_skeleton(reference.skeleton)
-    masks = check_masks(data["masks"], size=data["camera"].size)
+    camera = data["camera"]
+    masks = check_masks(data["masks"], size=camera.size)
     start = sample_at(reference, data["C_true"])
     config = Config(preset=preset)
-    results = stage3(masks, list(zip(start.rotations, start.root)), data["camera"], body,
+    results = stage3(masks, list(zip(start.rotations, start.root)), camera, body,
                      config.bp_params, seed=rng, workers=workers, chunk=config.chunk)
     true_rot = true_part_rotations(perf, body)
-    g, x = start.forward_kinematics()
-    out = {"best": [], "estimate": [],
-           "start": body.posture_error(body.part_frames(g, x)[0], true_rot).mean(-1)}
+    start_rot = body.part_frames(*start.forward_kinematics())[0]
+    parts_start = body.posture_error(start_rot, true_rot)
+    out = {k: [] for k in ("best", "estimate", "parts_best", "image_first", "fit_truth",
+                           "fit_start", "fit_first")}
+    if descent:
+        out.update(descent=[], image_descent=[], fit_descent=[])
+    gen = np.random.default_rng(rng)
     for t, (cands, _) in enumerate(results):
-        err = body.posture_error(cands.part_rotations, true_rot[t][None]).mean(-1)
-        out["best"].append(err.min())
-        out["estimate"].append(err[0])
-    return {k: np.asarray(v, dtype=float) for k, v in out.items()}
+        err = body.posture_error(cands.part_rotations, true_rot[t][None])
+        out["best"].append(err.mean(-1).min())
+        out["estimate"].append(err[0].mean())
+        out["parts_best"].append(err[np.argmin(err.mean(-1))])
+        out["image_first"].append(image_angle(body, camera, cands.part_rotations[0],
+                                              true_rot[t]))
+        obs = sil.Observation.from_mask(masks[t])
+
+        def fit(local, root):
+            return sil.silhouette_distance(sil.posture_mask(body, local, root, camera), obs)
+        out["fit_first"].append(fit(cands.local_rotations[0], cands.root[0]))
+        out["fit_start"].append(fit(start.rotations[t], start.root[t]))
+        out["fit_truth"].append(fit(perf.rotations[t], perf.root[t]))
+        if descent:
+            local, d = _descent(body, camera, obs, cands.local_rotations[0], cands.root[0],
+                                descent, gen)
+            rot_d = body.part_frames(*body.skeleton.forward_kinematics(local, cands.root[0]))[0]
+            out["descent"].append(body.posture_error(rot_d, true_rot[t]).mean())
+            out["image_descent"].append(image_angle(body, camera, rot_d, true_rot[t]))
+            out["fit_descent"].append(d)
+    out = {k: np.asarray(v, dtype=float) for k, v in out.items()}
+    out.update(start=parts_start.mean(-1), parts_start=parts_start,
+               image_start=image_angle(body, camera, start_rot, true_rot))
+    return out
+
+
+def image_angle(body, camera, rot_a, rot_b):
+    """(..., P) degrees between the image directions of parts' axes, rotations a and b."""
+    from ..core import rotations as rot
+    view = camera.rotation[:2]
+    return rot.direction_angle(body.part_axes(rot_a) @ view.T, body.part_axes(rot_b) @ view.T)
+
+
+def _descent(body, camera, obs, local, root, proposals, rng):
+    """Greedy search on the exact d_S from a posture -> ((J, 3, 3) local rotations, d_S).
+
+    Each proposal turns one part (with everything below it) about its joint
+    by a random rotation, of spread 12° shrinking to 1.5°, and is kept when
+    the capsule body's silhouette then scores a lower d_S. Not a stage of the
+    pipeline: the candidates suite's measure of what the objective prefers.
+    """
+    from ..core import rotations as rot
+    from ..core import silhouette as sil
+    sk = body.skeleton
+    local = np.array(local, dtype=float)
+    g, _ = sk.forward_kinematics(local, root)
+
+    def fit(lr):
+        return sil.silhouette_distance(sil.posture_mask(body, lr, root, camera), obs)
+    best = fit(local)
+    movable = [int(j) for j in body.joint if sk.parents[j] >= 0]
+    for k in range(proposals):
+        j = movable[rng.integers(len(movable))]
+        spread = np.radians(12.0) * 0.5 ** (3 * k / proposals)
+        turn = rot.axis_angle_to_matrix(rng.normal(0, spread, 3))
+        trial = local.copy()
+        q = sk.parents[j]
+        trial[j] = g[q].T @ turn @ g[j]  # the joint's world rotation turned by `turn`
+        d = fit(trial)
+        if d < best:
+            local, best = trial, d
+            g, _ = sk.forward_kinematics(local, root)
+    return local, best
 
 
 def run_candidates(args):
     """§8.2: the best candidate of stage 3 started at the true moment."""
     from ..core import metrics as mt
+    from ..core.body import Body
     from ..core.io import write_json
     names = list(args.case or ("golf_warp_side", "golf_warp_face"))
     check_case_names(names)
@@ -1165,22 +1244,46 @@ def run_candidates(args):
         data = _cut(load_case(case, folder), args.frames)
         preset = args.preset or case.preset
         t0 = time.perf_counter()
-        err = protocol_candidates(case, data, preset=preset, rng=args.seed)
-        fig = {k: mt.summary(v) for k, v in err.items()}
-        fig.update(preset=preset, seconds=time.perf_counter() - t0)
+        err = protocol_candidates(case, data, preset=preset, rng=args.seed,
+                                  descent=args.descent)
+        parts = Body.from_skeleton(data["reference"].skeleton).names
+        fig = {k: mt.summary(v) for k, v in err.items() if v.ndim == 1}
+        fig["parts"] = {n: {k: float(v[:, p].mean()) for k, v in err.items() if v.ndim == 2}
+                        for p, n in enumerate(parts)}
+        fig.update(preset=preset, descent_proposals=args.descent,
+                   seconds=time.perf_counter() - t0)
         out["cases"][name] = fig
-        print(f"{name}: stage 3 from the reference at the true moment (§8.2 protocol), "
-              f"preset {preset}, {fig['best']['n']} frames, degrees against the truth:")
-        for label, key in (("best candidate", "best"), ("BP estimate (first candidate)",
-                                                        "estimate"),
-                           ("start (the reference: the deviations)", "start")):
-            s = fig[key]
-            print(f"  {label:<40} mean {s['mean']:6.2f}  min {s['min']:6.2f}  max "
-                  f"{s['max']:6.2f}  sd {s['sd']:5.2f}")
-        print("  (paper, synthetic Taichi: mean 7, range 2-15, s.d. 2.6)", flush=True)
+        _print_candidates(name, fig)
     if args.json:
         write_json(args.json, out)
     return 0
+
+
+def _print_candidates(name, fig):
+    print(f"{name}: stage 3 from the reference at the true moment (§8.2 protocol), "
+          f"preset {fig['preset']}, {fig['best']['n']} frames, degrees against the truth:")
+    rows = [("best candidate", "best"), ("BP estimate (first candidate)", "estimate"),
+            ("start (the reference: the deviations)", "start")]
+    if "descent" in fig:
+        rows.append((f"first candidate after {fig['descent_proposals']} descent steps",
+                     "descent"))
+    for label, key in rows:
+        s = fig[key]
+        print(f"  {label:<40} mean {s['mean']:6.2f}  min {s['min']:6.2f}  max "
+              f"{s['max']:6.2f}  sd {s['sd']:5.2f}")
+    print("  (paper, synthetic Taichi: mean 7, range 2-15, s.d. 2.6)")
+    fits = [("truth", "fit_truth"), ("start", "fit_start"), ("first candidate", "fit_first"),
+            ("after descent", "fit_descent")]
+    print("  d_S of core's body at:  " + "   ".join(
+        f"{label} {fig[key]['mean']:.3f}" for label, key in fits if key in fig))
+    image = [k for k in ("image_start", "image_first", "image_descent")
+             if k in next(iter(fig["parts"].values()))]
+    print(f"  per part, mean:        {'3-D start':>9} {'3-D best':>9}   in the image: "
+          + " ".join(f"{k[6:]:>8}" for k in image))
+    for part, v in fig["parts"].items():
+        print(f"    {part:<20} {v['parts_start']:>9.1f} {v['parts_best']:>9.1f}"
+              f"{'':16}" + " ".join(f"{v[k]:>8.1f}" for k in image))
+    print(flush=True)
 
 
 def run_reverse(args):

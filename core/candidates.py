@@ -681,9 +681,8 @@ def widened_prior(params, obs, camera, body, local_rotations, root):
     """`params` with prior_deg widened by the initial posture's mismatch (BPParams)."""
     if params.prior_widen <= 0 or params.prior_deg <= 0:
         return params
-    g, x = body.skeleton.forward_kinematics(local_rotations, root)
-    ends, radius = sil.project_capsules(body, g, x, camera)
-    mismatch = np.count_nonzero(sil.render_mask(ends, radius, camera.size) ^ obs.mask) / obs.area
+    mask = sil.posture_mask(body, local_rotations, root, camera)
+    mismatch = np.count_nonzero(mask ^ obs.mask) / obs.area
     factor = float(np.clip(mismatch / params.prior_widen, 1.0, params.prior_widen_max))
     return params if factor == 1.0 else dataclasses.replace(params,
                                                               prior_deg=params.prior_deg * factor)

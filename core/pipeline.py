@@ -397,9 +397,7 @@ def _stage3_chunk(args):
     obs = [sil.Observation.from_mask(m) for m in masks]
 
     def fit(posture, o):
-        ends, radius = sil.project_capsules(body, *body.skeleton.forward_kinematics(*posture),
-                                            camera)
-        return sil.silhouette_distance(sil.render_mask(ends, radius, camera.size), o)
+        return sil.silhouette_distance(sil.posture_mask(body, *posture, camera), o)
 
     own = [fit(postures[i], obs[i]) for i in range(n)]
     anchor = int(np.argmin(own))

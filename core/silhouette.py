@@ -24,8 +24,8 @@ import cv2
 import numpy as np
 
 __all__ = [
-    "project_capsules", "render_mask", "render_masks", "render_crop", "mask_edges", "Observation",
-    "silhouette_distance", "PartScorer",
+    "project_capsules", "posture_mask", "render_mask", "render_masks", "render_crop",
+    "mask_edges", "Observation", "silhouette_distance", "PartScorer",
 ]
 
 
@@ -33,6 +33,13 @@ def project_capsules(body, global_rotations, positions, camera):
     """-> (..., C, 2, 2) capsule end points in pixels, (C,) radii in pixels."""
     ends = body.points(global_rotations, positions, body.cap_points)
     return camera.project(ends), body.cap_radius * camera.scale
+
+
+def posture_mask(body, local_rotations, root, camera):
+    """The capsule body's silhouette: (J, 3, 3) local rotations, (3,) root -> (H, W) bool."""
+    g, x = body.skeleton.forward_kinematics(local_rotations, root)
+    ends, radius = project_capsules(body, g, x, camera)
+    return render_mask(ends, radius, camera.size)
 
 
 def render_mask(ends, radius, size):

@@ -253,13 +253,24 @@ def test_protocol_starts_at_the_true_moment_and_reads_zero_on_the_truth(quick, m
             for t, (local, root) in zip(frames, postures):
                 g, x = body.skeleton.forward_kinematics(local, root)
                 seen.append(np.abs(body.part_frames(g, x)[0] - want[t]).max())
-                out.append((SimpleNamespace(part_rotations=true_rot[t][None]), None))
+                out.append((SimpleNamespace(part_rotations=true_rot[t][None],
+                                            local_rotations=perf.rotations[t][None],
+                                            root=perf.root[t][None]), None))
         return out
     monkeypatch.setattr("sportsreg.core.pipeline._run_stage3", stand_in)
     err = bench.protocol_candidates(case, data, preset="fast")
     assert len(seen) == len(data["masks"]) and max(seen) < 1e-6
     assert err["best"].max() < 1e-3 and err["estimate"].max() < 1e-3
     assert 3.0 < err["start"].mean() < 20.0
+    # per part and in the image, the same: zero for the truth, the deviations at the start
+    assert err["parts_best"].shape == err["parts_start"].shape == (len(seen), body.n_parts)
+    assert err["parts_best"].max() < 1e-3 and err["image_first"].max() < 1e-3
+    np.testing.assert_allclose(err["parts_start"].mean(-1), err["start"])
+    assert err["image_start"].mean() > 1.0
+    # the truth as the first candidate fits as the truth does, and better than the start
+    np.testing.assert_allclose(err["fit_first"], err["fit_truth"])
+    assert np.mean(err["fit_truth"]) < np.mean(err["fit_start"]) - 0.05
+    assert "descent" not in err
 
 
 def test_protocol_stage3_corrects_part_of_the_deviations(quick):
@@ -270,6 +281,16 @@ def test_protocol_stage3_corrects_part_of_the_deviations(quick):
     # started at the true moment, the best candidate is nearer the truth than the start
     assert err["best"].mean() < err["start"].mean() - 0.5, (err["best"].mean(),
                                                              err["start"].mean())
+
+
+def test_protocol_descent_only_ever_lowers_the_silhouette_distance(quick):
+    case = bench.CASES[bench.QUICK[0]]
+    data = bench._cut(bench.load_case(case, bench.prepare_case(case, quick.cache)), 6)
+    err = bench.protocol_candidates(case, data, preset="fast", workers=1, descent=40)
+    assert err["descent"].shape == err["fit_descent"].shape == (6,)
+    assert err["image_descent"].shape == err["image_first"].shape
+    assert np.all(err["fit_descent"] <= err["fit_first"] + 1e-12)
+    assert err["fit_descent"].mean() < err["fit_first"].mean()
 
 
 def test_protocol_refuses_a_real_take():

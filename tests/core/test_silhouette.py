@@ -200,3 +200,19 @@ def test_part_scorer_chamfer_term_rewards_edges(scene):
     maps = plain.maps(obs, others, box)
     extra = edged.score(moves, maps, obs, base) - plain.score(moves, maps, obs, base)
     assert extra[0] < 0 < extra[5]
+
+
+def test_posture_mask_is_the_capsule_bodys_render_and_moves_with_the_root():
+    from sportsreg.core.body import Body
+    from tests.core.mocap import sample_clip
+    ref, masks, cam = sample_clip(slice(0, 8), scale=110.0, size=(160, 120))
+    body = Body.from_skeleton(ref.skeleton)
+    # frame 0 of the 30 fps clip is the reference's frame 0
+    mask = sil.posture_mask(body, ref.rotations[0], ref.root[0], cam)
+    np.testing.assert_array_equal(mask, masks[0])
+    # the root moved 10 px to the right in the image moves the whole mask with it
+    right = cam.rotation[0] * 10.0 / cam.scale
+    moved = sil.posture_mask(body, ref.rotations[0], ref.root[0] + right, cam)
+    ys, xs = np.nonzero(mask)
+    ys2, xs2 = np.nonzero(moved)
+    assert abs(xs2.mean() - xs.mean() - 10.0) < 0.5 and abs(ys2.mean() - ys.mean()) < 0.5
