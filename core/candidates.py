@@ -587,7 +587,7 @@ def estimate_parts(obs, camera, body, init_rotations, init_origins, geometry, pa
 
 def posture_candidates(beliefs, body, camera, init_rotations, init_origins, init_local,
                        geometry, *, count=30, flip_min_deg=6.0, length_sigma_px=1.5,
-                       depth_prior_deg=15.0):
+                       depth_prior_deg=4.0):
     """Posture candidates from part beliefs (§6.3).
 
     Parameters
@@ -602,6 +602,15 @@ def posture_candidates(beliefs, body, camera, init_rotations, init_origins, init
     length_sigma_px, depth_prior_deg : how a part's depth is read from its
         projected length (see `_depth`).
 
+    The root part takes the direction of its estimate's axis but keeps the
+    initial pose's twist about that axis, and a part's depth stays close to
+    the initial pose's unless its projected length says clearly otherwise
+    (`depth_prior_deg` 4°): a silhouette shows neither well, and BP's values
+    for them were further from the truth than the reference's on the bench
+    (at 15° and with BP's twist, golf 64_02's selected posture was 4.96° off
+    on the frames inside the reference, with these 4.64°; the deviated golf
+    cases' best candidate at the true moment moved by -0.1°).
+
     Returns
     -------
     Candidates
@@ -614,9 +623,11 @@ def posture_candidates(beliefs, body, camera, init_rotations, init_origins, init
     use_r = np.where(beliefs.occluded[:, None, None], init_rotations, beliefs.estimate_rotations)
     e2d = np.einsum("pab,pb->pa", use_r, end) @ view[:2].T
     root = order[0]
-    root_r, root_o = beliefs.estimate_rotations[root], beliefs.estimate_origins[root]
-    if beliefs.occluded[root]:
-        root_r, root_o = init_rotations[root], init_origins[root]
+    root_r, root_o = init_rotations[root], init_origins[root]
+    if not beliefs.occluded[root]:
+        root_o = beliefs.estimate_origins[root]
+        root_r = rot.rotation_between(init_rotations[root] @ end[root],
+                                      beliefs.estimate_rotations[root] @ end[root]) @ root_r
     # the out-of-image-plane component of each axis, and the reference's sign
     length = np.linalg.norm(end, axis=1)
     ref_depth = np.einsum("pab,pb->pa", init_rotations, end) @ view[2]

@@ -142,9 +142,38 @@ def test_first_candidate_keeps_the_reference_depth_signs(golf, run330):
     ref_depth = cam.depth(body.part_axes(truth))
     first = cam.depth(body.part_axes(cands.part_rotations[0]))
     clear = (np.abs(ref_depth) > 0.1) & (np.abs(first) > 1e-6)
-    clear[0] = False                       # the root part keeps its estimate as is
+    clear[0] = False                       # the root part takes its estimate's axis
     assert clear.sum() >= 4
     np.testing.assert_array_equal(np.sign(first[clear]), np.sign(ref_depth[clear]))
+
+
+def test_the_root_takes_its_estimates_axis_but_keeps_the_initial_twist(golf):
+    # the pelvis estimate turned 25 deg about its own axis and tilted by 10 deg: the
+    # first candidate's pelvis has the tilted axis and the initial twist about it
+    from sportsreg.core.candidates import PartBeliefs, posture_candidates
+    m, body, cam = golf
+    obs, local, root, truth = _frame(golf, 330)
+    g, x = m.skeleton.forward_kinematics(local, root)
+    r0, o0 = body.part_frames(g, x)
+    geometry = body.part_geometry(g, x)
+    axis = r0[0] @ geometry[1][0]  # the axis to its end point, at this posture
+    axis /= np.linalg.norm(axis)
+    side = np.cross(axis, [1.0, 0.0, 0.0])
+    side /= np.linalg.norm(side)
+    tilt = rot.axis_angle_to_matrix(np.radians(10.0) * side)
+    twist = rot.axis_angle_to_matrix(np.radians(25.0) * axis)
+    est = r0.copy()
+    est[0] = tilt @ twist @ r0[0]
+    beliefs = PartBeliefs(None, None, None, est, o0 + [0.01, 0.0, 0.0],
+                          np.zeros(body.n_parts, bool), None)
+    cands = posture_candidates(beliefs, body, cam, r0, o0, local, geometry, count=4)
+    np.testing.assert_allclose(cands.part_rotations[0, 0], tilt @ r0[0], atol=1e-9)
+    np.testing.assert_allclose(cands.root[0], o0[0] + [0.01, 0.0, 0.0])
+    # marked occluded, the root stays where it started
+    beliefs = dataclasses.replace(beliefs, occluded=np.eye(body.n_parts, dtype=bool)[0])
+    cands = posture_candidates(beliefs, body, cam, r0, o0, local, geometry, count=4)
+    np.testing.assert_allclose(cands.part_rotations[0, 0], r0[0], atol=1e-12)
+    np.testing.assert_allclose(cands.root[0], o0[0])
 
 
 def test_part_masks_bookkeeping_matches_full_images(golf):
