@@ -1169,12 +1169,10 @@ def protocol_candidates(case, data, *, preset, rng=0, workers=0, descent=0):
         out["image_first"].append(image_angle(body, camera, cands.part_rotations[0],
                                               true_rot[t]))
         obs = sil.Observation.from_mask(masks[t])
-
-        def fit(local, root):
-            return sil.silhouette_distance(sil.posture_mask(body, local, root, camera), obs)
-        out["fit_first"].append(fit(cands.local_rotations[0], cands.root[0]))
-        out["fit_start"].append(fit(start.rotations[t], start.root[t]))
-        out["fit_truth"].append(fit(perf.rotations[t], perf.root[t]))
+        out["fit_first"].append(_fit(body, camera, obs, cands.local_rotations[0],
+                                     cands.root[0]))
+        out["fit_start"].append(_fit(body, camera, obs, start.rotations[t], start.root[t]))
+        out["fit_truth"].append(_fit(body, camera, obs, perf.rotations[t], perf.root[t]))
         if descent:
             local, d = _descent(body, camera, obs, cands.local_rotations[0], cands.root[0],
                                 descent, gen)
@@ -1195,6 +1193,12 @@ def image_angle(body, camera, rot_a, rot_b):
     return rot.direction_angle(body.part_axes(rot_a) @ view.T, body.part_axes(rot_b) @ view.T)
 
 
+def _fit(body, camera, obs, local, root):
+    """d_S of the capsule body at a posture ((J, 3, 3) local rotations, (3,) root)."""
+    from ..core import silhouette as sil
+    return sil.silhouette_distance(sil.posture_mask(body, local, root, camera), obs)
+
+
 def _descent(body, camera, obs, local, root, proposals, rng):
     """Greedy search on the exact d_S from a posture -> ((J, 3, 3) local rotations, d_S).
 
@@ -1204,14 +1208,10 @@ def _descent(body, camera, obs, local, root, proposals, rng):
     pipeline: the candidates suite's measure of what the objective prefers.
     """
     from ..core import rotations as rot
-    from ..core import silhouette as sil
     sk = body.skeleton
     local = np.array(local, dtype=float)
     g, _ = sk.forward_kinematics(local, root)
-
-    def fit(lr):
-        return sil.silhouette_distance(sil.posture_mask(body, lr, root, camera), obs)
-    best = fit(local)
+    best = _fit(body, camera, obs, local, root)
     movable = [int(j) for j in body.joint if sk.parents[j] >= 0]
     for k in range(proposals):
         j = movable[rng.integers(len(movable))]
@@ -1220,7 +1220,7 @@ def _descent(body, camera, obs, local, root, proposals, rng):
         trial = local.copy()
         q = sk.parents[j]
         trial[j] = g[q].T @ turn @ g[j]  # the joint's world rotation turned by `turn`
-        d = fit(trial)
+        d = _fit(body, camera, obs, trial, root)
         if d < best:
             local, best = trial, d
             g, _ = sk.forward_kinematics(local, root)

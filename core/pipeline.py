@@ -468,10 +468,10 @@ def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, eleva
     config = config or Config()
     masks = check_masks(masks)
     fixed = dict(azimuth=azimuth, elevation=elevation, scale=scale, offset=offset)
-    fit = estimate_camera(masks, reference, fps=fps, rng=rng, **fixed)
+    body = Body.from_skeleton(reference.skeleton)
+    fit = estimate_camera(masks, reference, body=body, fps=fps, rng=rng, **fixed)
     if None not in fixed.values():
         return fit
-    body = Body.from_skeleton(reference.skeleton)
     C, inside, *_ = _stage2(reference, body, masks, fit.camera, config, rng, None)
     camera = refit_camera(masks, reference, fit.camera, np.where(inside, C, np.nan),
                           body=body, **fixed)
