@@ -1043,6 +1043,11 @@ def run_camera(args):
         fig["starts_elsewhere"] = fig["start_seconds"] > 1.0
         out["cases"][name] = fig
         note = [k.split("_")[0] + " missed" for k, ok in fig["met"].items() if not ok]
+        if data.get("prior_camera") is not None:
+            # the camera the plate-less segmentation's prior was drawn with
+            fig["prior_camera"] = camera_error(data["prior_camera"], data["camera"])
+            note.append(f"prior's camera: azimuth {fig['prior_camera']['azimuth_error_deg']:+.1f}"
+                        f", scale {fig['prior_camera']['scale_error_pct']:+.1f} %")
         if fig["starts_elsewhere"]:
             note.append(f"starts {fig['start_seconds']:.1f} s into the reference")
         if fit.ambiguous:
@@ -1073,8 +1078,8 @@ def run_segmentation(args):
     import cv2
     from ..core.io import write_json
     from ..core.segment import mask_iou, segment
+    from ..core.clip import reference_prior
     from ..core.video import open_video
-    from .register import reference_prior
     names = list(args.case or SEGMENT_CASES)
     check_case_names(names)
     out = {"schema": BENCH_SCHEMA, "suite": "segmentation", "git_commit": _git_commit(),
@@ -1321,30 +1326,29 @@ def from_video(case, folder, data, *, plate=True, estimate=False, rng=0):
     optionally the true camera (kept for the truth) by an estimated one
     (``register_fit``, ``register_camera``).
 
-    Without the plate, the segmentation's prior is the reference projected by
-    the camera as `sportsreg register` has it: the true one when it is given,
-    else one estimated from a first segmentation without the prior.
+    The segmentation and the camera come from :func:`.core.clip.segment_clip`, as
+    in `sportsreg register`: without the plate, its prior is drawn with the true
+    camera when the camera is not estimated, else with one fitted to a first
+    segmentation; the estimated camera is fitted to the final masks.
     """
     import cv2
-    from ..core.segment import person_frames, segment
+    from ..core.clip import segment_clip
+    from ..core.pipeline import Config
     from ..core.video import open_video
-    from .register import reference_prior
     n = len(data["masks"])
     frames = np.stack(list(open_video(os.path.join(folder, "video.mp4"))))[:n]
+    bg = None
     if plate:
         bg = cv2.cvtColor(cv2.imread(os.path.join(folder, "background.png")), cv2.COLOR_BGR2RGB)
-        masks = segment(frames, plate=bg).masks
-    else:
-        camera = data["camera"]
-        if estimate:
-            first = segment(frames)
-            keep = person_frames(first.status, n)
-            camera = _estimated(case, dict(data, masks=first.masks[keep]), rng).camera
-        masks = segment(frames, prior=reference_prior(data["reference"], camera, n)).masks
-    data = dict(data, masks=masks)
+    found = segment_clip(frames, data["reference"], fps=data["fps"], plate=bg,
+                         camera=None if estimate else data["camera"],
+                         config=Config(**dict(case.config)), rng=rng)
+    data = dict(data, masks=found.masks)
     if estimate:
-        data["register_fit"] = _estimated(case, data, rng)
-        data["register_camera"] = data["register_fit"].camera
+        data["register_fit"] = found.fit
+        data["register_camera"] = found.camera
+        if not plate:
+            data["prior_camera"] = found.prior_camera
     return data
 
 

@@ -125,45 +125,43 @@ def camera_from_json(path):
         raise InputError(f"no camera in this file ({e})", source=path) from None
 
 
-def reference_prior(reference, camera, n_video, *, margin_m=0.12):
-    """(T', H, W) bool: where the performer probably is, from the reference.
-
-    The reference at a linear time mapping, rendered with capsules widened by
-    `margin_m` metres, so that a segmentation without a plate can leave those
-    pixels out of its background model.
-    """
-    from dataclasses import replace
-    from ..core import silhouette as sil
-    from ..core.body import Body
-    body = Body.from_skeleton(reference.skeleton)
-    body = replace(body, cap_radius=body.cap_radius + margin_m)
-    t = np.round(np.linspace(0, reference.n_frames - 1, n_video)).astype(int)
-    g, x = reference.frames(t).forward_kinematics()
-    ends, radius = sil.project_capsules(body, g, x, camera)
-    return sil.render_masks(ends, radius, camera.size)
-
-
-def _camera(args, reference, masks, fps, config, status=None):
-    """The camera from --camera-json, from the camera options, or estimated."""
+def _given_camera(args, size):
+    """The user's whole camera (--camera-json, or all four camera options), else None."""
     from ..core.camera import Camera
-    h, w = masks.shape[1:]
     if args.camera_json:
         return camera_from_json(args.camera_json)
     if None not in (args.azimuth, args.elevation, args.camera_scale, args.offset):
         return Camera(args.azimuth, args.elevation, args.camera_scale,
-                      tuple(_floats(args.offset, 2, "offset")), (w, h))
-    from ..core.pipeline import fit_camera
-    from ..core.segment import person_frames
+                      tuple(_floats(args.offset, 2, "offset")), size)
+    return None
+
+
+def _fixed(args):
+    """The camera values the user fixed, for stage 1 -> dict."""
     offset = tuple(_floats(args.offset, 2, "offset")) if args.offset else None
-    if not args.quiet:  # stage 1 runs stage 2 once too: tens of seconds on a long clip
-        print("estimating the camera (stage 1)...", flush=True)
-    fit = fit_camera(reference, masks[person_frames(status, len(masks))], fps=fps,
-                     config=config, rng=args.seed, azimuth=args.azimuth, elevation=args.elevation,
-                     scale=args.camera_scale, offset=offset)
+    return dict(azimuth=args.azimuth, elevation=args.elevation, scale=args.camera_scale,
+                offset=offset)
+
+
+def _say_camera(fit):
     note = " (ambiguous: give --azimuth to be sure)" if fit.ambiguous else ""
     print(f"camera estimated: azimuth {fit.camera.azimuth:.1f}, elevation "
           f"{fit.camera.elevation:.1f}, {fit.camera.scale:.1f} px/m{note}")
-    return fit.camera
+
+
+class _Stages:
+    """Progress of segmentation and stage 1 on the terminal (a line per step)."""
+
+    def __init__(self, quiet):
+        self.quiet, self.last = quiet, None
+
+    def __call__(self, stage, done, total):
+        if self.quiet or stage == self.last:
+            return
+        self.last = stage
+        # stage 1 runs stage 2 once too: tens of seconds on a long clip
+        print("segmenting the performer..." if stage == "segment"
+              else "estimating the camera (stage 1)...", flush=True)
 
 
 def _config(args):
@@ -215,7 +213,7 @@ def run(args):
             fps = open_video(args.video).fps
         status = None
     else:
-        from ..core.segment import segment
+        from ..core.clip import segment_clip
         from ..core.video import open_video
         import cv2
         clip = open_video(args.video, fps=args.fps, start=start, stop=stop)
@@ -226,20 +224,30 @@ def run(args):
             if plate is None:
                 raise InputError("cannot read the background plate", source=args.background)
             plate = cv2.cvtColor(plate, cv2.COLOR_BGR2RGB)
-        seg = segment(clip, plate=plate, grabcut=not args.no_grabcut)
-        if plate is None:
-            # no clean plate: the clip's own background model, leaving out where the
-            # person probably is: the reference posture under the camera (given, or
-            # estimated from a first segmentation), at a linear time mapping (§3.2)
-            camera = _camera(args, reference, seg.masks, fps, config, seg.status)
-            seg = segment(clip, prior=reference_prior(reference, camera, len(seg.masks)),
-                          grabcut=not args.no_grabcut)
-        masks, status = seg.masks, seg.status
+        # without a plate the clip's own background model leaves out where the person
+        # probably is, drawn with the camera: given, or fitted to a first segmentation
+        # (and then fitted again to the final masks)
+        size = tuple(clip.size)
+        found = segment_clip(clip, reference, fps=fps, plate=plate,
+                             camera=_given_camera(args, size), fixed=_fixed(args),
+                             config=config, rng=args.seed, grabcut=not args.no_grabcut,
+                             progress=_Stages(args.quiet))
+        masks, status, camera = found.masks, found.segmentation.status, found.camera
+        if found.fit is not None:
+            _say_camera(found.fit)
     if fps is None:
         raise InputError("--fps is needed with --masks alone (the masks carry no frame rate)")
     h, w = masks.shape[1:]
     if camera is None:
-        camera = _camera(args, reference, masks, fps, config, status)
+        camera = _given_camera(args, (w, h))
+    if camera is None:
+        from ..core.pipeline import fit_camera
+        from ..core.segment import person_frames
+        _Stages(args.quiet)("camera", 0, 1)
+        fit = fit_camera(reference, masks[person_frames(status, len(masks))], fps=fps,
+                         config=config, rng=args.seed, **_fixed(args))
+        _say_camera(fit)
+        camera = fit.camera
     if tuple(camera.size) != (w, h):
         raise InputError(f"the camera image is {camera.size[0]}x{camera.size[1]} but the "
                          f"video is {w}x{h}")

@@ -217,28 +217,31 @@ def run_registration(inputs, progress):
     """
     import numpy as np
     from ..core import pipeline
-    from ..core.segment import person_frames, segment
+    from ..core.clip import segment_clip
+    from ..core.segment import person_frames
     from ..core.video import open_video, read_masks
     config, seed = pipeline_config(inputs["config"])
     motion = inputs["motion"]
+    camera = inputs.get("camera")
     if "video" in inputs:
+        # without a plate, the clip's own background model leaves out where the
+        # reference posture probably is (core.clip): the camera is fitted there too
         frames = open_video(inputs["video"], fps=inputs.get("fps"))
         fps = frames.fps
         plate = _read_plate(inputs["background"]) if inputs.get("background") else None
         progress("segment", 0, max(len(frames), 1))
-        seg = segment(frames, plate=plate,
-                      progress=lambda done, total: progress("segment", done, total))
-        masks, status, source = seg.masks, seg.status, inputs["video"]
+        found = segment_clip(frames, motion, fps=fps, plate=plate, camera=camera,
+                             config=config, rng=seed, progress=progress)
+        masks, keep, camera, source = found.masks, found.keep, found.camera, inputs["video"]
     else:
         masks = read_masks(inputs["masks"])
-        fps, status, source = inputs["fps"], None, inputs["masks"]
-    keep = person_frames(status, len(masks))
+        fps, source = inputs["fps"], inputs["masks"]
+        keep = person_frames(None, len(masks))
+        if camera is None:
+            progress("camera", 0, 1)
+            camera = pipeline.fit_camera(motion, masks[keep], fps=fps, config=config,
+                                         rng=seed).camera
     lost = np.setdiff1d(np.arange(len(masks)), keep)
-    camera = inputs.get("camera")
-    if camera is None:
-        progress("camera", 0, 1)
-        camera = pipeline.fit_camera(motion, masks[keep], fps=fps, config=config,
-                                     rng=seed).camera
     progress("stage2", 0, 1)
     reg = pipeline.register(motion, masks[keep], camera=camera, fps=fps, config=config,
                             progress=progress, rng=seed)

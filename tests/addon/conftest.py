@@ -42,3 +42,24 @@ def clean_scene():
     scene = blender_io.reset_scene()
     yield scene
     blender_io.reset_scene()
+
+
+@pytest.fixture
+def camera_spies(monkeypatch):
+    """(priors, fits): the cameras core.clip.reference_prior drew its prior with and the
+    CameraFits pipeline.fit_camera returned, in call order (both still run)."""
+    from sportsreg.core import clip, pipeline
+    priors, fits = [], []
+    real_prior, real_fit = clip.reference_prior, pipeline.fit_camera
+
+    def prior(reference, camera, n, **kw):
+        priors.append(camera)
+        return real_prior(reference, camera, n, **kw)
+
+    def fit(*a, **kw):
+        fits.append(real_fit(*a, **kw))
+        return fits[-1]
+
+    monkeypatch.setattr(clip, "reference_prior", prior)
+    monkeypatch.setattr(pipeline, "fit_camera", fit)
+    return priors, fits

@@ -336,18 +336,12 @@ def test_camera_suite_measures_stage1_against_the_rendered_camera(quick, tmp_pat
 
 
 def test_camera_suite_without_a_plate_seeds_the_segmentation_with_an_estimate(quick, tmp_path,
-                                                                             monkeypatch):
+                                                                             camera_spies):
     # stage 1 must not see the true camera: the prior of the segmentation
-    # without a plate comes from a camera fitted to a first segmentation
-    from sportsreg.commands import register
-    seen = []
-    real = register.reference_prior
-
-    def spy(reference, camera, n):
-        seen.append(camera)
-        return real(reference, camera, n)
-
-    monkeypatch.setattr(register, "reference_prior", spy)
+    # without a plate comes from a camera fitted to a first segmentation, and
+    # the camera reported is the one fitted again to the final masks, as
+    # `sportsreg register` runs it (core.clip.segment_clip)
+    seen, fitted = camera_spies
     out = tmp_path / "camera.json"
     rc = main(["bench", "camera", "--source", "video-noplate", "--case", bench.QUICK[0],
                "--cache", str(quick.cache), "--json", str(out)])
@@ -355,10 +349,12 @@ def test_camera_suite_without_a_plate_seeds_the_segmentation_with_an_estimate(qu
     case = bench.CASES[bench.QUICK[0]]
     truth = bench.load_case(case, bench.prepare_case(case, quick.cache))["camera"]
     assert len(seen) == 1 and seen[0] != truth
-    # (how good that camera is, the suite measures: on this small clip the
-    # first segmentation loses the still golfer and the view comes out mirrored)
+    assert len(fitted) == 2 and seen[0] == fitted[0].camera
     fig = json.loads(out.read_text())["cases"][bench.QUICK[0]]
-    assert math.isfinite(fig["azimuth_error_deg"]) and math.isfinite(fig["scale_error_pct"])
+    assert fig["azimuth_error_deg"] == pytest.approx(
+        bench.camera_error(fitted[1].camera, truth)["azimuth_error_deg"])
+    assert fig["prior_camera"]["azimuth_error_deg"] == pytest.approx(
+        bench.camera_error(fitted[0].camera, truth)["azimuth_error_deg"])
 
 
 def test_protocol_refuses_a_real_take_before_rendering(tmp_path, capsys):

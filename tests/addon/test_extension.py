@@ -512,12 +512,9 @@ def test_register_video_end_to_end_with_core(golf, monkeypatch):
     assert np.abs(heads - ref).max() < 1e-3
 
 
-def test_register_video_from_a_movie_clip_with_an_estimated_camera(golf, tmp_path):
-    """Movie clip -> core segmentation against the plate -> camera fit -> pipeline."""
+def _swing_movie(tmp_path):
+    """tmp_path/truth's silhouettes as an MJPG movie over a plate (written as plate.png)."""
     import cv2
-    from sportsreg.sportsreg_addon import results
-    arm, motion, s = golf
-    cam = silhouettes(motion, tmp_path / "truth", np.arange(0, 72, 12))
     plate = np.full((120, 160, 3), 60, np.uint8)
     plate[:, :, 1] = np.linspace(40, 120, 160).astype(np.uint8)  # some texture
     cv2.imwrite(str(tmp_path / "plate.png"), plate)
@@ -529,6 +526,15 @@ def test_register_video_from_a_movie_clip_with_an_estimated_camera(golf, tmp_pat
         frame[m] = (200, 170, 150)
         w.write(frame)
     w.release()
+    return video
+
+
+def test_register_video_from_a_movie_clip_with_an_estimated_camera(golf, tmp_path):
+    """Movie clip -> core segmentation against the plate -> camera fit -> pipeline."""
+    from sportsreg.sportsreg_addon import results
+    arm, motion, s = golf
+    cam = silhouettes(motion, tmp_path / "truth", np.arange(0, 72, 12))
+    video = _swing_movie(tmp_path)
     s.source = "CLIP"
     s.clip = bpy.data.movieclips.load(str(video))
     s.background = str(tmp_path / "plate.png")
@@ -541,3 +547,25 @@ def test_register_video_from_a_movie_clip_with_an_estimated_camera(golf, tmp_pat
     assert data["camera"]["scale_px_per_m"] == pytest.approx(cam.scale, rel=0.15)
     camera = bpy.data.objects["SportsReg Camera"]
     assert camera.data.background_images[0].clip == s.clip
+
+
+def test_register_video_without_a_plate_fits_the_camera_to_the_final_masks(golf, tmp_path,
+                                                                          camera_spies):
+    """No plate: the clip's own background, its prior drawn with a first camera fit, the
+    registration run under the camera fitted again to the final masks (core.clip)."""
+    from sportsreg.sportsreg_addon import results
+    arm, motion, s = golf
+    # the whole swing: without a plate the clip's own background needs the motion
+    silhouettes(motion, tmp_path / "truth", np.linspace(0, motion.n_frames - 1, 16).astype(int))
+    video = _swing_movie(tmp_path)
+    seen, fitted = camera_spies
+    s.source = "CLIP"
+    s.clip = bpy.data.movieclips.load(str(video))
+    s.background = ""
+    s.preset, s.open_ends, s.camera_mode = "FAST", True, "ESTIMATE"
+    bpy.context.scene.render.fps = 10
+    assert bpy.ops.sportsreg.register_video() == {"FINISHED"}
+    assert len(fitted) == 2 and seen == [fitted[0].camera]
+    data = results.load_result(Path(s.output_dir) / "result.json")
+    assert data["camera"]["azimuth_deg"] == pytest.approx(fitted[1].camera.azimuth)
+    assert data["camera"]["elevation_deg"] == pytest.approx(fitted[1].camera.elevation)

@@ -155,7 +155,8 @@ def test_register_from_rgb_video(clip, video, tmp_path, with_plate):
 
 def test_reference_prior_covers_the_performer(clip):
     """The prior for plate-less segmentation contains the true silhouette (same take)."""
-    from sportsreg.commands.register import camera_from_json, reference_prior
+    from sportsreg.commands.register import camera_from_json
+    from sportsreg.core.clip import reference_prior
     folder, _ = clip
     ref = bvh.read_bvh(SAMPLE, scale=0.05644)
     perf = resample(ref, 30.0).frames(slice(40, 52))
@@ -165,3 +166,116 @@ def test_reference_prior_covers_the_performer(clip):
                       for n in sorted(os.listdir(folder / "masks"))])
     inside = (prior & masks).sum() / masks.sum()
     assert inside > 0.99 and prior.sum() < 4 * masks.sum()
+
+
+# -- core.clip.segment_clip: segmentation and stage 1 together ---------------------
+
+class _Fits:
+    """Stands in for pipeline.fit_camera: hands out given cameras in turn, records calls."""
+
+    def __init__(self, *cameras):
+        self.cameras, self.calls = list(cameras), []
+
+    def __call__(self, reference, masks, **kw):
+        from sportsreg.core.camera_fit import CameraFit
+        self.calls.append((np.array(masks), kw))
+        return CameraFit(self.cameras[len(self.calls) - 1], 0.0, float("nan"), (), False)
+
+
+def _turned(cam, deg):
+    return Camera(cam.azimuth + deg, cam.elevation, cam.scale, cam.offset, cam.size)
+
+
+@pytest.fixture()
+def spies(monkeypatch, clip):
+    """(fits, priors): fit_camera answering the true camera turned 20 deg, then the
+    true camera; the cameras reference_prior was drawn with."""
+    from sportsreg.commands.register import camera_from_json
+    from sportsreg.core import clip as core_clip, pipeline
+    truth = camera_from_json(clip[0] / "camera.json")
+    fits = _Fits(_turned(truth, 20.0), truth)
+    priors = []
+    real = core_clip.reference_prior
+
+    def prior(reference, camera, n, **kw):
+        priors.append(camera)
+        return real(reference, camera, n, **kw)
+
+    monkeypatch.setattr(pipeline, "fit_camera", fits)
+    monkeypatch.setattr(core_clip, "reference_prior", prior)
+    return fits, priors, truth
+
+
+def _reference(clip):
+    return resample(bvh.read_bvh(SAMPLE, scale=0.05644), 30.0).frames(slice(40, 52))
+
+
+def _frames(video):
+    from sportsreg.core.video import open_video
+    return open_video(video / "clip.avi")
+
+
+def test_without_plate_or_camera_the_prior_camera_is_fitted_then_fitted_again(clip, video,
+                                                                             spies):
+    from sportsreg.core.clip import segment_clip
+    from sportsreg.core.segment import segment
+    fits, priors, truth = spies
+    fixed = dict(azimuth=None, elevation=7.5, scale=None, offset=None)
+    found = segment_clip(_frames(video), _reference(clip), fps=30.0, fixed=fixed)
+    # first fit on the segmentation without a prior; the prior drawn with its camera
+    first = segment(_frames(video)).masks
+    assert len(fits.calls) == 2 and priors == [fits.cameras[0]]
+    np.testing.assert_array_equal(fits.calls[0][0], first[found.keep])
+    # second fit on the final masks, which are not the first ones; its camera is kept
+    np.testing.assert_array_equal(fits.calls[1][0], found.masks[found.keep])
+    assert not np.array_equal(found.masks, first)
+    assert found.camera == truth and found.fit.camera == truth
+    assert found.prior_camera == fits.cameras[0]
+    # the user's fixed values reach both fits, the unset ones do not
+    assert all(kw["elevation"] == 7.5 and "azimuth" not in kw for _, kw in fits.calls)
+
+
+def test_a_given_camera_draws_the_prior_and_nothing_is_fitted(clip, video, spies):
+    from sportsreg.core.clip import segment_clip
+    fits, priors, truth = spies
+    found = segment_clip(_frames(video), _reference(clip), fps=30.0, camera=truth)
+    assert fits.calls == [] and priors == [truth]
+    assert found.camera == truth and found.fit is None and found.prior_camera == truth
+
+
+def test_with_a_plate_there_is_no_prior_and_one_fit(clip, video, spies):
+    from sportsreg.core.clip import segment_clip
+    from sportsreg.core.segment import segment
+    fits, priors, _ = spies
+    plate = cv2.cvtColor(cv2.imread(str(video / "plate.png")), cv2.COLOR_BGR2RGB)
+    # a one-shot iterator is read more than once: it is held
+    found = segment_clip(iter(list(_frames(video))), _reference(clip), fps=30.0, plate=plate)
+    assert priors == [] and len(fits.calls) == 1 and found.prior_camera is None
+    np.testing.assert_array_equal(found.masks, segment(_frames(video), plate=plate).masks)
+    assert found.camera == fits.cameras[0]
+
+
+def test_segment_clip_refuses_a_camera_that_is_not_one(clip, video):
+    from sportsreg.core.clip import segment_clip
+    from sportsreg.core.errors import InputError
+    with pytest.raises(InputError, match="camera must be a Camera"):
+        segment_clip(_frames(video), _reference(clip), fps=30.0, camera={"azimuth": 0})
+
+
+def test_register_without_plate_or_camera_registers_with_the_second_fit(clip, video, spies,
+                                                                       tmp_path, capsys):
+    folder, ref = clip
+    fits, priors, truth = spies
+    args = _common(folder, ref)
+    i = args.index("--masks")
+    args[i:i + 2] = ["--video", video / "clip.avi"]
+    i = args.index("--camera-json")
+    del args[i:i + 2]
+    out = tmp_path / "out"
+    assert _run(args + ["--out", out]) == 0
+    assert len(fits.calls) == 2 and priors == [fits.cameras[0]]
+    used = Camera.from_dict(json.loads((out / "result.json").read_text())["camera"])
+    # (the first fit's camera is turned 20 deg; the scale recorded includes T's)
+    assert used.azimuth == pytest.approx(truth.azimuth)
+    assert used.elevation == pytest.approx(truth.elevation)
+    assert capsys.readouterr().out.count("camera estimated") == 1
