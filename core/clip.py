@@ -90,7 +90,13 @@ def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None,
     def seg(prior):
         cb = None if progress is None else (lambda done, total: progress("segment", done, total))
         s = segment(frames, plate=plate, prior=prior, grabcut=grabcut, progress=cb)
-        return s, person_frames(s.status, len(s.masks))
+        keep = person_frames(s.status, len(s.masks))
+        if len(keep) < 2:
+            how = "against the plate" if plate is not None else "without a plate"
+            raise InputError(f"a person was found in {len(keep)} of the {len(s.masks)} frames "
+                             f"({how}); at least 2 are needed: give a background plate or "
+                             f"masks", source=getattr(frames, "source", None))
+        return s, keep
 
     def fit(s, keep):
         if progress is not None:

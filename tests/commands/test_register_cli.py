@@ -279,3 +279,16 @@ def test_register_without_plate_or_camera_registers_with_the_second_fit(clip, vi
     assert used.azimuth == pytest.approx(truth.azimuth)
     assert used.elevation == pytest.approx(truth.elevation)
     assert capsys.readouterr().out.count("camera estimated") == 1
+
+
+def test_a_person_in_fewer_than_two_frames_is_named_with_the_file(clip, video, tmp_path):
+    from sportsreg.core.clip import segment_clip
+    from sportsreg.core.errors import InputError
+    from sportsreg.core.video import open_video, write_video
+    plate = cv2.cvtColor(cv2.imread(str(video / "plate.png")), cv2.COLOR_BGR2RGB)
+    frames = [plate] * 5 + [next(iter(_frames(video)))]
+    write_video(tmp_path / "empty.avi", frames, 30.0, fourcc="FFV1")
+    with pytest.raises(InputError, match=r"empty\.avi: a person was found in 1 of the 6 frames "
+                                         r"\(against the plate\)"):
+        segment_clip(open_video(tmp_path / "empty.avi"), _reference(clip), fps=30.0,
+                     plate=plate)
