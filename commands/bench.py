@@ -1078,7 +1078,7 @@ def run_segmentation(args):
     import cv2
     from ..core.io import write_json
     from ..core.segment import mask_iou, segment
-    from ..core.clip import reference_prior
+    from ..core.clip import segment_clip
     from ..core.video import open_video
     names = list(args.case or SEGMENT_CASES)
     check_case_names(names)
@@ -1100,8 +1100,9 @@ def run_segmentation(args):
         with_plate = segment(frames, plate=plate).masks
         row["plate"] = (mask_iou(with_plate, truth), len(truth) / (time.perf_counter() - t))
         t = time.perf_counter()
-        prior = reference_prior(data["reference"], data["camera"], len(truth))
-        no_plate = segment(frames, prior=prior).masks
+        # as `sportsreg register` segments without a plate when the camera is given
+        no_plate = segment_clip(frames, data["reference"], fps=data["fps"],
+                                camera=data["camera"]).masks
         row["no_plate"] = (mask_iou(no_plate, truth), len(truth) / (time.perf_counter() - t))
         out["cases"][name] = {k: {"iou_mean": float(v[0].mean()), "iou_min": float(v[0].min()),
                                   "frames_per_s": float(v[1])} for k, v in row.items()}

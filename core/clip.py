@@ -3,19 +3,25 @@
 With a clean plate the segmentation needs nothing else. Without one, the
 background model is the clip's own (:func:`.segment.estimate_background`), and
 a part of the body that stays still (a golfer's legs and head) goes into it
-unless the model knows where the person probably is: the reference posture
-under the camera (:func:`reference_prior`). When no camera is given either,
-:func:`segment_clip` therefore runs
+unless the model knows where the person probably is. :func:`segment_clip`
+therefore runs
 
-1. a segmentation without that prior (it sees mostly what moves),
-2. stage 1 (:func:`.pipeline.fit_camera`) on those masks,
-3. the segmentation again, with the prior from that camera,
-4. stage 1 again, on the final masks: the camera the registration uses.
+1. a segmentation without a prior (it sees mostly what moves, and a ghost of
+   the still posture where the body has moved away from it),
+2. stage 1 (:func:`.pipeline.fit_camera`) on those masks, unless the camera
+   is given,
+3. ``rounds`` times: the segmentation again, leaving out of the background
+   model the reference posture under the camera (:func:`reference_prior`)
+   and the previous segmentation's masks, then stage 1 again on the new
+   masks (when the camera is estimated).
 
-The first camera is fitted to masks that miss the still parts, the second to
-what the registration will be scored on. On the bench's golf 64_02 without a
-plate the first camera was 11.6° off in azimuth and the second 0.8°
-(``sportsreg bench camera --source video-noplate``, which runs this).
+The last camera is the one the registration uses. The previous masks matter
+as much as the reference: where they are is the person in that frame, ghost
+or not, so it stays out of the median, and the reference covers what they
+missed. On golf warped side on (``sportsreg bench camera --source
+video-noplate``) the first camera is 17° off in azimuth; a second
+segmentation with the reference prior alone gave a camera 23.8° off, with
+the previous masks as well 0.1° off.
 """
 
 from dataclasses import dataclass, replace
@@ -53,8 +59,8 @@ class ClipMasks:
     segmentation : Segmentation of every frame; keep : (N,) int, the frames
     with a person (:func:`.segment.person_frames`); camera : Camera, the one
     given or the last one fitted; fit : CameraFit of that last fit (None when
-    the camera was given); prior_camera : the camera the no-plate prior was
-    drawn with (None with a plate).
+    the camera was given); prior_camera : the camera the last no-plate prior
+    was drawn with (None with a plate).
     """
 
     segmentation: Segmentation
@@ -69,46 +75,52 @@ class ClipMasks:
 
 
 def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None, config=None,
-                 rng=0, grabcut=True, progress=None):
+                 rng=0, grabcut=True, rounds=2, progress=None):
     """Silhouettes of a clip and, unless given, its camera -> ClipMasks.
 
-    frames : (T', H, W, 3) uint8 or a VideoReader (read two or three times
+    frames : (T', H, W, 3) uint8 or a VideoReader (read twice per segmentation
     without a plate); reference : Motion (retargeted to the performer);
     plate : (H, W, 3) uint8 clean background, or None; camera : the user's
     Camera, or None to estimate it; fixed : the user's fixed camera values
     (azimuth, elevation, scale, offset), passed to every fit; config :
-    pipeline.Config for stage 1's run of stage 2; progress : optional
+    pipeline.Config for stage 1's run of stage 2; rounds : int >= 1, the
+    segmentations with a prior (without a plate); progress : optional
     ``progress(stage, done, total)`` with stage "segment" or "camera".
     """
     from .pipeline import fit_camera
     if camera is not None and not isinstance(camera, Camera):
         raise InputError(f"camera must be a Camera, got {type(camera).__name__}")
+    if isinstance(rounds, bool) or not isinstance(rounds, (int, np.integer)) or rounds < 1:
+        raise InputError(f"rounds must be a whole number >= 1, got {rounds!r}")
     fixed = {k: v for k, v in (fixed or {}).items() if v is not None}
     if not (isinstance(frames, np.ndarray) or hasattr(frames, "__len__")):
-        frames = list(frames)           # a one-shot iterator: read up to four times here
+        frames = list(frames)           # a one-shot iterator: it is read several times
 
     def seg(prior):
         cb = None if progress is None else (lambda done, total: progress("segment", done, total))
         s = segment(frames, plate=plate, prior=prior, grabcut=grabcut, progress=cb)
-        keep = person_frames(s.status, len(s.masks))
+        return s, person_frames(s.status, len(s.masks))
+
+    def enough(s, keep):
         if len(keep) < 2:
             how = "against the plate" if plate is not None else "without a plate"
             raise InputError(f"a person was found in {len(keep)} of the {len(s.masks)} frames "
                              f"({how}); at least 2 are needed: give a background plate or "
                              f"masks", source=getattr(frames, "source", None))
-        return s, keep
 
     def fit(s, keep):
+        enough(s, keep)
         if progress is not None:
             progress("camera", 0, 1)
         return fit_camera(reference, s.masks[keep], fps=fps, config=config, rng=rng, **fixed)
 
     s, keep = seg(None)
+    f = None if camera is not None else fit(s, keep)
     prior_camera = None
-    if plate is None:
-        prior_camera = camera if camera is not None else fit(s, keep).camera
-        s, keep = seg(reference_prior(reference, prior_camera, len(s.masks)))
-    if camera is not None:
-        return ClipMasks(s, keep, camera, None, prior_camera)
-    f = fit(s, keep)
-    return ClipMasks(s, keep, f.camera, f, prior_camera)
+    for _ in range(0 if plate is not None else rounds):
+        prior_camera = camera if camera is not None else f.camera
+        s, keep = seg(reference_prior(reference, prior_camera, len(s.masks)) | s.masks)
+        if camera is None:
+            f = fit(s, keep)
+    enough(s, keep)
+    return ClipMasks(s, keep, camera if camera is not None else f.camera, f, prior_camera)

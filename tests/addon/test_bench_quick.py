@@ -337,9 +337,9 @@ def test_camera_suite_measures_stage1_against_the_rendered_camera(quick, tmp_pat
 
 def test_camera_suite_without_a_plate_seeds_the_segmentation_with_an_estimate(quick, tmp_path,
                                                                              camera_spies):
-    # stage 1 must not see the true camera: the prior of the segmentation
-    # without a plate comes from a camera fitted to a first segmentation, and
-    # the camera reported is the one fitted again to the final masks, as
+    # stage 1 must not see the true camera: the priors of the segmentation
+    # without a plate come from cameras fitted to the segmentation before, and
+    # the camera reported is the one fitted to the final masks, as
     # `sportsreg register` runs it (core.clip.segment_clip)
     seen, fitted = camera_spies
     out = tmp_path / "camera.json"
@@ -348,13 +348,13 @@ def test_camera_suite_without_a_plate_seeds_the_segmentation_with_an_estimate(qu
     assert rc == 0
     case = bench.CASES[bench.QUICK[0]]
     truth = bench.load_case(case, bench.prepare_case(case, quick.cache))["camera"]
-    assert len(seen) == 1 and seen[0] != truth
-    assert len(fitted) == 2 and seen[0] == fitted[0].camera
+    assert len(fitted) == 3 and seen == [f.camera for f in fitted[:2]]
+    assert truth not in seen
     fig = json.loads(out.read_text())["cases"][bench.QUICK[0]]
     assert fig["azimuth_error_deg"] == pytest.approx(
-        bench.camera_error(fitted[1].camera, truth)["azimuth_error_deg"])
+        bench.camera_error(fitted[2].camera, truth)["azimuth_error_deg"])
     assert fig["prior_camera"]["azimuth_error_deg"] == pytest.approx(
-        bench.camera_error(fitted[0].camera, truth)["azimuth_error_deg"])
+        bench.camera_error(fitted[1].camera, truth)["azimuth_error_deg"])
 
 
 def test_protocol_refuses_a_real_take_before_rendering(tmp_path, capsys):

@@ -551,8 +551,8 @@ def test_register_video_from_a_movie_clip_with_an_estimated_camera(golf, tmp_pat
 
 def test_register_video_without_a_plate_fits_the_camera_to_the_final_masks(golf, tmp_path,
                                                                           camera_spies):
-    """No plate: the clip's own background, its prior drawn with a first camera fit, the
-    registration run under the camera fitted again to the final masks (core.clip)."""
+    """No plate: the clip's own background, its prior drawn with the last camera fit, the
+    registration run under the camera fitted to the final masks (core.clip)."""
     from sportsreg.sportsreg_addon import results
     arm, motion, s = golf
     # the whole swing: without a plate the clip's own background needs the motion
@@ -565,7 +565,8 @@ def test_register_video_without_a_plate_fits_the_camera_to_the_final_masks(golf,
     s.preset, s.open_ends, s.camera_mode = "FAST", True, "ESTIMATE"
     bpy.context.scene.render.fps = 10
     assert bpy.ops.sportsreg.register_video() == {"FINISHED"}
-    assert len(fitted) == 2 and seen == [fitted[0].camera]
+    # a fit on the first segmentation, then one after each of the two rounds with a prior
+    assert len(fitted) == 3 and seen == [f.camera for f in fitted[:2]]
     data = results.load_result(Path(s.output_dir) / "result.json")
-    assert data["camera"]["azimuth_deg"] == pytest.approx(fitted[1].camera.azimuth)
-    assert data["camera"]["elevation_deg"] == pytest.approx(fitted[1].camera.elevation)
+    assert data["camera"]["azimuth_deg"] == pytest.approx(fitted[2].camera.azimuth)
+    assert data["camera"]["elevation_deg"] == pytest.approx(fitted[2].camera.elevation)

@@ -188,22 +188,29 @@ def _turned(cam, deg):
 
 @pytest.fixture()
 def spies(monkeypatch, clip):
-    """(fits, priors): fit_camera answering the true camera turned 20 deg, then the
-    true camera; the cameras reference_prior was drawn with."""
+    """(fits, priors, truth, segs): fit_camera answering the true camera turned 20, then
+    10 deg, then the true camera; the cameras reference_prior drew its priors with; the
+    (prior, masks) of every segmentation core.clip ran."""
     from sportsreg.commands.register import camera_from_json
     from sportsreg.core import clip as core_clip, pipeline
     truth = camera_from_json(clip[0] / "camera.json")
-    fits = _Fits(_turned(truth, 20.0), truth)
-    priors = []
-    real = core_clip.reference_prior
+    fits = _Fits(_turned(truth, 20.0), _turned(truth, 10.0), truth)
+    priors, segs = [], []
+    real_prior, real_segment = core_clip.reference_prior, core_clip.segment
 
     def prior(reference, camera, n, **kw):
         priors.append(camera)
-        return real(reference, camera, n, **kw)
+        return real_prior(reference, camera, n, **kw)
+
+    def segment(frames, **kw):
+        out = real_segment(frames, **kw)
+        segs.append((kw.get("prior"), out.masks))
+        return out
 
     monkeypatch.setattr(pipeline, "fit_camera", fits)
     monkeypatch.setattr(core_clip, "reference_prior", prior)
-    return fits, priors, truth
+    monkeypatch.setattr(core_clip, "segment", segment)
+    return fits, priors, truth, segs
 
 
 def _reference(clip):
@@ -215,42 +222,55 @@ def _frames(video):
     return open_video(video / "clip.avi")
 
 
-def test_without_plate_or_camera_the_prior_camera_is_fitted_then_fitted_again(clip, video,
-                                                                             spies):
-    from sportsreg.core.clip import segment_clip
-    from sportsreg.core.segment import segment
-    fits, priors, truth = spies
+def test_without_plate_or_camera_each_round_fits_the_camera_to_its_masks(clip, video, spies):
+    from sportsreg.core.clip import reference_prior, segment_clip
+    fits, priors, truth, segs = spies
     fixed = dict(azimuth=None, elevation=7.5, scale=None, offset=None)
-    found = segment_clip(_frames(video), _reference(clip), fps=30.0, fixed=fixed)
-    # first fit on the segmentation without a prior; the prior drawn with its camera
-    first = segment(_frames(video)).masks
-    assert len(fits.calls) == 2 and priors == [fits.cameras[0]]
-    np.testing.assert_array_equal(fits.calls[0][0], first[found.keep])
-    # second fit on the final masks, which are not the first ones; its camera is kept
-    np.testing.assert_array_equal(fits.calls[1][0], found.masks[found.keep])
-    assert not np.array_equal(found.masks, first)
+    reference = _reference(clip)
+    found = segment_clip(_frames(video), reference, fps=30.0, fixed=fixed, rounds=2)
+    # three segmentations: without a prior, then two rounds with one; a fit after each
+    assert len(segs) == 3 and segs[0][0] is None and len(fits.calls) == 3
+    for k in range(3):
+        keep = found.keep if k == 2 else np.flatnonzero(segs[k][1].any((1, 2)))
+        np.testing.assert_array_equal(fits.calls[k][0], segs[k][1][keep])
+    # each round's prior: the reference under the last fit's camera, and the last masks
+    assert priors == fits.cameras[:2]
+    for k in (1, 2):
+        np.testing.assert_array_equal(
+            segs[k][0], reference_prior(reference, fits.cameras[k - 1], 12) | segs[k - 1][1])
+    assert not np.array_equal(segs[0][1], segs[1][1])
+    np.testing.assert_array_equal(found.masks, segs[2][1])
     assert found.camera == truth and found.fit.camera == truth
-    assert found.prior_camera == fits.cameras[0]
-    # the user's fixed values reach both fits, the unset ones do not
+    assert found.prior_camera == fits.cameras[1]
+    # the user's fixed values reach every fit, the unset ones do not
     assert all(kw["elevation"] == 7.5 and "azimuth" not in kw for _, kw in fits.calls)
 
 
-def test_a_given_camera_draws_the_prior_and_nothing_is_fitted(clip, video, spies):
+def test_a_given_camera_draws_every_prior_and_nothing_is_fitted(clip, video, spies):
     from sportsreg.core.clip import segment_clip
-    fits, priors, truth = spies
-    found = segment_clip(_frames(video), _reference(clip), fps=30.0, camera=truth)
-    assert fits.calls == [] and priors == [truth]
+    fits, priors, truth, segs = spies
+    found = segment_clip(_frames(video), _reference(clip), fps=30.0, camera=truth, rounds=3)
+    assert fits.calls == [] and priors == [truth] * 3 and len(segs) == 4
     assert found.camera == truth and found.fit is None and found.prior_camera == truth
+
+
+def test_segment_clip_refuses_bad_rounds(clip, video):
+    from sportsreg.core.clip import segment_clip
+    from sportsreg.core.errors import InputError
+    for bad in (0, 1.5, True):
+        with pytest.raises(InputError, match="rounds must be a whole number >= 1"):
+            segment_clip(_frames(video), _reference(clip), fps=30.0, rounds=bad)
 
 
 def test_with_a_plate_there_is_no_prior_and_one_fit(clip, video, spies):
     from sportsreg.core.clip import segment_clip
     from sportsreg.core.segment import segment
-    fits, priors, _ = spies
+    fits, priors, _, segs = spies
     plate = cv2.cvtColor(cv2.imread(str(video / "plate.png")), cv2.COLOR_BGR2RGB)
     # a one-shot iterator is read more than once: it is held
     found = segment_clip(iter(list(_frames(video))), _reference(clip), fps=30.0, plate=plate)
     assert priors == [] and len(fits.calls) == 1 and found.prior_camera is None
+    assert len(segs) == 1 and segs[0][0] is None
     np.testing.assert_array_equal(found.masks, segment(_frames(video), plate=plate).masks)
     assert found.camera == fits.cameras[0]
 
@@ -262,10 +282,10 @@ def test_segment_clip_refuses_a_camera_that_is_not_one(clip, video):
         segment_clip(_frames(video), _reference(clip), fps=30.0, camera={"azimuth": 0})
 
 
-def test_register_without_plate_or_camera_registers_with_the_second_fit(clip, video, spies,
-                                                                       tmp_path, capsys):
+def test_register_without_plate_or_camera_registers_with_the_last_fit(clip, video, spies,
+                                                                     tmp_path, capsys):
     folder, ref = clip
-    fits, priors, truth = spies
+    fits, priors, truth, _ = spies
     args = _common(folder, ref)
     i = args.index("--masks")
     args[i:i + 2] = ["--video", video / "clip.avi"]
@@ -273,9 +293,9 @@ def test_register_without_plate_or_camera_registers_with_the_second_fit(clip, vi
     del args[i:i + 2]
     out = tmp_path / "out"
     assert _run(args + ["--out", out]) == 0
-    assert len(fits.calls) == 2 and priors == [fits.cameras[0]]
+    assert len(fits.calls) == 3 and priors == fits.cameras[:2]
     used = Camera.from_dict(json.loads((out / "result.json").read_text())["camera"])
-    # (the first fit's camera is turned 20 deg; the scale recorded includes T's)
+    # (the earlier fits' cameras are turned; the scale recorded includes T's)
     assert used.azimuth == pytest.approx(truth.azimuth)
     assert used.elevation == pytest.approx(truth.elevation)
     assert capsys.readouterr().out.count("camera estimated") == 1
