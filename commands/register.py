@@ -225,8 +225,8 @@ def run(args):
                 raise InputError("cannot read the background plate", source=args.background)
             plate = cv2.cvtColor(plate, cv2.COLOR_BGR2RGB)
         # without a plate the clip's own background model leaves out where the person
-        # probably is, drawn with the camera: given, or fitted to a first segmentation
-        # (and then fitted again to the final masks)
+        # probably is, and the camera (unless given) is fitted to each segmentation
+        # (core.clip)
         size = tuple(clip.size)
         found = segment_clip(clip, reference, fps=fps, plate=plate,
                              camera=_given_camera(args, size), fixed=_fixed(args),

@@ -225,7 +225,7 @@ def run_registration(inputs, progress):
     camera = inputs.get("camera")
     if "video" in inputs:
         # without a plate, the clip's own background model leaves out where the
-        # reference posture probably is (core.clip): the camera is fitted there too
+        # person probably is (core.clip), and the camera is fitted there too
         frames = open_video(inputs["video"], fps=inputs.get("fps"))
         fps = frames.fps
         plate = _read_plate(inputs["background"]) if inputs.get("background") else None
