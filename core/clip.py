@@ -16,9 +16,10 @@ therefore runs
    masks (when the camera is estimated).
 
 The last camera is the one the registration uses. The previous masks matter
-as much as the reference: where they are is the person in that frame, ghost
-or not, so it stays out of the median, and the reference covers what they
-missed. On golf warped side on (``sportsreg bench camera --source
+as much as the reference: where they are is either the person in that frame
+or a ghost of the person that the background model holds, and both are
+better left out of the median; the reference covers what they missed. On
+the warped golf case seen side on (``sportsreg bench camera --source
 video-noplate``) the first camera is 17° off in azimuth; a second
 segmentation with the reference prior alone gave a camera 23.8° off, with
 the previous masks as well 0.1° off.
