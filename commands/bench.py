@@ -1076,9 +1076,9 @@ SEGMENT_CASES = ("golf_take_02", "golf_take_03", "golf_warp_side", "golf_warp_fa
 def run_segmentation(args):
     """IoU of the performer's segmentation from the RGB video against the true masks."""
     import cv2
+    from ..core.clip import segment_clip
     from ..core.io import write_json
     from ..core.segment import mask_iou, segment
-    from ..core.clip import segment_clip
     from ..core.video import open_video
     names = list(args.case or SEGMENT_CASES)
     check_case_names(names)
@@ -1328,9 +1328,9 @@ def from_video(case, folder, data, *, plate=True, estimate=False, rng=0):
     (``register_fit``, ``register_camera``).
 
     The segmentation and the camera come from :func:`.core.clip.segment_clip`, as
-    in `sportsreg register`: without the plate, its prior is drawn with the true
-    camera when the camera is not estimated, else with one fitted to a first
-    segmentation; the estimated camera is fitted to the final masks.
+    in `sportsreg register`: without the plate, its priors are drawn with the true
+    camera when the camera is not estimated, else with the camera fitted to the
+    segmentation before; the estimated camera is the one fitted to the final masks.
     """
     import cv2
     from ..core.clip import segment_clip
