@@ -31,10 +31,14 @@ on guard):
    height rather than by d_S: over the clip d_S prefers a model 5-9 % too
    small wherever postures differ (a smaller body overlaps a mismatched one
    less), while the median height ratio at the true view is within 1-4 % on
-   every bench case. The azimuth is the vertex of a parabola fitted to the
-   profile about the best view found: the clip's mean d_S is flat and bumpy
-   there, and the best grid point alone moved by up to 5° with the number of
-   pairs.
+   every bench case. For masks segmented from the video (``segmented``) the
+   view's final scale leaves out the pairs whose model is topped by a thin
+   part: a segmentation loses hands held above the head against the
+   background, and with those pairs the scale came out 0.6-2.8 % lower on
+   the golf cases (with the plate). The azimuth is the vertex of a parabola
+   fitted to the profile about the best view found: the clip's mean d_S is
+   flat and bumpy there, and the best grid point alone moved by up to 5°
+   with the number of pairs.
 5. *Stage 2's correspondence* (:func:`refit_camera`, run by
    :func:`.pipeline.fit_camera`). Step 4's coarse DTW also pairs the frames
    a performer spends outside the reference (walking off after the finish)
@@ -564,6 +568,13 @@ def monotone_path(cost, times, reach):
 # --------------------------------------------------------------------------
 # the whole clip
 
+# a capsule at least this share of the thickest one's radius is thick (pelvis,
+# torso, head, thighs; not the arms, shanks or feet); the clip's scale is read
+# from at least this many pairs topped by a thick capsule when there are as many
+_THICK_TOP = 0.5
+_MIN_THICK_TOPS = 6
+
+
 class _Clip:
     """Matched (video, reference) pairs spread over the whole clip, scored under a view.
 
@@ -595,14 +606,26 @@ class _Clip:
         cam = Camera(az, el, scale, (0.0, 0.0), self.size)
         return [project_capsules(self.body, g, x, cam) for g, x in zip(self.g, self.x)]
 
-    def scale(self, az, el):
-        """Median height ratio at view (az, el) -> pixels per metre (needs a clear pair)."""
-        ratio = []
+    def scale(self, az, el, *, thick_tops=False):
+        """Median height ratio at view (az, el) -> pixels per metre (needs a clear pair).
+
+        With `thick_tops`, pairs whose model is topped by a thin part (hands
+        above the head at the top of a swing) count only when fewer than
+        `_MIN_THICK_TOPS` are topped by a thick one: a segmentation loses a
+        1-2 px wide hand against the background far more often than a head,
+        and its silhouette then ends lower than the model's.
+        """
+        thick = self.body.cap_radius >= _THICK_TOP * self.body.cap_radius.max()
+        ratio, on_thick = [], []
         for (ends, radius), height, ok in zip(self._projected(az, el, 1.0), self.height,
                                               self.clear):
             if ok:
                 lo, hi = _extent(ends, radius)
                 ratio.append(height / max(hi[1] - lo[1], 1e-6))
+                on_thick.append(thick[np.argmin(ends[:, :, 1].min(1) - radius)])
+        ratio, on_thick = np.array(ratio), np.array(on_thick)
+        if thick_tops and on_thick.sum() >= _MIN_THICK_TOPS:
+            ratio = ratio[on_thick]
         return float(np.median(ratio))
 
     def score(self, az, el, scale):
@@ -622,7 +645,7 @@ class _Clip:
         return total / len(self.obs), np.median(offsets, axis=0)
 
 
-def _clip_view(clip, camera, fixed, elevations, *, span=30.0, step=10.0):
+def _clip_view(clip, camera, fixed, elevations, *, span=30.0, step=10.0, segmented=False):
     """The view that fits the whole clip best, searched about `camera` -> Camera or None.
 
     A grid of azimuths within ±`span` of the camera's and of elevations over
@@ -630,8 +653,9 @@ def _clip_view(clip, camera, fixed, elevations, *, span=30.0, step=10.0):
     halves its step three times, then the vertex of a parabola fitted to the
     azimuth profile within a step either side; the scale is the clip's height
     ratio at each view (or the user's), the offset the pairs' median placement
-    (or the user's). None when no pair keeps clear of the image border and
-    the scale is not fixed.
+    (or the user's); for `segmented` masks the view's final scale leaves out
+    the pairs topped by a thin part (:meth:`_Clip.scale`). None when no pair
+    keeps clear of the image border and the scale is not fixed.
     """
     if "scale" not in fixed and not clip.clear.any():
         return None
@@ -670,6 +694,11 @@ def _clip_view(clip, camera, fixed, elevations, *, span=30.0, step=10.0):
              else float(offsets[int(np.argmin(profile))]))
         best = view(best[1] + o, best[2])
     _, az, el, s, off = best
+    if segmented and "scale" not in fixed:
+        # the view is searched with every pair's height (the thin-topped pairs
+        # left out moved the azimuth by up to 9°); only its scale leaves them out
+        s = clip.scale(az, el, thick_tops=True)
+        off = clip.score(az, el, s)[1]
     off = fixed.get("offset", tuple(off))
     return Camera(float(_wrap(az)), el, s, tuple(off), camera.size)
 
@@ -720,7 +749,7 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
                     scale=None, offset=None, fps=None, azimuth_step=10.0,
                     elevations=_ELEVATIONS, candidates=3, contender_ratio=1.3,
                     follow_samples=16, follow_seconds=3.0, max_speed=2.5, pairs=6, margin=0.05,
-                    clip_samples=24, max_height=200, rng=None):
+                    clip_samples=24, max_height=200, segmented=False, rng=None):
     """Fit the scaled orthographic camera of a video to a reference motion (§4 stage 1).
 
     Parameters
@@ -776,6 +805,11 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
         A person taller than this (pixels, in the first masks) is fitted in
         masks shrunk by a whole factor, for speed; the camera is returned
         for the full image.
+    segmented : bool
+        The masks were segmented from the video rather than given: step 4's
+        scale then leaves out the pairs whose model is topped by a thin part
+        (hands above the head), which a segmentation loses against the
+        background and so measures short.
     rng : None, int or numpy.random.Generator
         For the local search.
 
@@ -955,7 +989,7 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
         if spread.usable:
             _, path = spread.match(camera, body, clip_window)
             clip = _Clip(spread.g[path], spread.x[path], spread.obs, body, clip_window, size)
-            better = _clip_view(clip, camera, fixed, elevations)
+            better = _clip_view(clip, camera, fixed, elevations, segmented=segmented)
             if better is not None:
                 camera = better
                 p = problem.params(camera)
@@ -980,7 +1014,7 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
 
 def refit_camera(masks, reference, camera, matched, *, body=None, samples=24, azimuth=None,
                  elevation=None, scale=None, offset=None, elevations=_ELEVATIONS,
-                 max_height=200):
+                 max_height=200, segmented=False):
     """Step 4 again, on the video frames a temporal correspondence matched -> Camera.
 
     Step 4 pairs its clip samples with reference frames by a coarse DTW of
@@ -1005,6 +1039,8 @@ def refit_camera(masks, reference, camera, matched, *, body=None, samples=24, az
     elevations : the grid elevations of step 1 (the search spans them and
         10° beyond).
     max_height : int, >= 16; a taller person is fitted in shrunk masks.
+    segmented : bool, the masks were segmented from the video (as in
+        :func:`estimate_camera`).
 
     Returns
     -------
@@ -1053,5 +1089,5 @@ def refit_camera(masks, reference, camera, matched, *, body=None, samples=24, az
     ci = np.round(matched[vi]).astype(int)
     g, x = reference.skeleton.forward_kinematics(reference.rotations[ci], reference.root[ci])
     clip = _Clip(g, x, [window.observe(mk) for mk in stack], body, window, size)
-    better = _clip_view(clip, start, fixed, elevations)
+    better = _clip_view(clip, start, fixed, elevations, segmented=segmented)
     return camera if better is None else _enlarged(better, factor, full_size, user)

@@ -113,7 +113,8 @@ def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None,
         enough(s, keep)
         if progress is not None:
             progress("camera", 0, 1)
-        return fit_camera(reference, s.masks[keep], fps=fps, config=config, rng=rng, **fixed)
+        return fit_camera(reference, s.masks[keep], fps=fps, config=config, rng=rng,
+                          segmented=True, **fixed)
 
     s, keep = seg(None)
     f = None if camera is not None else fit(s, keep)

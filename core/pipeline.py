@@ -446,7 +446,7 @@ def _stage4(reference, C, inside, cand_rot, cand_pos, valid, body, fps, config):
 
 
 def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, elevation=None,
-               scale=None, offset=None):
+               scale=None, offset=None, segmented=False):
     """Stage 1 for a video without a camera, with stage 2's help -> CameraFit.
 
     :func:`.camera_fit.estimate_camera` fits the view to the first frames and
@@ -463,18 +463,20 @@ def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, eleva
 
     reference : Motion (retargeted to the performer); masks : (T', H, W) bool;
     fps : the video's frame rate; azimuth, elevation, scale, offset: the
-    user's fixed values, kept as given.
+    user's fixed values, kept as given; segmented : the masks were segmented
+    from the video (see :func:`.camera_fit.estimate_camera`).
     """
     config = config or Config()
     masks = check_masks(masks)
     fixed = dict(azimuth=azimuth, elevation=elevation, scale=scale, offset=offset)
     body = Body.from_skeleton(reference.skeleton)
-    fit = estimate_camera(masks, reference, body=body, fps=fps, rng=rng, **fixed)
+    fit = estimate_camera(masks, reference, body=body, fps=fps, rng=rng, segmented=segmented,
+                          **fixed)
     if None not in fixed.values():
         return fit
     C, inside, *_ = _stage2(reference, body, masks, fit.camera, config, rng, None)
     camera = refit_camera(masks, reference, fit.camera, np.where(inside, C, np.nan),
-                          body=body, **fixed)
+                          body=body, segmented=segmented, **fixed)
     return dataclasses.replace(fit, camera=camera)
 
 

@@ -313,6 +313,37 @@ def test_refit_keeps_the_users_values_and_answers_in_full_size():
     assert abs(cam.scale / (3 * small.scale) - 1) < 0.015
 
 
+def test_segmented_masks_take_the_scale_from_pairs_topped_by_a_thick_part():
+    # a segmentation loses 1-2 px wide hands against the background: here the
+    # hands and forearms are gone from every frame where they top the body
+    ref, truth, masks, matched = _walk_off_clip(0.0, n_off=0)
+    body = Body.from_skeleton(ref.skeleton)
+    g, x = sample_at(ref, matched).forward_kinematics()
+    thin = np.isin(body.cap_part, [body.names.index(n) for n in body.names
+                                   if n.endswith(("hand", "forearm"))])
+    lost, up = masks.copy(), np.zeros(len(masks), dtype=bool)
+    for t in range(len(masks)):
+        ends, radius = project_capsules(body, g[t], x[t], truth)
+        if thin[np.argmin(ends[:, :, 1].min(1) - radius)]:
+            lost[t] = render_mask(ends[~thin], radius[~thin], truth.size)
+            up[t] = True
+    # a clip spent mostly with the hands up: only every third of the other
+    # frames is matched, so that the hands top most of the refit's pairs
+    matched = np.where(up | (np.cumsum(~up) % 3 == 0), matched, np.nan)
+    assert 0.55 < up[np.isfinite(matched)].mean() < 0.8, up[np.isfinite(matched)].mean()
+    off = Camera(truth.azimuth + 7.0, truth.elevation + 8.0, 0.95 * truth.scale,
+                 truth.offset, truth.size)
+    given = refit_camera(lost, ref, off, matched)
+    segmented = refit_camera(lost, ref, off, matched, segmented=True)
+    assert given.scale / truth.scale - 1 < -0.02, given
+    assert abs(segmented.scale / truth.scale - 1) < 0.015, segmented
+    # the view is searched as before: only the scale (and the offset with it) moves
+    assert (segmented.azimuth, segmented.elevation) == (given.azimuth, given.elevation)
+    # on whole masks the thick-topped pairs measure the same scale
+    whole = refit_camera(masks, ref, off, matched, segmented=True)
+    assert abs(whole.scale / truth.scale - 1) < 0.015, whole
+
+
 def test_refit_without_matched_frames_keeps_the_camera():
     ref, truth, masks, matched = _walk_off_clip(0.0, n_off=2)
     none = np.full(len(masks), np.nan)
