@@ -1070,7 +1070,8 @@ def run_camera(args):
     return 0
 
 
-SEGMENT_CASES = ("golf_take_02", "golf_take_03", "golf_warp_side", "golf_warp_face")
+SEGMENT_CASES = ("golf_take_02", "golf_take_03", "golf_warp_side", "golf_warp_face", "pitch_warp",
+                 "kick_take_02")
 
 
 def run_segmentation(args):

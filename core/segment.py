@@ -55,9 +55,10 @@ silhouette score of later stages tolerates small holes better than a shadow
 glued to the feet.
 
 The mask is ``d`` above a hysteresis pair of thresholds (the high one by Otsu
-on ``d`` with a floor, the low one a fraction of it), opened and closed, small
-holes filled, then reduced to the largest component plus the components near
-it that are big enough (a limb can come apart from the body). GrabCut then
+on ``d`` with a floor, the low one a fraction of it but at most the floor),
+opened and closed, small holes filled, then reduced to the largest component
+plus the components near it that are big enough (a limb can come apart from
+the body). GrabCut then
 refines it on a crop around the person, seeded from ``d``: sure foreground
 where ``d`` is high inside the mask eroded by the band's width and, with a
 clean plate, also inside the limbs too thin for that erosion (eroded by one
@@ -115,7 +116,7 @@ class SegmentParams:
     floor : float
         Lowest allowed high threshold on ``d`` (Otsu can only raise it).
     low_ratio : float
-        Low hysteresis threshold as a fraction of the high one.
+        Low hysteresis threshold as a fraction of the high one (at most ``floor``).
     min_area : float
         Smallest person, as a fraction of the image area; less is "no person".
     keep_ratio : float
@@ -319,11 +320,22 @@ def difference(frame, plate, *, params=SegmentParams()):
 
 # -- cleaning -----------------------------------------------------------------
 def _thresholds(d, params):
+    """Hysteresis thresholds on d -> (high, low).
+
+    High by Otsu, at least ``floor``; low ``low_ratio`` of it but never above
+    ``floor``. A body seen partly against a background it stands out from
+    and partly against one it barely does (legs before a blue floor, a brown
+    torso before a beige wall) gives d two populations, and Otsu puts the
+    high threshold between them: on the bench's pitch, at 3.2 with the torso
+    at a median d of 1.3, and the low one at 1.3 cut the torso and head off
+    (IoU 0.60). What would be sure body at the lowest high threshold may
+    always join the body it touches.
+    """
     scale = 255.0 / (8.0 * params.floor)          # d in [0, 8 floor] -> [0, 255]
     u8 = np.clip(d * scale, 0, 255).astype(np.uint8)
     otsu, _ = cv2.threshold(u8, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
     high = max(params.floor, otsu / scale)
-    return high, params.low_ratio * high
+    return high, min(params.low_ratio * high, params.floor)
 
 
 def _hysteresis(d, high, low):

@@ -303,6 +303,35 @@ def test_difference_hand_worked():
     assert dim[5, 5] == pytest.approx(0, abs=0.05) and dim[0, 0] == pytest.approx(0, abs=0.05)
 
 
+def test_a_body_faint_against_the_wall_and_strong_against_the_floor_is_kept_whole():
+    # d has two body populations: Otsu's high threshold lands between them
+    # (above 3), and a low threshold at 0.4 of it would cut the torso off
+    rng = np.random.default_rng(0)
+    plate = np.zeros((120, 160, 3))
+    plate[:70] = (200, 190, 160)                         # a beige wall
+    plate[70:] = (70, 110, 160)                          # a blue floor
+    plate += rng.normal(0, 2.0, plate.shape)
+    body = np.zeros((120, 160), bool)
+    body[30:70, 70:90] = True                            # a torso before the wall
+    body[70:118, 55:105] = True                          # legs (and a skirt) on the floor
+    ramp = np.linspace(0.25, 1.0, 48)[:, None, None]     # faint to strong, top to bottom
+    frames = []
+    for _ in range(3):
+        f = plate + rng.normal(0, 2.0, plate.shape)
+        f[30:70, 70:90] = (202, 175, 135) + rng.normal(0, 2.0, (40, 20, 3))
+        f[70:118, 55:105] = (1 - ramp) * (70, 110, 160) + ramp * (150, 90, 60)
+        frames.append(np.clip(f, 0, 255).astype(np.uint8))
+    plate = np.clip(plate, 0, 255).astype(np.uint8)
+    d = difference(frames[0], plate)
+    high, low = seg._thresholds(d, SegmentParams())
+    torso = np.median(d[30:70, 70:90])
+    assert SegmentParams().floor < torso < 0.4 * high          # the case this is about
+    assert low == SegmentParams().floor
+    masks = segment_with_plate(frames, plate)
+    assert mask_iou(masks, np.stack([body] * 3)).min() > 0.95
+    assert masks[:, 30:70, 70:90].mean() > 0.95
+
+
 def test_flicker_and_noise_stay_below_the_floor(scene):
     frames, plate, bodies, shadows = scene
     gains = 1 + 0.1 * np.sin(2.3 * np.arange(len(frames)))
