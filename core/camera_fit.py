@@ -116,9 +116,11 @@ before step 4, which adds about 5 s (24 pairs, about 85 views scored).
 On the bench's cases (``sportsreg bench camera``, Blender renders, steps 1-5)
 the azimuth is within 5° and the scale within 3 % on every case that starts
 as the reference does from the true masks, but for the 59-joint retarget
-(another skeleton, turned 110°: +2.5° from its facing, scale +5.4 %); from
-masks segmented from the video, the warped and deviated cases' scale comes
-out 3.3-4.7 % low and the pitch's azimuth 7° off.
+(another skeleton, turned 110°: +2.5° from its facing, scale +5.4 %). From
+masks segmented from the video with the plate, the pitch's azimuth is 7° off
+(its elevation 4° where the true masks' is 12.5° off: side on, a performer
+deviating all along leaves the two trading) and kick 10_02's 5.5°, and the
+scale of the deviated pitch and Taichi-length cases 3.6 and 5.0 % low.
 """
 
 import warnings
