@@ -242,8 +242,11 @@ def test_without_plate_or_camera_each_round_fits_the_camera_to_its_masks(clip, v
     np.testing.assert_array_equal(found.masks, segs[2][1])
     assert found.camera == truth and found.fit.camera == truth
     assert found.prior_camera == fits.cameras[1]
-    # the user's fixed values reach every fit, the unset ones do not
+    # the user's fixed values reach every fit, the unset ones do not; every fit
+    # is told its masks were segmented (stage 1 then reads the scale without
+    # the frames topped by hands a segmentation loses)
     assert all(kw["elevation"] == 7.5 and "azimuth" not in kw for _, kw in fits.calls)
+    assert all(kw["segmented"] is True for _, kw in fits.calls)
 
 
 def test_a_given_camera_draws_every_prior_and_nothing_is_fitted(clip, video, spies):
@@ -270,6 +273,7 @@ def test_with_a_plate_there_is_no_prior_and_one_fit(clip, video, spies):
     # a one-shot iterator is read more than once: it is held
     found = segment_clip(iter(list(_frames(video))), _reference(clip), fps=30.0, plate=plate)
     assert priors == [] and len(fits.calls) == 1 and found.prior_camera is None
+    assert fits.calls[0][1]["segmented"] is True
     assert len(segs) == 1 and segs[0][0] is None
     np.testing.assert_array_equal(found.masks, segment(_frames(video), plate=plate).masks)
     assert found.camera == fits.cameras[0]
@@ -299,6 +303,17 @@ def test_register_without_plate_or_camera_registers_with_the_last_fit(clip, vide
     assert used.azimuth == pytest.approx(truth.azimuth)
     assert used.elevation == pytest.approx(truth.elevation)
     assert capsys.readouterr().out.count("camera estimated") == 1
+
+
+def test_given_masks_are_fitted_as_given_not_as_segmented(clip, spies, tmp_path):
+    folder, ref = clip
+    fits, priors, truth, segs = spies
+    args = _common(folder, ref)
+    i = args.index("--camera-json")
+    del args[i:i + 2]
+    assert _run(args + ["--out", tmp_path / "out"]) == 0
+    assert len(fits.calls) == 1 and priors == [] and segs == []
+    assert not fits.calls[0][1].get("segmented", False)
 
 
 def test_a_person_in_fewer_than_two_frames_is_named_with_the_file(clip, video, tmp_path):
