@@ -69,6 +69,9 @@ def add_arguments(parser):
     reg.add_argument("--descent", type=int, default=0, metavar="N",
                      help="candidates: also take each frame's first candidate N greedy "
                      "steps down the exact d_S, to see what the objective prefers")
+    reg.add_argument("--core-silhouettes", action="store_true",
+                     help="candidates: the truth drawn by core's capsule body instead of "
+                     "Blender's masks (its d_S is then 0: what is left is the search's)")
     parser.add_argument("--workers", type=int, default=2,
                         help="silhouette: processes scoring at once (the machine's cores)")
 
@@ -1249,6 +1252,8 @@ def run_candidates(args):
         case = CASES[name]
         folder = prepare_case(case, args.cache, log=lambda *a: None)
         data = _cut(load_case(case, folder), args.frames)
+        if args.core_silhouettes:
+            data = dict(data, masks=core_silhouettes(data))
         preset = args.preset or case.preset
         t0 = time.perf_counter()
         err = protocol_candidates(case, data, preset=preset, rng=args.seed,
@@ -1258,6 +1263,7 @@ def run_candidates(args):
         fig["parts"] = {n: {k: float(v[:, p].mean()) for k, v in err.items() if v.ndim == 2}
                         for p, n in enumerate(parts)}
         fig.update(preset=preset, descent_proposals=args.descent,
+                   silhouettes="core" if args.core_silhouettes else "blender",
                    seconds=time.perf_counter() - t0)
         out["cases"][name] = fig
         _print_candidates(name, fig)
@@ -1266,9 +1272,25 @@ def run_candidates(args):
     return 0
 
 
+def core_silhouettes(data):
+    """The case's true performer drawn by core's capsule body -> (T', H, W) bool masks.
+
+    Stage 3 scores postures by that body, so against these masks the truth's
+    d_S is 0: the best candidate's error is then what the search and the
+    silhouette leave, with no Blender body to mismatch.
+    """
+    from ..core import silhouette as sil
+    from ..core.body import Body
+    perf = data["performer"]
+    body = Body.from_skeleton(perf.skeleton)
+    return np.stack([sil.posture_mask(body, local, root, data["camera"])
+                     for local, root in zip(perf.rotations, perf.root)])
+
+
 def _print_candidates(name, fig):
     print(f"{name}: stage 3 from the reference at the true moment (§8.2 protocol), "
-          f"preset {fig['preset']}, {fig['best']['n']} frames, degrees against the truth:")
+          f"preset {fig['preset']}, {fig['best']['n']} frames, {fig['silhouettes']}'s "
+          f"silhouettes, degrees against the truth:")
     rows = [("best candidate", "best"), ("BP estimate (first candidate)", "estimate"),
             ("start (the reference: the deviations)", "start")]
     if "descent" in fig:

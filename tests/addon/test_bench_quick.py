@@ -299,6 +299,24 @@ def test_protocol_refuses_a_real_take():
         bench.protocol_candidates(bench.CASES["golf_take_02"], None, preset="fast")
 
 
+def test_core_silhouettes_make_the_truth_fit_exactly(quick, tmp_path, capsys):
+    case = bench.CASES[bench.QUICK[0]]
+    data = bench._cut(bench.load_case(case, bench.prepare_case(case, quick.cache)), 3)
+    core = bench.core_silhouettes(data)
+    assert core.shape == data["masks"].shape
+    # the same person, drawn by another body
+    iou = (core & data["masks"]).sum((1, 2)) / (core | data["masks"]).sum((1, 2))
+    assert np.all((0.6 < iou) & (iou < 0.97)), iou
+    out = tmp_path / "candidates.json"
+    rc = main(["bench", "candidates", "--case", bench.QUICK[0], "--frames", "3",
+               "--core-silhouettes", "--cache", str(quick.cache), "--json", str(out)])
+    assert rc == 0
+    fig = json.loads(out.read_text())["cases"][bench.QUICK[0]]
+    assert fig["silhouettes"] == "core" and fig["best"]["n"] == 3
+    assert fig["fit_truth"]["max"] < 1e-9 < fig["fit_start"]["min"]
+    assert "core's silhouettes" in capsys.readouterr().out
+
+
 @pytest.mark.parametrize("suite", [[], ["reverse"], ["candidates"], ["segmentation"],
                                    ["camera"]])
 def test_unknown_case_is_named(tmp_path, capsys, suite):
