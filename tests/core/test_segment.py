@@ -305,7 +305,7 @@ def test_difference_hand_worked():
 
 def test_a_body_faint_against_the_wall_and_strong_against_the_floor_is_kept_whole():
     # d has two body populations: Otsu's high threshold lands between them
-    # (above 3), and a low threshold at 0.4 of it would cut the torso off
+    # (above 3), and a low threshold at low_ratio of it would cut the torso off
     rng = np.random.default_rng(0)
     plate = np.zeros((120, 160, 3))
     plate[:70] = (200, 190, 160)                         # a beige wall
@@ -323,10 +323,11 @@ def test_a_body_faint_against_the_wall_and_strong_against_the_floor_is_kept_whol
         frames.append(np.clip(f, 0, 255).astype(np.uint8))
     plate = np.clip(plate, 0, 255).astype(np.uint8)
     d = difference(frames[0], plate)
-    high, low = seg._thresholds(d, SegmentParams())
+    p = SegmentParams()
+    high, low = seg._thresholds(d, p)
     torso = np.median(d[30:70, 70:90])
-    assert SegmentParams().floor < torso < 0.4 * high          # the case this is about
-    assert low == SegmentParams().floor
+    assert p.floor < torso < p.low_ratio * high                # the case this is about
+    assert low == p.floor
     masks = segment_with_plate(frames, plate)
     assert mask_iou(masks, np.stack([body] * 3)).min() > 0.95
     assert masks[:, 30:70, 70:90].mean() > 0.95
