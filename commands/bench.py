@@ -61,17 +61,17 @@ def add_arguments(parser):
                      help="folder of rendered cases (default <repo>/bench_cache)")
     reg.add_argument("--seed", type=int, default=0, help="seed of the registration")
     reg.add_argument("--list", action="store_true", help="list the cases and exit")
-    reg.add_argument("--source", choices=["masks", "video", "video-noplate"], default="masks",
-                     help="silhouettes from the true masks (default), or segmented from the "
-                     "RGB video with / without the clean plate")
+    reg.add_argument("--source", choices=["masks", "video", "video-noplate", "core"],
+                     default="masks",
+                     help="silhouettes from the true masks (default), segmented from the "
+                     "RGB video with / without the clean plate, or the truth drawn by core's "
+                     "capsule body (which stages 1-3 score by: what is left is not the body "
+                     "model's)")
     reg.add_argument("--estimate-camera", action="store_true",
                      help="estimate the camera (stage 1) instead of giving the true one")
     reg.add_argument("--descent", type=int, default=0, metavar="N",
                      help="candidates: also take each frame's first candidate N greedy "
                      "steps down the exact d_S, to see what the objective prefers")
-    reg.add_argument("--core-silhouettes", action="store_true",
-                     help="candidates: the truth drawn by core's capsule body instead of "
-                     "Blender's masks (its d_S is then 0: what is left is the search's)")
     parser.add_argument("--workers", type=int, default=2,
                         help="silhouette: processes scoring at once (the machine's cores)")
 
@@ -1020,7 +1020,8 @@ def run_camera(args):
     check_case_names(names)
     out = {"schema": BENCH_SCHEMA, "suite": "camera", "source": args.source,
            "git_commit": _git_commit(), "targets": CAMERA_TARGETS, "cases": {}}
-    print(f"stage 1 (camera) from the {args.source}, estimated vs true; targets: azimuth "
+    what = {"core": "core silhouettes"}.get(args.source, args.source)
+    print(f"stage 1 (camera) from the {what}, estimated vs true; targets: azimuth "
           f"within {CAMERA_TARGETS['azimuth_error_deg']:g} deg, scale within "
           f"{CAMERA_TARGETS['scale_error_pct']:g} %")
     print(f"  {'case':<16} {'azimuth':>8} {'vs facing':>9} {'elev.':>7} {'scale %':>8} "
@@ -1030,7 +1031,9 @@ def run_camera(args):
         folder = prepare_case(case, args.cache, log=lambda *a: None)
         data = load_case(case, folder)
         t0 = time.perf_counter()
-        if args.source != "masks":
+        if args.source == "core":
+            data = dict(data, masks=core_silhouettes(data))
+        if args.source in ("video", "video-noplate"):
             # the segmentation without a plate needs a camera for its prior: timed too
             data = from_video(case, folder, data, plate=args.source != "video-noplate",
                               estimate=True, rng=args.seed)
@@ -1242,8 +1245,12 @@ def run_candidates(args):
     from ..core import metrics as mt
     from ..core.body import Body
     from ..core.io import write_json
+    from ..core.errors import InputError
     names = list(args.case or ("golf_warp_side", "golf_warp_face"))
     check_case_names(names)
+    if args.source not in ("masks", "core"):
+        raise InputError(f"the candidates suite runs on the true masks or --source core, not "
+                         f"--source {args.source}")
     for name in names:
         _check_synthetic(CASES[name])
     out = {"schema": BENCH_SCHEMA, "suite": "candidates", "git_commit": _git_commit(),
@@ -1252,7 +1259,7 @@ def run_candidates(args):
         case = CASES[name]
         folder = prepare_case(case, args.cache, log=lambda *a: None)
         data = _cut(load_case(case, folder), args.frames)
-        if args.core_silhouettes:
+        if args.source == "core":
             data = dict(data, masks=core_silhouettes(data))
         preset = args.preset or case.preset
         t0 = time.perf_counter()
@@ -1263,7 +1270,7 @@ def run_candidates(args):
         fig["parts"] = {n: {k: float(v[:, p].mean()) for k, v in err.items() if v.ndim == 2}
                         for p, n in enumerate(parts)}
         fig.update(preset=preset, descent_proposals=args.descent,
-                   silhouettes="core" if args.core_silhouettes else "blender",
+                   silhouettes="core" if args.source == "core" else "blender",
                    seconds=time.perf_counter() - t0)
         out["cases"][name] = fig
         _print_candidates(name, fig)
@@ -1381,7 +1388,8 @@ def run_suite(names, *, cache, preset=None, frames=None, json_path=None, rng=0, 
     """Render (once) and register each named case; print its table; write bench.json.
 
     source : "masks" (the true masks), "video" (segmented from the RGB video with
-    the clean plate) or "video-noplate"; estimate : estimate the camera.
+    the clean plate), "video-noplate", or "core" (the truth drawn by core's body,
+    :func:`core_silhouettes`); estimate : estimate the camera.
 
     Returns
     -------
@@ -1402,10 +1410,14 @@ def run_suite(names, *, cache, preset=None, frames=None, json_path=None, rng=0, 
         folder = prepare_case(case, cache, log=log)
         data = _cut(load_case(case, folder), frames,
                     open_end=bool(dict(case.config).get("open_end")))
-        if source != "masks" or estimate:
-            data = from_video(case, folder, data, plate=source != "video-noplate",
-                              estimate=estimate, rng=rng) if source != "masks" else dict(
-                data, register_camera=_estimated(case, data, rng).camera)
+        if source in ("video", "video-noplate"):
+            data = from_video(case, folder, data, plate=source == "video", estimate=estimate,
+                              rng=rng)
+        else:
+            if source == "core":
+                data = dict(data, masks=core_silhouettes(data))
+            if estimate:
+                data = dict(data, register_camera=_estimated(case, data, rng).camera)
         fig = evaluate(case, data, preset=preset or case.preset, rng=rng, register=register,
                        progress=_progress(log))
         fig["folder"] = os.fspath(folder)

@@ -193,6 +193,22 @@ def test_selected_error_is_split_where_frames_are_flagged_outside(quick):
     assert f"frames flagged inside ({n - 6})" in text and "flagged outside (6)" in text
 
 
+def test_registration_on_core_silhouettes_registers_the_truth_drawn_by_core(quick, tmp_path):
+    case, data, oracle = _oracle(quick)
+    seen = []
+
+    def register(reference, masks, **kw):
+        seen.append((np.array(masks), kw["camera"]))
+        return oracle(reference, masks, **kw)
+
+    out = bench.run_suite([case.name], cache=quick.cache, json_path=tmp_path / "b.json",
+                          source="core", register=register, log=lambda *a: None)
+    (masks, camera), = seen
+    np.testing.assert_array_equal(masks, bench.core_silhouettes(data))
+    assert not np.array_equal(masks, data["masks"]) and camera == data["camera"]
+    assert out["cases"][case.name]["source"] == "core"
+
+
 def test_face_and_side_views_from_the_shoulder_line(mocap_dir):
     golf = bench._read("golf_cmu64_01.bvh", bench.CMU_SCALE)
     # the CMU golfer faces +X: the face-on camera looks along -X (azimuth -90),
@@ -309,12 +325,16 @@ def test_core_silhouettes_make_the_truth_fit_exactly(quick, tmp_path, capsys):
     assert np.all((0.6 < iou) & (iou < 0.97)), iou
     out = tmp_path / "candidates.json"
     rc = main(["bench", "candidates", "--case", bench.QUICK[0], "--frames", "3",
-               "--core-silhouettes", "--cache", str(quick.cache), "--json", str(out)])
+               "--source", "core", "--cache", str(quick.cache), "--json", str(out)])
     assert rc == 0
     fig = json.loads(out.read_text())["cases"][bench.QUICK[0]]
     assert fig["silhouettes"] == "core" and fig["best"]["n"] == 3
     assert fig["fit_truth"]["max"] < 1e-9 < fig["fit_start"]["min"]
     assert "core's silhouettes" in capsys.readouterr().out
+    # the protocol has no video path: it says so rather than run on the masks
+    assert main(["bench", "candidates", "--case", bench.QUICK[0], "--source", "video",
+                 "--cache", str(quick.cache)]) == 1
+    assert "runs on the true masks or --source core" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("suite", [[], ["reverse"], ["candidates"], ["segmentation"],
