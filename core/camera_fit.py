@@ -603,6 +603,7 @@ class _Clip:
             lo, hi = lo + window.shift, hi + window.shift
             clear.append(lo.min() > 0 and hi[0] < size[0] - 1 and hi[1] < size[1] - 1)
         self.clear = np.array(clear)
+        self.thick = body.cap_radius >= _THICK_TOP * body.cap_radius.max()    # (C,) capsules
 
     def _projected(self, az, el, scale):
         cam = Camera(az, el, scale, (0.0, 0.0), self.size)
@@ -617,17 +618,17 @@ class _Clip:
         1-2 px wide hand against the background far more often than a head,
         and its silhouette then ends lower than the model's.
         """
-        thick = self.body.cap_radius >= _THICK_TOP * self.body.cap_radius.max()
         ratio, on_thick = [], []
         for (ends, radius), height, ok in zip(self._projected(az, el, 1.0), self.height,
                                               self.clear):
             if ok:
                 lo, hi = _extent(ends, radius)
                 ratio.append(height / max(hi[1] - lo[1], 1e-6))
-                on_thick.append(thick[np.argmin(ends[:, :, 1].min(1) - radius)])
-        ratio, on_thick = np.array(ratio), np.array(on_thick)
-        if thick_tops and on_thick.sum() >= _MIN_THICK_TOPS:
-            ratio = ratio[on_thick]
+                if thick_tops:
+                    on_thick.append(self.thick[np.argmin(ends[:, :, 1].min(1) - radius)])
+        ratio = np.array(ratio)
+        if thick_tops and sum(on_thick) >= _MIN_THICK_TOPS:
+            ratio = ratio[np.array(on_thick)]
         return float(np.median(ratio))
 
     def score(self, az, el, scale):
