@@ -572,6 +572,33 @@ def _masked_median(stack, exclude):
     return out
 
 
+def _fill_rows(plate, hole):
+    """Fill the hole of a plate along its rows: (H, W, 3) uint8, (H, W) bool -> (H, W, 3) uint8.
+
+    Each row's hole pixels are interpolated linearly between that row's known
+    pixels (held constant past the last one). A person covers the same pixels
+    in every frame mostly where they stand, in front of a wall-floor scene
+    whose structure runs along the rows for a level camera; an isotropic
+    inpainting (``cv2.inpaint``) smears the horizon there into a band, which
+    then reads as body in every frame (golf 64_02 without a plate: IoU 0.941
+    with Telea, 0.954 along the rows). Rows with no known pixel are left to
+    ``cv2.inpaint``.
+    """
+    out = plate.copy()
+    xs = np.arange(plate.shape[1])
+    empty = np.zeros(hole.shape, bool)
+    for y in np.nonzero(hole.any(axis=1))[0]:
+        known = ~hole[y]
+        if not known.any():
+            empty[y] = True
+            continue
+        for c in range(plate.shape[2]):
+            out[y, :, c] = np.interp(xs, xs[known], plate[y, known, c]).round()
+    if empty.any():
+        out = cv2.inpaint(out, empty.astype(np.uint8), 5, cv2.INPAINT_TELEA)
+    return out
+
+
 def estimate_background(frames, *, prior=None, method="median", samples=40, prior_margin=3):
     """A background plate from the clip itself.
 
@@ -584,7 +611,7 @@ def estimate_background(frames, *, prior=None, method="median", samples=40, prio
         Where the person probably is (e.g. the projected reference posture),
         per frame or one for all. Those pixels, grown by ``prior_margin``, are
         left out of the median; a pixel covered in every sampled frame is
-        filled in from its surroundings (``cv2.inpaint``).
+        filled in from its row's nearest uncovered pixels (:func:`_fill_rows`).
     method : {"median", "mog2"}
         Temporal median over ``samples`` frames spread over the clip, or
         OpenCV's MOG2 background model run over the whole clip (no prior).
@@ -641,7 +668,7 @@ def estimate_background(frames, *, prior=None, method="median", samples=40, prio
         raise SportsRegError(f"the prior covers the whole image in every frame of "
                              f"{source or 'the clip'}: no background to see")
     if hole.any():
-        plate = cv2.inpaint(plate, hole.astype(np.uint8), 5, cv2.INPAINT_TELEA)
+        plate = _fill_rows(plate, hole)
     return plate
 
 

@@ -470,6 +470,49 @@ def test_a_still_performer_needs_the_prior():
     assert mask_iou(r.masks, bodies).mean() >= 0.85
 
 
+def _still_figure_on_a_horizon(n=12, seed=0):
+    """A still figure, legs apart, standing across a beige wall / blue floor edge.
+
+    -> frames (n, h, w, 3) uint8, plate, body (h, w), prior (h, w), gap (h, w):
+    the prior is the body grown by 12 px with the gap between the legs filled,
+    so the pixels of the horizon behind the figure are covered in every frame.
+    """
+    rng = np.random.default_rng(seed)
+    h, w, horizon = 120, 160, 70
+    plate = np.empty((h, w, 3), np.float32)
+    plate[:horizon] = (200, 190, 160)
+    plate[horizon:] = (70, 130, 150)
+    plate += rng.normal(0, 3, plate.shape)
+    body = np.zeros((h, w), bool)
+    body[30:72, 70:90] = True                  # torso, to just below the horizon
+    body[72:110, 70:77] = True                 # legs, six columns apart
+    body[72:110, 83:90] = True
+    body[18:30, 75:85] = True                  # head
+    gap = np.zeros((h, w), bool)
+    gap[72:110, 77:83] = True
+    frames = []
+    for t in range(n):
+        f = plate + rng.normal(0, 2, plate.shape)
+        f[body] = np.array([120, 80, 60]) * (1 + 0.05 * np.sin(t))
+        frames.append(np.clip(f, 0, 255).round().astype(np.uint8))
+    prior = cv2.dilate(body.astype(np.uint8), np.ones((25, 25), np.uint8)) > 0
+    prior |= gap
+    return (np.stack(frames), np.clip(plate, 0, 255).round().astype(np.uint8), body, prior,
+            gap)
+
+
+def test_the_background_behind_a_still_figure_keeps_its_horizon():
+    # Where the prior covers every frame the plate is filled in along its rows;
+    # an isotropic inpainting smears the wall-floor edge there into a band that
+    # the segmentation then calls body between the legs (16 px a frame here).
+    frames, plate, body, prior, gap = _still_figure_on_a_horizon()
+    est = estimate_background(frames, prior=prior)
+    assert np.abs(est.astype(int) - plate)[gap].mean() < 4
+    r = segment(frames, prior=prior)
+    assert (r.masks & gap).sum(axis=(1, 2)).mean() < 8
+    assert mask_iou(r.masks, np.broadcast_to(body, r.masks.shape)).mean() > 0.98
+
+
 def test_background_from_a_streamed_reader(tmp_path):
     frames, plate, bodies, _ = make_clip(12, seed=6, move=160)
     folder = tmp_path / "seq"
