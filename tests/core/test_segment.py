@@ -513,6 +513,25 @@ def test_the_background_behind_a_still_figure_keeps_its_horizon():
     assert mask_iou(r.masks, np.broadcast_to(body, r.masks.shape)).mean() > 0.98
 
 
+def test_thin_limbs_are_seeded_unless_the_plate_was_estimated_without_a_prior(monkeypatch):
+    # a plate from the clip without a prior may hold remnants of the person next
+    # to it; with the person's likely place left out (a prior) it does not, and
+    # GrabCut seeds the thin limbs as with a clean plate
+    frames, plate, body, prior, _ = _still_figure_on_a_horizon(n=4)
+    seen = []
+    real = seg.segment_with_plate
+
+    def spy(frames, plate, *, estimated=False, **kw):
+        seen.append(estimated)
+        return real(frames, plate, estimated=estimated, **kw)
+
+    monkeypatch.setattr(seg, "segment_with_plate", spy)
+    segment(make_clip(8, seed=2, move=160)[0])        # a still figure would vanish
+    segment(frames, prior=prior)
+    segment(frames, plate=plate)
+    assert seen == [True, False, False]
+
+
 def test_background_from_a_streamed_reader(tmp_path):
     frames, plate, bodies, _ = make_clip(12, seed=6, move=160)
     folder = tmp_path / "seq"
