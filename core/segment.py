@@ -67,9 +67,9 @@ shin or a forearm off), probable foreground in the mask, probable background
 in a band around it, sure background elsewhere and wherever the pixel
 matches the plate or its shadow. With a plate estimated from the clip
 without a prior, a high ``d`` next to the person may be a remnant of the
-person in the plate, so thin parts get no sure seeds there. GrabCut's k-means draws on OpenCV's
-thread-local RNG, which is reseeded before each frame so that the same frame
-always gives the same mask.
+person in the plate, so thin parts get no sure seeds there. GrabCut's
+k-means draws on OpenCV's thread-local RNG, which is reseeded before each
+frame so that the same frame always gives the same mask.
 """
 
 import enum
