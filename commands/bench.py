@@ -809,6 +809,7 @@ def evaluate(case, data, *, preset, rng=0, register=None, progress=None):
 
     best, _ = mt.best_candidate_error(err(reg.cand_part_rotations), reg.cand_valid)
     selected = mt.mean_part_error(err(reg.part_rotations))
+    candidate = mt.mean_part_error(err(reg.cand_part_rotations[np.arange(n), reg.selected]))
     true_eps = mt.mean_part_error(err(reference_part_rotations(reference, body, C_true, yaw)))
     C_dtw = silhouette_dtw(reference, data["masks"], data["camera"])
     base_dtw = mt.mean_part_error(err(reference_part_rotations(reference, body, C_dtw, yaw)))
@@ -834,6 +835,8 @@ def evaluate(case, data, *, preset, rng=0, register=None, progress=None):
         "posture_deg": {
             "best_candidate": mt.summary(best),
             "selected": mt.summary(selected),
+            # the selected candidates before their deviation is smoothed over time
+            "selected_candidate": mt.summary(candidate),
             "no_articulation_true_C": mt.summary(true_eps),
             "no_articulation_dtw_C": mt.summary(base_dtw),
             # where the clip runs past the reference (overhang), the frames the
@@ -900,10 +903,11 @@ def format_case(fig):
              "   posture error vs truth, degrees        mean    min    max     sd"]
     rows = [("best candidate (§8.2, Fig. 10)", "best_candidate"),
             ("selected after stage 4", "selected"),
+            ("  its candidates, deviation unsmoothed", "selected_candidate"),
             ("no articulation, reference at true C", "no_articulation_true_C"),
             ("no articulation, at silhouette-DTW C", "no_articulation_dtw_C")]
     if "selected_inside" in fig["posture_deg"]:
-        rows[2:2] = [(f"  frames flagged inside ({fig['posture_deg']['selected_inside']['n']})",
+        rows[3:3] = [(f"  frames flagged inside ({fig['posture_deg']['selected_inside']['n']})",
                       "selected_inside"),
                      (f"  flagged outside ({fig['posture_deg']['selected_outside']['n']})",
                       "selected_outside")]

@@ -76,6 +76,10 @@ def add_arguments(p):
     st.add_argument("--boundary-joint", default=rf.joint, help=f"joint watched for boundaries ({rf.joint})")
     st.add_argument("--boundaries", metavar="F,F,...", help="reference segment boundaries (frames)")
     st.add_argument("--smoothness", type=float, default=rf.lam, help=f"stage 4 λ ({rf.lam})")
+    st.add_argument("--deviation-smooth", type=float, default=rf.deviation_smooth,
+                    metavar="SECONDS",
+                    help=f"s.d. of the smoothing over time of each part's deviation from the "
+                         f"expert, after selection (0: none; {rf.deviation_smooth:g})")
     st.add_argument("--seed", type=int, default=0)
     st.add_argument("--workers", type=int, default=0, help="stage 3 processes (0: all cores)")
     st.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -183,7 +187,8 @@ def _config(args):
                            overhang=args.overhang,
                            workers=args.workers, boundaries=boundaries,
                            refine=RefineParams(alpha_deg=args.alpha, joint=args.boundary_joint,
-                                               lam=args.smoothness))
+                                               lam=args.smoothness,
+                                               deviation_smooth=args.deviation_smooth))
 
 
 def run(args):

@@ -40,7 +40,7 @@ from .candidates import PRESETS, BPParams, frame_candidates
 from .errors import InputError
 from .framecost import FrameCost
 from .motion import Motion
-from .refine import RefineParams, Refinement, refine
+from .refine import RefineParams, Refinement, refine, smooth_deviations
 
 __all__ = ["Config", "Registration", "register", "fit_camera", "stage3", "check_masks",
            "transform_reference"]
@@ -120,9 +120,11 @@ class Registration:
     scale : (T',) per-frame scale of T.
     cand_part_rotations : (T', K, P, 3, 3); cand_positions : (T', K, J, 3);
     cand_valid : (T', K) bool.
-    selected : (T',); part_rotations : (T', P, 3, 3), positions : (T', J, 3)
-        and local_rotations : (T', J, 3, 3), root : (T', 3) of the selected
-        posture (world, including T).
+    selected : (T',) the candidate stage 4 selected; part_rotations : (T', P,
+        3, 3), positions : (T', J, 3) and local_rotations : (T', J, 3, 3), root :
+        (T', 3) of the posture found (world, including T): the selected
+        candidate's, its deviation from the reference smoothed over time
+        (RefineParams.deviation_smooth).
     reference_part_rotations : (T', P, 3, 3), reference_positions : (T', J, 3)
         the expert at C(t') under T.
     inside : (T',) bool, False for video frames before the reference's start
@@ -552,6 +554,15 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     sel = fin.selected
     g, x = ref_t.forward_kinematics()
     ref_rot, _ = body.part_frames(g, x)
+    part_rot, local, root = cand_rot[tv, sel], cand_local[tv, sel], cand_root[tv, sel]
+    positions, part_err = cand_pos[tv, sel], fin.part_error_deg
+    sigma = config.refine.deviation_smooth * fps
+    if sigma > 0:
+        smoothed = smooth_deviations(part_rot, ref_rot[fin.C], sigma, runs=inside)
+        local = body.pose_parts(local, smoothed)
+        gs, positions = body.skeleton.forward_kinematics(local, root)
+        part_rot = body.part_frames(gs, positions)[0]
+        part_err = body.posture_error(ref_rot[fin.C], part_rot)
     # the expert at C under T: the same image shift as the performer
     ref_pos = x[fin.C] + np.stack([_frame_posture(ref_t, 0, shift[t], scale[t], camera)[1]
                                    - ref_t.root[0] for t in tv])[:, None, :]
@@ -560,9 +571,8 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
         inside=inside,
         yaw_deg=yaw, shift_px=shift, scale=scale, cand_part_rotations=cand_rot,
         cand_positions=cand_pos, cand_valid=valid, selected=sel,
-        part_rotations=cand_rot[tv, sel], local_rotations=cand_local[tv, sel],
-        root=cand_root[tv, sel], positions=cand_pos[tv, sel],
+        part_rotations=part_rot, local_rotations=local, root=root, positions=positions,
         reference_part_rotations=ref_rot[fin.C], reference_positions=ref_pos,
-        error_deg=fin.error_deg, part_error_deg=fin.part_error_deg,
+        error_deg=part_err.mean(-1), part_error_deg=part_err,
         boundaries_reference=fin.boundaries_ref, boundaries_video=fin.boundaries_video,
         occluded=occluded, stage2_cost=cost2, seconds=seconds)

@@ -4,11 +4,12 @@ All functions are batched over any leading shape ``...``.
 """
 
 import numpy as np
+from scipy.ndimage import gaussian_filter1d
 
 __all__ = [
     "axis_rotation", "euler_to_matrix", "matrix_to_euler", "matrix_to_quat",
     "quat_to_matrix", "slerp", "rotation_angle", "direction_angle",
-    "axis_angle_to_matrix", "matrix_to_axis_angle", "rotation_between",
+    "axis_angle_to_matrix", "matrix_to_axis_angle", "rotation_between", "smooth_rotations",
 ]
 
 _AXES = {"X": 0, "Y": 1, "Z": 2}
@@ -123,6 +124,27 @@ def slerp(q0, q1, u):
     b = np.where(small, u, np.sin(u * theta) / safe)
     out = a * q0 + b * q1
     return out / np.linalg.norm(out, axis=-1, keepdims=True)
+
+
+def smooth_rotations(r, sigma):
+    """Gaussian smoothing of a rotation sequence along its first axis: (T, ..., 3, 3) -> same.
+
+    The quaternions are made sign-consistent along the sequence (q and -q are
+    one rotation), averaged with Gaussian weights of s.d. `sigma` samples
+    (the end samples repeat past the ends) and normalised: the chordal mean,
+    within a small fraction of a degree of the geodesic one for the spread a
+    window of a smooth sequence holds. `sigma` 0 returns the rotations as
+    they are.
+    """
+    r = np.asarray(r, dtype=float)
+    if sigma <= 0 or len(r) < 2:
+        return r.copy()
+    q = matrix_to_quat(r)
+    flip = np.sum(q[1:] * q[:-1], axis=-1) < 0
+    sign = np.concatenate([np.ones((1,) + flip.shape[1:]), np.cumprod(np.where(flip, -1.0, 1.0),
+                                                                      axis=0)])
+    q = gaussian_filter1d(q * sign[..., None], sigma, axis=0, mode="nearest")
+    return quat_to_matrix(q)
 
 
 def rotation_angle(r0, r1):

@@ -180,7 +180,9 @@ def pipeline_config(config):
         bp = BPParams(samples=config["samples"], iterations=config["iterations"],
                       lam=config["lam"], candidates=config["candidates"])
     refine = RefineParams(alpha_deg=config["alpha_deg"], joint=config["boundary_joint"],
-                          lam=config["smoothness"])
+                          lam=config["smoothness"],
+                          deviation_smooth=float(config.get("deviation_smooth",
+                                                            RefineParams.deviation_smooth)))
     boundaries = config.get("reference_boundaries")
     return pipeline.Config(
         preset="paper" if config["preset"] == "custom" else config["preset"], bp=bp,

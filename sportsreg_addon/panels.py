@@ -70,7 +70,7 @@ class SPORTSREG_PT_advanced(_Panel, bpy.types.Panel):
             bp.prop(s, name)
         col = layout.column()
         for name in ("k", "beta", "slope_weight", "open_ends", "overhang", "alpha_deg", "boundary_joint", "smoothness",
-                     "seed", "workers"):
+                     "deviation_smooth", "seed", "workers"):
             col.prop(s, name)
 
 

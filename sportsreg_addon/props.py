@@ -130,6 +130,10 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
         name="Smoothness", default=0.5, min=0.0, max=1.0,
         description="Stage 4 λ: weight of posture smoothness against closeness to the "
                     "expert when candidates are selected (eq. 13)")
+    deviation_smooth: FloatProperty(
+        name="Deviation Smoothing (s)", default=0.067, min=0.0, soft_max=0.5,
+        description="Stage 4: s.d. in seconds of the smoothing over time of each part's "
+                    "deviation from the expert, once candidates are selected (0: none)")
     seed: IntProperty(name="Seed", default=0, min=0, description="Random seed")
     workers: IntProperty(
         name="Workers", default=1, min=0, soft_max=16,
@@ -161,7 +165,7 @@ def settings_config(settings):
             "candidates": settings.candidates, "seed": settings.seed,
             "alpha_deg": settings.alpha_deg, "boundary_joint": settings.boundary_joint,
             "open_ends": settings.open_ends, "overhang": settings.overhang, "workers": settings.workers,
-            "smoothness": settings.smoothness}
+            "smoothness": settings.smoothness, "deviation_smooth": settings.deviation_smooth}
 
 
 classes = (SPORTSREG_PG_part_result, SPORTSREG_PG_scene)

@@ -50,14 +50,15 @@ def test_quick_bench_figures_are_finite(quick):
     assert fig["schema"] == "sportsreg.bench/1"
     assert list(fig["cases"]) == list(bench.QUICK)
     case = fig["cases"][bench.QUICK[0]]
-    for key in ("best_candidate", "selected", "no_articulation_true_C",
+    for key in ("best_candidate", "selected", "selected_candidate", "no_articulation_true_C",
                 "no_articulation_dtw_C"):
         s = case["posture_deg"][key]
         assert all(math.isfinite(s[k]) for k in ("mean", "min", "max", "sd")), key
         assert 0 <= s["min"] <= s["mean"] <= s["max"] <= 180
-    # the best candidate can never be worse than the selected one
+    # the best candidate can never be worse than the selected one (the posture
+    # found, its deviation smoothed, is not a candidate and may be better)
     assert case["posture_deg"]["best_candidate"]["mean"] <= \
-        case["posture_deg"]["selected"]["mean"] + 1e-9
+        case["posture_deg"]["selected_candidate"]["mean"] + 1e-9
     a = case["computed_vs_true_error"]
     assert math.isfinite(a["mad"]) and a["mad"] >= 0
     assert a["pearson"] is None or -1 <= a["pearson"] <= 1
@@ -153,7 +154,7 @@ def _oracle(quick, outside=0):
         return SimpleNamespace(
             body=body, camera=camera, C=C, C_stage2=C, inside=inside, yaw_deg=0.0,
             cand_part_rotations=np.stack([ref_rot, true_rot], 1),
-            cand_valid=np.ones((n, 2), bool), part_rotations=sel_rot,
+            cand_valid=np.ones((n, 2), bool), selected=inside.astype(int), part_rotations=sel_rot,
             positions=perf.positions(), error_deg=body.posture_error(ref_rot, true_rot).mean(-1),
             boundaries_video=np.array([0, n - 1]), boundaries_reference=np.array([0, C[-1]]),
             seconds={"stage2": 1.0, "stage3": 2.0, "stage4": 1.0, "total": 4.0})
@@ -169,6 +170,7 @@ def test_measures_read_zero_on_the_truth(quick):
     assert "selected_inside" not in fig["posture_deg"]
     assert fig["posture_deg"]["best_candidate"]["max"] < 1e-3
     assert fig["posture_deg"]["selected"]["max"] < 1e-3
+    assert fig["posture_deg"]["selected_candidate"]["max"] < 1e-3
     assert fig["joint_px"]["groups"]["all"]["mean"] < 1e-6
     assert fig["C_error_frames"]["stage4"]["max"] <= 0.5
     assert fig["computed_vs_true_error"]["mad"] < 1e-6

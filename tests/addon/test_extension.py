@@ -100,6 +100,9 @@ def test_settings_become_the_pipelines_config(addon):
     assert s.smoothness == pytest.approx(RefineParams().lam)  # core's default
     s.smoothness = 0.8
     assert pipeline_config(settings_config(s))[0].refine.lam == pytest.approx(0.8)
+    assert s.deviation_smooth == pytest.approx(RefineParams().deviation_smooth)
+    s.deviation_smooth = 0.0
+    assert pipeline_config(settings_config(s))[0].refine.deviation_smooth == 0.0
     s.preset = "CUSTOM"
     s.samples = 55
     config, _ = pipeline_config(settings_config(s))

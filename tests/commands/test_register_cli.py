@@ -64,13 +64,25 @@ def test_register_writes_result_csv_and_plot(clip, tmp_path):
     assert not [f for f in os.listdir(out) if f.startswith(".tmp")]
 
 
-def test_bad_parameter_is_named_and_nothing_is_written(clip, tmp_path, capsys):
+@pytest.mark.parametrize("option, value, name", [("--beta", "nan", "beta"),
+                                                 ("--deviation-smooth", "-1", "deviation_smooth")])
+def test_bad_parameter_is_named_and_nothing_is_written(clip, tmp_path, capsys, option, value,
+                                                       name):
     folder, ref = clip
     out = tmp_path / "out"
-    assert _run(_common(folder, ref) + ["--out", out, "--beta", "nan"]) == 1
+    assert _run(_common(folder, ref) + ["--out", out, option, value]) == 1
     err = capsys.readouterr().err
-    assert "beta" in err
+    assert name in err
     assert not out.exists() or not os.listdir(out)
+
+
+def test_stage4_options_reach_the_config():
+    from sportsreg.commands.register import _config
+    args = cli._parser(["register"]).parse_args(
+        ["register", "--reference", "r.bvh", "--masks", "m", "--out", "o",
+         "--smoothness", "0.3", "--deviation-smooth", "0"])
+    refine = _config(args).refine
+    assert refine.lam == pytest.approx(0.3) and refine.deviation_smooth == 0.0
 
 
 def test_missing_reference_names_the_file(clip, tmp_path, capsys):

@@ -6,12 +6,14 @@ import numpy as np
 import pytest
 
 from sportsreg.core import report
+from sportsreg.core import rotations as rot
 from sportsreg.core import silhouette as sil
 from sportsreg.core.body import Body
 from sportsreg.core.candidates import BPParams
 from sportsreg.core.errors import InputError
 from sportsreg.core.motion import resample
 from sportsreg.core.pipeline import Config, Registration, check_masks, register
+from sportsreg.core.refine import RefineParams
 
 from mocap import sample_clip  # tests/core/mocap.py
 
@@ -65,9 +67,10 @@ def case():
     return sample_clip(slice(160, 205), scale=70.0, size=(120, 160))
 
 
-def _run(case, workers=1, rng=0):
+def _run(case, workers=1, rng=0, refine=None):
     ref, masks, cam = case
-    config = Config(preset="fast", bp=SMALL, workers=workers)
+    config = Config(preset="fast", bp=SMALL, workers=workers,
+                    **({} if refine is None else {"refine": refine}))
     return register(ref, masks, camera=cam, fps=30.0, config=config, rng=rng)
 
 
@@ -96,11 +99,34 @@ def test_register_shapes(case, result):
     assert r.occluded.shape == (n, p)
     assert np.all(np.isfinite(r.positions)) and np.all(np.isfinite(r.error_deg))
     assert np.all(r.error_deg >= 0)
-    # the selected posture is the selected candidate, and its positions its FK
-    np.testing.assert_array_equal(r.positions, r.cand_positions[np.arange(n), r.selected])
-    _, x = ref.skeleton.forward_kinematics(r.local_rotations, r.root)
+    # the posture found is one posture: positions and part rotations its FK,
+    # its error its d_B to the reference at C
+    g, x = ref.skeleton.forward_kinematics(r.local_rotations, r.root)
     np.testing.assert_allclose(r.positions, x, atol=1e-9)
+    np.testing.assert_allclose(r.part_rotations, r.body.part_frames(g, x)[0], atol=1e-9)
+    np.testing.assert_allclose(r.part_error_deg, r.body.posture_error(
+        r.reference_part_rotations, r.part_rotations), atol=1e-6)
+    np.testing.assert_allclose(r.error_deg, r.part_error_deg.mean(-1))
     assert {"stage2", "stage3", "stage4", "total"} <= set(r.seconds)
+
+
+def test_the_posture_found_is_the_selected_candidate_smoothed_in_its_deviation(case, result):
+    """Without the smoothing the posture is the selected candidate itself; with
+    it, the same candidates and selection, and a posture that changes by less
+    from frame to frame relative to the reference."""
+    n = len(case[1])
+    raw = _run(case, refine=RefineParams(deviation_smooth=0.0))
+    tv = np.arange(n)
+    np.testing.assert_array_equal(raw.positions, raw.cand_positions[tv, raw.selected])
+    np.testing.assert_array_equal(raw.part_rotations, raw.cand_part_rotations[tv, raw.selected])
+    np.testing.assert_array_equal(raw.selected, result.selected)
+    np.testing.assert_array_equal(raw.C, result.C)
+
+    def jitter(r):  # mean change of each part's deviation from one frame to the next
+        dev = r.part_rotations @ np.swapaxes(r.reference_part_rotations, -1, -2)
+        return rot.rotation_angle(dev[1:], dev[:-1]).mean()
+
+    assert jitter(result) < 0.5 * jitter(raw)
 
 
 def test_register_correspondence(case, result):

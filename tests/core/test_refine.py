@@ -11,7 +11,8 @@ from sportsreg.core.boundaries import reference_boundaries
 from sportsreg.core.errors import InputError, SportsRegError, SportsRegWarning
 from sportsreg.core.motion import resample
 from sportsreg.core.refine import (RefineParams, Refinement, band_limits, performer_boundaries,
-                                   posture_costs, refine, refine_dp, refine_segments)
+                                   posture_costs, refine, refine_dp, refine_segments,
+                                   smooth_deviations)
 from sportsreg.core.skeleton import Skeleton
 
 from mocap import take as _take  # tests/core/mocap.py
@@ -544,6 +545,7 @@ def test_speed_of_the_dp():
     ("alpha_deg", 200.0), ("slope_weight", -0.5), ("slope_weight", float("nan")),
     ("lag", 0.0), ("smooth", -0.1), ("min_speed", float("inf")), ("joint", ""),
     ("contender_ratio", 0.5), ("contender_ratio", float("nan")), ("stage2_contender", 1),
+    ("deviation_smooth", -0.1), ("deviation_smooth", float("nan")),
 ])
 def test_bad_params_name_the_parameter(field, value):
     with pytest.raises(InputError, match=field):
@@ -626,3 +628,49 @@ def test_refine_dp_bad_input():
         refine_dp(np.full((3, 2, 2), np.nan), np.zeros(3, int), w=1, lam=0.1)
     with pytest.raises(InputError, match="step_cost must be 3 finite"):
         refine_dp(np.zeros((3, 2, 2)), np.zeros(3, int), w=1, lam=0.1, step_cost=[0.0, 1.0])
+
+
+# ------------------------------------------------------------------ smooth_deviations
+
+def _turning(n=24, parts=2):
+    """(n, parts, 3, 3) reference rotations swinging fast to and fro about z."""
+    a = np.radians(60.0) * np.sin(0.5 * np.arange(n))
+    r = rot.axis_angle_to_matrix(np.stack([np.zeros(n), np.zeros(n), a], -1))
+    return np.repeat(r[:, None], parts, axis=1)
+
+
+def test_smooth_deviations_follows_a_fast_reference_and_removes_jitter():
+    ref = _turning()
+    dev = rot.axis_angle_to_matrix(np.array([0.2, -0.1, 0.05]))   # a steady deviation
+    exact = dev @ ref
+    # a steady deviation survives unchanged however fast the reference swings,
+    # where smoothing the postures themselves cuts the swing short
+    np.testing.assert_allclose(smooth_deviations(exact, ref, 2.0), exact, atol=1e-9)
+    assert rot.rotation_angle(rot.smooth_rotations(exact, 2.0), exact).max() > 15.0
+    noise = rot.axis_angle_to_matrix(np.random.default_rng(2).normal(0, 0.06, ref.shape[:2] + (3,)))
+    noisy = noise @ exact
+    before = rot.rotation_angle(noisy, exact).mean()
+    after = rot.rotation_angle(smooth_deviations(noisy, ref, 2.0), exact).mean()
+    assert after < 0.6 * before
+    np.testing.assert_array_equal(smooth_deviations(noisy, ref, 0.0), noisy)
+
+
+def test_smooth_deviations_keeps_runs_apart():
+    ref = _turning(20, 1)
+    a = rot.axis_angle_to_matrix(np.array([0.3, 0.0, 0.0]))
+    b = rot.axis_angle_to_matrix(np.array([0.0, -0.3, 0.0]))
+    runs = np.r_[np.zeros(12, bool), np.ones(8, bool)]
+    post = np.where(runs[:, None, None, None], b @ ref, a @ ref)
+    np.testing.assert_allclose(smooth_deviations(post, ref, 3.0, runs=runs), post, atol=1e-9)
+    mixed = smooth_deviations(post, ref, 3.0)
+    assert rot.rotation_angle(mixed[11], post[11]).max() > 5.0
+
+
+def test_smooth_deviations_bad_input():
+    ref = _turning(6, 2)
+    with pytest.raises(InputError, match="both be"):
+        smooth_deviations(ref[:, :1], ref, 1.0)
+    with pytest.raises(InputError, match="sigma"):
+        smooth_deviations(ref, ref, float("nan"))
+    with pytest.raises(InputError, match="one label per frame"):
+        smooth_deviations(ref, ref, 1.0, runs=np.zeros(5))

@@ -1,4 +1,4 @@
-"""core.rotations: Euler, quaternions, slerp, angles, axis-angle, rotation_between."""
+"""core.rotations: Euler, quaternions, slerp, angles, axis-angle, rotation_between, smoothing."""
 
 import itertools
 
@@ -218,3 +218,28 @@ def test_rotation_between_opposite_vectors(a):
     np.testing.assert_allclose(np.linalg.det(r), 1.0, atol=1e-12)
     np.testing.assert_allclose(r @ (a / np.linalg.norm(a)), -a / np.linalg.norm(a), atol=1e-12)
     assert rot.rotation_angle(np.eye(3), r) == pytest.approx(180.0)
+
+
+# ------------------------------------------------------------------ smoothing
+
+def test_smooth_rotations_keeps_a_constant_sequence_whatever_the_quaternion_signs():
+    r = np.repeat(_random_rotations(3)[None], 10, axis=0)  # (10, 3, 3, 3)
+    out = rot.smooth_rotations(r, 2.0)
+    np.testing.assert_allclose(out, r, atol=1e-12)
+    # a rotation near 180° has q and -q on either side of w = 0 from one frame
+    # to the next: averaged naively they cancel
+    half = np.stack([rot.axis_angle_to_matrix([0, 0, np.pi + (0.01 if t % 2 else -0.01)])
+                     for t in range(10)])
+    out = rot.smooth_rotations(half, 2.0)
+    assert rot.rotation_angle(out, _rz(180.0)).max() < 0.6
+    np.testing.assert_array_equal(rot.smooth_rotations(half, 0.0), half)
+
+
+def test_smooth_rotations_brings_noisy_turns_nearer_their_path():
+    t = np.arange(60)
+    path = rot.axis_angle_to_matrix(np.stack([np.zeros(60), 0.01 * t, 0.02 * t], -1))
+    noise = rot.axis_angle_to_matrix(np.random.default_rng(0).normal(0, 0.05, (60, 3)))
+    noisy = noise @ path
+    before = rot.rotation_angle(noisy, path).mean()
+    after = rot.rotation_angle(rot.smooth_rotations(noisy, 2.0), path).mean()
+    assert after < 0.6 * before
