@@ -71,6 +71,9 @@ def add_arguments(p):
     st.add_argument("--overhang", type=float, default=0.0, metavar="F",
                     help="part of the clip that may come before the move's start and (as much "
                          "again) after its end; those frames are flagged outside_reference")
+    st.add_argument("--no-outside-chain", dest="chain_outside", action="store_false",
+                    help="start the frames flagged outside from the reference's first / last "
+                         "posture only, not also from their neighbour nearer the move")
     st.add_argument("--alpha", type=float, default=rf.alpha_deg,
                     help=f"segment boundary direction change, degrees ({rf.alpha_deg:g})")
     st.add_argument("--boundary-joint", default=rf.joint, help=f"joint watched for boundaries ({rf.joint})")
@@ -184,7 +187,7 @@ def _config(args):
     return pipeline.Config(preset=args.preset, bp=bp, k=args.k, beta=args.beta,
                            slope_weight=args.slope_weight,
                            open_begin=args.open_begin, open_end=args.open_end,
-                           overhang=args.overhang,
+                           overhang=args.overhang, chain_outside=args.chain_outside,
                            workers=args.workers, boundaries=boundaries,
                            refine=RefineParams(alpha_deg=args.alpha, joint=args.boundary_joint,
                                                lam=args.smoothness,

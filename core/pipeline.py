@@ -8,8 +8,10 @@
 3. posture candidates per video frame by belief propagation from the
    reference posture T_t'(B_C(t')) (§6), with §10's fallback on a neighbouring
    frame's result where the reference is far off; frames split over worker
-   processes;
-4. segment boundaries, candidate selection and refined C, posture errors (§7).
+   processes; frames outside the reference (overhang) then chained outward
+   from the move (:func:`chain_outside`);
+4. segment boundaries, candidate selection and refined C, posture errors (§7),
+   each part's deviation from the reference smoothed over time.
 
 Every stage also runs alone (see the modules); the same inputs and seed give
 the same result whatever the number of workers.
@@ -75,6 +77,8 @@ class Config:
         (§10) works inside a chunk, so results do not depend on `workers`.
     workers : processes for stage 3 (0: all cores).
     boundaries : the user's reference segment boundaries (None: detect).
+    chain_outside : stage 3 again on the frames flagged outside the reference
+        (overhang), chained outward from the move (:func:`chain_outside`).
     """
 
     preset: str = "paper"
@@ -92,6 +96,7 @@ class Config:
     chunk: int = 8
     workers: int = 0
     boundaries: tuple = None
+    chain_outside: bool = True
 
     def __post_init__(self):
         if self.preset not in PRESETS:
@@ -105,6 +110,9 @@ class Config:
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v < 1:
                 raise InputError(f"parameter {name} must be a whole number >= 1, got {v!r}")
+        if not isinstance(self.chain_outside, (bool, np.bool_)):
+            raise InputError(f"parameter chain_outside must be True or False, got "
+                             f"{self.chain_outside!r}")
 
     @property
     def bp_params(self):
@@ -340,16 +348,24 @@ def stage3(masks, postures, camera, body, params, *, seed, workers=0, chunk=8, r
     chunks = [np.arange(s, min(s + chunk, n_video)) for s in range(0, n_video, chunk)]
     jobs = [(c, masks[c], [postures[t] for t in c], camera, body, params, seed, reverse)
             for c in chunks]
-    workers = workers or os.cpu_count() or 1
+    return _run_stage3(jobs, _processes(workers), progress, chunk, n_video)
+
+
+def _processes(workers):
+    """Worker processes for stage 3: `workers`, 0 for one per core; 1 inside Blender."""
     if "bpy" in sys.modules:
         # inside Blender sys.executable is Blender itself: no worker processes
-        workers = 1
-    return _run_stage3(jobs, workers, progress, chunk, n_video)
+        return 1
+    return workers or os.cpu_count() or 1
 
 
-def _run_stage3(jobs, workers, progress, chunk, n_video):
-    """Run the stage 3 work units, in worker processes when there are several cores."""
+def _run_stage3(jobs, workers, progress, chunk, n_video, work=None):
+    """Run the stage 3 work units, in worker processes when there are several cores.
+
+    work : the function of a unit (default :func:`_stage3_chunk`), returning a list.
+    """
     from concurrent.futures.process import BrokenProcessPool
+    work = work or _stage3_chunk
     results = []
 
     def done(k):
@@ -363,7 +379,7 @@ def _run_stage3(jobs, workers, progress, chunk, n_video):
             with ProcessPoolExecutor(max_workers=min(workers, len(jobs)),
                                      mp_context=multiprocessing.get_context("spawn"),
                                      initializer=_worker_init) as pool:
-                for k, res in enumerate(pool.map(_stage3_chunk, jobs)):
+                for k, res in enumerate(pool.map(work, jobs)):
                     results.extend(res)
                     done(k)
             return results
@@ -375,7 +391,7 @@ def _run_stage3(jobs, workers, progress, chunk, n_video):
                           "in this process", SportsRegWarning, stacklevel=3)
             results = []
     for k, job in enumerate(jobs):
-        results.extend(_stage3_chunk(job))
+        results.extend(work(job))
         done(k)
     return results
 
@@ -383,6 +399,64 @@ def _run_stage3(jobs, workers, progress, chunk, n_video):
 def _worker_init():
     """One thread per worker process: the processes already use every core."""
     cv2.setNumThreads(1)
+
+
+# d_S by which a neighbouring frame's result must fit a frame better than its own
+# start to be used (§10's fallback on the previous frame)
+_FALLBACK_MARGIN = 0.05
+
+
+def chain_outside(results, masks, inside, camera, body, params, *, seed, workers=0):
+    """Stage 3 again on the frames outside the reference, chained outward from the move.
+
+    A frame before the reference's start or after its end starts from the
+    reference's first or last posture, which fits a golfer still at address
+    but not one who lowers the arms after the finish or walks off. Each run
+    of such frames is taken outward from the move, frame by frame, from the
+    result of the frame next to it (nearer the move); a frame keeps its own
+    result unless the chained one's first candidate fits its silhouette
+    better by ``_FALLBACK_MARGIN`` of d_S. Outward, not in time order, so a
+    reverse-time run (§8.4) gives the same.
+
+    results : stage3's list of T' (Candidates, occluded); masks : (T', H, W)
+    bool; inside : (T',) bool. Returns the list with some frames replaced.
+    """
+    idx = np.flatnonzero(inside)
+    if len(idx) == 0 or len(idx) == len(inside):
+        return results
+    runs = [(np.arange(idx[-1] + 1, len(inside)), idx[-1]),
+            (np.arange(idx[0] - 1, -1, -1), idx[0])]
+    jobs = [(frames, masks[frames], [results[t] for t in frames], results[start], camera, body,
+             params, seed) for frames, start in runs if len(frames)]
+    out = list(results)
+    for (frames, *_), chained in zip(jobs, _run_stage3(jobs, _processes(workers), None, 1,
+                                                         len(inside), work=_chain_run)):
+        for t, res in zip(frames, chained):
+            out[t] = res
+    return out
+
+
+def _chain_run(args):
+    """One run of :func:`chain_outside` -> [one list of (Candidates, occluded) per frame]."""
+    frames, masks, own, start, camera, body, params, seed = args
+
+    def first(res):
+        return res[0].local_rotations[0], res[0].root[0]
+
+    def fit(posture, obs):
+        return sil.silhouette_distance(sil.posture_mask(body, *posture, camera), obs)
+
+    prev, out = start, []
+    for t, mask, res in zip(frames, masks, own):
+        obs = sil.Observation.from_mask(mask)
+        cands, beliefs = frame_candidates(obs, camera, body, *first(prev), params,
+                                          rng=[seed, int(t)])
+        chained = (cands, beliefs.occluded)
+        if fit(first(chained), obs) + _FALLBACK_MARGIN < fit(first(res), obs):
+            res = chained
+        out.append(res)
+        prev = res
+    return [out]
 
 
 def _stage3_chunk(args):
@@ -413,7 +487,7 @@ def _stage3_chunk(args):
         if j is not None:
             cands = res[j][0]
             est = (cands.local_rotations[0], cands.root[0])
-            if own[i] > fit(est, obs[i]) + 0.05:
+            if own[i] > fit(est, obs[i]) + _FALLBACK_MARGIN:
                 prev = est
         cands, beliefs = frame_candidates(obs[i], camera, body, *postures[i], params,
                                           previous=prev, rng=[seed, int(frames[i])])
@@ -526,6 +600,9 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
                 for t in range(n_video)]
     results = stage3(masks, postures, cam, body, params, seed=rng, workers=config.workers,
                      chunk=config.chunk, reverse=reverse, progress=progress)
+    if config.chain_outside:
+        results = chain_outside(results, masks, inside, cam, body, params, seed=rng,
+                                workers=config.workers)
     seconds["stage3"] = time.perf_counter() - t1
 
     # stage 4

@@ -76,13 +76,14 @@ def test_bad_parameter_is_named_and_nothing_is_written(clip, tmp_path, capsys, o
     assert not out.exists() or not os.listdir(out)
 
 
-def test_stage4_options_reach_the_config():
+def test_stage3_and_stage4_options_reach_the_config():
     from sportsreg.commands.register import _config
     args = cli._parser(["register"]).parse_args(
         ["register", "--reference", "r.bvh", "--masks", "m", "--out", "o",
-         "--smoothness", "0.3", "--deviation-smooth", "0"])
-    refine = _config(args).refine
-    assert refine.lam == pytest.approx(0.3) and refine.deviation_smooth == 0.0
+         "--smoothness", "0.3", "--deviation-smooth", "0", "--no-outside-chain"])
+    config = _config(args)
+    assert config.refine.lam == pytest.approx(0.3) and config.refine.deviation_smooth == 0.0
+    assert config.chain_outside is False
 
 
 def test_missing_reference_names_the_file(clip, tmp_path, capsys):

@@ -175,6 +175,8 @@ def test_register_bad_input(case):
         Config(preset="slow")
     with pytest.raises(InputError, match="chunk"):
         Config(chunk=0)
+    with pytest.raises(InputError, match="chain_outside"):
+        Config(chain_outside="yes")
 
 
 def test_register_overhang_flags_frames_outside_the_reference(case):
@@ -290,3 +292,41 @@ def test_stage3_chains_outward_from_the_best_fitting_frame_in_either_order(monke
     for (a, occ_a), (b, occ_b) in zip(fwd, rev):
         np.testing.assert_array_equal(a.part_rotations, b.part_rotations)
         np.testing.assert_array_equal(occ_a, occ_b)
+
+
+def test_frames_after_the_move_are_chained_outward_from_it():
+    """A performer who goes on moving after the reference ends: the frames flagged
+    outside start from the reference's last posture, and chained outward from
+    the move they follow the motion instead (core-rendered, the truth known)."""
+    from sportsreg.core import silhouette as sil
+    from sportsreg.core.bvh import read_bvh
+    from sportsreg.core.camera import Camera
+    from sportsreg.core.candidates import PRESETS
+    from sportsreg.core.pipeline import chain_outside, stage3
+    from mocap import SAMPLE
+    take = read_bvh(SAMPLE, scale=0.05644)
+    video = resample(take.frames(slice(160, 245)), 30.0)     # 22 frames, the last 10 after
+    ref = take.frames(slice(160, 205))                      # the reference's end
+    n, n_in = video.n_frames, 12
+    body = Body.from_skeleton(take.skeleton)
+    # face-on, where the arms' swing after the reference's end crosses the image
+    cam = Camera(azimuth=-90, elevation=0, scale=70.0, size=(120, 160)).looking_at(ref.root[0])
+    g, x = video.forward_kinematics()
+    masks = sil.render_masks(*sil.project_capsules(body, g, x, cam), cam.size)
+    inside = np.arange(n) < n_in
+    last = ref.n_frames - 1
+    starts = [(ref.rotations[min(4 * t, last)], ref.root[min(4 * t, last)]) for t in range(n)]
+    params = PRESETS["fast"]
+    own = stage3(masks, starts, cam, body, params, seed=0, workers=1)
+    out = chain_outside(own, masks, inside, cam, body, params, seed=0, workers=1)
+    assert all(out[t] is own[t] for t in range(n_in))           # inside: untouched
+    true_rot = body.part_frames(g, x)[0]
+
+    def error(res, t):
+        return body.posture_error(res[t][0].part_rotations[0], true_rot[t]).mean()
+
+    late = range(n_in + 6, n)  # by then the performer is far from the last posture
+    assert all(out[t] is not own[t] for t in late)
+    assert np.mean([error(out, t) for t in late]) < 0.8 * np.mean([error(own, t) for t in late])
+    # nothing outside: nothing to chain
+    assert chain_outside(own, masks, np.ones(n, bool), cam, body, params, seed=0) is own
