@@ -78,7 +78,8 @@ class Config:
     workers : processes for stage 3 (0: all cores).
     boundaries : the user's reference segment boundaries (None: detect).
     chain_outside : stage 3 again on the frames flagged outside the reference
-        (overhang), chained outward from the move (:func:`chain_outside`).
+        (overhang), chained outward from the move (:func:`chain_outside`),
+        with at most the fast preset's search (:func:`_chain_params`).
     """
 
     preset: str = "paper"
@@ -436,6 +437,21 @@ def chain_outside(results, masks, inside, camera, body, params, *, seed, workers
     return out
 
 
+def _chain_params(params):
+    """The search of :func:`chain_outside` for stage 3's `params` (BPParams).
+
+    A neighbour's result is a near start: the fast preset's search (or the
+    given one, when lighter) follows the motion, and at the paper's settings
+    the frames outside do not cost twice as much as the others (on the bench,
+    golf 64_03 and 64_06 selected 6.2° and 17.4° with it, 6.0° and 17.1°
+    with the paper's search).
+    """
+    fast = PRESETS["fast"]
+    if params.samples * params.iterations <= fast.samples * fast.iterations:
+        return params
+    return dataclasses.replace(fast, candidates=params.candidates)
+
+
 def _chain_run(args):
     """One run of :func:`chain_outside` -> [one list of (Candidates, occluded) per frame]."""
     frames, masks, own, start, camera, body, params, seed = args
@@ -601,8 +617,8 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     results = stage3(masks, postures, cam, body, params, seed=rng, workers=config.workers,
                      chunk=config.chunk, reverse=reverse, progress=progress)
     if config.chain_outside:
-        results = chain_outside(results, masks, inside, cam, body, params, seed=rng,
-                                workers=config.workers)
+        results = chain_outside(results, masks, inside, cam, body, _chain_params(params),
+                                seed=rng, workers=config.workers)
     seconds["stage3"] = time.perf_counter() - t1
 
     # stage 4

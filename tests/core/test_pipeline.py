@@ -330,3 +330,13 @@ def test_frames_after_the_move_are_chained_outward_from_it():
     assert np.mean([error(out, t) for t in late]) < 0.8 * np.mean([error(own, t) for t in late])
     # nothing outside: nothing to chain
     assert chain_outside(own, masks, np.ones(n, bool), cam, body, params, seed=0) is own
+
+
+def test_the_chained_search_is_never_heavier_than_the_fast_preset():
+    from sportsreg.core.candidates import PRESETS
+    from sportsreg.core.pipeline import _chain_params
+    fast, paper = PRESETS["fast"], PRESETS["paper"]
+    light = _chain_params(paper)
+    assert (light.samples, light.iterations) == (fast.samples, fast.iterations)
+    assert light.candidates == paper.candidates
+    assert _chain_params(fast) is fast and _chain_params(SMALL) is SMALL
