@@ -638,11 +638,6 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
         valid[t, :k] = True
         occluded[t] = occ
     fin = _stage4(ref_t, C2, inside, cand_rot, cand_pos, valid, body, fps, config)
-    seconds["stage4"] = time.perf_counter() - t2
-    seconds["total"] = time.perf_counter() - t0
-    if progress:
-        progress("stage4", 1, 1)
-
     tv = np.arange(n_video)
     sel = fin.selected
     g, x = ref_t.forward_kinematics()
@@ -656,6 +651,11 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
         gs, positions = body.skeleton.forward_kinematics(local, root)
         part_rot = body.part_frames(gs, positions)[0]
         part_err = body.posture_error(ref_rot[fin.C], part_rot)
+    seconds["stage4"] = time.perf_counter() - t2
+    seconds["total"] = time.perf_counter() - t0
+    if progress:
+        progress("stage4", 1, 1)
+
     # the expert at C under T: the same image shift as the performer
     ref_pos = x[fin.C] + np.stack([_frame_posture(ref_t, 0, shift[t], scale[t], camera)[1]
                                    - ref_t.root[0] for t in tv])[:, None, :]
