@@ -818,6 +818,7 @@ def evaluate(case, data, *, preset, rng=0, register=None, progress=None):
     true_px = data["camera"].project(perf.positions()[:, [p[3] for p in pairs]])
     est_px = reg.camera.project(reg.positions[:, [p[2] for p in pairs]])
     px = mt.pixel_errors(est_px, true_px)
+    placement_px, posture_px = mt.placement_split(est_px, true_px)
     groups = {g: [k for k, p in enumerate(pairs) if p[0] == g] for g in GROUPS}
     groups = {g: v for g, v in groups.items() if v}
     joints_px = {p[1]: float(px[:, k].mean()) for k, p in enumerate(pairs)}
@@ -848,7 +849,10 @@ def evaluate(case, data, *, preset, rng=0, register=None, progress=None):
         "computed_vs_true_error": {**mt.error_agreement(reg.error_deg, true_eps),
                                    "computed_mean": float(np.mean(reg.error_deg)),
                                    "true_mean": float(np.mean(true_eps))},
-        "joint_px": {"groups": mt.group_errors(px, groups), "joints": joints_px},
+        "joint_px": {"groups": mt.group_errors(px, groups), "joints": joints_px,
+                     # where the body is put vs the body's own shape (mean offset removed)
+                     "placement": float(placement_px.mean()),
+                     "posture": float(posture_px.mean())},
         "C_error_frames": {
             "stage2": _drop(mt.correspondence_error(reg.C_stage2, C_true)),
             "stage4": _drop(mt.correspondence_error(reg.C, C_true)),
@@ -929,6 +933,8 @@ def format_case(fig):
     j = fig["joint_px"]["joints"]
     lines.append("     per joint (paper's order)          "
                  + " ".join(f"{k} {v:.1f}" for k, v in j.items()))
+    lines.append(f"     placement (joints' mean) {fig['joint_px']['placement']:.1f}, posture "
+                 f"(mean offset taken away) {fig['joint_px']['posture']:.1f}")
     nm = fig["C_error_frames_moving"]["stage2"]["frames"]
     lines.append(f"   C error, reference frames        mean      max   | {nm} moving frames: "
                  "mean    max")

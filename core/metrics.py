@@ -183,6 +183,29 @@ def pixel_errors(estimated, true):
     return np.linalg.norm(e - t, axis=-1)
 
 
+def placement_split(estimated, true):
+    """Split 2-D joint errors into the body's placement and its posture.
+
+    The placement error of a frame is the distance between the mean of its
+    estimated joints and the mean of the true ones (where the whole body is
+    put in the image); the posture error of a joint is its distance once
+    that mean offset is taken away (how the body's own shape differs).
+
+    Parameters
+    ----------
+    estimated, true : (T', J, 2) pixel coordinates.
+
+    Returns
+    -------
+    placement : (T',) ndarray of float, pixels.
+    posture : (T', J) ndarray of float, pixels.
+    """
+    pixel_errors(estimated, true)                    # checks shapes and values
+    d = np.asarray(estimated, dtype=float) - np.asarray(true, dtype=float)
+    offset = d.mean(axis=1, keepdims=True)
+    return np.linalg.norm(offset[:, 0], axis=-1), np.linalg.norm(d - offset, axis=-1)
+
+
 def group_errors(errors, groups):
     """Mean and s.d. of per-joint errors over groups of joints (Table 1).
 

@@ -65,6 +65,11 @@ def test_quick_bench_figures_are_finite(quick):
     groups = case["joint_px"]["groups"]
     assert set(groups) == set(bench.GROUPS) | {"all"}
     assert all(math.isfinite(g["mean"]) and g["mean"] >= 0 for g in groups.values())
+    # the split of the 2-D error: each part at most the whole plus the other part
+    place, pose = case["joint_px"]["placement"], case["joint_px"]["posture"]
+    assert 0 <= place and 0 <= pose
+    assert groups["all"]["mean"] <= place + pose + 1e-9
+    assert pose <= groups["all"]["mean"] + place + 1e-9
     for key in ("stage2", "stage4", "silhouette_dtw"):
         c = case["C_error_frames"][key]
         assert 0 <= c["mean"] <= c["max"] <= case["reference_frames"]
@@ -172,6 +177,7 @@ def test_measures_read_zero_on_the_truth(quick):
     assert fig["posture_deg"]["selected"]["max"] < 1e-3
     assert fig["posture_deg"]["selected_candidate"]["max"] < 1e-3
     assert fig["joint_px"]["groups"]["all"]["mean"] < 1e-6
+    assert fig["joint_px"]["placement"] < 1e-6 and fig["joint_px"]["posture"] < 1e-6
     assert fig["C_error_frames"]["stage4"]["max"] <= 0.5
     assert fig["computed_vs_true_error"]["mad"] < 1e-6
     assert fig["computed_vs_true_error"]["pearson"] == pytest.approx(1.0)

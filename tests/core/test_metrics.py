@@ -102,6 +102,30 @@ def test_pixel_and_group_errors_by_hand():
         mt.pixel_errors(est, true[:, :2])
 
 
+def test_placement_split_tells_a_shifted_body_from_a_bent_one():
+    rng = np.random.default_rng(3)
+    true = rng.uniform(0, 100, (4, 6, 2))
+    # the whole body moved: all placement, no posture
+    place, pose = mt.placement_split(true + [3.0, -4.0], true)
+    np.testing.assert_allclose(place, 5.0)
+    np.testing.assert_allclose(pose, 0.0, atol=1e-9)
+    # the body turned in the image about its joints' mean: no placement, all posture
+    c = true.mean(axis=1, keepdims=True)
+    turn = np.array([[0.0, -1.0], [1.0, 0.0]])
+    turned = c + (true - c) @ turn.T
+    place, pose = mt.placement_split(turned, true)
+    np.testing.assert_allclose(place, 0.0, atol=1e-9)
+    np.testing.assert_allclose(pose, mt.pixel_errors(turned, true))
+    # one joint off by (6, 0) among three: the mean moves by 2, that joint is 4 off
+    est = np.zeros((1, 3, 2))
+    est[0, 0] = [6.0, 0.0]
+    place, pose = mt.placement_split(est, np.zeros_like(est))
+    np.testing.assert_allclose(place, [2.0])
+    np.testing.assert_allclose(pose, [[4.0, 2.0, 2.0]])
+    with pytest.raises(InputError, match="must both be"):
+        mt.placement_split(est, np.zeros((1, 2, 2)))
+
+
 def test_correspondence_error_by_hand():
     c = mt.correspondence_error([0, 4, 9, 12], [0.0, 4.5, 8.0, 12.0])
     assert c["mean"] == pytest.approx(1.5 / 4)
