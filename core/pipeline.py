@@ -405,9 +405,11 @@ def _worker_init():
 # d_S by which a neighbouring frame's result must fit a frame better than its own
 # start to be used (§10's fallback on the previous frame)
 _FALLBACK_MARGIN = 0.05
+_CHAIN_TURNS = (-10.0, -5.0, 5.0, 10.0)   # degrees a chained start is also turned by
 
 
-def chain_outside(results, masks, inside, camera, body, params, *, seed, workers=0):
+def chain_outside(results, masks, inside, camera, body, params, *, seed, workers=0,
+                  turns=_CHAIN_TURNS):
     """Stage 3 again on the frames outside the reference, chained outward from the move.
 
     A frame before the reference's start or after its end starts from the
@@ -419,6 +421,13 @@ def chain_outside(results, masks, inside, camera, body, params, *, seed, workers
     better by ``_FALLBACK_MARGIN`` of d_S. Outward, not in time order, so a
     reverse-time run (§8.4) gives the same.
 
+    A performer who walks off turns about the vertical faster than stage 3's
+    prior lets a chained posture follow; so the neighbour's posture is also
+    turned by each of `turns` (degrees, about the vertical through its root),
+    and if one of them fits the frame's silhouette better than the unturned
+    one, stage 3 also starts from the best of them and the better-fitting
+    first candidate is the chained result.
+
     results : stage3's list of T' (Candidates, occluded); masks : (T', H, W)
     bool; inside : (T',) bool. Returns the list with some frames replaced.
     """
@@ -427,8 +436,9 @@ def chain_outside(results, masks, inside, camera, body, params, *, seed, workers
         return results
     runs = [(np.arange(idx[-1] + 1, len(inside)), idx[-1]),
             (np.arange(idx[0] - 1, -1, -1), idx[0])]
+    turns = tuple(float(v) for v in turns)
     jobs = [(frames, masks[frames], [results[t] for t in frames], results[start], camera, body,
-             params, seed) for frames, start in runs if len(frames)]
+             params, seed, turns) for frames, start in runs if len(frames)]
     out = list(results)
     for (frames, *_), chained in zip(jobs, _run_stage3(jobs, _processes(workers), None, 1,
                                                          len(inside), work=_chain_run)):
@@ -454,7 +464,7 @@ def _chain_params(params):
 
 def _chain_run(args):
     """One run of :func:`chain_outside` -> [one list of (Candidates, occluded) per frame]."""
-    frames, masks, own, start, camera, body, params, seed = args
+    frames, masks, own, start, camera, body, params, seed, turns = args
 
     def first(res):
         return res[0].local_rotations[0], res[0].root[0]
@@ -462,12 +472,27 @@ def _chain_run(args):
     def fit(posture, obs):
         return sil.silhouette_distance(sil.posture_mask(body, *posture, camera), obs)
 
+    def search(posture, obs, t):
+        cands, beliefs = frame_candidates(obs, camera, body, *posture, params,
+                                          rng=[seed, int(t)])
+        return cands, beliefs.occluded
+
     prev, out = start, []
     for t, mask, res in zip(frames, masks, own):
         obs = sil.Observation.from_mask(mask)
-        cands, beliefs = frame_candidates(obs, camera, body, *first(prev), params,
-                                          rng=[seed, int(t)])
-        chained = (cands, beliefs.occluded)
+        posture = first(prev)
+        chained = search(posture, obs, t)
+        score, best = fit(posture, obs), None
+        for deg in turns:
+            local = posture[0].copy()
+            local[0] = rot.axis_rotation("Z", np.radians(deg)) @ local[0]
+            f = fit((local, posture[1]), obs)
+            if f < score:
+                score, best = f, (local, posture[1])
+        if best is not None:
+            turned = search(best, obs, t)
+            if fit(first(turned), obs) < fit(first(chained), obs):
+                chained = turned
         if fit(first(chained), obs) + _FALLBACK_MARGIN < fit(first(res), obs):
             res = chained
         out.append(res)

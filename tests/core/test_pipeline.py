@@ -294,42 +294,73 @@ def test_stage3_chains_outward_from_the_best_fitting_frame_in_either_order(monke
         np.testing.assert_array_equal(occ_a, occ_b)
 
 
-def test_frames_after_the_move_are_chained_outward_from_it():
-    """A performer who goes on moving after the reference ends: the frames flagged
-    outside start from the reference's last posture, and chained outward from
-    the move they follow the motion instead (core-rendered, the truth known)."""
-    from sportsreg.core import silhouette as sil
+def _after_the_move(azimuth, elevation, turn=0.0):
+    """Core-rendered golf finish whose last 10 of 22 frames come after the
+    reference's end, the performer turning `turn` degrees a frame about the
+    vertical there -> (stage 3's own results, masks, inside, camera, body,
+    params, true part rotations (T', P, 3, 3), n_in)."""
     from sportsreg.core.bvh import read_bvh
     from sportsreg.core.camera import Camera
     from sportsreg.core.candidates import PRESETS
-    from sportsreg.core.pipeline import chain_outside, stage3
+    from sportsreg.core.motion import Motion
+    from sportsreg.core.pipeline import stage3
     from mocap import SAMPLE
     take = read_bvh(SAMPLE, scale=0.05644)
     video = resample(take.frames(slice(160, 245)), 30.0)     # 22 frames, the last 10 after
     ref = take.frames(slice(160, 205))                      # the reference's end
     n, n_in = video.n_frames, 12
+    rotations = video.rotations.copy()
+    for t in range(n_in, n):
+        rotations[t, 0] = rot.axis_rotation("Z", np.radians(turn * (t - n_in + 1))) @ rotations[t, 0]
+    video = Motion(video.skeleton, rotations, video.root, video.fps, video.source)
     body = Body.from_skeleton(take.skeleton)
-    # face-on, where the arms' swing after the reference's end crosses the image
-    cam = Camera(azimuth=-90, elevation=0, scale=70.0, size=(120, 160)).looking_at(ref.root[0])
+    cam = Camera(azimuth=azimuth, elevation=elevation, scale=70.0,
+                 size=(120, 160)).looking_at(ref.root[0])
     g, x = video.forward_kinematics()
     masks = sil.render_masks(*sil.project_capsules(body, g, x, cam), cam.size)
-    inside = np.arange(n) < n_in
     last = ref.n_frames - 1
     starts = [(ref.rotations[min(4 * t, last)], ref.root[min(4 * t, last)]) for t in range(n)]
     params = PRESETS["fast"]
     own = stage3(masks, starts, cam, body, params, seed=0, workers=1)
+    return (own, masks, np.arange(n) < n_in, cam, body, params,
+            body.part_frames(g, x)[0], n_in)
+
+
+def _chained_error(body, res, true_rot, frames):
+    return np.mean([body.posture_error(res[t][0].part_rotations[0], true_rot[t]).mean()
+                    for t in frames])
+
+
+def test_frames_after_the_move_are_chained_outward_from_it():
+    """A performer who goes on moving after the reference ends: the frames flagged
+    outside start from the reference's last posture, and chained outward from
+    the move they follow the motion instead (core-rendered, the truth known)."""
+    from sportsreg.core.pipeline import chain_outside
+    # face-on, where the arms' swing after the reference's end crosses the image
+    own, masks, inside, cam, body, params, true_rot, n_in = _after_the_move(-90, 0)
+    n = len(own)
     out = chain_outside(own, masks, inside, cam, body, params, seed=0, workers=1)
     assert all(out[t] is own[t] for t in range(n_in))           # inside: untouched
-    true_rot = body.part_frames(g, x)[0]
-
-    def error(res, t):
-        return body.posture_error(res[t][0].part_rotations[0], true_rot[t]).mean()
-
     late = range(n_in + 6, n)  # by then the performer is far from the last posture
     assert all(out[t] is not own[t] for t in late)
-    assert np.mean([error(out, t) for t in late]) < 0.8 * np.mean([error(own, t) for t in late])
+    assert (_chained_error(body, out, true_rot, late)
+            < 0.8 * _chained_error(body, own, true_rot, late))
     # nothing outside: nothing to chain
     assert chain_outside(own, masks, np.ones(n, bool), cam, body, params, seed=0) is own
+
+
+def test_a_performer_turning_away_after_the_move_is_followed_by_turned_starts():
+    """After the reference's end the performer turns about the vertical, 4 degrees
+    a frame (a golfer walking off): chained starts turned by the defaults' turns
+    follow the turn better than the neighbour's posture alone does."""
+    from sportsreg.core.pipeline import chain_outside
+    own, masks, inside, cam, body, params, true_rot, n_in = _after_the_move(-60, 5, turn=4.0)
+    turned = chain_outside(own, masks, inside, cam, body, params, seed=0, workers=1)
+    plain = chain_outside(own, masks, inside, cam, body, params, seed=0, workers=1, turns=())
+    late = range(n_in + 5, len(own))  # 24-40 degrees turned
+    assert all(turned[t] is own[t] for t in range(n_in))
+    assert (_chained_error(body, turned, true_rot, late)
+            < 0.9 * _chained_error(body, plain, true_rot, late))
 
 
 def test_the_chained_search_is_never_heavier_than_the_fast_preset():
