@@ -45,7 +45,8 @@ class BPParams:
     candidates : posture candidates per frame (paper: 20 to 50).
     flip_min_deg : parts closer than this to the image plane are not flipped.
     occluded_visible : a part with less than this visible fraction of its area
-        is totally occluded and kept at its initial (reference) pose (§10).
+        is totally occluded and kept at its initial (reference) pose (§10),
+        unless that pose fits the image worse than the estimate.
     message_samples : the contribution sum of eq. 9 runs over this many of
         the sending part's heaviest samples (the rest weigh next to nothing).
     chain_samples, chain_deg, chain_rounds : before BP, each part turns
@@ -391,6 +392,33 @@ def _keep_unless_better(frame, masks, est_r, est_o, init_r, params):
     return est_r
 
 
+def _occluded(frame, masks, est_r, est_o, init_r, params):
+    """(P,) bool: the parts totally occluded at their estimates (§10).
+
+    A part with less than `occluded_visible` of its area uncovered by the
+    others is hidden, and its estimate is not held by the image: it is kept
+    at its initial (reference) pose, unless that pose fits the image worse
+    than the estimate does (scored with the other parts at their estimates).
+    A raised arm that the performer has lowered in front of the body is
+    hidden where it is, and sticks out of the silhouette where the reference
+    has it. On the fast bench this took 0.1-0.2 px off the 2-D error of golf
+    64_06, the kicks, the pitch and the Taichi-length case, and the selected
+    posture was lower on nine of twelve cases (by up to 0.3 deg, 64_06) and
+    at most 0.06 deg higher on three; asking the initial pose to fit worse
+    by a margin (0.1 nat) did as well on the posture and worse on the
+    side view's boundaries (2.3 -> 2.7 frames).
+    """
+    masks.update(est_r, est_o)
+    occluded = np.zeros(frame.body.n_parts, dtype=bool)
+    for p in range(frame.body.n_parts):
+        visible, area = masks.visible(p)
+        if area and visible / area < params.occluded_visible:
+            s = _score_part(frame, masks, p, np.stack([est_r[p], init_r[p]]),
+                            np.stack([est_o[p]] * 2), lambda q, r: 0.0, params.temperature)
+            occluded[p] = s[1] >= s[0]
+    return occluded
+
+
 def _bend_ok(frame, parent, child, r_parent, r_child):
     """(Np, Nc) bool: bend angle between the two axes within the child's range."""
     if frame.bend_cos[child] is None:
@@ -486,7 +514,6 @@ def estimate_parts(obs, camera, body, init_rotations, init_origins, geometry, pa
     msgs = {}  # (j, i) -> (N,) log contribution of j to the samples of i
     sigma, log_a = params.sigma0, np.log(params.a0)
     history = []
-    occluded = np.zeros(n_parts, dtype=bool)
     axis0 = np.einsum("pab,pb->pa", init_rotations[0], frame.axis)
 
     def prior(p, r):
@@ -576,12 +603,7 @@ def estimate_parts(obs, camera, body, init_rotations, init_origins, geometry, pa
                                                    chamfer_weight=params.chamfer_weight))
     if params.min_gain > 0:
         est_r = _keep_unless_better(frame, masks, est_r, est_o, init_rotations[0], params)
-    # totally occluded parts (§10): visible fraction of each part's area
-    masks.update(est_r, est_o)
-    for p in range(n_parts):
-        visible, area = masks.visible(p)
-        if area:
-            occluded[p] = visible / area < params.occluded_visible
+    occluded = _occluded(frame, masks, est_r, est_o, init_rotations[0], params)
     return PartBeliefs(rots, orig, log_b, est_r, est_o, occluded, np.array(history))
 
 

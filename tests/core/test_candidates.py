@@ -284,3 +284,42 @@ def test_a_widened_prior_corrects_a_badly_fitting_start_further(golf):
             cands, _ = frame_candidates(obs, cam, body, init_local, root, params, rng=1)
             out.append(body.posture_error(cands.part_rotations, truth[None]).mean(-1).min())
     assert np.mean(widened) < np.mean(fixed) - 0.3, (fixed, widened)
+
+
+def test_a_hidden_part_keeps_its_initial_pose_only_where_the_image_allows_it(golf):
+    """§10: a part hidden behind the others is kept at its initial pose; not when
+    that pose sticks out of the silhouette (an arm the performer lowered in front
+    of the body that the reference still raises)."""
+    from sportsreg.core.candidates import _Frame, _occluded, _PartMasks
+    m, body, _ = golf
+    cam = Camera(azimuth=-90, elevation=0, scale=80.0, size=(160, 200)).looking_at(m.root[0])
+    g, x = m.skeleton.forward_kinematics(m.rotations[200], m.root[200])
+    obs = sil.Observation.from_mask(sil.render_mask(*sil.project_capsules(body, g, x, cam),
+                                                    cam.size))
+    params = BPParams()
+    frame = _Frame(body, cam, obs, body.part_geometry(g, x), params)
+    est_r, est_o = body.part_frames(g, x)          # the estimate: the truth itself
+    forearm = body.names.index("left_forearm")
+    masks = _PartMasks(frame)
+
+    def init(axis, deg):                            # the forearm turned about a camera axis
+        r = est_r.copy()
+        r[forearm] = rot.axis_angle_to_matrix(cam.rotation[axis] * np.radians(deg)) @ r[forearm]
+        return r
+
+    def outside(r):                                 # its pixels off the silhouette
+        ends = frame.part_ends(forearm, r[forearm][None], est_o[forearm][None])[0]
+        crop, (x0, y0, x1, y1) = sil.render_crop(ends, frame.radius[forearm], obs.size)
+        return np.count_nonzero(crop & ~obs.mask[y0:y1, x0:x1])
+
+    # hidden at the estimate (the truth, behind the torso face-on) ...
+    visible, area = masks.update(est_r, est_o).visible(forearm)
+    assert visible / area < params.occluded_visible
+    # ... and at a start hidden too (turned in depth about the vertical): kept there
+    assert outside(init(1, 90.0)) == 0
+    assert _occluded(frame, masks, est_r, est_o, init(1, 90.0), params)[forearm]
+    assert _occluded(frame, masks, est_r, est_o, est_r, params)[forearm]
+    # a start the silhouette contradicts (turned in the image plane): the estimate stands
+    assert outside(init(2, 90.0)) > 10
+    assert not _occluded(frame, masks, est_r, est_o, init(2, 90.0), params)[forearm]
+    assert not _occluded(frame, masks, est_r, est_o, init(0, 90.0), params)[forearm]
