@@ -384,12 +384,17 @@ def _keep_unless_better(frame, masks, est_r, est_o, init_r, params):
     est_r = est_r.copy()
     masks.update(est_r, est_o)
     for p in frame.order:
-        pair = np.stack([est_r[p], init_r[p]])
-        s = _score_part(frame, masks, p, pair, np.stack([est_o[p]] * 2),
-                        lambda q, r: 0.0, params.temperature)
+        s = _estimate_vs_initial(frame, masks, p, est_r, est_o, init_r, params)
         if s[0] - s[1] < params.min_gain:
             est_r[p] = init_r[p]
     return est_r
+
+
+def _estimate_vs_initial(frame, masks, p, est_r, est_o, init_r, params):
+    """(2,) log φ of part p at its estimate and at its initial rotation (both
+    at the estimate's origin), the other parts at `masks`, no prior."""
+    return _score_part(frame, masks, p, np.stack([est_r[p], init_r[p]]),
+                       np.stack([est_o[p]] * 2), lambda q, r: 0.0, params.temperature)
 
 
 def _occluded(frame, masks, est_r, est_o, init_r, params):
@@ -413,8 +418,7 @@ def _occluded(frame, masks, est_r, est_o, init_r, params):
     for p in range(frame.body.n_parts):
         visible, area = masks.visible(p)
         if area and visible / area < params.occluded_visible:
-            s = _score_part(frame, masks, p, np.stack([est_r[p], init_r[p]]),
-                            np.stack([est_o[p]] * 2), lambda q, r: 0.0, params.temperature)
+            s = _estimate_vs_initial(frame, masks, p, est_r, est_o, init_r, params)
             occluded[p] = s[1] >= s[0]
     return occluded
 

@@ -489,11 +489,13 @@ def _chain_run(args):
             f = fit((local, posture[1]), obs)
             if f < score:
                 score, best = f, (local, posture[1])
+        chained_fit = fit(first(chained), obs)
         if best is not None:
             turned = search(best, obs, t)
-            if fit(first(turned), obs) < fit(first(chained), obs):
-                chained = turned
-        if fit(first(chained), obs) + _FALLBACK_MARGIN < fit(first(res), obs):
+            turned_fit = fit(first(turned), obs)
+            if turned_fit < chained_fit:
+                chained, chained_fit = turned, turned_fit
+        if chained_fit + _FALLBACK_MARGIN < fit(first(res), obs):
             res = chained
         out.append(res)
         prev = res
