@@ -406,10 +406,16 @@ def _worker_init():
 # start to be used (§10's fallback on the previous frame)
 _FALLBACK_MARGIN = 0.05
 _CHAIN_TURNS = (-10.0, -5.0, 5.0, 10.0)   # degrees a chained start is also turned by
+# a chained result fitting its silhouette worse than this times the median fit of
+# the frames inside the reference has lost the performer: it is searched again
+# from the reference postures, from anywhere in the move, that fit the frame best
+_LOST_FIT = 1.5
+_RETRIEVE_STRIDE = 4    # reference frames between the postures matched against
+_RETRIEVE_STARTS = 1    # the best-fitting postures (apart) that stage 3 starts from
 
 
 def chain_outside(results, masks, inside, camera, body, params, *, seed, workers=0,
-                  turns=_CHAIN_TURNS):
+                  turns=_CHAIN_TURNS, reference=None):
     """Stage 3 again on the frames outside the reference, chained outward from the move.
 
     A frame before the reference's start or after its end starts from the
@@ -428,6 +434,14 @@ def chain_outside(results, masks, inside, camera, body, params, *, seed, workers
     one, stage 3 also starts from the best of them and the better-fitting
     first candidate is the chained result.
 
+    A golfer lowering the club after the finish passes back through the
+    follow-through's postures, which the chain cannot reach from the finish.
+    Given the `reference` (Motion under T), a chained result that fits its
+    silhouette worse than ``_LOST_FIT`` times the median fit of the frames
+    inside has lost the performer: stage 3 also starts from the reference
+    postures, from anywhere in the move, whose silhouettes fit the frame best
+    (:func:`_retrieved_starts`), and the best-fitting result is kept.
+
     results : stage3's list of T' (Candidates, occluded); masks : (T', H, W)
     bool; inside : (T',) bool. Returns the list with some frames replaced.
     """
@@ -437,8 +451,17 @@ def chain_outside(results, masks, inside, camera, body, params, *, seed, workers
     runs = [(np.arange(idx[-1] + 1, len(inside)), idx[-1]),
             (np.arange(idx[0] - 1, -1, -1), idx[0])]
     turns = tuple(float(v) for v in turns)
+    retrieval = None
+    if reference is not None:
+        some = idx[::4]
+        typical = np.median([_fit(body, camera, _first(results[t]),
+                                  sil.Observation.from_mask(masks[t])) for t in some])
+        retrieval = (reference.rotations, _LOST_FIT * typical)
+    # the reference frame each run started from: the last one after the move, the first before
+    anchors = (-1, 0)
     jobs = [(frames, masks[frames], [results[t] for t in frames], results[start], camera, body,
-             params, seed, turns) for frames, start in runs if len(frames)]
+             params, seed, turns, retrieval and retrieval + (anchor,))
+            for (frames, start), anchor in zip(runs, anchors) if len(frames)]
     out = list(results)
     for (frames, *_), chained in zip(jobs, _run_stage3(jobs, _processes(workers), None, 1,
                                                          len(inside), work=_chain_run)):
@@ -462,15 +485,69 @@ def _chain_params(params):
     return dataclasses.replace(fast, candidates=params.candidates)
 
 
+def _first(res):
+    """A stage 3 result's first candidate as a posture: (local (J, 3, 3), root (3,))."""
+    return res[0].local_rotations[0], res[0].root[0]
+
+
+def _fit(body, camera, posture, obs):
+    """d_S of a posture (local rotations, root) against an Observation."""
+    return sil.silhouette_distance(sil.posture_mask(body, *posture, camera), obs)
+
+
+def _retrieved_starts(rotations, body, camera, posture, mask, *, anchor,
+                      count=_RETRIEVE_STARTS, stride=_RETRIEVE_STRIDE, work_height=80):
+    """The reference postures, from anywhere in the move, that fit one frame best.
+
+    rotations : (T, J, 3, 3) the reference's local rotations; posture : (local
+    (J, 3, 3), root (3,)) the frame's current estimate, started from reference
+    frame `anchor`. Every reference posture is turned about the vertical by
+    as much as the estimate's root has turned from the anchor's (a golfer
+    walking off), moved so that its silhouette's centroid is the frame's, and
+    ranked by |S xor S'| / |S'| at `work_height`. Returns up to `count`
+    postures [(local, root)], at least 2 `stride` reference frames apart.
+    """
+    factor = min(1.0, work_height / camera.size[1])
+    wcam = _work_camera(camera, factor)
+    obs = _downsample(mask[None], wcam.size)[0]
+    ys, xs = np.nonzero(obs)
+    if len(xs) == 0:
+        return []
+    frames = np.arange(0, len(rotations), stride)
+    local = rotations[frames].copy()                                  # (S, J, 3, 3)
+    # the turn about Z that best takes the anchor's root onto the estimate's
+    a = posture[0][0] @ rotations[anchor][0].T
+    yaw = np.arctan2(a[1, 0] - a[0, 1], a[0, 0] + a[1, 1])
+    local[:, 0] = rot.axis_rotation("Z", yaw) @ local[:, 0]
+    root = np.broadcast_to(posture[1], (len(frames), 3))
+    g, x = body.skeleton.forward_kinematics(local, root)
+    ends, radius = sil.project_capsules(body, g, x, wcam)             # (S, C, 2, 2)
+    shift = np.zeros((len(frames), 2))
+    for i, m in enumerate(sil.render_masks(ends, radius, wcam.size)):
+        my, mx = np.nonzero(m)
+        if len(mx):
+            shift[i] = xs.mean() - mx.mean(), ys.mean() - my.mean()
+    moved = sil.render_masks(ends + shift[:, None, None, :], radius, wcam.size)
+    score = np.count_nonzero(moved ^ obs, axis=(1, 2))
+    view = camera.rotation
+    out, taken = [], []
+    for i in np.argsort(score, kind="stable"):
+        if len(out) == count:
+            break
+        if any(abs(int(frames[i]) - t) < 2 * stride for t in taken):
+            continue
+        dx, dy = shift[i] / factor
+        out.append((local[i], posture[1] + (dx * view[0] - dy * view[1]) / camera.scale))
+        taken.append(int(frames[i]))
+    return out
+
+
 def _chain_run(args):
     """One run of :func:`chain_outside` -> [one list of (Candidates, occluded) per frame]."""
-    frames, masks, own, start, camera, body, params, seed, turns = args
-
-    def first(res):
-        return res[0].local_rotations[0], res[0].root[0]
+    frames, masks, own, start, camera, body, params, seed, turns, retrieval = args
 
     def fit(posture, obs):
-        return sil.silhouette_distance(sil.posture_mask(body, *posture, camera), obs)
+        return _fit(body, camera, posture, obs)
 
     def search(posture, obs, t):
         cands, beliefs = frame_candidates(obs, camera, body, *posture, params,
@@ -480,7 +557,7 @@ def _chain_run(args):
     prev, out = start, []
     for t, mask, res in zip(frames, masks, own):
         obs = sil.Observation.from_mask(mask)
-        posture = first(prev)
+        posture = _first(prev)
         chained = search(posture, obs, t)
         score, best = fit(posture, obs), None
         for deg in turns:
@@ -489,13 +566,20 @@ def _chain_run(args):
             f = fit((local, posture[1]), obs)
             if f < score:
                 score, best = f, (local, posture[1])
-        chained_fit = fit(first(chained), obs)
+        chained_fit = fit(_first(chained), obs)
         if best is not None:
             turned = search(best, obs, t)
-            turned_fit = fit(first(turned), obs)
+            turned_fit = fit(_first(turned), obs)
             if turned_fit < chained_fit:
                 chained, chained_fit = turned, turned_fit
-        if chained_fit + _FALLBACK_MARGIN < fit(first(res), obs):
+        if retrieval is not None and chained_fit > retrieval[1]:
+            for begin in _retrieved_starts(retrieval[0], body, camera, _first(chained), mask,
+                                           anchor=retrieval[2]):
+                found = search(begin, obs, t)
+                found_fit = fit(_first(found), obs)
+                if found_fit < chained_fit:
+                    chained, chained_fit = found, found_fit
+        if chained_fit + _FALLBACK_MARGIN < fit(_first(res), obs):
             res = chained
         out.append(res)
         prev = res
@@ -516,7 +600,7 @@ def _stage3_chunk(args):
     obs = [sil.Observation.from_mask(m) for m in masks]
 
     def fit(posture, o):
-        return sil.silhouette_distance(sil.posture_mask(body, *posture, camera), o)
+        return _fit(body, camera, posture, o)
 
     own = [fit(postures[i], obs[i]) for i in range(n)]
     anchor = int(np.argmin(own))
@@ -528,8 +612,7 @@ def _stage3_chunk(args):
     for i, j in order:
         prev = None
         if j is not None:
-            cands = res[j][0]
-            est = (cands.local_rotations[0], cands.root[0])
+            est = _first(res[j])
             if own[i] > fit(est, obs[i]) + _FALLBACK_MARGIN:
                 prev = est
         cands, beliefs = frame_candidates(obs[i], camera, body, *postures[i], params,
@@ -645,7 +728,7 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
                      chunk=config.chunk, reverse=reverse, progress=progress)
     if config.chain_outside:
         results = chain_outside(results, masks, inside, cam, body, _chain_params(params),
-                                seed=rng, workers=config.workers)
+                                seed=rng, workers=config.workers, reference=ref_t)
     seconds["stage3"] = time.perf_counter() - t1
 
     # stage 4

@@ -363,6 +363,82 @@ def test_a_performer_turning_away_after_the_move_is_followed_by_turned_starts():
             < 0.9 * _chained_error(body, plain, true_rot, late))
 
 
+def _golf_scene():
+    """The bundled golf take face-on, core-rendered -> (take, body, camera)."""
+    from sportsreg.core.bvh import read_bvh
+    from sportsreg.core.camera import Camera
+    from mocap import SAMPLE
+    take = read_bvh(SAMPLE, scale=0.05644)
+    body = Body.from_skeleton(take.skeleton)
+    cam = Camera(azimuth=-90, elevation=0, scale=70.0,
+                 size=(120, 160)).looking_at(take.root[0])
+    return take, body, cam
+
+
+def _posture_error(body, posture, true):
+    """Mean part error in degrees between two (local rotations, root) postures."""
+    rots = [body.part_frames(*body.skeleton.forward_kinematics(*p))[0] for p in (posture, true)]
+    return float(body.posture_error(*rots).mean())
+
+
+def test_the_reference_posture_that_fits_a_frame_best_is_found_anywhere_in_the_move():
+    """A frame showing the downswing, turned 20 degrees and standing 10 cm off,
+    with an estimate that still holds the finish: the retrieved start is the
+    downswing's posture, turned to the estimate's heading and moved onto the
+    silhouette."""
+    from sportsreg.core.pipeline import _retrieved_starts
+    take, body, cam = _golf_scene()
+    truth = take.rotations[300].copy()
+    truth[0] = rot.axis_rotation("Z", np.radians(20.0)) @ truth[0]
+    root = take.root[300] + cam.rotation[0] * 0.10
+    mask = sil.posture_mask(body, truth, root, cam)
+    finish = take.rotations[-1].copy()
+    finish[0] = rot.axis_rotation("Z", np.radians(20.0)) @ finish[0]
+    estimate = (finish, take.root[-1])
+    starts = _retrieved_starts(take.rotations, body, cam, estimate, mask, anchor=-1,
+                               count=2)
+    assert len(starts) == 2
+    assert _posture_error(body, estimate, (truth, root)) > 30.0
+    assert _posture_error(body, starts[0], (truth, root)) < 3.0
+    found = sil.posture_mask(body, *starts[0], cam)
+    assert np.count_nonzero(found & mask) / np.count_nonzero(found | mask) > 0.8
+    # the second start is another part of the move
+    assert _posture_error(body, starts[1], starts[0]) > 3.0
+    # an empty frame retrieves nothing
+    assert _retrieved_starts(take.rotations, body, cam, estimate, mask & False,
+                             anchor=-1) == []
+
+
+def test_a_performer_going_back_through_the_move_after_its_end_is_found_again():
+    """After the reference's end the performer goes back through the move's
+    postures, 15 reference frames a video frame (a golfer lowering the club
+    through the follow-through): a chain from the finish loses the performer,
+    and the frames searched again from the best-fitting reference posture
+    follow it."""
+    from sportsreg.core.candidates import PRESETS
+    from sportsreg.core.pipeline import chain_outside, stage3
+    take, body, cam = _golf_scene()
+    ref = take.frames(slice(250, 448))                        # downswing to finish
+    frames = np.r_[np.linspace(0, ref.n_frames - 1, 8).round().astype(int),
+                   ref.n_frames - 1 - 15 * np.arange(1, 9)]   # 8 inside, 8 back
+    inside = np.arange(len(frames)) < 8
+    g, x = ref.forward_kinematics()
+    masks = sil.render_masks(*sil.project_capsules(body, g[frames], x[frames], cam), cam.size)
+    last = ref.n_frames - 1
+    starts = [(ref.rotations[f if i else last], ref.root[f if i else last])
+              for f, i in zip(frames, inside)]
+    params = PRESETS["fast"]
+    own = stage3(masks, starts, cam, body, params, seed=0, workers=1)
+    plain = chain_outside(own, masks, inside, cam, body, params, seed=0, workers=1)
+    found = chain_outside(own, masks, inside, cam, body, params, seed=0, workers=1,
+                          reference=ref)
+    true_rot = body.part_frames(g[frames], x[frames])[0]
+    late = range(11, len(frames))                             # 60-120 frames back
+    assert all(found[t] is own[t] for t in range(8))
+    assert (_chained_error(body, found, true_rot, late)
+            < 0.6 * _chained_error(body, plain, true_rot, late))
+
+
 def test_the_chained_search_is_never_heavier_than_the_fast_preset():
     from sportsreg.core.candidates import PRESETS
     from sportsreg.core.pipeline import _chain_params
