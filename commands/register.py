@@ -74,6 +74,9 @@ def add_arguments(p):
     st.add_argument("--no-outside-chain", dest="chain_outside", action="store_false",
                     help="start the frames flagged outside from the reference's first / last "
                          "posture only, not also from their neighbour nearer the move")
+    st.add_argument("--no-retrieve-lost", dest="retrieve_lost", action="store_false",
+                    help="do not search a frame whose result fits its silhouette badly (the "
+                         "performer lost) again from the best-fitting reference posture")
     st.add_argument("--alpha", type=float, default=rf.alpha_deg,
                     help=f"segment boundary direction change, degrees ({rf.alpha_deg:g})")
     st.add_argument("--boundary-joint", default=rf.joint, help=f"joint watched for boundaries ({rf.joint})")
@@ -188,6 +191,7 @@ def _config(args):
                            slope_weight=args.slope_weight,
                            open_begin=args.open_begin, open_end=args.open_end,
                            overhang=args.overhang, chain_outside=args.chain_outside,
+                           retrieve_lost=args.retrieve_lost,
                            workers=args.workers, boundaries=boundaries,
                            refine=RefineParams(alpha_deg=args.alpha, joint=args.boundary_joint,
                                                lam=args.smoothness,

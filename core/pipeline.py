@@ -8,8 +8,10 @@
 3. posture candidates per video frame by belief propagation from the
    reference posture T_t'(B_C(t')) (§6), with §10's fallback on a neighbouring
    frame's result where the reference is far off; frames split over worker
-   processes; frames outside the reference (overhang) then chained outward
-   from the move (:func:`chain_outside`);
+   processes; frames whose result has lost the performer searched again
+   from the best-fitting reference posture (:func:`research_lost`); frames
+   outside the reference (overhang) then chained outward from the move
+   (:func:`chain_outside`);
 4. segment boundaries, candidate selection and refined C, posture errors (§7),
    each part's deviation from the reference smoothed over time.
 
@@ -44,8 +46,8 @@ from .framecost import FrameCost
 from .motion import Motion
 from .refine import RefineParams, Refinement, refine, smooth_deviations
 
-__all__ = ["Config", "Registration", "register", "fit_camera", "stage3", "check_masks",
-           "transform_reference"]
+__all__ = ["Config", "Registration", "register", "fit_camera", "stage3", "research_lost",
+           "chain_outside", "check_masks", "transform_reference"]
 
 
 @dataclass(frozen=True)
@@ -80,6 +82,12 @@ class Config:
     chain_outside : stage 3 again on the frames flagged outside the reference
         (overhang), chained outward from the move (:func:`chain_outside`),
         with at most the fast preset's search (:func:`_chain_params`).
+    retrieve_lost : a frame whose result fits its silhouette worse than
+        ``_LOST_FIT`` times the median of the frames inside has lost the
+        performer (a golfer lowering the club while the expert at C still
+        holds the finish, or after it): stage 3 starts it again from the
+        reference posture, from anywhere in the move, that fits it best
+        (:func:`research_lost`, and in :func:`chain_outside`).
     """
 
     preset: str = "paper"
@@ -98,6 +106,7 @@ class Config:
     workers: int = 0
     boundaries: tuple = None
     chain_outside: bool = True
+    retrieve_lost: bool = True
 
     def __post_init__(self):
         if self.preset not in PRESETS:
@@ -111,9 +120,10 @@ class Config:
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v < 1:
                 raise InputError(f"parameter {name} must be a whole number >= 1, got {v!r}")
-        if not isinstance(self.chain_outside, (bool, np.bool_)):
-            raise InputError(f"parameter chain_outside must be True or False, got "
-                             f"{self.chain_outside!r}")
+        for name in ("chain_outside", "retrieve_lost"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise InputError(f"parameter {name} must be True or False, got "
+                                 f"{getattr(self, name)!r}")
 
     @property
     def bp_params(self):
@@ -415,7 +425,7 @@ _RETRIEVE_STARTS = 1    # the best-fitting postures (apart) that stage 3 starts 
 
 
 def chain_outside(results, masks, inside, camera, body, params, *, seed, workers=0,
-                  turns=_CHAIN_TURNS, reference=None):
+                  turns=_CHAIN_TURNS, reference=None, lost_fit=None):
     """Stage 3 again on the frames outside the reference, chained outward from the move.
 
     A frame before the reference's start or after its end starts from the
@@ -437,10 +447,11 @@ def chain_outside(results, masks, inside, camera, body, params, *, seed, workers
     A golfer lowering the club after the finish passes back through the
     follow-through's postures, which the chain cannot reach from the finish.
     Given the `reference` (Motion under T), a chained result that fits its
-    silhouette worse than ``_LOST_FIT`` times the median fit of the frames
-    inside has lost the performer: stage 3 also starts from the reference
-    postures, from anywhere in the move, whose silhouettes fit the frame best
-    (:func:`_retrieved_starts`), and the best-fitting result is kept.
+    silhouette worse (d_S) than `lost_fit` (default: ``_LOST_FIT`` times the
+    median fit of the frames inside) has lost the performer: stage 3 also
+    starts from the reference posture, from anywhere in the move, whose
+    silhouette fits the frame best (:func:`_retrieved_starts`), and the
+    better-fitting result is kept.
 
     results : stage3's list of T' (Candidates, occluded); masks : (T', H, W)
     bool; inside : (T',) bool. Returns the list with some frames replaced.
@@ -453,10 +464,9 @@ def chain_outside(results, masks, inside, camera, body, params, *, seed, workers
     turns = tuple(float(v) for v in turns)
     retrieval = None
     if reference is not None:
-        some = idx[::4]
-        typical = np.median([_fit(body, camera, _first(results[t]),
-                                  sil.Observation.from_mask(masks[t])) for t in some])
-        retrieval = (reference.rotations, _LOST_FIT * typical)
+        if lost_fit is None:
+            lost_fit = _LOST_FIT * float(np.median(_fits(results, masks, idx, body, camera)))
+        retrieval = (reference.rotations, lost_fit)
     # the reference frame each run started from: the last one after the move, the first before
     anchors = (-1, 0)
     jobs = [(frames, masks[frames], [results[t] for t in frames], results[start], camera, body,
@@ -468,6 +478,54 @@ def chain_outside(results, masks, inside, camera, body, params, *, seed, workers
         for t, res in zip(frames, chained):
             out[t] = res
     return out
+
+
+def research_lost(results, masks, inside, C, camera, body, params, reference, *, seed,
+                  workers=0, chunk=8):
+    """Stage 3 again on the frames inside the reference whose result has lost the performer.
+
+    A frame whose first candidate fits its silhouette worse than ``_LOST_FIT``
+    times the median fit of the frames inside is started again from the
+    reference posture, from anywhere in the move, whose silhouette fits it
+    best (:func:`_retrieved_starts`), and keeps the better-fitting result: a
+    golfer who lowers the club while the expert at C still holds the finish.
+
+    results : stage3's list of T' (Candidates, occluded); masks : (T', H, W)
+    bool; inside : (T',) bool; C : (T',) reference frames; reference : Motion
+    under T. Returns (the list with some frames replaced, the lost fit).
+    """
+    idx = np.flatnonzero(inside)
+    if len(idx) == 0:
+        return results, np.inf
+    fits = _fits(results, masks, idx, body, camera)
+    lost_fit = _LOST_FIT * float(np.median(fits))
+    lost = idx[fits > lost_fit]
+    chunks = [lost[s:s + chunk] for s in range(0, len(lost), chunk)]
+    jobs = [(c, masks[c], [results[t] for t in c], np.asarray(C)[c], camera, body, params, seed,
+             reference.rotations) for c in chunks]
+    out = list(results)
+    for (frames, *_), found in zip(jobs, _run_stage3(jobs, _processes(workers), None, 1,
+                                                       len(inside), work=_research_run)):
+        for t, res in zip(frames, found):
+            out[t] = res
+    return out, lost_fit
+
+
+def _research_run(args):
+    """One unit of :func:`research_lost` -> [one list of (Candidates, occluded) per frame]."""
+    frames, masks, own, C, camera, body, params, seed, rotations = args
+    out = []
+    for t, mask, res, c in zip(frames, masks, own, C):
+        obs = sil.Observation.from_mask(mask)
+        res_fit = _fit(body, camera, _first(res), obs)
+        for begin in _retrieved_starts(rotations, body, camera, _first(res), mask, anchor=int(c)):
+            cands, beliefs = frame_candidates(obs, camera, body, *begin, params,
+                                              rng=[seed, int(t)])
+            found_fit = _fit(body, camera, _first((cands,)), obs)
+            if found_fit < res_fit:
+                res, res_fit = (cands, beliefs.occluded), found_fit
+        out.append(res)
+    return [out]
 
 
 def _chain_params(params):
@@ -493,6 +551,12 @@ def _first(res):
 def _fit(body, camera, posture, obs):
     """d_S of a posture (local rotations, root) against an Observation."""
     return sil.silhouette_distance(sil.posture_mask(body, *posture, camera), obs)
+
+
+def _fits(results, masks, frames, body, camera):
+    """(F,) d_S of each listed frame's first candidate against its silhouette."""
+    return np.array([_fit(body, camera, _first(results[t]), sil.Observation.from_mask(masks[t]))
+                     for t in frames])
 
 
 def _retrieved_starts(rotations, body, camera, posture, mask, *, anchor,
@@ -726,9 +790,15 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
                 for t in range(n_video)]
     results = stage3(masks, postures, cam, body, params, seed=rng, workers=config.workers,
                      chunk=config.chunk, reverse=reverse, progress=progress)
+    lost_fit, retrieval = None, None
+    if config.retrieve_lost:
+        retrieval = ref_t
+        results, lost_fit = research_lost(results, masks, inside, C2, cam, body, params, ref_t,
+                                          seed=rng, workers=config.workers, chunk=config.chunk)
     if config.chain_outside:
         results = chain_outside(results, masks, inside, cam, body, _chain_params(params),
-                                seed=rng, workers=config.workers, reference=ref_t)
+                                seed=rng, workers=config.workers, reference=retrieval,
+                                lost_fit=lost_fit)
     seconds["stage3"] = time.perf_counter() - t1
 
     # stage 4

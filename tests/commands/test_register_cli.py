@@ -80,10 +80,14 @@ def test_stage3_and_stage4_options_reach_the_config():
     from sportsreg.commands.register import _config
     args = cli._parser(["register"]).parse_args(
         ["register", "--reference", "r.bvh", "--masks", "m", "--out", "o",
-         "--smoothness", "0.3", "--deviation-smooth", "0", "--no-outside-chain"])
+         "--smoothness", "0.3", "--deviation-smooth", "0", "--no-outside-chain",
+         "--no-retrieve-lost"])
     config = _config(args)
     assert config.refine.lam == pytest.approx(0.3) and config.refine.deviation_smooth == 0.0
-    assert config.chain_outside is False
+    assert config.chain_outside is False and config.retrieve_lost is False
+    default = _config(cli._parser(["register"]).parse_args(
+        ["register", "--reference", "r.bvh", "--masks", "m", "--out", "o"]))
+    assert default.chain_outside is True and default.retrieve_lost is True
 
 
 def test_missing_reference_names_the_file(clip, tmp_path, capsys):

@@ -177,6 +177,8 @@ def test_register_bad_input(case):
         Config(chunk=0)
     with pytest.raises(InputError, match="chain_outside"):
         Config(chain_outside="yes")
+    with pytest.raises(InputError, match="retrieve_lost"):
+        Config(retrieve_lost=1)
 
 
 def test_register_overhang_flags_frames_outside_the_reference(case):
@@ -437,6 +439,36 @@ def test_a_performer_going_back_through_the_move_after_its_end_is_found_again():
     assert all(found[t] is own[t] for t in range(8))
     assert (_chained_error(body, found, true_rot, late)
             < 0.6 * _chained_error(body, plain, true_rot, late))
+
+
+def test_frames_inside_where_the_performer_has_left_the_expert_are_found_again():
+    """Inside the reference, the performer's last frames go back through the move
+    while C stays on the finish (a golfer lowering the club while the expert
+    holds the finish): those frames fit their silhouettes badly from the
+    expert's posture at C, and searched again from the best-fitting reference
+    posture they follow the performer; the frames that fit are left alone."""
+    from sportsreg.core.candidates import PRESETS
+    from sportsreg.core.pipeline import research_lost, stage3
+    take, body, cam = _golf_scene()
+    ref = take.frames(slice(250, 448))
+    last = ref.n_frames - 1
+    frames = np.r_[np.linspace(0, last, 8).round().astype(int), last - 15 * np.arange(4, 8)]
+    C = np.r_[frames[:8], [last] * 4]                          # C holds the finish
+    g, x = ref.forward_kinematics()
+    masks = sil.render_masks(*sil.project_capsules(body, g[frames], x[frames], cam), cam.size)
+    starts = [(ref.rotations[c], ref.root[c]) for c in C]
+    params = PRESETS["fast"]
+    own = stage3(masks, starts, cam, body, params, seed=0, workers=1)
+    inside = np.ones(len(frames), bool)
+    out, lost_fit = research_lost(own, masks, inside, C, cam, body, params, ref, seed=0,
+                                  workers=1)
+    true_rot = body.part_frames(g[frames], x[frames])[0]
+    left = range(8, len(frames))
+    assert all(out[t] is own[t] for t in range(8))
+    assert all(out[t] is not own[t] for t in left)
+    assert np.isfinite(lost_fit) and lost_fit > 0
+    assert (_chained_error(body, out, true_rot, left)
+            < 0.5 * _chained_error(body, own, true_rot, left))
 
 
 def test_the_chained_search_is_never_heavier_than_the_fast_preset():
