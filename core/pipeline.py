@@ -470,7 +470,7 @@ def chain_outside(results, masks, inside, camera, body, params, *, seed, workers
     # the reference frame each run started from: the last one after the move, the first before
     anchors = (-1, 0)
     jobs = [(frames, masks[frames], [results[t] for t in frames], results[start], camera, body,
-             params, seed, turns, retrieval and retrieval + (anchor,))
+             params, seed, turns, None if retrieval is None else retrieval + (anchor,))
             for (frames, start), anchor in zip(runs, anchors) if len(frames)]
     out = list(results)
     for (frames, *_), chained in zip(jobs, _run_stage3(jobs, _processes(workers), None, 1,
