@@ -501,8 +501,9 @@ def research_lost(results, masks, inside, C, camera, body, params, reference, *,
     lost_fit = _LOST_FIT * float(np.median(fits))
     lost = idx[fits > lost_fit]
     chunks = [lost[s:s + chunk] for s in range(0, len(lost), chunk)]
-    jobs = [(c, masks[c], [results[t] for t in c], np.asarray(C)[c], camera, body, params, seed,
-             reference.rotations) for c in chunks]
+    fit_of = dict(zip(idx.tolist(), fits))
+    jobs = [(c, masks[c], [results[t] for t in c], [fit_of[t] for t in c], np.asarray(C)[c],
+             camera, body, params, seed, reference.rotations) for c in chunks]
     out = list(results)
     for (frames, *_), found in zip(jobs, _run_stage3(jobs, _processes(workers), None, 1,
                                                        len(inside), work=_research_run)):
@@ -513,17 +514,12 @@ def research_lost(results, masks, inside, C, camera, body, params, reference, *,
 
 def _research_run(args):
     """One unit of :func:`research_lost` -> [one list of (Candidates, occluded) per frame]."""
-    frames, masks, own, C, camera, body, params, seed, rotations = args
+    frames, masks, own, own_fits, C, camera, body, params, seed, rotations = args
     out = []
-    for t, mask, res, c in zip(frames, masks, own, C):
+    for t, mask, res, res_fit, c in zip(frames, masks, own, own_fits, C):
         obs = sil.Observation.from_mask(mask)
-        res_fit = _fit(body, camera, _first(res), obs)
-        for begin in _retrieved_starts(rotations, body, camera, _first(res), mask, anchor=int(c)):
-            cands, beliefs = frame_candidates(obs, camera, body, *begin, params,
-                                              rng=[seed, int(t)])
-            found_fit = _fit(body, camera, _first((cands,)), obs)
-            if found_fit < res_fit:
-                res, res_fit = (cands, beliefs.occluded), found_fit
+        res, _ = _try_retrieved(rotations, int(c), res, res_fit, mask, obs, camera, body,
+                                params, seed, t)
         out.append(res)
     return [out]
 
@@ -557,6 +553,23 @@ def _fits(results, masks, frames, body, camera):
     """(F,) d_S of each listed frame's first candidate against its silhouette."""
     return np.array([_fit(body, camera, _first(results[t]), sil.Observation.from_mask(masks[t]))
                      for t in frames])
+
+
+def _search(posture, obs, camera, body, params, seed, t):
+    """Stage 3 on video frame t from one start posture -> (Candidates, occluded)."""
+    cands, beliefs = frame_candidates(obs, camera, body, *posture, params, rng=[seed, int(t)])
+    return cands, beliefs.occluded
+
+
+def _try_retrieved(rotations, anchor, res, res_fit, mask, obs, camera, body, params, seed, t):
+    """A frame's result and its fit, after stage 3 from the retrieved starts
+    (:func:`_retrieved_starts`, about `res`): the better-fitting kept."""
+    for begin in _retrieved_starts(rotations, body, camera, _first(res), mask, anchor=anchor):
+        found = _search(begin, obs, camera, body, params, seed, t)
+        found_fit = _fit(body, camera, _first(found), obs)
+        if found_fit < res_fit:
+            res, res_fit = found, found_fit
+    return res, res_fit
 
 
 def _retrieved_starts(rotations, body, camera, posture, mask, *, anchor,
@@ -614,9 +627,7 @@ def _chain_run(args):
         return _fit(body, camera, posture, obs)
 
     def search(posture, obs, t):
-        cands, beliefs = frame_candidates(obs, camera, body, *posture, params,
-                                          rng=[seed, int(t)])
-        return cands, beliefs.occluded
+        return _search(posture, obs, camera, body, params, seed, t)
 
     prev, out = start, []
     for t, mask, res in zip(frames, masks, own):
@@ -637,12 +648,9 @@ def _chain_run(args):
             if turned_fit < chained_fit:
                 chained, chained_fit = turned, turned_fit
         if retrieval is not None and chained_fit > retrieval[1]:
-            for begin in _retrieved_starts(retrieval[0], body, camera, _first(chained), mask,
-                                           anchor=retrieval[2]):
-                found = search(begin, obs, t)
-                found_fit = fit(_first(found), obs)
-                if found_fit < chained_fit:
-                    chained, chained_fit = found, found_fit
+            chained, chained_fit = _try_retrieved(retrieval[0], retrieval[2], chained,
+                                                  chained_fit, mask, obs, camera, body, params,
+                                                  seed, t)
         if chained_fit + _FALLBACK_MARGIN < fit(_first(res), obs):
             res = chained
         out.append(res)
