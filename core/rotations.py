@@ -172,20 +172,28 @@ def _clip_unit(x):
 def axis_angle_to_matrix(v):
     """(..., 3) rotation vectors (axis * angle in radians) -> (..., 3, 3) (Rodrigues)."""
     v = np.asarray(v, dtype=float)
-    theta = np.linalg.norm(v, axis=-1)
-    small = theta < 1e-12
-    k = v / np.where(small, 1.0, theta)[..., None]
-    kx, ky, kz = k[..., 0], k[..., 1], k[..., 2]
-    kmat = np.zeros(v.shape[:-1] + (3, 3))
-    kmat[..., 0, 1], kmat[..., 0, 2] = -kz, ky
-    kmat[..., 1, 0], kmat[..., 1, 2] = kz, -kx
-    kmat[..., 2, 0], kmat[..., 2, 1] = -ky, kx
-    # I + sin(θ) K + (1 - cos(θ)) K², in place (stage 3 turns 4500 samples at once)
-    out = np.sin(theta)[..., None, None] * kmat
-    out += np.eye(3)
-    k2 = kmat @ kmat
-    k2 *= (1.0 - np.cos(theta))[..., None, None]
-    out += k2
+    # component by component: numpy reduces and broadcasts over a last axis of 3 slowly
+    vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
+    theta = np.sqrt(vx * vx + vy * vy + vz * vz)
+    inv = 1.0 / np.where(theta < 1e-12, 1.0, theta)
+    kx, ky, kz = vx * inv, vy * inv, vz * inv
+    c, s = np.cos(theta), np.sin(theta)
+    # cos(θ) I + sin(θ) [k]x + (1 - cos(θ)) k k^T, entry by entry: stage 3 turns
+    # 4500 samples at once, and a stack of 3x3 products costs more than this
+    one_c = 1.0 - c
+    xc, yc, zc = kx * one_c, ky * one_c, kz * one_c
+    xs, ys, zs = kx * s, ky * s, kz * s
+    xyc, xzc, yzc = kx * yc, kx * zc, ky * zc
+    out = np.empty(v.shape[:-1] + (3, 3))
+    out[..., 0, 0] = c + kx * xc
+    out[..., 0, 1] = xyc - zs
+    out[..., 0, 2] = xzc + ys
+    out[..., 1, 0] = xyc + zs
+    out[..., 1, 1] = c + ky * yc
+    out[..., 1, 2] = yzc - xs
+    out[..., 2, 0] = xzc - ys
+    out[..., 2, 1] = yzc + xs
+    out[..., 2, 2] = c + kz * zc
     return out
 
 

@@ -228,8 +228,6 @@ class PartScorer:
         self._area_kind = area_kind.astype(bool)
         self._contour = contour.astype(np.float32)
         self._contour_kind = contour_kind.astype(bool)
-        self._area_t = np.ascontiguousarray(self._area.T)        # (4, Ka)
-        self._contour_t = np.ascontiguousarray(self._contour.T)  # (4, Kc)
         self._n_rect = int((~self._area_kind).sum())
         self._n_cap = int(self._area_kind.sum())
         self._n_side = int((~self._contour_kind).sum())
@@ -295,67 +293,70 @@ class PartScorer:
         # numpy >= 2 promotes float32 - int64 to float64, which remap refuses
         x0, y0 = np.float32(x0), np.float32(y0)
         n, cp = ends.shape[:2]
-        a, b = ends[:, :, 0], ends[:, :, 1]
-        d = b - a
-        length = np.sqrt(np.einsum("ncx,ncx->nc", d, d))  # (N, Cp)
-        unit = d / np.maximum(length, 1e-3)[..., None]
+        # every array below is capsule-major and pose-minor, (..., Cp, N): numpy
+        # loops fast over long contiguous rows, and the poses are the long axis
+        ends = ends.transpose(1, 2, 3, 0)                  # (Cp, 2 ends, 2 xy, N)
+        ax, ay, bx, by = ends[:, 0, 0], ends[:, 0, 1], ends[:, 1, 0], ends[:, 1, 1]
+        dx, dy = bx - ax, by - ay
+        length = np.sqrt(dx * dx + dy * dy)                # (Cp, N)
         short = length <= 1e-3
+        scale = self.radius[:, None] / np.maximum(length, 1e-3)
+        ux, uy = dx * scale, dy * scale                    # radius times the unit axis
         if short.any():
-            unit[short] = (1.0, 0.0)
-        unit *= self.radius[None, :, None]
+            ux[short], uy[short] = np.broadcast_to(self.radius[:, None], short.shape)[short], 0.0
         # x and y of every quadrature point in the basis (a, b, rho*normal, rho*unit):
-        # contiguous matrix products, the area points looked up in G and the
-        # contour points in E, one remap each
-        basis = np.empty((2, n, cp, 4), dtype=np.float32)
-        np.subtract(a[..., 0], x0, out=basis[0, ..., 0])
-        np.subtract(b[..., 0], x0, out=basis[0, ..., 1])
-        np.negative(unit[..., 1], out=basis[0, ..., 2])
-        basis[0, ..., 3] = unit[..., 0]
-        np.subtract(a[..., 1], y0, out=basis[1, ..., 0])
-        np.subtract(b[..., 1], y0, out=basis[1, ..., 1])
-        basis[1, ..., 2] = unit[..., 0]
-        basis[1, ..., 3] = unit[..., 1]
-        xs, ys = basis.reshape(2, -1, 4)
-        ax, ay = xs @ self._area_t, ys @ self._area_t          # (N*Cp, Ka)
-        cx, cy = xs @ self._contour_t, ys @ self._contour_t    # (N*Cp, Kc)
-        ga = cv2.remap(g_map, ax, ay, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
-        ec = cv2.remap(e_map, cx, cy, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
-        ga = ga.reshape(n, cp, -1)
-        ec = ec.reshape(n, cp, -1)
+        # one matrix product each, the area points looked up in G and the contour
+        # points in E, one remap each
+        basis = np.empty((2, 4, cp, n), dtype=np.float32)
+        np.subtract(ax, x0, out=basis[0, 0])
+        np.subtract(bx, x0, out=basis[0, 1])
+        np.negative(uy, out=basis[0, 2])
+        basis[0, 3] = ux
+        np.subtract(ay, y0, out=basis[1, 0])
+        np.subtract(by, y0, out=basis[1, 1])
+        basis[1, 2] = ux
+        basis[1, 3] = uy
+        xs, ys = basis.reshape(2, 4, -1)
+        px, py = self._area @ xs, self._area @ ys              # (Ka, Cp N)
+        qx, qy = self._contour @ xs, self._contour @ ys        # (Kc, Cp N)
+        ga = cv2.remap(g_map, px, py, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+        ec = cv2.remap(e_map, qx, qy, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+        ga = ga.reshape(-1, cp, n)
+        ec = ec.reshape(-1, cp, n)
         nr, ns = self._n_rect, self._n_side
         if cp > 1:  # points of one capsule inside another of the same part
-            shift = np.array([x0, y0], dtype=np.float32)
-            a0, b0 = a - shift, b - shift
-            ga = ga * self._outside_siblings(ax.reshape(n, cp, -1), ay.reshape(n, cp, -1),
-                                             a0, b0, earlier_only=True)
-            ec = ec * self._outside_siblings(cx.reshape(n, cp, -1), cy.reshape(n, cp, -1),
-                                             a0, b0, earlier_only=False)
-        r = self.radius[None, :]
-        region = (2.0 / nr) * length * r * ga[:, :, :nr].sum(-1) \
-            + (np.pi / self._n_cap) * r * r * ga[:, :, nr:].sum(-1)
-        edge = (ec[:, :, :ns].sum(-1) * (length / ns)
-                + ec[:, :, ns:].sum(-1) * (2.0 * np.pi * r / self._n_arc)).sum(1)
-        region = (base_xor + region.sum(1)) / obs.area
+            ends_2d = (basis[:, 0], basis[:, 1])               # a, b: (2, Cp, N) each
+            ga *= self._outside_siblings(px.reshape(-1, cp, n), py.reshape(-1, cp, n),
+                                         *ends_2d, earlier_only=True)
+            ec *= self._outside_siblings(qx.reshape(-1, cp, n), qy.reshape(-1, cp, n),
+                                         *ends_2d, earlier_only=False)
+        r = self.radius[:, None]
+        region = (2.0 / nr) * length * r * ga[:nr].sum(0) \
+            + (np.pi / self._n_cap) * r * r * ga[nr:].sum(0)
+        edge = (ec[:ns].sum(0) * (length / ns)
+                + ec[ns:].sum(0) * (2.0 * np.pi * r / self._n_arc)).sum(0)
+        region = (base_xor + region.sum(0)) / obs.area
         # the part's share of the body's mean edge distance
         return region + self.chamfer_weight * edge / obs.perimeter
 
     def _outside_siblings(self, xs, ys, a, b, *, earlier_only):
-        """(N, Cp, K) 1 where a point of capsule c lies outside the part's others.
+        """(K, Cp, N) 1 where a point of capsule c lies outside the part's others.
 
-        xs, ys (N, Cp, K) points of each capsule; a, b (N, Cp, 2) capsule ends.
-        With `earlier_only`, only capsules before c count (area is counted once).
+        xs, ys (K, Cp, N) points of each capsule; a, b (2, Cp, N) capsule ends
+        (x, y). With `earlier_only`, only capsules before c count (area is
+        counted once).
         """
-        n, cp, k = xs.shape
-        keep = np.ones((n, cp, k), dtype=bool)
+        k, cp, n = xs.shape
+        keep = np.ones((k, cp, n), dtype=bool)
         r2 = (self.radius ** 2).astype(np.float32)
-        qx, qy, u, t = (np.empty((n, k), dtype=np.float32) for _ in range(4))
+        qx, qy, u, t = (np.empty((k, n), dtype=np.float32) for _ in range(4))
         for c in range(cp):
-            px, py = xs[:, c], ys[:, c]                           # (N, K)
+            px, py = xs[:, c], ys[:, c]                           # (K, N)
             for o in range(c if earlier_only else cp):
                 if o == c:
                     continue
-                ax, ay = a[:, o, 0:1], a[:, o, 1:2]                # (N, 1)
-                dx, dy = b[:, o, 0:1] - ax, b[:, o, 1:2] - ay
+                ax, ay = a[0, o], a[1, o]                          # (N,)
+                dx, dy = b[0, o] - ax, b[1, o] - ay
                 dd = np.maximum(dx * dx + dy * dy, np.float32(1e-9))
                 # u = clip((q . d) / |d|^2, 0, 1) and q -= u d, in place
                 np.subtract(px, ax, out=qx)
