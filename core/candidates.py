@@ -301,8 +301,18 @@ def _cumulative(log_w):
 
 
 def _systematic(cumulative, n, rng):
-    """n indices drawn by systematic resampling from (N,) cumulative weights."""
-    return np.searchsorted(cumulative, (rng.random() + np.arange(n)) / n)
+    """n indices drawn by systematic resampling from each row of (..., N)
+    cumulative weights -> (..., n)."""
+    if cumulative.ndim == 1:
+        return np.searchsorted(cumulative, (rng.random() + np.arange(n)) / n)
+    rows = cumulative.reshape(-1, cumulative.shape[-1])
+    u = (rng.random((len(rows), 1)) + np.arange(n)) / n                  # (R, n) in [0, 1)
+    # one search over the rows laid end to end, row r shifted to (r, r + 1]
+    shift = np.arange(len(rows))[:, None]
+    idx = np.searchsorted((rows + shift).ravel(), (u + shift).ravel()).reshape(len(rows), n)
+    idx -= shift * rows.shape[1]
+    np.clip(idx, 0, rows.shape[1] - 1, out=idx)   # u = 0 exactly finds the row before
+    return idx.reshape(cumulative.shape[:-1] + (n,))
 
 
 def _score_all(frame, masks, rots, origs, prior, temperature):
@@ -423,28 +433,44 @@ def _occluded(frame, masks, est_r, est_o, init_r, params):
     return occluded
 
 
-def _bend_ok(frame, parent, child, r_parent, r_child):
-    """(Np, Nc) bool: bend angle between the two axes within the child's range."""
-    if frame.bend_cos[child] is None:
-        return None
-    cos_lo, cos_hi = frame.bend_cos[child]
-    ap = (r_parent @ frame.axis[parent]).astype(np.float32)
-    ac = (r_child @ frame.axis[child]).astype(np.float32)
-    cos = ap @ ac.T  # angle in [lo, hi]  <=>  cos in [cos hi, cos lo]
-    return (cos <= cos_lo) & (cos >= cos_hi)
+def _turned(r, v):
+    """(N, 3, 3) rotations times one (3,) vector -> (N, 3), as one (3N, 3) @ (3,) product."""
+    return (r.reshape(-1, 3) @ v).reshape(-1, 3)
 
 
-def _log_psi(frame, parent, child, rp, xp, rc, xc, sigma, log_a):
-    """(Np, Nc) float32 log ψ between parent samples and child samples."""
-    joint = (xp + np.einsum("nab,b->na", rp, frame.attach[child])).astype(np.float32)
-    xc = xc.astype(np.float32)
-    out = np.einsum("na,na->n", joint, joint)[:, None] + np.einsum("na,na->n", xc, xc)[None, :]
-    out -= 2.0 * joint @ xc.T
-    np.maximum(out, 0.0, out=out)
-    out *= np.float32(-1.0 / (sigma * sigma))
-    ok = _bend_ok(frame, parent, child, rp, rc)
-    if ok is not None:
-        np.add(out, np.float32(log_a), out=out, where=~ok)
+def _log_psi(frame, sender, receiver, down, sigma, log_a, weights):
+    """(M, N) float32 log ψ + the (M,) weights of the sender's M samples,
+    against the receiver's N samples.
+
+    sender, receiver : (rotations, origins, part) of each side; down : the
+    sender is the receiver's parent. log ψ = -|joint - origin|² / σ², plus
+    log a where the bend is out of the child's range, the joint being the
+    parent's attachment point of the child, the origin the child's.
+    """
+    (sr, so, q), (rr, ro, p) = sender, receiver
+    child = p if down else q
+    a = so + _turned(sr, frame.attach[child]) if down else so
+    b = ro if down else ro + _turned(rr, frame.attach[child])
+    # -s|a - b|² = a·(2s b) - s|a|² - s|b|²: one matrix product of (M, 5) and
+    # (5, N); about the receiver's first sample, so that float32 keeps the digits
+    centre = b[0]
+    a, b = a - centre, b - centre
+    s = 1.0 / (sigma * sigma)
+    left = np.empty((len(a), 5), dtype=np.float32)
+    left[:, :3] = a
+    left[:, 3] = weights - s * rot.dot3(a, a)
+    left[:, 4] = 1.0
+    right = np.empty((5, len(b)), dtype=np.float32)
+    right[:3] = (2.0 * s) * b.T
+    right[3] = 1.0
+    right[4] = -s * rot.dot3(b, b)
+    out = left @ right
+    bounds = frame.bend_cos[child]
+    if bounds is not None:
+        # the angle between the axes in [lo, hi]  <=>  its cosine in [cos hi, cos lo]
+        cos = _turned(sr, frame.axis[q]).astype(np.float32) \
+            @ _turned(rr, frame.axis[p]).astype(np.float32).T
+        np.add(out, np.float32(log_a), out=out, where=(cos > bounds[0]) | (cos < bounds[1]))
     return out
 
 
@@ -466,18 +492,11 @@ def _messages(frame, msgs, log_phi, rots, orig, new_r, new_o, sigma, log_a, m):
                     inc[i] += msgs[(h, q)]
         # eq. 9's sum is carried by q's heaviest samples: keep those
         tops = _top(inc, m)
-        incs = np.take_along_axis(inc, tops, axis=1).astype(np.float32)     # (L, M)
+        incs = np.take_along_axis(inc, tops, axis=1)                        # (L, M)
         for (q, p), top, w in zip(links, tops, incs):
-            if links is frame.down:  # q is p's parent
-                lp = _log_psi(frame, q, p, rots[q, top], orig[q, top], new_r[p], new_o[p],
-                              sigma, log_a)                                 # (M, N)
-                lp += w[:, None]
-                out[(q, p)] = logsumexp(lp, axis=0, overwrite=True)
-            else:
-                lp = _log_psi(frame, p, q, new_r[p], new_o[p], rots[q, top], orig[q, top],
-                              sigma, log_a)                                 # (N, M)
-                lp += w[None, :]
-                out[(q, p)] = logsumexp(lp, axis=1, overwrite=True)
+            lp = _log_psi(frame, (rots[q, top], orig[q, top], q), (new_r[p], new_o[p], p),
+                          links is frame.down, sigma, log_a, w)             # (M, N)
+            out[(q, p)] = logsumexp(lp, axis=0, overwrite=True)
     return out
 
 
@@ -527,7 +546,7 @@ def estimate_parts(obs, camera, body, init_rotations, init_origins, geometry, pa
         if body.full_frame[p]:
             ang = rot.rotation_angle(r, init_rotations[0, p])
         else:
-            ang = rot.direction_angle(r @ frame.axis[p], axis0[p])
+            ang = rot.direction_angle(_turned(r, frame.axis[p]), axis0[p])
         return -0.5 * (ang / params.prior_deg) ** 2
 
     masks = _PartMasks(frame)  # the parts at the current estimate
@@ -553,26 +572,23 @@ def estimate_parts(obs, camera, body, init_rotations, init_origins, geometry, pa
             log_a /= params.lam
             rot_std = max(rot_std * params.lam, np.radians(params.rot_std_min))
             # step 2: new samples from the own belief and the neighbours' beliefs;
-            # first every random draw, part by part in a fixed order
+            # first every random draw, in a fixed order
             cum = _cumulative(log_b)
-            sel = np.empty((n_parts, n), dtype=np.intp)
-            rot_noise = np.empty((n_parts, n, 3))
-            pos_noise = np.empty((n_parts, n, 2))
+            sel = _systematic(cum, n, rng)                                  # (P, N)
+            rot_noise = rng.normal(0, rot_std, (n_parts, n, 3))
+            pos_noise = rng.normal(0, sigma * 0.5, (n_parts, n, 2))
+            use = rng.random((n_parts, n)) < params.neighbour_fraction
+            use[:, 0] = False
+            which = rng.random((n_parts, n))  # which neighbour, if any, proposes the origin
             proposals = []  # (p, q, samples of p whose origin comes from q, q's samples)
             for p in range(n_parts):
-                sel[p] = _systematic(cum[p], n, rng)
-                rot_noise[p] = rng.normal(0, rot_std, (n, 3))
-                pos_noise[p] = rng.normal(0, sigma * 0.5, (n, 2))
                 nb = frame.neighbours[p]
-                if nb:
-                    use = rng.random(n) < params.neighbour_fraction
-                    use[0] = False
-                    src = np.asarray(nb)[rng.integers(len(nb), size=n)]
-                    for q in nb:
-                        take = use & (src == q)
-                        if take.any():
-                            proposals.append((p, q, take,
-                                              _systematic(cum[q], int(take.sum()), rng)))
+                src = (which[p] * len(nb)).astype(np.intp)
+                for i, q in enumerate(nb):
+                    take = use[p] & (src == i)
+                    count = int(np.count_nonzero(take))
+                    if count:
+                        proposals.append((p, q, take, _systematic(cum[q], count, rng)))
             parts = np.arange(n_parts)[:, None]
             new_r = rot.axis_angle_to_matrix(rot_noise) @ rots[parts, sel]
             # position noise in the image plane only: depth is not seen, and
@@ -582,9 +598,9 @@ def estimate_parts(obs, camera, body, init_rotations, init_origins, geometry, pa
             new_r[:, 0], new_o[:, 0] = est_r, est_o
             for p, q, take, sq in proposals:
                 if q == body.parent[p]:  # parent's attachment point
-                    new_o[p, take] = orig[q, sq] + rots[q, sq] @ frame.attach[p]
+                    new_o[p, take] = orig[q, sq] + _turned(rots[q, sq], frame.attach[p])
                 else:                    # a child's origin, back along it
-                    new_o[p, take] = orig[q, sq] - new_r[p, take] @ frame.attach[q]
+                    new_o[p, take] = orig[q, sq] - _turned(new_r[p, take], frame.attach[q])
             # step 3: contributions (eq. 9), from the previous iteration's samples
             msgs = _messages(frame, msgs, log_phi, rots, orig, new_r, new_o, sigma, log_a,
                              params.message_samples)

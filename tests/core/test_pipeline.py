@@ -1,5 +1,6 @@
 """core.pipeline: mask checks, and register() end to end on core-rendered golf frames."""
 
+import os
 from dataclasses import fields
 
 import numpy as np
@@ -12,7 +13,7 @@ from sportsreg.core.body import Body
 from sportsreg.core.candidates import BPParams
 from sportsreg.core.errors import InputError
 from sportsreg.core.motion import resample
-from sportsreg.core.pipeline import Config, Registration, check_masks, register
+from sportsreg.core.pipeline import Config, Registration, _run_stage3, check_masks, register
 from sportsreg.core.refine import RefineParams
 
 from mocap import sample_clip  # tests/core/mocap.py
@@ -159,6 +160,16 @@ def test_register_repeatable(case, result):
 
 def test_register_workers_do_not_change_the_result(case, result):
     _same(result, _run(case, workers=2))
+
+
+def test_workers_start_with_one_blas_thread_and_the_environment_is_put_back(monkeypatch):
+    # each worker reports its own environment: os.getenv pickles by reference
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    monkeypatch.setenv("MKL_NUM_THREADS", "3")  # the user's own value stands
+    jobs = ["OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"]
+    assert _run_stage3(jobs, 2, None, 1, 2, work=os.getenv) == ["1", "3"]
+    assert "OPENBLAS_NUM_THREADS" not in os.environ
+    assert os.environ["MKL_NUM_THREADS"] == "3"
 
 
 def test_register_bad_input(case):
