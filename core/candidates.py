@@ -253,6 +253,19 @@ class _PartMasks:
                 self.crops[q][iy0 - qy0:iy1 - qy0, ix0 - qx0:ix1 - qx0]
         return (count if left is None else left) > 0
 
+    def others_in(self, parts, box):
+        """(`others(parts, box)`, `others_xor(parts)`); the count comes from the
+        mask when the box holds every listed part, as it mostly does."""
+        mask = self.others(parts, box)
+        x0, y0, x1, y1 = box
+        if all(not self.crops[q].size or (x0 <= self.boxes[q][0] and y0 <= self.boxes[q][1]
+                                          and self.boxes[q][2] <= x1 and self.boxes[q][3] <= y1)
+               for q in parts):
+            obs = self.frame.obs.mask[y0:y1, x0:x1]
+            before = np.count_nonzero((self.count[y0:y1, x0:x1] > 0) ^ obs)
+            return mask, self.union_xor - before + int(np.count_nonzero(mask ^ obs))
+        return mask, self.others_xor(parts)
+
     def others_xor(self, parts):
         """|others xor S'| in pixels, others the mask of the parts not in `parts`."""
         boxes = [self.boxes[q] for q in parts if self.crops[q].size]
@@ -332,8 +345,8 @@ def _score_part(frame, masks, p, rots, origs, prior, temperature):
     scorer = frame.scorers[p]
     ends = frame.part_ends(p, rots, origs)
     box = scorer.box(ends, frame.radius[p], obs.size)
-    base = float(masks.others_xor((p,)))
-    d = scorer.score(ends, scorer.maps(obs, masks.others((p,), box), box), obs, base)
+    others, base = masks.others_in((p,), box)
+    d = scorer.score(ends, scorer.maps(obs, others, box), obs, float(base))
     return -d / temperature + prior(p, rots)
 
 
@@ -365,13 +378,14 @@ def _chain_search(frame, masks, est_r, est_o, prior, params, rng):
             # world capsule ends of the subtree at its current pose, then turned
             pts = np.concatenate([est_o[q] + np.einsum("ab,ckb->cka", est_r[q], frame.caps[q])
                                   for q in sub])                       # (Cs, 2, 3)
-            moved = o + np.einsum("nab,ckb->ncka", turn, pts - o)       # (N, Cs, 2, 3)
+            # every turn times every point in one (3N, 3) @ (3, 2 Cs) product
+            moved = o + (turn.reshape(-1, 3) @ (pts - o).reshape(-1, 3).T).reshape(
+                n, 3, -1).transpose(0, 2, 1).reshape(n, -1, 2, 3)        # (N, Cs, 2, 3)
             ends = frame.camera.project(moved)
             scorer = frame.subtree_scorers[p]
-            base = float(masks.others_xor(sub))
             box = scorer.box(ends, scorer.radius, frame.obs.size)
-            d = scorer.score(ends, scorer.maps(frame.obs, masks.others(sub, box), box),
-                             frame.obs, base)
+            others, base = masks.others_in(sub, box)
+            d = scorer.score(ends, scorer.maps(frame.obs, others, box), frame.obs, float(base))
             score = -d / params.temperature + prior(p, turn @ est_r[p])
             best = int(np.argmax(score))
             if best:

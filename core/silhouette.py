@@ -349,28 +349,33 @@ class PartScorer:
         k, cp, n = xs.shape
         keep = np.ones((k, cp, n), dtype=bool)
         r2 = (self.radius ** 2).astype(np.float32)
-        qx, qy, u, t = (np.empty((k, n), dtype=np.float32) for _ in range(4))
-        for c in range(cp):
-            px, py = xs[:, c], ys[:, c]                           # (K, N)
-            for o in range(c if earlier_only else cp):
-                if o == c:
-                    continue
-                ax, ay = a[0, o], a[1, o]                          # (N,)
-                dx, dy = b[0, o] - ax, b[1, o] - ay
-                dd = np.maximum(dx * dx + dy * dy, np.float32(1e-9))
-                # u = clip((q . d) / |d|^2, 0, 1) and q -= u d, in place
-                np.subtract(px, ax, out=qx)
-                np.subtract(py, ay, out=qy)
-                np.multiply(qx, dx, out=u)
-                np.multiply(qy, dy, out=t)
-                u += t
-                u /= dd
-                np.maximum(u, 0.0, out=u)
-                np.minimum(u, 1.0, out=u)
-                qx -= np.multiply(u, dx, out=t)
-                qy -= np.multiply(u, dy, out=t)
-                qx *= qx
-                qy *= qy
-                qx += qy
-                keep[:, c] &= qx >= r2[o]
+        # (points x, y, the other capsule's ends a, b, its radius², where to write)
+        if earlier_only:  # capsule c against each capsule before it
+            tests = [(xs[:, c], ys[:, c], a[:, o], b[:, o], r2[o], keep[:, c])
+                     for c in range(cp) for o in range(c)]
+        else:  # every capsule against the one j places on, all capsules at once
+            flat = (k, cp * n)
+            tests = [(xs.reshape(flat), ys.reshape(flat), a[:, o].reshape(2, -1),
+                      b[:, o].reshape(2, -1), np.repeat(r2[o], n), keep.reshape(flat))
+                     for o in ((np.arange(cp) + j) % cp for j in range(1, cp))]
+        shape = tests[0][0].shape if tests else (0, 0)
+        qx, qy, u, t = (np.empty(shape, dtype=np.float32) for _ in range(4))
+        for px, py, (ax, ay), (bx, by), r2o, out in tests:
+            dx, dy = bx - ax, by - ay
+            dd = np.maximum(dx * dx + dy * dy, np.float32(1e-9))
+            # u = clip((q . d) / |d|^2, 0, 1) and q -= u d, in place
+            np.subtract(px, ax, out=qx)
+            np.subtract(py, ay, out=qy)
+            np.multiply(qx, dx, out=u)
+            np.multiply(qy, dy, out=t)
+            u += t
+            u /= dd
+            np.maximum(u, 0.0, out=u)
+            np.minimum(u, 1.0, out=u)
+            qx -= np.multiply(u, dx, out=t)
+            qy -= np.multiply(u, dy, out=t)
+            qx *= qx
+            qy *= qy
+            qx += qy
+            out &= qx >= r2o
         return keep.astype(np.float32)
