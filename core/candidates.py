@@ -488,12 +488,12 @@ def _log_psi(frame, sender, receiver, down, sigma, log_a, weights):
     s = 1.0 / (sigma * sigma)
     left = np.empty((len(a), 5), dtype=np.float32)
     left[:, :3] = a
-    left[:, 3] = weights - s * rot.dot3(a, a)
+    left[:, 3] = weights - s * rot.dot_last(a, a)
     left[:, 4] = 1.0
     right = np.empty((5, len(b)), dtype=np.float32)
     right[:3] = (2.0 * s) * b.T
     right[3] = 1.0
-    right[4] = -s * rot.dot3(b, b)
+    right[4] = -s * rot.dot_last(b, b)
     out = left @ right
     bounds = frame.bend_cos[child]
     if bounds is not None:

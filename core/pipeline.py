@@ -30,6 +30,7 @@ import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 
 import cv2
@@ -345,12 +346,14 @@ def _frame_camera(camera, scale, anchor_world):
 
 
 def stage3(masks, postures, camera, body, params, *, seed, workers=0, chunk=8, reverse=False,
-           progress=None):
+           progress=None, pool=None):
     """Posture candidates of every video frame, each from its initial posture.
 
     masks : (T', H, W) bool; postures : T' (local rotations (J, 3, 3), root (3,)).
     workers : processes (0: all cores; 1 inside Blender, whatever is asked).
     chunk : frames per work unit (the results depend on it, not on `workers`).
+    pool : running worker processes to use (see :func:`worker_pool`), instead
+        of starting `workers` of them.
 
     Returns
     -------
@@ -360,7 +363,7 @@ def stage3(masks, postures, camera, body, params, *, seed, workers=0, chunk=8, r
     chunks = [np.arange(s, min(s + chunk, n_video)) for s in range(0, n_video, chunk)]
     jobs = [(c, masks[c], [postures[t] for t in c], camera, body, params, seed, reverse)
             for c in chunks]
-    return _run_stage3(jobs, _processes(workers), progress, chunk, n_video)
+    return _run_stage3(jobs, _processes(workers), progress, chunk, n_video, pool=pool)
 
 
 def _processes(workers):
@@ -371,12 +374,12 @@ def _processes(workers):
     return workers or os.cpu_count() or 1
 
 
-def _run_stage3(jobs, workers, progress, chunk, n_video, work=None):
+def _run_stage3(jobs, workers, progress, chunk, n_video, work=None, pool=None):
     """Run the stage 3 work units, in worker processes when there are several cores.
 
     work : the function of a unit (default :func:`_stage3_chunk`), returning a list.
+    pool : running worker processes to use instead of starting `workers`.
     """
-    from concurrent.futures.process import BrokenProcessPool
     work = work or _stage3_chunk
     results = []
 
@@ -384,18 +387,16 @@ def _run_stage3(jobs, workers, progress, chunk, n_video, work=None):
         if progress:
             progress("stage3", min((k + 1) * chunk, n_video), n_video)
 
-    if workers > 1 and len(jobs) > 1:
-        # spawned, not forked: a fork taken while OpenCV's or BLAS's threads hold a
-        # lock leaves the child waiting on it for ever
+    if (pool is not None or workers > 1) and len(jobs) > 1:
         try:
-            with _one_blas_thread(), \
-                    ProcessPoolExecutor(max_workers=min(workers, len(jobs)),
-                                        mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=_worker_init) as pool:
-                for k, res in enumerate(pool.map(work, jobs)):
-                    results.extend(res)
-                    done(k)
-            return results
+            with contextlib.ExitStack() as stack:
+                if pool is None:
+                    pool = stack.enter_context(worker_pool(min(workers, len(jobs))))
+                if pool is not None:
+                    for k, res in enumerate(pool.map(work, jobs)):
+                        results.extend(res)
+                        done(k)
+                    return results
         except BrokenProcessPool:
             import warnings
             from .errors import SportsRegWarning
@@ -407,6 +408,36 @@ def _run_stage3(jobs, workers, progress, chunk, n_video, work=None):
         results.extend(work(job))
         done(k)
     return results
+
+
+@contextlib.contextmanager
+def worker_pool(workers=0):
+    """Worker processes for stage 3, started at once -> an executor, or None for one.
+
+    workers : as for :func:`stage3` (0: one per core; 1 inside Blender). The
+    processes are spawned now, not at the first work unit, so that their
+    start (about a second: each imports numpy, SciPy and OpenCV) overlaps
+    whatever the caller does next; and one pool serves every pass of stage 3.
+    """
+    count = _processes(workers)
+    if count <= 1:
+        yield None
+        return
+    # spawned, not forked: a fork taken while OpenCV's or BLAS's threads hold a
+    # lock leaves the child waiting on it for ever
+    with _one_blas_thread():
+        pool = ProcessPoolExecutor(max_workers=count,
+                                   mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_worker_init)
+        try:
+            for _ in range(count):  # each submission starts a process while none is idle
+                pool.submit(os.getpid)
+        except BrokenProcessPool:  # they could not start: the first pass says so
+            pass
+    try:
+        yield pool
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _worker_init():
@@ -453,7 +484,7 @@ _RETRIEVE_STARTS = 1    # the best-fitting postures (apart) that stage 3 starts 
 
 
 def chain_outside(results, masks, inside, camera, body, params, *, seed, workers=0,
-                  turns=_CHAIN_TURNS, reference=None, lost_fit=None):
+                  turns=_CHAIN_TURNS, reference=None, lost_fit=None, pool=None):
     """Stage 3 again on the frames outside the reference, chained outward from the move.
 
     A frame before the reference's start or after its end starts from the
@@ -482,7 +513,8 @@ def chain_outside(results, masks, inside, camera, body, params, *, seed, workers
     better-fitting result is kept.
 
     results : stage3's list of T' (Candidates, occluded); masks : (T', H, W)
-    bool; inside : (T',) bool. Returns the list with some frames replaced.
+    bool; inside : (T',) bool; pool : as for :func:`stage3`. Returns the list
+    with some frames replaced.
     """
     idx = np.flatnonzero(inside)
     if len(idx) == 0 or len(idx) == len(inside):
@@ -502,14 +534,15 @@ def chain_outside(results, masks, inside, camera, body, params, *, seed, workers
             for (frames, start), anchor in zip(runs, anchors) if len(frames)]
     out = list(results)
     for (frames, *_), chained in zip(jobs, _run_stage3(jobs, _processes(workers), None, 1,
-                                                         len(inside), work=_chain_run)):
+                                                         len(inside), work=_chain_run,
+                                                         pool=pool)):
         for t, res in zip(frames, chained):
             out[t] = res
     return out
 
 
 def research_lost(results, masks, inside, C, camera, body, params, reference, *, seed,
-                  workers=0, chunk=8):
+                  workers=0, chunk=8, pool=None):
     """Stage 3 again on the frames inside the reference whose result has lost the performer.
 
     A frame whose first candidate fits its silhouette worse than ``_LOST_FIT``
@@ -520,7 +553,8 @@ def research_lost(results, masks, inside, C, camera, body, params, reference, *,
 
     results : stage3's list of T' (Candidates, occluded); masks : (T', H, W)
     bool; inside : (T',) bool; C : (T',) reference frames; reference : Motion
-    under T. Returns (the list with some frames replaced, the lost fit).
+    under T; pool : as for :func:`stage3`. Returns (the list with some frames
+    replaced, the lost fit).
     """
     idx = np.flatnonzero(inside)
     if len(idx) == 0:
@@ -534,7 +568,8 @@ def research_lost(results, masks, inside, C, camera, body, params, reference, *,
              camera, body, params, seed, reference.rotations) for c in chunks]
     out = list(results)
     for (frames, *_), found in zip(jobs, _run_stage3(jobs, _processes(workers), None, 1,
-                                                       len(inside), work=_research_run)):
+                                                       len(inside), work=_research_run,
+                                                       pool=pool)):
         for t, res in zip(frames, found):
             out[t] = res
     return out, lost_fit
@@ -782,6 +817,31 @@ def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, eleva
     return dataclasses.replace(fit, camera=camera)
 
 
+def _stage3_passes(masks, ref_t, C2, inside, shift, scale, camera, body, config, rng, reverse,
+                   progress, pool, seconds):
+    """Stage 3 and its passes on lost frames and on the frames outside the
+    reference, as :func:`register` runs them -> (results, the frames' camera)."""
+    t1 = time.perf_counter()
+    params = config.bp_params
+    cam = _frame_camera(camera, float(scale[0]), ref_t.root[C2[0]])
+    postures = [_frame_posture(ref_t, C2[t], shift[t], scale[t], camera)
+                for t in range(len(masks))]
+    results = stage3(masks, postures, cam, body, params, seed=rng, workers=config.workers,
+                     chunk=config.chunk, reverse=reverse, progress=progress, pool=pool)
+    lost_fit, retrieval = None, None
+    if config.retrieve_lost:
+        retrieval = ref_t
+        results, lost_fit = research_lost(results, masks, inside, C2, cam, body, params, ref_t,
+                                          seed=rng, workers=config.workers, chunk=config.chunk,
+                                          pool=pool)
+    if config.chain_outside:
+        results = chain_outside(results, masks, inside, cam, body, _chain_params(params),
+                                seed=rng, workers=config.workers, reference=retrieval,
+                                lost_fit=lost_fit, pool=pool)
+    seconds["stage3"] = time.perf_counter() - t1
+    return results, cam
+
+
 def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0,
              reverse=False):
     """Register a reference motion against a video's silhouettes.
@@ -812,32 +872,16 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     masks = check_masks(masks, size=camera.size)
     body = Body.from_skeleton(reference.skeleton)
     seconds = {}
-    t0 = time.perf_counter()
-    C2, inside, yaw, shift, scale, cost2, ref_t = _stage2(reference, body, masks, camera,
-                                                         config, rng, progress)
-    seconds["stage2"] = time.perf_counter() - t0
-
-    # stage 3
-    t1 = time.perf_counter()
-    n_video = len(masks)
-    params = config.bp_params
-    cam = _frame_camera(camera, float(scale[0]), ref_t.root[C2[0]])
-    postures = [_frame_posture(ref_t, C2[t], shift[t], scale[t], camera)
-                for t in range(n_video)]
-    results = stage3(masks, postures, cam, body, params, seed=rng, workers=config.workers,
-                     chunk=config.chunk, reverse=reverse, progress=progress)
-    lost_fit, retrieval = None, None
-    if config.retrieve_lost:
-        retrieval = ref_t
-        results, lost_fit = research_lost(results, masks, inside, C2, cam, body, params, ref_t,
-                                          seed=rng, workers=config.workers, chunk=config.chunk)
-    if config.chain_outside:
-        results = chain_outside(results, masks, inside, cam, body, _chain_params(params),
-                                seed=rng, workers=config.workers, reference=retrieval,
-                                lost_fit=lost_fit)
-    seconds["stage3"] = time.perf_counter() - t1
+    with worker_pool(config.workers) as pool:  # started now: their imports overlap stage 2
+        t0 = time.perf_counter()
+        C2, inside, yaw, shift, scale, cost2, ref_t = _stage2(reference, body, masks, camera,
+                                                             config, rng, progress)
+        seconds["stage2"] = time.perf_counter() - t0
+        results, cam = _stage3_passes(masks, ref_t, C2, inside, shift, scale, camera, body,
+                                      config, rng, reverse, progress, pool, seconds)
 
     # stage 4
+    n_video = len(masks)
     t2 = time.perf_counter()
     kmax = max(len(c.flips) for c, _ in results)
     n_parts, n_joints = body.n_parts, reference.skeleton.n_joints

@@ -9,7 +9,8 @@ from scipy.ndimage import gaussian_filter1d
 __all__ = [
     "axis_rotation", "euler_to_matrix", "matrix_to_euler", "matrix_to_quat",
     "quat_to_matrix", "slerp", "rotation_angle", "direction_angle",
-    "axis_angle_to_matrix", "dot3", "matrix_to_axis_angle", "rotation_between", "smooth_rotations",
+    "axis_angle_to_matrix", "dot_last", "matrix_to_axis_angle", "rotation_between",
+    "smooth_rotations",
 ]
 
 _AXES = {"X": 0, "Y": 1, "Z": 2}
@@ -157,21 +158,18 @@ def direction_angle(a, b):
     """Angle in degrees between (..., 3) vectors a and b -> (...,)."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
-    cos = dot3(a, b) / np.maximum(np.sqrt(dot3(a, a) * dot3(b, b)), 1e-300)
+    cos = dot_last(a, b) / np.maximum(np.sqrt(dot_last(a, a) * dot_last(b, b)), 1e-300)
     return np.degrees(np.arccos(_clip_unit(cos)))
 
 
-def dot3(a, b):
-    """Dot products of (..., 3) vectors along the last axis -> (...,).
+def dot_last(a, b):
+    """Dot products of (..., K) vectors along the last axis -> (...,).
 
-    As one product with a vector of ones: numpy reduces a last axis of 3
+    As one product with a vector of ones: numpy reduces a short last axis
     slowly, and this is hot in stage 3.
     """
-    return (a * b) @ _ONES3
-
-
-_ONES3 = np.ones(3)
-_ONES3.flags.writeable = False
+    prod = a * b
+    return prod @ np.ones(prod.shape[-1])
 
 
 def _clip_unit(x):

@@ -265,13 +265,17 @@ class PartScorer:
         """Pixel box (x0, y0, x1, y1) around (..., 2, 2) capsule ends of radius (Cp,)."""
         pts = np.asarray(ends).reshape(-1, 2)
         r = float(max(radius)) + margin
-        # one 1-D reduction per coordinate: pts.min(0) takes ten times longer
+        # one 1-D reduction per coordinate (pts.min(0) takes ten times longer),
+        # the rest in Python numbers
         xs, ys = pts[:, 0], pts[:, 1]
-        lo = np.floor(np.array([xs.min(), ys.min()]) - r).astype(int)
-        hi = np.ceil(np.array([xs.max(), ys.max()]) + r).astype(int) + 1
+        bounds = float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max())
         w, h = size
-        x0, y0 = min(max(lo[0], 0), w - 1), min(max(lo[1], 0), h - 1)
-        return x0, y0, max(min(hi[0], w), x0 + 1), max(min(hi[1], h), y0 + 1)
+        if not all(map(math.isfinite, bounds)):
+            return 0, 0, w, h
+        lo_x, lo_y = math.floor(bounds[0] - r), math.floor(bounds[1] - r)
+        hi_x, hi_y = math.ceil(bounds[2] + r) + 1, math.ceil(bounds[3] + r) + 1
+        x0, y0 = min(max(lo_x, 0), w - 1), min(max(lo_y, 0), h - 1)
+        return x0, y0, max(min(hi_x, w), x0 + 1), max(min(hi_y, h), y0 + 1)
 
     def score(self, ends, maps, obs, base_xor):
         """d_S of the whole body for N poses of this part.

@@ -271,7 +271,7 @@ def test_protocol_starts_at_the_true_moment_and_reads_zero_on_the_truth(quick, m
     want = bench.reference_part_rotations(data["reference"], body, data["C_true"], 0.0)
     seen = []
 
-    def stand_in(jobs, workers, progress, chunk, n_video):
+    def stand_in(jobs, workers, progress, chunk, n_video, work=None, pool=None):
         out = []
         for frames, _, postures, *_ in jobs:
             for t, (local, root) in zip(frames, postures):

@@ -1,6 +1,7 @@
 """core.pipeline: mask checks, and register() end to end on core-rendered golf frames."""
 
 import os
+import sys
 from dataclasses import fields
 
 import numpy as np
@@ -164,6 +165,7 @@ def test_register_workers_do_not_change_the_result(case, result):
 
 def test_workers_start_with_one_blas_thread_and_the_environment_is_put_back(monkeypatch):
     # each worker reports its own environment: os.getenv pickles by reference
+    monkeypatch.delitem(sys.modules, "bpy", raising=False)  # workers, even after Blender tests
     monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
     monkeypatch.setenv("MKL_NUM_THREADS", "3")  # the user's own value stands
     jobs = ["OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"]
