@@ -387,12 +387,12 @@ def _run_stage3(jobs, workers, progress, chunk, n_video, work=None, pool=None):
         if progress:
             progress("stage3", min((k + 1) * chunk, n_video), n_video)
 
-    if (pool is not None or workers > 1) and len(jobs) > 1:
+    if len(jobs) > 1:
         try:
             with contextlib.ExitStack() as stack:
-                if pool is None:
+                if pool is None and workers > 1:
                     pool = stack.enter_context(worker_pool(min(workers, len(jobs))))
-                if pool is not None:
+                if pool is not None:  # None: one process (worker_pool's inside Blender)
                     for k, res in enumerate(pool.map(work, jobs)):
                         results.extend(res)
                         done(k)
@@ -818,10 +818,9 @@ def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, eleva
 
 
 def _stage3_passes(masks, ref_t, C2, inside, shift, scale, camera, body, config, rng, reverse,
-                   progress, pool, seconds):
+                   progress, pool):
     """Stage 3 and its passes on lost frames and on the frames outside the
     reference, as :func:`register` runs them -> (results, the frames' camera)."""
-    t1 = time.perf_counter()
     params = config.bp_params
     cam = _frame_camera(camera, float(scale[0]), ref_t.root[C2[0]])
     postures = [_frame_posture(ref_t, C2[t], shift[t], scale[t], camera)
@@ -838,7 +837,6 @@ def _stage3_passes(masks, ref_t, C2, inside, shift, scale, camera, body, config,
         results = chain_outside(results, masks, inside, cam, body, _chain_params(params),
                                 seed=rng, workers=config.workers, reference=retrieval,
                                 lost_fit=lost_fit, pool=pool)
-    seconds["stage3"] = time.perf_counter() - t1
     return results, cam
 
 
@@ -877,8 +875,10 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
         C2, inside, yaw, shift, scale, cost2, ref_t = _stage2(reference, body, masks, camera,
                                                              config, rng, progress)
         seconds["stage2"] = time.perf_counter() - t0
+        t1 = time.perf_counter()
         results, cam = _stage3_passes(masks, ref_t, C2, inside, shift, scale, camera, body,
-                                      config, rng, reverse, progress, pool, seconds)
+                                      config, rng, reverse, progress, pool)
+        seconds["stage3"] = time.perf_counter() - t1
 
     # stage 4
     n_video = len(masks)
