@@ -68,6 +68,9 @@ def add_arguments(p):
                          f"(0: the paper's eq. 6; {pipeline.Config.slope_weight:g})")
     st.add_argument("--open-begin", action="store_true", help="the clip may start inside the reference")
     st.add_argument("--open-end", action="store_true", help="the clip may end inside the reference")
+    st.add_argument("--open-fraction", type=float, default=pipeline.Config.open_fraction,
+                    metavar="F", help="part of the reference an open begin or end may fall in "
+                                      f"(1: anywhere; {pipeline.Config.open_fraction:g})")
     st.add_argument("--overhang", type=float, default=0.0, metavar="F",
                     help="part of the clip that may come before the move's start and (as much "
                          "again) after its end; those frames are flagged outside_reference")
@@ -190,6 +193,7 @@ def _config(args):
     return pipeline.Config(preset=args.preset, bp=bp, k=args.k, beta=args.beta,
                            slope_weight=args.slope_weight,
                            open_begin=args.open_begin, open_end=args.open_end,
+                           open_fraction=args.open_fraction,
                            overhang=args.overhang, chain_outside=args.chain_outside,
                            retrieve_lost=args.retrieve_lost,
                            workers=args.workers, boundaries=boundaries,

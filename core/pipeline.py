@@ -67,6 +67,9 @@ class Config:
         jumps; on the bench the prior cut the C error of the warped cases by
         half or more, and it changed the real takes' by under 2 frames.
     open_begin, open_end : the clip may start / end inside the reference (§10).
+    open_fraction : part of the reference an open begin or end may fall in
+        (temporal.correspondence). Default 1, anywhere: kick 10_03 starts at
+        half its reference: its C error was 73.6 frames with 0.25, 9.0 with 1.
     overhang : part of the clip that may come before the reference's start
         and (as much again) after its end (temporal.correspondence); those
         frames are matched to the reference's first / last frame and flagged
@@ -99,6 +102,7 @@ class Config:
     beta: float = 0.2
     open_begin: bool = False
     open_end: bool = False
+    open_fraction: float = 1.0
     overhang: float = 0.0
     slope_weight: float = 0.1
     yaw_range_deg: float = 0.0
@@ -118,6 +122,10 @@ class Config:
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.number)) and np.isfinite(v) and v >= 0):
                 raise InputError(f"parameter {name} must be a finite number >= 0, got {v!r}")
+        v = self.open_fraction
+        if not (isinstance(v, (int, float, np.number)) and 0 < v <= 1):
+            raise InputError(f"parameter open_fraction must be a number in (0, 1] (the part of "
+                             f"the reference an open begin or end may fall in), got {v!r}")
         for name in ("work_height", "chunk"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v < 1:
@@ -252,6 +260,7 @@ def _stage2(reference, body, masks, camera, config, rng, progress):
     def dp(cost):
         return temporal.correspondence(cost, n_video, n_ref, k=config.k, beta=config.beta,
                                        open_begin=config.open_begin, open_end=config.open_end,
+                                       open_fraction=config.open_fraction,
                                        slope_weight=config.slope_weight,
                                        overhang=config.overhang)
 

@@ -604,7 +604,7 @@ class Correspondence:
 
 
 def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
-                   open_end=False, open_fraction=0.25, allow_stay=None, slope_weight=0.0,
+                   open_end=False, open_fraction=1.0, allow_stay=None, slope_weight=0.0,
                    overhang=0.0, batch_size=65536):
     """Temporal correspondence C of §5 (eqs. 5–6), costs evaluated on the band only.
 
@@ -726,7 +726,7 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
         row_min = np.minimum.reduceat(values, _span_offsets(span)[:-1])
         # the mean rate of the clip; with open ends, halfway between the
         # shortest and the longest coverage the ends allow
-        slope = 0.5 * (big_l + (end_min - start_max)) / (n_video - 1 - 0.5 * (lead + trail))
+        slope = 0.5 * (big_l + max(end_min - start_max, 0)) / (n_video - 1 - 0.5 * (lead + trail))
         step_cost = relative_step_costs(w, slope, slope_weight, row_min)
     big_d, back = _accumulate(span, values, w, start_max, allow_stay, step_cost, **ends)
     try:

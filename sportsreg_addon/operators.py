@@ -189,6 +189,7 @@ def pipeline_config(config):
         refine=refine, k=float(config["k"]), beta=float(config["beta"]),
         slope_weight=float(config.get("slope_weight", pipeline.Config.slope_weight)),
         open_begin=config["open_ends"], open_end=config["open_ends"],
+        open_fraction=float(config.get("open_fraction", pipeline.Config.open_fraction)),
         overhang=float(config.get("overhang", 0.0)),
         workers=config["workers"],
         boundaries=None if boundaries is None else tuple(boundaries)), config["seed"]

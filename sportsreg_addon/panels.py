@@ -69,8 +69,9 @@ class SPORTSREG_PT_advanced(_Panel, bpy.types.Panel):
         for name in ("samples", "iterations", "lam", "candidates"):
             bp.prop(s, name)
         col = layout.column()
-        for name in ("k", "beta", "slope_weight", "open_ends", "overhang", "alpha_deg", "boundary_joint", "smoothness",
-                     "deviation_smooth", "seed", "workers"):
+        for name in ("k", "beta", "slope_weight", "open_ends", "open_fraction", "overhang",
+                     "alpha_deg", "boundary_joint", "smoothness", "deviation_smooth", "seed",
+                     "workers"):
             col.prop(s, name)
 
 

@@ -141,6 +141,10 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
                     "1 runs inside this one")
     open_ends: BoolProperty(name="Open Ends", default=False,
                             description="The clip may start or stop off the reference")
+    open_fraction: FloatProperty(
+        name="Open Fraction", default=1.0, min=0.01, max=1.0, subtype="FACTOR",
+        description="With Open Ends: part of the reference the clip may start or stop in "
+                    "(1: anywhere)")
     overhang: FloatProperty(
         name="Overhang", default=0.0, min=0.0, max=0.9, subtype="FACTOR",
         description="Part of the clip that may come before the move starts and (as much "
@@ -164,7 +168,8 @@ def settings_config(settings):
             "slope_weight": settings.slope_weight,
             "candidates": settings.candidates, "seed": settings.seed,
             "alpha_deg": settings.alpha_deg, "boundary_joint": settings.boundary_joint,
-            "open_ends": settings.open_ends, "overhang": settings.overhang, "workers": settings.workers,
+            "open_ends": settings.open_ends, "open_fraction": settings.open_fraction,
+            "overhang": settings.overhang, "workers": settings.workers,
             "smoothness": settings.smoothness, "deviation_smooth": settings.deviation_smooth}
 
 

@@ -96,6 +96,10 @@ def test_settings_become_the_pipelines_config(addon):
     assert config.preset == "fast" and config.bp is None and seed == 7
     assert config.beta == pytest.approx(0.3) and config.open_begin and config.open_end
     assert config.refine.alpha_deg == pytest.approx(120.0)
+    from sportsreg.core.pipeline import Config
+    assert s.open_fraction == pytest.approx(Config.open_fraction)  # core's default
+    s.open_fraction = 0.4
+    assert pipeline_config(settings_config(s))[0].open_fraction == pytest.approx(0.4)
     from sportsreg.core.refine import RefineParams
     assert s.smoothness == pytest.approx(RefineParams().lam)  # core's default
     s.smoothness = 0.8

@@ -65,7 +65,8 @@ def test_register_writes_result_csv_and_plot(clip, tmp_path):
 
 
 @pytest.mark.parametrize("option, value, name", [("--beta", "nan", "beta"),
-                                                 ("--deviation-smooth", "-1", "deviation_smooth")])
+                                                 ("--deviation-smooth", "-1", "deviation_smooth"),
+                                                 ("--open-fraction", "0", "open_fraction")])
 def test_bad_parameter_is_named_and_nothing_is_written(clip, tmp_path, capsys, option, value,
                                                        name):
     folder, ref = clip
@@ -81,8 +82,9 @@ def test_stage3_and_stage4_options_reach_the_config():
     args = cli._parser(["register"]).parse_args(
         ["register", "--reference", "r.bvh", "--masks", "m", "--out", "o",
          "--smoothness", "0.3", "--deviation-smooth", "0", "--no-outside-chain",
-         "--no-retrieve-lost"])
+         "--no-retrieve-lost", "--open-begin", "--open-fraction", "0.4"])
     config = _config(args)
+    assert config.open_begin is True and config.open_fraction == pytest.approx(0.4)
     assert config.refine.lam == pytest.approx(0.3) and config.refine.deviation_smooth == 0.0
     assert config.chain_outside is False and config.retrieve_lost is False
     default = _config(cli._parser(["register"]).parse_args(

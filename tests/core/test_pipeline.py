@@ -192,6 +192,9 @@ def test_register_bad_input(case):
         Config(chain_outside="yes")
     with pytest.raises(InputError, match="retrieve_lost"):
         Config(retrieve_lost=1)
+    for v in (0.0, 1.5, float("nan")):
+        with pytest.raises(InputError, match="open_fraction"):
+            Config(open_fraction=v)
 
 
 def test_register_overhang_flags_frames_outside_the_reference(case):

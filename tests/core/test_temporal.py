@@ -217,7 +217,7 @@ def test_correspondence_matches_naive_on_band(seed):
     for kwargs in ({}, {"open_begin": True}, {"open_end": True, "open_fraction": 0.5},
                    {"open_begin": True, "open_end": True, "open_fraction": 1.0}):
         res = tp.correspondence(cost_fn_of(matrix), n_video, n_ref, k=2, beta=0.3, **kwargs)
-        reach = math.floor(kwargs.get("open_fraction", 0.25) * (n_ref - 1))
+        reach = math.floor(kwargs.get("open_fraction", 1.0) * (n_ref - 1))
         start_max = reach if kwargs.get("open_begin") else 0
         end_min = n_ref - 1 - reach if kwargs.get("open_end") else n_ref - 1
         band = tp.band_mask(n_video, n_ref, beta=0.3, start_max=start_max, end_min=end_min)
@@ -407,6 +407,22 @@ def test_start_outside_open_fraction_is_not_reached():
     assert res.start <= math.floor(0.25 * 299)
     res = tp.correspondence(cost_fn_of(matrix), 60, 300, open_begin=True, open_fraction=1.0)
     np.testing.assert_array_equal(res.C, c_true)
+
+
+def test_slope_prior_with_both_ends_open_anywhere_expects_a_real_rate():
+    # both ends free over the whole reference: the prior's rate is halfway
+    # between the shortest coverage the ends allow (none) and the longest (L),
+    # not 0, so where the cost cannot tell frames apart C keeps moving evenly
+    # instead of creeping a frame at a time and then jumping
+    rng = np.random.default_rng(9)
+    c_true = warp(60, 100, 220, wiggle=0.0)
+    matrix = warp_cost(c_true, 300, rng)
+    matrix[10:50] = 1.0                          # frames 10..49: no information
+    res = tp.correspondence(cost_fn_of(matrix), 60, 300, open_begin=True, open_end=True,
+                            open_fraction=1.0, slope_weight=0.1)
+    assert (res.start, res.end) == (100, 220)
+    steps = np.diff(res.C[9:51])
+    assert steps.max() - steps.min() <= 1, steps
 
 
 def test_recovers_warp_with_stays_when_video_is_longer():
