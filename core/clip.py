@@ -109,20 +109,23 @@ def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None,
                              f"({how}); at least 2 are needed: give a background plate or "
                              f"masks", source=getattr(frames, "source", None))
 
-    def fit(s, keep):
+    def fit(s, keep, last):
         enough(s, keep)
         if progress is not None:
             progress("camera", 0, 1)
+        # a camera that only draws the next round's prior gets one refit; the
+        # last, which the clip is registered under, all of fit_camera's
         return fit_camera(reference, s.masks[keep], fps=fps, config=config, rng=rng,
-                          segmented=True, **fixed)
+                          segmented=True, **fixed, **({} if last else {"refits": 1}))
 
+    n_rounds = 0 if plate is not None else rounds
     s, keep = seg(None)
-    f = None if camera is not None else fit(s, keep)
+    f = None if camera is not None else fit(s, keep, n_rounds == 0)
     prior_camera = None
-    for _ in range(0 if plate is not None else rounds):
+    for k in range(n_rounds):
         prior_camera = camera if camera is not None else f.camera
         s, keep = seg(reference_prior(reference, prior_camera, len(s.masks)) | s.masks)
         if camera is None:
-            f = fit(s, keep)
+            f = fit(s, keep, k == n_rounds - 1)
     enough(s, keep)
     return ClipMasks(s, keep, camera if camera is not None else f.camera, f, prior_camera)

@@ -791,8 +791,11 @@ def _stage4(reference, C, inside, cand_rot, cand_pos, valid, body, fps, config):
                       np.asarray(fin.boundaries_video) + a, fin.cost)
 
 
+_REFIT_SETTLED_DEG = 2.0  # a refit that turns the view less than this is final
+
+
 def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, elevation=None,
-               scale=None, offset=None, segmented=False):
+               scale=None, offset=None, segmented=False, refits=3):
     """Stage 1 for a video without a camera, with stage 2's help -> CameraFit.
 
     :func:`.camera_fit.estimate_camera` fits the view to the first frames and
@@ -803,27 +806,60 @@ def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, eleva
     (``sportsreg bench camera``, with step 4's parabola) this took the azimuth
     error from 8.8° to 3.6° on golf 64_06, whose golfer walks off after the
     finish (frames the coarse DTW had paired with the finish), and from
-    3.7-4.7° to 0.9-1.9° on the warped side views. It costs one run of
-    stage 2. The result's ``alternatives[0]`` keeps the camera before the
-    refit; its scores are those of ``estimate_camera``.
+    3.7-4.7° to 0.9-1.9° on the warped side views.
+
+    While a refit turns the view by ``_REFIT_SETTLED_DEG`` or more, stage 2
+    runs again under it and it is refitted again, up to ``refits`` times; the
+    camera kept is then the one under which stage 2 matched the frames inside
+    the reference at the least mean cost (the first camera included; a
+    golfer walking off after the finish costs about as much under any view).
+    A clip that starts far into the reference (kick 10_03, half-way) is
+    fitted first to the wrong postures, and each round's better C brings the
+    view nearer: −24.9° → −20.0 → −10.9 → −4.9°. Run to the end every time,
+    the rounds took 3 times as long on the bench, moved the azimuth of the
+    other cases by at most 2.8° (either way) and their scale by up to 1.6 %
+    (golf 64_02 +1.2 → +2.8 %); so a refit that turns the view by less than
+    ``_REFIT_SETTLED_DEG`` is final, as it was before the rounds, after one
+    run of stage 2. The result's
+    ``alternatives[0]`` keeps the camera before the refits; its scores are
+    those of ``estimate_camera``.
 
     reference : Motion (retargeted to the performer); masks : (T', H, W) bool;
     fps : the video's frame rate; azimuth, elevation, scale, offset: the
     user's fixed values, kept as given; segmented : the masks were segmented
-    from the video (see :func:`.camera_fit.estimate_camera`).
+    from the video (see :func:`.camera_fit.estimate_camera`); refits : int
+    >= 1.
     """
     config = config or Config()
     masks = check_masks(masks)
+    if not isinstance(refits, (int, np.integer)) or isinstance(refits, bool) or refits < 1:
+        raise InputError(f"refits must be a whole number >= 1, got {refits!r}")
     fixed = dict(azimuth=azimuth, elevation=elevation, scale=scale, offset=offset)
     body = Body.from_skeleton(reference.skeleton)
     fit = estimate_camera(masks, reference, body=body, fps=fps, rng=rng, segmented=segmented,
                           **fixed)
     if None not in fixed.values():
         return fit
-    C, inside, *_ = _stage2(reference, body, masks, fit.camera, config, rng, None)
-    camera = refit_camera(masks, reference, fit.camera, np.where(inside, C, np.nan),
-                          body=body, segmented=segmented, **fixed)
-    return dataclasses.replace(fit, camera=camera)
+
+    def matched(camera):  # -> (stage 2's mean cost inside the reference, C, NaN outside it)
+        C, inside, *_, cost, _ = _stage2(reference, body, masks, camera, config, rng, None)
+        return float(np.mean(cost[inside])), np.where(inside, C, np.nan)
+
+    camera = fit.camera
+    cost, C = matched(camera)
+    scored = [(cost, camera)]
+    for _ in range(refits):
+        new = refit_camera(masks, reference, camera, C, body=body, segmented=segmented,
+                           **fixed)
+        if abs((new.azimuth - camera.azimuth + 180.0) % 360.0 - 180.0) < _REFIT_SETTLED_DEG:
+            # the view has settled: the refit stands, unless an earlier camera matched better
+            if min(scored, key=lambda c: c[0])[1] is camera:
+                return dataclasses.replace(fit, camera=new)
+            break
+        camera = new
+        cost, C = matched(camera)
+        scored.append((cost, camera))
+    return dataclasses.replace(fit, camera=min(scored, key=lambda c: c[0])[1])
 
 
 def _stage3_passes(masks, ref_t, C2, inside, shift, scale, camera, body, config, rng, reverse,

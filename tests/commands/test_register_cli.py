@@ -266,6 +266,8 @@ def test_without_plate_or_camera_each_round_fits_the_camera_to_its_masks(clip, v
     # the frames topped by hands a segmentation loses)
     assert all(kw["elevation"] == 7.5 and "azimuth" not in kw for _, kw in fits.calls)
     assert all(kw["segmented"] is True for _, kw in fits.calls)
+    # the cameras that only draw a prior are refitted once; the last fully
+    assert [kw.get("refits") for _, kw in fits.calls] == [1, 1, None]
 
 
 def test_a_given_camera_draws_every_prior_and_nothing_is_fitted(clip, video, spies):

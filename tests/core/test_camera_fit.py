@@ -1,5 +1,6 @@
 """Stage 1 camera estimation on masks rendered by core (no Blender)."""
 
+import dataclasses
 import os
 from pathlib import Path
 
@@ -358,12 +359,13 @@ def test_fit_camera_refits_on_the_frames_stage2_matches_inside(monkeypatch):
     real = pipeline.refit_camera
 
     def spy(masks, reference, camera, matched, **kw):
-        seen.update(camera=camera, matched=matched, fixed=kw)
+        if "camera" not in seen:                      # the first round's
+            seen.update(camera=camera, matched=matched, fixed=kw)
         return real(masks, reference, camera, matched, **kw)
 
     monkeypatch.setattr(pipeline, "refit_camera", spy)
     fit = pipeline.fit_camera(ref, masks, fps=25.0, config=pipeline.Config(overhang=0.3),
-                              rng=0)
+                              rng=0, refits=1)
     first = estimate_camera(masks, ref, fps=25.0, rng=0)
     assert fit.alternatives[0].camera == first.camera == seen["camera"]
     walk = np.isnan(walk_matched)
@@ -379,6 +381,47 @@ def test_fit_camera_refits_on_the_frames_stage2_matches_inside(monkeypatch):
     fit = pipeline.fit_camera(ref, masks, fps=25.0, rng=0, azimuth=-90.0, elevation=5.0,
                               scale=100.0, offset=truth.offset)
     assert fit.camera == truth and not seen
+
+
+def _turned(cam, deg):
+    return Camera(cam.azimuth + deg, cam.elevation, cam.scale, cam.offset, cam.size)
+
+
+def test_fit_camera_keeps_the_camera_stage2_matches_best_over_its_rounds(monkeypatch):
+    # a refit that turns the view 25° away raises stage 2's cost: the camera
+    # before it stands; one that brings a wrong view back is kept
+    from sportsreg.core import pipeline
+    ref, truth, masks, _ = _walk_off_clip(-90.0, n_off=2)
+    first = estimate_camera(masks, ref, fps=25.0, rng=0).camera
+    calls = []
+
+    def away(masks, reference, camera, matched, **kw):
+        calls.append(camera)
+        return _turned(camera, 25.0)
+
+    monkeypatch.setattr(pipeline, "refit_camera", away)
+    fit = pipeline.fit_camera(ref, masks, fps=25.0, rng=0, refits=2)
+    assert len(calls) == 2 and calls[1].azimuth == pytest.approx(first.azimuth + 25.0)
+    assert fit.camera == first
+
+    def home(masks, reference, camera, matched, **kw):
+        return truth
+
+    monkeypatch.setattr(pipeline, "estimate_camera", lambda *a, **kw: dataclasses.replace(
+        estimate_camera(*a, **kw), camera=_turned(truth, 25.0)))
+    monkeypatch.setattr(pipeline, "refit_camera", home)
+    assert pipeline.fit_camera(ref, masks, fps=25.0, rng=0, refits=1).camera == truth
+    # a refit that turns the view by less than _REFIT_SETTLED_DEG is final:
+    # stage 2 ran once, under the first camera
+    runs = []
+    real_stage2 = pipeline._stage2
+    monkeypatch.setattr(pipeline, "_stage2", lambda *a: runs.append(a[3]) or real_stage2(*a))
+    monkeypatch.setattr(pipeline, "refit_camera", lambda m, r, camera, c, **kw: _turned(camera, 1.0))
+    fit = pipeline.fit_camera(ref, masks, fps=25.0, rng=0, refits=3)
+    assert len(runs) == 1 and fit.camera == _turned(runs[0], 1.0)
+    for bad in (0, 1.5, True):
+        with pytest.raises(InputError, match="refits"):
+            pipeline.fit_camera(ref, masks, fps=25.0, rng=0, refits=bad)
 
 
 def test_refit_bad_input_names_the_frame_or_parameter():
