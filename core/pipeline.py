@@ -810,17 +810,19 @@ def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, eleva
 
     While a refit turns the view by ``_REFIT_SETTLED_DEG`` or more, stage 2
     runs again under it and it is refitted again, up to ``refits`` times; the
-    camera kept is then the one under which stage 2 matched the frames inside
-    the reference at the least mean cost (the first camera included; a
-    golfer walking off after the finish costs about as much under any view).
-    A clip that starts far into the reference (kick 10_03, half-way) is
-    fitted first to the wrong postures, and each round's better C brings the
-    view nearer: −24.9° → −20.0 → −10.9 → −4.9°. Run to the end every time,
-    the rounds took 3 times as long on the bench, moved the azimuth of the
-    other cases by at most 2.8° (either way) and their scale by up to 1.6 %
-    (golf 64_02 +1.2 → +2.8 %); so a refit that turns the view by less than
+    refit kept is then the one under which stage 2 matched the frames inside
+    the reference at the least mean cost (a golfer walking off after the
+    finish costs about as much under any view). A clip that starts far into
+    the reference (kick 10_03, half-way) is fitted first to the wrong
+    postures, and each round's better C brings the view nearer: −24.9° →
+    −20.0 → −10.9 → −4.9°. Run to the end every time, the rounds took 3
+    times as long on the bench, moved the azimuth of the other cases by at
+    most 2.8° (either way) and their scale by up to 1.6 % (golf 64_02 +1.2 →
+    +2.8 %); so a refit that turns the view by less than
     ``_REFIT_SETTLED_DEG`` is final, as it was before the rounds, after one
-    run of stage 2. The result's
+    run of stage 2. The first camera is not a contender: its cost is as low
+    as a refit's within 1-2 % either way (golf side view without a plate:
+    +5.6° scored below the refit's +3.4°). The result's
     ``alternatives[0]`` keeps the camera before the refits; its scores are
     those of ``estimate_camera``.
 
@@ -846,14 +848,16 @@ def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, eleva
         return float(np.mean(cost[inside])), np.where(inside, C, np.nan)
 
     camera = fit.camera
-    cost, C = matched(camera)
-    scored = [(cost, camera)]
-    for _ in range(refits):
+    C = matched(camera)[1]
+    scored = []                                   # (cost, camera) of the refits
+    for k in range(refits):
         new = refit_camera(masks, reference, camera, C, body=body, segmented=segmented,
                            **fixed)
-        if abs((new.azimuth - camera.azimuth + 180.0) % 360.0 - 180.0) < _REFIT_SETTLED_DEG:
-            # the view has settled: the refit stands, unless an earlier camera matched better
-            if min(scored, key=lambda c: c[0])[1] is camera:
+        settled = abs((new.azimuth - camera.azimuth + 180.0) % 360.0
+                      - 180.0) < _REFIT_SETTLED_DEG
+        if settled or (k == refits - 1 and not scored):
+            # the refit stands, unless an earlier refit matched better
+            if not scored or min(scored, key=lambda c: c[0])[1] is camera:
                 return dataclasses.replace(fit, camera=new)
             break
         camera = new

@@ -387,36 +387,35 @@ def _turned(cam, deg):
     return Camera(cam.azimuth + deg, cam.elevation, cam.scale, cam.offset, cam.size)
 
 
-def test_fit_camera_keeps_the_camera_stage2_matches_best_over_its_rounds(monkeypatch):
-    # a refit that turns the view 25° away raises stage 2's cost: the camera
-    # before it stands; one that brings a wrong view back is kept
+def test_fit_camera_keeps_the_refit_stage2_matches_best_over_its_rounds(monkeypatch):
     from sportsreg.core import pipeline
     ref, truth, masks, _ = _walk_off_clip(-90.0, n_off=2)
-    first = estimate_camera(masks, ref, fps=25.0, rng=0).camera
-    calls = []
-
-    def away(masks, reference, camera, matched, **kw):
-        calls.append(camera)
-        return _turned(camera, 25.0)
-
-    monkeypatch.setattr(pipeline, "refit_camera", away)
-    fit = pipeline.fit_camera(ref, masks, fps=25.0, rng=0, refits=2)
-    assert len(calls) == 2 and calls[1].azimuth == pytest.approx(first.azimuth + 25.0)
-    assert fit.camera == first
-
-    def home(masks, reference, camera, matched, **kw):
-        return truth
-
-    monkeypatch.setattr(pipeline, "estimate_camera", lambda *a, **kw: dataclasses.replace(
-        estimate_camera(*a, **kw), camera=_turned(truth, 25.0)))
-    monkeypatch.setattr(pipeline, "refit_camera", home)
-    assert pipeline.fit_camera(ref, masks, fps=25.0, rng=0, refits=1).camera == truth
-    # a refit that turns the view by less than _REFIT_SETTLED_DEG is final:
-    # stage 2 ran once, under the first camera
     runs = []
     real_stage2 = pipeline._stage2
     monkeypatch.setattr(pipeline, "_stage2", lambda *a: runs.append(a[3]) or real_stage2(*a))
-    monkeypatch.setattr(pipeline, "refit_camera", lambda m, r, camera, c, **kw: _turned(camera, 1.0))
+    monkeypatch.setattr(pipeline, "estimate_camera", lambda *a, **kw: dataclasses.replace(
+        estimate_camera(*a, **kw), camera=_turned(truth, 25.0)))
+    # each refit turns the view by 15° or more, so every one is matched by
+    # stage 2 in its turn: the one under the true view matches best
+    answers = [truth, _turned(truth, 15.0), _turned(truth, 30.0)]
+    calls = []
+
+    def refit(masks, reference, camera, matched, **kw):
+        calls.append(camera)
+        return answers[len(calls) - 1]
+
+    monkeypatch.setattr(pipeline, "refit_camera", refit)
+    fit = pipeline.fit_camera(ref, masks, fps=25.0, rng=0, refits=3)
+    assert calls == [_turned(truth, 25.0)] + answers[:2] and runs == calls + answers[2:]
+    assert fit.camera == truth
+    # one round: the refit is final, with no run of stage 2 to score it
+    runs.clear(), calls.clear()
+    assert pipeline.fit_camera(ref, masks, fps=25.0, rng=0, refits=1).camera == truth
+    assert len(runs) == 1
+    # a refit that turns the view by less than _REFIT_SETTLED_DEG is final
+    runs.clear()
+    monkeypatch.setattr(pipeline, "refit_camera",
+                        lambda m, r, camera, c, **kw: _turned(camera, 1.0))
     fit = pipeline.fit_camera(ref, masks, fps=25.0, rng=0, refits=3)
     assert len(runs) == 1 and fit.camera == _turned(runs[0], 1.0)
     for bad in (0, 1.5, True):
