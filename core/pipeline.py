@@ -41,7 +41,7 @@ from . import silhouette as sil
 from . import temporal
 from .body import Body
 from .camera import Camera
-from .camera_fit import estimate_camera, refit_camera
+from .camera_fit import _wrap, estimate_camera, refit_camera
 from .candidates import PRESETS, BPParams, frame_candidates
 from .errors import InputError
 from .framecost import FrameCost
@@ -849,21 +849,21 @@ def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, eleva
 
     camera = fit.camera
     C = matched(camera)[1]
-    scored = []                                   # (cost, camera) of the refits
+    best = None                           # (cost, camera): the refit stage 2 matched best
     for k in range(refits):
         new = refit_camera(masks, reference, camera, C, body=body, segmented=segmented,
                            **fixed)
-        settled = abs((new.azimuth - camera.azimuth + 180.0) % 360.0
-                      - 180.0) < _REFIT_SETTLED_DEG
-        if settled or (k == refits - 1 and not scored):
+        settled = abs(_wrap(new.azimuth - camera.azimuth)) < _REFIT_SETTLED_DEG
+        if settled or (k == refits - 1 and best is None):
             # the refit stands, unless an earlier refit matched better
-            if not scored or min(scored, key=lambda c: c[0])[1] is camera:
-                return dataclasses.replace(fit, camera=new)
+            if best is None or best[1] is camera:
+                best = (None, new)
             break
         camera = new
         cost, C = matched(camera)
-        scored.append((cost, camera))
-    return dataclasses.replace(fit, camera=min(scored, key=lambda c: c[0])[1])
+        if best is None or cost < best[0]:
+            best = (cost, camera)
+    return dataclasses.replace(fit, camera=best[1])
 
 
 def _stage3_passes(masks, ref_t, C2, inside, shift, scale, camera, body, config, rng, reverse,
