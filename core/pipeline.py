@@ -65,7 +65,12 @@ class Config:
         paper: where silhouettes cannot tell reference frames apart (address,
         top of the backswing) eq. 6 alone creeps a frame at a time and then
         jumps; on the bench the prior cut the C error of the warped cases by
-        half or more, and it changed the real takes' by under 2 frames.
+        half or more, and it changed the real takes' by under 2 frames. 0.2
+        rather than 0.1: a ±20° deviation also looks like a moment earlier,
+        and the stronger prior took the warped cases' C from 7.1-9.5 to
+        5.9-6.6 frames (0.3 moved the side view's boundaries from 2.0 to 4.0
+        frames). With an open end the rate it expects is the one the pass
+        before found.
     open_begin, open_end : the clip may start / end inside the reference (§10).
     open_fraction : part of the reference an open begin or end may fall in
         (temporal.correspondence). Default 1, anywhere: kick 10_03 starts at
@@ -104,7 +109,7 @@ class Config:
     open_end: bool = False
     open_fraction: float = 1.0
     overhang: float = 0.0
-    slope_weight: float = 0.1
+    slope_weight: float = 0.2
     yaw_range_deg: float = 0.0
     translation_px: float = 30.0
     work_height: int = 80
@@ -257,11 +262,15 @@ def _stage2(reference, body, masks, camera, config, rng, progress):
     video_small = _downsample(masks, wcam.size)
     pivot = reference.root[0].copy()
 
-    def dp(cost):
+    def dp(cost, found=None):
+        # with an open end the clip's rate is not known until a pass has
+        # found where it starts and ends: the later passes' slope prior
+        # expects the rate the one before found
+        rate = found.rate if found is not None and (config.open_begin or config.open_end) else None
         return temporal.correspondence(cost, n_video, n_ref, k=config.k, beta=config.beta,
                                        open_begin=config.open_begin, open_end=config.open_end,
                                        open_fraction=config.open_fraction,
-                                       slope_weight=config.slope_weight,
+                                       slope_weight=config.slope_weight, rate=rate,
                                        overhang=config.overhang)
 
     # pass 1: each pair's silhouettes brought together by their centroids (the
@@ -292,7 +301,7 @@ def _stage2(reference, body, masks, camera, config, rng, progress):
             reference = transform_reference(reference, yaw, pivot)
             ref_masks, anchor = _reference_masks(body, reference, wcam)
             cost = FrameCost(ref_masks, anchor, video_small, factor=factor)
-            corr = dp(lambda tv, tr: cost(tv, tr, cost.centroid_shift(tv, tr)))
+            corr = dp(lambda tv, tr: cost(tv, tr, cost.centroid_shift(tv, tr)), corr)
     if progress:
         progress("stage2", 2, 4)
     # per-frame translation and scale, sampled at the matched pairs (yaw is global)
@@ -318,7 +327,7 @@ def _stage2(reference, body, masks, camera, config, rng, progress):
     def cost_t(t_video, t_ref):
         return cost(t_video, t_ref, full[t_video])
 
-    corr = dp(cost_t)
+    corr = dp(cost_t, corr)
     if progress:
         progress("stage2", 4, 4)
     return corr.C, corr.inside, yaw, shift, scale, corr.frame_cost, reference

@@ -591,6 +591,14 @@ class Correspondence:
         return out
 
     @property
+    def rate(self):
+        """Mean step of C over the frames inside the reference, reference frames per video frame."""
+        tv = np.flatnonzero(self.inside)
+        if tv.size < 2:
+            return None
+        return float(self.C[tv[-1]] - self.C[tv[0]]) / float(tv[-1] - tv[0]) or None
+
+    @property
     def band(self):
         """(T', T) ndarray of bool: the searched cells (built on each access)."""
         return _span_mask(self.band_span, self.n_ref)
@@ -605,7 +613,7 @@ class Correspondence:
 
 def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
                    open_end=False, open_fraction=1.0, allow_stay=None, slope_weight=0.0,
-                   overhang=0.0, batch_size=65536):
+                   rate=None, overhang=0.0, batch_size=65536):
     """Temporal correspondence C of §5 (eqs. 5–6), costs evaluated on the band only.
 
     Parameters
@@ -639,6 +647,11 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
         the same whatever the units of ``cost_fn``. 0 is the paper's eq. 6
         (and its O(T' band) sliding minimum); above 0 each row costs
         O(band w).
+    rate : float, > 0, optional
+        The rate of C the slope prior expects, reference frames per video
+        frame. Default: the clip's mean rate, L / (T' - 1) between fixed
+        ends; with open ends, halfway between the shortest and the longest
+        coverage the ends allow (a pass that has found the ends can say).
     overhang : float, in [0, 1)
         Part of the clip that may lie before the reference's first frame and
         (as much again) after its last: a performer still at address before
@@ -670,6 +683,8 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
     open_fraction = _number("open_fraction", open_fraction, above=0.0, maximum=1.0)
     batch_size = _count("batch_size", batch_size, 1)
     slope_weight = _number("slope_weight", slope_weight, minimum=0.0)
+    if rate is not None:
+        rate = _number("rate", rate, above=0.0)
     overhang = _number("overhang", overhang, minimum=0.0)
     if overhang >= 1.0:
         raise InputError(f"overhang must be below 1 (a fraction of the clip), got {overhang:g}")
@@ -724,9 +739,10 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
     step_cost = None
     if slope_weight > 0:
         row_min = np.minimum.reduceat(values, _span_offsets(span)[:-1])
-        # the mean rate of the clip; with open ends, halfway between the
-        # shortest and the longest coverage the ends allow
-        slope = 0.5 * (big_l + max(end_min - start_max, 0)) / (n_video - 1 - 0.5 * (lead + trail))
+        slope = rate
+        if slope is None:
+            slope = (0.5 * (big_l + max(end_min - start_max, 0))
+                     / (n_video - 1 - 0.5 * (lead + trail)))
         step_cost = relative_step_costs(w, slope, slope_weight, row_min)
     big_d, back = _accumulate(span, values, w, start_max, allow_stay, step_cost, **ends)
     try:

@@ -121,7 +121,7 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
     beta: FloatProperty(name="β", default=0.2, min=0.01, max=1.0, subtype="FACTOR",
                         description="Band of the temporal DP, as a fraction of L")
     slope_weight: FloatProperty(
-        name="Rate Prior", default=0.1, min=0.0, soft_max=1.0,
+        name="Rate Prior", default=0.2, min=0.0, soft_max=1.0,
         description="Stage 2: how strongly the correspondence keeps to the clip's mean rate "
                     "where the silhouettes cannot tell frames apart (0: the paper's DP)")
     candidates: IntProperty(name="Candidates", default=30, min=1, soft_max=100,

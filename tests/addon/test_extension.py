@@ -98,6 +98,9 @@ def test_settings_become_the_pipelines_config(addon):
     assert config.refine.alpha_deg == pytest.approx(120.0)
     from sportsreg.core.pipeline import Config
     assert s.open_fraction == pytest.approx(Config.open_fraction)  # core's default
+    assert s.slope_weight == pytest.approx(Config.slope_weight)
+    s.slope_weight = 0.35
+    assert pipeline_config(settings_config(s))[0].slope_weight == pytest.approx(0.35)
     s.open_fraction = 0.4
     assert pipeline_config(settings_config(s))[0].open_fraction == pytest.approx(0.4)
     from sportsreg.core.refine import RefineParams

@@ -145,6 +145,37 @@ def test_register_correspondence(case, result):
     assert np.all(np.diff(r.boundaries_video) > 0)
 
 
+
+@pytest.mark.parametrize("open_end", [False, True])
+def test_stage2_expects_the_rate_its_first_pass_found_once_an_end_is_open(
+        case, monkeypatch, open_end):
+    # the clip is the first 8 of the 12 frames: an open end must be found, and
+    # until it is, the ends alone cannot say the clip's rate; the later passes
+    # take it from the pass before. With fixed ends the rate is known: none passed.
+    from sportsreg.core import pipeline, temporal
+    ref, masks, cam = case
+    calls = []
+    real = temporal.correspondence
+
+    def spy(*a, **k):
+        res = real(*a, **k)
+        calls.append((k.get("rate"), res.rate))
+        return res
+
+    monkeypatch.setattr(temporal, "correspondence", spy)
+    config = Config(preset="fast", bp=SMALL, workers=1, open_end=open_end)
+    clip = masks[:8] if open_end else masks
+    C, inside, *_ = pipeline._stage2(ref, Body.from_skeleton(ref.skeleton), clip, cam,
+                                     config, 0, None)
+    assert len(calls) >= 2
+    asked = [r for r, _ in calls]
+    if open_end:
+        assert asked[0] is None
+        assert asked[1:] == [found for _, found in calls[:-1]]
+        assert abs(C[-1] - 28) <= 3 and np.abs(C - 4 * np.arange(8)).mean() <= 3, C
+    else:
+        assert asked == [None] * len(calls)
+
 def _same(a, b):
     for f in fields(Registration):
         if f.name in ("seconds", "body", "camera", "reference"):

@@ -425,6 +425,30 @@ def test_slope_prior_with_both_ends_open_anywhere_expects_a_real_rate():
     assert steps.max() - steps.min() <= 1, steps
 
 
+
+def test_slope_prior_expects_the_rate_it_is_given_and_correspondence_reports_it():
+    # the clip covers reference frames 100..220 (2.03 a frame) and its last 20
+    # frames tell nothing: with an open end, C goes on there at the rate the
+    # prior expects. The ends alone suggest 2.53 (half the reference over the
+    # clip), which overshoots the end; the rate a pass measured does not.
+    rng = np.random.default_rng(4)
+    c_true = warp(60, 100, 220, wiggle=0.0)
+    matrix = warp_cost(c_true, 300, rng)
+    matrix[40:] = 1.0
+    kwargs = dict(open_begin=True, open_end=True, slope_weight=0.2)
+    guessed = tp.correspondence(cost_fn_of(matrix), 60, 300, **kwargs)
+    told = tp.correspondence(cost_fn_of(matrix), 60, 300, rate=120 / 59, **kwargs)
+    np.testing.assert_array_equal(told.C[:40], guessed.C[:40])
+    assert abs(told.end - 220) <= 2, told.end
+    assert guessed.end - 220 >= 10, guessed.end
+    assert told.rate == pytest.approx((told.end - told.start) / 59)
+    # the frames held at an end (overhang) are not part of the rate
+    held = tp.correspondence(cost_fn_of(warp_cost(np.r_[[0] * 5, c_true - 100], 300, rng)),
+                             65, 300, overhang=0.2, open_end=True)
+    first = int(np.argmax(held.inside))
+    assert first >= 4
+    assert held.rate == pytest.approx((held.end - held.C[first]) / (64 - first))
+
 def test_recovers_warp_with_stays_when_video_is_longer():
     rng = np.random.default_rng(5)
     n_video, n_ref = 90, 40
@@ -734,6 +758,8 @@ def zero_cost(a, b):
     ({"open_end": "yes"}, "open_end"),
     ({"slope_weight": -0.1}, "slope_weight"),
     ({"slope_weight": float("nan")}, "slope_weight"),
+    ({"slope_weight": 0.1, "rate": 0.0}, "rate"),
+    ({"slope_weight": 0.1, "rate": float("nan")}, "rate"),
     ({"overhang": 1.0}, "overhang"),
     ({"overhang": -0.1}, "overhang"),
 ])
