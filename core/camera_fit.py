@@ -113,14 +113,14 @@ most 1.4° and scale error -1.0 to -2.2 % on the same take, at most 11.5° and
 -3.0 % across takes. About 2-5 s an estimate on the shared 2-core machine
 before step 4, which adds about 5 s (24 pairs, about 85 views scored).
 
-On the bench's cases (``sportsreg bench camera``, Blender renders, steps 1-5)
-the azimuth is within 5° and the scale within 3 % on every case that starts
-as the reference does from the true masks, but for the 59-joint retarget
-(another skeleton, turned 110°: +2.5° from its facing, scale +5.4 %). From
-masks segmented from the video with the plate, the pitch's azimuth is 7° off
-(its elevation 4° where the true masks' is 12.5° off: side on, a performer
-deviating all along leaves the two trading) and kick 10_02's 5.5°, and the
-scale of the deviated pitch and Taichi-length cases 3.6 and 5.0 % low.
+On the bench's cases (``sportsreg bench camera``, Blender renders, steps 1-5;
+the README has the figures) the azimuth comes within 5° and the scale within
+3 % on most cases that face as the reference does. The misses are within
+about 2° or 2 % of the targets: kick 10_02's azimuth (and, from segmented
+masks, the pitch's), and the scale of the deviated pitch and Taichi-length
+cases (lower still from segmented masks). They move by that much with how
+stage 2 pairs the frames. The 59-joint retarget (another skeleton,
+turned 110°) is outside its assumptions.
 """
 
 import warnings
