@@ -592,7 +592,8 @@ class Correspondence:
 
     @property
     def rate(self):
-        """Mean step of C over the frames inside the reference, reference frames per video frame."""
+        """Mean step of C over the frames inside the reference (reference frames per video
+        frame), or None when fewer than two frames are inside or C does not move there."""
         tv = np.flatnonzero(self.inside)
         if tv.size < 2:
             return None

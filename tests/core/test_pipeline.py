@@ -145,7 +145,6 @@ def test_register_correspondence(case, result):
     assert np.all(np.diff(r.boundaries_video) > 0)
 
 
-
 @pytest.mark.parametrize("open_end", [False, True])
 def test_stage2_expects_the_rate_its_first_pass_found_once_an_end_is_open(
         case, monkeypatch, open_end):
@@ -175,6 +174,7 @@ def test_stage2_expects_the_rate_its_first_pass_found_once_an_end_is_open(
         assert abs(C[-1] - 28) <= 3 and np.abs(C - 4 * np.arange(8)).mean() <= 3, C
     else:
         assert asked == [None] * len(calls)
+
 
 def _same(a, b):
     for f in fields(Registration):

@@ -425,7 +425,6 @@ def test_slope_prior_with_both_ends_open_anywhere_expects_a_real_rate():
     assert steps.max() - steps.min() <= 1, steps
 
 
-
 def test_slope_prior_expects_the_rate_it_is_given_and_correspondence_reports_it():
     # the clip covers reference frames 100..220 (2.03 a frame) and its last 20
     # frames tell nothing: with an open end, C goes on there at the rate the
@@ -448,6 +447,7 @@ def test_slope_prior_expects_the_rate_it_is_given_and_correspondence_reports_it(
     first = int(np.argmax(held.inside))
     assert first >= 4
     assert held.rate == pytest.approx((held.end - held.C[first]) / (64 - first))
+
 
 def test_recovers_warp_with_stays_when_video_is_longer():
     rng = np.random.default_rng(5)
