@@ -107,7 +107,14 @@ def _distance_to(edges):
     """(H, W) bool edges -> (H, W) float32 distance of each pixel to the nearest edge."""
     if not edges.any():
         return np.full(edges.shape, float(max(edges.shape)), dtype=np.float32)
-    return cv2.distanceTransform((~edges).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    d = cv2.distanceTransform((~edges).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    # OpenCV's exact transform comes out a few 1e-6 px either way from one call
+    # to the next (OpenCV 4.11), which made runs with one seed differ; the
+    # square of an exact distance is a whole number of pixels², so rounding it
+    # there gives the same exact distance every time
+    np.multiply(d, d, out=d)
+    np.rint(d, out=d)
+    return np.sqrt(d, out=d)
 
 
 @dataclass(frozen=True, eq=False)

@@ -91,6 +91,22 @@ def test_mask_edges_on_a_square():
     np.testing.assert_array_equal(sil.mask_edges(block), want)
 
 
+
+def test_edge_distance_is_exact_and_the_same_every_call():
+    # OpenCV's exact transform varies by a few 1e-6 px between calls; the maps
+    # d_S reads must be the exact Euclidean distance, every time, or one seed
+    # gives two results
+    from scipy import ndimage
+    rng = np.random.default_rng(5)
+    for shape in ((80, 107), (240, 320)):
+        edges = np.zeros(shape, bool)
+        edges[rng.integers(0, shape[0], 80), rng.integers(0, shape[1], 80)] = True
+        exact = ndimage.distance_transform_edt(~edges).astype(np.float32)
+        for _ in range(20):
+            np.testing.assert_array_equal(sil._distance_to(edges), exact)
+    # no edge at all: every pixel is as far as the image is long
+    np.testing.assert_array_equal(sil._distance_to(np.zeros((4, 6), bool)), 6.0)
+
 def _blob(size=(80, 60)):
     return sil.render_mask([[[30.0, 20.0], [50.0, 40.0]], [[25.0, 40.0], [45.0, 25.0]]],
                            [6.0, 4.0], size)
