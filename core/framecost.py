@@ -14,11 +14,19 @@ position is then a few hundred look-ups:
 * chamfer: the mean of both directed mean edge distances, as in d_S.
 """
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from . import silhouette as sil
+from .checks import whole_number
 
 __all__ = ["FrameCost"]
+
+# points looked up per batch of pairs: a batch's temporaries stay a few tens of
+# MB however many pairs a call asks for (65536 pairs of a thousand points each
+# made them half a GB apiece)
+_BATCH_POINTS = 1 << 21
 
 
 def _points(mask, count):
@@ -55,10 +63,15 @@ class FrameCost:
     chamfer_weight : γ of d_S.
     max_points : most points kept per silhouette (all of them, at the usual
         working resolution).
+    threads : batches of pairs evaluated at once. numpy lets go of the GIL
+        in the look-ups and the arithmetic, so two threads on two cores take
+        about half the time; every pair is computed on its own, so the
+        result does not depend on `threads`.
     """
 
     def __init__(self, ref_masks, ref_anchor, video_masks, *, factor=1.0, chamfer_weight=0.05,
-                 max_points=1500):
+                 max_points=1500, threads=1):
+        self.threads = whole_number("threads", threads, 1)
         self.factor = float(factor)
         self.gamma = float(chamfer_weight)
         self.h, self.w = video_masks.shape[1:]
@@ -85,6 +98,8 @@ class FrameCost:
             len(video_masks), -1)
         self.ref_dt = np.stack([sil._distance_to(e) for e in ref_edges]).reshape(
             len(ref_masks), -1)
+        per_pair = self.ref_fg.shape[1] + self.ref_edge.shape[1] + self.vid_edge.shape[1]
+        self._batch = max(1, _BATCH_POINTS // per_pair)
 
     def centroid_shift(self, t_video, t_ref):
         """(N, 3) params (dx, dy, 0) that move each reference silhouette's centroid
@@ -113,6 +128,23 @@ class FrameCost:
             params = np.asarray(params, np.float32).reshape(n, -1)
             shift = params[:, :2] * self.factor
             s = np.exp(params[:, 2])
+        out = np.empty(n, np.float32)
+
+        def batch(a):
+            b = min(a + self._batch, n)
+            out[a:b] = self._pairs(tv[a:b], tr[a:b], shift[a:b], s[a:b])
+
+        starts = range(0, n, self._batch)
+        if self.threads > 1 and len(starts) > 1:
+            with ThreadPoolExecutor(min(self.threads, len(starts))) as pool:
+                list(pool.map(batch, starts))
+        else:
+            for a in starts:
+                batch(a)
+        return out
+
+    def _pairs(self, tv, tr, shift, s):
+        """:meth:`__call__` on (N,) pairs, (N, 2) shifts at the working resolution, (N,) scales."""
         c = self.anchor[tr][:, None, :]
         fg = (self.ref_fg[tr] - c) * s[:, None, None] + c + shift[:, None, :]
         inter = np.sum(self._look(self.vid_fg, tv, fg) * self.ref_fg_w[tr], 1) * s * s

@@ -87,7 +87,8 @@ class Config:
     work_height : image height at which stage 2 compares silhouettes.
     chunk : video frames per stage 3 work unit; the previous-frame fallback
         (§10) works inside a chunk, so results do not depend on `workers`.
-    workers : processes for stage 3 (0: all cores).
+    workers : processes for stage 3, and threads for stage 2's costs (0: all
+        cores).
     boundaries : the user's reference segment boundaries (None: detect).
     chain_outside : stage 3 again on the frames flagged outside the reference
         (overhang), chained outward from the move (:func:`chain_outside`),
@@ -261,6 +262,9 @@ def _stage2(reference, body, masks, camera, config, rng, progress):
     wcam = _work_camera(camera, factor)
     video_small = _downsample(masks, wcam.size)
     pivot = reference.root[0].copy()
+    # threads, not processes: the cost's tables are large and shared, and a
+    # thread is as welcome inside Blender
+    threads = config.workers or os.cpu_count() or 1
 
     def dp(cost, found=None):
         # with an open end the clip's rate is not known until a pass has
@@ -276,7 +280,7 @@ def _stage2(reference, body, masks, camera, config, rng, progress):
     # pass 1: each pair's silhouettes brought together by their centroids (the
     # performer need not stand where the reference's root is)
     ref_masks, anchor = _reference_masks(body, reference, wcam)
-    cost = FrameCost(ref_masks, anchor, video_small, factor=factor)
+    cost = FrameCost(ref_masks, anchor, video_small, factor=factor, threads=threads)
     corr = dp(lambda tv, tr: cost(tv, tr, cost.centroid_shift(tv, tr)))
     if progress:
         progress("stage2", 1, 4)
@@ -293,14 +297,14 @@ def _stage2(reference, body, masks, camera, config, rng, progress):
                 continue
             turned = transform_reference(reference.frames(corr.C[pick]), y, pivot)
             m, a = _reference_masks(body, turned, wcam)
-            c = FrameCost(m, a, video_small[pick], factor=factor)
+            c = FrameCost(m, a, video_small[pick], factor=factor, threads=threads)
             score = np.mean(c(own, own, c.centroid_shift(own, own)))
             best = min(best, (score, float(y)))
         yaw = best[1]
         if yaw != 0.0:
             reference = transform_reference(reference, yaw, pivot)
             ref_masks, anchor = _reference_masks(body, reference, wcam)
-            cost = FrameCost(ref_masks, anchor, video_small, factor=factor)
+            cost = FrameCost(ref_masks, anchor, video_small, factor=factor, threads=threads)
             corr = dp(lambda tv, tr: cost(tv, tr, cost.centroid_shift(tv, tr)), corr)
     if progress:
         progress("stage2", 2, 4)

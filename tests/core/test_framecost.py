@@ -9,6 +9,7 @@ from sportsreg.core import silhouette as sil
 from sportsreg.core.body import Body
 from sportsreg.core.bvh import read_bvh
 from sportsreg.core.camera import Camera
+from sportsreg.core.errors import InputError
 from sportsreg.core.framecost import FrameCost
 
 REPO = Path(__file__).resolve().parents[2]
@@ -98,3 +99,35 @@ def test_known_scale_is_recovered(golf):
                   for v in logs])
     assert np.all(d[3] < d[1])
     assert np.mean(np.argmin(d, axis=0) == 3) >= 0.8
+
+
+def test_batches_and_threads_give_each_pair_its_own_cost(golf, monkeypatch):
+    # a call of many pairs is cut into batches, run on threads: every pair
+    # costs what it costs asked alone (to float32 rounding: numpy's sums
+    # may group differently), and the threads change nothing at all
+    from sportsreg.core import framecost
+    _, _, _, masks, anchor = golf
+    rng = np.random.default_rng(3)
+    n = 200
+    tv, tr = rng.integers(0, len(masks), n), rng.integers(0, len(masks), n)
+    params = np.column_stack([rng.normal(0, 5, (n, 2)), rng.normal(0, 0.05, n)])
+    params[:3, :2] = 1e4                                       # far off the image
+    alone = np.array([FrameCost(masks, anchor, masks)(tv[[i]], tr[[i]], params[[i]])[0]
+                      for i in range(n)])
+    monkeypatch.setattr(framecost, "_BATCH_POINTS", 7000)     # a few pairs a batch
+    got = {}
+    for threads in (1, 2, 3):
+        cost = FrameCost(masks, anchor, masks, threads=threads)
+        assert 1 < cost._batch < n
+        got[threads] = cost(tv, tr, params)
+        assert got[threads].dtype == np.float32
+        np.testing.assert_allclose(got[threads], alone, rtol=1e-6)
+    np.testing.assert_array_equal(got[2], got[1])
+    np.testing.assert_array_equal(got[3], got[1])
+
+
+@pytest.mark.parametrize("threads", [0, 1.5, True, "two"])
+def test_bad_thread_count_is_named(golf, threads):
+    _, _, _, masks, anchor = golf
+    with pytest.raises(InputError, match="threads"):
+        FrameCost(masks, anchor, masks, threads=threads)
