@@ -90,7 +90,8 @@ def add_arguments(p):
                     help=f"s.d. of the smoothing over time of each part's deviation from the "
                          f"expert, after selection (0: none; {rf.deviation_smooth:g})")
     st.add_argument("--seed", type=int, default=0)
-    st.add_argument("--workers", type=int, default=0, help="stage 3 processes (0: all cores)")
+    st.add_argument("--workers", type=int, default=0,
+                    help="stage 3 processes, and stage 2 threads (0: all cores)")
     st.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

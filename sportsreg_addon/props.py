@@ -137,8 +137,8 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
     seed: IntProperty(name="Seed", default=0, min=0, description="Random seed")
     workers: IntProperty(
         name="Workers", default=1, min=0, soft_max=16,
-        description="Processes for stage 3 (0: one per core). Each is a fork of Blender; "
-                    "1 runs inside this one")
+        description="Processes for stage 3, and threads for stage 2 (0: one per core). "
+                    "Each process is a fork of Blender; 1 runs inside this one")
     open_ends: BoolProperty(name="Open Ends", default=False,
                             description="The clip may start or stop off the reference")
     open_fraction: FloatProperty(
