@@ -264,7 +264,7 @@ def _stage2(reference, body, masks, camera, config, rng, progress):
     pivot = reference.root[0].copy()
     # threads, not processes: the cost's tables are large and shared, and a
     # thread is as welcome inside Blender
-    threads = config.workers or os.cpu_count() or 1
+    threads = _cores(config.workers)
 
     def dp(cost, found=None):
         # with an open end the clip's rate is not known until a pass has
@@ -388,12 +388,17 @@ def stage3(masks, postures, camera, body, params, *, seed, workers=0, chunk=8, r
     return _run_stage3(jobs, _processes(workers), progress, chunk, n_video, pool=pool)
 
 
+def _cores(workers):
+    """`workers` as a count: 0 is one per core."""
+    return workers or os.cpu_count() or 1
+
+
 def _processes(workers):
     """Worker processes for stage 3: `workers`, 0 for one per core; 1 inside Blender."""
     if "bpy" in sys.modules:
         # inside Blender sys.executable is Blender itself: no worker processes
         return 1
-    return workers or os.cpu_count() or 1
+    return _cores(workers)
 
 
 def _run_stage3(jobs, workers, progress, chunk, n_video, work=None, pool=None):
