@@ -81,18 +81,97 @@ def render_crop(ends, radius, size):
         return np.zeros((0, 0), dtype=bool), (0, 0, 0, 0)
     bx0, by0 = min(s[3] for s in spans), min(s[4] for s in spans)
     bx1, by1 = max(s[5] for s in spans) + 1, max(s[6] for s in spans) + 1
+    if len(spans) >= _ROW_SPANS_FROM:
+        return _render_rows(spans, (bx0, by0, bx1, by1)), (bx0, by0, bx1, by1)
     out = np.zeros((by1 - by0, bx1 - bx0), dtype=bool)
     for a, b, r, x0, y0, x1, y1 in spans:
         xs = np.arange(x0, x1 + 1, dtype=float)
         ys = np.arange(y0, y1 + 1, dtype=float)[:, None]
         d = b - a
-        dd = float(d @ d)
-        px, py = xs - a[0], ys - a[1]
-        # clip by minimum/maximum: np.clip's wrapper costs more than the work here
-        u = np.minimum(np.maximum((px * d[0] + py * d[1]) / dd, 0.0), 1.0) if dd > 1e-12 else 0.0
-        dist2 = (px - u * d[0]) ** 2 + (py - u * d[1]) ** 2
-        out[y0 - by0:y1 - by0 + 1, x0 - bx0:x1 - bx0 + 1] |= dist2 <= r * r
+        out[y0 - by0:y1 - by0 + 1, x0 - bx0:x1 - bx0 + 1] |= _within(
+            xs - a[0], ys - a[1], d[0], d[1], float(d @ d), r * r)
     return out, (bx0, by0, bx1, by1)
+
+
+# from this many capsules on, render_crop works row by row over all of them at
+# once (a whole body: 21 capsules in 0.4 ms, not 0.8); below, capsule by capsule
+# over its box (one capsule: 0.04 ms, not 0.23)
+_ROW_SPANS_FROM = 6
+# a row's analytic bounds are trusted this far (px) from a pixel centre; the
+# pixel, if any, nearer a bound than that is decided by `_within`
+_BOUND_SLACK = 1e-3
+
+
+def _within(px, py, dx, dy, dd, r2):
+    """The rasterising rule: pixels at offsets (px, py) from a capsule's first
+    end, which is (dx, dy) (|d|² = dd) from its second, lie within radius² r2
+    of the segment -> bool, broadcast."""
+    # clip by minimum/maximum: np.clip's wrapper costs more than the work here
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.minimum(np.maximum((px * dx + py * dy) / dd, 0.0), 1.0)
+    u = np.where(dd > 1e-12, u, 0.0)
+    return (px - u * dx) ** 2 + (py - u * dy) ** 2 <= r2
+
+
+def _render_rows(spans, box):
+    """render_crop's mask over `box` from its spans [(a, b, r, x0, y0, x1, y1)],
+    every capsule's rows at once.
+
+    A capsule is convex, so each row crosses it in one run of pixels: the
+    hull of the runs through its two end discs and the strip between them,
+    solved for x. The runs are drawn by a cumulative sum of +1 at their
+    starts and -1 past their ends; the one pixel each side of a run that
+    lies within `_BOUND_SLACK` of its bound gets `_within`'s exact test, so
+    the mask is `_within`'s to the pixel.
+    """
+    bx0, by0, bx1, by1 = box
+    a = np.array([s[0] for s in spans])
+    d = np.array([s[1] for s in spans]) - a
+    r, x0, y0, x1, y1 = (np.array(v) for v in list(zip(*spans))[2:])
+    rows = y1 - y0 + 1
+    c = np.repeat(np.arange(len(spans)), rows)          # one entry per (capsule, row)
+    yi = np.arange(len(c)) + np.repeat(y0 - (np.cumsum(rows) - rows), rows)
+    (ax, ay), (dx, dy), r = a[c].T, d[c].T, r[c]
+    r2, dd, ry = r * r, dx * dx + dy * dy, yi - ay
+    # the end discs: x = cx ± sqrt(r² - (y - cy)²)
+    sa, sb = r2 - ry * ry, r2 - (ry - dy) ** 2
+    ha, hb = np.sqrt(np.maximum(sa, 0.0)), np.sqrt(np.maximum(sb, 0.0))
+    inf = np.inf
+    lo = np.minimum(np.where(sa >= 0, ax - ha, inf), np.where(sb >= 0, ax + dx - hb, inf))
+    hi = np.maximum(np.where(sa >= 0, ax + ha, -inf), np.where(sb >= 0, ax + dx + hb, -inf))
+    # the strip: 0 <= (p - a).d <= |d|² and |(p - a) x d| <= r |d|, each a range
+    # of x along the row (all of it or none where d is upright, or flat)
+    t, n, rl = ry * dy, ry * dx, r * np.sqrt(dd)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        p1, p2 = ax - t / dx, ax + (dd - t) / dx
+        q1, q2 = ax + (n - rl) / dy, ax + (n + rl) / dy
+    along, across = (t >= 0) & (t <= dd), np.abs(n) <= rl
+    s_lo = np.maximum(np.where(dx != 0, np.minimum(p1, p2), np.where(along, -inf, inf)),
+                      np.where(dy != 0, np.minimum(q1, q2), np.where(across, -inf, inf)))
+    s_hi = np.minimum(np.where(dx != 0, np.maximum(p1, p2), np.where(along, inf, -inf)),
+                      np.where(dy != 0, np.maximum(q1, q2), np.where(across, inf, -inf)))
+    strip = (dd > 1e-12) & (s_lo <= s_hi)
+    lo = np.where(strip, np.minimum(lo, s_lo), lo)
+    hi = np.where(strip, np.maximum(hi, s_hi), hi)
+    # the pixels surely inside, within the capsule's box
+    xlo, xhi = x0[c], x1[c]
+    sure_l, sure_r = np.ceil(lo + _BOUND_SLACK), np.floor(hi - _BOUND_SLACK)
+    left, right = np.maximum(sure_l, xlo), np.minimum(sure_r, xhi)
+    run = np.flatnonzero(left <= right)
+    width = bx1 - bx0 + 1                                # a column past the box for the -1s
+    base = (yi[run] - by0) * width - bx0
+    n_flat = (by1 - by0) * width
+    step = np.bincount(base + left[run].astype(np.intp), minlength=n_flat) \
+        - np.bincount(base + right[run].astype(np.intp) + 1, minlength=n_flat)
+    out = np.cumsum(step.reshape(by1 - by0, width), axis=1)[:, :-1] > 0
+    # the unsure pixels, one at most each side of a run
+    xs = np.concatenate([np.ceil(lo - _BOUND_SLACK), np.floor(hi + _BOUND_SLACK)])
+    k = np.flatnonzero(np.concatenate([xs[:len(c)] < sure_l, xs[len(c):] > sure_r])
+                       & (xs >= np.tile(xlo, 2)) & (xs <= np.tile(xhi, 2)))
+    xs, k = xs[k], k % len(c)
+    hit = _within(xs - ax[k], ry[k], dx[k], dy[k], dd[k], r2[k])
+    out[yi[k[hit]] - by0, xs[hit].astype(np.intp) - bx0] = True
+    return out
 
 
 def mask_edges(mask):

@@ -72,6 +72,50 @@ def test_render_crop_is_the_mask_in_its_box():
     assert crop.sum() == 5 and box == (4, 4, 7, 7)
 
 
+def _rule(ends, radius, size):
+    """The rasterising rule pixel by pixel over the whole image, capsule by capsule."""
+    w, h = size
+    yy, xx = np.mgrid[0:h, 0:w].astype(float)
+    out = np.zeros((h, w), bool)
+    for (a, b), r in zip(np.asarray(ends, float), radius):
+        if not np.isfinite([*a, *b, r]).all():
+            continue
+        d = b - a
+        dd = d @ d
+        u = np.clip(((xx - a[0]) * d[0] + (yy - a[1]) * d[1]) / dd, 0, 1) if dd > 1e-12 else 0
+        out |= (xx - a[0] - u * d[0]) ** 2 + (yy - a[1] - u * d[1]) ** 2 <= r * r
+    return out
+
+
+@pytest.mark.parametrize("count", [1, 3, 6, 21])
+def test_many_capsules_follow_the_rule_to_the_pixel(count):
+    # from 6 capsules on the mask is drawn row by row from analytic bounds: every
+    # pixel must still be the rule's, on ties (whole and half coordinates and
+    # radii, a pixel centre exactly on the boundary) and on upright, flat,
+    # nearly upright and zero-length capsules
+    rng = np.random.default_rng(count)
+    size = (60, 50)
+    for k in range(300):
+        kind = k % 4
+        if kind == 0:
+            ends, radius = rng.uniform(-10, 70, (count, 2, 2)), rng.uniform(0.2, 12, count)
+        elif kind == 1:
+            ends = rng.integers(-5, 60, (count, 2, 2)).astype(float)
+            radius = rng.integers(1, 8, count).astype(float)
+        elif kind == 2:
+            ends = rng.integers(0, 50, (count, 2, 2)).astype(float)
+            ends[:, 1, rng.integers(0, 2)] = ends[:, 0, rng.integers(0, 2)]
+            ends[:, 1] += rng.choice([0, 1e-13, 1e-9, 1e-6], (count, 2))
+            radius = rng.choice([0.5, 1.0, np.sqrt(2), 2.5, 5.0], count)
+        else:
+            ends, radius = rng.integers(-10, 120, (count, 2, 2)) / 2.0, \
+                rng.integers(1, 16, count) / 2.0
+        if k % 7 == 0:
+            ends[0, 0, 0] = np.nan
+        np.testing.assert_array_equal(sil.render_mask(ends, radius, size),
+                                      _rule(ends, radius, size), err_msg=f"case {k}")
+
+
 # ------------------------------------------------------------------ edges and d_S
 
 def test_mask_edges_on_a_square():
