@@ -204,13 +204,24 @@ def _config(args):
 
 
 def run(args):
-    from ..core import pipeline, report
+    from ..core import pipeline
+
+    t_start = time.perf_counter()
+    config = _config(args)
+    reference, frames, masks, fps = _inputs(args)
+    # one set of worker processes for stage 1's view search and for stage 3
+    with pipeline.worker_pool(config.workers) as pool:
+        return _run(args, config, pool, t_start, reference, frames, masks, fps)
+
+
+def _inputs(args):
+    """The reference, the frame range (start, stop), the masks if given (else
+    None) and the frame rate if known, each checked."""
     from ..core.errors import InputError
 
     if not args.video and not args.masks:
         raise InputError("give --video or --masks (or both)")
     reference = load_reference(args.reference, args.reference_scale, args.performer_skeleton)
-    # frames and masks
     start, stop = 0, None
     if args.frames:
         try:
@@ -218,18 +229,26 @@ def run(args):
             start, stop = int(a or 0), (int(b) if b else None)
         except ValueError:
             raise InputError(f"--frames must be START:STOP, got {args.frames!r}") from None
-    config = _config(args)
-    fps = args.fps
-    camera = None
-    video_source = args.video or args.masks
+    fps, masks = args.fps, None
     if args.masks:
         from ..core.video import read_masks
         masks = read_masks(args.masks)[start:stop]
         if fps is None and args.video:
             from ..core.video import open_video
             fps = open_video(args.video).fps
-        status = None
-    else:
+        if fps is None:
+            raise InputError("--fps is needed with --masks alone (the masks carry no frame "
+                             "rate)")
+    return reference, (start, stop), masks, fps
+
+
+def _run(args, config, pool, t_start, reference, frames, masks, fps):
+    from ..core import pipeline, report
+    from ..core.errors import InputError
+
+    (start, stop), camera, status = frames, None, None
+    video_source = args.video or args.masks
+    if masks is None:
         from ..core.clip import segment_clip
         from ..core.video import open_video
         import cv2
@@ -248,12 +267,10 @@ def run(args):
         found = segment_clip(clip, reference, fps=fps, plate=plate,
                              camera=_given_camera(args, size), fixed=_fixed(args),
                              config=config, rng=args.seed, grabcut=not args.no_grabcut,
-                             progress=_Stages(args.quiet))
+                             progress=_Stages(args.quiet), pool=pool)
         masks, status, camera = found.masks, found.segmentation.status, found.camera
         if found.fit is not None:
             _say_camera(found.fit)
-    if fps is None:
-        raise InputError("--fps is needed with --masks alone (the masks carry no frame rate)")
     h, w = masks.shape[1:]
     if camera is None:
         camera = _given_camera(args, (w, h))
@@ -262,7 +279,7 @@ def run(args):
         from ..core.segment import person_frames
         _Stages(args.quiet)("camera", 0, 1)
         fit = fit_camera(reference, masks[person_frames(status, len(masks))], fps=fps,
-                         config=config, rng=args.seed, **_fixed(args))
+                         config=config, rng=args.seed, pool=pool, **_fixed(args))
         _say_camera(fit)
         camera = fit.camera
     if tuple(camera.size) != (w, h):
@@ -273,7 +290,7 @@ def run(args):
     keep = person_frames(status, len(masks))
     lost = np.setdiff1d(np.arange(len(masks)), keep)
     reg = pipeline.register(reference, masks[keep], camera=camera, fps=fps, config=config,
-                            progress=_Bar(not args.quiet), rng=args.seed)
+                            progress=_Bar(not args.quiet), rng=args.seed, pool=pool)
     paths = report.write_report(args.out, reg, reference_source=args.reference,
                                 video_source=video_source, frame_index=keep + start,
                                 lost_frames=lost + start)
@@ -281,9 +298,10 @@ def run(args):
         from ..sportsreg_addon.headless import save_result_blend
         save_result_blend(paths["result"], args.blend, reference_bvh=args.reference,
                           scale=args.reference_scale, video=args.video)
-    s = reg.seconds
+    s, whole = reg.seconds, time.perf_counter() - t_start
     print(f"registered {len(keep)} frames against {reference.n_frames} reference frames: "
           f"mean posture error {reg.mean_error_deg:.1f} deg; "
-          f"{len(keep) / s['total']:.2f} frames/s ({s['total']:.1f} s)")
+          f"{len(keep) / s['total']:.2f} frames/s in stages 2-4 ({s['total']:.1f} s), "
+          f"{len(keep) / whole:.2f} from start to end ({whole:.1f} s)")
     print(f"wrote {paths['result']}, {paths['csv']}, {paths['plot']}")
     return 0

@@ -123,7 +123,9 @@ stage 2 pairs the frames. The 59-joint retarget (another skeleton,
 turned 110°) is outside its assumptions.
 """
 
+import os
 import warnings
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -131,7 +133,7 @@ import numpy as np
 from .body import Body
 from .camera import Camera
 from .checks import number, whole_number
-from .errors import InputError, SportsRegError, SportsRegWarning
+from .errors import InputError, SportsRegError, SportsRegWarning, warn_no_workers
 from .motion import Motion
 from .silhouette import Observation, project_capsules, render_mask
 
@@ -648,7 +650,23 @@ class _Clip:
         return total / len(self.obs), np.median(offsets, axis=0)
 
 
-def _clip_view(clip, camera, fixed, elevations, *, span=30.0, step=10.0, segmented=False):
+def _view(clip, scale, az, el):
+    """One view of :func:`_clip_view`'s search -> (mean d_S, az, el, scale, offset)."""
+    el = float(np.clip(el, *_ELEVATION_LIMITS))
+    s = scale or clip.scale(az, el)
+    d, off = clip.score(az, el, s)
+    return d, az, el, s, off
+
+
+def _views(args):
+    """A work unit of :func:`_clip_view` in a worker process: (clip, scale,
+    [(az, el)]) -> [its views], in order."""
+    clip, scale, pairs = args
+    return [_view(clip, scale, az, el) for az, el in pairs]
+
+
+def _clip_view(clip, camera, fixed, elevations, *, span=30.0, step=10.0, segmented=False,
+               pool=None):
     """The view that fits the whole clip best, searched about `camera` -> Camera or None.
 
     A grid of azimuths within ±`span` of the camera's and of elevations over
@@ -659,30 +677,47 @@ def _clip_view(clip, camera, fixed, elevations, *, span=30.0, step=10.0, segment
     (or the user's); for `segmented` masks the view's final scale leaves out
     the pairs topped by a thin part (:meth:`_Clip.scale`). None when no pair
     keeps clear of the image border and the scale is not fixed.
+
+    pool : worker processes (:func:`.pipeline.worker_pool`) that score each
+    batch of views (the grid, each round of the pattern search, the profile)
+    between them, the clip sent once per process and batch; the views and
+    the one chosen are the same as in this process.
     """
     if "scale" not in fixed and not clip.clear.any():
         return None
+    scale = fixed.get("scale")
 
     def view(az, el):
-        el = float(np.clip(el, *_ELEVATION_LIMITS))
-        s = fixed.get("scale") or clip.scale(az, el)
-        d, off = clip.score(az, el, s)
-        return d, az, el, s, off
+        return _view(clip, scale, az, el)
+
+    def views(pairs):  # -> [view(az, el)] in order
+        units = min(len(pairs), os.cpu_count() or 1) if pool is not None else 1
+        if units < 2:
+            return [view(az, el) for az, el in pairs]
+        cut = np.linspace(0, len(pairs), units + 1).astype(int)
+        jobs = [(clip, scale, pairs[a:b]) for a, b in zip(cut[:-1], cut[1:])]
+        try:
+            return [v for done in pool.map(_views, jobs) for v in done]
+        except BrokenProcessPool:
+            warn_no_workers(stacklevel=4)
+            return [view(az, el) for az, el in pairs]
+
+    def first_best(found):  # the first of the least d_S, as min() over them in turn
+        return min(found, key=lambda v: v[0])
 
     azs = ([fixed["azimuth"]] if "azimuth" in fixed
            else list(camera.azimuth + np.arange(-span, span + 1e-9, step)))
     els = ([fixed["elevation"]] if "elevation" in fixed
            else list(np.arange(min(elevations) - step, max(elevations) + step + 1e-9, step)))
-    best = min((view(a, e) for a in azs for e in els), key=lambda v: v[0])
+    best = first_best(views([(a, e) for a in azs for e in els]))
     h = step / 2.0
     for _ in range(3):
         moves_a = (0.0,) if "azimuth" in fixed else (-h, 0.0, h)
         moves_e = (0.0,) if "elevation" in fixed else (-h, 0.0, h)
         centre = best
-        for sa in moves_a:
-            for se in moves_e:
-                if sa or se:
-                    best = min(best, view(centre[1] + sa, centre[2] + se), key=lambda v: v[0])
+        moves = [(centre[1] + sa, centre[2] + se) for sa in moves_a for se in moves_e
+                 if sa or se]
+        best = first_best([best] + views(moves))
         h /= 2.0
     if "azimuth" not in fixed:
         # the clip's mean d_S is flat and bumpy in azimuth near its minimum (a
@@ -691,7 +726,8 @@ def _clip_view(clip, camera, fixed, elevations, *, span=30.0, step=10.0, segment
         # vertex of a parabola fitted to the profile about the pattern
         # search's best is the steadier answer
         offsets = np.arange(-step, step + 1e-9, step / 4)
-        profile = [best[0] if o == 0 else view(best[1] + o, best[2])[0] for o in offsets]
+        found = iter(views([(best[1] + o, best[2]) for o in offsets if o != 0]))
+        profile = [best[0] if o == 0 else next(found)[0] for o in offsets]
         a, b, _ = np.polyfit(offsets, profile, 2)
         o = (float(np.clip(-b / (2 * a), offsets[0], offsets[-1])) if a > 0
              else float(offsets[int(np.argmin(profile))]))
@@ -752,7 +788,7 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
                     scale=None, offset=None, fps=None, azimuth_step=10.0,
                     elevations=_ELEVATIONS, candidates=3, contender_ratio=1.3,
                     follow_samples=16, follow_seconds=3.0, max_speed=2.5, pairs=6, margin=0.05,
-                    clip_samples=24, max_height=200, segmented=False, rng=None):
+                    clip_samples=24, max_height=200, segmented=False, rng=None, pool=None):
     """Fit the scaled orthographic camera of a video to a reference motion (§4 stage 1).
 
     Parameters
@@ -815,6 +851,8 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
         background and so measures short.
     rng : None, int or numpy.random.Generator
         For the local search.
+    pool : optional worker processes (:func:`.pipeline.worker_pool`) that
+        step 4 scores its views in; the result does not depend on it.
 
     Returns
     -------
@@ -992,7 +1030,8 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
         if spread.usable:
             _, path = spread.match(camera, body, clip_window)
             clip = _Clip(spread.g[path], spread.x[path], spread.obs, body, clip_window, size)
-            better = _clip_view(clip, camera, fixed, elevations, segmented=segmented)
+            better = _clip_view(clip, camera, fixed, elevations, segmented=segmented,
+                                pool=pool)
             if better is not None:
                 camera = better
                 p = problem.params(camera)
@@ -1017,7 +1056,7 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
 
 def refit_camera(masks, reference, camera, matched, *, body=None, samples=24, azimuth=None,
                  elevation=None, scale=None, offset=None, elevations=_ELEVATIONS,
-                 max_height=200, segmented=False):
+                 max_height=200, segmented=False, pool=None):
     """Step 4 again, on the video frames a temporal correspondence matched -> Camera.
 
     Step 4 pairs its clip samples with reference frames by a coarse DTW of
@@ -1044,6 +1083,7 @@ def refit_camera(masks, reference, camera, matched, *, body=None, samples=24, az
     max_height : int, >= 16; a taller person is fitted in shrunk masks.
     segmented : bool, the masks were segmented from the video (as in
         :func:`estimate_camera`).
+    pool : as for :func:`estimate_camera`.
 
     Returns
     -------
@@ -1092,5 +1132,5 @@ def refit_camera(masks, reference, camera, matched, *, body=None, samples=24, az
     ci = np.round(matched[vi]).astype(int)
     g, x = reference.skeleton.forward_kinematics(reference.rotations[ci], reference.root[ci])
     clip = _Clip(g, x, [window.observe(mk) for mk in stack], body, window, size)
-    better = _clip_view(clip, start, fixed, elevations, segmented=segmented)
+    better = _clip_view(clip, start, fixed, elevations, segmented=segmented, pool=pool)
     return camera if better is None else _enlarged(better, factor, full_size, user)

@@ -76,7 +76,7 @@ class ClipMasks:
 
 
 def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None, config=None,
-                 rng=0, grabcut=True, rounds=2, progress=None):
+                 rng=0, grabcut=True, rounds=2, progress=None, pool=None):
     """Silhouettes of a clip and, unless given, its camera -> ClipMasks.
 
     frames : (T', H, W, 3) uint8 or a VideoReader (read twice per segmentation
@@ -86,7 +86,8 @@ def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None,
     (azimuth, elevation, scale, offset), passed to every fit; config :
     pipeline.Config for stage 1's run of stage 2; rounds : int >= 1, the
     segmentations with a prior (without a plate); progress : optional
-    ``progress(stage, done, total)`` with stage "segment" or "camera".
+    ``progress(stage, done, total)`` with stage "segment" or "camera"; pool :
+    running worker processes for the camera fits (see :func:`.pipeline.fit_camera`).
     """
     from .pipeline import fit_camera
     if camera is not None and not isinstance(camera, Camera):
@@ -116,7 +117,8 @@ def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None,
         # a camera that only draws the next round's prior gets one refit; the
         # last, which the clip is registered under, all of fit_camera's
         return fit_camera(reference, s.masks[keep], fps=fps, config=config, rng=rng,
-                          segmented=True, **fixed, **({} if last else {"refits": 1}))
+                          segmented=True, pool=pool, **fixed,
+                          **({} if last else {"refits": 1}))
 
     n_rounds = 0 if plate is not None else rounds
     s, keep = seg(None)

@@ -1,6 +1,8 @@
 """The project's exception and warning classes."""
 
-__all__ = ["SportsRegError", "SportsRegWarning", "InputError"]
+import warnings
+
+__all__ = ["SportsRegError", "SportsRegWarning", "InputError", "warn_no_workers"]
 
 
 class SportsRegError(Exception):
@@ -25,3 +27,10 @@ class InputError(ValueError):
 
 class SportsRegWarning(UserWarning):
     """A soft problem that the user should hear about."""
+
+
+def warn_no_workers(stacklevel):
+    """Say that the worker processes could not start and the work runs in this process."""
+    warnings.warn("worker processes could not start (a script that calls sportsreg "
+                  "outside `if __name__ == '__main__':`?); running their work in this "
+                  "process", SportsRegWarning, stacklevel=stacklevel + 1)

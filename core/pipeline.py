@@ -43,7 +43,7 @@ from .body import Body
 from .camera import Camera
 from .camera_fit import _wrap, estimate_camera, refit_camera
 from .candidates import PRESETS, BPParams, frame_candidates
-from .errors import InputError
+from .errors import InputError, warn_no_workers
 from .framecost import FrameCost
 from .motion import Motion
 from .refine import RefineParams, Refinement, refine, smooth_deviations
@@ -425,11 +425,7 @@ def _run_stage3(jobs, workers, progress, chunk, n_video, work=None, pool=None):
                         done(k)
                     return results
         except BrokenProcessPool:
-            import warnings
-            from .errors import SportsRegWarning
-            warnings.warn("stage 3 worker processes could not start (a script that calls "
-                          "register() outside `if __name__ == '__main__':`?); running them "
-                          "in this process", SportsRegWarning, stacklevel=3)
+            warn_no_workers(stacklevel=3)
             results = []
     for k, job in enumerate(jobs):
         results.extend(work(job))
@@ -813,7 +809,7 @@ _REFIT_SETTLED_DEG = 2.0  # a refit that turns the view less than this is final
 
 
 def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, elevation=None,
-               scale=None, offset=None, segmented=False, refits=3):
+               scale=None, offset=None, segmented=False, refits=3, pool=None):
     """Stage 1 for a video without a camera, with stage 2's help -> CameraFit.
 
     :func:`.camera_fit.estimate_camera` fits the view to the first frames and
@@ -848,16 +844,26 @@ def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, eleva
     fps : the video's frame rate; azimuth, elevation, scale, offset: the
     user's fixed values, kept as given; segmented : the masks were segmented
     from the video (see :func:`.camera_fit.estimate_camera`); refits : int
-    >= 1.
+    >= 1; pool : running worker processes (:func:`worker_pool`) to score the
+    views in, instead of starting them here (the result does not depend on
+    them).
     """
     config = config or Config()
     masks = check_masks(masks)
     if not isinstance(refits, (int, np.integer)) or isinstance(refits, bool) or refits < 1:
         raise InputError(f"refits must be a whole number >= 1, got {refits!r}")
     fixed = dict(azimuth=azimuth, elevation=elevation, scale=scale, offset=offset)
+    with contextlib.ExitStack() as stack:
+        if pool is None:
+            pool = stack.enter_context(worker_pool(config.workers))
+        return _fit_camera(reference, masks, fps, config, rng, fixed, segmented, refits, pool)
+
+
+def _fit_camera(reference, masks, fps, config, rng, fixed, segmented, refits, pool):
+    """:func:`fit_camera`'s work, its arguments checked, in the worker processes `pool`."""
     body = Body.from_skeleton(reference.skeleton)
     fit = estimate_camera(masks, reference, body=body, fps=fps, rng=rng, segmented=segmented,
-                          **fixed)
+                          pool=pool, **fixed)
     if None not in fixed.values():
         return fit
 
@@ -870,7 +876,7 @@ def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, eleva
     best = None                           # (cost, camera): the refit stage 2 matched best
     for k in range(refits):
         new = refit_camera(masks, reference, camera, C, body=body, segmented=segmented,
-                           **fixed)
+                           pool=pool, **fixed)
         settled = abs(_wrap(new.azimuth - camera.azimuth)) < _REFIT_SETTLED_DEG
         if settled or (k == refits - 1 and best is None):
             # the refit stands, unless an earlier refit matched better
@@ -908,7 +914,7 @@ def _stage3_passes(masks, ref_t, C2, inside, shift, scale, camera, body, config,
 
 
 def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0,
-             reverse=False):
+             reverse=False, pool=None):
     """Register a reference motion against a video's silhouettes.
 
     Parameters
@@ -924,6 +930,9 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
         way, each work unit's later frames before its earlier ones (after
         the frame its chain starts from); the fallback's chains have no time
         direction, so every result is the same.
+    pool : running worker processes (:func:`worker_pool`) for stage 3, instead
+        of starting them here (a caller that also fits the camera starts them
+        once for both).
 
     Returns
     -------
@@ -937,7 +946,9 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     masks = check_masks(masks, size=camera.size)
     body = Body.from_skeleton(reference.skeleton)
     seconds = {}
-    with worker_pool(config.workers) as pool:  # started now: their imports overlap stage 2
+    with contextlib.ExitStack() as stack:
+        if pool is None:  # started now: their imports overlap stage 2
+            pool = stack.enter_context(worker_pool(config.workers))
         t0 = time.perf_counter()
         C2, inside, yaw, shift, scale, cost2, ref_t = _stage2(reference, body, masks, camera,
                                                              config, rng, progress)

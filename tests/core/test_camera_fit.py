@@ -245,7 +245,48 @@ def test_same_seed_same_result():
     assert a.camera == b.camera and a.score == b.score
 
 
-def test_a_large_image_is_fitted_shrunk_and_answered_in_full_size():
+def test_views_scored_in_worker_processes_give_the_same_camera(monkeypatch):
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    from sportsreg.core import camera_fit
+    m = _toy_motion(raise_right=1, raise_left=0)
+    body = Body.from_skeleton(m.skeleton, _PARTS)
+    masks = _render(m, _toy_camera(40.0), body, fps=25.0, n=m.n_frames)
+    alone = estimate_camera(masks, m, body=body, fps=25.0, rng=7)
+    off = dataclasses.replace(alone.camera, azimuth=alone.camera.azimuth + 9.0)
+    matched = np.arange(m.n_frames, dtype=float)
+    refit_alone = refit_camera(masks, m, off, matched, body=body)
+    here = []                      # the views scored in this process
+    view = camera_fit._view
+    monkeypatch.setattr(camera_fit, "_view", lambda *a: here.append(a) or view(*a))
+    estimate_camera(masks, m, body=body, fps=25.0, rng=7)
+    alone_here = len(here)
+    here.clear()
+    # a pool of its own: worker_pool gives none once bpy is loaded (the add-on's tests)
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        # the same views in the same order, whichever process scores them
+        shared = estimate_camera(masks, m, body=body, fps=25.0, rng=7, pool=pool)
+        refit_shared = refit_camera(masks, m, off, matched, body=body, pool=pool)
+    assert shared.camera == alone.camera and shared.score == alone.score
+    assert refit_shared == refit_alone
+    # the workers scored the batches: this process only the views one at a time
+    assert 0 < len(here) < alone_here / 4
+
+
+class _BrokenPool:
+    def map(self, *args):
+        from concurrent.futures.process import BrokenProcessPool
+        raise BrokenProcessPool("no")
+
+
+def test_views_are_scored_here_when_the_workers_cannot_start():
+    m = _toy_motion(raise_right=1, raise_left=0)
+    body = Body.from_skeleton(m.skeleton, _PARTS)
+    masks = _render(m, _toy_camera(40.0), body, fps=25.0, n=m.n_frames)
+    alone = estimate_camera(masks, m, body=body, fps=25.0, rng=7)
+    with pytest.warns(SportsRegWarning, match="could not start"):
+        fit = estimate_camera(masks, m, body=body, fps=25.0, rng=7, pool=_BrokenPool())
+    assert fit.camera == alone.camera
     m = _toy_motion(raise_right=1, raise_left=0)
     body = Body.from_skeleton(m.skeleton, _PARTS)
     masks = _render(m, _toy_camera(-60.0), body, fps=25.0, n=m.n_frames)
