@@ -1374,16 +1374,18 @@ def from_video(case, folder, data, *, plate=True, estimate=False, rng=0):
     """
     import cv2
     from ..core.clip import segment_clip
-    from ..core.pipeline import Config
+    from ..core.pipeline import Config, worker_pool
     from ..core.video import open_video
     n = len(data["masks"])
     frames = np.stack(list(open_video(os.path.join(folder, "video.mp4"))))[:n]
     bg = None
     if plate:
         bg = cv2.cvtColor(cv2.imread(os.path.join(folder, "background.png")), cv2.COLOR_BGR2RGB)
-    found = segment_clip(frames, data["reference"], fps=data["fps"], plate=bg,
-                         camera=None if estimate else data["camera"],
-                         config=Config(**dict(case.config)), rng=rng)
+    config = Config(**dict(case.config))
+    with worker_pool(config.workers) as pool:
+        found = segment_clip(frames, data["reference"], fps=data["fps"], plate=bg,
+                             camera=None if estimate else data["camera"], config=config,
+                             rng=rng, pool=pool)
     data = dict(data, masks=found.masks)
     if estimate:
         data["register_fit"] = found.fit

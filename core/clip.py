@@ -87,7 +87,8 @@ def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None,
     pipeline.Config for stage 1's run of stage 2; rounds : int >= 1, the
     segmentations with a prior (without a plate); progress : optional
     ``progress(stage, done, total)`` with stage "segment" or "camera"; pool :
-    running worker processes for the camera fits (see :func:`.pipeline.fit_camera`).
+    running worker processes for the segmentations and the camera fits (see
+    :func:`.segment.segment` and :func:`.pipeline.fit_camera`).
     """
     from .pipeline import fit_camera
     if camera is not None and not isinstance(camera, Camera):
@@ -100,7 +101,7 @@ def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None,
 
     def seg(prior):
         cb = None if progress is None else (lambda done, total: progress("segment", done, total))
-        s = segment(frames, plate=plate, prior=prior, grabcut=grabcut, progress=cb)
+        s = segment(frames, plate=plate, prior=prior, grabcut=grabcut, progress=cb, pool=pool)
         return s, person_frames(s.status, len(s.masks))
 
     def enough(s, keep):

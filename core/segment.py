@@ -72,14 +72,16 @@ k-means draws on OpenCV's thread-local RNG, which is reseeded before each
 frame so that the same frame always gives the same mask.
 """
 
+import collections
 import enum
 import os
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from .errors import InputError, SportsRegError
+from .errors import InputError, SportsRegError, warn_no_workers
 from .video import read_masks
 
 __all__ = ["SegmentParams", "Segmentation", "FrameStatus", "segment", "segment_with_plate",
@@ -465,8 +467,46 @@ def _segment_frame(plate, frame, grabcut, estimated):
     return mask
 
 
+def _segment_frames(args):
+    """A work unit of :func:`segment_with_plate` in a worker process:
+    (plate, params, [frames], grabcut, estimated) -> [their masks]."""
+    plate, params, frames, grabcut, estimated = args
+    model = _Plate(plate, params)
+    return [_segment_frame(model, f, grabcut, estimated) for f in frames]
+
+
+# frames per work unit of segment_with_plate in worker processes, and units
+# read ahead per process (the frames stream: at most this many are held)
+_SEGMENT_CHUNK = 8
+_SEGMENT_AHEAD = 2
+
+
+def _masks_in_workers(pool, plate, params, checked, grabcut, estimated):
+    """segment_with_plate's masks, frame by frame in order, from work units in
+    `pool`; `checked` yields the checked frames."""
+    pending = collections.deque()
+    ahead = _SEGMENT_AHEAD * (os.cpu_count() or 1)
+
+    def units():
+        chunk = []
+        for frame in checked:
+            chunk.append(frame)
+            if len(chunk) == _SEGMENT_CHUNK:
+                yield chunk
+                chunk = []
+        if chunk:
+            yield chunk
+
+    for chunk in units():
+        pending.append(pool.submit(_segment_frames, (plate, params, chunk, grabcut, estimated)))
+        while len(pending) >= ahead:
+            yield from pending.popleft().result()
+    while pending:
+        yield from pending.popleft().result()
+
+
 def segment_with_plate(frames, plate, *, grabcut=True, estimated=False, params=SegmentParams(),
-                       progress=None):
+                       progress=None, pool=None):
     """Segment the person in each frame against a clean background plate.
 
     Parameters
@@ -488,6 +528,9 @@ def segment_with_plate(frames, plate, *, grabcut=True, estimated=False, params=S
     progress : callable, optional
         Called as ``progress(done, total)`` after each frame; ``total`` is
         None for an iterable without a length.
+    pool : optional worker processes (:func:`.pipeline.worker_pool`) that
+        segment the frames in units of a few, read ahead of them (the masks
+        are the same: each frame is segmented on its own).
 
     Returns
     -------
@@ -507,9 +550,18 @@ def segment_with_plate(frames, plate, *, grabcut=True, estimated=False, params=S
     total = len(frames) if hasattr(frames, "__len__") else None
     out = [] if total is None else np.zeros((total,) + plate.shape[:2], bool)
     n = 0
-    for t, frame in enumerate(frames):
-        mask = _segment_frame(model, _check_frame(frame, t, plate.shape, source), grabcut,
-                              estimated)
+    checked = (_check_frame(frame, t, plate.shape, source) for t, frame in enumerate(frames))
+    if pool is not None:
+        try:  # workers that cannot start say so before a frame is read
+            pool.submit(os.getpid).result()
+        except BrokenProcessPool:
+            warn_no_workers(stacklevel=2)
+            pool = None
+    if pool is None:
+        found = (_segment_frame(model, frame, grabcut, estimated) for frame in checked)
+    else:
+        found = _masks_in_workers(pool, plate, params, checked, grabcut, estimated)
+    for t, mask in enumerate(found):
         if total is None:
             out.append(mask)
         elif t < total:
@@ -738,7 +790,7 @@ def _given_masks(masks, frames):
 
 
 def segment(frames, *, masks=None, plate=None, prior=None, grabcut=True, method="median",
-            params=SegmentParams(), progress=None):
+            params=SegmentParams(), progress=None, pool=None):
     """Segment the performer in a clip: given masks, else a plate, else the clip's own.
 
     Parameters
@@ -761,6 +813,7 @@ def segment(frames, *, masks=None, plate=None, prior=None, grabcut=True, method=
     params : SegmentParams
     progress : callable, optional
         ``progress(done, total)`` after each segmented frame.
+    pool : optional worker processes for the frames (see :func:`segment_with_plate`).
 
     Returns
     -------
@@ -793,7 +846,7 @@ def segment(frames, *, masks=None, plate=None, prior=None, grabcut=True, method=
     # the worst frame of kick 10_02 0.75 -> 0.92, its feet no longer cut off)
     m = segment_with_plate(frames, plate, grabcut=grabcut,
                            estimated=estimated and prior is None, params=params,
-                           progress=progress)
+                           progress=progress, pool=pool)
     return Segmentation(masks=m, status=frame_status(m), background=np.asarray(plate))
 
 

@@ -152,6 +152,46 @@ def test_progress_and_plain_iterables(scene):
     assert np.array_equal(masks, again)
 
 
+@pytest.fixture(scope="module")
+def pool():
+    # a pool of its own: the pipeline's worker_pool gives none once bpy is loaded
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as p:
+        yield p
+
+
+def test_worker_processes_give_the_same_masks_in_order(scene, pool):
+    frames, plate, bodies, _ = scene
+    alone = segment_with_plate(frames, plate)
+    calls = []
+    # streamed: 12 frames are more than one unit of work, read ahead
+    shared = segment_with_plate((f for f in frames), plate, pool=pool,
+                                progress=lambda done, total: calls.append(done))
+    np.testing.assert_array_equal(shared, alone)
+    assert calls == list(range(1, len(frames) + 1))
+    # without a plate too (the background from the clip, then the same frames)
+    np.testing.assert_array_equal(segment(frames, pool=pool).masks, segment(frames).masks)
+    # a bad frame is still named, with the frames before it in the workers
+    bad = list(frames[:10]) + [frames[0][:, :-2]]
+    with pytest.raises(InputError, match="frame 10: size"):
+        segment_with_plate(bad, plate, pool=pool)
+
+
+class _BrokenPool:
+    def submit(self, *args):
+        from concurrent.futures.process import BrokenProcessPool
+        raise BrokenProcessPool("no")
+
+
+def test_frames_are_segmented_here_when_the_workers_cannot_start(scene):
+    from sportsreg.core.errors import SportsRegWarning
+    frames, plate, _, _ = scene
+    with pytest.warns(SportsRegWarning, match="could not start"):
+        masks = segment_with_plate(frames[:3], plate, grabcut=False, pool=_BrokenPool())
+    np.testing.assert_array_equal(masks, segment_with_plate(frames[:3], plate, grabcut=False))
+
+
 def test_shadow_tolerance_is_what_keeps_the_shadow_out(scene):
     frames, plate, bodies, shadows = scene
     strict = SegmentParams(shadow_min=0.9, grabcut_iterations=0)   # no room for shadows
