@@ -107,9 +107,12 @@ def _within(px, py, dx, dy, dd, r2):
     end, which is (dx, dy) (|d|² = dd) from its second, lie within radius² r2
     of the segment -> bool, broadcast."""
     # clip by minimum/maximum: np.clip's wrapper costs more than the work here
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = np.minimum(np.maximum((px * dx + py * dy) / dd, 0.0), 1.0)
-    u = np.where(dd > 1e-12, u, 0.0)
+    if np.ndim(dd) == 0:  # one capsule (stage 3 draws its parts so, thousands a frame)
+        u = np.minimum(np.maximum((px * dx + py * dy) / dd, 0.0), 1.0) if dd > 1e-12 else 0.0
+    else:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.minimum(np.maximum((px * dx + py * dy) / dd, 0.0), 1.0)
+        u = np.where(dd > 1e-12, u, 0.0)
     return (px - u * dx) ** 2 + (py - u * dy) ** 2 <= r2
 
 
