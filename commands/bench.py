@@ -1092,11 +1092,8 @@ SEGMENT_CASES = ("golf_take_02", "golf_take_03", "golf_warp_side", "golf_warp_fa
 
 def run_segmentation(args):
     """IoU of the performer's segmentation from the RGB video against the true masks."""
-    import cv2
-    from ..core.clip import segment_clip
     from ..core.io import write_json
-    from ..core.segment import mask_iou, segment
-    from ..core.video import open_video
+    from ..core.pipeline import worker_pool
     names = list(args.case or SEGMENT_CASES)
     check_case_names(names)
     out = {"schema": BENCH_SCHEMA, "suite": "segmentation", "git_commit": _git_commit(),
@@ -1104,34 +1101,44 @@ def run_segmentation(args):
     print("segmentation from the RGB video vs the true masks (IoU per frame)")
     print(f"  {'case':<16} {'plate mean':>10} {'min':>6} {'fps':>6}   "
           f"{'no plate mean':>13} {'min':>6} {'fps':>6}")
-    for name in names:
-        case = CASES[name]
-        folder = prepare_case(case, args.cache, log=lambda *a: None)
-        data = load_case(case, folder)
-        truth = data["masks"]
-        frames = np.stack(list(open_video(os.path.join(folder, "video.mp4"))))[:len(truth)]
-        plate = cv2.cvtColor(cv2.imread(os.path.join(folder, "background.png")),
-                             cv2.COLOR_BGR2RGB)
-        row = {}
-        t = time.perf_counter()
-        with_plate = segment(frames, plate=plate).masks
-        row["plate"] = (mask_iou(with_plate, truth), len(truth) / (time.perf_counter() - t))
-        t = time.perf_counter()
-        # as `sportsreg register` segments without a plate when the camera is given
-        no_plate = segment_clip(frames, data["reference"], fps=data["fps"],
-                                camera=data["camera"]).masks
-        row["no_plate"] = (mask_iou(no_plate, truth), len(truth) / (time.perf_counter() - t))
-        out["cases"][name] = {k: {"iou_mean": float(v[0].mean()), "iou_min": float(v[0].min()),
-                                  "frames_per_s": float(v[1])} for k, v in row.items()}
-        p, q = row["plate"], row["no_plate"]
-        print(f"  {name:<16} {p[0].mean():>10.3f} {p[0].min():>6.3f} {p[1]:>6.1f}   "
-              f"{q[0].mean():>13.3f} {q[0].min():>6.3f} {q[1]:>6.1f}")
+    # the worker processes that `sportsreg register` segments in
+    with worker_pool() as pool:
+        for name in names:
+            out["cases"][name] = _segmentation_case(CASES[name], args.cache, pool)
     allp = [c["plate"]["iou_mean"] for c in out["cases"].values()]
     alln = [c["no_plate"]["iou_mean"] for c in out["cases"].values()]
     print(f"  {'mean':<16} {np.mean(allp):>10.3f} {'':>6} {'':>6}   {np.mean(alln):>13.3f}")
     if args.json:
         write_json(args.json, out)
     return 0
+
+
+def _segmentation_case(case, cache, pool):
+    """One case of :func:`run_segmentation`: print its row -> its figures."""
+    import cv2
+    from ..core.clip import segment_clip
+    from ..core.segment import mask_iou, segment
+    from ..core.video import open_video
+    folder = prepare_case(case, cache, log=lambda *a: None)
+    data = load_case(case, folder)
+    truth = data["masks"]
+    frames = np.stack(list(open_video(os.path.join(folder, "video.mp4"))))[:len(truth)]
+    plate = cv2.cvtColor(cv2.imread(os.path.join(folder, "background.png")),
+                         cv2.COLOR_BGR2RGB)
+    row = {}
+    t = time.perf_counter()
+    with_plate = segment(frames, plate=plate, pool=pool).masks
+    row["plate"] = (mask_iou(with_plate, truth), len(truth) / (time.perf_counter() - t))
+    t = time.perf_counter()
+    # as `sportsreg register` segments without a plate when the camera is given
+    no_plate = segment_clip(frames, data["reference"], fps=data["fps"],
+                            camera=data["camera"], pool=pool).masks
+    row["no_plate"] = (mask_iou(no_plate, truth), len(truth) / (time.perf_counter() - t))
+    p, q = row["plate"], row["no_plate"]
+    print(f"  {case.name:<16} {p[0].mean():>10.3f} {p[0].min():>6.3f} {p[1]:>6.1f}   "
+          f"{q[0].mean():>13.3f} {q[0].min():>6.3f} {q[1]:>6.1f}")
+    return {k: {"iou_mean": float(v[0].mean()), "iou_min": float(v[0].min()),
+                "frames_per_s": float(v[1])} for k, v in row.items()}
 
 
 def _check_synthetic(case):
