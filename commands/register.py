@@ -91,7 +91,8 @@ def add_arguments(p):
                          f"expert, after selection (0: none; {rf.deviation_smooth:g})")
     st.add_argument("--seed", type=int, default=0)
     st.add_argument("--workers", type=int, default=0,
-                    help="stage 3 processes, and stage 2 threads (0: all cores)")
+                    help="processes for the segmentation, stage 1's view search and stage 3, "
+                         "and threads for stage 2 (0: all cores)")
     st.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

@@ -137,8 +137,9 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
     seed: IntProperty(name="Seed", default=0, min=0, description="Random seed")
     workers: IntProperty(
         name="Workers", default=1, min=0, soft_max=16,
-        description="Processes for stage 3, and threads for stage 2 (0: one per core). "
-                    "Each process is a fork of Blender; 1 runs inside this one")
+        description="Threads for stage 2 (0: one per core). Inside Blender the other "
+                    "stages run in this process (from the command line they use worker "
+                    "processes as well)")
     open_ends: BoolProperty(name="Open Ends", default=False,
                             description="The clip may start or stop off the reference")
     open_fraction: FloatProperty(
