@@ -209,10 +209,10 @@ def run(args):
 
     t_start = time.perf_counter()
     config = _config(args)
-    reference, frames, masks, fps = _inputs(args)
-    # one set of worker processes for stage 1's view search and for stage 3
+    reference, span, masks, fps = _inputs(args)
+    # one set of worker processes for the segmentation, stage 1 and stage 3
     with pipeline.worker_pool(config.workers) as pool:
-        return _run(args, config, pool, t_start, reference, frames, masks, fps)
+        return _run(args, config, pool, t_start, reference, span, masks, fps)
 
 
 def _inputs(args):
@@ -243,11 +243,11 @@ def _inputs(args):
     return reference, (start, stop), masks, fps
 
 
-def _run(args, config, pool, t_start, reference, frames, masks, fps):
+def _run(args, config, pool, t_start, reference, span, masks, fps):
     from ..core import pipeline, report
     from ..core.errors import InputError
 
-    (start, stop), camera, status = frames, None, None
+    (start, stop), camera, status = span, None, None
     video_source = args.video or args.masks
     if masks is None:
         from ..core.clip import segment_clip

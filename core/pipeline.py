@@ -416,10 +416,9 @@ def _run_stage3(jobs, workers, progress, chunk, n_video, work=None, pool=None):
 
     if len(jobs) > 1:
         try:
-            with contextlib.ExitStack() as stack:
-                if pool is None and workers > 1:
-                    pool = stack.enter_context(worker_pool(min(workers, len(jobs))))
-                if pool is not None:  # None: one process (worker_pool's inside Blender)
+            # workers is a count here (>= 1): one yields no pool, nor does Blender
+            with worker_pool(min(workers, len(jobs)), given=pool) as pool:
+                if pool is not None:
                     for k, res in enumerate(pool.map(work, jobs)):
                         results.extend(res)
                         done(k)
@@ -434,14 +433,19 @@ def _run_stage3(jobs, workers, progress, chunk, n_video, work=None, pool=None):
 
 
 @contextlib.contextmanager
-def worker_pool(workers=0):
-    """Worker processes for stage 3, started at once -> an executor, or None for one.
+def worker_pool(workers=0, given=None):
+    """Worker processes, started at once -> an executor, or None for one.
 
     workers : as for :func:`stage3` (0: one per core; 1 inside Blender). The
     processes are spawned now, not at the first work unit, so that their
     start (about a second: each imports numpy, SciPy and OpenCV) overlaps
-    whatever the caller does next; and one pool serves every pass of stage 3.
+    whatever the caller does next; and one pool serves every pass of stage 3
+    (and the segmentation and stage 1 that come before it).
+    given : a caller's running pool, yielded as it is (none is started).
     """
+    if given is not None:
+        yield given
+        return
     count = _processes(workers)
     if count <= 1:
         yield None
@@ -853,9 +857,7 @@ def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, eleva
     if not isinstance(refits, (int, np.integer)) or isinstance(refits, bool) or refits < 1:
         raise InputError(f"refits must be a whole number >= 1, got {refits!r}")
     fixed = dict(azimuth=azimuth, elevation=elevation, scale=scale, offset=offset)
-    with contextlib.ExitStack() as stack:
-        if pool is None:
-            pool = stack.enter_context(worker_pool(config.workers))
+    with worker_pool(config.workers, given=pool) as pool:
         return _fit_camera(reference, masks, fps, config, rng, fixed, segmented, refits, pool)
 
 
@@ -946,9 +948,8 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     masks = check_masks(masks, size=camera.size)
     body = Body.from_skeleton(reference.skeleton)
     seconds = {}
-    with contextlib.ExitStack() as stack:
-        if pool is None:  # started now: their imports overlap stage 2
-            pool = stack.enter_context(worker_pool(config.workers))
+    # started now (unless given): their imports overlap stage 2
+    with worker_pool(config.workers, given=pool) as pool:
         t0 = time.perf_counter()
         C2, inside, yaw, shift, scale, cost2, ref_t = _stage2(reference, body, masks, camera,
                                                              config, rng, progress)

@@ -545,7 +545,6 @@ def segment_with_plate(frames, plate, *, grabcut=True, estimated=False, params=S
         No person in any frame.
     """
     plate = _check_plate(plate)
-    model = _Plate(plate, params)
     source = _source(frames)
     total = len(frames) if hasattr(frames, "__len__") else None
     out = [] if total is None else np.zeros((total,) + plate.shape[:2], bool)
@@ -558,6 +557,7 @@ def segment_with_plate(frames, plate, *, grabcut=True, estimated=False, params=S
             warn_no_workers(stacklevel=2)
             pool = None
     if pool is None:
+        model = _Plate(plate, params)   # the workers make their own
         found = (_segment_frame(model, frame, grabcut, estimated) for frame in checked)
     else:
         found = _masks_in_workers(pool, plate, params, checked, grabcut, estimated)
