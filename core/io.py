@@ -2,38 +2,86 @@
 
 import json
 import os
-import tempfile
+import secrets
 
-__all__ = ["write_json", "atomic_path"]
+__all__ = ["write_json", "dump_json", "atomic_path", "atomic_paths"]
 
 
-class atomic_path:
+def _temporary(path, suffix):
+    """Create an empty temporary file next to `path` -> its name.
+
+    Made with the mode a plain ``open`` would give (0666 less the umask), not
+    mkstemp's 0600: it becomes the user's output file.
+    """
+    folder = os.path.dirname(os.path.abspath(path))
+    while True:
+        tmp = os.path.join(folder, f".tmp-{secrets.token_hex(6)}{suffix}")
+        try:
+            os.close(os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))
+            return tmp
+        except FileExistsError:
+            continue
+
+
+class atomic_paths:
+    """Context manager yielding temporary paths next to `paths`, all renamed onto
+    them once the body succeeds: a reader sees the old set or the new one.
+
+    Nothing is left behind when the body, or a rename, raises (the files renamed
+    before a failing rename stay new; that needs a failure between two renames
+    in one folder).
+    """
+
+    def __init__(self, paths, suffixes=None):
+        self.paths = [os.fspath(p) for p in paths]
+        self.suffixes = suffixes or [os.path.splitext(p)[1] for p in self.paths]
+        self.tmps = []
+
+    def __enter__(self):
+        try:
+            for path, suffix in zip(self.paths, self.suffixes):
+                self.tmps.append(_temporary(path, suffix))
+        except BaseException:
+            self._clean()
+            raise
+        return list(self.tmps)
+
+    def _clean(self):
+        for tmp in self.tmps:
+            if os.path.exists(tmp):
+                os.remove(tmp)
+
+    def __exit__(self, kind, value, tb):
+        try:
+            if kind is None:
+                for tmp, path in zip(self.tmps, self.paths):
+                    os.replace(tmp, path)
+        finally:
+            self._clean()
+        return False
+
+
+class atomic_path(atomic_paths):
     """Context manager yielding a temporary path next to `path`, renamed onto it on success.
 
     Nothing is left behind when the body raises.
     """
 
     def __init__(self, path, suffix=""):
-        self.path = os.fspath(path)
-        self.suffix = suffix or os.path.splitext(self.path)[1]
+        super().__init__([path], [suffix or os.path.splitext(os.fspath(path))[1]])
 
     def __enter__(self):
-        folder = os.path.dirname(os.path.abspath(self.path))
-        fd, self.tmp = tempfile.mkstemp(prefix=".tmp-", suffix=self.suffix, dir=folder)
-        os.close(fd)
-        return self.tmp
-
-    def __exit__(self, kind, value, tb):
-        if kind is None:
-            os.replace(self.tmp, self.path)
-        elif os.path.exists(self.tmp):
-            os.remove(self.tmp)
-        return False
+        return super().__enter__()[0]
 
 
 def write_json(path, data):
     """Write `data` as indented JSON atomically."""
     with atomic_path(path, ".json") as tmp:
-        with open(tmp, "w", encoding="utf-8") as f:
-            json.dump(data, f, indent=1, allow_nan=False)
-            f.write("\n")
+        dump_json(tmp, data)
+
+
+def dump_json(path, data):
+    """Write `data` as indented JSON to `path` as it is (inside an atomic write)."""
+    with open(path, "w", encoding="utf-8") as f:
+        json.dump(data, f, indent=1, allow_nan=False)
+        f.write("\n")

@@ -8,7 +8,8 @@ import os
 import cv2
 import numpy as np
 
-from .io import atomic_path, write_json
+from .errors import InputError
+from .io import dump_json, atomic_path, atomic_paths
 
 __all__ = ["SCHEMA", "result_dict", "write_csv", "plot_errors", "write_report"]
 
@@ -76,14 +77,18 @@ def write_csv(path, reg, *, frame_index=None):
     frame_index : optional (T',) video frame number of each registered frame, as
         for result_dict (so the rows' t are result.json's).
     """
-    index = np.arange(len(reg.C)) if frame_index is None else np.asarray(frame_index)
     with atomic_path(path, ".csv") as tmp:
-        with open(tmp, "w", newline="", encoding="utf-8") as f:
-            out = csv.writer(f)
-            out.writerow(["t", "reference_frame", "error_deg"] + list(reg.body.names))
-            for t in range(len(reg.C)):
-                out.writerow([int(index[t]), int(reg.C[t]), f"{reg.error_deg[t]:.3f}"]
-                             + [f"{v:.3f}" for v in reg.part_error_deg[t]])
+        _csv_rows(tmp, reg, frame_index)
+
+
+def _csv_rows(path, reg, frame_index):
+    index = np.arange(len(reg.C)) if frame_index is None else np.asarray(frame_index)
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        out = csv.writer(f)
+        out.writerow(["t", "reference_frame", "error_deg"] + list(reg.body.names))
+        for t in range(len(reg.C)):
+            out.writerow([int(index[t]), int(reg.C[t]), f"{reg.error_deg[t]:.3f}"]
+                         + [f"{v:.3f}" for v in reg.part_error_deg[t]])
 
 
 def plot_errors(error_deg, boundaries, *, size=(800, 300), reverse=None, algorithmic=None):
@@ -138,28 +143,33 @@ def plot_errors(error_deg, boundaries, *, size=(800, 300), reverse=None, algorit
     return img
 
 
-def _write_png(path, img):
-    with atomic_path(path, ".png") as tmp:
-        if not cv2.imwrite(tmp, img):
-            raise OSError(f"cannot write {path}")
+def _png(path, img, name):
+    if not cv2.imwrite(path, img):
+        raise OSError(f"OpenCV could not write {os.path.basename(name)}")
 
 
 def write_report(out_dir, reg, *, reference_source="", video_source="", frame_index=None,
                  lost_frames=()):
     """Write result.json, errors.csv and errors.png into `out_dir` -> dict of paths.
 
-    Each file is written to a temporary name and renamed, so a failure leaves
-    the earlier files of the folder whole.
+    The three are written under temporary names and renamed together once all
+    are written, so a failure leaves the folder's earlier set whole (and no
+    temporary file behind). InputError naming the folder when it cannot be
+    written.
     """
-    os.makedirs(out_dir, exist_ok=True)
     paths = {"result": os.path.join(out_dir, "result.json"),
              "csv": os.path.join(out_dir, "errors.csv"),
              "plot": os.path.join(out_dir, "errors.png")}
     data = result_dict(reg, reference_source=reference_source, video_source=video_source,
                        frame_index=frame_index, lost_frames=lost_frames)
-    # build everything before replacing anything
     img = plot_errors(reg.error_deg, reg.boundaries_video)
-    write_csv(paths["csv"], reg, frame_index=frame_index)
-    _write_png(paths["plot"], img)
-    write_json(paths["result"], data)
+    try:
+        os.makedirs(out_dir, exist_ok=True)
+        with atomic_paths([paths["csv"], paths["plot"], paths["result"]]) as (csv_, png, js):
+            _csv_rows(csv_, reg, frame_index)
+            _png(png, img, paths["plot"])
+            dump_json(js, data)
+    except OSError as e:
+        raise InputError(f"cannot write the results there: {e.strerror or e}",
+                         source=os.fspath(out_dir)) from None
     return paths

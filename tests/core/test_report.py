@@ -12,6 +12,7 @@ import pytest
 
 from sportsreg.core import report
 from sportsreg.core.candidates import BPParams
+from sportsreg.core.errors import InputError
 from sportsreg.core.pipeline import Config, register
 
 from mocap import sample_clip  # tests/core/mocap.py
@@ -128,19 +129,54 @@ def test_failed_json_leaves_the_old_result(tmp_path, reg):
     assert _listing(tmp_path) == ["errors.csv", "errors.png", "result.json"]
 
 
-def test_failed_plot_leaves_the_old_result(tmp_path, reg, monkeypatch):
+def _contents(folder):
+    return {p: (folder / p).read_bytes() for p in _listing(folder)}
+
+
+def test_failed_plot_leaves_the_old_set(tmp_path, reg, monkeypatch):
     report.write_report(tmp_path, reg)
-    before = {p: (tmp_path / p).read_bytes() for p in ("result.json", "errors.png")}
+    before = _contents(tmp_path)
 
     def broken_imwrite(path, img):          # writes part of a file, then fails
         Path(path).write_bytes(b"\x89PNG partial")
         return False
 
     monkeypatch.setattr(report.cv2, "imwrite", broken_imwrite)
-    with pytest.raises(OSError, match="errors.png"):
+    with pytest.raises(InputError, match="errors.png"):
         report.write_report(tmp_path, reg, reference_source="other.bvh")
-    assert {p: (tmp_path / p).read_bytes() for p in before} == before
+    # the CSV, written before the plot, is not replaced either: the set stays one run's
+    assert _contents(tmp_path) == before
+
+
+def test_failed_rename_leaves_no_temporary_file(tmp_path, reg, monkeypatch):
+    report.write_report(tmp_path, reg)
+    real, calls = os.replace, []
+
+    def replace(a, b):                      # the second rename fails (errors.png a folder)
+        calls.append(b)
+        if len(calls) == 2:
+            raise IsADirectoryError(21, "Is a directory", b)
+        real(a, b)
+
+    monkeypatch.setattr(os, "replace", replace)
+    with pytest.raises(InputError, match="Is a directory"):
+        report.write_report(tmp_path, reg)
     assert _listing(tmp_path) == ["errors.csv", "errors.png", "result.json"]
+
+
+def test_result_files_get_the_umask_mode(tmp_path, reg):
+    old = os.umask(0o022)
+    try:
+        report.write_report(tmp_path, reg)
+    finally:
+        os.umask(old)
+    assert {oct((tmp_path / p).stat().st_mode & 0o777) for p in _listing(tmp_path)} == {"0o644"}
+
+
+def test_unwritable_folder_is_named(tmp_path, reg):
+    (tmp_path / "file").write_text("not a folder")
+    with pytest.raises(InputError, match=r"file/out: cannot write the results there"):
+        report.write_report(tmp_path / "file" / "out", reg)
 
 
 def test_plot_errors_marks_boundaries():
