@@ -66,9 +66,22 @@ def _natural_key(path):
 
 
 def _list_images(folder, suffixes=IMAGE_SUFFIXES):
-    files = [p for p in Path(folder).iterdir()
-             if p.is_file() and p.suffix.lower() in suffixes]
-    return sorted(files, key=_natural_key)
+    """The images of a folder in natural name order; InputError where their
+    numbers skip (00009.png, then 00015.png: five frames missing) while the
+    others go up one (or n) at a time."""
+    files = sorted((p for p in Path(folder).iterdir()
+                    if p.is_file() and p.suffix.lower() in suffixes), key=_natural_key)
+    numbers = [re.search(r"(\d+)$", p.stem) for p in files]
+    if len(files) > 2 and all(numbers):
+        # every other frame exported (0, 2, 4, ...) is a frame rate, not a gap
+        step = np.diff([int(m.group(1)) for m in numbers])
+        gap = np.flatnonzero(step != np.median(step))
+        if len(gap):
+            a, b = files[gap[0]], files[gap[0] + 1]
+            raise InputError(f"the files skip from {a.name} to {b.name} (after frame "
+                             f"{gap[0]}): frames are missing, and the frames after them would "
+                             "be numbered and timed wrong", source=str(folder))
+    return files
 
 
 def _fit_size(size, max_size):
@@ -140,21 +153,21 @@ class VideoReader:
         self.source = str(path)
         self._path = Path(path)
         if on_vfr not in ("warn", "raise"):
-            raise ValueError(f"on_vfr must be 'warn' or 'raise', got {on_vfr!r}")
+            raise InputError(f"on_vfr must be 'warn' or 'raise', got {on_vfr!r}")
         if not vfr_tolerance > 0:
-            raise ValueError(f"vfr_tolerance must be positive, got {vfr_tolerance!r}")
+            raise InputError(f"vfr_tolerance must be positive, got {vfr_tolerance!r}")
         if int(step) != step or step < 1:
-            raise ValueError(f"step must be a positive integer, got {step!r}")
+            raise InputError(f"step must be a positive integer, got {step!r}")
         if int(start) != start or start < 0:
-            raise ValueError(f"start must be a non-negative integer, got {start!r}")
+            raise InputError(f"start must be a non-negative integer, got {start!r}")
         if stop is not None and (int(stop) != stop or stop < 0):
-            raise ValueError(f"stop must be a non-negative integer or None, got {stop!r}")
+            raise InputError(f"stop must be a non-negative integer or None, got {stop!r}")
         if max_size is not None:
             max_size = tuple(int(v) for v in max_size)
             if len(max_size) != 2 or min(max_size) < 1:
-                raise ValueError(f"max_size must be (w, h) > 0, got {max_size!r}")
+                raise InputError(f"max_size must be (w, h) > 0, got {max_size!r}")
         if fps is not None and not (np.isfinite(fps) and fps > 0):
-            raise ValueError(f"fps must be a positive number, got {fps!r}")
+            raise InputError(f"fps must be a positive number, got {fps!r}")
         self._auto_rotate = bool(auto_rotate)
         self._on_vfr = on_vfr
         self._vfr_tolerance = float(vfr_tolerance)
@@ -406,7 +419,7 @@ def write_video(path, frames, fps, *, fourcc=None):
     """
     path = Path(path)
     if not (np.isfinite(fps) and fps > 0):
-        raise ValueError(f"fps must be a positive number, got {fps!r}")
+        raise InputError(f"fps must be a positive number, got {fps!r}")
     code = fourcc or _FOURCC_BY_SUFFIX.get(path.suffix.lower())
     if code is None or len(code) != 4:
         raise InputError(f"no codec known for suffix {path.suffix!r}: pass fourcc",

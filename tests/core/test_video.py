@@ -397,6 +397,22 @@ def test_read_masks_errors_name_the_file(tmp_path):
         read_masks(tmp_path / "e")
 
 
+def test_a_gap_in_the_numbering_is_named(tmp_path):
+    folder = tmp_path / "m"
+    _write_masks(folder, np.ones((8, H, W), bool))
+    (folder / "mask_4.png").unlink()
+    with pytest.raises(InputError, match=r"skip from mask_3\.png to mask_5\.png \(after frame 3\)"):
+        read_masks(folder)
+    # an image-sequence video is checked the same way
+    with pytest.raises(InputError, match=r"skip from mask_3\.png"):
+        open_video(folder, fps=25)
+    # every other frame exported is a steady numbering, not a gap
+    for i in (1, 3, 5, 7):
+        (folder / f"mask_{i}.png").unlink()
+    (folder / "mask_4.png").write_bytes((folder / "mask_0.png").read_bytes())
+    assert len(read_masks(folder)) == 4
+
+
 # -- writing ---------------------------------------------------------------------------
 @pytest.mark.parametrize("ext", ["mp4", "avi"])
 def test_write_video_round_trip(tmp_path, ext):
