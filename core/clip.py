@@ -106,10 +106,15 @@ def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None,
 
     def enough(s, keep):
         if len(keep) < 2:
-            how = "against the plate" if plate is not None else "without a plate"
+            source = getattr(frames, "source", None)
+            if len(s.masks) < 2:
+                raise InputError(f"the clip has {len(s.masks)} frame(s); a registration needs "
+                                 "at least 2", source=source)
+            how, hint = (("against the plate", "check that the plate is of this clip's "
+                          "empty scene, or give masks") if plate is not None else
+                         ("without a plate", "give a background plate or masks"))
             raise InputError(f"a person was found in {len(keep)} of the {len(s.masks)} frames "
-                             f"({how}); at least 2 are needed: give a background plate or "
-                             f"masks", source=getattr(frames, "source", None))
+                             f"({how}); at least 2 are needed: {hint}", source=source)
 
     def fit(s, keep, last):
         enough(s, keep)

@@ -109,15 +109,24 @@ def retarget(motion, skeleton):
 
     Joint rotations are copied by name; the performer's bone lengths are used;
     the root trajectory is scaled by the ratio of leg lengths (hip height) so
-    that feet stay on the ground. Joints of `skeleton` that the reference lacks
-    keep their rest rotation.
+    that feet stay on the ground. End joints of `skeleton` that the reference
+    lacks (a finger tip, a toe) keep their rest rotation; InputError naming them
+    when a joint with joints below it is missing, since everything below would
+    stand still in its rest pose.
     """
+    from .errors import InputError
     src = motion.skeleton
     idx = [src.names.index(n) if n in src.names else -1 for n in skeleton.names]
     if idx[0] < 0:
-        from .errors import InputError
         raise InputError(f"cannot retarget: the reference has no root joint "
                          f"{skeleton.names[0]!r}", source=motion.source)
+    inner = set(int(q) for q in skeleton.parents if q >= 0)
+    missing = [skeleton.names[k] for k, i in enumerate(idx) if i < 0 and k in inner]
+    if missing:
+        more = f" and {len(missing) - 4} more" if len(missing) > 4 else ""
+        raise InputError(f"cannot retarget: the reference has no joint "
+                         f"{', '.join(repr(n) for n in missing[:4])}{more} of the performer's "
+                         "skeleton (joints are paired by name)", source=motion.source)
     rotations = np.tile(np.eye(3), (motion.n_frames, skeleton.n_joints, 1, 1))
     for k, i in enumerate(idx):
         if i >= 0:

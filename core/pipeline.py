@@ -128,6 +128,17 @@ class Config:
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.number)) and np.isfinite(v) and v >= 0):
                 raise InputError(f"parameter {name} must be a finite number >= 0, got {v!r}")
+        # the limits stage 2 sets (temporal.correspondence), said before any work
+        if self.k < 1:
+            raise InputError(f"parameter k must be >= 1 (the window w = kL/L' must let C "
+                             f"step), got {self.k!r}")
+        if self.beta <= 0:
+            raise InputError(f"parameter beta must be > 0 (the band's half-width, a fraction "
+                             f"of the reference), got {self.beta!r}")
+        if not isinstance(self.workers, (int, np.integer)) or isinstance(self.workers, bool) \
+                or self.workers < 0:
+            raise InputError(f"parameter workers must be a whole number >= 0 (0: one per "
+                             f"core), got {self.workers!r}")
         v = self.open_fraction
         if not (isinstance(v, (int, float, np.number)) and 0 < v <= 1):
             raise InputError(f"parameter open_fraction must be a number in (0, 1] (the part of "
@@ -203,8 +214,12 @@ class Registration:
         return float(np.mean(self.error_deg))
 
 
-def check_masks(masks, *, size=None):
-    """Validate (T', H, W) silhouettes; InputError naming the frame that is bad."""
+def check_masks(masks, *, size=None, frames=None):
+    """Validate (T', H, W) silhouettes; InputError naming the frame that is bad.
+
+    frames : optional (T',) the number each mask is known by (a clip's frame
+        numbers when the masks are part of it), for the messages.
+    """
     masks = np.asarray(masks)
     if masks.ndim != 3:
         raise InputError(f"masks must be (frames, height, width), got shape {masks.shape}")
@@ -214,17 +229,43 @@ def check_masks(masks, *, size=None):
     if size is not None and (masks.shape[2], masks.shape[1]) != tuple(size):
         raise InputError(f"masks are {masks.shape[2]}x{masks.shape[1]} but the camera image "
                          f"is {size[0]}x{size[1]}")
+    name = np.arange(len(masks)) if frames is None else np.asarray(frames)
     area = masks.reshape(len(masks), -1).mean(1)
     empty = np.flatnonzero(area == 0)
     if len(empty):
-        raise InputError(f"frame {int(empty[0])}: the silhouette is empty "
+        raise InputError(f"frame {int(name[empty[0]])}: the silhouette is empty "
                          f"({len(empty)} empty frames in all)")
     full = np.flatnonzero(area > 0.9)
     if len(full):
-        raise InputError(f"frame {int(full[0])}: the silhouette covers {area[full[0]]:.0%} of "
-                         "the image (foreground everywhere: wrong mask polarity or a failed "
-                         "segmentation?)")
+        raise InputError(f"frame {int(name[full[0]])}: the silhouette covers "
+                         f"{area[full[0]]:.0%} of the image (foreground everywhere: wrong mask "
+                         "polarity or a failed segmentation?)")
     return masks
+
+
+def check_clip_length(n_video, reference, fps, overhang=0.0):
+    """InputError when a clip of `n_video` frames at `fps` has more frames to match
+    than the reference has: stage 2's C is one-to-one (eq. 6), and stage 4 needs it so.
+
+    The frames an overhang may leave outside the reference do not count.
+    """
+    outside = 2 * int(np.floor(overhang * (n_video - 1) + 1e-9))
+    if n_video - outside > reference.n_frames:
+        raise InputError(
+            f"the clip has {n_video} frames ({n_video / fps:.1f} s at {fps:g} fps) to match "
+            f"to a reference of {reference.n_frames} frames ({reference.n_frames / reference.fps:.1f} "
+            f"s at {reference.fps:g} fps): each video frame needs a reference frame of its "
+            "own (eq. 6); cut the clip to the move (--frames), or check both frame rates")
+
+
+def _check_fps(fps):
+    if not (isinstance(fps, (int, float, np.number)) and np.isfinite(fps) and fps > 0):
+        raise InputError(f"fps must be a positive number, got {fps!r}")
+
+
+def _check_seed(rng):
+    if not isinstance(rng, (int, np.integer)) or isinstance(rng, bool) or rng < 0:
+        raise InputError(f"the seed (rng) must be a whole number >= 0, got {rng!r}")
 
 
 def transform_reference(motion, yaw_deg, pivot):
@@ -853,7 +894,10 @@ def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, eleva
     them).
     """
     config = config or Config()
+    _check_fps(fps)
+    _check_seed(rng)
     masks = check_masks(masks)
+    check_clip_length(len(masks), reference, fps, config.overhang)
     if not isinstance(refits, (int, np.integer)) or isinstance(refits, bool) or refits < 1:
         raise InputError(f"refits must be a whole number >= 1, got {refits!r}")
     fixed = dict(azimuth=azimuth, elevation=elevation, scale=scale, offset=offset)
@@ -941,11 +985,10 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     Registration
     """
     config = config or Config()
-    if not (isinstance(fps, (int, float, np.number)) and np.isfinite(fps) and fps > 0):
-        raise InputError(f"fps must be a positive number, got {fps!r}")
-    if not isinstance(rng, (int, np.integer)):
-        raise InputError(f"rng must be an integer seed, got {rng!r}")
+    _check_fps(fps)
+    _check_seed(rng)
     masks = check_masks(masks, size=camera.size)
+    check_clip_length(len(masks), reference, fps, config.overhang)
     body = Body.from_skeleton(reference.skeleton)
     seconds = {}
     # started now (unless given): their imports overlap stage 2

@@ -112,6 +112,16 @@ def test_retarget(golf):
     np.testing.assert_allclose(out.positions()[:, :-1], 1.1 * m.positions()[:, keep], atol=1e-9)
 
 
+def test_retarget_missing_inner_joint_is_named(golf):
+    sk = golf.skeleton
+    hand = sk.index("RightHand")
+    assert sk.children(hand)        # the fingers hang below it
+    names = tuple("RHand" if n == "RightHand" else n for n in sk.names)
+    other = Skeleton(names, sk.parents, sk.offsets, sk.tips)
+    with pytest.raises(InputError, match="no joint 'RHand' of the performer's skeleton"):
+        retarget(golf.frames(slice(0, 3)), other)
+
+
 def test_retarget_missing_root(golf):
     sk = golf.skeleton
     other = Skeleton(("Pelvis",) + sk.names[1:], sk.parents, sk.offsets, sk.tips)
