@@ -204,45 +204,127 @@ def _config(args):
                                                deviation_smooth=args.deviation_smooth))
 
 
+def _check_options(args):
+    """The options core checks late (after minutes of work) or by its own names:
+    InputError naming the option."""
+    from ..core.errors import InputError
+
+    def number(option, value, low, *, above=True, high=None):
+        if value is None:
+            return
+        ok = np.isfinite(value) and (value > low if above else value >= low)
+        if not ok or (high is not None and not value < high):
+            span = f"> {low:g}" if above else f">= {low:g}"
+            if high is not None:
+                span += f" and < {high:g}"
+            raise InputError(f"{option} must be a number {span}, got {value!r}")
+
+    number("--reference-scale", args.reference_scale, 0)
+    number("--fps", args.fps, 0)
+    number("--camera-scale", args.camera_scale, 0)
+    number("--smoothness", args.smoothness, 0, above=False)
+    number("--alpha", args.alpha, 0, high=180)
+    for option, value in (("--seed", args.seed), ("--workers", args.workers)):
+        if value < 0:
+            raise InputError(f"{option} must be a whole number >= 0, got {value}")
+    out = os.fspath(args.out)
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise InputError("--out must be a folder; this is a file", source=out)
+    try:
+        os.makedirs(out, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"--out: cannot make the folder: {e.strerror}", source=out) from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise InputError("--out: the folder cannot be written to", source=out)
+    if args.blend:
+        blend = os.path.abspath(args.blend)
+        if os.path.isdir(blend):
+            raise InputError("--blend must name a .blend file; this is a folder", source=blend)
+        if os.path.exists(blend):
+            # the file would be rebuilt from nothing: what the user had in it is theirs
+            raise InputError("--blend never replaces a .blend: name a new file, or add the "
+                             "results to this one inside Blender (blender -b FILE.blend -c "
+                             "sportsreg register ...)", source=blend)
+        if not os.path.isdir(os.path.dirname(blend)):
+            raise InputError("--blend: its folder does not exist", source=blend)
+        try:
+            import bpy  # noqa: F401  (the .blend is written by Blender as a module)
+        except ImportError:
+            raise InputError("--blend needs Blender as a Python module (pip install bpy)") \
+                from None
+
+
+def _frame_span(text):
+    """--frames START:STOP -> (start, stop or None), checked."""
+    from ..core.errors import InputError
+    if not text:
+        return 0, None
+    try:
+        a, b = text.split(":")
+        start, stop = int(a or 0), (int(b) if b else None)
+    except ValueError:
+        raise InputError(f"--frames must be START:STOP, got {text!r}") from None
+    if start < 0 or (stop is not None and stop <= start):
+        raise InputError(f"--frames must be START:STOP with 0 <= START < STOP (video frame "
+                         f"numbers; STOP may be left out), got {text!r}")
+    return start, stop
+
+
+def _check_reference_options(args, reference):
+    """--boundary-joint and --boundaries against the reference, before any work."""
+    from ..core.boundaries import check_boundaries
+    from ..core.errors import InputError
+    names = reference.skeleton.names
+    if args.boundary_joint not in names:
+        raise InputError(f"--boundary-joint {args.boundary_joint!r} is not a joint of the "
+                         f"reference (its joints: {', '.join(names[:8])}, ...)",
+                         source=args.reference)
+    if args.boundaries:
+        check_boundaries(_floats(args.boundaries, len(args.boundaries.split(",")),
+                                 "boundaries"), reference.n_frames, name="--boundaries")
+
+
 def run(args):
     from ..core import pipeline
 
     t_start = time.perf_counter()
+    _check_options(args)
     config = _config(args)
-    reference, span, masks, fps = _inputs(args)
+    reference, span, masks, fps = _inputs(args, config)
     # one set of worker processes for the segmentation, stage 1 and stage 3
     with pipeline.worker_pool(config.workers) as pool:
         return _run(args, config, pool, t_start, reference, span, masks, fps)
 
 
-def _inputs(args):
+def _inputs(args, config):
     """The reference, the frame range (start, stop), the masks if given (else
     None) and the frame rate if known, each checked."""
     from ..core.errors import InputError
+    from ..core.pipeline import check_clip_length, check_masks
 
     if not args.video and not args.masks:
         raise InputError("give --video or --masks (or both)")
     reference = load_reference(args.reference, args.reference_scale, args.performer_skeleton)
-    start, stop = 0, None
-    if args.frames:
-        try:
-            a, b = args.frames.split(":")
-            start, stop = int(a or 0), (int(b) if b else None)
-        except ValueError:
-            raise InputError(f"--frames must be START:STOP, got {args.frames!r}") from None
+    _check_reference_options(args, reference)
+    start, stop = _frame_span(args.frames)
     fps, masks = args.fps, None
     if args.masks:
-        from ..core.video import read_masks
-        masks = read_masks(args.masks)[start:stop]
-        if fps is None and args.video:
-            from ..core.video import open_video
-            fps = open_video(args.video).fps
+        from ..core.video import open_video, read_masks
+        count = size = None
+        if args.video:    # the masks are the video's: one per frame, of its size
+            clip = open_video(args.video, fps=args.fps)
+            fps, count, size = clip.fps, len(clip), clip.size
+        masks = read_masks(args.masks, count=count, size=size)
+        if start >= len(masks):
+            raise InputError(f"--frames starts at {start}, but there are {len(masks)} masks",
+                             source=args.masks)
+        masks = masks[start:stop]
         if fps is None:
             raise InputError("--fps is needed with --masks alone (the masks carry no frame "
                              "rate)")
+        check_masks(masks, frames=np.arange(start, start + len(masks)))
+        check_clip_length(len(masks), reference, fps, config.overhang)
     return reference, (start, stop), masks, fps
-
-
 def _run(args, config, pool, t_start, reference, span, masks, fps):
     from ..core import pipeline, report
     from ..core.errors import InputError
@@ -255,6 +337,7 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
         import cv2
         clip = open_video(args.video, fps=args.fps, start=start, stop=stop)
         fps = clip.fps
+        pipeline.check_clip_length(len(clip), reference, fps, config.overhang)
         plate = None
         if args.background:
             plate = cv2.imread(args.background, cv2.IMREAD_COLOR)
@@ -297,8 +380,12 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
                                 lost_frames=lost + start)
     if args.blend:
         from ..sportsreg_addon.headless import save_result_blend
-        save_result_blend(paths["result"], args.blend, reference_bvh=args.reference,
-                          scale=args.reference_scale, video=args.video)
+        try:
+            save_result_blend(paths["result"], args.blend, reference_bvh=args.reference,
+                              scale=args.reference_scale, video=args.video)
+        except RuntimeError as e:   # Blender's own report of a failed save
+            raise InputError(f"Blender could not save the .blend: {e}",
+                             source=args.blend) from None
     s, whole = reg.seconds, time.perf_counter() - t_start
     print(f"registered {len(keep)} frames against {reference.n_frames} reference frames: "
           f"mean posture error {reg.mean_error_deg:.1f} deg; "

@@ -110,17 +110,21 @@ def test_masks_of_the_wrong_size_are_refused(clip, tmp_path, capsys):
     assert "320x240" in capsys.readouterr().err
 
 
-def test_an_empty_mask_names_its_frame(clip, tmp_path, capsys):
-    folder, ref = clip
-    bad = tmp_path / "masks"
-    os.makedirs(bad)
+def _masks_blanked(folder, out, blank):
+    """The clip's masks copied to `out`, file `blank` emptied -> `out`."""
+    os.makedirs(out)
     for name in sorted(os.listdir(folder / "masks")):
         img = cv2.imread(str(folder / "masks" / name), cv2.IMREAD_GRAYSCALE)
-        if name == "00003.png":
+        if name == blank:
             img[:] = 0
-        cv2.imwrite(str(bad / name), img)
+        cv2.imwrite(str(out / name), img)
+    return out
+
+
+def test_an_empty_mask_names_its_frame(clip, tmp_path, capsys):
+    folder, ref = clip
     args = _common(folder, ref)
-    args[args.index("--masks") + 1] = bad
+    args[args.index("--masks") + 1] = _masks_blanked(folder, tmp_path / "masks", "00003.png")
     assert _run(args + ["--out", tmp_path / "o"]) == 1
     assert "frame 3" in capsys.readouterr().err
 
@@ -348,3 +352,84 @@ def test_a_person_in_fewer_than_two_frames_is_named_with_the_file(clip, video, t
                                          r"\(against the plate\)"):
         segment_clip(open_video(tmp_path / "empty.avi"), _reference(clip), fps=30.0,
                      plate=plate)
+
+
+# --- options checked before any work, by their own names -------------------------
+
+@pytest.mark.parametrize("option, value, message", [
+    ("--reference-scale", "0", "--reference-scale must be a number > 0"),
+    ("--reference-scale", "nan", "--reference-scale must be a number > 0"),
+    ("--fps", "-1", "--fps must be a number > 0"),
+    ("--seed", "-1", "--seed must be a whole number >= 0"),
+    ("--workers", "-1", "--workers must be a whole number >= 0"),
+    ("--smoothness", "nan", "--smoothness must be a number >= 0"),
+    ("--alpha", "180", "--alpha must be a number > 0 and < 180"),
+    ("--camera-scale", "0", "--camera-scale must be a number > 0"),
+    ("--k", "0", "parameter k must be >= 1"),
+    ("--beta", "0", "parameter beta must be > 0"),
+    ("--frames", "-3:", "--frames must be START:STOP with 0 <= START < STOP"),
+    ("--frames", "10:2", "--frames must be START:STOP with 0 <= START < STOP"),
+    ("--boundary-joint", "NoSuchJoint", "--boundary-joint 'NoSuchJoint' is not a joint"),
+    ("--boundaries", "5,1000", "--boundaries: frame 1000 is outside 0..69"),
+])
+def test_bad_option_is_named_before_any_work(clip, tmp_path, capsys, monkeypatch, option,
+                                             value, message):
+    from sportsreg.core import pipeline
+    folder, ref = clip
+
+    def no_work(*a, **k):
+        raise AssertionError("the registration started")
+
+    monkeypatch.setattr(pipeline, "register", no_work)
+    monkeypatch.setattr(pipeline, "fit_camera", no_work)
+    assert _run(_common(folder, ref) + ["--out", tmp_path / "o", f"{option}={value}"]) == 1
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+def test_out_that_is_a_file_is_refused_before_any_work(clip, tmp_path, capsys):
+    folder, ref = clip
+    (tmp_path / "o").write_text("mine")
+    assert _run(_common(folder, ref) + ["--out", tmp_path / "o"]) == 1
+    assert "--out must be a folder" in capsys.readouterr().err
+    assert (tmp_path / "o").read_text() == "mine"
+
+
+def test_an_existing_blend_is_never_replaced(clip, tmp_path, capsys):
+    folder, ref = clip
+    blend = tmp_path / "mine.blend"
+    blend.write_bytes(b"BLENDER-v500 the user's scene")
+    assert _run(_common(folder, ref) + ["--out", tmp_path / "o", "--blend", blend]) == 1
+    assert "--blend never replaces a .blend" in capsys.readouterr().err
+    assert blend.read_bytes() == b"BLENDER-v500 the user's scene"
+    assert not (tmp_path / "o" / "result.json").exists()
+
+
+def test_masks_must_match_the_video_they_come_with(clip, video, tmp_path, capsys):
+    folder, ref = clip
+    fewer = tmp_path / "masks"
+    os.makedirs(fewer)
+    for name in sorted(os.listdir(folder / "masks"))[:10]:
+        os.link(folder / "masks" / name, fewer / name)
+    args = _common(folder, ref)
+    args[args.index("--masks") + 1] = fewer
+    assert _run(args + ["--video", video / "clip.avi", "--out", tmp_path / "o"]) == 1
+    assert "10 masks where 12 frames were expected" in capsys.readouterr().err
+
+
+def test_a_bad_mask_is_named_by_its_video_frame_under_frames(clip, tmp_path, capsys):
+    folder, ref = clip
+    args = _common(folder, ref)
+    args[args.index("--masks") + 1] = _masks_blanked(folder, tmp_path / "masks", "00007.png")
+    assert _run(args + ["--frames", "5:12", "--out", tmp_path / "o"]) == 1
+    assert "frame 7: the silhouette is empty" in capsys.readouterr().err
+
+
+def test_a_clip_longer_than_its_reference_is_refused_up_front(clip, tmp_path, capsys):
+    folder, _ = clip
+    ref = bvh.read_bvh(SAMPLE, scale=0.05644)
+    short = tmp_path / "short.bvh"
+    bvh.write_bvh(short, ref.frames(slice(150, 158)), scale=0.05644)   # 8 frames, 12 masks
+    assert _run(_common(folder, short) + ["--out", tmp_path / "o"]) == 1
+    err = capsys.readouterr().err
+    assert "the clip has 12 frames" in err and "reference of 8 frames" in err
