@@ -47,7 +47,9 @@ def add_arguments(p):
     io.add_argument("--fps", type=float, help="video frame rate (needed for image folders and masks)")
     io.add_argument("--frames", metavar="START:STOP", help="register only these video frames")
     io.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    io.add_argument("--blend", metavar="OUT.blend", help="also write a .blend with the results (needs bpy)")
+    io.add_argument("--blend", metavar="OUT.blend",
+                    help="also write a new .blend with the results (needs bpy; an existing "
+                         ".blend is never replaced)")
     cam = p.add_argument_group("camera (scaled orthographic; estimated when not given)")
     cam.add_argument("--camera-json", metavar="FILE",
                      help="take the camera from a truth.json or result.json")
