@@ -131,7 +131,7 @@ def test_manifest_validates():
 def test_manifest_wheels_fit_blender_5():
     with open(REPO / "blender_manifest.toml", "rb") as f:
         m = tomllib.load(f)
-    assert m["id"] == "sportsreg" and m["blender_version_min"] == "4.2.0"
+    assert m["id"] == "sportsreg" and m["blender_version_min"] == "5.0.0"
     assert "files" in m["permissions"]
     names = {Path(w).name.split("-")[0]: Path(w).name for w in m["wheels"]}
     assert set(names) == {"scipy", "opencv_python_headless"}
