@@ -14,6 +14,8 @@ import threading
 import bpy
 from bpy.props import IntProperty, StringProperty
 
+from .props import PATH_OPTIONS
+
 __all__ = ["RegistrationJob", "ModalRun", "Cancelled", "check_inputs", "clip_problems",
            "camera_problems", "registration_inputs",
            "run_registration", "classes"]
@@ -516,7 +518,7 @@ class SPORTSREG_OT_generate_capsule_body(bpy.types.Operator):
 
 
 class _FileOperator:
-    filepath: StringProperty(subtype="FILE_PATH")
+    filepath: StringProperty(subtype="FILE_PATH", options=PATH_OPTIONS)
     filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
 
     def invoke(self, context, event):

@@ -4,8 +4,13 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
                        IntProperty, PointerProperty, StringProperty)
 
-__all__ = ["SPORTSREG_PG_part_result", "SPORTSREG_PG_scene", "PRESETS", "settings_config",
-           "classes", "register", "unregister"]
+__all__ = ["SPORTSREG_PG_part_result", "SPORTSREG_PG_scene", "PRESETS", "PATH_OPTIONS",
+           "settings_config", "classes", "register", "unregister"]
+
+# Options of a path property: from 4.5 Blender warns on a '//' (relative to the
+# .blend) value unless the property says it takes one; older Blender rejects the flag.
+PATH_OPTIONS = ({"PATH_SUPPORTS_BLEND_RELATIVE"} if bpy.app.version >= (4, 5, 0)
+                else set())
 
 # The paper's values (§8) and a quicker setting for a first look; the same as
 # core.candidates.PRESETS (a test keeps them equal; core is not imported here so
@@ -73,10 +78,10 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
                ("MASKS", "Mask Folder", "Read foreground masks (one image a frame)")])
     clip: PointerProperty(name="Clip", type=bpy.types.MovieClip,
                           description="The performer's single-camera video")
-    mask_dir: StringProperty(name="Masks", subtype="DIR_PATH",
+    mask_dir: StringProperty(name="Masks", subtype="DIR_PATH", options=PATH_OPTIONS,
                              description="Folder of foreground mask images, in frame order")
     background: StringProperty(
-        name="Background", subtype="FILE_PATH",
+        name="Background", subtype="FILE_PATH", options=PATH_OPTIONS,
         description="An image of the empty scene, for background subtraction "
                     "(estimated from the clip when empty)")
 
@@ -152,10 +157,11 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
                     "again) after it ends; those frames are flagged, not registered")
 
     output_dir: StringProperty(name="Output", subtype="DIR_PATH", default="//sportsreg/",
+                             options=PATH_OPTIONS,
                                description="Folder for result.json, the CSV and plots")
 
     # results
-    result_path: StringProperty(name="Result", subtype="FILE_PATH",
+    result_path: StringProperty(name="Result", subtype="FILE_PATH", options=PATH_OPTIONS,
                                 description="The result.json last applied")
     results: CollectionProperty(type=SPORTSREG_PG_part_result)
     results_index: IntProperty(name="Part", default=0, update=_jump_to_worst)

@@ -116,6 +116,22 @@ def test_settings_become_the_pipelines_config(addon):
     assert config.bp.samples == 55 and config.bp_params.samples == 55
 
 
+def test_path_settings_take_blend_relative_paths(addon):
+    import warnings
+    s = bpy.context.scene.sportsreg
+    paths = [p.identifier for p in s.bl_rna.properties
+             if getattr(p, "subtype", "") in ("FILE_PATH", "DIR_PATH")]
+    assert {"mask_dir", "background", "output_dir", "result_path"} <= set(paths)
+    for name in paths:
+        assert s.bl_rna.properties[name].is_path_supports_blend_relative, name
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # Blender warns on '//' for other paths
+            setattr(s, name, "//somewhere/")
+        assert getattr(s, name) == "//somewhere/"
+    op = bpy.ops.sportsreg.load_result.get_rna_type().properties["filepath"]
+    assert op.is_path_supports_blend_relative
+
+
 # --- manifest, build, install -----------------------------------------------
 
 def _ext(*args, **kw):
