@@ -66,7 +66,8 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
     reference: PointerProperty(
         name="Reference", type=bpy.types.Object, poll=_is_armature,
         update=_reference_changed,
-        description="Armature animated with the expert's reference motion")
+        description="Armature animated with the expert's reference motion, in metres "
+                    "(import a BVH at the scale that makes it metres: CMU 0.056444)")
     reference_action: PointerProperty(
         name="Action", type=bpy.types.Action,
         description="The reference motion (defaults to the armature's action)")
@@ -79,7 +80,8 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
     clip: PointerProperty(name="Clip", type=bpy.types.MovieClip,
                           description="The performer's single-camera video")
     mask_dir: StringProperty(name="Masks", subtype="DIR_PATH", options=PATH_OPTIONS,
-                             description="Folder of foreground mask images, in frame order")
+                             description="Folder of foreground mask images, in frame order; they play "
+                                         "at the scene's frame rate")
     background: StringProperty(
         name="Background", subtype="FILE_PATH", options=PATH_OPTIONS,
         description="An image of the empty scene, for background subtraction "
@@ -118,10 +120,10 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
                          description="Samples per body part in belief propagation")
     iterations: IntProperty(name="Iterations", default=40, min=1, soft_max=100,
                             description="Belief propagation iterations")
-    lam: FloatProperty(name="λ", default=0.9, min=0.0, max=1.0,
+    lam: FloatProperty(name="λ", default=0.9, min=0.01, max=1.0,  # core: (0, 1]
                        description="Belief propagation annealing: the sample spread and "
                                    "the joint tolerance shrink by this each iteration")
-    k: IntProperty(name="k", default=10, min=1, soft_max=50,
+    k: FloatProperty(name="k", default=10.0, min=1.0, soft_max=50.0,
                    description="Temporal window factor: w = kL/L'")
     beta: FloatProperty(name="β", default=0.2, min=0.01, max=1.0, subtype="FACTOR",
                         description="Band of the temporal DP, as a fraction of L")
@@ -132,7 +134,7 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
     candidates: IntProperty(name="Candidates", default=30, min=1, soft_max=100,
                             description="Posture candidates kept per frame")
     smoothness: FloatProperty(
-        name="Smoothness", default=0.5, min=0.0, max=1.0,
+        name="Smoothness", default=0.5, min=0.0, soft_max=1.0,
         description="Stage 4 λ: weight of posture smoothness against closeness to the "
                     "expert when candidates are selected (eq. 13)")
     deviation_smooth: FloatProperty(

@@ -132,6 +132,21 @@ def test_path_settings_take_blend_relative_paths(addon):
     assert op.is_path_supports_blend_relative
 
 
+def test_settings_ranges_are_cores(addon):
+    from sportsreg.sportsreg_addon.operators import pipeline_config
+    from sportsreg.sportsreg_addon.props import settings_config
+    s = bpy.context.scene.sportsreg
+    s.preset = "CUSTOM"
+    s.lam = 0.0  # core's λ is in (0, 1]: the field stops above 0
+    assert 0 < s.lam <= 0.01
+    s.smoothness = 3.0  # core and --smoothness take any value >= 0
+    s.k = 2.5  # --k is a float
+    config, _ = pipeline_config(settings_config(s))
+    assert config.bp.lam == pytest.approx(s.lam)
+    assert config.refine.lam == pytest.approx(3.0)
+    assert config.k == pytest.approx(2.5)
+
+
 # --- manifest, build, install -----------------------------------------------
 
 def _ext(*args, **kw):
