@@ -38,13 +38,16 @@ def _check_armature(armature):
         raise InputError(f"armature {armature.name!r} has no bones")
 
 
-def armature_action(armature):
-    """The action animating `armature`; InputError that says what to do when none."""
+def armature_action(armature, action=None):
+    """The reference motion of `armature`: `action` when given, else the action
+    assigned to it; InputError that says what to do when there is none."""
     _check_armature(armature)
+    if action is not None:
+        return action
     ad = armature.animation_data
     if ad is None or ad.action is None:
         raise InputError(f"armature {armature.name!r} has no action: import a BVH "
-                         "(File > Import > Motion Capture) or assign the reference action")
+                         "(File > Import > Motion Capture) or pick the reference action")
     return ad.action
 
 
@@ -140,14 +143,15 @@ def read_motion(armature, *, frames=None, scene=None, action=None):
         of the action's frame range.
     scene : bpy.types.Scene, keyword-only; default the current scene.
     action : bpy.types.Action, keyword-only; another action to read than the
-        assigned one (assigned while reading, then the assignment is restored).
+        assigned one, or the one to read when none is assigned (assigned while
+        reading, then the assignment, or the lack of animation data, is restored).
 
     Returns
     -------
     Motion whose joint world positions equal Blender's pose-bone heads.
     """
-    if action is not None and armature.animation_data is not None and \
-            action != armature.animation_data.action:
+    ad = armature.animation_data
+    if action is not None and (ad is None or action != ad.action):
         with _assigned(armature, action):
             return read_motion(armature, frames=frames, scene=scene)
     action = armature_action(armature)
@@ -205,21 +209,29 @@ def _check_rigid(motion, heads, frames, tol=1e-4):
 
 
 class _assigned:
-    """Assign `action` to `armature` for a while; restore action and slot after."""
+    """Assign `action` to `armature` for a while; restore action and slot after,
+    or remove the animation data when it was made for this."""
 
     def __init__(self, armature, action):
-        self.ad, self.action = armature.animation_data, action
+        self.armature, self.action = armature, action
 
     def __enter__(self):
-        self.old = (self.ad.action, self.ad.action_slot)
-        self.ad.action = self.action
-        if self.ad.action_slot is None and len(self.action.slots):
-            self.ad.action_slot = self.action.slots[0]
+        self.created = self.armature.animation_data is None
+        ad = self.armature.animation_data_create()
+        # action slots exist from Blender 4.4
+        self.old = (ad.action, getattr(ad, "action_slot", None))
+        ad.action = self.action
+        if getattr(ad, "action_slot", False) is None and len(self.action.slots):
+            ad.action_slot = self.action.slots[0]
 
     def __exit__(self, *exc):
-        self.ad.action = self.old[0]
-        if self.old[0] is not None:
-            self.ad.action_slot = self.old[1]
+        if self.created:
+            self.armature.animation_data_clear()
+            return False
+        ad = self.armature.animation_data
+        ad.action = self.old[0]
+        if self.old[0] is not None and hasattr(ad, "action_slot"):
+            ad.action_slot = self.old[1]
         return False
 
 

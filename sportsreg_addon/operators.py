@@ -68,7 +68,7 @@ def check_inputs(context, settings):
     from . import body_model
     problems = []
     try:
-        body_model.armature_action(settings.reference)
+        body_model.armature_action(settings.reference, settings.reference_action)
     except _domain_errors() as e:
         problems.append(str(e) if settings.reference is not None else
                         "no reference armature: pick the armature with the expert's motion")
@@ -135,7 +135,7 @@ def registration_inputs(context, settings):
     if problems:
         raise InputError("; ".join(problems))
     ref = settings.reference
-    action = settings.reference_action or body_model.armature_action(ref)
+    action = body_model.armature_action(ref, settings.reference_action)
     motion = body_model.read_motion(ref, scene=context.scene, action=action)
     config = settings_config(settings)
     start = int(round(action.frame_range[0]))
@@ -478,8 +478,8 @@ class SPORTSREG_OT_detect_boundaries(bpy.types.Operator):
         from . import body_model
         settings = context.scene.sportsreg
         try:
-            action = settings.reference_action or body_model.armature_action(
-                settings.reference)
+            action = body_model.armature_action(settings.reference,
+                                                settings.reference_action)
             motion = body_model.read_motion(settings.reference, scene=context.scene,
                                             action=action)
             params = BoundaryParams(alpha_deg=settings.alpha_deg,

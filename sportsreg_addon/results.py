@@ -467,7 +467,7 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
         raise InputError(f"armature {reference_armature.name!r} has bones the result does "
                          f"not ({', '.join(extra[:4])}): apply it to the armature it was "
                          "registered against")
-    action = action or body_model.armature_action(reference_armature)
+    action = body_model.armature_action(reference_armature, action)
     ref_start = int(round(action.frame_range[0]))
     arr = result_arrays(result, names)
     n_ref = int(result.get("reference", {}).get("frames", 0)) or \

@@ -427,6 +427,28 @@ def test_reading_another_action_restores_the_assignment(golf):
     np.testing.assert_allclose(b.rotations, a.rotations, atol=1e-6)
 
 
+@pytest.mark.parametrize("unassign", ["action", "animation_data"])
+def test_the_action_field_alone_names_the_reference(golf, unassign):
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    act = arm.animation_data.action
+    want = operators.registration_inputs(bpy.context, s)["motion"].positions()
+    if unassign == "action":
+        arm.animation_data.action = None
+    else:
+        arm.animation_data_clear()
+    s.reference_action = act
+    assert operators.check_inputs(bpy.context, s) == []
+    got = operators.registration_inputs(bpy.context, s)["motion"]
+    np.testing.assert_allclose(got.positions(), want, atol=1e-6)
+    assert bpy.ops.sportsreg.detect_boundaries() == {"FINISHED"}
+    # what was made to read it is gone again
+    if unassign == "action":
+        assert arm.animation_data.action is None
+    else:
+        assert arm.animation_data is None
+
+
 class _Layout:
     """Records what a panel's draw() asks for, to check the names exist."""
 
