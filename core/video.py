@@ -51,9 +51,11 @@ import numpy as np
 
 from .errors import InputError, SportsRegWarning
 
-__all__ = ["VideoReader", "open_video", "read_masks", "write_video", "IMAGE_SUFFIXES"]
+__all__ = ["VideoReader", "open_video", "read_masks", "write_video", "list_images",
+           "IMAGE_SUFFIXES", "MASK_SUFFIXES"]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+MASK_SUFFIXES = (".png",)  # lossless only: a mask is read by its pixel values
 _ROTATE_CODES = {90: cv2.ROTATE_90_CLOCKWISE, 180: cv2.ROTATE_180,
                  270: cv2.ROTATE_90_COUNTERCLOCKWISE}
 _FOURCC_BY_SUFFIX = {".mp4": "mp4v", ".mov": "mp4v", ".m4v": "mp4v", ".avi": "MJPG"}
@@ -65,7 +67,8 @@ def _natural_key(path):
     return [int(p) if p.isdigit() else p.lower() for p in parts]
 
 
-def _list_images(folder, suffixes=IMAGE_SUFFIXES):
+def list_images(folder, suffixes=IMAGE_SUFFIXES):
+    """The image files of a folder in frame order (natural name order) -> list of Path."""
     files = [p for p in Path(folder).iterdir()
              if p.is_file() and p.suffix.lower() in suffixes]
     return sorted(files, key=_natural_key)
@@ -164,7 +167,7 @@ class VideoReader:
         if not self._path.exists():
             raise InputError("no such file or folder", source=self.source)
         if self._path.is_dir():
-            self._files = _list_images(self._path)
+            self._files = list_images(self._path)
             if not self._files:
                 raise InputError("folder holds no png/jpg images", source=self.source)
             if fps is None:
@@ -352,7 +355,7 @@ def read_masks(folder, *, size=None, count=None):
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError("not a folder of mask images", source=str(folder))
-    files = _list_images(folder, (".png",))
+    files = list_images(folder, MASK_SUFFIXES)
     if not files:
         raise InputError("folder holds no png masks", source=str(folder))
     if count is not None and len(files) != count:

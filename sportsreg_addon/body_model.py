@@ -25,7 +25,7 @@ from ..core.errors import InputError
 from ..core.motion import Motion
 from ..core.skeleton import Skeleton
 
-__all__ = ["armature_action", "bone_order", "rest_matrices", "read_skeleton",
+__all__ = ["armature_action", "action_frames", "bone_order", "rest_matrices", "read_skeleton",
            "read_motion", "pose_channels", "skinned_meshes", "part_vertices",
            "capsule_mesh", "make_capsule_body"]
 
@@ -49,6 +49,16 @@ def armature_action(armature, action=None):
         raise InputError(f"armature {armature.name!r} has no action: import a BVH "
                          "(File > Import > Motion Capture) or pick the reference action")
     return ad.action
+
+
+def action_frames(action):
+    """The whole scene frames of an action's keys, first to last (a range).
+
+    An import with Scale FPS keys at fractional frames and its frame range can
+    end at one (112.75): rounding would read a frame past the last key.
+    """
+    a, b = action.frame_range
+    return range(int(np.ceil(a - 1e-6)), int(np.floor(b + 1e-6)) + 1)
 
 
 def bone_order(armature):
@@ -133,7 +143,7 @@ def _scene_fps(scene):
     return scene.render.fps / scene.render.fps_base
 
 
-def read_motion(armature, *, frames=None, scene=None, action=None):
+def read_motion(armature, *, frames=None, scene=None, action=None, fps=None):
     """The armature's animation as a core Motion.
 
     Parameters
@@ -145,6 +155,9 @@ def read_motion(armature, *, frames=None, scene=None, action=None):
     action : bpy.types.Action, keyword-only; another action to read than the
         assigned one, or the one to read when none is assigned (assigned while
         reading, then the assignment, or the lack of animation data, is restored).
+    fps : float, keyword-only; the motion's frame rate; default the scene's.
+        (Blender's BVH importer keys one file frame per scene frame unless its
+        Scale FPS is on, so a 120 fps take in a 30 fps scene needs 120 here.)
 
     Returns
     -------
@@ -153,12 +166,13 @@ def read_motion(armature, *, frames=None, scene=None, action=None):
     ad = armature.animation_data
     if action is not None and (ad is None or action != ad.action):
         with _assigned(armature, action):
-            return read_motion(armature, frames=frames, scene=scene)
+            return read_motion(armature, frames=frames, scene=scene, fps=fps)
     action = armature_action(armature)
     scene = bpy.context.scene if scene is None else scene
+    if fps is not None and not (np.isfinite(fps) and fps > 0):
+        raise InputError(f"reference frame rate must be positive, got {fps!r}")
     if frames is None:
-        a, b = action.frame_range
-        frames = range(int(round(a)), int(round(b)) + 1)
+        frames = action_frames(action)
     frames = [int(f) for f in frames]
     if not frames:
         raise InputError(f"action {action.name!r} has no frames")
@@ -185,7 +199,8 @@ def read_motion(armature, *, frames=None, scene=None, action=None):
     child = parents >= 0
     local[:, child] = np.swapaxes(g[:, parents[child]], -1, -2) @ g[:, child]
     root = pose[:, 0, :3, 3] @ m[:3, :3].T + m[:3, 3]
-    motion = Motion(skeleton, local, root, _scene_fps(scene), source=armature.name)
+    motion = Motion(skeleton, local, root, _scene_fps(scene) if fps is None else float(fps),
+                    source=armature.name)
     _check_rigid(motion, pose[..., :3, 3] @ m[:3, :3].T + m[:3, 3], frames)
     return motion
 

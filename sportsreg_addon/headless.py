@@ -204,12 +204,15 @@ def save_result_blend(result_path, blend, *, reference_bvh, scale=None, video=No
     return apply_and_save(bpy.context, result_path, armature, clip=clip, blend=blend)
 
 
-def armature_bvh(armature, folder):
-    """Write `armature`'s motion as a BVH in `folder` (metres) -> its path."""
+def armature_bvh(armature, folder, *, fps=None):
+    """Write `armature`'s motion as a BVH in `folder` (metres) -> its path.
+
+    `fps`: the motion's frame rate (default the scene's; see body_model.read_motion).
+    """
     from ..core.bvh import write_bvh
     from . import body_model
     path = os.path.join(folder, f"{bpy.path.clean_name(armature.name)}.bvh")
-    write_bvh(path, body_model.read_motion(armature))
+    write_bvh(path, body_model.read_motion(armature, fps=fps))
     return path
 
 
@@ -254,7 +257,9 @@ def cli_command(argv):
             try:
                 if armature is None:
                     raise InputError(f"{ARMATURE_ARG} needs --armature NAME")
-                bvh = armature_bvh(bpy.data.objects[armature], tmp)
+                from .operators import reference_fps
+                fps = reference_fps(settings) if settings is not None else None
+                bvh = armature_bvh(bpy.data.objects[armature], tmp, fps=fps)
             except (InputError, SportsRegError) as e:
                 _error(e)
                 return 1

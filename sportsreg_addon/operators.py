@@ -17,7 +17,7 @@ from bpy.props import IntProperty, StringProperty
 from .props import PATH_OPTIONS
 
 __all__ = ["RegistrationJob", "ModalRun", "Cancelled", "check_inputs", "clip_problems",
-           "camera_problems", "registration_inputs",
+           "camera_problems", "duration_problems", "reference_fps", "registration_inputs",
            "run_registration", "classes"]
 
 REF_MARKER = "sportsreg:ref"
@@ -112,15 +112,34 @@ def _reference_markers(scene, start):
 
 
 def _first_image_size(folder):
-    """(w, h) of the first image of a folder."""
+    """(w, h) of the first mask of a folder."""
     import cv2
     from ..core.errors import InputError
-    from ..core.video import IMAGE_SUFFIXES
-    files = sorted(f for f in os.listdir(folder) if f.lower().endswith(tuple(IMAGE_SUFFIXES)))
-    img = cv2.imread(os.path.join(folder, files[0]), cv2.IMREAD_UNCHANGED) if files else None
+    from ..core.video import MASK_SUFFIXES, list_images
+    files = list_images(folder, MASK_SUFFIXES)
+    img = cv2.imread(str(files[0]), cv2.IMREAD_UNCHANGED) if files else None
     if img is None:
         raise InputError("no readable image in the mask folder", source=folder)
     return img.shape[1], img.shape[0]
+
+
+def reference_fps(settings):
+    """The reference motion's frame rate the settings ask for (None: the scene's)."""
+    return settings.reference_fps if settings.reference_fps > 0 else None
+
+
+def duration_problems(motion, frames, fps):
+    """Warnings (list of str) when the reference lasts much longer or shorter than the
+    video of `frames` frames at `fps`, which usually means a wrong reference rate.
+
+    Only a warning: with Open Ends a clip may cover part of the move.
+    """
+    ref_s, clip_s = motion.n_frames / motion.fps, frames / fps
+    if 0.5 * clip_s <= ref_s <= 2.0 * clip_s:
+        return []
+    return [f"the reference lasts {ref_s:.1f} s at {motion.fps:g} fps, the clip {clip_s:.1f} s: "
+            "if the mocap take has another frame rate (Blender's BVH importer keys one file "
+            "frame per scene frame unless Scale FPS is on), set Reference Rate to it"]
 
 
 def registration_inputs(context, settings):
@@ -136,9 +155,10 @@ def registration_inputs(context, settings):
         raise InputError("; ".join(problems))
     ref = settings.reference
     action = body_model.armature_action(ref, settings.reference_action)
-    motion = body_model.read_motion(ref, scene=context.scene, action=action)
+    motion = body_model.read_motion(ref, scene=context.scene, action=action,
+                                    fps=reference_fps(settings))
     config = settings_config(settings)
-    start = int(round(action.frame_range[0]))
+    start = body_model.action_frames(action).start
     if settings.boundaries == "MARKERS":
         config["reference_boundaries"] = _reference_markers(context.scene, start)
     inputs = {"motion": motion, "config": config, "armature": ref.name,
@@ -151,10 +171,16 @@ def registration_inputs(context, settings):
             inputs["fps"] = clip.fps
         inputs["clip"] = clip.name
         size = tuple(clip.size)
+        video_frames, video_fps = clip.frame_duration, clip.fps
     else:
+        from ..core.video import MASK_SUFFIXES, list_images
         inputs["masks"] = _abs(settings.mask_dir)
         inputs["fps"] = _scene_fps(context.scene)  # a mask folder has no frame rate
         size = None
+        video_frames = len(list_images(inputs["masks"], MASK_SUFFIXES))
+        video_fps = inputs["fps"]
+    inputs["warnings"] = duration_problems(motion, video_frames, video_fps) \
+        if video_frames else []
     inputs["background"] = _abs(settings.background) or None
     inputs["part_vertices"] = None  # (for core's mesh part shapes, when it takes them)
     if body_model.skinned_meshes(ref):  # the user's own body mesh, else core's capsules
@@ -402,19 +428,20 @@ class SPORTSREG_OT_register_video(bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     _run = None
+    _inputs = None
 
     @classmethod
     def poll(cls, context):
         return getattr(context.scene, "sportsreg", None) is not None
 
-    def _finish(self, context, result):
+    def _finish(self, context, inputs, result):
         settings = context.scene.sportsreg
         try:
             path, info = _write_and_apply(context, settings, result)
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        for w in info["warnings"]:
+        for w in inputs["warnings"] + info["warnings"]:
             self.report({"WARNING"}, w)
         self.report({"INFO"}, f"registered {len(result['frame_index'])} frames, mean error "
                               f"{settings.mean_error_deg:.1f}°: {path}")
@@ -424,11 +451,17 @@ class SPORTSREG_OT_register_video(bpy.types.Operator):
         # synchronous (background Blender, scripts): the same steps, no thread
         try:
             inputs = registration_inputs(context, context.scene.sportsreg)
+        except _domain_errors() as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        for w in inputs["warnings"]:
+            self.report({"WARNING"}, w)
+        try:
             result = run_registration(inputs, lambda stage, done=0, total=1: None)
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        return self._finish(context, result)
+        return self._finish(context, inputs, result)
 
     def invoke(self, context, event):
         if context.window is None:
@@ -438,6 +471,9 @@ class SPORTSREG_OT_register_video(bpy.types.Operator):
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
+        for w in inputs["warnings"]:
+            self.report({"WARNING"}, w)
+        self._inputs = inputs
         job = RegistrationJob(lambda progress: run_registration(inputs, progress))
         self._run = ModalRun(job).begin(context, context.window)
         context.window_manager.modal_handler_add(self)
@@ -459,7 +495,7 @@ class SPORTSREG_OT_register_video(bpy.types.Operator):
                 self.report({"ERROR"}, str(value))
                 return {"CANCELLED"}
             raise value
-        return self._finish(context, value)
+        return self._finish(context, self._inputs, value)
 
     def cancel(self, context):
         if self._run is not None:
@@ -481,11 +517,11 @@ class SPORTSREG_OT_detect_boundaries(bpy.types.Operator):
             action = body_model.armature_action(settings.reference,
                                                 settings.reference_action)
             motion = body_model.read_motion(settings.reference, scene=context.scene,
-                                            action=action)
+                                            action=action, fps=reference_fps(settings))
             params = BoundaryParams(alpha_deg=settings.alpha_deg,
                                     joint=settings.boundary_joint)
             found = reference_boundaries(motion, params=params)
-            start = int(round(action.frame_range[0]))
+            start = body_model.action_frames(action).start
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}

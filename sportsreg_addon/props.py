@@ -71,6 +71,12 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
     reference_action: PointerProperty(
         name="Action", type=bpy.types.Action,
         description="The reference motion (defaults to the armature's action)")
+    reference_fps: FloatProperty(
+        name="Reference Rate", default=0.0, min=0.0, soft_max=240.0,
+        description="Frame rate of the reference motion, frames per second (0: the "
+                    "scene's). Blender's BVH importer keys one file frame per scene frame "
+                    "unless its Scale FPS is on: a 120 fps mocap take imported without "
+                    "Scale FPS needs 120 here")
 
     # performer (the video)
     source: EnumProperty(

@@ -468,10 +468,10 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
                          f"not ({', '.join(extra[:4])}): apply it to the armature it was "
                          "registered against")
     action = body_model.armature_action(reference_armature, action)
-    ref_start = int(round(action.frame_range[0]))
+    ref_frames = body_model.action_frames(action)
+    ref_start = ref_frames.start
     arr = result_arrays(result, names)
-    n_ref = int(result.get("reference", {}).get("frames", 0)) or \
-        int(round(action.frame_range[1])) - ref_start + 1
+    n_ref = int(result.get("reference", {}).get("frames", 0)) or len(ref_frames)
     c = np.clip(arr["reference_frame"], 0, n_ref - 1)
     if frame_start is None:
         frame_start = clip.frame_start if clip is not None else scene.frame_start

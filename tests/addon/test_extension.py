@@ -449,6 +449,98 @@ def test_the_action_field_alone_names_the_reference(golf, unassign):
         assert arm.animation_data is None
 
 
+def test_reference_rate_reads_a_120_fps_take_in_a_30_fps_scene(golf, monkeypatch, tmp_path):
+    """Blender's importer keys one BVH frame per scene frame: the take plays 4x slow in a
+    30 fps scene unless Reference Rate says 120."""
+    from sportsreg import cli
+    from sportsreg.core.boundaries import reference_boundaries
+    from sportsreg.core.bvh import read_bvh
+    from sportsreg.sportsreg_addon import headless, operators
+    arm, motion, s = golf
+    assert motion.fps == pytest.approx(120.0)
+    want = [int(b) for b in reference_boundaries(motion)]
+    bpy.context.scene.render.fps = 30
+
+    def detected():
+        bpy.ops.sportsreg.detect_boundaries()
+        return sorted(m.frame - 1 for m in bpy.context.scene.timeline_markers
+                      if m.name.startswith("sportsreg:ref"))
+
+    s.alpha_deg = 60.0
+    assert detected() != want  # at the scene's 30 fps the thresholds are off
+    s.reference_fps = 120.0
+    assert detected() == want
+    assert operators.registration_inputs(bpy.context, s)["motion"].fps == pytest.approx(120)
+    seen = {}
+
+    def fake_main(argv):
+        seen["motion"] = read_bvh(argv[argv.index("--reference") + 1])
+        return 0
+
+    monkeypatch.setattr(cli, "main", fake_main)
+    assert headless.cli_command(["register", "--reference", "@armature", "--masks",
+                                 s.mask_dir, "--fps", "30", "--out", str(tmp_path)]) == 0
+    assert seen["motion"].fps == pytest.approx(120.0)
+    assert seen["motion"].n_frames == motion.n_frames
+
+
+def test_reference_much_longer_than_the_clip_is_a_warning(golf, tmp_path, monkeypatch):
+    import cv2
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    masks = tmp_path / "long"
+    masks.mkdir()
+    for i in range(110):  # 3.7 s at 30 fps, as long as the take at its 120 fps
+        cv2.imwrite(str(masks / f"{i:03d}.png"), np.zeros((48, 64), np.uint8))
+    s.mask_dir = str(masks)
+    bpy.context.scene.render.fps = 30
+    warned = operators.registration_inputs(bpy.context, s)["warnings"]
+    assert len(warned) == 1
+    assert "14.9 s" in warned[0] and "3.7 s" in warned[0] and "Reference Rate" in warned[0]
+    s.reference_fps = 120.0
+    assert operators.registration_inputs(bpy.context, s)["warnings"] == []
+    # the operator says it when it starts and again in its last report
+    s.reference_fps = 0.0
+    reports = []
+
+    class Op:
+        _finish = operators.SPORTSREG_OT_register_video._finish
+
+        def report(self, kind, message):
+            reports.append((kind, message))
+
+    monkeypatch.setattr(operators, "run_registration", lambda inputs, progress: {
+        "frame_index": np.arange(3)})
+    monkeypatch.setattr(operators, "_write_and_apply",
+                        lambda *a: ("result.json", {"warnings": []}))
+    assert operators.SPORTSREG_OT_register_video.execute(Op(), bpy.context) == {"FINISHED"}
+    kinds = [k for k, m in reports if m == warned[0]]
+    assert kinds == [{"WARNING"}, {"WARNING"}]
+    assert reports.index(({"WARNING"}, warned[0])) == 0
+
+
+def test_scale_fps_import_reads_whole_frames_up_to_the_last_key(clean_scene, addon,
+                                                                 mocap_dir):
+    """An import with Scale FPS keys at quarter frames and ends at 112.75."""
+    import addon_utils
+    from sportsreg.core.bvh import read_bvh
+    from sportsreg.sportsreg_addon import body_model
+    clean_scene.render.fps = 30
+    addon_utils.enable("io_anim_bvh", default_set=False)
+    bpy.ops.import_anim.bvh(filepath=str(mocap_dir / TAKE), global_scale=SCALE,
+                            frame_start=1, use_fps_scale=True, update_scene_fps=False,
+                            update_scene_duration=False)
+    arm = next(o for o in bpy.data.objects if o.type == "ARMATURE")
+    end = arm.animation_data.action.frame_range[1]
+    assert end != int(end)  # the case: a fractional last frame
+    got = body_model.read_motion(arm)
+    assert got.n_frames == int(end) and got.fps == pytest.approx(30.0)
+    core = read_bvh(mocap_dir / TAKE, scale=SCALE)
+    # scene frame f is file frame 4 (f - 1); the last one read is a key, not past it
+    np.testing.assert_allclose(got.positions()[-1], core.positions()[4 * (int(end) - 1)],
+                               atol=1e-3)
+
+
 class _Layout:
     """Records what a panel's draw() asks for, to check the names exist."""
 
