@@ -145,7 +145,10 @@ def duration_problems(motion, frames, fps):
 def registration_inputs(context, settings):
     """Everything the pipeline needs, read from bpy on the main thread (a dict).
 
-    InputError with every problem of :func:`check_inputs`.
+    Also what applying the result needs, as names and paths (``inputs["apply"]``:
+    armature, action, clip (None for masks), output_dir), so that edits to the
+    settings during a run change nothing of it. InputError with every problem
+    of :func:`check_inputs`.
     """
     from ..core.errors import InputError
     from . import body_model
@@ -161,15 +164,16 @@ def registration_inputs(context, settings):
     start = body_model.action_frames(action).start
     if settings.boundaries == "MARKERS":
         config["reference_boundaries"] = _reference_markers(context.scene, start)
-    inputs = {"motion": motion, "config": config, "armature": ref.name,
-              "output_dir": _abs(settings.output_dir)}
+    inputs = {"motion": motion, "config": config,
+              "apply": {"armature": ref.name, "action": action.name, "clip": None,
+                        "output_dir": _abs(settings.output_dir)}}
     if settings.source == "CLIP":
         clip = settings.clip
         inputs["video"] = _abs(clip.filepath)
         if clip.source == "SEQUENCE":  # core reads an image sequence as its folder
             inputs["video"] = os.path.dirname(inputs["video"])
             inputs["fps"] = clip.fps
-        inputs["clip"] = clip.name
+        inputs["apply"]["clip"] = clip.name
         size = tuple(clip.size)
         video_frames, video_fps = clip.frame_duration, clip.fps
     else:
@@ -343,22 +347,32 @@ class RegistrationJob:
         return not self._thread.is_alive()
 
 
-def _write_and_apply(context, settings, run):
+def _write_and_apply(context, inputs, run):
     """Write the report (result.json, CSV, plot) and apply it -> (path, apply_result info).
 
-    `run` is what :func:`run_registration` returns.
+    `run` is what :func:`run_registration` returns. Only the names and paths of
+    ``inputs["apply"]`` are used (looked up in bpy.data now), never the settings,
+    which the user may have changed during the run.
     """
+    from ..core.errors import InputError
     from ..core.report import write_report
     from . import results
-    reg = run["registration"]
-    paths = write_report(_abs(settings.output_dir), reg,
-                         reference_source=settings.reference.name,
+    snap = inputs["apply"]
+    paths = write_report(snap["output_dir"], run["registration"],
+                         reference_source=snap["armature"],
                          video_source=run["video_source"], frame_index=run["frame_index"],
                          lost_frames=run["lost_frames"])
+    armature = bpy.data.objects.get(snap["armature"])
+    action = bpy.data.actions.get(snap["action"])
+    for what, name, found in (("armature", snap["armature"], armature),
+                              ("action", snap["action"], action)):
+        if found is None:
+            raise InputError(f"the reference {what} {name!r} was deleted (or renamed) during "
+                             f"the run; the result is in {paths['result']}")
+    clip = bpy.data.movieclips.get(snap["clip"]) if snap["clip"] else None
     data = results.load_result(paths["result"])
-    info = results.apply_result(context, data, settings.reference,
-                                clip=settings.clip if settings.source == "CLIP" else None,
-                                action=settings.reference_action, source=paths["result"])
+    info = results.apply_result(context, data, armature, clip=clip, action=action,
+                                source=paths["result"])
     return paths["result"], info
 
 
@@ -437,7 +451,7 @@ class SPORTSREG_OT_register_video(bpy.types.Operator):
     def _finish(self, context, inputs, result):
         settings = context.scene.sportsreg
         try:
-            path, info = _write_and_apply(context, settings, result)
+            path, info = _write_and_apply(context, inputs, result)
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}

@@ -541,6 +541,64 @@ def test_scale_fps_import_reads_whole_frames_up_to_the_last_key(clean_scene, add
                                atol=1e-3)
 
 
+def _fake_run(monkeypatch, motion):
+    """A finished run (what run_registration returns), its report written by a stand-in
+    for core.report.write_report (the result of :func:`_fake_result`)."""
+    from sportsreg.core import report
+    result = _fake_result(motion)
+
+    def write_report(out_dir, reg, **kw):
+        os.makedirs(out_dir, exist_ok=True)
+        path = os.path.join(out_dir, "result.json")
+        with open(path, "w", encoding="utf-8") as f:
+            json.dump(result, f)
+        return {"result": path}
+
+    monkeypatch.setattr(report, "write_report", write_report)
+    return {"registration": None, "video_source": "performer.mp4",
+            "frame_index": np.arange(len(result["frames"])), "lost_frames": []}
+
+
+class _Reports:
+    """A stand-in for the operator: records its reports."""
+
+    def __init__(self):
+        self.reports = []
+
+    def report(self, kind, message):
+        self.reports.append((kind, message))
+
+
+def test_settings_edited_during_a_run_change_nothing_of_its_result(golf, monkeypatch,
+                                                                  tmp_path, mocap_dir):
+    from sportsreg.sportsreg_addon import blender_io, operators
+    arm, motion, s = golf
+    started = s.output_dir
+    inputs = operators.registration_inputs(bpy.context, s)
+    run = _fake_run(monkeypatch, motion)
+    # the user picks another armature (and action) and output folder while it runs
+    other = blender_io.import_bvh(mocap_dir / "golf_cmu64_02.bvh", scale=SCALE)
+    s.reference, s.output_dir = other, str(tmp_path / "changed")
+    s.reference_action = other.animation_data.action
+    op = _Reports()
+    finish = operators.SPORTSREG_OT_register_video._finish
+    assert finish(op, bpy.context, inputs, run) == {"FINISHED"}
+    assert os.path.isfile(os.path.join(started, "result.json"))
+    assert not os.path.exists(tmp_path / "changed")
+    col = bpy.data.collections["SportsReg Results"]
+    assert {ob.name for ob in col.objects} >= {f"{arm.name} performer",
+                                               f"{arm.name} expert ghost"}
+    # the Reference cleared, then the armature deleted: an error naming both, no traceback
+    s.reference = None
+    assert finish(op, bpy.context, inputs, run) == {"FINISHED"}
+    name = arm.name
+    bpy.data.objects.remove(arm)
+    assert finish(op, bpy.context, inputs, run) == {"CANCELLED"}
+    kind, message = op.reports[-1]
+    assert kind == {"ERROR"} and f"armature {name!r} was deleted" in message
+    assert os.path.join(started, "result.json") in message
+
+
 class _Layout:
     """Records what a panel's draw() asks for, to check the names exist."""
 
