@@ -14,7 +14,17 @@ import bpy
 from ..core.errors import InputError
 
 __all__ = ["reset_scene", "import_bvh", "joint_positions", "bone_names",
-           "scene_frame_range"]
+           "scene_frame_range", "replace_markers"]
+
+
+def replace_markers(scene, prefix, frames):
+    """Timeline markers ``"{prefix} k"`` at `frames`, in place of any named ``prefix...``
+    (ours from an earlier run); the user's other markers stay."""
+    markers = scene.timeline_markers
+    for m in [m for m in markers if m.name.startswith(prefix)]:
+        markers.remove(m)
+    for k, f in enumerate(frames):
+        markers.new(f"{prefix} {k}", frame=int(f))
 
 
 def reset_scene():

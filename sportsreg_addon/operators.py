@@ -347,6 +347,17 @@ class RegistrationJob:
         return not self._thread.is_alive()
 
 
+def _free_output_folder(folder):
+    """`folder`, or when it holds a result already its first subfolder ``run-2``,
+    ``run-3``... that holds none (an earlier result stays whole, and its collection
+    keeps pointing at it)."""
+    path, k = folder, 1
+    while os.path.exists(os.path.join(path, "result.json")):
+        k += 1
+        path = os.path.join(folder, f"run-{k}")
+    return path
+
+
 def _write_and_apply(context, inputs, run):
     """Write the report (result.json, CSV, plot) and apply it -> (path, apply_result info).
 
@@ -358,7 +369,7 @@ def _write_and_apply(context, inputs, run):
     from ..core.report import write_report
     from . import results
     snap = inputs["apply"]
-    paths = write_report(snap["output_dir"], run["registration"],
+    paths = write_report(_free_output_folder(snap["output_dir"]), run["registration"],
                          reference_source=snap["armature"],
                          video_source=run["video_source"], frame_index=run["frame_index"],
                          lost_frames=run["lost_frames"])
@@ -539,11 +550,8 @@ class SPORTSREG_OT_detect_boundaries(bpy.types.Operator):
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        markers = context.scene.timeline_markers
-        for m in [m for m in markers if m.name.startswith(REF_MARKER)]:
-            markers.remove(m)  # ours from an earlier run
-        for k, b in enumerate(found):
-            markers.new(f"{REF_MARKER} {k}", frame=int(start + b))
+        from .blender_io import replace_markers
+        replace_markers(context.scene, REF_MARKER, [start + b for b in found])
         settings.boundaries = "MARKERS"
         self.report({"INFO"}, f"{len(found)} reference boundaries; move the markers to edit")
         return {"FINISHED"}
@@ -659,6 +667,30 @@ class SPORTSREG_OT_export_overlay(_FileOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
+class SPORTSREG_OT_mark_segments(bpy.types.Operator):
+    """Put the last result's performer segment boundaries on the timeline as markers"""
+
+    bl_idname = "sportsreg.mark_segments"
+    bl_label = "Mark Segments"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        s = getattr(context.scene, "sportsreg", None)
+        return s is not None and s.result_collection is not None
+
+    def execute(self, context):
+        from . import results
+        try:
+            frames = results.mark_segments(context.scene,
+                                           context.scene.sportsreg.result_collection)
+        except _domain_errors() as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"{len(frames)} segment markers")
+        return {"FINISHED"}
+
+
 class SPORTSREG_OT_jump_to_frame(bpy.types.Operator):
     """Go to a frame of the results (a part's worst frame)"""
 
@@ -687,6 +719,7 @@ classes = (
     SPORTSREG_OT_load_result,
     SPORTSREG_OT_export_result,
     SPORTSREG_OT_export_overlay,
+    SPORTSREG_OT_mark_segments,
     SPORTSREG_OT_jump_to_frame,
 )
 

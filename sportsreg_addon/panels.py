@@ -90,6 +90,7 @@ class SPORTSREG_PT_results(_Panel, bpy.types.Panel):
         row = layout.row(align=True)
         row.operator("sportsreg.load_result", icon="FILE_FOLDER")
         row.operator("sportsreg.export_result", icon="EXPORT")
+        layout.operator("sportsreg.mark_segments", icon="MARKER_HLT")
         layout.operator("sportsreg.export_overlay", icon="FILE_MOVIE")
 
 

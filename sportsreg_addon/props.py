@@ -171,6 +171,9 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
     # results
     result_path: StringProperty(name="Result", subtype="FILE_PATH", options=PATH_OPTIONS,
                                 description="The result.json last applied")
+    result_collection: PointerProperty(name="Result Collection", type=bpy.types.Collection,
+                                       description="The collection of the result last "
+                                                   "applied")
     results: CollectionProperty(type=SPORTSREG_PG_part_result)
     results_index: IntProperty(name="Part", default=0, update=_jump_to_worst)
     mean_error_deg: FloatProperty(name="Mean Error", precision=1)

@@ -11,7 +11,9 @@ user's:
   ``reference_positions`` put it (the expert under the rigid transform T);
 * ``sportsreg_error_deg`` on every pose bone of the performer (its part's
   error) and on the performer object (the total), keyframed per frame;
-* timeline markers ``sportsreg:seg N`` at the performer's segment boundaries;
+* the performer's segment boundaries, as scene frames, in the collection's
+  ``sportsreg_boundaries`` (:func:`mark_segments` puts them on the timeline as
+  markers ``sportsreg:seg N`` when the user asks: the timeline is the scene's);
 * an orthographic camera with the video as background image;
 * the per-part rows of the panel's results list.
 
@@ -33,7 +35,8 @@ import numpy as np
 from ..core import rotations as rot
 from ..core.errors import InputError
 
-__all__ = ["SCHEMA", "COLLECTION", "ERROR_PROP", "load_result", "check_result",
+__all__ = ["SCHEMA", "COLLECTION", "ERROR_PROP", "BOUNDARIES_PROP", "MARKER_PREFIX",
+           "load_result", "check_result", "mark_segments",
            "result_arrays", "solve_rotations", "rigid_rotation", "error_colours", "draw_overlay",
            "write_overlay_video", "apply_result", "write_fcurves"]
 
@@ -41,6 +44,7 @@ SCHEMA = "sportsreg.result/1"
 COLLECTION = "SportsReg Results"
 ERROR_PROP = "sportsreg_error_deg"
 MARKER_PREFIX = "sportsreg:seg"
+BOUNDARIES_PROP = "sportsreg_boundaries"
 
 
 # ---------------------------------------------------------------------------
@@ -362,12 +366,25 @@ def _copy_armature(reference, name, collection):
             pb.constraints.remove(con)
     ob.constraints.clear()
     collection.objects.link(ob)
+    ob.select_set(False)  # the copy took the reference's selection
     n = len(ob.pose.bones)
     ob.pose.bones.foreach_set("rotation_mode", np.zeros(n, dtype=np.int32))  # QUATERNION
     ob.pose.bones.foreach_set("location", np.zeros(3 * n, dtype=np.float32))
     ob.pose.bones.foreach_set("scale", np.ones(3 * n, dtype=np.float32))
     ob.show_in_front = True
     return ob
+
+
+def mark_segments(scene, collection):
+    """Markers ``sportsreg:seg N`` at the segment boundaries of a result's collection,
+    in place of those of an earlier one -> the frames."""
+    from .blender_io import replace_markers
+    if collection is None or BOUNDARIES_PROP not in collection:
+        raise InputError(f"{getattr(collection, 'name', collection)!r} is not a SportsReg "
+                         "result collection: load or register a result first")
+    frames = [int(f) for f in collection[BOUNDARIES_PROP]]
+    replace_markers(scene, MARKER_PREFIX, frames)
+    return frames
 
 
 def _camera_object(cam_dict, clip, collection, name, distance=50.0):
@@ -447,8 +464,8 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
 
     Returns
     -------
-    dict: collection, performer, ghost, camera (objects), markers (list of
-    frames), warnings (list of str).
+    dict: collection, performer, ghost, camera (objects), markers (scene
+    frames of the performer's segment boundaries), warnings (list of str).
     """
     import bpy
     from . import body_model
@@ -563,10 +580,9 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
         except (KeyError, TypeError, ValueError) as e:
             warnings.append(f"camera not made: {e}")
 
-    # segment boundaries
+    # segment boundaries: kept with the result, on the timeline only on request
     markers = [int(frame_start + b) for b in result.get("boundaries", {}).get("performer", [])]
-    for k, f in enumerate(markers):
-        scene.timeline_markers.new(f"{MARKER_PREFIX} {k}", frame=f)
+    collection[BOUNDARIES_PROP] = markers
 
     # the panel's list
     settings = getattr(scene, "sportsreg", None)
@@ -586,5 +602,6 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
         settings.mean_error_deg = float(result.get("summary", {}).get(
             "mean_error_deg", np.mean(arr["error"])))
         settings.result_path = source
+        settings.result_collection = collection
     return {"collection": collection, "performer": performer, "ghost": ghost,
             "camera": camera, "markers": markers, "warnings": warnings}

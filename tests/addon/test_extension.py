@@ -596,7 +596,44 @@ def test_settings_edited_during_a_run_change_nothing_of_its_result(golf, monkeyp
     assert finish(op, bpy.context, inputs, run) == {"CANCELLED"}
     kind, message = op.reports[-1]
     assert kind == {"ERROR"} and f"armature {name!r} was deleted" in message
-    assert os.path.join(started, "result.json") in message
+    assert started in message and "result.json" in message
+
+
+def test_a_second_run_writes_beside_the_first_never_over_it(golf, monkeypatch):
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    inputs = operators.registration_inputs(bpy.context, s)
+    run = _fake_run(monkeypatch, motion)
+    out = Path(s.output_dir)
+    op = _Reports()
+    finish = operators.SPORTSREG_OT_register_video._finish
+    paths = []
+    for k in range(3):
+        assert finish(op, bpy.context, inputs, run) == {"FINISHED"}
+        paths.append(op.reports[-1][1].rsplit(": ", 1)[1])  # the report ends with the path
+    assert paths == [str(out / "result.json"), str(out / "run-2" / "result.json"),
+                     str(out / "run-3" / "result.json")]
+    # each collection points at its own file
+    sources = [bpy.data.collections[n]["sportsreg_source"] for n in
+               ("SportsReg Results", "SportsReg Results.001", "SportsReg Results.002")]
+    assert sources == paths and s.result_path == paths[-1]
+
+
+def test_mark_segments_puts_the_last_results_boundaries_on_the_timeline(golf, tmp_path):
+    arm, motion, s = golf
+    markers = bpy.context.scene.timeline_markers
+    markers.new("mine", frame=5)
+    path = tmp_path / "result.json"
+    path.write_text(json.dumps(_fake_result(motion)))
+    assert not bpy.ops.sportsreg.mark_segments.poll()  # no result yet
+    assert bpy.ops.sportsreg.load_result(filepath=str(path)) == {"FINISHED"}
+    assert [m.name for m in markers] == ["mine"]  # loading adds none
+    for _ in range(2):  # the second time replaces its own, keeps the user's
+        assert bpy.ops.sportsreg.mark_segments() == {"FINISHED"}
+        assert sorted((m.name, m.frame) for m in markers) == [
+            ("mine", 5), ("sportsreg:seg 0", 1), ("sportsreg:seg 1", 8),
+            ("sportsreg:seg 2", 20)]
+    assert s.result_collection == bpy.data.collections["SportsReg Results"]
 
 
 class _Layout:

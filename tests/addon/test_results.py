@@ -142,9 +142,10 @@ def test_apply_result_keys_the_recovered_posture(take):
     assert np.abs(ghost - ref).max() < TOL
 
 
-def test_apply_result_error_curves_and_markers(take):
+def test_apply_result_error_curves_and_boundaries(take):
     from sportsreg.sportsreg_addon import results
     arm, motion, result, pos, err, body, _ = take
+    bpy.context.scene.timeline_markers.new("mine", frame=3)
     info = results.apply_result(bpy.context, result, arm)
     perf = info["performer"]
     curves = {fc.data_path: fc for fc in _bag(perf).fcurves}
@@ -162,8 +163,10 @@ def test_apply_result_error_curves_and_markers(take):
     assert perf.pose.bones["RightHand"]["sportsreg_error_deg"] == pytest.approx(
         err[5, body.joint_part[hand]], abs=1e-3)
 
-    markers = sorted((m.name, m.frame) for m in bpy.context.scene.timeline_markers)
-    assert [f for _, f in markers] == [1, 8, 20]
+    # the boundaries stay with the result; the timeline gets markers only on request
+    assert info["markers"] == [1, 8, 20]
+    assert list(info["collection"]["sportsreg_boundaries"]) == [1, 8, 20]
+    assert [(m.name, m.frame) for m in bpy.context.scene.timeline_markers] == [("mine", 3)]
     # bones coloured: the worst part is redder than the best
     mean = err.mean(0)
     worst = sk.names[body.joint[np.argmax(mean)]]
@@ -177,10 +180,18 @@ def test_apply_result_error_curves_and_markers(take):
 def test_apply_result_leaves_the_users_data_alone(take):
     from sportsreg.sportsreg_addon import results
     arm, motion, result, *_ = take
+    for ob in bpy.data.objects:
+        ob.select_set(False)
+    arm.select_set(True)
+    bpy.context.view_layer.objects.active = arm
     action = arm.animation_data.action
     keys = [_keys(fc).copy() for fc in _bag(arm).fcurves]
     frame = bpy.context.scene.frame_current
-    results.apply_result(bpy.context, result, arm)
+    info = results.apply_result(bpy.context, result, arm)
+    # the copies are not selected, nor active: the user's selection is as it was
+    assert [ob for ob in bpy.context.view_layer.objects if ob.select_get()] == [arm]
+    assert bpy.context.view_layer.objects.active == arm
+    assert not info["performer"].select_get() and not info["ghost"].select_get()
     assert arm.animation_data.action == action
     after = [_keys(fc) for fc in _bag(arm).fcurves]
     assert all(np.array_equal(a, b) for a, b in zip(keys, after)) and len(keys) == len(after)
