@@ -272,6 +272,7 @@ def test_register_video_reports_bad_input_and_changes_nothing(golf):
     s.camera_mode = "OBJECT"
     s.camera = cam
     arm.animation_data.action = None
+    s.reference_action = None  # (the Action field alone would name the motion)
     before = _file_state()
     with pytest.raises(RuntimeError) as e:
         bpy.ops.sportsreg.register_video()
