@@ -17,8 +17,8 @@ from bpy.props import IntProperty, StringProperty
 from .props import PATH_OPTIONS
 
 __all__ = ["RegistrationJob", "ModalRun", "Cancelled", "check_inputs", "clip_problems",
-           "camera_problems", "duration_problems", "reference_fps", "registration_inputs",
-           "run_registration", "classes"]
+           "camera_problems", "duration_problems", "output_problems", "reference_fps",
+           "registration_inputs", "run_registration", "classes"]
 
 REF_MARKER = "sportsreg:ref"
 
@@ -63,6 +63,33 @@ def camera_problems(ob):
     return []
 
 
+def output_problems(folder):
+    """Why results cannot be written into `folder` (list of str).
+
+    Proven by writing there: the folder is made if missing and a temporary file
+    created; both are removed again, so a run that never ends leaves no trace.
+    """
+    import tempfile
+    made, p = [], folder
+    while p and not os.path.exists(p) and p != os.path.dirname(p):
+        made.append(p)
+        p = os.path.dirname(p)
+    try:
+        os.makedirs(folder, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".sportsreg-")
+        os.close(fd)
+        os.remove(tmp)
+    except OSError as e:
+        return [f"output folder {folder!r}: cannot write there ({e.strerror}): choose another"]
+    finally:
+        for d in made:  # deepest first
+            try:
+                os.rmdir(d)
+            except OSError:
+                break
+    return []
+
+
 def check_inputs(context, settings):
     """Problems that stop a registration, as messages that say what to do (list of str)."""
     from . import body_model
@@ -85,6 +112,8 @@ def check_inputs(context, settings):
                         "save the file or choose an absolute output folder")
     elif not settings.output_dir:
         problems.append("no output folder")
+    else:
+        problems += output_problems(_abs(settings.output_dir))
     if settings.camera_mode == "OBJECT":
         problems += camera_problems(settings.camera)
     return problems
@@ -369,10 +398,14 @@ def _write_and_apply(context, inputs, run):
     from ..core.report import write_report
     from . import results
     snap = inputs["apply"]
-    paths = write_report(_free_output_folder(snap["output_dir"]), run["registration"],
-                         reference_source=snap["armature"],
-                         video_source=run["video_source"], frame_index=run["frame_index"],
-                         lost_frames=run["lost_frames"])
+    folder = _free_output_folder(snap["output_dir"])
+    try:
+        paths = write_report(folder, run["registration"], reference_source=snap["armature"],
+                             video_source=run["video_source"],
+                             frame_index=run["frame_index"], lost_frames=run["lost_frames"])
+    except OSError as e:  # it was writable when the run started
+        raise InputError(f"cannot write the result there ({e.strerror}): choose another "
+                         "output folder and run again", source=folder) from None
     armature = bpy.data.objects.get(snap["armature"])
     action = bpy.data.actions.get(snap["action"])
     for what, name, found in (("armature", snap["armature"], armature),

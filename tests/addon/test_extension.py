@@ -637,6 +637,37 @@ def test_mark_segments_puts_the_last_results_boundaries_on_the_timeline(golf, tm
     assert s.result_collection == bpy.data.collections["SportsReg Results"]
 
 
+def test_an_unusable_output_folder_is_an_input_problem(golf, tmp_path):
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    afile = tmp_path / "a_file"
+    afile.write_text("")
+    s.output_dir = str(afile / "out")
+    problems = operators.check_inputs(bpy.context, s)
+    assert len(problems) == 1 and str(afile / "out") in problems[0]
+    with pytest.raises(RuntimeError, match="cannot write there"):
+        bpy.ops.sportsreg.register_video()
+    # a usable folder that is missing passes, and checking it leaves no trace
+    s.output_dir = str(tmp_path / "new" / "out")
+    assert operators.check_inputs(bpy.context, s) == []
+    assert not (tmp_path / "new").exists()
+
+
+def test_an_output_folder_lost_during_the_run_is_a_reported_error(golf, tmp_path):
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    inputs = operators.registration_inputs(bpy.context, s)
+    Path(s.output_dir).write_text("")  # a file where the folder was to be
+    op = _Reports()
+    run = {"registration": None, "video_source": "", "frame_index": np.arange(3),
+           "lost_frames": []}
+    finish = operators.SPORTSREG_OT_register_video._finish
+    assert finish(op, bpy.context, inputs, run) == {"CANCELLED"}
+    kind, message = op.reports[-1]
+    assert kind == {"ERROR"} and message.startswith(s.output_dir)
+    assert "cannot write the result" in message
+
+
 class _Layout:
     """Records what a panel's draw() asks for, to check the names exist."""
 
