@@ -7,7 +7,8 @@ import numpy as np
 from . import rotations as rot
 from .skeleton import Skeleton
 
-__all__ = ["Motion", "sample_at", "resample", "retarget", "guess_units"]
+__all__ = ["Motion", "sample_at", "resample", "retarget", "guess_units", "standing_height",
+           "height_units"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -140,19 +141,34 @@ _UNITS = (("metres", 1.0, 1.2, 2.3), ("CMU units", 0.05644, 21.0, 41.0),
           ("millimetres", 0.001, 1200.0, 2300.0))
 
 
+def standing_height(skeleton):
+    """The skeleton's height at its rest pose (largest extent of joints and end
+    sites), in its own units."""
+    g, x = skeleton.forward_kinematics(np.tile(np.eye(3), (skeleton.n_joints, 1, 1)),
+                                       np.zeros(3))
+    tips = skeleton.tip_positions(g, x)
+    pts = np.concatenate([x, tips[~np.isnan(tips[:, 0])]])
+    return float(np.ptp(pts, axis=0).max())
+
+
+def height_units(height):
+    """-> (metres per unit, unit name) in which a standing adult is `height` tall,
+    or None when no known unit fits."""
+    for name, factor, lo, hi in _UNITS:
+        if lo <= height <= hi:
+            return factor, name
+    return None
+
+
 def guess_units(motion):
     """-> (metres per unit, unit name) from the skeleton's standing height.
 
     Raises InputError when the height fits no known unit.
     """
     from .errors import InputError
-    sk = motion.skeleton
-    g, x = sk.forward_kinematics(np.tile(np.eye(3), (sk.n_joints, 1, 1)), np.zeros(3))
-    tips = sk.tip_positions(g, x)
-    pts = np.concatenate([x, tips[~np.isnan(tips[:, 0])]])
-    height = float(np.ptp(pts, axis=0).max())
-    for name, factor, lo, hi in _UNITS:
-        if lo <= height <= hi:
-            return factor, name
+    height = standing_height(motion.skeleton)
+    found = height_units(height)
+    if found is not None:
+        return found
     raise InputError(f"cannot tell the length unit: the skeleton is {height:.3g} units tall; "
                      "give the scale (metres per unit) explicitly", source=motion.source or None)

@@ -26,6 +26,7 @@ from ..core.motion import Motion
 from ..core.skeleton import Skeleton
 
 __all__ = ["armature_action", "action_frames", "bone_order", "rest_matrices", "read_skeleton",
+           "unit_problems",
            "read_motion", "pose_channels", "skinned_meshes", "part_vertices",
            "capsule_mesh", "make_capsule_body"]
 
@@ -137,6 +138,22 @@ def read_skeleton(armature):
     leaf[parents[parents >= 0]] = False
     tips = np.where(leaf[:, None], tw - hw, np.nan)
     return Skeleton(names, parents, offsets, tips)
+
+
+def unit_problems(armature):
+    """Why `armature`, at its rest pose in world space, is not a person in metres
+    (list of str): core's thresholds and the camera's scale are in metres.
+
+    The units a height fits are core's (core.motion.height_units), as the command
+    line's guess.
+    """
+    from ..core.motion import height_units, standing_height
+    height = standing_height(read_skeleton(armature))
+    if height_units(height) == (1.0, "metres"):
+        return []
+    return [f"armature {armature.name!r} is {height:.3g} m tall, not a "
+            "person in metres: import the BVH at the scale that makes it metres (File > "
+            "Import > Motion Capture > Scale; CMU files: 0.056444)"]
 
 
 def _scene_fps(scene):

@@ -96,6 +96,7 @@ def check_inputs(context, settings):
     problems = []
     try:
         body_model.armature_action(settings.reference, settings.reference_action)
+        problems += body_model.unit_problems(settings.reference)
     except _domain_errors() as e:
         problems.append(str(e) if settings.reference is not None else
                         "no reference armature: pick the armature with the expert's motion")
@@ -569,11 +570,15 @@ class SPORTSREG_OT_detect_boundaries(bpy.types.Operator):
 
     def execute(self, context):
         from ..core.boundaries import BoundaryParams, reference_boundaries
+        from ..core.errors import InputError
         from . import body_model
         settings = context.scene.sportsreg
         try:
             action = body_model.armature_action(settings.reference,
                                                 settings.reference_action)
+            units = body_model.unit_problems(settings.reference)
+            if units:
+                raise InputError(units[0])
             motion = body_model.read_motion(settings.reference, scene=context.scene,
                                             action=action, fps=reference_fps(settings))
             params = BoundaryParams(alpha_deg=settings.alpha_deg,

@@ -668,6 +668,25 @@ def test_an_output_folder_lost_during_the_run_is_a_reported_error(golf, tmp_path
     assert "cannot write the result" in message
 
 
+def test_an_armature_not_in_metres_is_an_input_problem(clean_scene, addon, mocap_dir):
+    """Blender's BVH importer scales by 1.0 by default: a CMU skeleton ~30 m tall."""
+    from sportsreg.sportsreg_addon import blender_io, operators
+    arm = blender_io.import_bvh(mocap_dir / TAKE, scale=1.0)
+    s = clean_scene.sportsreg
+    s.reference = arm
+    problems = [p for p in operators.check_inputs(bpy.context, s) if "tall" in p]
+    assert len(problems) == 1 and repr(arm.name) in problems[0]
+    assert " m tall" in problems[0] and "0.056444" in problems[0]
+    height = float(problems[0].split(" is ")[1].split(" m tall")[0])
+    assert 21 < height < 41  # CMU units
+    with pytest.raises(RuntimeError, match="m tall"):
+        bpy.ops.sportsreg.detect_boundaries()
+    assert not [m for m in clean_scene.timeline_markers]
+    arm.scale = (SCALE,) * 3  # in metres in world space: fine
+    bpy.context.view_layer.update()
+    assert not [p for p in operators.check_inputs(bpy.context, s) if "tall" in p]
+
+
 class _Layout:
     """Records what a panel's draw() asks for, to check the names exist."""
 

@@ -8,7 +8,8 @@ import pytest
 from sportsreg.core import rotations as rot
 from sportsreg.core.bvh import read_bvh
 from sportsreg.core.errors import InputError
-from sportsreg.core.motion import Motion, guess_units, resample, retarget, sample_at
+from sportsreg.core.motion import (Motion, guess_units, height_units, resample, retarget,
+                                   sample_at, standing_height)
 from sportsreg.core.skeleton import Skeleton
 
 REPO = Path(__file__).resolve().parents[2]
@@ -120,6 +121,14 @@ def test_retarget_missing_root(golf):
 
 
 # ------------------------------------------------------------------ units and scaling
+
+def test_height_units():
+    assert height_units(1.75) == (1.0, "metres")
+    assert height_units(30.0) == (0.05644, "CMU units")
+    assert height_units(0.3) is None and height_units(5.0) is None
+    assert standing_height(read_bvh(SAMPLE, scale=CMU).skeleton) == pytest.approx(
+        standing_height(read_bvh(SAMPLE).skeleton) * CMU)
+
 
 def test_guess_units():
     assert guess_units(read_bvh(SAMPLE)) == (0.05644, "CMU units")
