@@ -107,7 +107,7 @@ def check_scene_inputs(context, *, armature=None, clip=None, camera=None):
         except InputError as e:
             problems.append(str(e))
     if camera is not None:
-        problems += camera_problems(bpy.data.objects.get(camera))
+        problems += camera_problems(bpy.data.objects.get(camera), scene)
     return problems
 
 

@@ -52,15 +52,50 @@ def clip_problems(clip, scene):
     return []
 
 
-def camera_problems(ob):
-    """Why an object cannot be the registration's camera (list of str)."""
+def _camera_axes(ob):
+    """(right, up, forward) unit vectors of a camera object, world space."""
+    import numpy as np
+    m = np.array(ob.matrix_world, dtype=float)
+    r, u, back = (m[:3, k] / np.linalg.norm(m[:3, k]) for k in range(3))
+    return r, u, -back
+
+
+def _camera_roll_deg(ob):
+    """Turn of a camera about its view axis from level, degrees (0 looking straight
+    up or down, where level means nothing)."""
+    import numpy as np
+    r, _, f = _camera_axes(ob)
+    level = np.cross(f, (0.0, 0.0, 1.0))
+    if np.linalg.norm(level) < 1e-6:
+        return 0.0
+    level /= np.linalg.norm(level)
+    return float(np.degrees(np.arctan2(r @ np.cross(level, f), r @ level)))
+
+
+def camera_problems(ob, scene=None):
+    """Why an object cannot be the registration's camera (list of str).
+
+    Core's camera (azimuth, elevation, scale, offset) has no roll and square
+    pixels, so a rolled camera or a render pixel aspect other than 1 of `scene`
+    (default the current one) cannot be handed over.
+    """
     if ob is None or ob.type != "CAMERA":
         return [f"{getattr(ob, 'name', 'nothing')!r} is not a camera object: pick one or "
                 "choose Camera > Estimate"]
     if ob.data.type != "ORTHO":
         return [f"camera {ob.name!r} is {ob.data.type.lower()}, not orthographic: the "
                 "method's camera is scaled orthographic (§4)"]
-    return []
+    problems = []
+    roll = _camera_roll_deg(ob)
+    if abs(roll) > 0.5:
+        problems.append(f"camera {ob.name!r} is rolled {abs(roll):.1f}° about its view axis; "
+                        "core's camera has no roll: level it")
+    render = (scene or bpy.context.scene).render
+    if abs(render.pixel_aspect_x - render.pixel_aspect_y) > 1e-6:
+        problems.append(f"the render's pixel aspect is {render.pixel_aspect_x:g}:"
+                        f"{render.pixel_aspect_y:g}; core's camera has square pixels: set "
+                        "Output > Format > Aspect to 1:1")
+    return problems
 
 
 def output_problems(folder):
@@ -116,23 +151,30 @@ def check_inputs(context, settings):
     else:
         problems += output_problems(_abs(settings.output_dir))
     if settings.camera_mode == "OBJECT":
-        problems += camera_problems(settings.camera)
+        problems += camera_problems(settings.camera, context.scene)
     return problems
 
 
 def camera_from_object(ob, size):
-    """The core Camera of an orthographic camera object, for images of `size` (w, h)."""
+    """The core Camera of an orthographic camera object, for images of `size` (w, h).
+
+    As Blender frames it: Ortho Scale spans the width (sensor fit Horizontal),
+    the height (Vertical) or the larger of the two (Auto), and the lens shift
+    moves the image by that span times shift_x / shift_y. (Roll and pixel
+    aspect: :func:`camera_problems`.)
+    """
     import numpy as np
     from ..core.camera import Camera
-    m = np.array(ob.matrix_world, dtype=float)
-    r, u, back = (m[:3, k] / np.linalg.norm(m[:3, k]) for k in range(3))
-    f = -back
+    r, u, f = _camera_axes(ob)
     elevation = np.degrees(-np.arcsin(np.clip(f[2], -1, 1)))
     azimuth = np.degrees(np.arctan2(f[0], f[1]))
     w, h = size
-    scale = w / ob.data.ortho_scale
-    p = m[:3, 3]
-    offset = ((w - 1) / 2.0 - scale * (p @ r), (h - 1) / 2.0 + scale * (p @ u))
+    cam = ob.data
+    span = {"HORIZONTAL": w, "VERTICAL": h}.get(cam.sensor_fit, max(w, h))
+    scale = span / cam.ortho_scale
+    p = np.array(ob.matrix_world.translation, dtype=float)
+    offset = ((w - 1) / 2.0 - span * cam.shift_x - scale * (p @ r),
+              (h - 1) / 2.0 + span * cam.shift_y + scale * (p @ u))
     return Camera(float(azimuth), float(elevation), float(scale), offset, (int(w), int(h)))
 
 

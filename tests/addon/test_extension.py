@@ -387,6 +387,56 @@ def test_camera_object_round_trip(golf):
     np.testing.assert_allclose(back.project(pts), cam.project(pts), atol=1e-3)  # float32
 
 
+def _ortho_camera(name, *, fit="AUTO", shift=(0.0, 0.0), roll_deg=0.0):
+    import math
+    from mathutils import Euler, Matrix
+    data = bpy.data.cameras.new(name)
+    data.type, data.ortho_scale, data.sensor_fit = "ORTHO", 4.0, fit
+    data.shift_x, data.shift_y = shift
+    ob = bpy.data.objects.new(name, data)
+    bpy.context.scene.collection.objects.link(ob)
+    level = Euler((math.radians(80), 0.0, math.radians(50))).to_matrix().to_4x4()
+    # rolled about its own view axis (local z)
+    ob.matrix_world = (Matrix.Translation((6.0, -5.0, 2.5)) @ level
+                       @ Matrix.Rotation(math.radians(roll_deg), 4, "Z"))
+    bpy.context.view_layer.update()
+    return ob
+
+
+@pytest.mark.parametrize("size, fit, shift", [
+    ((320, 240), "AUTO", (0.0, 0.0)), ((240, 320), "AUTO", (0.0, 0.0)),
+    ((240, 320), "VERTICAL", (0.0, 0.0)), ((320, 240), "VERTICAL", (0.0, 0.0)),
+    ((240, 320), "HORIZONTAL", (0.0, 0.0)), ((320, 240), "AUTO", (0.1, 0.0)),
+    ((240, 320), "AUTO", (0.1, -0.2)), ((320, 240), "VERTICAL", (-0.1, 0.1))])
+def test_camera_object_projects_as_blender_frames_it(clean_scene, addon, size, fit, shift):
+    from bpy_extras.object_utils import world_to_camera_view
+    from mathutils import Vector
+    from sportsreg.sportsreg_addon import operators
+    ob = _ortho_camera("cam", fit=fit, shift=shift)
+    w, h = size
+    render = clean_scene.render
+    render.resolution_x, render.resolution_y, render.resolution_percentage = w, h, 100
+    pts = np.random.default_rng(0).uniform(-1, 1, (20, 3)) + [0, 0, 1]
+    # Blender's view: (0, 0) bottom left to (1, 1) top right; pixel centres at i + 0.5
+    ndc = np.array([tuple(world_to_camera_view(clean_scene, ob, Vector(p)))[:2] for p in pts])
+    want = np.stack([ndc[:, 0] * w - 0.5, (1 - ndc[:, 1]) * h - 0.5], axis=1)
+    assert operators.camera_problems(ob, clean_scene) == []
+    got = operators.camera_from_object(ob, size).project(pts)
+    assert np.abs(got - want).max() < 0.01
+
+
+def test_camera_object_roll_and_pixel_aspect_are_problems(clean_scene, addon):
+    from sportsreg.sportsreg_addon import operators
+    rolled = _ortho_camera("rolled", roll_deg=10.0)
+    assert operators.camera_problems(rolled, clean_scene) == [
+        "camera 'rolled' is rolled 10.0° about its view axis; core's camera has no roll: "
+        "level it"]
+    assert operators.camera_problems(_ortho_camera("level", roll_deg=0.3), clean_scene) == []
+    clean_scene.render.pixel_aspect_x = 2.0
+    problems = operators.camera_problems(_ortho_camera("level2"), clean_scene)
+    assert len(problems) == 1 and "pixel aspect is 2:1" in problems[0]
+
+
 def test_undo_restores_the_file_after_loading_a_result(golf, tmp_path):
     arm, motion, s = golf
     path = tmp_path / "result.json"
