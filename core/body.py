@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import rotations as rot
-from .errors import InputError
+from .errors import InputError, NoPartMapError
 from .skeleton import Skeleton
 
 __all__ = ["Body", "load_part_map", "part_maps", "find_part_map"]
@@ -75,8 +75,8 @@ def find_part_map(skeleton):
         if not missing:
             return pm
         tried.append(f"{os.path.basename(path)} lacks {', '.join(missing[:4])}")
-    raise InputError("no bundled part map fits this skeleton (" + "; ".join(tried)
-                     + "); pass a part map file")
+    raise NoPartMapError("no bundled part map fits this skeleton (" + "; ".join(tried)
+                         + "); pass a part map file", tried=tried)
 
 
 @dataclass(frozen=True, eq=False)

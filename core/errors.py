@@ -2,7 +2,8 @@
 
 import warnings
 
-__all__ = ["SportsRegError", "SportsRegWarning", "InputError", "warn_no_workers"]
+__all__ = ["SportsRegError", "SportsRegWarning", "InputError", "NoPartMapError",
+           "warn_no_workers"]
 
 
 class SportsRegError(Exception):
@@ -23,6 +24,15 @@ class InputError(ValueError):
         if source is not None:
             where = f"{source}:{line}: " if line is not None else f"{source}: "
         super().__init__(where + message)
+
+
+class NoPartMapError(InputError):
+    """No bundled part map fits a skeleton; ``tried`` says why, one str per map
+    (so that a front end without a part map option can word its own advice)."""
+
+    def __init__(self, message, *, tried=(), **kw):
+        super().__init__(message, **kw)
+        self.tried = list(tried)
 
 
 class SportsRegWarning(UserWarning):

@@ -152,6 +152,10 @@ def check_inputs(context, settings):
         problems += output_problems(_abs(settings.output_dir))
     if settings.camera_mode == "OBJECT":
         problems += camera_problems(settings.camera, context.scene)
+    if settings.boundaries == "MARKERS" and not any(
+            m.name.startswith(REF_MARKER) for m in context.scene.timeline_markers):
+        problems.append(f"no {REF_MARKER!r} markers: run Detect Boundaries or choose "
+                        "Boundaries > Detect")
     return problems
 
 
@@ -214,6 +218,20 @@ def duration_problems(motion, frames, fps):
             "frame per scene frame unless Scale FPS is on), set Reference Rate to it"]
 
 
+def _body(armature, skeleton):
+    """Core's Body of the armature's skeleton; InputError worded for the panel when
+    no bundled part map fits (the panel has no part map file to pass)."""
+    from ..core.body import Body
+    from ..core.errors import InputError, NoPartMapError
+    try:
+        return Body.from_skeleton(skeleton)
+    except NoPartMapError as e:
+        raise InputError(f"armature {armature.name!r} is not a mocap skeleton the add-on "
+                         f"knows the body parts of ({'; '.join(e.tried)}): use a CMU or "
+                         "Neuron skeleton (import its BVH) or name the bones as one of "
+                         "them does") from None
+
+
 def registration_inputs(context, settings):
     """Everything the pipeline needs, read from bpy on the main thread (a dict).
 
@@ -232,6 +250,7 @@ def registration_inputs(context, settings):
     action = body_model.armature_action(ref, settings.reference_action)
     motion = body_model.read_motion(ref, scene=context.scene, action=action,
                                     fps=reference_fps(settings))
+    body = _body(ref, motion.skeleton)
     config = settings_config(settings)
     start = body_model.action_frames(action).start
     if settings.boundaries == "MARKERS":
@@ -260,8 +279,6 @@ def registration_inputs(context, settings):
     inputs["background"] = _abs(settings.background) or None
     inputs["part_vertices"] = None  # (for core's mesh part shapes, when it takes them)
     if body_model.skinned_meshes(ref):  # the user's own body mesh, else core's capsules
-        from ..core.body import Body
-        body = Body.from_skeleton(motion.skeleton)
         inputs["part_vertices"] = body_model.part_vertices(ref, body)
     if settings.camera_mode == "OBJECT":
         if size is None:

@@ -40,9 +40,9 @@ class SPORTSREG_PT_register(_Panel, bpy.types.Panel):
         col.prop(s, "source")
         if s.source == "CLIP":
             col.prop(s, "clip")
+            col.prop(s, "background")  # the masks need no background
         else:
             col.prop(s, "mask_dir")
-        col.prop(s, "background")
         col.separator()
         col.prop(s, "camera_mode")
         if s.camera_mode == "OBJECT":

@@ -737,6 +737,29 @@ def test_an_armature_not_in_metres_is_an_input_problem(clean_scene, addon, mocap
     assert not [p for p in operators.check_inputs(bpy.context, s) if "tall" in p]
 
 
+def test_a_skeleton_without_a_part_map_is_worded_for_the_panel(golf):
+    from sportsreg.core.errors import InputError
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    arm.data.bones["RightHand"].name = "rhand"  # no bundled part map fits now
+    with pytest.raises(InputError) as e:
+        operators.registration_inputs(bpy.context, s)
+    message = str(e.value)
+    assert f"armature {arm.name!r} is not a mocap skeleton" in message
+    assert "lacks RightHand" in message and "part map file" not in message
+
+
+def test_markers_mode_without_markers_is_an_input_problem(golf):
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    s.boundaries = "MARKERS"
+    bpy.context.scene.timeline_markers.new("mine", frame=3)
+    assert operators.check_inputs(bpy.context, s) == [
+        "no 'sportsreg:ref' markers: run Detect Boundaries or choose Boundaries > Detect"]
+    bpy.ops.sportsreg.detect_boundaries()
+    assert operators.check_inputs(bpy.context, s) == []
+
+
 class _Layout:
     """Records what a panel's draw() asks for, to check the names exist."""
 
@@ -769,6 +792,7 @@ def test_panels_draw_existing_settings_and_operators(golf):
                 cls.draw(type("P", (), {"layout": _Layout(calls)})(), bpy.context)
     props = {a[1] for n, a, k in calls if n == "prop"}
     ops = {a[0] for n, a, k in calls if n == "operator"}
+    assert "sportsreg.mark_segments" in ops and "reference_fps" in props
     assert {"reference", "clip", "mask_dir", "camera", "samples", "seed"} <= props
     for p in props:
         assert p in s.bl_rna.properties, p
@@ -776,6 +800,20 @@ def test_panels_draw_existing_settings_and_operators(golf):
         group, name = op.split(".")
         assert hasattr(getattr(bpy.ops, group), name) and \
             getattr(getattr(bpy.ops, group), name).get_rna_type(), op
+
+
+def test_background_is_drawn_only_for_a_movie_clip(golf):
+    from sportsreg.sportsreg_addon import panels
+    arm, motion, s = golf
+    drawn = {}
+    for source in ("CLIP", "MASKS"):
+        s.source = source
+        calls = []
+        panels.SPORTSREG_PT_register.draw(type("P", (), {"layout": _Layout(calls)})(),
+                                          bpy.context)
+        drawn[source] = {a[1] for n, a, k in calls if n == "prop"}
+    assert "background" in drawn["CLIP"] and "background" not in drawn["MASKS"]
+    assert "mask_dir" in drawn["MASKS"]
 
 
 def test_export_overlay_operator(golf, tmp_path):
