@@ -213,8 +213,8 @@ def duration_problems(motion, frames, fps):
     ref_s, clip_s = motion.n_frames / motion.fps, frames / fps
     if 0.5 * clip_s <= ref_s <= 2.0 * clip_s:
         return []
-    return [f"the reference lasts {ref_s:.1f} s at {motion.fps:g} fps, the clip {clip_s:.1f} s: "
-            "if the mocap take has another frame rate (Blender's BVH importer keys one file "
+    return [f"the reference lasts {ref_s:.1f} s at {motion.fps:g} fps, the clip "
+            f"{clip_s:.1f} s: if the mocap take has another frame rate (Blender's BVH importer keys one file "
             "frame per scene frame unless Scale FPS is on), set Reference Rate to it"]
 
 
@@ -275,7 +275,7 @@ def registration_inputs(context, settings):
         video_frames = len(list_images(inputs["masks"], MASK_SUFFIXES))
         video_fps = inputs["fps"]
     inputs["warnings"] = duration_problems(motion, video_frames, video_fps) \
-        if video_frames else []
+        if video_frames and video_fps > 0 else []
     inputs["background"] = _abs(settings.background) or None
     inputs["part_vertices"] = None  # (for core's mesh part shapes, when it takes them)
     if body_model.skinned_meshes(ref):  # the user's own body mesh, else core's capsules

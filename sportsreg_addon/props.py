@@ -85,9 +85,10 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
                ("MASKS", "Mask Folder", "Read foreground masks (one image a frame)")])
     clip: PointerProperty(name="Clip", type=bpy.types.MovieClip,
                           description="The performer's single-camera video")
-    mask_dir: StringProperty(name="Masks", subtype="DIR_PATH", options=PATH_OPTIONS,
-                             description="Folder of foreground mask images, in frame order; they play "
-                                         "at the scene's frame rate")
+    mask_dir: StringProperty(
+        name="Masks", subtype="DIR_PATH", options=PATH_OPTIONS,
+        description="Folder of foreground mask images, in frame order; they play at the "
+                    "scene's frame rate")
     background: StringProperty(
         name="Background", subtype="FILE_PATH", options=PATH_OPTIONS,
         description="An image of the empty scene, for background subtraction "
