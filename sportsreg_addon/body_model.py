@@ -25,7 +25,8 @@ from ..core.errors import InputError
 from ..core.motion import Motion
 from ..core.skeleton import Skeleton
 
-__all__ = ["armature_action", "bone_order", "rest_matrices", "read_skeleton",
+__all__ = ["armature_action", "action_frames", "bone_order", "rest_matrices", "read_skeleton",
+           "unit_problems",
            "read_motion", "pose_channels", "skinned_meshes", "part_vertices",
            "capsule_mesh", "make_capsule_body"]
 
@@ -38,14 +39,27 @@ def _check_armature(armature):
         raise InputError(f"armature {armature.name!r} has no bones")
 
 
-def armature_action(armature):
-    """The action animating `armature`; InputError that says what to do when none."""
+def armature_action(armature, action=None):
+    """The reference motion of `armature`: `action` when given, else the action
+    assigned to it; InputError that says what to do when there is none."""
     _check_armature(armature)
+    if action is not None:
+        return action
     ad = armature.animation_data
     if ad is None or ad.action is None:
         raise InputError(f"armature {armature.name!r} has no action: import a BVH "
-                         "(File > Import > Motion Capture) or assign the reference action")
+                         "(File > Import > Motion Capture) or pick the reference action")
     return ad.action
+
+
+def action_frames(action):
+    """The whole scene frames of an action's keys, first to last (a range).
+
+    An import with Scale FPS keys at fractional frames and its frame range can
+    end at one (112.75): rounding would read a frame past the last key.
+    """
+    a, b = action.frame_range
+    return range(int(np.ceil(a - 1e-6)), int(np.floor(b + 1e-6)) + 1)
 
 
 def bone_order(armature):
@@ -126,11 +140,27 @@ def read_skeleton(armature):
     return Skeleton(names, parents, offsets, tips)
 
 
+def unit_problems(armature):
+    """Why `armature`, at its rest pose in world space, is not a person in metres
+    (list of str): core's thresholds and the camera's scale are in metres.
+
+    The units a height fits are core's (core.motion.height_units), as the command
+    line's guess.
+    """
+    from ..core.motion import height_units, standing_height
+    height = standing_height(read_skeleton(armature))
+    if height_units(height) == (1.0, "metres"):
+        return []
+    return [f"armature {armature.name!r} is {height:.3g} m tall, not a "
+            "person in metres: import the BVH at the scale that makes it metres (File > "
+            "Import > Motion Capture > Scale; CMU files: 0.056444)"]
+
+
 def _scene_fps(scene):
     return scene.render.fps / scene.render.fps_base
 
 
-def read_motion(armature, *, frames=None, scene=None, action=None):
+def read_motion(armature, *, frames=None, scene=None, action=None, fps=None):
     """The armature's animation as a core Motion.
 
     Parameters
@@ -140,21 +170,26 @@ def read_motion(armature, *, frames=None, scene=None, action=None):
         of the action's frame range.
     scene : bpy.types.Scene, keyword-only; default the current scene.
     action : bpy.types.Action, keyword-only; another action to read than the
-        assigned one (assigned while reading, then the assignment is restored).
+        assigned one, or the one to read when none is assigned (assigned while
+        reading, then the assignment, or the lack of animation data, is restored).
+    fps : float, keyword-only; the motion's frame rate; default the scene's.
+        (Blender's BVH importer keys one file frame per scene frame unless its
+        Scale FPS is on, so a 120 fps take in a 30 fps scene needs 120 here.)
 
     Returns
     -------
     Motion whose joint world positions equal Blender's pose-bone heads.
     """
-    if action is not None and armature.animation_data is not None and \
-            action != armature.animation_data.action:
+    ad = armature.animation_data
+    if action is not None and (ad is None or action != ad.action):
         with _assigned(armature, action):
-            return read_motion(armature, frames=frames, scene=scene)
+            return read_motion(armature, frames=frames, scene=scene, fps=fps)
     action = armature_action(armature)
     scene = bpy.context.scene if scene is None else scene
+    if fps is not None and not (np.isfinite(fps) and fps > 0):
+        raise InputError(f"reference frame rate must be positive, got {fps!r}")
     if frames is None:
-        a, b = action.frame_range
-        frames = range(int(round(a)), int(round(b)) + 1)
+        frames = action_frames(action)
     frames = [int(f) for f in frames]
     if not frames:
         raise InputError(f"action {action.name!r} has no frames")
@@ -181,7 +216,8 @@ def read_motion(armature, *, frames=None, scene=None, action=None):
     child = parents >= 0
     local[:, child] = np.swapaxes(g[:, parents[child]], -1, -2) @ g[:, child]
     root = pose[:, 0, :3, 3] @ m[:3, :3].T + m[:3, 3]
-    motion = Motion(skeleton, local, root, _scene_fps(scene), source=armature.name)
+    motion = Motion(skeleton, local, root, _scene_fps(scene) if fps is None else float(fps),
+                    source=armature.name)
     _check_rigid(motion, pose[..., :3, 3] @ m[:3, :3].T + m[:3, 3], frames)
     return motion
 
@@ -205,21 +241,29 @@ def _check_rigid(motion, heads, frames, tol=1e-4):
 
 
 class _assigned:
-    """Assign `action` to `armature` for a while; restore action and slot after."""
+    """Assign `action` to `armature` for a while; restore action and slot after,
+    or remove the animation data when it was made for this."""
 
     def __init__(self, armature, action):
-        self.ad, self.action = armature.animation_data, action
+        self.armature, self.action = armature, action
 
     def __enter__(self):
-        self.old = (self.ad.action, self.ad.action_slot)
-        self.ad.action = self.action
-        if self.ad.action_slot is None and len(self.action.slots):
-            self.ad.action_slot = self.action.slots[0]
+        self.created = self.armature.animation_data is None
+        ad = self.armature.animation_data_create()
+        # action slots exist from Blender 4.4
+        self.old = (ad.action, getattr(ad, "action_slot", None))
+        ad.action = self.action
+        if getattr(ad, "action_slot", False) is None and len(self.action.slots):
+            ad.action_slot = self.action.slots[0]
 
     def __exit__(self, *exc):
-        self.ad.action = self.old[0]
-        if self.old[0] is not None:
-            self.ad.action_slot = self.old[1]
+        if self.created:
+            self.armature.animation_data_clear()
+            return False
+        ad = self.armature.animation_data
+        ad.action = self.old[0]
+        if self.old[0] is not None and hasattr(ad, "action_slot"):
+            ad.action_slot = self.old[1]
         return False
 
 

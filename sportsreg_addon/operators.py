@@ -14,9 +14,11 @@ import threading
 import bpy
 from bpy.props import IntProperty, StringProperty
 
+from .props import PATH_OPTIONS
+
 __all__ = ["RegistrationJob", "ModalRun", "Cancelled", "check_inputs", "clip_problems",
-           "camera_problems", "registration_inputs",
-           "run_registration", "classes"]
+           "camera_problems", "duration_problems", "output_problems", "reference_fps",
+           "registration_inputs", "run_registration", "classes"]
 
 REF_MARKER = "sportsreg:ref"
 
@@ -50,14 +52,76 @@ def clip_problems(clip, scene):
     return []
 
 
-def camera_problems(ob):
-    """Why an object cannot be the registration's camera (list of str)."""
+def _camera_axes(ob):
+    """(right, up, forward) unit vectors of a camera object, world space."""
+    import numpy as np
+    m = np.array(ob.matrix_world, dtype=float)
+    r, u, back = (m[:3, k] / np.linalg.norm(m[:3, k]) for k in range(3))
+    return r, u, -back
+
+
+def _camera_roll_deg(ob):
+    """Turn of a camera about its view axis from level, degrees (0 looking straight
+    up or down, where level means nothing)."""
+    import numpy as np
+    r, _, f = _camera_axes(ob)
+    level = np.cross(f, (0.0, 0.0, 1.0))
+    if np.linalg.norm(level) < 1e-6:
+        return 0.0
+    level /= np.linalg.norm(level)
+    return float(np.degrees(np.arctan2(r @ np.cross(level, f), r @ level)))
+
+
+def camera_problems(ob, scene=None):
+    """Why an object cannot be the registration's camera (list of str).
+
+    Core's camera (azimuth, elevation, scale, offset) has no roll and square
+    pixels, so a rolled camera or a render pixel aspect other than 1 of `scene`
+    (default the current one) cannot be handed over.
+    """
     if ob is None or ob.type != "CAMERA":
         return [f"{getattr(ob, 'name', 'nothing')!r} is not a camera object: pick one or "
                 "choose Camera > Estimate"]
     if ob.data.type != "ORTHO":
         return [f"camera {ob.name!r} is {ob.data.type.lower()}, not orthographic: the "
                 "method's camera is scaled orthographic (§4)"]
+    problems = []
+    roll = _camera_roll_deg(ob)
+    if abs(roll) > 0.5:
+        problems.append(f"camera {ob.name!r} is rolled {abs(roll):.1f}° about its view axis; "
+                        "core's camera has no roll: level it")
+    render = (scene or bpy.context.scene).render
+    if abs(render.pixel_aspect_x - render.pixel_aspect_y) > 1e-6:
+        problems.append(f"the render's pixel aspect is {render.pixel_aspect_x:g}:"
+                        f"{render.pixel_aspect_y:g}; core's camera has square pixels: set "
+                        "Output > Format > Aspect to 1:1")
+    return problems
+
+
+def output_problems(folder):
+    """Why results cannot be written into `folder` (list of str).
+
+    Proven by writing there: the folder is made if missing and a temporary file
+    created; both are removed again, so a run that never ends leaves no trace.
+    """
+    import tempfile
+    made, p = [], folder
+    while p and not os.path.exists(p) and p != os.path.dirname(p):
+        made.append(p)
+        p = os.path.dirname(p)
+    try:
+        os.makedirs(folder, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".sportsreg-")
+        os.close(fd)
+        os.remove(tmp)
+    except OSError as e:
+        return [f"output folder {folder!r}: cannot write there ({e.strerror}): choose another"]
+    finally:
+        for d in made:  # deepest first
+            try:
+                os.rmdir(d)
+            except OSError:
+                break
     return []
 
 
@@ -66,7 +130,8 @@ def check_inputs(context, settings):
     from . import body_model
     problems = []
     try:
-        body_model.armature_action(settings.reference)
+        body_model.armature_action(settings.reference, settings.reference_action)
+        problems += body_model.unit_problems(settings.reference)
     except _domain_errors() as e:
         problems.append(str(e) if settings.reference is not None else
                         "no reference armature: pick the armature with the expert's motion")
@@ -83,24 +148,37 @@ def check_inputs(context, settings):
                         "save the file or choose an absolute output folder")
     elif not settings.output_dir:
         problems.append("no output folder")
+    else:
+        problems += output_problems(_abs(settings.output_dir))
     if settings.camera_mode == "OBJECT":
-        problems += camera_problems(settings.camera)
+        problems += camera_problems(settings.camera, context.scene)
+    if settings.boundaries == "MARKERS" and not any(
+            m.name.startswith(REF_MARKER) for m in context.scene.timeline_markers):
+        problems.append(f"no {REF_MARKER!r} markers: run Detect Boundaries or choose "
+                        "Boundaries > Detect")
     return problems
 
 
 def camera_from_object(ob, size):
-    """The core Camera of an orthographic camera object, for images of `size` (w, h)."""
+    """The core Camera of an orthographic camera object, for images of `size` (w, h).
+
+    As Blender frames it: Ortho Scale spans the width (sensor fit Horizontal),
+    the height (Vertical) or the larger of the two (Auto), and the lens shift
+    moves the image by that span times shift_x / shift_y. (Roll and pixel
+    aspect: :func:`camera_problems`.)
+    """
     import numpy as np
     from ..core.camera import Camera
-    m = np.array(ob.matrix_world, dtype=float)
-    r, u, back = (m[:3, k] / np.linalg.norm(m[:3, k]) for k in range(3))
-    f = -back
+    r, u, f = _camera_axes(ob)
     elevation = np.degrees(-np.arcsin(np.clip(f[2], -1, 1)))
     azimuth = np.degrees(np.arctan2(f[0], f[1]))
     w, h = size
-    scale = w / ob.data.ortho_scale
-    p = m[:3, 3]
-    offset = ((w - 1) / 2.0 - scale * (p @ r), (h - 1) / 2.0 + scale * (p @ u))
+    cam = ob.data
+    span = {"HORIZONTAL": w, "VERTICAL": h}.get(cam.sensor_fit, max(w, h))
+    scale = span / cam.ortho_scale
+    p = np.array(ob.matrix_world.translation, dtype=float)
+    offset = ((w - 1) / 2.0 - span * cam.shift_x - scale * (p @ r),
+              (h - 1) / 2.0 + span * cam.shift_y + scale * (p @ u))
     return Camera(float(azimuth), float(elevation), float(scale), offset, (int(w), int(h)))
 
 
@@ -110,21 +188,57 @@ def _reference_markers(scene, start):
 
 
 def _first_image_size(folder):
-    """(w, h) of the first image of a folder."""
+    """(w, h) of the first mask of a folder."""
     import cv2
     from ..core.errors import InputError
-    from ..core.video import IMAGE_SUFFIXES
-    files = sorted(f for f in os.listdir(folder) if f.lower().endswith(tuple(IMAGE_SUFFIXES)))
-    img = cv2.imread(os.path.join(folder, files[0]), cv2.IMREAD_UNCHANGED) if files else None
+    from ..core.video import MASK_SUFFIXES, list_images
+    files = list_images(folder, MASK_SUFFIXES)
+    img = cv2.imread(str(files[0]), cv2.IMREAD_UNCHANGED) if files else None
     if img is None:
         raise InputError("no readable image in the mask folder", source=folder)
     return img.shape[1], img.shape[0]
 
 
+def reference_fps(settings):
+    """The reference motion's frame rate the settings ask for (None: the scene's)."""
+    return settings.reference_fps if settings.reference_fps > 0 else None
+
+
+def duration_problems(motion, frames, fps):
+    """Warnings (list of str) when the reference lasts much longer or shorter than the
+    video of `frames` frames at `fps`, which usually means a wrong reference rate.
+
+    Only a warning: with Open Ends a clip may cover part of the move.
+    """
+    ref_s, clip_s = motion.n_frames / motion.fps, frames / fps
+    if 0.5 * clip_s <= ref_s <= 2.0 * clip_s:
+        return []
+    return [f"the reference lasts {ref_s:.1f} s at {motion.fps:g} fps, the clip "
+            f"{clip_s:.1f} s: if the mocap take has another frame rate (Blender's BVH importer keys one file "
+            "frame per scene frame unless Scale FPS is on), set Reference Rate to it"]
+
+
+def _body(armature, skeleton):
+    """Core's Body of the armature's skeleton; InputError worded for the panel when
+    no bundled part map fits (the panel has no part map file to pass)."""
+    from ..core.body import Body
+    from ..core.errors import InputError, NoPartMapError
+    try:
+        return Body.from_skeleton(skeleton)
+    except NoPartMapError as e:
+        raise InputError(f"armature {armature.name!r} is not a mocap skeleton the add-on "
+                         f"knows the body parts of ({'; '.join(e.tried)}): use a CMU or "
+                         "Neuron skeleton (import its BVH) or name the bones as one of "
+                         "them does") from None
+
+
 def registration_inputs(context, settings):
     """Everything the pipeline needs, read from bpy on the main thread (a dict).
 
-    InputError with every problem of :func:`check_inputs`.
+    Also what applying the result needs, as names and paths (``inputs["apply"]``:
+    armature, action, clip (None for masks), output_dir), so that edits to the
+    settings during a run change nothing of it. InputError with every problem
+    of :func:`check_inputs`.
     """
     from ..core.errors import InputError
     from . import body_model
@@ -133,31 +247,38 @@ def registration_inputs(context, settings):
     if problems:
         raise InputError("; ".join(problems))
     ref = settings.reference
-    action = settings.reference_action or body_model.armature_action(ref)
-    motion = body_model.read_motion(ref, scene=context.scene, action=action)
+    action = body_model.armature_action(ref, settings.reference_action)
+    motion = body_model.read_motion(ref, scene=context.scene, action=action,
+                                    fps=reference_fps(settings))
+    body = _body(ref, motion.skeleton)
     config = settings_config(settings)
-    start = int(round(action.frame_range[0]))
+    start = body_model.action_frames(action).start
     if settings.boundaries == "MARKERS":
         config["reference_boundaries"] = _reference_markers(context.scene, start)
-    inputs = {"motion": motion, "config": config, "armature": ref.name,
-              "output_dir": _abs(settings.output_dir)}
+    inputs = {"motion": motion, "config": config,
+              "apply": {"armature": ref.name, "action": action.name, "clip": None,
+                        "output_dir": _abs(settings.output_dir)}}
     if settings.source == "CLIP":
         clip = settings.clip
         inputs["video"] = _abs(clip.filepath)
         if clip.source == "SEQUENCE":  # core reads an image sequence as its folder
             inputs["video"] = os.path.dirname(inputs["video"])
             inputs["fps"] = clip.fps
-        inputs["clip"] = clip.name
+        inputs["apply"]["clip"] = clip.name
         size = tuple(clip.size)
+        video_frames, video_fps = clip.frame_duration, clip.fps
     else:
+        from ..core.video import MASK_SUFFIXES, list_images
         inputs["masks"] = _abs(settings.mask_dir)
         inputs["fps"] = _scene_fps(context.scene)  # a mask folder has no frame rate
         size = None
+        video_frames = len(list_images(inputs["masks"], MASK_SUFFIXES))
+        video_fps = inputs["fps"]
+    inputs["warnings"] = duration_problems(motion, video_frames, video_fps) \
+        if video_frames and video_fps > 0 else []
     inputs["background"] = _abs(settings.background) or None
     inputs["part_vertices"] = None  # (for core's mesh part shapes, when it takes them)
     if body_model.skinned_meshes(ref):  # the user's own body mesh, else core's capsules
-        from ..core.body import Body
-        body = Body.from_skeleton(motion.skeleton)
         inputs["part_vertices"] = body_model.part_vertices(ref, body)
     if settings.camera_mode == "OBJECT":
         if size is None:
@@ -315,22 +436,47 @@ class RegistrationJob:
         return not self._thread.is_alive()
 
 
-def _write_and_apply(context, settings, run):
+def _free_output_folder(folder):
+    """`folder`, or when it holds a result already its first subfolder ``run-2``,
+    ``run-3``... that holds none (an earlier result stays whole, and its collection
+    keeps pointing at it)."""
+    path, k = folder, 1
+    while os.path.exists(os.path.join(path, "result.json")):
+        k += 1
+        path = os.path.join(folder, f"run-{k}")
+    return path
+
+
+def _write_and_apply(context, inputs, run):
     """Write the report (result.json, CSV, plot) and apply it -> (path, apply_result info).
 
-    `run` is what :func:`run_registration` returns.
+    `run` is what :func:`run_registration` returns. Only the names and paths of
+    ``inputs["apply"]`` are used (looked up in bpy.data now), never the settings,
+    which the user may have changed during the run.
     """
+    from ..core.errors import InputError
     from ..core.report import write_report
     from . import results
-    reg = run["registration"]
-    paths = write_report(_abs(settings.output_dir), reg,
-                         reference_source=settings.reference.name,
-                         video_source=run["video_source"], frame_index=run["frame_index"],
-                         lost_frames=run["lost_frames"])
+    snap = inputs["apply"]
+    folder = _free_output_folder(snap["output_dir"])
+    try:
+        paths = write_report(folder, run["registration"], reference_source=snap["armature"],
+                             video_source=run["video_source"],
+                             frame_index=run["frame_index"], lost_frames=run["lost_frames"])
+    except OSError as e:  # it was writable when the run started
+        raise InputError(f"cannot write the result there ({e.strerror}): choose another "
+                         "output folder and run again", source=folder) from None
+    armature = bpy.data.objects.get(snap["armature"])
+    action = bpy.data.actions.get(snap["action"])
+    for what, name, found in (("armature", snap["armature"], armature),
+                              ("action", snap["action"], action)):
+        if found is None:
+            raise InputError(f"the reference {what} {name!r} was deleted (or renamed) during "
+                             f"the run; the result is in {paths['result']}")
+    clip = bpy.data.movieclips.get(snap["clip"]) if snap["clip"] else None
     data = results.load_result(paths["result"])
-    info = results.apply_result(context, data, settings.reference,
-                                clip=settings.clip if settings.source == "CLIP" else None,
-                                action=settings.reference_action, source=paths["result"])
+    info = results.apply_result(context, data, armature, clip=clip, action=action,
+                                source=paths["result"])
     return paths["result"], info
 
 
@@ -400,19 +546,20 @@ class SPORTSREG_OT_register_video(bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     _run = None
+    _inputs = None
 
     @classmethod
     def poll(cls, context):
         return getattr(context.scene, "sportsreg", None) is not None
 
-    def _finish(self, context, result):
+    def _finish(self, context, inputs, result):
         settings = context.scene.sportsreg
         try:
-            path, info = _write_and_apply(context, settings, result)
+            path, info = _write_and_apply(context, inputs, result)
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        for w in info["warnings"]:
+        for w in inputs["warnings"] + info["warnings"]:
             self.report({"WARNING"}, w)
         self.report({"INFO"}, f"registered {len(result['frame_index'])} frames, mean error "
                               f"{settings.mean_error_deg:.1f}°: {path}")
@@ -422,11 +569,17 @@ class SPORTSREG_OT_register_video(bpy.types.Operator):
         # synchronous (background Blender, scripts): the same steps, no thread
         try:
             inputs = registration_inputs(context, context.scene.sportsreg)
+        except _domain_errors() as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        for w in inputs["warnings"]:
+            self.report({"WARNING"}, w)
+        try:
             result = run_registration(inputs, lambda stage, done=0, total=1: None)
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        return self._finish(context, result)
+        return self._finish(context, inputs, result)
 
     def invoke(self, context, event):
         if context.window is None:
@@ -436,6 +589,9 @@ class SPORTSREG_OT_register_video(bpy.types.Operator):
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
+        for w in inputs["warnings"]:
+            self.report({"WARNING"}, w)
+        self._inputs = inputs
         job = RegistrationJob(lambda progress: run_registration(inputs, progress))
         self._run = ModalRun(job).begin(context, context.window)
         context.window_manager.modal_handler_add(self)
@@ -457,7 +613,7 @@ class SPORTSREG_OT_register_video(bpy.types.Operator):
                 self.report({"ERROR"}, str(value))
                 return {"CANCELLED"}
             raise value
-        return self._finish(context, value)
+        return self._finish(context, self._inputs, value)
 
     def cancel(self, context):
         if self._run is not None:
@@ -473,25 +629,26 @@ class SPORTSREG_OT_detect_boundaries(bpy.types.Operator):
 
     def execute(self, context):
         from ..core.boundaries import BoundaryParams, reference_boundaries
+        from ..core.errors import InputError
         from . import body_model
         settings = context.scene.sportsreg
         try:
-            action = settings.reference_action or body_model.armature_action(
-                settings.reference)
+            action = body_model.armature_action(settings.reference,
+                                                settings.reference_action)
+            units = body_model.unit_problems(settings.reference)
+            if units:
+                raise InputError(units[0])
             motion = body_model.read_motion(settings.reference, scene=context.scene,
-                                            action=action)
+                                            action=action, fps=reference_fps(settings))
             params = BoundaryParams(alpha_deg=settings.alpha_deg,
                                     joint=settings.boundary_joint)
             found = reference_boundaries(motion, params=params)
-            start = int(round(action.frame_range[0]))
+            start = body_model.action_frames(action).start
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        markers = context.scene.timeline_markers
-        for m in [m for m in markers if m.name.startswith(REF_MARKER)]:
-            markers.remove(m)  # ours from an earlier run
-        for k, b in enumerate(found):
-            markers.new(f"{REF_MARKER} {k}", frame=int(start + b))
+        from .blender_io import replace_markers
+        replace_markers(context.scene, REF_MARKER, [start + b for b in found])
         settings.boundaries = "MARKERS"
         self.report({"INFO"}, f"{len(found)} reference boundaries; move the markers to edit")
         return {"FINISHED"}
@@ -516,7 +673,7 @@ class SPORTSREG_OT_generate_capsule_body(bpy.types.Operator):
 
 
 class _FileOperator:
-    filepath: StringProperty(subtype="FILE_PATH")
+    filepath: StringProperty(subtype="FILE_PATH", options=PATH_OPTIONS)
     filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
 
     def invoke(self, context, event):
@@ -607,6 +764,30 @@ class SPORTSREG_OT_export_overlay(_FileOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
+class SPORTSREG_OT_mark_segments(bpy.types.Operator):
+    """Put the last result's performer segment boundaries on the timeline as markers"""
+
+    bl_idname = "sportsreg.mark_segments"
+    bl_label = "Mark Segments"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        s = getattr(context.scene, "sportsreg", None)
+        return s is not None and s.result_collection is not None
+
+    def execute(self, context):
+        from . import results
+        try:
+            frames = results.mark_segments(context.scene,
+                                           context.scene.sportsreg.result_collection)
+        except _domain_errors() as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"{len(frames)} segment markers")
+        return {"FINISHED"}
+
+
 class SPORTSREG_OT_jump_to_frame(bpy.types.Operator):
     """Go to a frame of the results (a part's worst frame)"""
 
@@ -635,6 +816,7 @@ classes = (
     SPORTSREG_OT_load_result,
     SPORTSREG_OT_export_result,
     SPORTSREG_OT_export_overlay,
+    SPORTSREG_OT_mark_segments,
     SPORTSREG_OT_jump_to_frame,
 )
 

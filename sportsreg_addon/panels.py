@@ -34,14 +34,15 @@ class SPORTSREG_PT_register(_Panel, bpy.types.Panel):
         col = layout.column()
         col.prop(s, "reference")
         col.prop(s, "reference_action")
+        col.prop(s, "reference_fps")
         col.operator("sportsreg.generate_capsule_body", icon="MESH_CAPSULE")
         col.separator()
         col.prop(s, "source")
         if s.source == "CLIP":
             col.prop(s, "clip")
+            col.prop(s, "background")  # the masks need no background
         else:
             col.prop(s, "mask_dir")
-        col.prop(s, "background")
         col.separator()
         col.prop(s, "camera_mode")
         if s.camera_mode == "OBJECT":
@@ -89,6 +90,7 @@ class SPORTSREG_PT_results(_Panel, bpy.types.Panel):
         row = layout.row(align=True)
         row.operator("sportsreg.load_result", icon="FILE_FOLDER")
         row.operator("sportsreg.export_result", icon="EXPORT")
+        layout.operator("sportsreg.mark_segments", icon="MARKER_HLT")
         layout.operator("sportsreg.export_overlay", icon="FILE_MOVIE")
 
 

@@ -4,8 +4,13 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
                        IntProperty, PointerProperty, StringProperty)
 
-__all__ = ["SPORTSREG_PG_part_result", "SPORTSREG_PG_scene", "PRESETS", "settings_config",
-           "classes", "register", "unregister"]
+__all__ = ["SPORTSREG_PG_part_result", "SPORTSREG_PG_scene", "PRESETS", "PATH_OPTIONS",
+           "settings_config", "classes", "register", "unregister"]
+
+# Options of a path property: from 4.5 Blender warns on a '//' (relative to the
+# .blend) value unless the property says it takes one; older Blender rejects the flag.
+PATH_OPTIONS = ({"PATH_SUPPORTS_BLEND_RELATIVE"} if bpy.app.version >= (4, 5, 0)
+                else set())
 
 # The paper's values (§8) and a quicker setting for a first look; the same as
 # core.candidates.PRESETS (a test keeps them equal; core is not imported here so
@@ -61,10 +66,17 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
     reference: PointerProperty(
         name="Reference", type=bpy.types.Object, poll=_is_armature,
         update=_reference_changed,
-        description="Armature animated with the expert's reference motion")
+        description="Armature animated with the expert's reference motion, in metres "
+                    "(import a BVH at the scale that makes it metres: CMU 0.056444)")
     reference_action: PointerProperty(
         name="Action", type=bpy.types.Action,
         description="The reference motion (defaults to the armature's action)")
+    reference_fps: FloatProperty(
+        name="Reference Rate", default=0.0, min=0.0, soft_max=240.0,
+        description="Frame rate of the reference motion, frames per second (0: the "
+                    "scene's). Blender's BVH importer keys one file frame per scene frame "
+                    "unless its Scale FPS is on: a 120 fps mocap take imported without "
+                    "Scale FPS needs 120 here")
 
     # performer (the video)
     source: EnumProperty(
@@ -73,10 +85,12 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
                ("MASKS", "Mask Folder", "Read foreground masks (one image a frame)")])
     clip: PointerProperty(name="Clip", type=bpy.types.MovieClip,
                           description="The performer's single-camera video")
-    mask_dir: StringProperty(name="Masks", subtype="DIR_PATH",
-                             description="Folder of foreground mask images, in frame order")
+    mask_dir: StringProperty(
+        name="Masks", subtype="DIR_PATH", options=PATH_OPTIONS,
+        description="Folder of foreground mask images, in frame order; they play at the "
+                    "scene's frame rate")
     background: StringProperty(
-        name="Background", subtype="FILE_PATH",
+        name="Background", subtype="FILE_PATH", options=PATH_OPTIONS,
         description="An image of the empty scene, for background subtraction "
                     "(estimated from the clip when empty)")
 
@@ -113,10 +127,10 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
                          description="Samples per body part in belief propagation")
     iterations: IntProperty(name="Iterations", default=40, min=1, soft_max=100,
                             description="Belief propagation iterations")
-    lam: FloatProperty(name="λ", default=0.9, min=0.0, max=1.0,
+    lam: FloatProperty(name="λ", default=0.9, min=0.01, max=1.0,  # core: (0, 1]
                        description="Belief propagation annealing: the sample spread and "
                                    "the joint tolerance shrink by this each iteration")
-    k: IntProperty(name="k", default=10, min=1, soft_max=50,
+    k: FloatProperty(name="k", default=10.0, min=1.0, soft_max=50.0,
                    description="Temporal window factor: w = kL/L'")
     beta: FloatProperty(name="β", default=0.2, min=0.01, max=1.0, subtype="FACTOR",
                         description="Band of the temporal DP, as a fraction of L")
@@ -127,7 +141,7 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
     candidates: IntProperty(name="Candidates", default=30, min=1, soft_max=100,
                             description="Posture candidates kept per frame")
     smoothness: FloatProperty(
-        name="Smoothness", default=0.5, min=0.0, max=1.0,
+        name="Smoothness", default=0.5, min=0.0, soft_max=1.0,
         description="Stage 4 λ: weight of posture smoothness against closeness to the "
                     "expert when candidates are selected (eq. 13)")
     deviation_smooth: FloatProperty(
@@ -152,11 +166,15 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
                     "again) after it ends; those frames are flagged, not registered")
 
     output_dir: StringProperty(name="Output", subtype="DIR_PATH", default="//sportsreg/",
+                             options=PATH_OPTIONS,
                                description="Folder for result.json, the CSV and plots")
 
     # results
-    result_path: StringProperty(name="Result", subtype="FILE_PATH",
+    result_path: StringProperty(name="Result", subtype="FILE_PATH", options=PATH_OPTIONS,
                                 description="The result.json last applied")
+    result_collection: PointerProperty(name="Result Collection", type=bpy.types.Collection,
+                                       description="The collection of the result last "
+                                                   "applied")
     results: CollectionProperty(type=SPORTSREG_PG_part_result)
     results_index: IntProperty(name="Part", default=0, update=_jump_to_worst)
     mean_error_deg: FloatProperty(name="Mean Error", precision=1)

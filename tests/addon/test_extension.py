@@ -116,6 +116,37 @@ def test_settings_become_the_pipelines_config(addon):
     assert config.bp.samples == 55 and config.bp_params.samples == 55
 
 
+def test_path_settings_take_blend_relative_paths(addon):
+    import warnings
+    s = bpy.context.scene.sportsreg
+    paths = [p.identifier for p in s.bl_rna.properties
+             if getattr(p, "subtype", "") in ("FILE_PATH", "DIR_PATH")]
+    assert {"mask_dir", "background", "output_dir", "result_path"} <= set(paths)
+    for name in paths:
+        assert s.bl_rna.properties[name].is_path_supports_blend_relative, name
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # Blender warns on '//' for other paths
+            setattr(s, name, "//somewhere/")
+        assert getattr(s, name) == "//somewhere/"
+    op = bpy.ops.sportsreg.load_result.get_rna_type().properties["filepath"]
+    assert op.is_path_supports_blend_relative
+
+
+def test_settings_ranges_are_cores(addon):
+    from sportsreg.sportsreg_addon.operators import pipeline_config
+    from sportsreg.sportsreg_addon.props import settings_config
+    s = bpy.context.scene.sportsreg
+    s.preset = "CUSTOM"
+    s.lam = 0.0  # core's λ is in (0, 1]: the field stops above 0
+    assert 0 < s.lam <= 0.01
+    s.smoothness = 3.0  # core and --smoothness take any value >= 0
+    s.k = 2.5  # --k is a float
+    config, _ = pipeline_config(settings_config(s))
+    assert config.bp.lam == pytest.approx(s.lam)
+    assert config.refine.lam == pytest.approx(3.0)
+    assert config.k == pytest.approx(2.5)
+
+
 # --- manifest, build, install -----------------------------------------------
 
 def _ext(*args, **kw):
@@ -131,7 +162,7 @@ def test_manifest_validates():
 def test_manifest_wheels_fit_blender_5():
     with open(REPO / "blender_manifest.toml", "rb") as f:
         m = tomllib.load(f)
-    assert m["id"] == "sportsreg" and m["blender_version_min"] == "4.2.0"
+    assert m["id"] == "sportsreg" and m["blender_version_min"] == "5.0.0"
     assert "files" in m["permissions"]
     names = {Path(w).name.split("-")[0]: Path(w).name for w in m["wheels"]}
     assert set(names) == {"scipy", "opencv_python_headless"}
@@ -241,6 +272,7 @@ def test_register_video_reports_bad_input_and_changes_nothing(golf):
     s.camera_mode = "OBJECT"
     s.camera = cam
     arm.animation_data.action = None
+    s.reference_action = None  # (the Action field alone would name the motion)
     before = _file_state()
     with pytest.raises(RuntimeError) as e:
         bpy.ops.sportsreg.register_video()
@@ -355,6 +387,56 @@ def test_camera_object_round_trip(golf):
     np.testing.assert_allclose(back.project(pts), cam.project(pts), atol=1e-3)  # float32
 
 
+def _ortho_camera(name, *, fit="AUTO", shift=(0.0, 0.0), roll_deg=0.0):
+    import math
+    from mathutils import Euler, Matrix
+    data = bpy.data.cameras.new(name)
+    data.type, data.ortho_scale, data.sensor_fit = "ORTHO", 4.0, fit
+    data.shift_x, data.shift_y = shift
+    ob = bpy.data.objects.new(name, data)
+    bpy.context.scene.collection.objects.link(ob)
+    level = Euler((math.radians(80), 0.0, math.radians(50))).to_matrix().to_4x4()
+    # rolled about its own view axis (local z)
+    ob.matrix_world = (Matrix.Translation((6.0, -5.0, 2.5)) @ level
+                       @ Matrix.Rotation(math.radians(roll_deg), 4, "Z"))
+    bpy.context.view_layer.update()
+    return ob
+
+
+@pytest.mark.parametrize("size, fit, shift", [
+    ((320, 240), "AUTO", (0.0, 0.0)), ((240, 320), "AUTO", (0.0, 0.0)),
+    ((240, 320), "VERTICAL", (0.0, 0.0)), ((320, 240), "VERTICAL", (0.0, 0.0)),
+    ((240, 320), "HORIZONTAL", (0.0, 0.0)), ((320, 240), "AUTO", (0.1, 0.0)),
+    ((240, 320), "AUTO", (0.1, -0.2)), ((320, 240), "VERTICAL", (-0.1, 0.1))])
+def test_camera_object_projects_as_blender_frames_it(clean_scene, addon, size, fit, shift):
+    from bpy_extras.object_utils import world_to_camera_view
+    from mathutils import Vector
+    from sportsreg.sportsreg_addon import operators
+    ob = _ortho_camera("cam", fit=fit, shift=shift)
+    w, h = size
+    render = clean_scene.render
+    render.resolution_x, render.resolution_y, render.resolution_percentage = w, h, 100
+    pts = np.random.default_rng(0).uniform(-1, 1, (20, 3)) + [0, 0, 1]
+    # Blender's view: (0, 0) bottom left to (1, 1) top right; pixel centres at i + 0.5
+    ndc = np.array([tuple(world_to_camera_view(clean_scene, ob, Vector(p)))[:2] for p in pts])
+    want = np.stack([ndc[:, 0] * w - 0.5, (1 - ndc[:, 1]) * h - 0.5], axis=1)
+    assert operators.camera_problems(ob, clean_scene) == []
+    got = operators.camera_from_object(ob, size).project(pts)
+    assert np.abs(got - want).max() < 0.01
+
+
+def test_camera_object_roll_and_pixel_aspect_are_problems(clean_scene, addon):
+    from sportsreg.sportsreg_addon import operators
+    rolled = _ortho_camera("rolled", roll_deg=10.0)
+    assert operators.camera_problems(rolled, clean_scene) == [
+        "camera 'rolled' is rolled 10.0° about its view axis; core's camera has no roll: "
+        "level it"]
+    assert operators.camera_problems(_ortho_camera("level", roll_deg=0.3), clean_scene) == []
+    clean_scene.render.pixel_aspect_x = 2.0
+    problems = operators.camera_problems(_ortho_camera("level2"), clean_scene)
+    assert len(problems) == 1 and "pixel aspect is 2:1" in problems[0]
+
+
 def test_undo_restores_the_file_after_loading_a_result(golf, tmp_path):
     arm, motion, s = golf
     path = tmp_path / "result.json"
@@ -396,6 +478,288 @@ def test_reading_another_action_restores_the_assignment(golf):
     np.testing.assert_allclose(b.rotations, a.rotations, atol=1e-6)
 
 
+@pytest.mark.parametrize("unassign", ["action", "animation_data"])
+def test_the_action_field_alone_names_the_reference(golf, unassign):
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    act = arm.animation_data.action
+    want = operators.registration_inputs(bpy.context, s)["motion"].positions()
+    if unassign == "action":
+        arm.animation_data.action = None
+    else:
+        arm.animation_data_clear()
+    s.reference_action = act
+    assert operators.check_inputs(bpy.context, s) == []
+    got = operators.registration_inputs(bpy.context, s)["motion"]
+    np.testing.assert_allclose(got.positions(), want, atol=1e-6)
+    assert bpy.ops.sportsreg.detect_boundaries() == {"FINISHED"}
+    # what was made to read it is gone again
+    if unassign == "action":
+        assert arm.animation_data.action is None
+    else:
+        assert arm.animation_data is None
+
+
+def test_reference_rate_reads_a_120_fps_take_in_a_30_fps_scene(golf, monkeypatch, tmp_path):
+    """Blender's importer keys one BVH frame per scene frame: the take plays 4x slow in a
+    30 fps scene unless Reference Rate says 120."""
+    from sportsreg import cli
+    from sportsreg.core.boundaries import reference_boundaries
+    from sportsreg.core.bvh import read_bvh
+    from sportsreg.sportsreg_addon import headless, operators
+    arm, motion, s = golf
+    assert motion.fps == pytest.approx(120.0)
+    want = [int(b) for b in reference_boundaries(motion)]
+    bpy.context.scene.render.fps = 30
+
+    def detected():
+        bpy.ops.sportsreg.detect_boundaries()
+        return sorted(m.frame - 1 for m in bpy.context.scene.timeline_markers
+                      if m.name.startswith("sportsreg:ref"))
+
+    s.alpha_deg = 60.0
+    assert detected() != want  # at the scene's 30 fps the thresholds are off
+    s.reference_fps = 120.0
+    assert detected() == want
+    assert operators.registration_inputs(bpy.context, s)["motion"].fps == pytest.approx(120)
+    seen = {}
+
+    def fake_main(argv):
+        seen["motion"] = read_bvh(argv[argv.index("--reference") + 1])
+        return 0
+
+    monkeypatch.setattr(cli, "main", fake_main)
+    assert headless.cli_command(["register", "--reference", "@armature", "--masks",
+                                 s.mask_dir, "--fps", "30", "--out", str(tmp_path)]) == 0
+    assert seen["motion"].fps == pytest.approx(120.0)
+    assert seen["motion"].n_frames == motion.n_frames
+
+
+def test_reference_much_longer_than_the_clip_is_a_warning(golf, tmp_path, monkeypatch):
+    import cv2
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    masks = tmp_path / "long"
+    masks.mkdir()
+    for i in range(110):  # 3.7 s at 30 fps, as long as the take at its 120 fps
+        cv2.imwrite(str(masks / f"{i:03d}.png"), np.zeros((48, 64), np.uint8))
+    s.mask_dir = str(masks)
+    bpy.context.scene.render.fps = 30
+    warned = operators.registration_inputs(bpy.context, s)["warnings"]
+    assert len(warned) == 1
+    assert "14.9 s" in warned[0] and "3.7 s" in warned[0] and "Reference Rate" in warned[0]
+    s.reference_fps = 120.0
+    assert operators.registration_inputs(bpy.context, s)["warnings"] == []
+    # the operator says it when it starts and again in its last report
+    s.reference_fps = 0.0
+    reports = []
+
+    class Op:
+        _finish = operators.SPORTSREG_OT_register_video._finish
+
+        def report(self, kind, message):
+            reports.append((kind, message))
+
+    monkeypatch.setattr(operators, "run_registration", lambda inputs, progress: {
+        "frame_index": np.arange(3)})
+    monkeypatch.setattr(operators, "_write_and_apply",
+                        lambda *a: ("result.json", {"warnings": []}))
+    assert operators.SPORTSREG_OT_register_video.execute(Op(), bpy.context) == {"FINISHED"}
+    kinds = [k for k, m in reports if m == warned[0]]
+    assert kinds == [{"WARNING"}, {"WARNING"}]
+    assert reports.index(({"WARNING"}, warned[0])) == 0
+
+
+def test_scale_fps_import_reads_whole_frames_up_to_the_last_key(clean_scene, addon,
+                                                                 mocap_dir):
+    """An import with Scale FPS keys at quarter frames and ends at 112.75."""
+    import addon_utils
+    from sportsreg.core.bvh import read_bvh
+    from sportsreg.sportsreg_addon import body_model
+    clean_scene.render.fps = 30
+    addon_utils.enable("io_anim_bvh", default_set=False)
+    bpy.ops.import_anim.bvh(filepath=str(mocap_dir / TAKE), global_scale=SCALE,
+                            frame_start=1, use_fps_scale=True, update_scene_fps=False,
+                            update_scene_duration=False)
+    arm = next(o for o in bpy.data.objects if o.type == "ARMATURE")
+    end = arm.animation_data.action.frame_range[1]
+    assert end != int(end)  # the case: a fractional last frame
+    got = body_model.read_motion(arm)
+    assert got.n_frames == int(end) and got.fps == pytest.approx(30.0)
+    core = read_bvh(mocap_dir / TAKE, scale=SCALE)
+    # scene frame f is file frame 4 (f - 1); the last one read is a key, not past it
+    np.testing.assert_allclose(got.positions()[-1], core.positions()[4 * (int(end) - 1)],
+                               atol=1e-3)
+
+
+def _fake_run(monkeypatch, motion):
+    """A finished run (what run_registration returns), its report written by a stand-in
+    for core.report.write_report (the result of :func:`_fake_result`)."""
+    from sportsreg.core import report
+    result = _fake_result(motion)
+
+    def write_report(out_dir, reg, **kw):
+        os.makedirs(out_dir, exist_ok=True)
+        path = os.path.join(out_dir, "result.json")
+        with open(path, "w", encoding="utf-8") as f:
+            json.dump(result, f)
+        return {"result": path}
+
+    monkeypatch.setattr(report, "write_report", write_report)
+    return {"registration": None, "video_source": "performer.mp4",
+            "frame_index": np.arange(len(result["frames"])), "lost_frames": []}
+
+
+class _Reports:
+    """A stand-in for the operator: records its reports."""
+
+    def __init__(self):
+        self.reports = []
+
+    def report(self, kind, message):
+        self.reports.append((kind, message))
+
+
+def test_settings_edited_during_a_run_change_nothing_of_its_result(golf, monkeypatch,
+                                                                  tmp_path, mocap_dir):
+    from sportsreg.sportsreg_addon import blender_io, operators
+    arm, motion, s = golf
+    started = s.output_dir
+    inputs = operators.registration_inputs(bpy.context, s)
+    run = _fake_run(monkeypatch, motion)
+    # the user picks another armature (and action) and output folder while it runs
+    other = blender_io.import_bvh(mocap_dir / "golf_cmu64_02.bvh", scale=SCALE)
+    s.reference, s.output_dir = other, str(tmp_path / "changed")
+    s.reference_action = other.animation_data.action
+    op = _Reports()
+    finish = operators.SPORTSREG_OT_register_video._finish
+    assert finish(op, bpy.context, inputs, run) == {"FINISHED"}
+    assert os.path.isfile(os.path.join(started, "result.json"))
+    assert not os.path.exists(tmp_path / "changed")
+    col = bpy.data.collections["SportsReg Results"]
+    assert {ob.name for ob in col.objects} >= {f"{arm.name} performer",
+                                               f"{arm.name} expert ghost"}
+    # the Reference cleared, then the armature deleted: an error naming both, no traceback
+    s.reference = None
+    assert finish(op, bpy.context, inputs, run) == {"FINISHED"}
+    name = arm.name
+    bpy.data.objects.remove(arm)
+    assert finish(op, bpy.context, inputs, run) == {"CANCELLED"}
+    kind, message = op.reports[-1]
+    assert kind == {"ERROR"} and f"armature {name!r} was deleted" in message
+    assert started in message and "result.json" in message
+
+
+def test_a_second_run_writes_beside_the_first_never_over_it(golf, monkeypatch):
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    inputs = operators.registration_inputs(bpy.context, s)
+    run = _fake_run(monkeypatch, motion)
+    out = Path(s.output_dir)
+    op = _Reports()
+    finish = operators.SPORTSREG_OT_register_video._finish
+    paths = []
+    for k in range(3):
+        assert finish(op, bpy.context, inputs, run) == {"FINISHED"}
+        paths.append(op.reports[-1][1].rsplit(": ", 1)[1])  # the report ends with the path
+    assert paths == [str(out / "result.json"), str(out / "run-2" / "result.json"),
+                     str(out / "run-3" / "result.json")]
+    # each collection points at its own file
+    sources = [bpy.data.collections[n]["sportsreg_source"] for n in
+               ("SportsReg Results", "SportsReg Results.001", "SportsReg Results.002")]
+    assert sources == paths and s.result_path == paths[-1]
+
+
+def test_mark_segments_puts_the_last_results_boundaries_on_the_timeline(golf, tmp_path):
+    arm, motion, s = golf
+    markers = bpy.context.scene.timeline_markers
+    markers.new("mine", frame=5)
+    path = tmp_path / "result.json"
+    path.write_text(json.dumps(_fake_result(motion)))
+    assert not bpy.ops.sportsreg.mark_segments.poll()  # no result yet
+    assert bpy.ops.sportsreg.load_result(filepath=str(path)) == {"FINISHED"}
+    assert [m.name for m in markers] == ["mine"]  # loading adds none
+    for _ in range(2):  # the second time replaces its own, keeps the user's
+        assert bpy.ops.sportsreg.mark_segments() == {"FINISHED"}
+        assert sorted((m.name, m.frame) for m in markers) == [
+            ("mine", 5), ("sportsreg:seg 0", 1), ("sportsreg:seg 1", 8),
+            ("sportsreg:seg 2", 20)]
+    assert s.result_collection == bpy.data.collections["SportsReg Results"]
+
+
+def test_an_unusable_output_folder_is_an_input_problem(golf, tmp_path):
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    afile = tmp_path / "a_file"
+    afile.write_text("")
+    s.output_dir = str(afile / "out")
+    problems = operators.check_inputs(bpy.context, s)
+    assert len(problems) == 1 and str(afile / "out") in problems[0]
+    with pytest.raises(RuntimeError, match="cannot write there"):
+        bpy.ops.sportsreg.register_video()
+    # a usable folder that is missing passes, and checking it leaves no trace
+    s.output_dir = str(tmp_path / "new" / "out")
+    assert operators.check_inputs(bpy.context, s) == []
+    assert not (tmp_path / "new").exists()
+
+
+def test_an_output_folder_lost_during_the_run_is_a_reported_error(golf, tmp_path):
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    inputs = operators.registration_inputs(bpy.context, s)
+    Path(s.output_dir).write_text("")  # a file where the folder was to be
+    op = _Reports()
+    run = {"registration": None, "video_source": "", "frame_index": np.arange(3),
+           "lost_frames": []}
+    finish = operators.SPORTSREG_OT_register_video._finish
+    assert finish(op, bpy.context, inputs, run) == {"CANCELLED"}
+    kind, message = op.reports[-1]
+    assert kind == {"ERROR"} and message.startswith(s.output_dir)
+    assert "cannot write the result" in message
+
+
+def test_an_armature_not_in_metres_is_an_input_problem(clean_scene, addon, mocap_dir):
+    """Blender's BVH importer scales by 1.0 by default: a CMU skeleton ~30 m tall."""
+    from sportsreg.sportsreg_addon import blender_io, operators
+    arm = blender_io.import_bvh(mocap_dir / TAKE, scale=1.0)
+    s = clean_scene.sportsreg
+    s.reference = arm
+    problems = [p for p in operators.check_inputs(bpy.context, s) if "tall" in p]
+    assert len(problems) == 1 and repr(arm.name) in problems[0]
+    assert " m tall" in problems[0] and "0.056444" in problems[0]
+    height = float(problems[0].split(" is ")[1].split(" m tall")[0])
+    assert 21 < height < 41  # CMU units
+    with pytest.raises(RuntimeError, match="m tall"):
+        bpy.ops.sportsreg.detect_boundaries()
+    assert not [m for m in clean_scene.timeline_markers]
+    arm.scale = (SCALE,) * 3  # in metres in world space: fine
+    bpy.context.view_layer.update()
+    assert not [p for p in operators.check_inputs(bpy.context, s) if "tall" in p]
+
+
+def test_a_skeleton_without_a_part_map_is_worded_for_the_panel(golf):
+    from sportsreg.core.errors import InputError
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    arm.data.bones["RightHand"].name = "rhand"  # no bundled part map fits now
+    with pytest.raises(InputError) as e:
+        operators.registration_inputs(bpy.context, s)
+    message = str(e.value)
+    assert f"armature {arm.name!r} is not a mocap skeleton" in message
+    assert "lacks RightHand" in message and "part map file" not in message
+
+
+def test_markers_mode_without_markers_is_an_input_problem(golf):
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    s.boundaries = "MARKERS"
+    bpy.context.scene.timeline_markers.new("mine", frame=3)
+    assert operators.check_inputs(bpy.context, s) == [
+        "no 'sportsreg:ref' markers: run Detect Boundaries or choose Boundaries > Detect"]
+    bpy.ops.sportsreg.detect_boundaries()
+    assert operators.check_inputs(bpy.context, s) == []
+
+
 class _Layout:
     """Records what a panel's draw() asks for, to check the names exist."""
 
@@ -428,6 +792,7 @@ def test_panels_draw_existing_settings_and_operators(golf):
                 cls.draw(type("P", (), {"layout": _Layout(calls)})(), bpy.context)
     props = {a[1] for n, a, k in calls if n == "prop"}
     ops = {a[0] for n, a, k in calls if n == "operator"}
+    assert "sportsreg.mark_segments" in ops and "reference_fps" in props
     assert {"reference", "clip", "mask_dir", "camera", "samples", "seed"} <= props
     for p in props:
         assert p in s.bl_rna.properties, p
@@ -435,6 +800,20 @@ def test_panels_draw_existing_settings_and_operators(golf):
         group, name = op.split(".")
         assert hasattr(getattr(bpy.ops, group), name) and \
             getattr(getattr(bpy.ops, group), name).get_rna_type(), op
+
+
+def test_background_is_drawn_only_for_a_movie_clip(golf):
+    from sportsreg.sportsreg_addon import panels
+    arm, motion, s = golf
+    drawn = {}
+    for source in ("CLIP", "MASKS"):
+        s.source = source
+        calls = []
+        panels.SPORTSREG_PT_register.draw(type("P", (), {"layout": _Layout(calls)})(),
+                                          bpy.context)
+        drawn[source] = {a[1] for n, a, k in calls if n == "prop"}
+    assert "background" in drawn["CLIP"] and "background" not in drawn["MASKS"]
+    assert "mask_dir" in drawn["MASKS"]
 
 
 def test_export_overlay_operator(golf, tmp_path):
