@@ -69,9 +69,8 @@ def _natural_key(path):
 
 def list_images(folder, suffixes=IMAGE_SUFFIXES):
     """The image files of a folder in frame order (natural name order) -> list of
-    Path; InputError where their
-    numbers skip (00009.png, then 00015.png: five frames missing) while the
-    others go up one (or n) at a time."""
+    Path; InputError where their numbers skip (00009.png, then 00015.png: five
+    frames missing) while the others go up one (or n) at a time."""
     files = sorted((p for p in Path(folder).iterdir()
                     if p.is_file() and p.suffix.lower() in suffixes), key=_natural_key)
     numbers = [re.search(r"(\d+)$", p.stem) for p in files]
