@@ -151,11 +151,20 @@ def reference_scale(bvh_path, result):
     return float(np.median(got[ok] / raw[ok]))
 
 
-def apply_and_save(context, result_path, armature, *, clip=None, blend=None):
-    """Apply a result.json to the scene and save the .blend -> the saved path."""
+def apply_and_save(context, result_path, armature, *, clip=None, blend=None, adopt=False):
+    """Apply a result.json to the scene and save the .blend -> the saved path.
+
+    adopt : the armature was imported for the result (not the user's): it is
+        moved into the result collection, so that the file gains that
+        collection and nothing else.
+    """
     from . import results
     data = results.load_result(result_path)
     info = results.apply_result(context, data, armature, clip=clip, source=result_path)
+    if adopt:
+        for col in list(armature.users_collection):
+            col.objects.unlink(armature)
+        info["collection"].objects.link(armature)
     for w in info["warnings"]:
         print(f"sportsreg: warning: {w}", file=sys.stderr)
     target = blend or bpy.data.filepath
@@ -280,11 +289,19 @@ def cli_command(argv):
             raise InputError(f"register wrote no result.json where expected ({path})")
         if armature is not None:
             ob = bpy.data.objects[armature]
-        else:  # the reference BVH joins the open file
+        else:  # the reference BVH joins the open file, inside the result collection
             from . import results
+            scene = context.scene
+            # Blender's importer sets the scene's rate and length to the file's;
+            # the scene is the user's
+            kept = (scene.render.fps, scene.render.fps_base, scene.frame_start,
+                    scene.frame_end)
             ob = import_reference(args.reference, results.load_result(path),
                                   scale=args.reference_scale)
-        saved = apply_and_save(context, path, ob, clip=_resolve_clip(clip), blend=own.blend)
+            (scene.render.fps, scene.render.fps_base, scene.frame_start,
+             scene.frame_end) = kept
+        saved = apply_and_save(context, path, ob, clip=_resolve_clip(clip), blend=own.blend,
+                               adopt=armature is None)
     except (InputError, SportsRegError) as e:
         _error(e)
         return 1

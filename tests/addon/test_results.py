@@ -525,6 +525,34 @@ def test_headless_registers_into_the_open_blend(take, tmp_path):
     assert np.abs(heads - pos).max() < TOL
 
 
+def test_headless_import_into_an_open_blend_adds_only_the_result_collection(take, tmp_path,
+                                                                             mocap_dir):
+    """blender -b mine.blend -c sportsreg register --reference REF.bvh ... (no --armature)."""
+    from sportsreg.sportsreg_addon import blender_io, headless, results
+    arm, motion, *_ = take
+    cam = silhouettes(motion, tmp_path / "masks", np.arange(0, 72, 12))
+    results._camera_object(cam.to_dict(), None, bpy.context.scene.collection, "Cam")
+    scene = bpy.context.scene
+    scene.render.fps, scene.frame_start, scene.frame_end = 25, 3, 77
+    blend = tmp_path / "mine.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    before = {ob.name for ob in bpy.data.objects}
+    rc = headless.cli_command([
+        "register", "--reference", str(mocap_dir / TAKE), "--reference-scale", str(SCALE),
+        "--masks", str(tmp_path / "masks"), "--fps", "10", "--out", str(tmp_path / "out"),
+        "--preset", "fast", "--open-end", "--workers", "1", "--quiet", "--camera", "Cam"])
+    assert rc == 0
+    blender_io.reset_scene()
+    bpy.ops.wm.open_mainfile(filepath=str(blend))
+    scene = bpy.context.scene
+    assert (scene.render.fps, scene.frame_start, scene.frame_end) == (25, 3, 77)
+    col = bpy.data.collections["SportsReg Results"]
+    outside = {ob.name for ob in bpy.data.objects if col not in ob.users_collection}
+    assert outside == before                       # the imported armature is in the result
+    assert any(ob.type == "ARMATURE" and ob.animation_data and ob.animation_data.action
+               and not ob.name.endswith(("performer", "ghost")) for ob in col.objects)
+
+
 def test_save_result_blend_imports_the_reference_at_the_registered_scale(take, tmp_path,
                                                                           mocap_dir):
     from sportsreg.sportsreg_addon import blender_io, headless
