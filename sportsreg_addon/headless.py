@@ -81,11 +81,12 @@ def _resolve_clip(spec):
         raise InputError(f"Blender cannot open the movie clip: {e}", source=path) from None
 
 
-def check_scene_inputs(context, *, armature=None, clip=None, camera=None):
+def check_scene_inputs(context, *, armature=None, clip=None, camera=None, action=None):
     """Problems with the things named on the command line (list of str).
 
-    Each name given is checked: the armature has an action, the clip can be
-    read and has the scene's frame rate, the camera is orthographic.
+    Each name given is checked: the armature has an action (or `action` is
+    given), the clip can be read and has the scene's frame rate, the camera is
+    orthographic.
     """
     from ..core.errors import InputError
     from . import body_model
@@ -98,7 +99,7 @@ def check_scene_inputs(context, *, armature=None, clip=None, camera=None):
             problems.append(f"no object {armature!r} in the file")
         else:
             try:
-                body_model.armature_action(ob)
+                body_model.armature_action(ob, action)
             except InputError as e:
                 problems.append(str(e))
     if clip is not None:
@@ -213,15 +214,16 @@ def save_result_blend(result_path, blend, *, reference_bvh, scale=None, video=No
     return apply_and_save(bpy.context, result_path, armature, clip=clip, blend=blend)
 
 
-def armature_bvh(armature, folder, *, fps=None):
+def armature_bvh(armature, folder, *, fps=None, action=None):
     """Write `armature`'s motion as a BVH in `folder` (metres) -> its path.
 
-    `fps`: the motion's frame rate (default the scene's; see body_model.read_motion).
+    `fps`: the motion's frame rate (default the scene's; see body_model.read_motion);
+    `action`: the motion when it is not the armature's assigned action.
     """
     from ..core.bvh import write_bvh
     from . import body_model
     path = os.path.join(folder, f"{bpy.path.clean_name(armature.name)}.bvh")
-    write_bvh(path, body_model.read_motion(armature, fps=fps))
+    write_bvh(path, body_model.read_motion(armature, fps=fps, action=action))
     return path
 
 
@@ -256,7 +258,13 @@ def cli_command(argv):
     args = register_args(rest)
     to_blend = args is not None and bool(own.blend or bpy.data.filepath)
     clip = own.clip or (getattr(args, "video", None) if to_blend else None)
-    problems = check_scene_inputs(context, armature=armature, clip=clip, camera=own.camera)
+    # the panel's Action field names the motion of the panel's own reference
+    action = None
+    if settings is not None and settings.reference is not None and \
+            settings.reference.name == armature:
+        action = settings.reference_action
+    problems = check_scene_inputs(context, armature=armature, clip=clip, camera=own.camera,
+                                  action=action)
     if problems:
         for p in problems:
             _error(p)
@@ -268,7 +276,7 @@ def cli_command(argv):
                     raise InputError(f"{ARMATURE_ARG} needs --armature NAME")
                 from .operators import reference_fps
                 fps = reference_fps(settings) if settings is not None else None
-                bvh = armature_bvh(bpy.data.objects[armature], tmp, fps=fps)
+                bvh = armature_bvh(bpy.data.objects[armature], tmp, fps=fps, action=action)
             except (InputError, SportsRegError) as e:
                 _error(e)
                 return 1

@@ -959,3 +959,34 @@ def test_register_video_without_a_plate_fits_the_camera_to_the_final_masks(golf,
     data = results.load_result(Path(s.output_dir) / "result.json")
     assert data["camera"]["azimuth_deg"] == pytest.approx(fitted[2].camera.azimuth)
     assert data["camera"]["elevation_deg"] == pytest.approx(fitted[2].camera.elevation)
+
+
+def test_headless_armature_bvh_is_the_panels_action(golf, monkeypatch, tmp_path):
+    from sportsreg import cli
+    from sportsreg.core.bvh import read_bvh
+    from sportsreg.sportsreg_addon import body_model, headless
+    arm, motion, s = golf
+    other = arm.animation_data.action.copy()        # the panel's Action, not assigned
+    bag = other.layers[0].strips[0].channelbag(arm.animation_data.action_slot)
+    fc = next(fc for fc in bag.fcurves if fc.data_path.endswith("location"))
+    for k in fc.keyframe_points:
+        k.co[1] += 0.5                              # the root moved: another motion
+    s.reference_action = other
+    seen = {}
+
+    def fake_main(argv):
+        seen["motion"] = read_bvh(argv[argv.index("--reference") + 1])
+        return 0
+
+    monkeypatch.setattr(cli, "main", fake_main)
+    assigned, slot = arm.animation_data.action, arm.animation_data.action_slot
+    arm.animation_data.action = None                # the Action field alone names it
+    try:
+        assert headless.cli_command(["register", "--reference", "@armature", "--masks",
+                                     str(tmp_path), "--fps", "30", "--out",
+                                     str(tmp_path / "out")]) == 0
+    finally:
+        arm.animation_data.action, arm.animation_data.action_slot = assigned, slot
+    want = body_model.read_motion(arm, action=other)
+    assert np.abs(seen["motion"].root - want.root).max() < 1e-4
+    assert np.abs(seen["motion"].root - motion.root).max() > 0.1
