@@ -324,7 +324,7 @@ def _inputs(args, config):
         if fps is None:
             raise InputError("--fps is needed with --masks alone (the masks carry no frame "
                              "rate)")
-        check_masks(masks, frames=np.arange(start, start + len(masks)))
+        check_masks(masks, frames=np.arange(start, start + len(masks)), source=args.masks)
         check_clip_length(len(masks), reference, fps, config.overhang)
     return reference, (start, stop), masks, fps
 def _run(args, config, pool, t_start, reference, span, masks, fps):

@@ -214,11 +214,12 @@ class Registration:
         return float(np.mean(self.error_deg))
 
 
-def check_masks(masks, *, size=None, frames=None):
+def check_masks(masks, *, size=None, frames=None, source=None):
     """Validate (T', H, W) silhouettes; InputError naming the frame that is bad.
 
     frames : optional (T',) the number each mask is known by (a clip's frame
         numbers when the masks are part of it), for the messages.
+    source : optional file or folder the masks came from, for the messages.
     """
     masks = np.asarray(masks)
     if masks.ndim != 3:
@@ -234,12 +235,12 @@ def check_masks(masks, *, size=None, frames=None):
     empty = np.flatnonzero(area == 0)
     if len(empty):
         raise InputError(f"frame {int(name[empty[0]])}: the silhouette is empty "
-                         f"({len(empty)} empty frames in all)")
+                         f"({len(empty)} empty frames in all)", source=source)
     full = np.flatnonzero(area > 0.9)
     if len(full):
         raise InputError(f"frame {int(name[full[0]])}: the silhouette covers "
                          f"{area[full[0]]:.0%} of the image (foreground everywhere: wrong mask "
-                         "polarity or a failed segmentation?)")
+                         "polarity or a failed segmentation?)", source=source)
     return masks
 
 

@@ -422,7 +422,7 @@ def test_a_bad_mask_is_named_by_its_video_frame_under_frames(clip, tmp_path, cap
     args = _common(folder, ref)
     args[args.index("--masks") + 1] = _masks_blanked(folder, tmp_path / "masks", "00007.png")
     assert _run(args + ["--frames", "5:12", "--out", tmp_path / "o"]) == 1
-    assert "frame 7: the silhouette is empty" in capsys.readouterr().err
+    assert f"{tmp_path / 'masks'}: frame 7: the silhouette is empty" in capsys.readouterr().err
 
 
 def test_a_clip_longer_than_its_reference_is_refused_up_front(clip, tmp_path, capsys):
