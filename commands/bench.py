@@ -49,7 +49,7 @@ def add_arguments(parser):
                         "(registration: default <cache>/bench.json)")
     reg = parser.add_argument_group("registration suite")
     reg.add_argument("--quick", action="store_true",
-                     help=f"only the quick case(s) ({', '.join(QUICK)}): a few minutes")
+                     help=f"only the quick case(s) ({', '.join(QUICK)}): about a minute")
     reg.add_argument("--case", action="append", metavar="NAME",
                      help="run this case (repeatable); cases: " + ", ".join(CASES))
     reg.add_argument("--preset", choices=["paper", "fast"],
@@ -129,7 +129,20 @@ def bench_silhouette(*, samples=300, repeat=7, rng=0):
             "parts": body.n_parts, "samples": samples, "repeat": repeat}
 
 
+def _check_options(args):
+    """Bad numbers and a --json that cannot be written, before any measuring."""
+    from ..core.errors import InputError
+    from ..core.io import check_output_file
+    for option, value, low in (("--repeat", args.repeat, 1), ("--samples", args.samples, 1),
+                               ("--workers", args.workers, 1), ("--descent", args.descent, 0)):
+        if value < low:
+            raise InputError(f"{option} must be a whole number >= {low}, got {value}")
+    if args.json:
+        args.json = check_output_file(args.json, "--json")
+
+
 def run(args):
+    _check_options(args)
     registration = args.suite == "registration" or (
         args.suite is None and (args.quick or args.case or args.list))
     if args.suite == "segmentation":

@@ -4,7 +4,28 @@ import json
 import os
 import secrets
 
-__all__ = ["write_json", "dump_json", "atomic_path", "atomic_paths"]
+__all__ = ["write_json", "dump_json", "atomic_path", "atomic_paths", "check_output_file"]
+
+
+def check_output_file(path, what):
+    """A file the user asked for, checked before any work -> its absolute path.
+
+    InputError naming `what` (e.g. "--json") when it is a folder or its folder
+    cannot be made: found now, not after minutes of work, and not named by
+    the temporary file it would have been written through.
+    """
+    from .errors import InputError
+    path = os.path.abspath(os.fspath(path))
+    if os.path.isdir(path):
+        raise InputError(f"{what} must name a file; this is a folder", source=path)
+    folder = os.path.dirname(path)
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"{what}: cannot make its folder: {e.strerror}", source=path) from None
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"{what}: its folder cannot be written to", source=path)
+    return path
 
 
 def _temporary(path, suffix):
