@@ -48,6 +48,7 @@ PICTURE_SIZE = (640, 480)
 BLEND_NAME = "sportsreg_demo.blend"
 PICTURE_COLLECTION = "SportsReg Demo Picture"
 PICTURE_NAME = "result.png"
+STAMP = ".sportsreg-demo"  # marks a folder the demo wrote: its outputs may be replaced
 
 PERFORMER_COLOUR = (0.12, 0.32, 0.85, 1.0)
 GHOST_COLOUR = (0.1, 0.8, 0.25, 0.22)
@@ -68,8 +69,9 @@ def add_arguments(parser):
     parser.add_argument("--picture", metavar="PNG",
                         help="also save the result picture here (e.g. docs/demo_result.png)")
     parser.add_argument("--force", action="store_true",
-                        help="write into an output folder that holds other files (an "
-                        "earlier demo's output is replaced without it)")
+                        help="write into an output folder that holds other files: its "
+                        "performer/, result/, sportsreg_demo.blend and result.png are "
+                        "replaced (an earlier demo's output folder needs no --force)")
 
 
 def _sample(name):
@@ -112,15 +114,31 @@ def _cli(argv):
 
 
 def _prepare(out, force):
+    """The output folder, made, and stamped as the demo's -> Path.
+
+    An earlier demo's outputs are replaced only in a folder the demo stamped
+    (names alone could be the user's: a folder of theirs called performer/
+    would be emptied); any other content needs --force.
+    """
     from ..core.errors import InputError
     out = Path(out).resolve()
     if out.exists() and not out.is_dir():
         raise InputError("output exists and is not a folder", source=str(out))
-    ours = {"performer", "result", BLEND_NAME, PICTURE_NAME}  # an earlier demo's: replaced
-    if out.is_dir() and not force and any(p.name not in ours for p in out.iterdir()):
-        raise InputError("output folder holds other files (pass --force to write into it)",
-                         source=str(out))
-    out.mkdir(parents=True, exist_ok=True)
+    ours = {"performer", "result", BLEND_NAME, PICTURE_NAME, STAMP}
+    if out.is_dir() and not force:
+        stamped = (out / STAMP).is_file()
+        other = [p.name for p in out.iterdir() if not stamped or p.name not in ours]
+        if other:
+            raise InputError(f"output folder holds files the demo did not write "
+                             f"({', '.join(sorted(other)[:3])}): choose another, or pass "
+                             "--force to write the demo's performer/, result/, "
+                             f"{BLEND_NAME} and {PICTURE_NAME} into it", source=str(out))
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / STAMP).write_text("written by sportsreg demo\n")
+    except OSError as e:
+        raise InputError(f"cannot make the output folder: {e.strerror}", source=str(out)) \
+            from None
     return out
 
 
@@ -335,6 +353,7 @@ def _decorate_and_render(blend, result, picture, *, size=PICTURE_SIZE):
 def run(args):
     import bpy  # noqa: F401  (the demo renders with Blender)
     from ..core.errors import InputError
+    from ..core.io import check_output_file
     from . import results
 
     t_start = time.perf_counter()
@@ -342,6 +361,7 @@ def run(args):
     if frames is not None and frames < 2:
         raise InputError(f"--frames must be at least 2, got {frames}")
     reference, performer = _sample(REFERENCE), _sample(PERFORMER)
+    picture_copy = check_output_file(args.picture, "--picture") if args.picture else None
     out = _prepare(args.out, args.force)
     clip_dir, result_dir = out / "performer", out / "result"
     blend, picture = out / BLEND_NAME, out / PICTURE_NAME
@@ -368,10 +388,8 @@ def run(args):
     result = results.load_result(result_dir / "result.json")
     shown = _decorate_and_render(blend, result, picture)
     times["picture"] = time.perf_counter() - t0
-    if args.picture:
-        target = Path(args.picture).resolve()
-        target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(picture, target)
+    if picture_copy:
+        shutil.copyfile(picture, picture_copy)
 
     n = len(result["frames"])
     reg_s = result["summary"]["seconds"].get("total", times["register"])
@@ -386,7 +404,7 @@ def run(args):
     print(f"  picture          {picture}  (video frame {shown}: performer blue, "
           "expert ghost green)")
     if args.picture:
-        print(f"                   copied to {Path(args.picture).resolve()}")
+        print(f"                   copied to {picture_copy}")
     print(f"  total {time.perf_counter() - t_start:.0f} s (synth {times['synth']:.0f} s, "
           f"register {times['register']:.0f} s, picture {times['picture']:.0f} s)")
     sys.stdout.flush()

@@ -74,8 +74,8 @@ def test_demo_quick(tmp_path, capsys):
     assert main(["demo", "--frames", "6", "--out", str(out)]) == 0
     result = json.loads((out / "result" / "result.json").read_text())
     assert len(result["frames"]) == 6
-    assert sorted(p.name for p in out.iterdir()) == ["performer", "result", "result.png",
-                                                     "sportsreg_demo.blend"]
+    assert sorted(p.name for p in out.iterdir()) == [demo.STAMP, "performer", "result",
+                                                     "result.png", "sportsreg_demo.blend"]
 
 
 def test_demo_refuses_a_folder_of_other_files(tmp_path, capsys):
@@ -83,3 +83,26 @@ def test_demo_refuses_a_folder_of_other_files(tmp_path, capsys):
     assert main(["demo", "--quick", "--out", str(tmp_path)]) == 1
     assert "--force" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.txt"]
+
+
+def test_demo_names_alone_do_not_make_a_folder_the_demos(tmp_path, capsys):
+    # a folder of the user's that happens to hold a performer/ of theirs
+    (tmp_path / "performer").mkdir()
+    (tmp_path / "performer" / "keep.txt").write_text("mine")
+    (tmp_path / "result.png").write_bytes(b"my picture")
+    assert main(["demo", "--quick", "--out", str(tmp_path)]) == 1
+    assert "did not write (performer, result.png)" in capsys.readouterr().err
+    assert (tmp_path / "performer" / "keep.txt").read_text() == "mine"
+    assert (tmp_path / "result.png").read_bytes() == b"my picture"
+
+
+def test_demo_bad_output_paths_are_named_before_any_work(tmp_path, capsys):
+    (tmp_path / "afile").write_text("x")
+    assert main(["demo", "--quick", "--out", str(tmp_path / "afile" / "sub")]) == 1
+    err = capsys.readouterr().err
+    assert "cannot make the output folder" in err and "Traceback" not in err
+    (tmp_path / "pictures").mkdir()
+    assert main(["demo", "--quick", "--out", str(tmp_path / "o"),
+                 "--picture", str(tmp_path / "pictures")]) == 1
+    assert "--picture must name a file; this is a folder" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()          # refused before the demo wrote anything
