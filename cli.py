@@ -49,3 +49,9 @@ def main(argv=None):
     except (InputError, SportsRegError) as e:
         print(f"sportsreg {args.command}: error: {e}", file=sys.stderr)
         return 1
+    except BrokenPipeError:
+        # the reader went away (sportsreg bench --list | head): no traceback, and
+        # none from Python flushing stdout at exit either
+        import os
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
