@@ -250,7 +250,7 @@ def check_clip_length(n_video, reference, fps, overhang=0.0):
 
     The frames an overhang may leave outside the reference do not count.
     """
-    outside = 2 * int(np.floor(overhang * (n_video - 1) + 1e-9))
+    outside = 2 * temporal.overhang_frames(n_video, overhang)
     if n_video - outside > reference.n_frames:
         raise InputError(
             f"the clip has {n_video} frames ({n_video / fps:.1f} s at {fps:g} fps) to match "

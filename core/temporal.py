@@ -39,6 +39,7 @@ from .errors import InputError, SportsRegError, SportsRegWarning
 __all__ = [
     "Correspondence",
     "window_size",
+    "overhang_frames",
     "band_mask",
     "accumulate",
     "backtrack",
@@ -73,6 +74,12 @@ def _cost_matrix(cost, name="cost"):
 
 # --------------------------------------------------------------------------
 # the pieces of eq. 6
+
+def overhang_frames(n_video, overhang):
+    """Video frames an overhang (a fraction of the clip) may leave before the
+    reference's start, and as many after its end (int)."""
+    return int(math.floor(overhang * (n_video - 1) + 1e-9))
+
 
 def window_size(n_video, n_ref, *, k=10):
     """The temporal window ``w = ceil(k L / L')`` of §5.
@@ -711,7 +718,7 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
     start_max = reach if open_begin else 0
     end_min = big_l - reach if open_end else big_l
 
-    lead = trail = int(math.floor(overhang * (n_video - 1) + 1e-9))
+    lead = trail = overhang_frames(n_video, overhang)
     span = _band_span(n_video, n_ref, beta, start_max, end_min, lead, trail)
     tv, tr = _span_cells(span)
     ends = {"lead": lead, "trail": trail}
