@@ -161,14 +161,10 @@ def write_report(out_dir, reg, *, reference_source="", video_source="", frame_in
              "csv": os.path.join(out_dir, "errors.csv"),
              "plot": os.path.join(out_dir, "errors.png")}
     try:
-        os.makedirs(out_dir, exist_ok=True)
-    except OSError as e:
-        raise InputError(f"cannot write the results there: {e.strerror or e}",
-                         source=os.fspath(out_dir)) from None
-    data = result_dict(reg, reference_source=reference_source, video_source=video_source,
-                       frame_index=frame_index, lost_frames=lost_frames)
-    img = plot_errors(reg.error_deg, reg.boundaries_video)
-    try:
+        os.makedirs(out_dir, exist_ok=True)     # first: an unusable folder fails first
+        data = result_dict(reg, reference_source=reference_source, video_source=video_source,
+                           frame_index=frame_index, lost_frames=lost_frames)
+        img = plot_errors(reg.error_deg, reg.boundaries_video)
         with atomic_paths([paths["csv"], paths["plot"], paths["result"]]) as (csv_, png, js):
             _csv_rows(csv_, reg, frame_index)
             _png(png, img, paths["plot"])
