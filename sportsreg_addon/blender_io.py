@@ -48,7 +48,7 @@ def _enable_bvh_importer():
         addon_utils.enable("io_anim_bvh", default_set=False)
 
 
-def import_bvh(path, *, scale=1.0, frame_start=1, rotate_mode="NATIVE"):
+def import_bvh(path, *, scale=1.0, frame_start=1, rotate_mode="NATIVE", update_scene=True):
     """Import a BVH with Blender's own importer into the current scene.
 
     Parameters
@@ -60,10 +60,13 @@ def import_bvh(path, *, scale=1.0, frame_start=1, rotate_mode="NATIVE"):
         Scene frame of the file's first frame.
     rotate_mode : str, keyword-only
         Pose-bone rotation mode the importer keys ('NATIVE': the file's order).
+    update_scene : bool, keyword-only
+        The scene's fps and frame range follow the file (False: a scene of the
+        user's keeps its own; the keys are one file frame per scene frame either way).
 
     Returns
     -------
-    bpy.types.Object, the new armature; the scene's fps follows the file.
+    bpy.types.Object, the new armature.
     """
     src = os.fspath(path)
     if not os.path.isfile(src):
@@ -72,8 +75,9 @@ def import_bvh(path, *, scale=1.0, frame_start=1, rotate_mode="NATIVE"):
     before = set(bpy.data.objects)
     result = bpy.ops.import_anim.bvh(filepath=src, global_scale=float(scale),
                                      frame_start=int(frame_start), target="ARMATURE",
-                                     rotate_mode=rotate_mode, update_scene_fps=True,
-                                     update_scene_duration=True)
+                                     rotate_mode=rotate_mode,
+                                     update_scene_fps=bool(update_scene),
+                                     update_scene_duration=bool(update_scene))
     if "FINISHED" not in result:
         raise InputError(f"Blender's BVH importer failed ({result})", source=src)
     new = [ob for ob in bpy.data.objects if ob not in before and ob.type == "ARMATURE"]

@@ -181,14 +181,17 @@ def _input_error(message):
     return InputError(message)
 
 
-def import_reference(bvh_path, result, *, scale=None):
-    """Import the reference BVH with Blender's importer at the result's scale -> armature."""
+def import_reference(bvh_path, result, *, scale=None, update_scene=True):
+    """Import the reference BVH with Blender's importer at the result's scale -> armature.
+
+    update_scene : as for :func:`blender_io.import_bvh`.
+    """
     from . import blender_io
     derived = reference_scale(bvh_path, result)
     if scale is not None and abs(scale - derived) > 0.01 * derived:
         print(f"sportsreg: warning: {os.fspath(bvh_path)} was registered at {derived:.6g} m "
               f"per unit, not {scale:g}; importing it at {derived:.6g}", file=sys.stderr)
-    return blender_io.import_bvh(bvh_path, scale=derived)
+    return blender_io.import_bvh(bvh_path, scale=derived, update_scene=update_scene)
 
 
 def save_result_blend(result_path, blend, *, reference_bvh, scale=None, video=None):
@@ -299,15 +302,8 @@ def cli_command(argv):
             ob = bpy.data.objects[armature]
         else:  # the reference BVH joins the open file, inside the result collection
             from . import results
-            scene = context.scene
-            # Blender's importer sets the scene's rate and length to the file's;
-            # the scene is the user's
-            kept = (scene.render.fps, scene.render.fps_base, scene.frame_start,
-                    scene.frame_end)
             ob = import_reference(args.reference, results.load_result(path),
-                                  scale=args.reference_scale)
-            (scene.render.fps, scene.render.fps_base, scene.frame_start,
-             scene.frame_end) = kept
+                                  scale=args.reference_scale, update_scene=False)
         saved = apply_and_save(context, path, ob, clip=_resolve_clip(clip), blend=own.blend,
                                adopt=armature is None)
     except (InputError, SportsRegError) as e:

@@ -459,13 +459,10 @@ def _write_and_apply(context, inputs, run):
     from . import results
     snap = inputs["apply"]
     folder = _free_output_folder(snap["output_dir"])
-    try:
-        paths = write_report(folder, run["registration"], reference_source=snap["armature"],
-                             video_source=run["video_source"],
-                             frame_index=run["frame_index"], lost_frames=run["lost_frames"])
-    except OSError as e:  # it was writable when the run started
-        raise InputError(f"cannot write the result there ({e.strerror}): choose another "
-                         "output folder and run again", source=folder) from None
+    # an InputError naming the folder when it is no longer writable
+    paths = write_report(folder, run["registration"], reference_source=snap["armature"],
+                         video_source=run["video_source"],
+                         frame_index=run["frame_index"], lost_frames=run["lost_frames"])
     armature = bpy.data.objects.get(snap["armature"])
     action = bpy.data.actions.get(snap["action"])
     for what, name, found in (("armature", snap["armature"], armature),
