@@ -48,6 +48,8 @@ from .framecost import FrameCost
 from .motion import Motion
 from .refine import RefineParams, Refinement, refine, smooth_deviations
 
+_WORKERS_PER_CORE = 4  # a workers setting above this many per core is refused
+
 __all__ = ["Config", "Registration", "register", "fit_camera", "stage3", "research_lost",
            "chain_outside", "check_masks", "transform_reference"]
 
@@ -139,6 +141,11 @@ class Config:
                 or self.workers < 0:
             raise InputError(f"parameter workers must be a whole number >= 0 (0: one per "
                              f"core), got {self.workers!r}")
+        cores = os.cpu_count() or 1
+        if self.workers > _WORKERS_PER_CORE * cores:
+            raise InputError(f"parameter workers is {self.workers}, on a machine with {cores} "
+                             f"cores: more than {_WORKERS_PER_CORE * cores} processes only add "
+                             f"memory (each holds its own numpy, SciPy and OpenCV)")
         v = self.open_fraction
         if not (isinstance(v, (int, float, np.number)) and 0 < v <= 1):
             raise InputError(f"parameter open_fraction must be a number in (0, 1] (the part of "

@@ -174,6 +174,9 @@ def _build(args):
             deviation.update(coach_joints=joints, coach_deg=args.coach_deg)
         deviation["seed"] = args.warp_seed
     if args.frames is not None:
+        if args.frames > len(warp):
+            raise InputError(f"--frames {args.frames}: the take makes only {len(warp)} video "
+                             f"frames at {fps:g} fps", source=path)
         warp = warp[:args.frames]
         dev = None if dev is None else dev[:args.frames]
     perf = synth.performer_motion(take, warp, video_fps=fps, deviations=dev)

@@ -105,6 +105,12 @@ def test_failing_synth_leaves_no_output(golf, tmp_path, capsys):
     assert "one_frame.bvh" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["one_frame.bvh"]
 
+    # more frames than the take makes is named, not quietly cut to what there is
+    assert main(["synth", "--performer", str(golf), "--frames", "100000",
+                 "--out", str(out)]) == 1
+    assert "--frames 100000: the take makes only" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["one_frame.bvh"]
+
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
     assert main(["synth", "--performer", str(golf), "--out", str(blocker / "clip")]) == 1

@@ -228,6 +228,14 @@ def test_register_bad_input(case):
             Config(open_fraction=v)
 
 
+def test_workers_beyond_the_machine_are_refused(monkeypatch):
+    from sportsreg.core import pipeline
+    monkeypatch.setattr(pipeline.os, "cpu_count", lambda: 2)
+    assert Config(workers=8).workers == 8  # oversubscribing a little is allowed
+    with pytest.raises(InputError, match="workers is 9, on a machine with 2 cores"):
+        Config(workers=9)
+
+
 def test_register_overhang_flags_frames_outside_the_reference(case):
     # the performer holds the first posture 3 frames before the move and the
     # last one 4 frames after it: with overhang those frames stay on the
