@@ -175,6 +175,9 @@ class _Frame:
         # the messages q -> p of BP: from parent to child, and from child to parent
         self.down = [(int(body.parent[p]), p) for p in range(body.n_parts) if body.parent[p] >= 0]
         self.up = [(int(q), p) for p in range(body.n_parts) for q in self.children[p]]
+        # (L, M, N) float32 for each direction's messages, made once per frame:
+        # an array of a megabyte made anew each iteration costs its page faults again
+        self.psi_scratch = {}
         self.axis = body.axis_local()
         # the bend limits as bounds on the cosine of the angle between the axes
         lo, hi = body.bend_range.T
@@ -291,35 +294,25 @@ class _PartMasks:
                 np.count_nonzero(crop))
 
 
-def logsumexp(a, axis=None, *, overwrite=False):
-    """log(sum(exp(a))) along `axis`, stable; -inf where every term is -inf.
-
-    overwrite : use the array `a` as scratch space (saves two copies of it).
-    """
-    if overwrite and axis == 0 and a.ndim == 2 and a.dtype == np.float32 \
-            and a.flags.c_contiguous:
-        return _logsumexp_columns(a)
+def logsumexp(a, axis=None):
+    """log(sum(exp(a))) along `axis`, stable; -inf where every term is -inf."""
     m = np.max(a, axis=axis, keepdims=True)
     m = np.where(np.isfinite(m), m, 0.0)
-    if overwrite:
-        a -= m
-        e = np.exp(a, out=a)
-    else:
-        e = np.exp(a - m)
-    out = np.log(np.sum(e, axis=axis, keepdims=True)) + m
+    out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
     return out.squeeze(axis) if axis is not None else float(out.squeeze())
 
 
-def _logsumexp_columns(a):
-    """`logsumexp(a, axis=0, overwrite=True)` of (M, N) float32 with OpenCV's
-    exp and reductions, 4 and 1.5 times as fast as numpy's here (float32
-    exp agrees to 4e-7); stage 3's messages are most of such sums."""
-    m = cv2.reduce(a, 0, cv2.REDUCE_MAX)                    # (1, N)
+def _logsumexp_blocks(a):
+    """(L, M, N) C-contiguous float32 -> (L, N) log(sum(exp)) over M, using `a`
+    as scratch space; OpenCV's float32 exp, 4 times as fast as numpy's (it
+    agrees to 4e-7). Stage 3's messages are most of such sums."""
+    m = a.max(axis=1)                                       # (L, N)
     m[~np.isfinite(m)] = 0.0
-    a -= m
-    cv2.exp(a, a)
+    a -= m[:, None]
+    flat = a.reshape(-1, a.shape[2])
+    cv2.exp(flat, flat)
     with np.errstate(divide="ignore"):  # a column of -inf: log 0 = -inf, as it should
-        return np.log(cv2.reduce(a, 0, cv2.REDUCE_SUM))[0] + m[0]
+        return np.log(a.sum(axis=1)) + m
 
 
 def _cumulative(log_w):
@@ -468,39 +461,54 @@ def _turned(r, v):
     return (r.reshape(-1, 3) @ v).reshape(-1, 3)
 
 
-def _log_psi(frame, sender, receiver, down, sigma, log_a, weights):
-    """(M, N) float32 log ψ + the (M,) weights of the sender's M samples,
-    against the receiver's N samples.
+def _log_psi(frame, links, down, sender, receiver, sigma, log_a, weights):
+    """(L, M, N) float32 log ψ + the (L, M) weights of the senders' M samples,
+    for L links (q, p) at once, against the receivers' N samples.
 
-    sender, receiver : (rotations, origins, part) of each side; down : the
-    sender is the receiver's parent. log ψ = -|joint - origin|² / σ², plus
-    log a where the bend is out of the child's range, the joint being the
-    parent's attachment point of the child, the origin the child's.
+    sender, receiver : (rotations (L, M|N, 3, 3), origins (L, M|N, 3)) of
+    each link's two sides; down : the senders are the receivers' parents.
+    log ψ = -|joint - origin|² / σ², plus log a where the bend is out of the
+    child's range, the joint being the parent's attachment point of the
+    child, the origin the child's. The array is the frame's scratch space for
+    that direction: the next call overwrites it.
     """
-    (sr, so, q), (rr, ro, p) = sender, receiver
-    child = p if down else q
-    a = so + _turned(sr, frame.attach[child]) if down else so
-    b = ro if down else ro + _turned(rr, frame.attach[child])
+    (sr, so), (rr, ro) = sender, receiver
+    child = [p if down else q for q, p in links]
+    # one (3M, 3) @ (3,) product per link: as fast as one einsum over all, and
+    # the same digits as a link at a time
+    if down:
+        a = so + np.stack([_turned(r, frame.attach[c]) for r, c in zip(sr, child)])
+        b = ro
+    else:
+        a = so
+        b = ro + np.stack([_turned(r, frame.attach[c]) for r, c in zip(rr, child)])
     # -s|a - b|² = a·(2s b) - s|a|² - s|b|²: one matrix product of (M, 5) and
-    # (5, N); about the receiver's first sample, so that float32 keeps the digits
-    centre = b[0]
+    # (5, N) per link; about the receiver's first sample, so that float32
+    # keeps the digits
+    centre = b[:, :1]
     a, b = a - centre, b - centre
     s = 1.0 / (sigma * sigma)
-    left = np.empty((len(a), 5), dtype=np.float32)
-    left[:, :3] = a
-    left[:, 3] = weights - s * rot.dot_last(a, a)
-    left[:, 4] = 1.0
-    right = np.empty((5, len(b)), dtype=np.float32)
-    right[:3] = (2.0 * s) * b.T
-    right[3] = 1.0
-    right[4] = -s * rot.dot_last(b, b)
-    out = left @ right
-    bounds = frame.bend_cos[child]
-    if bounds is not None:
-        # the angle between the axes in [lo, hi]  <=>  its cosine in [cos hi, cos lo]
-        cos = _turned(sr, frame.axis[q]).astype(np.float32) \
-            @ _turned(rr, frame.axis[p]).astype(np.float32).T
-        np.add(out, np.float32(log_a), out=out, where=(cos > bounds[0]) | (cos < bounds[1]))
+    n_links, m, n = len(links), a.shape[1], b.shape[1]
+    left = np.empty((n_links, m, 5), dtype=np.float32)
+    left[..., :3] = a
+    left[..., 3] = weights - s * np.einsum("lma,lma->lm", a, a)
+    left[..., 4] = 1.0
+    right = np.empty((n_links, 5, n), dtype=np.float32)
+    right[:, :3] = (2.0 * s) * b.transpose(0, 2, 1)
+    right[:, 3] = 1.0
+    right[:, 4] = -s * np.einsum("lna,lna->ln", b, b)
+    shape = (n_links, m, n)
+    if frame.psi_scratch.get(down, np.empty(0)).shape != shape:
+        frame.psi_scratch[down] = np.empty(shape, dtype=np.float32)
+    out = np.matmul(left, right, out=frame.psi_scratch[down])
+    for i, ((q, p), c) in enumerate(zip(links, child)):
+        bounds = frame.bend_cos[c]
+        if bounds is not None:
+            # the angle between the axes in [lo, hi]  <=>  its cosine in [cos hi, cos lo]
+            cos = _turned(sr[i], frame.axis[q]).astype(np.float32) \
+                @ _turned(rr[i], frame.axis[p]).astype(np.float32).T
+            np.add(out[i], np.float32(log_a), out=out[i],
+                   where=(cos > bounds[0]) | (cos < bounds[1]))
     return out
 
 
@@ -523,10 +531,11 @@ def _messages(frame, msgs, log_phi, rots, orig, new_r, new_o, sigma, log_a, m):
         # eq. 9's sum is carried by q's heaviest samples: keep those
         tops = _top(inc, m)
         incs = np.take_along_axis(inc, tops, axis=1)                        # (L, M)
-        for (q, p), top, w in zip(links, tops, incs):
-            lp = _log_psi(frame, (rots[q, top], orig[q, top], q), (new_r[p], new_o[p], p),
-                          links is frame.down, sigma, log_a, w)             # (M, N)
-            out[(q, p)] = logsumexp(lp, axis=0, overwrite=True)
+        q, p = (np.array(side) for side in zip(*links))
+        lp = _log_psi(frame, links, links is frame.down, (rots[q[:, None], tops],
+                      orig[q[:, None], tops]), (new_r[p], new_o[p]), sigma, log_a, incs)
+        for link, total in zip(links, _logsumexp_blocks(lp)):
+            out[link] = total
     return out
 
 

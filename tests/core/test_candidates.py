@@ -205,6 +205,53 @@ def test_part_masks_bookkeeping_matches_full_images(golf):
             assert masks.visible(p) == (alone.sum(), whole[p].sum())
 
 
+def test_joint_constraint_of_all_links_at_once_is_eq_psi_link_by_link(golf):
+    # _log_psi scores every link of one direction together; each entry must be
+    # ψ's definition: -|attachment point - child's origin|² / σ², plus log a
+    # where the child's bend leaves its range, plus the sender's weight
+    from sportsreg.core.candidates import _Frame, _log_psi, _logsumexp_blocks
+    m, body, cam = golf
+    obs, local, root, _ = _frame(golf, 330)
+    g, x = body.skeleton.forward_kinematics(local, root)
+    frame = _Frame(body, cam, obs, body.part_geometry(g, x), SMALL)
+    r0, o0 = body.part_frames(g, x)
+    rng = np.random.default_rng(3)
+    n_m, n_n, sigma, log_a = 5, 7, 0.05, np.log(0.2)
+
+    def samples(p, n):  # poses of part p turned up to ~70° and moved a few cm
+        turn = rot.axis_angle_to_matrix(rng.normal(0, 0.6, (n, 3)))
+        return turn @ r0[p], o0[p] + rng.normal(0, 0.03, (n, 3))
+
+    for down, links in ((True, frame.down), (False, frame.up)):
+        assert any(frame.bend_cos[p if down else q] is not None for q, p in links)
+        send = [samples(q, n_m) for q, _ in links]
+        recv = [samples(p, n_n) for _, p in links]
+        weights = rng.normal(0, 1, (len(links), n_m))
+        got = _log_psi(frame, links, down, (np.stack([s[0] for s in send]),
+                                            np.stack([s[1] for s in send])),
+                       (np.stack([r[0] for r in recv]), np.stack([r[1] for r in recv])),
+                       sigma, log_a, weights)
+        assert got.shape == (len(links), n_m, n_n)
+        for i, (q, p) in enumerate(links):
+            (sr, so), (rr, ro) = send[i], recv[i]
+            parent_r, parent_o, child_r, child_o = (sr, so, rr, ro) if down else (rr, ro, sr, so)
+            joint = parent_o + parent_r @ frame.attach[p if down else q]
+            d2 = ((joint[:, None] - child_o[None]) ** 2).sum(-1) if down \
+                else ((child_o[:, None] - joint[None]) ** 2).sum(-1)
+            want = weights[i][:, None] - d2 / sigma ** 2
+            bounds = frame.bend_cos[p if down else q]
+            if bounds is not None:
+                cos = (sr @ frame.axis[q]) @ (rr @ frame.axis[p]).T
+                want = want + np.where((cos > bounds[0]) | (cos < bounds[1]), log_a, 0.0)
+            np.testing.assert_allclose(got[i], want, rtol=1e-5, atol=1e-3)
+    # and the sums over the senders' samples, with a receiver no sample reaches
+    a = rng.normal(0, 30, (3, 6, 4)).astype(np.float32)
+    a[1, :, 2] = -np.inf
+    with np.errstate(divide="ignore"):
+        want = np.log(np.exp(a.astype(float)).sum(axis=1))
+    np.testing.assert_allclose(_logsumexp_blocks(a.copy()), want, rtol=1e-5)
+
+
 def test_same_seed_same_result(golf, run330):
     obs, local, root, _ = _frame(golf, 330)
     cands, beliefs, _ = run330
