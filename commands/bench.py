@@ -836,6 +836,7 @@ def evaluate(case, data, *, preset, rng=0, register=None, progress=None):
     groups = {g: v for g, v in groups.items() if v}
     joints_px = {p[1]: float(px[:, k].mean()) for k, p in enumerate(pairs)}
 
+    C_truth = true_posture_C(reference, reg, perf, yaw, data["fps"], config)
     moving = moving_frames(perf)
     params = config.refine.boundary_params()
     b_true = true_boundaries(case.kind, perf, data["reference"], C_true, params)
@@ -869,12 +870,14 @@ def evaluate(case, data, *, preset, rng=0, register=None, progress=None):
         "C_error_frames": {
             "stage2": _drop(mt.correspondence_error(reg.C_stage2, C_true)),
             "stage4": _drop(mt.correspondence_error(reg.C, C_true)),
+            "stage4_true_postures": _C_error(C_truth, C_true),
             "silhouette_dtw": _drop(mt.correspondence_error(C_dtw, C_true)),
         },
         # where the performer is still the true C of a real take is arbitrary
         "C_error_frames_moving": {
             "stage2": _drop(mt.correspondence_error(reg.C_stage2, C_true, moving)),
             "stage4": _drop(mt.correspondence_error(reg.C, C_true, moving)),
+            "stage4_true_postures": _C_error(C_truth, C_true, moving),
             "silhouette_dtw": _drop(mt.correspondence_error(C_dtw, C_true, moving)),
             "min_speed_m_s": MOVING_SPEED,
         },
@@ -890,6 +893,26 @@ def evaluate(case, data, *, preset, rng=0, register=None, progress=None):
     }
 
 
+def true_posture_C(reference, reg, performer, yaw_deg, fps, config):
+    """(T',) the C that stage 4 finds with the performer's true posture as each
+    frame's one candidate (stage 2's C, the true turn), or None where the
+    performer's skeleton is not the reference's.
+
+    C is, by the paper's definition, where the expert is nearest the performer
+    over a smooth path (eqs. 13-17); a performer who deviates from the expert
+    is nearer other moments than the true one, so this is as close to the true C
+    as the selection can come, whatever stage 3 finds.
+    """
+    from ..core.pipeline import stage4, transform_reference
+    if performer.skeleton.names != reference.skeleton.names:
+        return None
+    turned = transform_reference(reference, yaw_deg, reference.root[0])
+    truth = true_part_rotations(performer, reg.body)[:, None]
+    fin = stage4(turned, reg.C_stage2, reg.inside, truth, performer.positions()[:, None],
+                 np.ones(truth.shape[:2], dtype=bool), reg.body, fps, config)
+    return np.asarray(fin.C, dtype=float)
+
+
 def moving_frames(motion, min_speed=None):
     """(T,) bool: frames where the joints move, relative to the root, faster than
     `min_speed` m/s on average (default MOVING_SPEED)."""
@@ -897,6 +920,14 @@ def moving_frames(motion, min_speed=None):
     x = x - x[:, :1]
     v = np.linalg.norm(np.gradient(x, axis=0), axis=-1).mean(axis=1) * motion.fps
     return v > (MOVING_SPEED if min_speed is None else min_speed)
+
+
+def _C_error(C, C_true, frames=None):
+    """:func:`metrics.correspondence_error` without its per-frame array; NaN for no C."""
+    from ..core import metrics as mt
+    if C is None:
+        return {"mean": float("nan"), "max": float("nan"), "frames": 0}
+    return _drop(mt.correspondence_error(C, C_true, frames))
 
 
 def _drop(d):
@@ -952,7 +983,10 @@ def format_case(fig):
     lines.append(f"   C error, reference frames        mean      max   | {nm} moving frames: "
                  "mean    max")
     for label, key in (("stage 2", "stage2"), ("after stage 4", "stage4"),
+                       ("stage 4, true postures", "stage4_true_postures"),
                        ("silhouette DTW baseline", "silhouette_dtw")):
+        if key not in fig["C_error_frames"]:  # a bench.json from before the row
+            continue
         c, m = fig["C_error_frames"][key], fig["C_error_frames_moving"][key]
         lines.append(f"     {label:<28}{_f(c['mean'], '{:7.1f}')}  {_f(c['max'], '{:7.1f}')}"
                      f"   |                  {_f(m['mean'], '{:7.1f}')}"

@@ -50,8 +50,8 @@ from .refine import RefineParams, Refinement, refine, smooth_deviations
 
 _WORKERS_PER_CORE = 4  # a workers setting above this many per core is refused
 
-__all__ = ["Config", "Registration", "register", "fit_camera", "stage3", "research_lost",
-           "chain_outside", "check_masks", "transform_reference"]
+__all__ = ["Config", "Registration", "register", "fit_camera", "stage3", "stage4",
+           "research_lost", "chain_outside", "check_masks", "transform_reference"]
 
 
 @dataclass(frozen=True)
@@ -832,9 +832,13 @@ def _stage3_chunk(args):
     return res
 
 
-def _stage4(reference, C, inside, cand_rot, cand_pos, valid, body, fps, config):
+def stage4(reference, C, inside, cand_rot, cand_pos, valid, body, fps, config):
     """Stage 4 on the video frames inside the reference; outside them (overhang)
     each frame takes its candidate nearest the reference frame it stays on.
+
+    reference : the reference Motion as stage 2 turned it; C : (T',) stage 2's
+    correspondence; inside : (T',) bool; cand_rot : (T', K, P, 3, 3), cand_pos :
+    (T', K, J, 3), valid : (T', K) the candidates; config : Config.
     -> Refinement over all T' frames."""
     boundaries = None if config.boundaries is None else list(config.boundaries)
     a = int(np.argmax(inside))
@@ -1027,7 +1031,7 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
         cand_local[t, :k], cand_root[t, :k] = c.local_rotations, c.root
         valid[t, :k] = True
         occluded[t] = occ
-    fin = _stage4(ref_t, C2, inside, cand_rot, cand_pos, valid, body, fps, config)
+    fin = stage4(ref_t, C2, inside, cand_rot, cand_pos, valid, body, fps, config)
     tv = np.arange(n_video)
     sel = fin.selected
     g, x = ref_t.forward_kinematics()

@@ -70,7 +70,7 @@ def test_quick_bench_figures_are_finite(quick):
     assert 0 <= place and 0 <= pose
     assert groups["all"]["mean"] <= place + pose + 1e-9
     assert pose <= groups["all"]["mean"] + place + 1e-9
-    for key in ("stage2", "stage4", "silhouette_dtw"):
+    for key in ("stage2", "stage4", "stage4_true_postures", "silhouette_dtw"):
         c = case["C_error_frames"][key]
         assert 0 <= c["mean"] <= c["max"] <= case["reference_frames"]
     rate = case["frames_per_second"]
@@ -185,6 +185,25 @@ def test_measures_read_zero_on_the_truth(quick):
     assert 3.0 < fig["posture_deg"]["no_articulation_true_C"]["mean"] < 20.0
     assert fig["frames_per_second"]["total"] == pytest.approx(len(data["masks"]) / 4.0)
     assert fig["reference_frames"] == ref.n_frames == int(np.ceil(data["C_true"][-1])) + 1
+
+
+def test_true_posture_C_is_the_true_C_for_a_performer_who_is_the_expert(quick):
+    # stage 4 given the true postures: with no deviations the expert is nearest
+    # at the true moment, so the C it finds is the true one (to the frame)
+    from sportsreg.core.motion import sample_at
+    from sportsreg.core.pipeline import Config
+    case = bench.CASES[bench.QUICK[0]]
+    data = bench._cut(bench.load_case(case, bench.prepare_case(case, quick.cache)), None)
+    ref, C_true = data["reference"], data["C_true"]
+    expert = sample_at(ref, C_true)
+    n = len(C_true)
+    reg = SimpleNamespace(body=Body.from_skeleton(ref.skeleton), inside=np.ones(n, bool),
+                          C_stage2=np.round(C_true).astype(int))
+    C = bench.true_posture_C(ref, reg, expert, 0.0, data["fps"], Config(preset="fast"))
+    assert C.shape == (n,) and np.abs(C - C_true).max() <= 1.0
+    # a performer on another skeleton has no such figure
+    other = SimpleNamespace(skeleton=SimpleNamespace(names=("a", "b")), n_frames=n)
+    assert bench.true_posture_C(ref, reg, other, 0.0, data["fps"], Config()) is None
 
 
 def test_selected_error_is_split_where_frames_are_flagged_outside(quick):
