@@ -209,6 +209,7 @@ def _config(args):
 def _check_options(args):
     """The options core checks late (after minutes of work) or by its own names:
     InputError naming the option."""
+    from ..core import pipeline
     from ..core.errors import InputError
 
     def number(option, value, low, *, above=True, high=None):
@@ -229,6 +230,9 @@ def _check_options(args):
     for option, value in (("--seed", args.seed), ("--workers", args.workers)):
         if value < 0:
             raise InputError(f"{option} must be a whole number >= 0, got {value}")
+    if args.workers > pipeline.max_workers():
+        raise InputError(f"--workers must be at most {pipeline.max_workers()} (4 per core on "
+                         f"this machine), got {args.workers}")
     out = os.fspath(args.out)
     if os.path.exists(out) and not os.path.isdir(out):
         raise InputError("--out must be a folder; this is a file", source=out)

@@ -48,10 +48,11 @@ from .framecost import FrameCost
 from .motion import Motion
 from .refine import RefineParams, Refinement, refine, smooth_deviations
 
-_WORKERS_PER_CORE = 4  # a workers setting above this many per core is refused
-
 __all__ = ["Config", "Registration", "register", "fit_camera", "stage3", "stage4",
-           "research_lost", "chain_outside", "check_masks", "transform_reference"]
+           "research_lost", "chain_outside", "check_masks", "transform_reference",
+           "max_workers"]
+
+_WORKERS_PER_CORE = 4  # processes; inside Blender `workers` counts stage 2's threads
 
 
 @dataclass(frozen=True)
@@ -141,11 +142,10 @@ class Config:
                 or self.workers < 0:
             raise InputError(f"parameter workers must be a whole number >= 0 (0: one per "
                              f"core), got {self.workers!r}")
-        cores = os.cpu_count() or 1
-        if self.workers > _WORKERS_PER_CORE * cores:
-            raise InputError(f"parameter workers is {self.workers}, on a machine with {cores} "
-                             f"cores: more than {_WORKERS_PER_CORE * cores} processes only add "
-                             f"memory (each holds its own numpy, SciPy and OpenCV)")
+        if "bpy" not in sys.modules and self.workers > max_workers():
+            raise InputError(f"parameter workers is {self.workers}, on a machine with "
+                             f"{_cores(0)} cores: more than {max_workers()} worker processes "
+                             f"only add memory (each holds its own numpy, SciPy and OpenCV)")
         v = self.open_fraction
         if not (isinstance(v, (int, float, np.number)) and 0 < v <= 1):
             raise InputError(f"parameter open_fraction must be a number in (0, 1] (the part of "
@@ -435,6 +435,11 @@ def stage3(masks, postures, camera, body, params, *, seed, workers=0, chunk=8, r
     jobs = [(c, masks[c], [postures[t] for t in c], camera, body, params, seed, reverse)
             for c in chunks]
     return _run_stage3(jobs, _processes(workers), progress, chunk, n_video, pool=pool)
+
+
+def max_workers():
+    """The largest `workers` setting outside Blender (int): 4 per core."""
+    return _WORKERS_PER_CORE * _cores(0)
 
 
 def _cores(workers):

@@ -74,6 +74,17 @@ def add_arguments(parser):
                         "replaced (an earlier demo's output folder needs no --force)")
 
 
+def _check_frames(performer, frames):
+    """InputError, before any work, for --frames beyond the sample swing's video frames."""
+    from ..core.bvh import read_bvh
+    from ..core.errors import InputError
+    from ..core.synth import video_frame_count
+    take = read_bvh(performer, scale=CMU_SCALE)
+    n = video_frame_count(take.n_frames, reference_fps=take.fps, video_fps=FPS)
+    if frames > n:
+        raise InputError(f"--frames {frames}: the sample swing has {n} video frames")
+
+
 def _sample(name):
     from ..core.errors import InputError
     path = SAMPLE_DIR / name
@@ -361,6 +372,8 @@ def run(args):
     if frames is not None and frames < 2:
         raise InputError(f"--frames must be at least 2, got {frames}")
     reference, performer = _sample(REFERENCE), _sample(PERFORMER)
+    if frames is not None:
+        _check_frames(performer, frames)
     picture_copy = check_output_file(args.picture, "--picture") if args.picture else None
     out = _prepare(args.out, args.force)
     clip_dir, result_dir = out / "performer", out / "result"

@@ -106,3 +106,6 @@ def test_demo_bad_output_paths_are_named_before_any_work(tmp_path, capsys):
                  "--picture", str(tmp_path / "pictures")]) == 1
     assert "--picture must name a file; this is a folder" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()          # refused before the demo wrote anything
+    assert main(["demo", "--frames", "1000", "--out", str(tmp_path / "o")]) == 1
+    assert "--frames 1000: the sample swing has 124 video frames" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

@@ -362,7 +362,7 @@ def test_a_person_in_fewer_than_two_frames_is_named_with_the_file(clip, video, t
     ("--fps", "-1", "--fps must be a number > 0"),
     ("--seed", "-1", "--seed must be a whole number >= 0"),
     ("--workers", "-1", "--workers must be a whole number >= 0"),
-    ("--workers", "100000", "parameter workers is 100000, on a machine with"),
+    ("--workers", "100000", "--workers must be at most"),
     ("--smoothness", "nan", "--smoothness must be a number >= 0"),
     ("--alpha", "180", "--alpha must be a number > 0 and < 180"),
     ("--camera-scale", "0", "--camera-scale must be a number > 0"),

@@ -234,6 +234,10 @@ def test_workers_beyond_the_machine_are_refused(monkeypatch):
     assert Config(workers=8).workers == 8  # oversubscribing a little is allowed
     with pytest.raises(InputError, match="workers is 9, on a machine with 2 cores"):
         Config(workers=9)
+    assert pipeline.max_workers() == 8
+    # inside Blender workers counts stage 2's threads, and no process is started
+    monkeypatch.setitem(sys.modules, "bpy", object())
+    assert Config(workers=16).workers == 16
 
 
 def test_register_overhang_flags_frames_outside_the_reference(case):
