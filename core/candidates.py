@@ -306,6 +306,8 @@ def _logsumexp_blocks(a):
     """(L, M, N) C-contiguous float32 -> (L, N) log(sum(exp)) over M, using `a`
     as scratch space; OpenCV's float32 exp, 4 times as fast as numpy's (it
     agrees to 4e-7). Stage 3's messages are most of such sums."""
+    if a.dtype != np.float32 or a.ndim != 3 or not a.flags.c_contiguous:
+        raise ValueError("_logsumexp_blocks needs a C-contiguous (L, M, N) float32 array")
     m = a.max(axis=1)                                       # (L, N)
     m[~np.isfinite(m)] = 0.0
     a -= m[:, None]
@@ -491,12 +493,12 @@ def _log_psi(frame, links, down, sender, receiver, sigma, log_a, weights):
     n_links, m, n = len(links), a.shape[1], b.shape[1]
     left = np.empty((n_links, m, 5), dtype=np.float32)
     left[..., :3] = a
-    left[..., 3] = weights - s * np.einsum("lma,lma->lm", a, a)
+    left[..., 3] = weights - s * rot.dot_last(a, a)
     left[..., 4] = 1.0
     right = np.empty((n_links, 5, n), dtype=np.float32)
     right[:, :3] = (2.0 * s) * b.transpose(0, 2, 1)
     right[:, 3] = 1.0
-    right[:, 4] = -s * np.einsum("lna,lna->ln", b, b)
+    right[:, 4] = -s * rot.dot_last(b, b)
     shape = (n_links, m, n)
     if frame.psi_scratch.get(down, np.empty(0)).shape != shape:
         frame.psi_scratch[down] = np.empty(shape, dtype=np.float32)
@@ -521,6 +523,8 @@ def _messages(frame, msgs, log_phi, rots, orig, new_r, new_o, sigma, log_a, m):
     """
     out = {}
     for links in (frame.down, frame.up):
+        if not links:  # a body of one part
+            continue
         # q -> p: a sum over q's old samples, weighted by q's other incoming messages
         inc = np.empty((len(links), log_phi.shape[1]))
         for i, (q, p) in enumerate(links):

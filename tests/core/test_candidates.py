@@ -205,27 +205,65 @@ def test_part_masks_bookkeeping_matches_full_images(golf):
             assert masks.visible(p) == (alone.sum(), whole[p].sum())
 
 
-def test_joint_constraint_of_all_links_at_once_is_eq_psi_link_by_link(golf):
-    # _log_psi scores every link of one direction together; each entry must be
-    # ψ's definition: -|attachment point - child's origin|² / σ², plus log a
-    # where the child's bend leaves its range, plus the sender's weight
-    from sportsreg.core.candidates import _Frame, _log_psi, _logsumexp_blocks
+def _bp_frame(golf):
+    """A _Frame on golf frame 330, its part poses, and a sampler of poses near them."""
+    from sportsreg.core.candidates import _Frame
     m, body, cam = golf
     obs, local, root, _ = _frame(golf, 330)
     g, x = body.skeleton.forward_kinematics(local, root)
     frame = _Frame(body, cam, obs, body.part_geometry(g, x), SMALL)
     r0, o0 = body.part_frames(g, x)
     rng = np.random.default_rng(3)
-    n_m, n_n, sigma, log_a = 5, 7, 0.05, np.log(0.2)
 
-    def samples(p, n):  # poses of part p turned up to ~70° and moved a few cm
+    def samples(p, n):  # poses of part p turned by ~35° and moved a few cm
         turn = rot.axis_angle_to_matrix(rng.normal(0, 0.6, (n, 3)))
         return turn @ r0[p], o0[p] + rng.normal(0, 0.03, (n, 3))
 
+    return frame, body, samples, rng
+
+
+def _psi_by_definition(frame, body, q, p, down, sender, receiver, sigma, log_a):
+    """(M, N) log ψ of one link from its definition, the bend from body.bend_range."""
+    sr, rr = sender[0], receiver[0]
+    child = p if down else q
+    (pr, po), (_, co) = (sender, receiver) if down else (receiver, sender)
+    joint = po + pr @ frame.attach[child]              # the parent's attachment point
+    d2 = ((joint[:, None] - co[None]) ** 2).sum(-1) if down \
+        else ((co[:, None] - joint[None]) ** 2).sum(-1)
+    out = -d2 / sigma ** 2
+    lo, hi = body.bend_range[child]
+    if np.isfinite(lo):
+        cos = (sr @ frame.axis[q]) @ (rr @ frame.axis[p]).T
+        angle = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+        bent = (angle < lo) | (angle > hi)
+        assert bent.any() and not bent.all()       # the test reaches both sides of the limit
+        out = out + np.where(bent, log_a, 0.0)
+    return out
+
+
+def _folded(frame, pose_r, other_r, part, other):
+    """Pose rotations (N, 3, 3) of `part` with sample 0 turned so that its axis
+    points against `other`'s sample 0 axis: a bend of 180°, beyond any limit."""
+    have = pose_r[0] @ frame.axis[part]
+    want = -(other_r[0] @ frame.axis[other])
+    out = pose_r.copy()
+    out[0] = rot.rotation_between(have, want) @ pose_r[0]
+    return out
+
+
+def test_joint_constraint_of_all_links_at_once_is_eq_psi_link_by_link(golf):
+    # _log_psi scores every link of one direction together; each entry must be
+    # ψ's definition: -|attachment point - child's origin|² / σ², plus log a
+    # where the child's bend leaves its range, plus the sender's weight
+    from sportsreg.core.candidates import _log_psi
+    frame, body, samples, rng = _bp_frame(golf)
+    n_m, n_n, sigma, log_a = 5, 7, 0.05, np.log(0.2)
     for down, links in ((True, frame.down), (False, frame.up)):
-        assert any(frame.bend_cos[p if down else q] is not None for q, p in links)
+        assert any(np.isfinite(body.bend_range[p if down else q, 0]) for q, p in links)
         send = [samples(q, n_m) for q, _ in links]
         recv = [samples(p, n_n) for _, p in links]
+        for i, (q, p) in enumerate(links):  # one sample pair of each link folded back
+            recv[i] = (_folded(frame, recv[i][0], send[i][0], p, q), recv[i][1])
         weights = rng.normal(0, 1, (len(links), n_m))
         got = _log_psi(frame, links, down, (np.stack([s[0] for s in send]),
                                             np.stack([s[1] for s in send])),
@@ -233,23 +271,56 @@ def test_joint_constraint_of_all_links_at_once_is_eq_psi_link_by_link(golf):
                        sigma, log_a, weights)
         assert got.shape == (len(links), n_m, n_n)
         for i, (q, p) in enumerate(links):
-            (sr, so), (rr, ro) = send[i], recv[i]
-            parent_r, parent_o, child_r, child_o = (sr, so, rr, ro) if down else (rr, ro, sr, so)
-            joint = parent_o + parent_r @ frame.attach[p if down else q]
-            d2 = ((joint[:, None] - child_o[None]) ** 2).sum(-1) if down \
-                else ((child_o[:, None] - joint[None]) ** 2).sum(-1)
-            want = weights[i][:, None] - d2 / sigma ** 2
-            bounds = frame.bend_cos[p if down else q]
-            if bounds is not None:
-                cos = (sr @ frame.axis[q]) @ (rr @ frame.axis[p]).T
-                want = want + np.where((cos > bounds[0]) | (cos < bounds[1]), log_a, 0.0)
+            want = weights[i][:, None] + _psi_by_definition(frame, body, q, p, down, send[i],
+                                                            recv[i], sigma, log_a)
             np.testing.assert_allclose(got[i], want, rtol=1e-5, atol=1e-3)
-    # and the sums over the senders' samples, with a receiver no sample reaches
+
+
+@pytest.mark.parametrize("m", [3, 64])  # fewer senders kept than samples, and all of them
+def test_messages_are_eq_9_sums_over_the_heaviest_senders(golf, m):
+    from scipy.special import logsumexp
+    from sportsreg.core.candidates import _messages
+    frame, body, samples, rng = _bp_frame(golf)
+    n, sigma, log_a = 6, 0.05, np.log(0.2)
+    old = [samples(p, n) for p in range(body.n_parts)]
+    new = [samples(p, n) for p in range(body.n_parts)]
+    rots, orig = (np.stack([o[k] for o in old]) for k in (0, 1))
+    new_r, new_o = (np.stack([o[k] for o in new]) for k in (0, 1))
+    log_phi = rng.normal(0, 3, (body.n_parts, n))
+    # the first pass has no incoming messages: a sender's weight is its own log φ
+    got = _messages(frame, {}, log_phi, rots, orig, new_r, new_o, sigma, log_a, m)
+    assert set(got) == set(frame.down) | set(frame.up)
+    for (q, p), total in got.items():
+        down = (q, p) in frame.down
+        top = np.argsort(log_phi[q])[::-1][:m]
+        psi = [[_psi_one(frame, body, q, p, down, (rots[q, j], orig[q, j]),
+                         (new_r[p, i], new_o[p, i]), sigma, log_a) for i in range(n)]
+               for j in top]
+        want = logsumexp(log_phi[q][top][:, None] + np.array(psi), axis=0)
+        np.testing.assert_allclose(total, want, rtol=1e-5, atol=1e-3)
+
+
+def _psi_one(frame, body, q, p, down, sender, receiver, sigma, log_a):
+    """log ψ of one sender pose and one receiver pose, from the definition."""
+    sr, rr = sender[0], receiver[0]
+    (pr, po), (_, co) = (sender, receiver) if down else (receiver, sender)
+    child = p if down else q
+    out = -np.sum((po + pr @ frame.attach[child] - co) ** 2) / sigma ** 2
+    lo, hi = body.bend_range[child]
+    angle = np.degrees(np.arccos(np.clip((sr @ frame.axis[q]) @ (rr @ frame.axis[p]), -1, 1)))
+    return out + (log_a if np.isfinite(lo) and not lo <= angle <= hi else 0.0)
+
+
+def test_block_log_sum_exp_is_the_definition():
+    from sportsreg.core.candidates import _logsumexp_blocks
+    rng = np.random.default_rng(0)
     a = rng.normal(0, 30, (3, 6, 4)).astype(np.float32)
-    a[1, :, 2] = -np.inf
+    a[1, :, 2] = -np.inf                              # a receiver no sample reaches
     with np.errstate(divide="ignore"):
         want = np.log(np.exp(a.astype(float)).sum(axis=1))
     np.testing.assert_allclose(_logsumexp_blocks(a.copy()), want, rtol=1e-5)
+    with pytest.raises(ValueError, match="float32"):
+        _logsumexp_blocks(a.astype(float))
 
 
 def test_same_seed_same_result(golf, run330):
