@@ -870,14 +870,15 @@ def evaluate(case, data, *, preset, rng=0, register=None, progress=None):
         "C_error_frames": {
             "stage2": _drop(mt.correspondence_error(reg.C_stage2, C_true)),
             "stage4": _drop(mt.correspondence_error(reg.C, C_true)),
-            "stage4_true_postures": _C_error(C_truth, C_true),
+            # over the frames inside the reference only: outside, it is stage 2's C
+            "stage4_true_postures": _C_error(C_truth, C_true, reg.inside),
             "silhouette_dtw": _drop(mt.correspondence_error(C_dtw, C_true)),
         },
         # where the performer is still the true C of a real take is arbitrary
         "C_error_frames_moving": {
             "stage2": _drop(mt.correspondence_error(reg.C_stage2, C_true, moving)),
             "stage4": _drop(mt.correspondence_error(reg.C, C_true, moving)),
-            "stage4_true_postures": _C_error(C_truth, C_true, moving),
+            "stage4_true_postures": _C_error(C_truth, C_true, moving & reg.inside),
             "silhouette_dtw": _drop(mt.correspondence_error(C_dtw, C_true, moving)),
             "min_speed_m_s": MOVING_SPEED,
         },
@@ -895,21 +896,33 @@ def evaluate(case, data, *, preset, rng=0, register=None, progress=None):
 
 def true_posture_C(reference, reg, performer, yaw_deg, fps, config):
     """(T',) the C that stage 4 finds with the performer's true posture as each
-    frame's one candidate (stage 2's C, the true turn), or None where the
-    performer's skeleton is not the reference's.
+    frame's one candidate, or None where the performer's skeleton is not the
+    reference's (or stage 4 finds no path).
 
-    C is, by the paper's definition, where the expert is nearest the performer
-    over a smooth path (eqs. 13-17); a performer who deviates from the expert
-    is nearer other moments than the true one, so this is as close to the true C
-    as the selection can come, whatever stage 3 finds.
+    Stage 4 runs as in the pipeline: in stage 2's band about stage 2's C, on
+    the frames the pipeline found inside the reference (outside them C is
+    stage 2's), with the true turn. C is, by the paper's definition, where the
+    expert is nearest the performer over a smooth path (eqs. 13-17), and a
+    performer who deviates from the expert is nearer other moments than the
+    true one: this tells how far the definition itself, given perfect
+    candidates, puts C from the true moment (candidates nearer the expert than
+    the truth can still land closer).
     """
+    import warnings
+    from ..core.errors import SportsRegError
     from ..core.pipeline import stage4, transform_reference
     if performer.skeleton.names != reference.skeleton.names:
         return None
     turned = transform_reference(reference, yaw_deg, reference.root[0])
     truth = true_part_rotations(performer, reg.body)[:, None]
-    fin = stage4(turned, reg.C_stage2, reg.inside, truth, performer.positions()[:, None],
-                 np.ones(truth.shape[:2], dtype=bool), reg.body, fps, config)
+    try:
+        with warnings.catch_warnings():  # the pipeline's own warnings were said already
+            warnings.simplefilter("ignore")
+            fin = stage4(turned, reg.C_stage2, reg.inside, truth,
+                         performer.positions()[:, None], np.ones(truth.shape[:2], dtype=bool),
+                         reg.body, fps, config)
+    except SportsRegError:
+        return None
     return np.asarray(fin.C, dtype=float)
 
 

@@ -189,21 +189,33 @@ def test_measures_read_zero_on_the_truth(quick):
 
 def test_true_posture_C_is_the_true_C_for_a_performer_who_is_the_expert(quick):
     # stage 4 given the true postures: with no deviations the expert is nearest
-    # at the true moment, so the C it finds is the true one (to the frame)
+    # at the true moment, so the C it finds is the true one (within a frame),
+    # here for a performer turned 30° about the vertical, as stage 4 is told
     from sportsreg.core.motion import sample_at
-    from sportsreg.core.pipeline import Config
+    from sportsreg.core.pipeline import Config, transform_reference
     case = bench.CASES[bench.QUICK[0]]
     data = bench._cut(bench.load_case(case, bench.prepare_case(case, quick.cache)), None)
     ref, C_true = data["reference"], data["C_true"]
-    expert = sample_at(ref, C_true)
+    expert = transform_reference(sample_at(ref, C_true), 30.0, ref.root[0])
     n = len(C_true)
+    C2 = np.round(C_true).astype(int)
+    C2[1:-1] += 3                                  # stage 2 late, its ends pinned (eq. 6)
     reg = SimpleNamespace(body=Body.from_skeleton(ref.skeleton), inside=np.ones(n, bool),
-                          C_stage2=np.round(C_true).astype(int))
-    C = bench.true_posture_C(ref, reg, expert, 0.0, data["fps"], Config(preset="fast"))
+                          C_stage2=C2)
+    config = Config(preset="fast")
+    C = bench.true_posture_C(ref, reg, expert, 30.0, data["fps"], config)
     assert C.shape == (n,) and np.abs(C - C_true).max() <= 1.0
+    # told the wrong turn, the truth is no longer the expert at its moment
+    wrong = bench.true_posture_C(ref, reg, expert, 0.0, data["fps"], config)
+    assert np.abs(wrong - C_true).max() > 1.0
+    # frames flagged outside the reference keep stage 2's C (and the last one
+    # inside is pinned where stage 2 put it, as the pipeline pins its ends)
+    reg.inside = np.arange(n) < n - 3
+    C = bench.true_posture_C(ref, reg, expert, 30.0, data["fps"], config)
+    assert np.array_equal(C[-4:], C2[-4:]) and np.abs(C - C_true)[:-4].max() <= 1.0
     # a performer on another skeleton has no such figure
     other = SimpleNamespace(skeleton=SimpleNamespace(names=("a", "b")), n_frames=n)
-    assert bench.true_posture_C(ref, reg, other, 0.0, data["fps"], Config()) is None
+    assert bench.true_posture_C(ref, reg, other, 0.0, data["fps"], config) is None
 
 
 def test_selected_error_is_split_where_frames_are_flagged_outside(quick):
