@@ -231,6 +231,7 @@ def test_register_bad_input(case):
 def test_workers_beyond_the_machine_are_refused(monkeypatch):
     from sportsreg.core import pipeline
     monkeypatch.setattr(pipeline.os, "cpu_count", lambda: 2)
+    monkeypatch.delitem(sys.modules, "bpy", raising=False)  # the add-on tests import it
     assert Config(workers=8).workers == 8  # oversubscribing a little is allowed
     with pytest.raises(InputError, match="workers is 9, on a machine with 2 cores"):
         Config(workers=9)
