@@ -144,6 +144,13 @@ class SegmentParams:
         Fraction of the neighbourhood's textured plate pixels a darker pixel
         must have lost to be body rather than shadow (the middle of a ramp
         ±0.2 wide).
+    sure_level, sure_area : float
+        A frame's mask is a person only if at least ``sure_area`` of the image
+        differs from the plate by more than ``sure_level`` (in ``d``): a frame
+        of the empty scene, re-encoded, leaves a mask of compression noise
+        along the plate's edges, as large as a person but nowhere far above
+        the floor (on the bench's golf clip, none of it above 3 where the
+        golfer has some 900 pixels).
     """
 
     chroma_sigma: float = 0.05
@@ -163,6 +170,8 @@ class SegmentParams:
     texture_scale: float = 1.0
     texture_window: float = 3.0
     texture_loss: float = 0.5
+    sure_level: float = 3.0
+    sure_area: float = 0.0005
 
     def __post_init__(self):
         for name in ("chroma_sigma", "bright_sigma", "dark_sigma", "floor"):
@@ -172,8 +181,10 @@ class SegmentParams:
                      "grabcut_band"):
             if not 0 < getattr(self, name) <= 1:
                 raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)!r}")
-        if self.dark_level < 0 or self.blur < 0 or self.keep_gap < 0 or self.texture_scale < 0:
-            raise ValueError("dark_level, blur, keep_gap and texture_scale must not be negative")
+        if self.dark_level < 0 or self.blur < 0 or self.keep_gap < 0 or self.texture_scale < 0 \
+                or not self.sure_level >= 0 or not 0 <= self.sure_area <= 1:
+            raise ValueError("dark_level, blur, keep_gap, texture_scale and sure_level must not "
+                             "be negative, and sure_area must be in [0, 1]")
         if not self.texture_window > 0:
             raise ValueError(f"texture_window must be positive, got {self.texture_window!r}")
         if not 0 < self.texture_loss < 1:
@@ -462,6 +473,8 @@ def _segment_frame(plate, frame, grabcut, estimated):
     d = plate.difference(frame)
     high, low = _thresholds(d, p)
     mask = clean_mask(_hysteresis(d, high, low), params=p)
+    if np.count_nonzero(d[mask] > p.sure_level) < p.sure_area * d.size:
+        return np.zeros(mask.shape, bool)            # no person: noise of the empty scene
     if grabcut and p.grabcut_iterations > 0 and mask.any():
         mask = _grabcut(frame, d, mask, high, low, p, limbs=not estimated)
     return mask

@@ -411,6 +411,22 @@ def test_status_flags_frames_without_person_and_at_border():
     assert edge_bodies[0][:, 0].any()                        # the truth does touch it
 
 
+def test_an_empty_scene_re_encoded_is_no_person():
+    # a frame of the empty scene through a lossy codec differs from the plate
+    # along its edges, by a mask as large as a person; none of it is far from
+    # the plate, as a person is, so the frame has no person
+    frames, plate, _, _ = make_clip(3, seed=6, move=0)
+    ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(plate, cv2.COLOR_RGB2BGR),
+                           [cv2.IMWRITE_JPEG_QUALITY, 8])
+    empty = cv2.cvtColor(cv2.imdecode(jpg, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    clip = np.concatenate([frames, empty[None]])
+    noise = segment_with_plate(clip, plate, params=SegmentParams(sure_area=0.0))
+    assert noise[-1].sum() > 0.002 * noise[-1].size      # without the rule: a "person"
+    r = segment(clip, plate=plate)
+    assert r.status[-1] == FrameStatus.NO_PERSON and not r.masks[-1].any()
+    assert list(r.status[:3]) == [FrameStatus.OK] * 3
+
+
 def test_frame_status_hand_worked():
     m = np.zeros((3, 5, 6), bool)
     m[1, 2, 2] = True
