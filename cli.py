@@ -36,7 +36,15 @@ def _parser(argv):
     return parser
 
 
+def _format_warning(message, category, filename, lineno, line=None):
+    """A warning as the command's one line, without the library's source line."""
+    return f"sportsreg: warning: {message}\n"
+
+
 def main(argv=None):
+    if argv is None:  # run as the program (a caller's own warnings are left alone)
+        import warnings
+        warnings.formatwarning = _format_warning
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = _parser(argv)
     args = parser.parse_args(argv)

@@ -345,13 +345,27 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
         import cv2
         clip = open_video(args.video, fps=args.fps, start=start, stop=stop)
         fps = clip.fps
+        if len(clip) == 0 and args.frames:
+            total = len(open_video(args.video, fps=args.fps))
+            raise InputError(f"--frames {args.frames}: the video has {total} frames",
+                             source=args.video)
         pipeline.check_clip_length(len(clip), reference, fps, config.overhang)
         plate = None
         if args.background:
+            if not os.path.isfile(args.background):
+                raise InputError("--background: no such file", source=args.background)
             plate = cv2.imread(args.background, cv2.IMREAD_COLOR)
             if plate is None:
                 raise InputError("cannot read the background plate", source=args.background)
             plate = cv2.cvtColor(plate, cv2.COLOR_BGR2RGB)
+            if plate.shape[1::-1] != tuple(clip.size):
+                turned = getattr(clip, "rotation", 0)
+                raise InputError(
+                    f"the background plate is {plate.shape[1]}x{plate.shape[0]}, the video's "
+                    f"frames {clip.size[0]}x{clip.size[1]}"
+                    + (f" (turned {turned}° by the file's rotation metadata)" if turned else "")
+                    + ": the plate must be a frame of the same camera, at the video's size",
+                    source=args.background)
         # without a plate the clip's own background model leaves out where the person
         # probably is, and the camera (unless given) is fitted to each segmentation
         # (core.clip)

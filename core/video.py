@@ -183,8 +183,8 @@ class VideoReader:
             if not self._files:
                 raise InputError("folder holds no png/jpg images", source=self.source)
             if fps is None:
-                raise InputError("an image folder has no frame rate: pass fps",
-                                 source=self.source)
+                raise InputError("an image folder has no frame rate: pass fps (--fps on the "
+                                 "command line)", source=self.source)
             first = self._read_image(self._files[0], 0)
             count = len(self._files)
             self.source_fps = float(fps)
@@ -213,7 +213,8 @@ class VideoReader:
             elif np.isfinite(native) and native > 0:
                 self.source_fps = float(native)
             else:
-                raise InputError("the file states no frame rate: pass fps", source=self.source)
+                raise InputError("the file states no frame rate: pass fps (--fps on the command "
+                                 "line)", source=self.source)
             self.source_size = (first.shape[1], first.shape[0])
         self._count = count
         self.frame_indices = range(start, count if stop is None else min(stop, count), step)

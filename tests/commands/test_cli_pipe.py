@@ -13,3 +13,19 @@ def test_a_closed_pipe_ends_quietly():
     err = p.stderr.read().decode()
     p.wait(timeout=60)
     assert "Traceback" not in err and "BrokenPipeError" not in err, err
+
+
+def test_a_warning_is_one_line_without_the_library_source(tmp_path):
+    # run as the program: a warning reads as the command's, not as a line of core
+    code = ("import sys, warnings\n"
+            "from sportsreg import cli\n"
+            "cli._parser = lambda argv: (_ for _ in ()).throw(SystemExit(0))\n"
+            "sys.argv = ['sportsreg', 'bench']\n"
+            "try:\n"
+            "    cli.main()\n"
+            "except SystemExit:\n"
+            "    pass\n"
+            "warnings.warn('the person touches the image border')\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=tmp_path, timeout=60)
+    assert res.stderr == "sportsreg: warning: the person touches the image border\n", res.stderr

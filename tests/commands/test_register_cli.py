@@ -418,6 +418,23 @@ def test_masks_must_match_the_video_they_come_with(clip, video, tmp_path, capsys
     assert "10 masks where 12 frames were expected" in capsys.readouterr().err
 
 
+def test_video_frames_and_plate_are_checked_against_the_video(clip, video, tmp_path, capsys):
+    folder, ref = clip
+    args = _common(folder, ref)
+    i = args.index("--masks")
+    args[i:i + 2] = ["--video", video / "clip.avi"]
+    assert _run(args + ["--frames", "100:130", "--out", tmp_path / "o"]) == 1
+    assert "--frames 100:130: the video has 12 frames" in capsys.readouterr().err
+    plate = cv2.imread(str(video / "plate.png"))
+    cv2.imwrite(str(tmp_path / "big.png"), cv2.resize(plate, None, fx=2, fy=2))
+    assert _run(args + ["--background", tmp_path / "big.png", "--out", tmp_path / "o"]) == 1
+    err = capsys.readouterr().err
+    assert "big.png: the background plate is" in err and "at the video's size" in err
+    assert _run(args + ["--background", tmp_path / "none.png", "--out", tmp_path / "o"]) == 1
+    assert "none.png: --background: no such file" in capsys.readouterr().err
+    assert not (tmp_path / "o" / "result.json").exists()
+
+
 def test_a_bad_mask_is_named_by_its_video_frame_under_frames(clip, tmp_path, capsys):
     folder, ref = clip
     args = _common(folder, ref)
