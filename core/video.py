@@ -26,7 +26,10 @@ Decisions worth knowing
   spaced. While decoding, the reader compares each frame's
   ``CAP_PROP_POS_MSEC`` timestamp step with ``1000 / fps``; a step off by more
   than ``vfr_tolerance`` (a fraction of the nominal step) is a variable frame
-  rate (a dropped or duplicated frame, or a truly VFR phone clip). By default
+  rate (a dropped or duplicated frame, or a truly VFR phone clip), and so is a
+  timestamp more than a frame (and 0.5 % of the time elapsed) from where the
+  stated rate puts it (a clip at 30 fps, then 24, whose steps all stay near
+  the mean). By default
   that *warns* once (:class:`SportsRegWarning`, naming the file and frame) and
   decoding goes on, since the temporal alignment (§5) absorbs small timing
   errors; ``on_vfr="raise"`` makes it an :class:`InputError`. The timestamps
@@ -58,6 +61,9 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 MASK_SUFFIXES = (".png",)  # lossless only: a mask is read by its pixel values
 _ROTATE_CODES = {90: cv2.ROTATE_90_CLOCKWISE, 180: cv2.ROTATE_180,
                  270: cv2.ROTATE_90_COUNTERCLOCKWISE}
+# a stated rate a little off the true one (29.97 stated as 30) drifts this share of the
+# time elapsed; a variable rate drifts more, and at least a whole frame
+_VFR_DRIFT = 0.005
 _FOURCC_BY_SUFFIX = {".mp4": "mp4v", ".mov": "mp4v", ".m4v": "mp4v", ".avi": "MJPG"}
 
 
@@ -297,12 +303,20 @@ class VideoReader:
                                   stacklevel=3)
                     return
                 ts = cap.get(cv2.CAP_PROP_POS_MSEC)
-                if self.timestamps_ms and np.isfinite(ts):
+                if self.timestamps_ms and np.isfinite(ts) and not warned:
                     dt = ts - self.timestamps_ms[-1]
-                    if abs(dt - nominal) > self._vfr_tolerance * nominal and not warned:
+                    # a rate that changes part way (30 fps, then 24) keeps every step
+                    # near the mean one but strays from where an even rate puts it
+                    drift = ts - self.timestamps_ms[0] - i * nominal
+                    msg = None
+                    if abs(dt - nominal) > self._vfr_tolerance * nominal:
                         msg = (f"frame {i}: timestamp step {dt:.1f} ms where "
                                f"{nominal:.1f} ms ({self.source_fps:g} fps) was expected: "
                                "variable frame rate")
+                    elif abs(drift) > max(nominal, _VFR_DRIFT * i * nominal):
+                        msg = (f"frame {i}: timestamp {drift:+.1f} ms from where "
+                               f"{self.source_fps:g} fps puts it: variable frame rate")
+                    if msg:
                         if self._on_vfr == "raise":
                             raise InputError(msg, source=self.source)
                         warnings.warn(f"{self.source}: {msg}; frames are treated as evenly "

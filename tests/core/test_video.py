@@ -348,6 +348,16 @@ def test_variable_frame_rate_warns_or_raises(clip, tmp_path):
         list(open_video(vfr, vfr_tolerance=1.5))
 
 
+def test_a_rate_that_changes_part_way_is_variable(clip, tmp_path):
+    # 6 frames at 31.25 ms, then 6 at 48.75 ms (the same length as 12 at 40):
+    # every step within 25 % of 40 ms, but by frame 6 the clip is more than a
+    # frame ahead of an even rate
+    vfr = _patch_stts(clip, tmp_path / "switch.mp4", [(6, 400), (6, 624)])
+    with pytest.warns(SportsRegWarning, match=r"switch\.mp4: frame \d+: timestamp -\d+\.\d ms "
+                                              r"from where \d+ fps puts it"):
+        assert len(list(open_video(vfr))) == N
+
+
 # -- masks --------------------------------------------------------------------------
 def _write_masks(folder, masks):
     folder.mkdir(exist_ok=True)
