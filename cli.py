@@ -57,6 +57,11 @@ def main(argv=None):
     except (InputError, SportsRegError) as e:
         print(f"sportsreg {args.command}: error: {e}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        # Ctrl-C: the output files are written as one set at the end, so nothing
+        # half-written is left; no traceback from the worker pool's threads
+        print(f"\nsportsreg {args.command}: interrupted", file=sys.stderr)
+        return 130
     except BrokenPipeError:
         # the reader went away (sportsreg bench --list | head): no traceback, and
         # none from Python flushing stdout at exit either

@@ -29,3 +29,15 @@ def test_a_warning_is_one_line_without_the_library_source(tmp_path):
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          cwd=tmp_path, timeout=60)
     assert res.stderr == "sportsreg: warning: the person touches the image border\n", res.stderr
+
+
+def test_ctrl_c_ends_with_a_line_not_a_traceback(monkeypatch, capsys):
+    from sportsreg import cli
+    from sportsreg.commands import bench
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(bench, "run", interrupted)
+    assert cli.main(["bench", "--list"]) == 130
+    assert capsys.readouterr().err.strip() == "sportsreg bench: interrupted"
