@@ -37,6 +37,10 @@ from .segment import Segmentation, person_frames, segment
 
 __all__ = ["ClipMasks", "reference_prior", "segment_clip"]
 
+# a person covering more than this share of the image, on the median frame, against a
+# plate: the plate is not of this scene (the bench's clips: 3-6 %)
+_PLATE_COVER = 0.5
+
 
 def reference_prior(reference, camera, n_video, *, margin_m=0.12):
     """(T', H, W) bool: where the performer probably is, from the reference.
@@ -115,6 +119,11 @@ def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None,
                          ("without a plate", "give a background plate or masks"))
             raise InputError(f"a person was found in {len(keep)} of the {len(s.masks)} frames "
                              f"({how}); at least 2 are needed: {hint}", source=source)
+        cover = float(np.median(s.masks[keep].mean(axis=(1, 2))))
+        if plate is not None and cover > _PLATE_COVER:
+            raise InputError(f"against the background plate the person covers {cover:.0%} of "
+                             "the image: check that the plate is a frame of this clip's empty "
+                             "scene, from the same camera", source=getattr(frames, "source", None))
 
     def fit(s, keep, last):
         enough(s, keep)

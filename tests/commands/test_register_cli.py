@@ -354,6 +354,17 @@ def test_a_person_in_fewer_than_two_frames_is_named_with_the_file(clip, video, t
                      plate=plate)
 
 
+def test_a_plate_of_another_scene_is_named_as_such(clip, video):
+    from sportsreg.core.clip import segment_clip
+    from sportsreg.core.errors import InputError
+    from sportsreg.core.video import open_video
+    plate = cv2.cvtColor(cv2.imread(str(video / "plate.png")), cv2.COLOR_BGR2RGB)
+    other = (255 - plate)[::-1].copy()                 # nothing like this clip's scene
+    with pytest.raises(InputError, match=r"clip\.avi: against the background plate the person "
+                                         r"covers \d+% of the image: check that the plate"):
+        segment_clip(open_video(video / "clip.avi"), _reference(clip), fps=30.0, plate=other)
+
+
 # --- options checked before any work, by their own names -------------------------
 
 @pytest.mark.parametrize("option, value, message", [
