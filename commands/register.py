@@ -391,15 +391,16 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
     if tuple(camera.size) != (w, h):
         raise InputError(f"the camera image is {camera.size[0]}x{camera.size[1]} but the "
                          f"video is {w}x{h}")
-    # lost frames are left out, and listed
-    from ..core.segment import person_frames
+    # lost frames are left out, and listed; so are those where the person may be cut off
+    from ..core.segment import border_frames, person_frames
     keep = person_frames(status, len(masks))
     lost = np.setdiff1d(np.arange(len(masks)), keep)
     reg = pipeline.register(reference, masks[keep], camera=camera, fps=fps, config=config,
                             progress=_Bar(not args.quiet), rng=args.seed, pool=pool)
     paths = report.write_report(args.out, reg, reference_source=args.reference,
                                 video_source=video_source, frame_index=keep + start,
-                                lost_frames=lost + start)
+                                lost_frames=lost + start,
+                                border_frames=keep[border_frames(masks[keep])] + start)
     if args.blend:
         from ..sportsreg_addon.headless import save_result_blend
         try:

@@ -21,13 +21,15 @@ def _xyz(p):
 
 
 def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
-                lost_frames=()):
+                lost_frames=(), border_frames=()):
     """Registration -> dict in the DESIGN.md result schema.
 
     frame_index : optional (T',) video frame number of each registered frame
         (when frames where the performer was lost were left out).
     lost_frames : video frames where the performer was lost: listed under
         ``video.lost_frames``, never given an invented posture.
+    border_frames : video frames whose silhouette touches the image border (the
+        person may be cut off): listed under ``video.at_border_frames``.
     """
     names = reg.reference.skeleton.names
     parts = list(reg.body.names)
@@ -56,6 +58,7 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
         "video": {"source": os.fspath(video_source), "frames": len(reg.C) + len(lost_frames),
                   "fps": reg.fps, "size": [w, h],
                   "lost_frames": [int(t) for t in lost_frames],
+                  "at_border_frames": [int(t) for t in border_frames],
                   "outside_reference_frames": [int(index[t]) for t in
                                                np.flatnonzero(~np.asarray(reg.inside))]},
         "camera": camera,
@@ -149,7 +152,7 @@ def _png(path, img, name):
 
 
 def write_report(out_dir, reg, *, reference_source="", video_source="", frame_index=None,
-                 lost_frames=()):
+                 lost_frames=(), border_frames=()):
     """Write result.json, errors.csv and errors.png into `out_dir` -> dict of paths.
 
     The three are written under temporary names and renamed together once all
@@ -163,7 +166,8 @@ def write_report(out_dir, reg, *, reference_source="", video_source="", frame_in
     try:
         os.makedirs(out_dir, exist_ok=True)     # first: an unusable folder fails first
         data = result_dict(reg, reference_source=reference_source, video_source=video_source,
-                           frame_index=frame_index, lost_frames=lost_frames)
+                           frame_index=frame_index, lost_frames=lost_frames,
+                           border_frames=border_frames)
         img = plot_errors(reg.error_deg, reg.boundaries_video)
         with atomic_paths([paths["csv"], paths["plot"], paths["result"]]) as (csv_, png, js):
             _csv_rows(csv_, reg, frame_index)

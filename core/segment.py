@@ -86,6 +86,7 @@ from .video import read_masks
 
 __all__ = ["SegmentParams", "Segmentation", "FrameStatus", "segment", "segment_with_plate",
            "estimate_background", "difference", "clean_mask", "frame_status", "person_frames",
+           "border_frames",
            "mask_iou"]
 
 
@@ -760,6 +761,12 @@ def frame_status(masks):
     border = (m[:, 0].any(1) | m[:, -1].any(1) | m[:, :, 0].any(1) | m[:, :, -1].any(1))
     status[border] |= np.uint8(FrameStatus.AT_BORDER)
     return status
+
+
+def border_frames(masks):
+    """(K,) indices of the frames whose (T', H, W) mask touches the image border:
+    the person may be cut off there, and the posture found is less sure."""
+    return np.flatnonzero(frame_status(masks) & FrameStatus.AT_BORDER)
 
 
 def person_frames(status, n):

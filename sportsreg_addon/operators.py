@@ -337,12 +337,13 @@ def run_registration(inputs, progress):
     Returns
     -------
     dict: registration (core Registration), frame_index (video frame of each
-    registered frame), lost_frames, video_source.
+    registered frame), lost_frames, border_frames (frames whose mask touches
+    the image border), video_source.
     """
     import numpy as np
     from ..core import pipeline
     from ..core.clip import segment_clip
-    from ..core.segment import person_frames
+    from ..core.segment import border_frames, person_frames
     from ..core.video import open_video, read_masks
     config, seed = pipeline_config(inputs["config"])
     motion = inputs["motion"]
@@ -370,7 +371,7 @@ def run_registration(inputs, progress):
     reg = pipeline.register(motion, masks[keep], camera=camera, fps=fps, config=config,
                             progress=progress, rng=seed)
     return {"registration": reg, "frame_index": keep, "lost_frames": lost,
-            "video_source": source}
+            "border_frames": keep[border_frames(masks[keep])], "video_source": source}
 
 
 class RegistrationJob:
@@ -462,7 +463,8 @@ def _write_and_apply(context, inputs, run):
     # an InputError naming the folder when it is no longer writable
     paths = write_report(folder, run["registration"], reference_source=snap["armature"],
                          video_source=run["video_source"],
-                         frame_index=run["frame_index"], lost_frames=run["lost_frames"])
+                         frame_index=run["frame_index"], lost_frames=run["lost_frames"],
+                         border_frames=run["border_frames"])
     armature = bpy.data.objects.get(snap["armature"])
     action = bpy.data.actions.get(snap["action"])
     for what, name, found in (("armature", snap["armature"], armature),

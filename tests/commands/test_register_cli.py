@@ -121,6 +121,24 @@ def _masks_blanked(folder, out, blank):
     return out
 
 
+def test_frames_where_the_person_touches_the_border_are_listed(clip, tmp_path):
+    folder, ref = clip
+    masks = tmp_path / "masks"
+    os.makedirs(masks)
+    for k, name in enumerate(sorted(os.listdir(folder / "masks"))):
+        img = cv2.imread(str(folder / "masks" / name), cv2.IMREAD_GRAYSCALE)
+        img[[0, -1]], img[:, [0, -1]] = 0, 0         # the clip's feet reach the last row
+        if k == 4:                                   # a hand out of the picture
+            rows = np.flatnonzero(img.any(1))
+            img[rows[len(rows) // 2], :np.flatnonzero(img[rows[len(rows) // 2]])[0] + 1] = 255
+        cv2.imwrite(str(masks / name), img)
+    args = _common(folder, ref)
+    args[args.index("--masks") + 1] = masks
+    assert _run(args + ["--frames", "2:12", "--out", tmp_path / "o"]) == 0
+    data = json.loads((tmp_path / "o" / "result.json").read_text())
+    assert data["video"]["at_border_frames"] == [4]      # numbered as the video's frames
+
+
 def test_an_empty_mask_names_its_frame(clip, tmp_path, capsys):
     folder, ref = clip
     args = _common(folder, ref)

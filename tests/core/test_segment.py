@@ -409,6 +409,7 @@ def test_status_flags_frames_without_person_and_at_border():
     assert list(r.status[2:6]) == [FrameStatus.OK] * 4
     assert r.status[6] == FrameStatus.AT_BORDER
     assert edge_bodies[0][:, 0].any()                        # the truth does touch it
+    assert seg.border_frames(r.masks).tolist() == [6]
 
 
 def test_an_empty_scene_re_encoded_is_no_person():
