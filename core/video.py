@@ -298,9 +298,10 @@ class VideoReader:
                 take = i >= wanted.start and (i - wanted.start) % wanted.step == 0
                 ok = cap.grab()
                 if not ok:
-                    warnings.warn(f"{self.source}: the file ended at frame {i}, before "
-                                  f"the {self._count} frames it states", SportsRegWarning,
-                                  stacklevel=3)
+                    warnings.warn(f"{self.source}: decoding stopped at frame {i}, before "
+                                  f"the {self._count} frames the file states (it is cut "
+                                  f"short or damaged there); frames {i} on are left out",
+                                  SportsRegWarning, stacklevel=3)
                     return
                 ts = cap.get(cv2.CAP_PROP_POS_MSEC)
                 if self.timestamps_ms and np.isfinite(ts) and not warned:

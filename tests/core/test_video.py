@@ -255,7 +255,8 @@ def test_a_truncated_file_warns_and_stops(tmp_path):
     cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     r = open_video(cut)
     assert len(r) == N                                   # what the header says
-    with pytest.warns(SportsRegWarning, match=r"cut\.avi: the file ended at frame \d+"):
+    with pytest.warns(SportsRegWarning, match=r"cut\.avi: decoding stopped at frame \d+, "
+                                             r"before the \d+ frames the file states"):
         frames = list(r)
     assert 0 < len(frames) < N
 
