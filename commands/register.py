@@ -346,9 +346,8 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
         clip = open_video(args.video, fps=args.fps, start=start, stop=stop)
         fps = clip.fps
         if len(clip) == 0 and args.frames:
-            total = len(open_video(args.video, fps=args.fps))
-            raise InputError(f"--frames {args.frames}: the video has {total} frames",
-                             source=args.video)
+            raise InputError(f"--frames {args.frames}: the video has {clip.source_frames} "
+                             "frames", source=args.video)
         pipeline.check_clip_length(len(clip), reference, fps, config.overhang)
         plate = None
         if args.background:

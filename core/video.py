@@ -139,6 +139,8 @@ class VideoReader:
         (w, h) of the yielded frames.
     source_size : (2,) int
         (w, h) of the decoded frames after rotation, before downscaling.
+    source_frames : int
+        Frames in the file (or folder), whatever range is read.
     scale : float
         ``size / source_size``.
     rotation : int
@@ -222,7 +224,7 @@ class VideoReader:
                 raise InputError("the file states no frame rate: pass fps (--fps on the command "
                                  "line)", source=self.source)
             self.source_size = (first.shape[1], first.shape[0])
-        self._count = count
+        self.source_frames = count
         self.frame_indices = range(start, count if stop is None else min(stop, count), step)
         self.fps = self.source_fps / step
         self.size, self.scale = _fit_size(self.source_size, max_size)
@@ -299,7 +301,7 @@ class VideoReader:
                 ok = cap.grab()
                 if not ok:
                     warnings.warn(f"{self.source}: decoding stopped at frame {i}, before "
-                                  f"the {self._count} frames the file states (it is cut "
+                                  f"the {self.source_frames} frames the file states (it is cut "
                                   f"short or damaged there); frames {i} on are left out",
                                   SportsRegWarning, stacklevel=3)
                     return
