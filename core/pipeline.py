@@ -142,7 +142,7 @@ class Config:
                 or self.workers < 0:
             raise InputError(f"parameter workers must be a whole number >= 0 (0: one per "
                              f"core), got {self.workers!r}")
-        if "bpy" not in sys.modules and self.workers > max_workers():
+        if not _in_blender() and self.workers > max_workers():
             raise InputError(f"parameter workers is {self.workers}, on a machine with "
                              f"{_cores(0)} cores: more than {max_workers()} worker processes "
                              f"only add memory (each holds its own numpy, SciPy and OpenCV)")
@@ -449,10 +449,15 @@ def _cores(workers):
 
 def _processes(workers):
     """Worker processes for stage 3: `workers`, 0 for one per core; 1 inside Blender."""
-    if "bpy" in sys.modules:
-        # inside Blender sys.executable is Blender itself: no worker processes
+    if _in_blender():
         return 1
     return _cores(workers)
+
+
+def _in_blender():
+    """Inside Blender sys.executable is Blender itself: no worker processes, and
+    `workers` counts stage 2's threads only."""
+    return "bpy" in sys.modules
 
 
 def _run_stage3(jobs, workers, progress, chunk, n_video, work=None, pool=None):
