@@ -337,7 +337,7 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
     from ..core import pipeline, report
     from ..core.errors import InputError
 
-    (start, stop), camera, status = span, None, None
+    (start, stop), camera, status, stopped_at = span, None, None, None
     video_source = args.video or args.masks
     if masks is None:
         from ..core.clip import segment_clip
@@ -374,6 +374,7 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
                              config=config, rng=args.seed, grabcut=not args.no_grabcut,
                              progress=_Stages(args.quiet), pool=pool)
         masks, status, camera = found.masks, found.segmentation.status, found.camera
+        stopped_at = clip.stopped_at
         if found.fit is not None:
             _say_camera(found.fit)
     h, w = masks.shape[1:]
@@ -399,7 +400,8 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
     paths = report.write_report(args.out, reg, reference_source=args.reference,
                                 video_source=video_source, frame_index=keep + start,
                                 lost_frames=lost + start,
-                                border_frames=keep[border_frames(masks[keep])] + start)
+                                border_frames=keep[border_frames(masks[keep])] + start,
+                                stopped_at=stopped_at)
     if args.blend:
         from ..sportsreg_addon.headless import save_result_blend
         try:

@@ -21,7 +21,7 @@ def _xyz(p):
 
 
 def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
-                lost_frames=(), border_frames=()):
+                lost_frames=(), border_frames=(), stopped_at=None):
     """Registration -> dict in the DESIGN.md result schema.
 
     frame_index : optional (T',) video frame number of each registered frame
@@ -30,6 +30,8 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
         ``video.lost_frames``, never given an invented posture.
     border_frames : video frames whose silhouette touches the image border (the
         person may be cut off): listed under ``video.at_border_frames``.
+    stopped_at : the video frame where decoding stopped short of the frames
+        the file states (cut short or damaged), or None: ``video.decoding_stopped_at``.
     """
     names = reg.reference.skeleton.names
     parts = list(reg.body.names)
@@ -59,6 +61,7 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
                   "fps": reg.fps, "size": [w, h],
                   "lost_frames": [int(t) for t in lost_frames],
                   "at_border_frames": [int(t) for t in border_frames],
+                  "decoding_stopped_at": None if stopped_at is None else int(stopped_at),
                   "outside_reference_frames": [int(index[t]) for t in
                                                np.flatnonzero(~np.asarray(reg.inside))]},
         "camera": camera,
@@ -152,13 +155,13 @@ def _png(path, img, name):
 
 
 def write_report(out_dir, reg, *, reference_source="", video_source="", frame_index=None,
-                 lost_frames=(), border_frames=()):
+                 lost_frames=(), border_frames=(), stopped_at=None):
     """Write result.json, errors.csv and errors.png into `out_dir` -> dict of paths.
 
     The three are written under temporary names and renamed together once all
     are written, so a failure leaves the folder's earlier set whole (and no
     temporary file behind). InputError naming the folder when it cannot be
-    written.
+    written. The keywords are :func:`result_dict`'s.
     """
     paths = {"result": os.path.join(out_dir, "result.json"),
              "csv": os.path.join(out_dir, "errors.csv"),
@@ -167,7 +170,7 @@ def write_report(out_dir, reg, *, reference_source="", video_source="", frame_in
         os.makedirs(out_dir, exist_ok=True)     # first: an unusable folder fails first
         data = result_dict(reg, reference_source=reference_source, video_source=video_source,
                            frame_index=frame_index, lost_frames=lost_frames,
-                           border_frames=border_frames)
+                           border_frames=border_frames, stopped_at=stopped_at)
         img = plot_errors(reg.error_deg, reg.boundaries_video)
         with atomic_paths([paths["csv"], paths["plot"], paths["result"]]) as (csv_, png, js):
             _csv_rows(csv_, reg, frame_index)

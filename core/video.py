@@ -149,6 +149,9 @@ class VideoReader:
         Source frame numbers that iteration yields.
     timestamps_ms : list of float
         Timestamps of the source frames decoded by the last iteration.
+    stopped_at : int or None
+        Source frame where the last iteration's decoding stopped before the
+        frames the file states (it is cut short or damaged there), else None.
 
     Raises
     ------
@@ -183,6 +186,7 @@ class VideoReader:
         self._vfr_tolerance = float(vfr_tolerance)
         self._max_size = max_size
         self.timestamps_ms = []
+        self.stopped_at = None
 
         if not self._path.exists():
             raise InputError("no such file or folder", source=self.source)
@@ -292,6 +296,7 @@ class VideoReader:
             return
         cap = self._open_capture()
         self.timestamps_ms = []
+        self.stopped_at = None
         nominal = 1000.0 / self.source_fps
         warned = False
         try:
@@ -300,6 +305,7 @@ class VideoReader:
                 take = i >= wanted.start and (i - wanted.start) % wanted.step == 0
                 ok = cap.grab()
                 if not ok:
+                    self.stopped_at = i
                     warnings.warn(f"{self.source}: decoding stopped at frame {i}, before "
                                   f"the {self.source_frames} frames the file states (it is cut "
                                   f"short or damaged there); frames {i} on are left out",

@@ -338,7 +338,8 @@ def run_registration(inputs, progress):
     -------
     dict: registration (core Registration), frame_index (video frame of each
     registered frame), lost_frames, border_frames (frames whose mask touches
-    the image border), video_source.
+    the image border), stopped_at (frame where the video's decoding stopped
+    short, or None), video_source.
     """
     import numpy as np
     from ..core import pipeline
@@ -358,9 +359,10 @@ def run_registration(inputs, progress):
         found = segment_clip(frames, motion, fps=fps, plate=plate, camera=camera,
                              config=config, rng=seed, progress=progress)
         masks, keep, camera, source = found.masks, found.keep, found.camera, inputs["video"]
+        stopped_at = frames.stopped_at
     else:
         masks = read_masks(inputs["masks"])
-        fps, source = inputs["fps"], inputs["masks"]
+        fps, source, stopped_at = inputs["fps"], inputs["masks"], None
         keep = person_frames(None, len(masks))
         if camera is None:
             progress("camera", 0, 1)
@@ -371,7 +373,8 @@ def run_registration(inputs, progress):
     reg = pipeline.register(motion, masks[keep], camera=camera, fps=fps, config=config,
                             progress=progress, rng=seed)
     return {"registration": reg, "frame_index": keep, "lost_frames": lost,
-            "border_frames": keep[border_frames(masks[keep])], "video_source": source}
+            "border_frames": keep[border_frames(masks[keep])], "stopped_at": stopped_at,
+            "video_source": source}
 
 
 class RegistrationJob:
@@ -464,7 +467,7 @@ def _write_and_apply(context, inputs, run):
     paths = write_report(folder, run["registration"], reference_source=snap["armature"],
                          video_source=run["video_source"],
                          frame_index=run["frame_index"], lost_frames=run["lost_frames"],
-                         border_frames=run["border_frames"])
+                         border_frames=run["border_frames"], stopped_at=run["stopped_at"])
     armature = bpy.data.objects.get(snap["armature"])
     action = bpy.data.actions.get(snap["action"])
     for what, name, found in (("armature", snap["armature"], armature),

@@ -11,6 +11,7 @@ from sportsreg import cli
 from sportsreg.core import bvh, silhouette as sil
 from sportsreg.core.body import Body
 from sportsreg.core.camera import Camera
+from sportsreg.core.errors import SportsRegWarning
 from sportsreg.core.motion import resample
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -192,6 +193,25 @@ def test_register_from_rgb_video(clip, video, tmp_path, with_plate):
     data = json.loads((out / "result.json").read_text())
     assert len(data["frames"]) + len(data["video"]["lost_frames"]) == 12
     assert data["video"]["source"].endswith("clip.avi")
+    assert data["video"]["decoding_stopped_at"] is None
+
+
+def test_a_video_cut_short_is_registered_up_to_the_cut_and_says_so(clip, video, tmp_path):
+    folder, ref = clip
+    whole = (video / "clip.avi").read_bytes()
+    cut = tmp_path / "cut.avi"
+    cut.write_bytes(whole[: len(whole) * 3 // 4])
+    args = _common(folder, ref)
+    i = args.index("--masks")
+    args[i:i + 2] = ["--video", cut, "--background", video / "plate.png"]
+    with pytest.warns(SportsRegWarning, match="decoding stopped at frame") as said:
+        assert _run(args + ["--out", tmp_path / "out"]) == 0
+    data = json.loads((tmp_path / "out" / "result.json").read_text())
+    stopped = data["video"]["decoding_stopped_at"]
+    assert 2 <= stopped < 12
+    assert data["video"]["frames"] == stopped == len(data["frames"]) + len(
+        data["video"]["lost_frames"])
+    assert any(f"decoding stopped at frame {stopped}," in str(w.message) for w in said)
 
 
 def test_reference_prior_covers_the_performer(clip):

@@ -27,7 +27,8 @@ FRAME = {"t", "reference_frame", "error_deg", "part_error_deg", "positions",
          "reference_positions", "candidates"}
 SUMMARY = {"mean_error_deg", "seconds"}
 # keys that report.py adds beyond DESIGN.md (documented in result_dict)
-EXTRA_VIDEO = {"lost_frames", "at_border_frames", "outside_reference_frames"}
+EXTRA_VIDEO = {"lost_frames", "at_border_frames", "outside_reference_frames",
+               "decoding_stopped_at"}
 EXTRA_FRAME = {"occluded_parts", "inside_reference"}
 EXTRA_SUMMARY = {"part_mean_error_deg"}
 
@@ -91,9 +92,12 @@ def test_result_dict_follows_the_schema(reg):
 def test_result_dict_with_lost_frames(reg):
     n = len(reg.C)
     index = np.r_[0, np.arange(2, n + 1)]        # video frame 1 was lost
-    d = report.result_dict(reg, frame_index=index, lost_frames=[1], border_frames=[3, 4])
+    d = report.result_dict(reg, frame_index=index, lost_frames=[1], border_frames=[3, 4],
+                           stopped_at=n + 1)
     assert d["video"]["frames"] == n + 1 and d["video"]["lost_frames"] == [1]
     assert d["video"]["at_border_frames"] == [3, 4]
+    assert d["video"]["decoding_stopped_at"] == n + 1
+    assert report.result_dict(reg)["video"]["decoding_stopped_at"] is None
     assert [f["t"] for f in d["frames"]] == index.tolist()
 
 

@@ -255,10 +255,12 @@ def test_a_truncated_file_warns_and_stops(tmp_path):
     cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     r = open_video(cut)
     assert len(r) == N                                   # what the header says
+    assert r.stopped_at is None
     with pytest.warns(SportsRegWarning, match=r"cut\.avi: decoding stopped at frame \d+, "
                                              r"before the \d+ frames the file states"):
         frames = list(r)
     assert 0 < len(frames) < N
+    assert r.stopped_at == len(frames)                   # where result.json says it stopped
 
 
 def test_missing_path_and_empty_folder(tmp_path):
