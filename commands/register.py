@@ -396,7 +396,8 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
     keep = person_frames(status, len(masks))
     lost = np.setdiff1d(np.arange(len(masks)), keep)
     reg = pipeline.register(reference, masks[keep], camera=camera, fps=fps, config=config,
-                            progress=_Bar(not args.quiet), rng=args.seed, pool=pool)
+                            progress=_Bar(not args.quiet), rng=args.seed, pool=pool,
+                            frames=keep + start)
     paths = report.write_report(args.out, reg, reference_source=args.reference,
                                 video_source=video_source, frame_index=keep + start,
                                 lost_frames=lost + start,

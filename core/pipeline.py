@@ -238,6 +238,9 @@ def check_masks(masks, *, size=None, frames=None, source=None):
         raise InputError(f"masks are {masks.shape[2]}x{masks.shape[1]} but the camera image "
                          f"is {size[0]}x{size[1]}")
     name = np.arange(len(masks)) if frames is None else np.asarray(frames)
+    if name.shape != (len(masks),):
+        raise InputError(f"frames must give one number per mask ({len(masks)}), got shape "
+                         f"{name.shape}")
     area = masks.reshape(len(masks), -1).mean(1)
     empty = np.flatnonzero(area == 0)
     if len(empty):
@@ -842,20 +845,22 @@ def _stage3_chunk(args):
     return res
 
 
-def stage4(reference, C, inside, cand_rot, cand_pos, valid, body, fps, config):
+def stage4(reference, C, inside, cand_rot, cand_pos, valid, body, fps, config, frames=None):
     """Stage 4 on the video frames inside the reference; outside them (overhang)
     each frame takes its candidate nearest the reference frame it stays on.
 
     reference : the reference Motion as stage 2 turned it; C : (T',) stage 2's
     correspondence; inside : (T',) bool; cand_rot : (T', K, P, 3, 3), cand_pos :
-    (T', K, J, 3), valid : (T', K) the candidates; config : Config.
+    (T', K, J, 3), valid : (T', K) the candidates; config : Config; frames :
+    optional (T',) the number each video frame is known by, for the messages.
     -> Refinement over all T' frames."""
     boundaries = None if config.boundaries is None else list(config.boundaries)
     a = int(np.argmax(inside))
     b = len(inside) - int(np.argmax(inside[::-1]))
     part = slice(a, b)
+    frames = np.arange(len(C)) if frames is None else np.asarray(frames)
     fin = refine(reference, C[part], cand_rot[part], cand_pos[part], valid[part], body=body,
-                 fps=fps, params=config.refine, boundaries=boundaries)
+                 fps=fps, params=config.refine, boundaries=boundaries, frames=frames[part])
     if a == 0 and b == len(inside):
         return fin
     out = ~inside
@@ -982,7 +987,7 @@ def _stage3_passes(masks, ref_t, C2, inside, shift, scale, camera, body, config,
 
 
 def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0,
-             reverse=False, pool=None):
+             reverse=False, pool=None, frames=None):
     """Register a reference motion against a video's silhouettes.
 
     Parameters
@@ -1001,6 +1006,9 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     pool : running worker processes (:func:`worker_pool`) for stage 3, instead
         of starting them here (a caller that also fits the camera starts them
         once for both).
+    frames : optional (T',) the video frame number of each mask (when the
+        masks are a range of the clip, or frames were left out), for the
+        messages.
 
     Returns
     -------
@@ -1009,7 +1017,7 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     config = config or Config()
     _check_fps(fps)
     _check_seed(rng)
-    masks = check_masks(masks, size=camera.size)
+    masks = check_masks(masks, size=camera.size, frames=frames)
     check_clip_length(len(masks), reference, fps, config.overhang)
     body = Body.from_skeleton(reference.skeleton)
     seconds = {}
@@ -1041,7 +1049,7 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
         cand_local[t, :k], cand_root[t, :k] = c.local_rotations, c.root
         valid[t, :k] = True
         occluded[t] = occ
-    fin = stage4(ref_t, C2, inside, cand_rot, cand_pos, valid, body, fps, config)
+    fin = stage4(ref_t, C2, inside, cand_rot, cand_pos, valid, body, fps, config, frames)
     tv = np.arange(n_video)
     sel = fin.selected
     g, x = ref_t.forward_kinematics()

@@ -310,7 +310,7 @@ def _smooth_sequences(step, valid, centre, count):
 
 
 def performer_boundaries(boundaries_ref, C, cand_rot, valid, cand_pos, ref_rot, *, body,
-                         fps, params=None):
+                         fps, params=None, frames=None):
     """Performer segment boundaries matching the reference ones (§7.1, eq. 12).
 
     For each inner reference boundary ``t_b``, in order:
@@ -353,6 +353,8 @@ def performer_boundaries(boundaries_ref, C, cand_rot, valid, cand_pos, ref_rot, 
     fps : float, keyword-only
         Video frame rate (the turn test is in seconds).
     params : RefineParams, keyword-only
+    frames : (T',) array of int, optional, keyword-only
+        The number each video frame is known by, for the warning.
 
     Returns
     -------
@@ -380,6 +382,10 @@ def performer_boundaries(boundaries_ref, C, cand_rot, valid, cand_pos, ref_rot, 
                          "one of its joints")
     joint = body.skeleton.index(p.joint)
     fps = _check_number("fps", fps, low=0.0, open_low=True)
+    number = np.arange(nv) if frames is None else np.asarray(frames)
+    if number.shape != (nv,):
+        raise InputError(f"frames must give one number per video frame ({nv}), got shape "
+                         f"{number.shape}")
     rb = _pinned_reference(_frames("boundaries_ref", boundaries_ref, n_ref), C)
     w = window_size(nv, n_ref, k=p.window)
     h = _lag_frames(p.lag, fps) + int(math.ceil(3 * p.smooth * fps)) + 1
@@ -431,8 +437,8 @@ def performer_boundaries(boundaries_ref, C, cand_rot, valid, cand_pos, ref_rot, 
             d = np.where(valid[win], d, np.inf).min(axis=1)
             vb.append(int(win[np.argmin(d)]))
             warnings.warn(f"no candidate sequence turns near reference boundary {tb} "
-                          f"(video frames {a}..{e}); took the frame most like the "
-                          "reference posture", SportsRegWarning, stacklevel=2)
+                          f"(video frames {int(number[a])}..{int(number[e])}); took the frame "
+                          "most like the reference posture", SportsRegWarning, stacklevel=2)
     vb.append(nv - 1)
     return np.array(vb, dtype=np.intp), rb
 
@@ -737,7 +743,7 @@ def refine_segments(ref_rot, cand_rot, valid, C, boundaries_ref, boundaries_vide
 
 
 def refine(reference, C, cand_rot, cand_pos, valid, *, body, fps, params=None,
-           boundaries=None):
+           boundaries=None, frames=None):
     """Stage 4 whole: boundaries, performer boundaries, selection, refined C.
 
     Parameters
@@ -755,6 +761,9 @@ def refine(reference, C, cand_rot, cand_pos, valid, *, body, fps, params=None,
     params : RefineParams, keyword-only
     boundaries : sequence of int, optional, keyword-only
         The user's reference boundaries instead of detected ones.
+    frames : (T',) array of int, optional, keyword-only
+        The number each video frame is known by (its frame in the clip), for
+        the messages.
 
     Returns
     -------
@@ -769,7 +778,7 @@ def refine(reference, C, cand_rot, cand_pos, valid, *, body, fps, params=None,
     ref_rot, _ = body.part_frames(g, x)
     rb = reference_boundaries(reference, params=p.boundary_params(), boundaries=boundaries)
     vb, rb = performer_boundaries(rb, C, cand_rot, valid, cand_pos, ref_rot, body=body,
-                                  fps=fps, params=p)
+                                  fps=fps, params=p, frames=frames)
     return refine_segments(ref_rot, cand_rot, valid, C, rb, vb, body=body, params=p)
 
 

@@ -371,7 +371,7 @@ def run_registration(inputs, progress):
     lost = np.setdiff1d(np.arange(len(masks)), keep)
     progress("stage2", 0, 1)
     reg = pipeline.register(motion, masks[keep], camera=camera, fps=fps, config=config,
-                            progress=progress, rng=seed)
+                            progress=progress, rng=seed, frames=keep)
     return {"registration": reg, "frame_index": keep, "lost_frames": lost,
             "border_frames": keep[border_frames(masks[keep])], "stopped_at": stopped_at,
             "video_source": source}

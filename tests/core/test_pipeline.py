@@ -42,6 +42,15 @@ def test_check_masks_empty_frame():
         check_masks(m)
 
 
+def test_check_masks_names_frames_by_their_given_numbers():
+    m = _masks(5)
+    m[3] = False
+    with pytest.raises(InputError, match=r"^frame 43: .*empty"):
+        check_masks(m, frames=np.arange(40, 45))
+    with pytest.raises(InputError, match=r"one number per mask \(5\), got shape \(4,\)"):
+        check_masks(m, frames=np.arange(4))
+
+
 def test_check_masks_all_foreground_frame():
     m = _masks(5)
     m[2] = True

@@ -5,7 +5,7 @@ import time
 import numpy as np
 import pytest
 
-from sportsreg.core import rotations as rot
+from sportsreg.core import pipeline, rotations as rot
 from sportsreg.core.body import Body
 from sportsreg.core.boundaries import reference_boundaries
 from sportsreg.core.errors import InputError, SportsRegError, SportsRegWarning
@@ -498,15 +498,21 @@ def test_fallback_without_turns_warns(golf):
     g, x = ref.forward_kinematics()
     ref_rot, _ = body.part_frames(g, x)
     still = np.broadcast_to(golf["cand_pos"][0, 0], golf["cand_pos"].shape)  # nobody moves
-    with pytest.warns(SportsRegWarning, match="no candidate sequence turns"):
-        vb, rb = performer_boundaries(np.array([0, 258, ref.n_frames - 1]), golf["C"],
-                                      golf["cand_rot"], golf["valid"], still, ref_rot,
-                                      body=body, fps=perf.fps,
-                                      params=RefineParams(alpha_deg=90.0))
+    said = {}
+    for offset in (0, 100):                 # frames known by other numbers: the clip's
+        frames = None if offset == 0 else np.arange(perf.n_frames) + offset
+        with pytest.warns(SportsRegWarning, match="no candidate sequence turns") as w:
+            vb, rb = performer_boundaries(np.array([0, 258, ref.n_frames - 1]), golf["C"],
+                                          golf["cand_rot"], golf["valid"], still, ref_rot,
+                                          body=body, fps=perf.fps,
+                                          params=RefineParams(alpha_deg=90.0), frames=frames)
+        said[offset] = str(w[0].message)
     # the fallback is the frame of the window (omega = 0.5 s around the frame
     # where C is nearest 258) whose best candidate is most like B_258
     t0 = int(np.argmin(np.abs(golf["C"] - 258)))
     lo, hi = t0 - 15, t0 + 15
+    assert f"(video frames {lo}..{hi})" in said[0]
+    assert f"(video frames {lo + 100}..{hi + 100})" in said[100]
     d = body.posture_error(ref_rot[258], golf["cand_rot"]).mean(-1)
     d = np.where(golf["valid"], d, np.inf).min(axis=1)
     assert vb[1] == lo + int(np.argmin(d[lo:hi + 1]))
@@ -674,3 +680,28 @@ def test_smooth_deviations_bad_input():
         smooth_deviations(ref, ref, float("nan"))
     with pytest.raises(InputError, match="one label per frame"):
         smooth_deviations(ref, ref, 1.0, runs=np.zeros(5))
+
+
+def test_stage4_names_frames_as_the_clip_does_around_an_overhang(golf, monkeypatch):
+    """Stage 4 refines only the frames inside the reference; its messages still
+    number them as the clip does, not from the first frame inside."""
+    seen = []
+    real = pipeline.refine
+
+    def spy(*args, frames=None, **kw):
+        seen.append(frames)
+        return real(*args, frames=frames, **kw)
+
+    monkeypatch.setattr(pipeline, "refine", spy)
+    n = golf["perf"].n_frames
+    inside = np.ones(n, bool)
+    inside[:10] = inside[-5:] = False
+    clip = np.arange(n) + 40                     # a --frames range starting at 40
+    fin = pipeline.stage4(golf["ref"], golf["C"], inside, golf["cand_rot"], golf["cand_pos"],
+                          golf["valid"], golf["body"], golf["perf"].fps, pipeline.Config(),
+                          clip)
+    assert seen[0].tolist() == clip[10:n - 5].tolist()
+    assert len(fin.C) == n
+    pipeline.stage4(golf["ref"], golf["C"], inside, golf["cand_rot"], golf["cand_pos"],
+                    golf["valid"], golf["body"], golf["perf"].fps, pipeline.Config())
+    assert seen[1].tolist() == list(range(10, n - 5))
