@@ -15,6 +15,8 @@ import time
 
 import numpy as np
 
+MIN_SIDE = 64      # --work-size below this leaves a person a few pixels tall
+
 
 def _floats(text, n, name):
     try:
@@ -31,6 +33,7 @@ def add_arguments(p):
     from ..core import pipeline
     from ..core.candidates import BPParams
     from ..core.refine import RefineParams
+    from ..core.video import WORK_SHORT_SIDE
     bp, rf = BPParams(), RefineParams()
     io = p.add_argument_group("input and output")
     io.add_argument("--reference", required=True, metavar="REF.bvh",
@@ -46,6 +49,11 @@ def add_arguments(p):
                     help="segment without the GrabCut refinement (faster)")
     io.add_argument("--fps", type=float, help="video frame rate (needed for image folders and masks)")
     io.add_argument("--frames", metavar="START:STOP", help="register only these video frames")
+    io.add_argument("--work-size", type=int, default=WORK_SHORT_SIDE, metavar="PX",
+                    help="work on video frames shrunk so that their shorter side is at most PX "
+                         f"(default {WORK_SHORT_SIDE}, as the paper's 320x240; 0: the video's "
+                         "own size). Camera options are in the video's own pixels; "
+                         "result.json's camera is at the working size")
     io.add_argument("--out", required=True, metavar="DIR", help="output folder")
     io.add_argument("--blend", metavar="OUT.blend",
                     help="also write a new .blend with the results (needs bpy; an existing "
@@ -142,22 +150,35 @@ def camera_from_json(path):
         raise InputError(f"no camera in this file ({e})", source=path) from None
 
 
-def _given_camera(args, size):
-    """The user's whole camera (--camera-json, or all four camera options), else None."""
+def _given_camera(args, size, source_size=None):
+    """The user's whole camera (--camera-json, or all four camera options), else None.
+
+    size : the working image (w, h); source_size : the video's own, when its
+    frames are shrunk to `size`: a camera of that size is resized to `size`.
+    """
     from ..core.camera import Camera
+    camera = None
     if args.camera_json:
-        return camera_from_json(args.camera_json)
-    if None not in (args.azimuth, args.elevation, args.camera_scale, args.offset):
-        return Camera(args.azimuth, args.elevation, args.camera_scale,
-                      tuple(_floats(args.offset, 2, "offset")), size)
-    return None
+        camera = camera_from_json(args.camera_json)
+    elif None not in (args.azimuth, args.elevation, args.camera_scale, args.offset):
+        camera = Camera(args.azimuth, args.elevation, args.camera_scale,
+                        tuple(_floats(args.offset, 2, "offset")), source_size or size)
+    if camera is not None and source_size and tuple(camera.size) == tuple(source_size):
+        camera = camera.resized(size)
+    return camera
 
 
-def _fixed(args):
-    """The camera values the user fixed, for stage 1 -> dict."""
+def _fixed(args, size=None, source_size=None):
+    """The camera values the user fixed, for stage 1 -> dict; given in the video's
+    own pixels (`source_size`), returned in the working image's (`size`)."""
+    from ..core.camera import Camera
     offset = tuple(_floats(args.offset, 2, "offset")) if args.offset else None
-    return dict(azimuth=args.azimuth, elevation=args.elevation, scale=args.camera_scale,
-                offset=offset)
+    scale = args.camera_scale
+    if source_size and tuple(size) != tuple(source_size):
+        shrunk = Camera(0.0, 0.0, scale or 1.0, offset or (0.0, 0.0), source_size).resized(size)
+        scale = None if scale is None else shrunk.scale
+        offset = None if offset is None else shrunk.offset
+    return dict(azimuth=args.azimuth, elevation=args.elevation, scale=scale, offset=offset)
 
 
 def _say_camera(fit):
@@ -227,6 +248,9 @@ def _check_options(args):
     number("--camera-scale", args.camera_scale, 0)
     number("--smoothness", args.smoothness, 0, above=False)
     number("--alpha", args.alpha, 0, high=180)
+    if args.work_size != 0 and args.work_size < MIN_SIDE:
+        raise InputError(f"--work-size must be 0 (the video's own size) or at least "
+                         f"{MIN_SIDE} pixels, got {args.work_size}")
     for option, value in (("--seed", args.seed), ("--workers", args.workers)):
         if value < 0:
             raise InputError(f"{option} must be a whole number >= 0, got {value}")
@@ -343,8 +367,12 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
         from ..core.clip import segment_clip
         from ..core.video import open_video
         import cv2
-        clip = open_video(args.video, fps=args.fps, start=start, stop=stop)
+        clip = open_video(args.video, fps=args.fps, start=start, stop=stop,
+                          short_side=args.work_size or None)
         fps = clip.fps
+        if clip.size != clip.source_size and not args.quiet:
+            print(f"working at {clip.size[0]}x{clip.size[1]} (the video is "
+                  f"{clip.source_size[0]}x{clip.source_size[1]}; --work-size 0 keeps its size)")
         if len(clip) == 0 and args.frames:
             raise InputError(f"--frames {args.frames}: the video has {clip.source_frames} "
                              "frames", source=args.video)
@@ -357,20 +385,22 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
             if plate is None:
                 raise InputError("cannot read the background plate", source=args.background)
             plate = cv2.cvtColor(plate, cv2.COLOR_BGR2RGB)
-            if plate.shape[1::-1] != tuple(clip.size):
+            if plate.shape[1::-1] != tuple(clip.source_size):
                 turned = getattr(clip, "rotation", 0)
                 raise InputError(
                     f"the background plate is {plate.shape[1]}x{plate.shape[0]}, the video's "
-                    f"frames {clip.size[0]}x{clip.size[1]}"
+                    f"frames {clip.source_size[0]}x{clip.source_size[1]}"
                     + (f" (turned {turned}° by the file's rotation metadata)" if turned else "")
                     + ": the plate must be a frame of the same camera, at the video's size",
                     source=args.background)
+            plate = clip.shrink(plate)
         # without a plate the clip's own background model leaves out where the person
         # probably is, and the camera (unless given) is fitted to each segmentation
         # (core.clip)
         size = tuple(clip.size)
         found = segment_clip(clip, reference, fps=fps, plate=plate,
-                             camera=_given_camera(args, size), fixed=_fixed(args),
+                             camera=_given_camera(args, size, clip.source_size),
+                             fixed=_fixed(args, size, clip.source_size),
                              config=config, rng=args.seed, grabcut=not args.no_grabcut,
                              progress=_Stages(args.quiet), pool=pool)
         masks, status, camera = found.masks, found.segmentation.status, found.camera

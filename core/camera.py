@@ -97,6 +97,20 @@ class Camera:
         shift = centre - (self.matrix @ np.asarray(target, dtype=float))
         return Camera(self.azimuth, self.elevation, self.scale, tuple(shift), self.size)
 
+    def resized(self, size):
+        """This camera for the same picture resampled to (2,) `size` (w, h) pixels.
+
+        Pixel centres map as ``(x + 0.5) * w' / w - 0.5``; the one scale takes
+        the geometric mean of the two factors (equal but for the rounding of
+        the new size).
+        """
+        w, h = self.size
+        nw, nh = (int(v) for v in size)
+        sx, sy = nw / w, nh / h
+        return Camera(self.azimuth, self.elevation, self.scale * float(np.sqrt(sx * sy)),
+                      ((self.offset[0] + 0.5) * sx - 0.5, (self.offset[1] + 0.5) * sy - 0.5),
+                      (nw, nh))
+
     def to_dict(self):
         return {"model": "scaled_orthographic", "azimuth_deg": self.azimuth,
                 "elevation_deg": self.elevation, "scale_px_per_m": self.scale,

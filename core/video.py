@@ -39,8 +39,9 @@ Decisions worth knowing
   counted once by decoding. A file that ends before its stated count warns
   and stops early.
 * **Downscaling.** ``max_size=(w, h)`` shrinks frames (never enlarges) by one
-  factor so they fit inside ``w × h``; the aspect ratio is kept, because the
-  camera model (scaled orthographic) assumes square pixels.
+  factor so they fit inside ``w × h``, and ``short_side=n`` so that their
+  shorter side is at most ``n`` (both: the smaller); the aspect ratio is kept,
+  because the camera model (scaled orthographic) assumes square pixels.
   ``VideoReader.scale`` is output pixels per source pixel.
 """
 
@@ -92,13 +93,21 @@ def list_images(folder, suffixes=IMAGE_SUFFIXES):
     return files
 
 
-def _fit_size(size, max_size):
-    """Output (w, h) for a source (w, h) shrunk to fit inside max_size."""
+WORK_SHORT_SIDE = 240
+"""The shorter side front ends shrink video frames to by default: the paper's
+320x240, where every figure is measured (docs/MEASUREMENTS.md, "Working size":
+a golf take at 1280x960 registers far worse than shrunk)."""
+
+
+def _fit_size(size, max_size, short_side=None):
+    """Output (w, h) for a source (w, h) shrunk to fit inside max_size (w, h) and
+    to a shorter side of at most short_side -> ((w, h), scale)."""
     w, h = size
-    if max_size is None:
-        return (w, h), 1.0
-    mw, mh = max_size
-    s = min(1.0, mw / w, mh / h)
+    s = 1.0
+    if max_size is not None:
+        s = min(s, max_size[0] / w, max_size[1] / h)
+    if short_side is not None:
+        s = min(s, short_side / min(w, h))
     if s >= 1.0:
         return (w, h), 1.0
     return (max(1, int(round(w * s))), max(1, int(round(h * s)))), s
@@ -120,6 +129,8 @@ class VideoReader:
         ``stop=None`` is the end of the clip.
     max_size : (2,) int (w, h), optional
         Shrink frames to fit inside this size (aspect kept, never enlarged).
+    short_side : int, optional
+        Shrink frames so that their shorter side is at most this.
     auto_rotate : bool
         Apply the file's rotation metadata (see the module notes).
     on_vfr : {"warn", "raise"}
@@ -162,7 +173,7 @@ class VideoReader:
     """
 
     def __init__(self, path, *, fps=None, start=0, stop=None, step=1, max_size=None,
-                 auto_rotate=True, on_vfr="warn", vfr_tolerance=0.25):
+                 short_side=None, auto_rotate=True, on_vfr="warn", vfr_tolerance=0.25):
         self.source = str(path)
         self._path = Path(path)
         if on_vfr not in ("warn", "raise"):
@@ -179,6 +190,9 @@ class VideoReader:
             max_size = tuple(int(v) for v in max_size)
             if len(max_size) != 2 or min(max_size) < 1:
                 raise InputError(f"max_size must be (w, h) > 0, got {max_size!r}")
+        if short_side is not None and (isinstance(short_side, bool) or short_side < 1
+                                       or int(short_side) != short_side):
+            raise InputError(f"short_side must be a whole number > 0, got {short_side!r}")
         if fps is not None and not (np.isfinite(fps) and fps > 0):
             raise InputError(f"fps must be a positive number, got {fps!r}")
         self._auto_rotate = bool(auto_rotate)
@@ -231,7 +245,7 @@ class VideoReader:
         self.source_frames = count
         self.frame_indices = range(start, count if stop is None else min(stop, count), step)
         self.fps = self.source_fps / step
-        self.size, self.scale = _fit_size(self.source_size, max_size)
+        self.size, self.scale = _fit_size(self.source_size, max_size, short_side)
 
     # -- opening ---------------------------------------------------------------
     def _open_capture(self):
@@ -262,6 +276,18 @@ class VideoReader:
         if bgr is None:
             raise InputError(f"frame {index}: cannot read image", source=str(file))
         return bgr
+
+    def shrink(self, image, source=None):
+        """(H, W, C) image of ``source_size`` -> resampled to ``size`` as the
+        frames are (a background plate, say); source : its file, for the message."""
+        h, w = image.shape[:2]
+        if (w, h) != tuple(self.source_size):
+            raise InputError(f"the image is {w}x{h}, the frames of {self.source} "
+                             f"{self.source_size[0]}x{self.source_size[1]}: it must be of "
+                             "the same camera, at the video's size", source=source)
+        if self.size == self.source_size:
+            return image
+        return cv2.resize(image, self.size, interpolation=cv2.INTER_AREA)
 
     # -- iteration ---------------------------------------------------------------
     def __len__(self):
@@ -341,11 +367,12 @@ class VideoReader:
             cap.release()
 
 
-def open_video(path, *, fps=None, start=0, stop=None, step=1, max_size=None,
+def open_video(path, *, fps=None, start=0, stop=None, step=1, max_size=None, short_side=None,
                auto_rotate=True, on_vfr="warn", vfr_tolerance=0.25):
     """Open a video file or image folder for streaming; see :class:`VideoReader`."""
     return VideoReader(path, fps=fps, start=start, stop=stop, step=step, max_size=max_size,
-                       auto_rotate=auto_rotate, on_vfr=on_vfr, vfr_tolerance=vfr_tolerance)
+                       short_side=short_side, auto_rotate=auto_rotate, on_vfr=on_vfr,
+                       vfr_tolerance=vfr_tolerance)
 
 
 def _mask_plane(img, file):

@@ -345,16 +345,22 @@ def run_registration(inputs, progress):
     from ..core import pipeline
     from ..core.clip import segment_clip
     from ..core.segment import border_frames, person_frames
-    from ..core.video import open_video, read_masks
+    from ..core.video import WORK_SHORT_SIDE, open_video, read_masks
     config, seed = pipeline_config(inputs["config"])
     motion = inputs["motion"]
     camera = inputs.get("camera")
     if "video" in inputs:
         # without a plate, the clip's own background model leaves out where the
         # person probably is (core.clip), and the camera is fitted there too
-        frames = open_video(inputs["video"], fps=inputs.get("fps"))
+        # shrunk as the command line does by default; the camera object was read
+        # at the clip's own size
+        frames = open_video(inputs["video"], fps=inputs.get("fps"), short_side=WORK_SHORT_SIDE)
         fps = frames.fps
-        plate = _read_plate(inputs["background"]) if inputs.get("background") else None
+        if camera is not None and tuple(camera.size) == tuple(frames.source_size):
+            camera = camera.resized(frames.size)
+        plate = None
+        if inputs.get("background"):
+            plate = frames.shrink(_read_plate(inputs["background"]), inputs["background"])
         progress("segment", 0, max(len(frames), 1))
         found = segment_clip(frames, motion, fps=fps, plate=plate, camera=camera,
                              config=config, rng=seed, progress=progress)

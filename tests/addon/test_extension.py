@@ -939,6 +939,44 @@ def test_register_video_from_a_movie_clip_with_an_estimated_camera(golf, tmp_pat
     assert camera.data.background_images[0].clip == s.clip
 
 
+def test_a_large_movie_clip_is_registered_shrunk_as_the_command_line_does(golf, tmp_path,
+                                                                         monkeypatch):
+    """The clip at twice its size (each pixel doubled), with the camera object and the
+    plate at that size: shrunk to the working size, the same registration as the clip's."""
+    import cv2
+    from sportsreg.core import video as core_video
+    from sportsreg.sportsreg_addon import operators, props, results
+    arm, motion, s = golf
+    cam = silhouettes(motion, tmp_path / "truth", np.arange(0, 72, 12))
+    small = _swing_movie(tmp_path)
+    big = tmp_path / "big"
+    big.mkdir()
+    frames = [cv2.resize(f, (320, 240), interpolation=cv2.INTER_NEAREST)
+              for f in core_video.open_video(small)]
+    core_video.write_video(big / "swing.avi", frames, 10.0, fourcc="FFV1")
+    cv2.imwrite(str(big / "plate.png"), cv2.resize(cv2.imread(str(tmp_path / "plate.png")),
+                                                   (320, 240), interpolation=cv2.INTER_NEAREST))
+    monkeypatch.setattr(core_video, "WORK_SHORT_SIDE", 120)
+    s.source, s.preset, s.open_ends, s.camera_mode = "CLIP", "FAST", True, "OBJECT"
+    bpy.context.scene.render.fps = 10
+    regs = []
+    for video, plate, c in ((small, tmp_path / "plate.png", cam),
+                            (big / "swing.avi", big / "plate.png", cam.resized((320, 240)))):
+        s.clip = bpy.data.movieclips.load(str(video))
+        s.background = str(plate)
+        s.camera = results._camera_object(c.to_dict(), None, bpy.context.scene.collection,
+                                          "video camera")
+        inputs = operators.registration_inputs(bpy.context, s)
+        assert inputs["camera"].size == tuple(s.clip.size)
+        regs.append(operators.run_registration(inputs, lambda *a: None)["registration"])
+    a, b = regs
+    assert b.camera.size == (160, 120)
+    for key in ("azimuth", "elevation", "scale", "offset"):
+        np.testing.assert_allclose(getattr(b.camera, key), getattr(a.camera, key), atol=1e-4)
+    np.testing.assert_array_equal(b.C, a.C)
+    np.testing.assert_allclose(b.error_deg, a.error_deg, atol=1e-6)
+
+
 def test_register_video_without_a_plate_fits_the_camera_to_the_final_masks(golf, tmp_path,
                                                                           camera_spies):
     """No plate: the clip's own background, its prior drawn with the last camera fit, the

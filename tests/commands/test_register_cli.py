@@ -214,6 +214,52 @@ def test_a_video_cut_short_is_registered_up_to_the_cut_and_says_so(clip, video, 
     assert any(f"decoding stopped at frame {stopped}," in str(w.message) for w in said)
 
 
+@pytest.fixture(scope="module")
+def big_video(video, tmp_path_factory):
+    """The RGB clip and its plate at twice the size (320x240)."""
+    from sportsreg.core.video import open_video, write_video
+    out = tmp_path_factory.mktemp("big")
+    frames = [cv2.resize(f, (320, 240), interpolation=cv2.INTER_NEAREST)
+              for f in open_video(video / "clip.avi")]
+    write_video(out / "clip.avi", frames, 30.0, fourcc="FFV1")
+    plate = cv2.imread(str(video / "plate.png"))
+    cv2.imwrite(str(out / "plate.png"), cv2.resize(plate, (320, 240),
+                                                   interpolation=cv2.INTER_NEAREST))
+    return out
+
+
+@pytest.mark.parametrize("how", ["camera-json", "options"])
+def test_a_large_video_is_worked_on_shrunk_with_the_camera_given_at_its_own_size(
+        clip, video, big_video, tmp_path, capsys, how):
+    """Twice the clip's size (each pixel doubled), shrunk back to it: the same
+    registration as the clip's own, from a camera given in the large video's pixels."""
+    from sportsreg.commands.register import camera_from_json
+    folder, ref = clip
+    own = camera_from_json(folder / "camera.json").resized((320, 240))
+    args = _common(folder, ref)
+    i = args.index("--masks")
+    args[i:i + 2] = ["--video", video / "clip.avi", "--background", video / "plate.png"]
+    assert _run(args + ["--out", tmp_path / "small"]) == 0
+    args[i:i + 4] = ["--video", big_video / "clip.avi", "--background", big_video / "plate.png"]
+    i = args.index("--camera-json")
+    if how == "camera-json":
+        (tmp_path / "own.json").write_text(json.dumps({"camera": own.to_dict()}))
+        args[i + 1] = tmp_path / "own.json"
+    else:
+        args[i:i + 2] = ["--azimuth", own.azimuth, "--elevation", own.elevation,
+                         "--camera-scale", own.scale, "--offset", "%r,%r" % own.offset]
+    args.remove("--quiet")
+    capsys.readouterr()
+    assert _run(args + ["--work-size", 120, "--out", tmp_path / "big"]) == 0
+    assert "working at 160x120 (the video is 320x240" in capsys.readouterr().out
+    small, big = (json.loads((tmp_path / o / "result.json").read_text())
+                  for o in ("small", "big"))
+    assert big["video"]["size"] == [160, 120]
+    for key in ("azimuth_deg", "elevation_deg", "scale_px_per_m", "offset_px", "size"):
+        np.testing.assert_allclose(big["camera"][key], small["camera"][key], atol=1e-6)
+    assert big["frames"] == small["frames"]
+
+
 def test_reference_prior_covers_the_performer(clip):
     """The prior for plate-less segmentation contains the true silhouette (same take)."""
     from sportsreg.commands.register import camera_from_json
@@ -412,6 +458,7 @@ def test_a_plate_of_another_scene_is_named_as_such(clip, video):
     ("--seed", "-1", "--seed must be a whole number >= 0"),
     ("--workers", "-1", "--workers must be a whole number >= 0"),
     ("--workers", "100000", "--workers must be at most"),
+    ("--work-size", "10", "--work-size must be 0 (the video's own size) or at least 64"),
     ("--smoothness", "nan", "--smoothness must be a number >= 0"),
     ("--alpha", "180", "--alpha must be a number > 0 and < 180"),
     ("--camera-scale", "0", "--camera-scale must be a number > 0"),

@@ -2,6 +2,7 @@
 
 import json
 
+import cv2
 import numpy as np
 import pytest
 
@@ -62,6 +63,23 @@ def test_looking_at_centres_the_target():
     p = np.array([1.0, 2.0, 3.0])
     np.testing.assert_allclose(c.project(p) - cam.project(p), c.project(target)
                                - cam.project(target), atol=1e-9)
+
+
+def test_resized_camera_sees_what_opencv_resizing_shows():
+    """A spot drawn where the camera puts a point, shrunk as the video reader
+    shrinks frames (INTER_AREA), has its centroid where the resized camera puts it."""
+    cam = Camera(azimuth=30, elevation=8, scale=400.0, offset=(700.0, 500.0), size=(1440, 1080))
+    small = cam.resized((640, 480))
+    assert small.size == (640, 480) and small.scale == pytest.approx(400.0 * 4 / 9)
+    assert (small.azimuth, small.elevation) == (30, 8)
+    yy, xx = np.mgrid[0:1080, 0:1440]
+    for point in ([0.3, 0.1, 0.5], [-1.1, 0.4, -0.6]):
+        x, y = cam.project(point)
+        spot = (((xx - x) ** 2 + (yy - y) ** 2) < 20.0 ** 2).astype(np.float32)
+        shrunk = cv2.resize(spot, (640, 480), interpolation=cv2.INTER_AREA)
+        sy, sx = np.mgrid[0:480, 0:640]
+        centroid = [(shrunk * sx).sum() / shrunk.sum(), (shrunk * sy).sum() / shrunk.sum()]
+        np.testing.assert_allclose(small.project(point), centroid, atol=0.02)
 
 
 def test_dict_round_trip():

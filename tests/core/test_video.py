@@ -472,3 +472,24 @@ def test_write_video_is_atomic(tmp_path):
         write_video(tmp_path / "x.webm", [np.zeros((H, W, 3), np.uint8)], 25)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.avi"]
 
+
+
+def test_short_side_shrinks_the_frames_and_the_plate_alike(clip):
+    full = open_video(clip)
+    r = open_video(clip, short_side=H // 2)
+    assert r.size == (W // 2, H // 2) and r.scale == pytest.approx(0.5)
+    assert r.source_size == full.source_size
+    first = next(iter(r))
+    assert first.shape == (H // 2, W // 2, 3)
+    # a plate is shrunk as the frames are: the first frame, decoded whole, then shrunk
+    whole = next(iter(full))
+    np.testing.assert_array_equal(r.shrink(whole), first)
+    with pytest.raises(InputError, match=f"plate.png: the image is 10x10, the frames of "
+                                         f".*{W}x{H}"):
+        r.shrink(np.zeros((10, 10, 3), np.uint8), source="plate.png")
+    assert open_video(clip, short_side=10 * H).size == (W, H)       # never enlarged
+    both = open_video(clip, short_side=H // 2, max_size=(W // 4, H))
+    assert both.size == (W // 4, round(H / 4))                      # the smaller wins
+    for bad in (0, -5, 2.5, True):
+        with pytest.raises(InputError, match="short_side must be a whole number > 0"):
+            open_video(clip, short_side=bad)
