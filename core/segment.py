@@ -75,19 +75,19 @@ frame so that the same frame always gives the same mask.
 import collections
 import enum
 import os
+import warnings
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from .errors import InputError, SportsRegError, warn_no_workers
+from .errors import InputError, SportsRegError, SportsRegWarning, warn_no_workers
 from .video import read_masks
 
 __all__ = ["SegmentParams", "Segmentation", "FrameStatus", "segment", "segment_with_plate",
            "estimate_background", "difference", "clean_mask", "frame_status", "person_frames",
-           "border_frames",
-           "mask_iou"]
+           "border_frames", "mask_iou", "plate_offset", "align_plate"]
 
 
 class FrameStatus(enum.IntFlag):
@@ -593,6 +593,123 @@ def segment_with_plate(frames, plate, *, grabcut=True, estimated=False, params=S
     return masks
 
 
+# -- a plate from a camera that moved -------------------------------------------
+_SHIFT_PX = 1.0        # a plate offset by more than this is moved onto the frames
+_SHIFT_MATCH = 0.1     # phase-correlation peak below this: the frame does not match
+# the plate at the offset found differs from the frames by less than this fraction of
+# its difference 3 px away: it is of this scene (golf 64_02's plate moved by (3, -2)
+# px: 0.59, 0.79 with noise of 16 grey levels on the frames; mirrored, a scene much
+# like its own: 0.91-1.00)
+_MATCH_RATIO = 0.85
+_MATCH_PROBE = 3.0
+_MOVING_PX = 2.0       # frames apart by more than this from the median: the camera moves
+
+
+def _grey(rgb):
+    return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32)
+
+
+def plate_offset(frames, plate, *, samples=9):
+    """Where the clip's frames sit against a background plate -> (dx, dy, offsets, picked).
+
+    Phase correlation of the plate with up to `samples` frames spread over
+    the clip: the scene fills most of each frame, so its peak is the
+    camera's move between the plate and the frame (the person shifts it by
+    a fraction of a pixel: 0.1-0.2 on the bench's golf frames). dx, dy is
+    the median over the frames (pixels: the frame is the plate moved by
+    it), or (0, 0) when no frame matches the plate; offsets (K, 2) and
+    picked (K,) the frames' own, NaN where a frame does not match.
+    """
+    plate = _check_plate(plate)
+    looked, picked, _ = _sample_frames(frames, samples)
+    return _offsets(looked, plate) + (picked,)
+
+
+def _offsets(looked, plate):
+    window = cv2.createHanningWindow(plate.shape[1::-1], cv2.CV_32F)
+    p = _grey(plate)
+    offsets = np.full((len(looked), 2), np.nan)
+    for k, f in enumerate(looked):
+        if f.shape != plate.shape:
+            continue                # named by the segmentation that follows
+        # copies: OpenCV 4.11's phaseCorrelate windows its inputs in place
+        (dx, dy), peak = cv2.phaseCorrelate(p.copy(), _grey(f), window)
+        if peak >= _SHIFT_MATCH:
+            offsets[k] = dx, dy
+    found = ~np.isnan(offsets[:, 0])
+    dx, dy = np.median(offsets[found], axis=0) if found.any() else (0.0, 0.0)
+    return float(dx), float(dy), offsets
+
+
+def _moved(img, dx, dy):
+    move = np.float32([[1, 0, dx], [0, 1, dy]])
+    return cv2.warpAffine(img, move, img.shape[1::-1], flags=cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_REPLICATE)
+
+
+def _matches(frames, plate, dx, dy):
+    """Whether the plate moved by (dx, dy) is the frames' scene: its difference
+    from them (grey, each image standardised, so that a change of light does
+    not count) well below that of the plate moved ``_MATCH_PROBE`` px further."""
+    margin = int(np.ceil(max(abs(dx), abs(dy)) + _MATCH_PROBE)) + 2
+
+    def z(grey):
+        inner = grey[margin:-margin, margin:-margin]
+        return (inner - inner.mean()) / max(float(inner.std()), 1e-6)
+
+    looked = [z(_grey(f)) for f in frames]
+
+    def score(ddx, ddy):
+        p = z(_grey(_moved(plate, ddx, ddy)))
+        return np.median([np.abs(p - f).mean() for f in looked])
+
+    off = min(score(dx + _MATCH_PROBE, dy), score(dx, dy + _MATCH_PROBE))
+    return score(dx, dy) < _MATCH_RATIO * off
+
+
+def align_plate(frames, plate, *, source=None, samples=9):
+    """The plate moved onto the clip's frames when the camera moved between them.
+
+    frames : the clip (ndarray or a reader with a length: it is read once
+    more); plate : (H, W, 3) uint8 -> (H, W, 3) uint8, the plate itself when
+    it is within ``_SHIFT_PX`` of the frames, or when no more than half the
+    frames looked at (`samples`, see :func:`plate_offset`) match it at one
+    offset. The strip the move uncovers is the median of those frames. Warns
+    (naming `source`) when it moves the plate, and when frames stand apart
+    from the rest by more than ``_MOVING_PX`` (the camera moves during the
+    clip, which the segmentation does not follow).
+    """
+    plate = _check_plate(plate)
+    looked, picked, _ = _sample_frames(frames, samples)
+    dx, dy, offsets = _offsets(looked, plate)
+    name = f"{source}: " if source else ""
+    found = ~np.isnan(offsets[:, 0])
+    near = np.zeros(len(picked), bool)
+    near[found] = np.abs(offsets[found] - (dx, dy)).max(axis=1) <= _MOVING_PX
+    same = [f for f, ok in zip(looked, near) if ok]
+    if 2 * len(same) <= len(picked) or not _matches(same, plate, dx, dy):
+        return plate        # not this scene, or no still camera: the masks will say
+    apart = found & ~near
+    if apart.any():
+        warnings.warn(f"{name}the camera moves during the clip: frames "
+                      f"{', '.join(str(int(t)) for t in picked[apart])} are offset from the "
+                      f"others by more than {_MOVING_PX:g} px; the segmentation assumes a "
+                      "still camera", SportsRegWarning, stacklevel=3)
+    if max(abs(dx), abs(dy)) <= _SHIFT_PX:
+        return plate
+    warnings.warn(f"{name}the background plate is offset by ({dx:+.1f}, {dy:+.1f}) px from "
+                  "the clip's frames (the camera moved between them); it was moved to match, "
+                  "the strip it uncovers taken from the frames", SportsRegWarning,
+                  stacklevel=3)
+    h, w = plate.shape[:2]
+    moved = _moved(plate, dx, dy)
+    covered = cv2.warpAffine(np.ones((h, w), np.float32), np.float32([[1, 0, dx], [0, 1, dy]]),
+                             (w, h), flags=cv2.INTER_LINEAR, borderValue=0.0)
+    strip = covered < 1.0 - 1e-6
+    moved[strip] = np.median(np.stack(same)[:, strip], axis=0).round().astype(np.uint8)
+    return moved
+
+
 # -- background from the clip -------------------------------------------------
 def _spread(n, k):
     return np.unique(np.linspace(0, n - 1, min(n, k)).round().astype(int))
@@ -838,7 +955,9 @@ def segment(frames, *, masks=None, plate=None, prior=None, grabcut=True, method=
     Returns
     -------
     Segmentation
-        Masks, per-frame status and the plate used (None for given masks).
+        Masks, per-frame status and the plate used (None for given masks): a
+        given plate offset from the frames is moved onto them first, with a
+        warning (:func:`align_plate`).
 
     Raises
     ------
@@ -856,10 +975,12 @@ def segment(frames, *, masks=None, plate=None, prior=None, grabcut=True, method=
     if frames is None:
         raise ValueError("segment needs frames, or masks")
     estimated = plate is None
+    if not (isinstance(frames, np.ndarray) or hasattr(frames, "__len__")):
+        frames = list(frames)           # a one-shot iterator: two passes need it held
     if estimated:
-        if not (isinstance(frames, np.ndarray) or hasattr(frames, "__len__")):
-            frames = list(frames)       # a one-shot iterator: two passes need it held
         plate = estimate_background(frames, prior=prior, method=method)
+    else:                               # a camera bumped after the plate was shot
+        plate = align_plate(frames, plate, source=_source(frames))
     # a plate from the clip with the person's likely place left out holds no
     # remnants worth guarding against: the thin limbs keep their sure seeds
     # (`sportsreg bench segmentation` without a plate: mean IoU 0.946 -> 0.951,

@@ -7,15 +7,17 @@ flicker of ±10 % and sensor noise. It is drawn at twice the size and
 averaged down, so edges are mixed pixels; the true mask is coverage ≥ 0.5.
 """
 
+import warnings
+
 import cv2
 import numpy as np
 import pytest
 
 from sportsreg.core import segment as seg
-from sportsreg.core.errors import InputError, SportsRegError
-from sportsreg.core.segment import (FrameStatus, SegmentParams, clean_mask, difference,
-                                    estimate_background, frame_status, mask_iou,
-                                    person_frames, segment, segment_with_plate)
+from sportsreg.core.errors import InputError, SportsRegError, SportsRegWarning
+from sportsreg.core.segment import (FrameStatus, SegmentParams, align_plate, clean_mask,
+                                    difference, estimate_background, frame_status, mask_iou,
+                                    person_frames, plate_offset, segment, segment_with_plate)
 from sportsreg.core.video import open_video, write_video
 
 W, H, SS = 320, 240, 2
@@ -130,6 +132,61 @@ def test_with_plate_matches_truth_and_ignores_shadow(scene):
     assert iou.shape == (len(frames),)
     assert iou.mean() >= 0.95 and iou.min() >= 0.93
     assert _shadow_fraction(masks, shadows) < 0.01
+
+
+def _moved(img, dx, dy):
+    return cv2.warpAffine(img, np.float32([[1, 0, dx], [0, 1, dy]]), img.shape[1::-1],
+                          borderMode=cv2.BORDER_REFLECT)
+
+
+def _busy(scene):
+    """The scene's figure before a busy wall (its own is too smooth for a camera's
+    move to matter, or to be sure of) -> frames, plate, bodies."""
+    frames, _, bodies, _ = scene
+    rng = np.random.default_rng(2)
+    wall = cv2.GaussianBlur(rng.normal(0, 1, (H, W, 3)).astype(np.float32), (0, 0), 1.5)
+    plate = np.clip(128 + 300 * wall, 0, 255).astype(np.uint8)
+    return np.where(bodies[..., None], frames, plate), plate, bodies
+
+
+def test_a_plate_from_before_the_camera_was_bumped_is_moved_onto_the_frames(scene):
+    frames, plate, bodies = _busy(scene)
+    bumped = _moved(plate, -7, 4)          # the frames are this plate moved by (+7, -4)
+    assert mask_iou(segment_with_plate(frames, bumped), bodies).mean() < 0.6
+    dx, dy, offsets, picked = plate_offset(frames, bumped)
+    assert dx == pytest.approx(7, abs=0.3) and dy == pytest.approx(-4, abs=0.3)
+    assert offsets.shape == (len(picked), 2) and not np.isnan(offsets).any()
+    with pytest.warns(SportsRegWarning, match=r"the background plate is offset by "
+                                              r"\(\+7\.\d, -4\.\d\) px from the clip's frames"):
+        found = segment(frames, plate=bumped)
+    iou = mask_iou(found.masks, bodies)
+    assert iou.mean() >= 0.95 and iou.min() >= 0.93
+    np.testing.assert_allclose(found.background[10:-10, 10:-10].astype(float),
+                               plate[10:-10, 10:-10], atol=12)     # the plate, back in place
+
+
+def test_a_plate_in_place_or_of_another_scene_is_left_as_it_is(scene):
+    frames, plate, _ = _busy(scene)
+    noise = np.random.default_rng(1).integers(0, 256, plate.shape, dtype=np.uint8)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert align_plate(frames, plate) is plate
+        nearly = _moved(plate, 0.4, -0.3)          # within a pixel: left alone
+        assert align_plate(frames, nearly) is nearly
+        assert align_plate(frames, noise) is noise
+        mirrored = plate[:, ::-1].copy()            # a wall much like it, not it
+        assert align_plate(frames, mirrored) is mirrored
+    assert np.isnan(plate_offset(frames, noise)[2]).all()   # no frame matches it
+
+
+def test_a_camera_that_moves_during_the_clip_is_named_with_its_frames(scene):
+    frames, plate, _ = _busy(scene)
+    moving = frames.copy()
+    moving[8:] = [_moved(f, 5, 0) for f in frames[8:]]
+    # the frames looked at: 0 1 3 4 6 7 8 10 11; those from 8 on stand apart
+    with pytest.warns(SportsRegWarning, match=r"clip\.avi: the camera moves during the clip: "
+                                              r"frames 8, 10, 11 are offset"):
+        assert align_plate(moving, plate, source="clip.avi") is plate
 
 
 def test_with_plate_without_grabcut(scene):
