@@ -49,6 +49,10 @@ def add_arguments(p):
                     help="segment without the GrabCut refinement (faster)")
     io.add_argument("--fps", type=float, help="video frame rate (needed for image folders and masks)")
     io.add_argument("--frames", metavar="START:STOP", help="register only these video frames")
+    io.add_argument("--rotate", type=int, choices=[0, 90, 180, 270], default=0,
+                    metavar="DEG", help="turn the video's frames (and the plate) clockwise by "
+                                        "DEG (90, 180, 270) after the file's own rotation "
+                                        "metadata: for a clip shot turned that does not say so")
     io.add_argument("--work-size", type=int, default=WORK_SHORT_SIDE, metavar="PX",
                     help="work on video frames shrunk so that their shorter side is at most PX "
                          f"(default {WORK_SHORT_SIDE}, as the paper's 320x240; 0: the video's "
@@ -150,11 +154,11 @@ def camera_from_json(path):
         raise InputError(f"no camera in this file ({e})", source=path) from None
 
 
-def _given_camera(args, size, source_size=None):
+def _given_camera(args, size, clip=None):
     """The user's whole camera (--camera-json, or all four camera options), else None.
 
-    size : the working image (w, h); source_size : the video's own, when its
-    frames are shrunk to `size`: a camera of that size is resized to `size`.
+    size : the working image (w, h); clip : the VideoReader whose frames are
+    shrunk to it from its ``source_size``: a camera of that size is shrunk too.
     """
     from ..core.camera import Camera
     camera = None
@@ -162,20 +166,22 @@ def _given_camera(args, size, source_size=None):
         camera = camera_from_json(args.camera_json)
     elif None not in (args.azimuth, args.elevation, args.camera_scale, args.offset):
         camera = Camera(args.azimuth, args.elevation, args.camera_scale,
-                        tuple(_floats(args.offset, 2, "offset")), source_size or size)
-    if camera is not None and source_size and tuple(camera.size) == tuple(source_size):
-        camera = camera.resized(size)
+                        tuple(_floats(args.offset, 2, "offset")),
+                        size if clip is None else clip.source_size)
+    if camera is not None and clip is not None and tuple(camera.size) == tuple(clip.source_size):
+        camera = camera.scaled(clip.scale)
     return camera
 
 
-def _fixed(args, size=None, source_size=None):
+def _fixed(args, clip=None):
     """The camera values the user fixed, for stage 1 -> dict; given in the video's
-    own pixels (`source_size`), returned in the working image's (`size`)."""
+    own pixels, returned in those of `clip`'s frames (VideoReader, shrunk)."""
     from ..core.camera import Camera
     offset = tuple(_floats(args.offset, 2, "offset")) if args.offset else None
     scale = args.camera_scale
-    if source_size and tuple(size) != tuple(source_size):
-        shrunk = Camera(0.0, 0.0, scale or 1.0, offset or (0.0, 0.0), source_size).resized(size)
+    if clip is not None and clip.scale != 1.0:
+        shrunk = Camera(0.0, 0.0, scale or 1.0, offset or (0.0, 0.0),
+                        clip.source_size).scaled(clip.scale)
         scale = None if scale is None else shrunk.scale
         offset = None if offset is None else shrunk.offset
     return dict(azimuth=args.azimuth, elevation=args.elevation, scale=scale, offset=offset)
@@ -342,7 +348,7 @@ def _inputs(args, config):
         from ..core.video import open_video, read_masks
         count = size = None
         if args.video:    # the masks are the video's: one per frame, of its size
-            clip = open_video(args.video, fps=args.fps)
+            clip = open_video(args.video, fps=args.fps, rotate=args.rotate)
             fps, count, size = clip.fps, len(clip), clip.size
         masks = read_masks(args.masks, count=count, size=size)
         if start >= len(masks):
@@ -368,7 +374,7 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
         from ..core.video import open_video
         import cv2
         clip = open_video(args.video, fps=args.fps, start=start, stop=stop,
-                          short_side=args.work_size or None)
+                          short_side=args.work_size or None, rotate=args.rotate)
         fps = clip.fps
         if clip.size != clip.source_size and not args.quiet:
             print(f"working at {clip.size[0]}x{clip.size[1]} (the video is "
@@ -385,12 +391,17 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
             if plate is None:
                 raise InputError("cannot read the background plate", source=args.background)
             plate = cv2.cvtColor(plate, cv2.COLOR_BGR2RGB)
+            if args.rotate:            # the plate is of the same camera, turned alike
+                from ..core.video import turn
+                plate = turn(plate, args.rotate)
             if plate.shape[1::-1] != tuple(clip.source_size):
                 turned = getattr(clip, "rotation", 0)
                 raise InputError(
-                    f"the background plate is {plate.shape[1]}x{plate.shape[0]}, the video's "
-                    f"frames {clip.source_size[0]}x{clip.source_size[1]}"
-                    + (f" (turned {turned}° by the file's rotation metadata)" if turned else "")
+                    f"the background plate is {plate.shape[1]}x{plate.shape[0]}"
+                    + (f" (turned {args.rotate}° by --rotate)" if args.rotate else "")
+                    + f", the video's frames {clip.source_size[0]}x{clip.source_size[1]}"
+                    + (f" (turned {turned}° in all by the file's rotation metadata and "
+                       "--rotate)" if turned else "")
                     + ": the plate must be a frame of the same camera, at the video's size",
                     source=args.background)
             plate = clip.shrink(plate)
@@ -399,8 +410,8 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
         # (core.clip)
         size = tuple(clip.size)
         found = segment_clip(clip, reference, fps=fps, plate=plate,
-                             camera=_given_camera(args, size, clip.source_size),
-                             fixed=_fixed(args, size, clip.source_size),
+                             camera=_given_camera(args, size, clip),
+                             fixed=_fixed(args, clip),
                              config=config, rng=args.seed, grabcut=not args.no_grabcut,
                              progress=_Stages(args.quiet), pool=pool)
         masks, status, camera = found.masks, found.segmentation.status, found.camera

@@ -97,19 +97,19 @@ class Camera:
         shift = centre - (self.matrix @ np.asarray(target, dtype=float))
         return Camera(self.azimuth, self.elevation, self.scale, tuple(shift), self.size)
 
-    def resized(self, size):
-        """This camera for the same picture resampled to (2,) `size` (w, h) pixels.
+    def scaled(self, factor):
+        """This camera for its picture resampled by `factor` -> Camera.
 
-        Pixel centres map as ``(x + 0.5) * w' / w - 0.5``; the one scale takes
-        the geometric mean of the two factors (equal but for the rounding of
-        the new size).
+        The size is rounded (at least 1 pixel); pixel centres map as
+        ``x' + 0.5 = (x + 0.5) * factor`` (as cv2.resize's INTER_AREA does
+        where the rounded size is exact).
         """
+        if not (np.isfinite(factor) and factor > 0):
+            raise ValueError(f"factor must be a positive number, got {factor!r}")
         w, h = self.size
-        nw, nh = (int(v) for v in size)
-        sx, sy = nw / w, nh / h
-        return Camera(self.azimuth, self.elevation, self.scale * float(np.sqrt(sx * sy)),
-                      ((self.offset[0] + 0.5) * sx - 0.5, (self.offset[1] + 0.5) * sy - 0.5),
-                      (nw, nh))
+        size = (max(1, int(round(w * factor))), max(1, int(round(h * factor))))
+        offset = tuple((np.asarray(self.offset) + 0.5) * factor - 0.5)
+        return Camera(self.azimuth, self.elevation, self.scale * factor, offset, size)
 
     def to_dict(self):
         return {"model": "scaled_orthographic", "azimuth_deg": self.azimuth,

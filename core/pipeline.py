@@ -49,8 +49,8 @@ from .motion import Motion
 from .refine import RefineParams, Refinement, refine, smooth_deviations
 
 __all__ = ["Config", "Registration", "register", "fit_camera", "stage3", "stage4",
-           "research_lost", "chain_outside", "check_masks", "transform_reference",
-           "max_workers"]
+           "research_lost", "chain_outside", "check_masks", "check_upright",
+           "sideways_frames", "transform_reference", "max_workers"]
 
 _WORKERS_PER_CORE = 4  # processes; inside Blender `workers` counts stage 2's threads
 
@@ -254,6 +254,54 @@ def check_masks(masks, *, size=None, frames=None, source=None):
     return masks
 
 
+_LYING_DEG = 45.0    # a silhouette whose long axis is nearer the horizontal than this...
+_LYING_ELONGATION = 1.5  # ...and that is this much longer than wide lies on its side
+_STEEP_DEG = 45.0    # a camera looking down more steeply than this sees no one upright
+
+
+def sideways_frames(masks):
+    """(T', H, W) bool -> (T',) bool: the silhouettes that lie on their side.
+
+    From each mask's second moments: its long axis within ``_LYING_DEG`` of the
+    image's horizontal, and ``_LYING_ELONGATION`` times its short one. On the
+    bench's true masks (golf, kicks, pitch, Taichi) no frame does: the long
+    axis stays within 29° of the vertical; turned 90°, every frame does.
+    """
+    out = np.zeros(len(masks), bool)
+    for t, m in enumerate(masks):
+        mo = cv2.moments(np.asarray(m, np.uint8), binaryImage=True)
+        if mo["m00"] < 10:
+            continue
+        a, b, c = mo["mu20"] / mo["m00"], mo["mu11"] / mo["m00"], mo["mu02"] / mo["m00"]
+        half = np.hypot((a - c) / 2.0, b)
+        big, small = (a + c) / 2.0 + half, (a + c) / 2.0 - half
+        # the long axis's angle from the image's horizontal
+        angle = 0.5 * np.degrees(np.arctan2(2.0 * b, a - c))
+        out[t] = (abs(angle) < _LYING_DEG
+                  and big > _LYING_ELONGATION ** 2 * max(small, 1e-9))
+    return out
+
+
+def check_upright(masks, reference, *, elevation=0.0, source=None):
+    """InputError when most silhouettes lie on their side while the reference
+    stands (a clip turned 90° without rotation metadata: the camera model keeps
+    the world's up the image's up). Skipped for a camera looking down steeply
+    (``elevation`` degrees) or a reference that does not stand."""
+    if abs(elevation) > _STEEP_DEG:
+        return
+    x = reference.forward_kinematics()[1]
+    height = np.ptp(x[..., 2], axis=1)
+    width = np.maximum(np.ptp(x[..., 0], axis=1), np.ptp(x[..., 1], axis=1))
+    if np.median(height) <= np.median(width):
+        return
+    lying = sideways_frames(masks)
+    if 2 * lying.sum() > len(masks):
+        raise InputError(f"the person lies on their side in {lying.sum()} of the {len(masks)} "
+                         "frames while the reference stands: the video is probably turned "
+                         "90° without rotation metadata; turn it upright (--rotate 90 or 270 "
+                         "on the command line)", source=source)
+
+
 def check_clip_length(n_video, reference, fps, overhang=0.0):
     """InputError when a clip of `n_video` frames at `fps` has more frames to match
     than the reference has: stage 2's C is one-to-one (eq. 6), and stage 4 needs it so.
@@ -288,14 +336,6 @@ def transform_reference(motion, yaw_deg, pivot):
     return Motion(motion.skeleton, rotations, root, motion.fps, motion.source)
 
 
-def _work_camera(camera, factor):
-    w, h = camera.size
-    size = (max(1, int(round(w * factor))), max(1, int(round(h * factor))))
-    # pixel centres at whole numbers: x' + 0.5 = (x + 0.5) * factor
-    off = tuple((np.asarray(camera.offset) + 0.5) * factor - 0.5)
-    return Camera(camera.azimuth, camera.elevation, camera.scale * factor, off, size)
-
-
 def _downsample(masks, size):
     return np.stack([cv2.resize(m.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.5
                      for m in masks])
@@ -311,7 +351,7 @@ def _stage2(reference, body, masks, camera, config, rng, progress):
     """-> (C, inside (T',), yaw, shift (T', 2), scale (T',), frame costs, reference under T)."""
     n_video, n_ref = len(masks), reference.n_frames
     factor = min(1.0, config.work_height / camera.size[1])
-    wcam = _work_camera(camera, factor)
+    wcam = camera.scaled(factor)
     video_small = _downsample(masks, wcam.size)
     pivot = reference.root[0].copy()
     # threads, not processes: the cost's tables are large and shared, and a
@@ -737,7 +777,7 @@ def _retrieved_starts(rotations, body, camera, posture, mask, *, anchor,
     postures [(local, root)], at least 2 `stride` reference frames apart.
     """
     factor = min(1.0, work_height / camera.size[1])
-    wcam = _work_camera(camera, factor)
+    wcam = camera.scaled(factor)
     obs = _downsample(mask[None], wcam.size)[0]
     ys, xs = np.nonzero(obs)
     if len(xs) == 0:
@@ -925,6 +965,7 @@ def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, eleva
     _check_seed(rng)
     masks = check_masks(masks)
     check_clip_length(len(masks), reference, fps, config.overhang)
+    check_upright(masks, reference, elevation=elevation or 0.0)
     if not isinstance(refits, (int, np.integer)) or isinstance(refits, bool) or refits < 1:
         raise InputError(f"refits must be a whole number >= 1, got {refits!r}")
     fixed = dict(azimuth=azimuth, elevation=elevation, scale=scale, offset=offset)
@@ -1019,6 +1060,7 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     _check_seed(rng)
     masks = check_masks(masks, size=camera.size, frames=frames)
     check_clip_length(len(masks), reference, fps, config.overhang)
+    check_upright(masks, reference, elevation=camera.elevation)
     body = Body.from_skeleton(reference.skeleton)
     seconds = {}
     # started now (unless given): their imports overlap stage 2

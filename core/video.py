@@ -19,7 +19,9 @@ Decisions worth knowing
   rotates the frames itself (90 → clockwise) and swaps ``FRAME_WIDTH`` /
   ``FRAME_HEIGHT``; if a backend refuses the property, the reader rotates
   with ``cv2.rotate`` by the metadata angle instead. ``auto_rotate=False``
-  gives the frames as stored. ``VideoReader.rotation`` says what was applied.
+  gives the frames as stored. ``rotate`` (90, 180, 270: degrees clockwise)
+  turns the frames further, for a clip whose file does not say it was shot
+  turned. ``VideoReader.rotation`` says what was applied in all.
   Images of a folder are read with ``cv2.imread``, which applies a JPEG's EXIF
   orientation itself.
 * **Variable frame rate.** The registration treats video frames as evenly
@@ -55,8 +57,8 @@ import numpy as np
 
 from .errors import InputError, SportsRegWarning
 
-__all__ = ["VideoReader", "open_video", "read_masks", "write_video", "list_images",
-           "IMAGE_SUFFIXES", "MASK_SUFFIXES"]
+__all__ = ["VideoReader", "open_video", "read_masks", "write_video", "list_images", "turn",
+           "IMAGE_SUFFIXES", "MASK_SUFFIXES", "WORK_SHORT_SIDE"]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 MASK_SUFFIXES = (".png",)  # lossless only: a mask is read by its pixel values
@@ -99,6 +101,11 @@ WORK_SHORT_SIDE = 240
 a golf take at 1280x960 registers far worse than shrunk)."""
 
 
+def turn(image, degrees):
+    """(H, W, ...) image turned clockwise by `degrees` (0, 90, 180, 270)."""
+    return cv2.rotate(image, _ROTATE_CODES[degrees]) if degrees else image
+
+
 def _fit_size(size, max_size, short_side=None):
     """Output (w, h) for a source (w, h) shrunk to fit inside max_size (w, h) and
     to a shorter side of at most short_side -> ((w, h), scale)."""
@@ -133,6 +140,8 @@ class VideoReader:
         Shrink frames so that their shorter side is at most this.
     auto_rotate : bool
         Apply the file's rotation metadata (see the module notes).
+    rotate : {0, 90, 180, 270}
+        Degrees clockwise to turn the frames by, after the metadata's turn.
     on_vfr : {"warn", "raise"}
         What an unevenly spaced timestamp does.
     vfr_tolerance : float
@@ -155,7 +164,8 @@ class VideoReader:
     scale : float
         ``size / source_size``.
     rotation : int
-        Degrees clockwise applied to the stored frames (0, 90, 180, 270).
+        Degrees clockwise applied to the stored frames (0, 90, 180, 270): the
+        metadata's and ``rotate``.
     frame_indices : range
         Source frame numbers that iteration yields.
     timestamps_ms : list of float
@@ -173,7 +183,8 @@ class VideoReader:
     """
 
     def __init__(self, path, *, fps=None, start=0, stop=None, step=1, max_size=None,
-                 short_side=None, auto_rotate=True, on_vfr="warn", vfr_tolerance=0.25):
+                 short_side=None, auto_rotate=True, rotate=0, on_vfr="warn",
+                 vfr_tolerance=0.25):
         self.source = str(path)
         self._path = Path(path)
         if on_vfr not in ("warn", "raise"):
@@ -195,6 +206,10 @@ class VideoReader:
             raise InputError(f"short_side must be a whole number > 0, got {short_side!r}")
         if fps is not None and not (np.isfinite(fps) and fps > 0):
             raise InputError(f"fps must be a positive number, got {fps!r}")
+        if rotate not in (0, 90, 180, 270) or isinstance(rotate, bool):
+            raise InputError(f"rotate must be 0, 90, 180 or 270 (degrees clockwise), got "
+                             f"{rotate!r}")
+        self._turn = int(rotate)
         self._auto_rotate = bool(auto_rotate)
         self._on_vfr = on_vfr
         self._vfr_tolerance = float(vfr_tolerance)
@@ -211,10 +226,10 @@ class VideoReader:
             if fps is None:
                 raise InputError("an image folder has no frame rate: pass fps (--fps on the "
                                  "command line)", source=self.source)
-            first = self._read_image(self._files[0], 0)
+            first = self._turned(self._read_image(self._files[0], 0))
             count = len(self._files)
             self.source_fps = float(fps)
-            self.rotation = 0
+            self.rotation = self._turn
             self.source_size = (first.shape[1], first.shape[0])
         else:
             self._files = None
@@ -227,7 +242,7 @@ class VideoReader:
                 ok, first = cap.read()
                 if not ok or first is None:
                     raise InputError("no frame could be decoded (frame 0)", source=self.source)
-                first = self._rotate(first)
+                first = self._turned(self._rotate(first))
                 if count <= 0:
                     count = 1
                     while cap.grab():
@@ -256,9 +271,9 @@ class VideoReader:
                              source=self.source)
         meta = int(round(cap.get(cv2.CAP_PROP_ORIENTATION_META) or 0)) % 360
         self._manual_rotation = 0
-        self.rotation = 0
+        self.rotation = self._turn
         if self._auto_rotate and meta in _ROTATE_CODES:
-            self.rotation = meta
+            self.rotation = (meta + self._turn) % 360
             cap.set(cv2.CAP_PROP_ORIENTATION_AUTO, 1)
             if cap.get(cv2.CAP_PROP_ORIENTATION_AUTO) != 1:
                 self._manual_rotation = meta
@@ -268,8 +283,11 @@ class VideoReader:
 
     def _rotate(self, bgr):
         if self._manual_rotation:
-            return cv2.rotate(bgr, _ROTATE_CODES[self._manual_rotation])
+            return turn(bgr, self._manual_rotation)
         return bgr
+
+    def _turned(self, bgr):
+        return turn(bgr, self._turn)
 
     def _read_image(self, file, index):
         bgr = cv2.imread(str(file), cv2.IMREAD_COLOR)
@@ -298,6 +316,7 @@ class VideoReader:
                 f"size={self.size})")
 
     def _finish(self, bgr, index):
+        bgr = self._turned(bgr)
         h, w = bgr.shape[:2]
         if (w, h) != self.source_size:
             raise InputError(
@@ -368,11 +387,11 @@ class VideoReader:
 
 
 def open_video(path, *, fps=None, start=0, stop=None, step=1, max_size=None, short_side=None,
-               auto_rotate=True, on_vfr="warn", vfr_tolerance=0.25):
+               auto_rotate=True, rotate=0, on_vfr="warn", vfr_tolerance=0.25):
     """Open a video file or image folder for streaming; see :class:`VideoReader`."""
     return VideoReader(path, fps=fps, start=start, stop=stop, step=step, max_size=max_size,
-                       short_side=short_side, auto_rotate=auto_rotate, on_vfr=on_vfr,
-                       vfr_tolerance=vfr_tolerance)
+                       short_side=short_side, auto_rotate=auto_rotate, rotate=rotate,
+                       on_vfr=on_vfr, vfr_tolerance=vfr_tolerance)
 
 
 def _mask_plane(img, file):

@@ -357,7 +357,7 @@ def run_registration(inputs, progress):
         frames = open_video(inputs["video"], fps=inputs.get("fps"), short_side=WORK_SHORT_SIDE)
         fps = frames.fps
         if camera is not None and tuple(camera.size) == tuple(frames.source_size):
-            camera = camera.resized(frames.size)
+            camera = camera.scaled(frames.scale)
         plate = None
         if inputs.get("background"):
             plate = frames.shrink(_read_plate(inputs["background"]), inputs["background"])

@@ -961,7 +961,7 @@ def test_a_large_movie_clip_is_registered_shrunk_as_the_command_line_does(golf, 
     bpy.context.scene.render.fps = 10
     regs = []
     for video, plate, c in ((small, tmp_path / "plate.png", cam),
-                            (big / "swing.avi", big / "plate.png", cam.resized((320, 240)))):
+                            (big / "swing.avi", big / "plate.png", cam.scaled(2.0))):
         s.clip = bpy.data.movieclips.load(str(video))
         s.background = str(plate)
         s.camera = results._camera_object(c.to_dict(), None, bpy.context.scene.collection,

@@ -235,7 +235,7 @@ def test_a_large_video_is_worked_on_shrunk_with_the_camera_given_at_its_own_size
     registration as the clip's own, from a camera given in the large video's pixels."""
     from sportsreg.commands.register import camera_from_json
     folder, ref = clip
-    own = camera_from_json(folder / "camera.json").resized((320, 240))
+    own = camera_from_json(folder / "camera.json").scaled(2.0)
     args = _common(folder, ref)
     i = args.index("--masks")
     args[i:i + 2] = ["--video", video / "clip.avi", "--background", video / "plate.png"]
@@ -258,6 +258,34 @@ def test_a_large_video_is_worked_on_shrunk_with_the_camera_given_at_its_own_size
     for key in ("azimuth_deg", "elevation_deg", "scale_px_per_m", "offset_px", "size"):
         np.testing.assert_allclose(big["camera"][key], small["camera"][key], atol=1e-6)
     assert big["frames"] == small["frames"]
+
+
+def test_a_clip_shot_turned_is_named_and_rotate_turns_it_back(clip, video, tmp_path,
+                                                              capsys):
+    from sportsreg.core.video import open_video, write_video
+    folder, ref = clip
+    sideways = tmp_path / "sideways"
+    sideways.mkdir()
+    write_video(sideways / "clip.avi", [np.rot90(f) for f in open_video(video / "clip.avi")],
+                30.0, fourcc="FFV1")                  # turned a quarter anticlockwise
+    plate = cv2.imread(str(video / "plate.png"))
+    cv2.imwrite(str(sideways / "plate.png"), np.ascontiguousarray(np.rot90(plate)))
+    args = _common(folder, ref)
+    i = args.index("--masks")
+    args[i:i + 2] = ["--background", video / "plate.png", "--video", video / "clip.avi"]
+    i = args.index("--camera-json")
+    del args[i:i + 2]                                 # the camera is estimated
+    assert _run(args + ["--out", tmp_path / "upright"]) == 0
+    args[args.index("--video") + 1] = sideways / "clip.avi"
+    args[args.index("--background") + 1] = sideways / "plate.png"
+    assert _run(args + ["--out", tmp_path / "o"]) == 1
+    err = capsys.readouterr().err
+    assert "the person lies on their side in 12 of the 12 frames" in err
+    assert "--rotate 90 or 270" in err and not (tmp_path / "o" / "result.json").exists()
+    assert _run(args + ["--rotate", 90, "--out", tmp_path / "turned"]) == 0
+    upright, turned = (json.loads((tmp_path / o / "result.json").read_text())
+                       for o in ("upright", "turned"))
+    assert turned["camera"] == upright["camera"] and turned["frames"] == upright["frames"]
 
 
 def test_reference_prior_covers_the_performer(clip):

@@ -65,11 +65,11 @@ def test_looking_at_centres_the_target():
                                - cam.project(target), atol=1e-9)
 
 
-def test_resized_camera_sees_what_opencv_resizing_shows():
+def test_scaled_camera_sees_what_opencv_resizing_shows():
     """A spot drawn where the camera puts a point, shrunk as the video reader
-    shrinks frames (INTER_AREA), has its centroid where the resized camera puts it."""
+    shrinks frames (INTER_AREA), has its centroid where the scaled camera puts it."""
     cam = Camera(azimuth=30, elevation=8, scale=400.0, offset=(700.0, 500.0), size=(1440, 1080))
-    small = cam.resized((640, 480))
+    small = cam.scaled(4 / 9)
     assert small.size == (640, 480) and small.scale == pytest.approx(400.0 * 4 / 9)
     assert (small.azimuth, small.elevation) == (30, 8)
     yy, xx = np.mgrid[0:1080, 0:1440]
@@ -80,6 +80,9 @@ def test_resized_camera_sees_what_opencv_resizing_shows():
         sy, sx = np.mgrid[0:480, 0:640]
         centroid = [(shrunk * sx).sum() / shrunk.sum(), (shrunk * sy).sum() / shrunk.sum()]
         np.testing.assert_allclose(small.project(point), centroid, atol=0.02)
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="factor must be a positive number"):
+            cam.scaled(bad)
 
 
 def test_dict_round_trip():

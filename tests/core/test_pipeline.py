@@ -14,7 +14,9 @@ from sportsreg.core.body import Body
 from sportsreg.core.candidates import BPParams
 from sportsreg.core.errors import InputError
 from sportsreg.core.motion import resample
-from sportsreg.core.pipeline import Config, Registration, _run_stage3, check_masks, register
+from sportsreg.core.pipeline import (Config, Registration, _run_stage3, check_masks,
+                                     check_upright, fit_camera, register, sideways_frames,
+                                     transform_reference)
 from sportsreg.core.refine import RefineParams
 
 from mocap import sample_clip  # tests/core/mocap.py
@@ -68,6 +70,23 @@ def test_check_masks_wrong_size_and_shape():
         check_masks(_masks(), size=(32, 16))
     with pytest.raises(InputError, match="frames, height, width"):
         check_masks(np.ones((16, 20), bool))
+
+
+def test_a_clip_turned_on_its_side_is_named_before_any_work():
+    ref, masks, cam = sample_clip(slice(200, 248), scale=60.0, size=(100, 130))
+    assert not sideways_frames(masks).any()
+    check_upright(masks, ref)                                   # upright: nothing said
+    turned = np.stack([np.rot90(m) for m in masks])
+    assert sideways_frames(turned).all()
+    with pytest.raises(InputError, match=r"clip\.mp4: the person lies on their side in "
+                                         r"12 of the 12 frames while the reference stands"):
+        check_upright(turned, ref, source="clip.mp4")
+    with pytest.raises(InputError, match="lies on their side"):
+        fit_camera(ref, turned, fps=30.0, config=Config(workers=1))
+    check_upright(turned, ref, elevation=80.0)                  # seen from above: no test
+    lying = transform_reference(ref, 0.0, ref.root[0])          # the reference lying down
+    lying.rotations[:, 0] = rot.axis_rotation("X", np.pi / 2) @ lying.rotations[:, 0]
+    check_upright(turned, lying)
 
 
 # ------------------------------------------------------------------ register

@@ -493,3 +493,16 @@ def test_short_side_shrinks_the_frames_and_the_plate_alike(clip):
     for bad in (0, -5, 2.5, True):
         with pytest.raises(InputError, match="short_side must be a whole number > 0"):
             open_video(clip, short_side=bad)
+
+
+def test_rotate_turns_the_frames_after_the_metadata(clip):
+    upright = next(iter(open_video(clip)))
+    r = open_video(clip, rotate=90)
+    assert r.size == (H, W) and r.source_size == (H, W) and r.rotation == 90
+    np.testing.assert_array_equal(next(iter(r)), np.rot90(upright, k=-1))   # clockwise
+    assert r.rotation == 90                                   # still, after reading
+    half = open_video(clip, rotate=270, short_side=H // 2)
+    assert half.size == (H // 2, W // 2)                      # turned, then shrunk
+    for bad in (45, -90, 360, True):
+        with pytest.raises(InputError, match="rotate must be 0, 90, 180 or 270"):
+            open_video(clip, rotate=bad)
