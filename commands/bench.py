@@ -1158,26 +1158,33 @@ def run_segmentation(args):
     check_case_names(names)
     out = {"schema": BENCH_SCHEMA, "suite": "segmentation", "git_commit": _git_commit(),
            "cases": {}}
-    print("segmentation from the RGB video vs the true masks (IoU per frame)")
+    print("segmentation from the RGB video vs the true masks (IoU per frame); bumped: the "
+          f"plate moved by {_BUMP[0]:g}, {_BUMP[1]:g} px (a camera bumped after it was shot)")
     print(f"  {'case':<16} {'plate mean':>10} {'min':>6} {'fps':>6}   "
-          f"{'no plate mean':>13} {'min':>6} {'fps':>6}")
+          f"{'no plate mean':>13} {'min':>6} {'fps':>6}   {'bumped mean':>11} {'found':>11}")
     # the worker processes that `sportsreg register` segments in
     with worker_pool() as pool:
         for name in names:
             out["cases"][name] = _segmentation_case(CASES[name], args.cache, pool)
     allp = [c["plate"]["iou_mean"] for c in out["cases"].values()]
     alln = [c["no_plate"]["iou_mean"] for c in out["cases"].values()]
-    print(f"  {'mean':<16} {np.mean(allp):>10.3f} {'':>6} {'':>6}   {np.mean(alln):>13.3f}")
+    allb = [c["bumped"]["iou_mean"] for c in out["cases"].values()]
+    print(f"  {'mean':<16} {np.mean(allp):>10.3f} {'':>6} {'':>6}   {np.mean(alln):>13.3f} "
+          f"{'':>6} {'':>6}   {np.mean(allb):>11.3f}")
     if args.json:
         write_json(args.json, out)
     return 0
 
 
+_BUMP = (25.0, -3.0)   # px: where the bench moves the plate for its "bumped" column
+
+
 def _segmentation_case(case, cache, pool):
     """One case of :func:`run_segmentation`: print its row -> its figures."""
+    import warnings
     import cv2
     from ..core.clip import segment_clip
-    from ..core.segment import mask_iou, segment
+    from ..core.segment import mask_iou, plate_offset, segment
     from ..core.video import open_video
     folder = prepare_case(case, cache, log=lambda *a: None)
     data = load_case(case, folder)
@@ -1194,11 +1201,23 @@ def _segmentation_case(case, cache, pool):
     no_plate = segment_clip(frames, data["reference"], fps=data["fps"],
                             camera=data["camera"], pool=pool).masks
     row["no_plate"] = (mask_iou(no_plate, truth), len(truth) / (time.perf_counter() - t))
-    p, q = row["plate"], row["no_plate"]
+    # the plate from before a bump: the frames are it moved back by _BUMP
+    bumped = cv2.warpAffine(plate, np.float32([[1, 0, _BUMP[0]], [0, 1, _BUMP[1]]]),
+                            plate.shape[1::-1], borderMode=cv2.BORDER_REFLECT)
+    dx, dy, *_ = plate_offset(frames, bumped)
+    t = time.perf_counter()
+    with warnings.catch_warnings():      # the move is said; here it is measured
+        warnings.simplefilter("ignore")
+        row["bumped"] = (mask_iou(segment(frames, plate=bumped, pool=pool).masks, truth),
+                         len(truth) / (time.perf_counter() - t))
+    p, q, b = row["plate"], row["no_plate"], row["bumped"]
     print(f"  {case.name:<16} {p[0].mean():>10.3f} {p[0].min():>6.3f} {p[1]:>6.1f}   "
-          f"{q[0].mean():>13.3f} {q[0].min():>6.3f} {q[1]:>6.1f}")
-    return {k: {"iou_mean": float(v[0].mean()), "iou_min": float(v[0].min()),
-                "frames_per_s": float(v[1])} for k, v in row.items()}
+          f"{q[0].mean():>13.3f} {q[0].min():>6.3f} {q[1]:>6.1f}   {b[0].mean():>11.3f} "
+          f"{dx:>+5.1f},{dy:>+5.1f}")
+    out = {k: {"iou_mean": float(v[0].mean()), "iou_min": float(v[0].min()),
+               "frames_per_s": float(v[1])} for k, v in row.items()}
+    out["bumped"]["offset_found_px"] = [dx, dy]
+    return out
 
 
 def _check_synthetic(case):

@@ -50,14 +50,16 @@ def add_arguments(p):
     io.add_argument("--fps", type=float, help="video frame rate (needed for image folders and masks)")
     io.add_argument("--frames", metavar="START:STOP", help="register only these video frames")
     io.add_argument("--rotate", type=int, choices=[0, 90, 180, 270], default=0,
-                    metavar="DEG", help="turn the video's frames (and the plate) clockwise by "
-                                        "DEG (90, 180, 270) after the file's own rotation "
-                                        "metadata: for a clip shot turned that does not say so")
+                    metavar="DEG", help="turn the video's frames (the plate, the masks) "
+                                        "clockwise by DEG (90, 180, 270) after the file's own "
+                                        "rotation metadata: for a clip shot turned that does "
+                                        "not say so")
     io.add_argument("--work-size", type=int, default=WORK_SHORT_SIDE, metavar="PX",
                     help="work on video frames shrunk so that their shorter side is at most PX "
                          f"(default {WORK_SHORT_SIDE}, as the paper's 320x240; 0: the video's "
-                         "own size). Camera options are in the video's own pixels; "
-                         "result.json's camera is at the working size")
+                         "own size). Camera options are in the pixels of the video's own "
+                         "frames (as --rotate turns them); result.json's camera is at the "
+                         "working size")
     io.add_argument("--out", required=True, metavar="DIR", help="output folder")
     io.add_argument("--blend", metavar="OUT.blend",
                     help="also write a new .blend with the results (needs bpy; an existing "
@@ -272,6 +274,10 @@ def _check_options(args):
         raise InputError(f"--out: cannot make the folder: {e.strerror}", source=out) from None
     if not os.access(out, os.W_OK | os.X_OK):
         raise InputError("--out: the folder cannot be written to", source=out)
+    if args.blend and args.rotate:
+        raise InputError("--blend with --rotate: the .blend's camera would show the clip "
+                         "unturned behind the results; register without --blend, or turn "
+                         "the video itself")
     if args.blend:
         blend = os.path.abspath(args.blend)
         if os.path.isdir(blend):
@@ -348,9 +354,11 @@ def _inputs(args, config):
         from ..core.video import open_video, read_masks
         count = size = None
         if args.video:    # the masks are the video's: one per frame, of its size
-            clip = open_video(args.video, fps=args.fps, rotate=args.rotate)
+            clip = open_video(args.video, fps=args.fps)
             fps, count, size = clip.fps, len(clip), clip.size
         masks = read_masks(args.masks, count=count, size=size)
+        if args.rotate:   # masks of a clip shot turned, as it is stored: turned alike
+            masks = np.ascontiguousarray(np.rot90(masks, k=-(args.rotate // 90), axes=(1, 2)))
         if start >= len(masks):
             raise InputError(f"--frames starts at {start}, but there are {len(masks)} masks",
                              source=args.masks)
@@ -367,7 +375,7 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
     from ..core import pipeline, report
     from ..core.errors import InputError
 
-    (start, stop), camera, status, stopped_at = span, None, None, None
+    (start, stop), camera, status, notes = span, None, None, None
     video_source = args.video or args.masks
     if masks is None:
         from ..core.clip import segment_clip
@@ -395,13 +403,12 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
                 from ..core.video import turn
                 plate = turn(plate, args.rotate)
             if plate.shape[1::-1] != tuple(clip.source_size):
-                turned = getattr(clip, "rotation", 0)
+                meta = (getattr(clip, "rotation", 0) - args.rotate) % 360
                 raise InputError(
                     f"the background plate is {plate.shape[1]}x{plate.shape[0]}"
                     + (f" (turned {args.rotate}° by --rotate)" if args.rotate else "")
                     + f", the video's frames {clip.source_size[0]}x{clip.source_size[1]}"
-                    + (f" (turned {turned}° in all by the file's rotation metadata and "
-                       "--rotate)" if turned else "")
+                    + (f" (turned {meta}° by the file's rotation metadata)" if meta else "")
                     + ": the plate must be a frame of the same camera, at the video's size",
                     source=args.background)
             plate = clip.shrink(plate)
@@ -409,13 +416,21 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
         # probably is, and the camera (unless given) is fitted to each segmentation
         # (core.clip)
         size = tuple(clip.size)
-        found = segment_clip(clip, reference, fps=fps, plate=plate,
-                             camera=_given_camera(args, size, clip),
+        given = _given_camera(args, size, clip)
+        if given is not None and tuple(given.size) != size:
+            own = tuple(clip.source_size)
+            raise InputError(f"the camera image is {given.size[0]}x{given.size[1]}, the video's "
+                             f"frames {own[0]}x{own[1]}"
+                             + (f" (worked on at {size[0]}x{size[1]}, --work-size)"
+                                if size != own else "")
+                             + ": the camera must be of the video's size",
+                             source=args.camera_json)
+        found = segment_clip(clip, reference, fps=fps, plate=plate, camera=given,
                              fixed=_fixed(args, clip),
                              config=config, rng=args.seed, grabcut=not args.no_grabcut,
                              progress=_Stages(args.quiet), pool=pool)
         masks, status, camera = found.masks, found.segmentation.status, found.camera
-        stopped_at = clip.stopped_at
+        notes = clip.notes()
         if found.fit is not None:
             _say_camera(found.fit)
     h, w = masks.shape[1:]
@@ -426,6 +441,7 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
         from ..core.segment import person_frames
         _Stages(args.quiet)("camera", 0, 1)
         fit = fit_camera(reference, masks[person_frames(status, len(masks))], fps=fps,
+                         source=video_source,
                          config=config, rng=args.seed, pool=pool, **_fixed(args))
         _say_camera(fit)
         camera = fit.camera
@@ -438,12 +454,12 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
     lost = np.setdiff1d(np.arange(len(masks)), keep)
     reg = pipeline.register(reference, masks[keep], camera=camera, fps=fps, config=config,
                             progress=_Bar(not args.quiet), rng=args.seed, pool=pool,
-                            frames=keep + start)
+                            frames=keep + start, source=video_source)
     paths = report.write_report(args.out, reg, reference_source=args.reference,
                                 video_source=video_source, frame_index=keep + start,
                                 lost_frames=lost + start,
                                 border_frames=keep[border_frames(masks[keep])] + start,
-                                stopped_at=stopped_at)
+                                video_notes=notes)
     if args.blend:
         from ..sportsreg_addon.headless import save_result_blend
         try:

@@ -17,7 +17,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Camera", "view_matrix"]
+__all__ = ["Camera", "view_matrix", "scaled_size"]
+
+
+def scaled_size(size, factor):
+    """(w, h) of a picture resampled by `factor`, rounded, at least 1 pixel each."""
+    return tuple(max(1, int(round(v * factor))) for v in size)
 
 
 def view_matrix(azimuth, elevation):
@@ -106,10 +111,9 @@ class Camera:
         """
         if not (np.isfinite(factor) and factor > 0):
             raise ValueError(f"factor must be a positive number, got {factor!r}")
-        w, h = self.size
-        size = (max(1, int(round(w * factor))), max(1, int(round(h * factor))))
         offset = tuple((np.asarray(self.offset) + 0.5) * factor - 0.5)
-        return Camera(self.azimuth, self.elevation, self.scale * factor, offset, size)
+        return Camera(self.azimuth, self.elevation, self.scale * factor, offset,
+                      scaled_size(self.size, factor))
 
     def to_dict(self):
         return {"model": "scaled_orthographic", "azimuth_deg": self.azimuth,

@@ -132,7 +132,8 @@ def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None,
         # a camera that only draws the next round's prior gets one refit; the
         # last, which the clip is registered under, all of fit_camera's
         return fit_camera(reference, s.masks[keep], fps=fps, config=config, rng=rng,
-                          segmented=True, pool=pool, **fixed,
+                          segmented=True, pool=pool, source=getattr(frames, "source", None),
+                          **fixed,
                           **({} if last else {"refits": 1}))
 
     n_rounds = 0 if plate is not None else rounds

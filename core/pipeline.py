@@ -257,6 +257,7 @@ def check_masks(masks, *, size=None, frames=None, source=None):
 _LYING_DEG = 45.0    # a silhouette whose long axis is nearer the horizontal than this...
 _LYING_ELONGATION = 1.5  # ...and that is this much longer than wide lies on its side
 _STEEP_DEG = 45.0    # a camera looking down more steeply than this sees no one upright
+_LYING_SHARE = 0.8   # a clip is turned when this share of its frames lie on their side
 
 
 def sideways_frames(masks):
@@ -265,7 +266,8 @@ def sideways_frames(masks):
     From each mask's second moments: its long axis within ``_LYING_DEG`` of the
     image's horizontal, and ``_LYING_ELONGATION`` times its short one. On the
     bench's true masks (golf, kicks, pitch, Taichi) no frame does: the long
-    axis stays within 29° of the vertical; turned 90°, every frame does.
+    axis stays within 29° of the vertical; turned 90°, every frame of eleven
+    cases does, and 96 % of the pitch's.
     """
     out = np.zeros(len(masks), bool)
     for t, m in enumerate(masks):
@@ -283,10 +285,11 @@ def sideways_frames(masks):
 
 
 def check_upright(masks, reference, *, elevation=0.0, source=None):
-    """InputError when most silhouettes lie on their side while the reference
-    stands (a clip turned 90° without rotation metadata: the camera model keeps
-    the world's up the image's up). Skipped for a camera looking down steeply
-    (``elevation`` degrees) or a reference that does not stand."""
+    """InputError when ``_LYING_SHARE`` of the silhouettes lie on their side while
+    the reference stands (a clip turned 90° without rotation metadata: the
+    camera model keeps the world's up the image's up). Skipped for a camera
+    known to look down steeply (``elevation`` degrees) or a reference that
+    does not stand; source : the video or masks, for the message."""
     if abs(elevation) > _STEEP_DEG:
         return
     x = reference.forward_kinematics()[1]
@@ -295,11 +298,12 @@ def check_upright(masks, reference, *, elevation=0.0, source=None):
     if np.median(height) <= np.median(width):
         return
     lying = sideways_frames(masks)
-    if 2 * lying.sum() > len(masks):
+    if lying.sum() >= _LYING_SHARE * len(masks):
         raise InputError(f"the person lies on their side in {lying.sum()} of the {len(masks)} "
                          "frames while the reference stands: the video is probably turned "
-                         "90° without rotation metadata; turn it upright (--rotate 90 or 270 "
-                         "on the command line)", source=source)
+                         "90° without rotation metadata; turn it upright (sportsreg register "
+                         "--rotate 90 or 270), or give the camera's elevation if it looks "
+                         "down steeply", source=source)
 
 
 def check_clip_length(n_video, reference, fps, overhang=0.0):
@@ -921,7 +925,7 @@ _REFIT_SETTLED_DEG = 2.0  # a refit that turns the view less than this is final
 
 
 def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, elevation=None,
-               scale=None, offset=None, segmented=False, refits=3, pool=None):
+               scale=None, offset=None, segmented=False, refits=3, pool=None, source=None):
     """Stage 1 for a video without a camera, with stage 2's help -> CameraFit.
 
     :func:`.camera_fit.estimate_camera` fits the view to the first frames and
@@ -958,14 +962,14 @@ def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, eleva
     from the video (see :func:`.camera_fit.estimate_camera`); refits : int
     >= 1; pool : running worker processes (:func:`worker_pool`) to score the
     views in, instead of starting them here (the result does not depend on
-    them).
+    them); source : the video or masks, for the messages.
     """
     config = config or Config()
     _check_fps(fps)
     _check_seed(rng)
-    masks = check_masks(masks)
+    masks = check_masks(masks, source=source)
     check_clip_length(len(masks), reference, fps, config.overhang)
-    check_upright(masks, reference, elevation=elevation or 0.0)
+    check_upright(masks, reference, elevation=elevation or 0.0, source=source)
     if not isinstance(refits, (int, np.integer)) or isinstance(refits, bool) or refits < 1:
         raise InputError(f"refits must be a whole number >= 1, got {refits!r}")
     fixed = dict(azimuth=azimuth, elevation=elevation, scale=scale, offset=offset)
@@ -1028,7 +1032,7 @@ def _stage3_passes(masks, ref_t, C2, inside, shift, scale, camera, body, config,
 
 
 def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0,
-             reverse=False, pool=None, frames=None):
+             reverse=False, pool=None, frames=None, source=None):
     """Register a reference motion against a video's silhouettes.
 
     Parameters
@@ -1049,7 +1053,7 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
         once for both).
     frames : optional (T',) the video frame number of each mask (when the
         masks are a range of the clip, or frames were left out), for the
-        messages.
+        messages; source : the video or masks, for the messages.
 
     Returns
     -------
@@ -1058,9 +1062,9 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     config = config or Config()
     _check_fps(fps)
     _check_seed(rng)
-    masks = check_masks(masks, size=camera.size, frames=frames)
+    masks = check_masks(masks, size=camera.size, frames=frames, source=source)
     check_clip_length(len(masks), reference, fps, config.overhang)
-    check_upright(masks, reference, elevation=camera.elevation)
+    check_upright(masks, reference, elevation=camera.elevation, source=source)
     body = Body.from_skeleton(reference.skeleton)
     seconds = {}
     # started now (unless given): their imports overlap stage 2

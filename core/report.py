@@ -21,7 +21,7 @@ def _xyz(p):
 
 
 def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
-                lost_frames=(), border_frames=(), stopped_at=None):
+                lost_frames=(), border_frames=(), video_notes=None):
     """Registration -> dict in the DESIGN.md result schema.
 
     frame_index : optional (T',) video frame number of each registered frame
@@ -30,8 +30,13 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
         ``video.lost_frames``, never given an invented posture.
     border_frames : video frames whose silhouette touches the image border (the
         person may be cut off): listed under ``video.at_border_frames``.
-    stopped_at : the video frame where decoding stopped short of the frames
-        the file states (cut short or damaged), or None: ``video.decoding_stopped_at``.
+    video_notes : optional dict of the video block's ``decoding_stopped_at``
+        (the frame where a cut-short or damaged file stopped decoding, else
+        None), ``source_size`` (the video's own frames, as turned, before
+        they were shrunk to the camera's size) and ``rotate`` (the user's
+        turn, degrees clockwise, after the file's metadata):
+        :meth:`.video.VideoReader.notes`. Without it: None, the camera's
+        size, 0.
     """
     names = reg.reference.skeleton.names
     parts = list(reg.body.names)
@@ -61,7 +66,7 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
                   "fps": reg.fps, "size": [w, h],
                   "lost_frames": [int(t) for t in lost_frames],
                   "at_border_frames": [int(t) for t in border_frames],
-                  "decoding_stopped_at": None if stopped_at is None else int(stopped_at),
+                  **_video_notes(video_notes, (w, h)),
                   "outside_reference_frames": [int(index[t]) for t in
                                                np.flatnonzero(~np.asarray(reg.inside))]},
         "camera": camera,
@@ -75,6 +80,20 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
                                             zip(parts, reg.part_error_deg.mean(0))},
                     "seconds": {k: float(v) for k, v in reg.seconds.items()}},
     }
+
+
+_VIDEO_NOTES = ("decoding_stopped_at", "source_size", "rotate")
+
+
+def _video_notes(notes, size):
+    notes = dict(notes or {})
+    unknown = set(notes) - set(_VIDEO_NOTES)
+    if unknown:
+        raise ValueError(f"unknown video notes {sorted(unknown)}; known: {_VIDEO_NOTES}")
+    stopped = notes.get("decoding_stopped_at")
+    return {"decoding_stopped_at": None if stopped is None else int(stopped),
+            "source_size": [int(v) for v in notes.get("source_size", size)],
+            "rotate": int(notes.get("rotate", 0))}
 
 
 def write_csv(path, reg, *, frame_index=None):
@@ -155,7 +174,7 @@ def _png(path, img, name):
 
 
 def write_report(out_dir, reg, *, reference_source="", video_source="", frame_index=None,
-                 lost_frames=(), border_frames=(), stopped_at=None):
+                 lost_frames=(), border_frames=(), video_notes=None):
     """Write result.json, errors.csv and errors.png into `out_dir` -> dict of paths.
 
     The three are written under temporary names and renamed together once all
@@ -170,7 +189,7 @@ def write_report(out_dir, reg, *, reference_source="", video_source="", frame_in
         os.makedirs(out_dir, exist_ok=True)     # first: an unusable folder fails first
         data = result_dict(reg, reference_source=reference_source, video_source=video_source,
                            frame_index=frame_index, lost_frames=lost_frames,
-                           border_frames=border_frames, stopped_at=stopped_at)
+                           border_frames=border_frames, video_notes=video_notes)
         img = plot_errors(reg.error_deg, reg.boundaries_video)
         with atomic_paths([paths["csv"], paths["plot"], paths["result"]]) as (csv_, png, js):
             _csv_rows(csv_, reg, frame_index)

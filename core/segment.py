@@ -691,10 +691,12 @@ def align_plate(frames, plate, *, source=None, samples=9):
         return plate        # not this scene, or no still camera: the masks will say
     apart = found & ~near
     if apart.any():
-        warnings.warn(f"{name}the camera moves during the clip: frames "
-                      f"{', '.join(str(int(t)) for t in picked[apart])} are offset from the "
-                      f"others by more than {_MOVING_PX:g} px; the segmentation assumes a "
-                      "still camera", SportsRegWarning, stacklevel=3)
+        # a reader of part of a clip numbers its frames as the clip does
+        number = getattr(frames, "frame_indices", range(len(frames)))
+        listed = ", ".join(str(number[int(t)]) for t in picked[apart])
+        warnings.warn(f"{name}the camera moves during the clip: frames {listed} are offset "
+                      f"from the others by more than {_MOVING_PX:g} px; the segmentation "
+                      "assumes a still camera", SportsRegWarning, stacklevel=3)
     if max(abs(dx), abs(dy)) <= _SHIFT_PX:
         return plate
     warnings.warn(f"{name}the background plate is offset by ({dx:+.1f}, {dy:+.1f}) px from "

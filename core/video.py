@@ -55,6 +55,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .camera import scaled_size
 from .errors import InputError, SportsRegWarning
 
 __all__ = ["VideoReader", "open_video", "read_masks", "write_video", "list_images", "turn",
@@ -98,7 +99,7 @@ def list_images(folder, suffixes=IMAGE_SUFFIXES):
 WORK_SHORT_SIDE = 240
 """The shorter side front ends shrink video frames to by default: the paper's
 320x240, where every figure is measured (docs/MEASUREMENTS.md, "Working size":
-a golf take at 1280x960 registers far worse than shrunk)."""
+a golf take at 1280x960 registers far worse than shrunk, tools/working_size.py)."""
 
 
 def turn(image, degrees):
@@ -117,7 +118,7 @@ def _fit_size(size, max_size, short_side=None):
         s = min(s, short_side / min(w, h))
     if s >= 1.0:
         return (w, h), 1.0
-    return (max(1, int(round(w * s))), max(1, int(round(h * s)))), s
+    return scaled_size((w, h), s), s
 
 
 class VideoReader:
@@ -294,6 +295,13 @@ class VideoReader:
         if bgr is None:
             raise InputError(f"frame {index}: cannot read image", source=str(file))
         return bgr
+
+    def notes(self):
+        """What result.json's video block says of this reader -> dict (see
+        :func:`.report.result_dict`): where decoding stopped short (after an
+        iteration), the frames' own size, the user's turn."""
+        return {"decoding_stopped_at": self.stopped_at,
+                "source_size": [int(v) for v in self.source_size], "rotate": self._turn}
 
     def shrink(self, image, source=None):
         """(H, W, C) image of ``source_size`` -> resampled to ``size`` as the

@@ -338,8 +338,8 @@ def run_registration(inputs, progress):
     -------
     dict: registration (core Registration), frame_index (video frame of each
     registered frame), lost_frames, border_frames (frames whose mask touches
-    the image border), stopped_at (frame where the video's decoding stopped
-    short, or None), video_source.
+    the image border), video_notes (the video reader's notes for result.json,
+    or None for masks), video_source.
     """
     import numpy as np
     from ..core import pipeline
@@ -365,10 +365,10 @@ def run_registration(inputs, progress):
         found = segment_clip(frames, motion, fps=fps, plate=plate, camera=camera,
                              config=config, rng=seed, progress=progress)
         masks, keep, camera, source = found.masks, found.keep, found.camera, inputs["video"]
-        stopped_at = frames.stopped_at
+        notes = frames.notes()
     else:
         masks = read_masks(inputs["masks"])
-        fps, source, stopped_at = inputs["fps"], inputs["masks"], None
+        fps, source, notes = inputs["fps"], inputs["masks"], None
         keep = person_frames(None, len(masks))
         if camera is None:
             progress("camera", 0, 1)
@@ -377,9 +377,9 @@ def run_registration(inputs, progress):
     lost = np.setdiff1d(np.arange(len(masks)), keep)
     progress("stage2", 0, 1)
     reg = pipeline.register(motion, masks[keep], camera=camera, fps=fps, config=config,
-                            progress=progress, rng=seed, frames=keep)
+                            progress=progress, rng=seed, frames=keep, source=source)
     return {"registration": reg, "frame_index": keep, "lost_frames": lost,
-            "border_frames": keep[border_frames(masks[keep])], "stopped_at": stopped_at,
+            "border_frames": keep[border_frames(masks[keep])], "video_notes": notes,
             "video_source": source}
 
 
@@ -473,7 +473,7 @@ def _write_and_apply(context, inputs, run):
     paths = write_report(folder, run["registration"], reference_source=snap["armature"],
                          video_source=run["video_source"],
                          frame_index=run["frame_index"], lost_frames=run["lost_frames"],
-                         border_frames=run["border_frames"], stopped_at=run["stopped_at"])
+                         border_frames=run["border_frames"], video_notes=run["video_notes"])
     armature = bpy.data.objects.get(snap["armature"])
     action = bpy.data.actions.get(snap["action"])
     for what, name, found in (("armature", snap["armature"], armature),

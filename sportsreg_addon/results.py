@@ -231,26 +231,27 @@ def write_overlay_video(data, video_path, out_path, parents, names):
     """Write `video_path`'s frames with the result's skeletons drawn -> frame count.
 
     The recovered posture and the expert's ghost (``reference_positions``) are
-    projected with the result's camera.
+    projected with the result's camera, taken from the size the video was
+    registered at to its own frames (read as the registration read them: the
+    file's rotation metadata, then the result's ``video.rotate``).
     """
     import cv2
     from ..core.camera import Camera
+    from ..core.video import open_video
+    video = data["video"]
+    clip = open_video(video_path, fps=video.get("fps"), rotate=int(video.get("rotate", 0)))
     cam = Camera.from_dict(data["camera"])
+    if tuple(clip.size) != tuple(cam.size):
+        cam = cam.scaled(clip.size[0] / cam.size[0])
     arr = result_arrays(data, names)
     perf = cam.project(arr["positions"])
     ghost = None if arr["reference_positions"] is None else cam.project(
         arr["reference_positions"])
     by_t = {int(t): k for k, t in enumerate(arr["t"])}
-    cap = cv2.VideoCapture(os.fspath(video_path))
-    if not cap.isOpened():
-        raise InputError("cannot open the video", source=os.fspath(video_path))
-    fps = cap.get(cv2.CAP_PROP_FPS) or float(data["video"].get("fps", 25.0))
-    writer, n, t = None, 0, 0
+    writer, n = None, 0
     try:
-        while True:
-            ok, frame = cap.read()
-            if not ok:
-                break
+        for t, rgb in enumerate(clip):
+            frame = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
             k = by_t.get(t)
             if k is not None:
                 frame = draw_overlay(frame, perf[k], parents,
@@ -260,14 +261,12 @@ def write_overlay_video(data, video_path, out_path, parents, names):
             if writer is None:
                 h, w = frame.shape[:2]
                 writer = cv2.VideoWriter(os.fspath(out_path),
-                                         cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+                                         cv2.VideoWriter_fourcc(*"mp4v"), clip.fps, (w, h))
                 if not writer.isOpened():
                     raise InputError("cannot write the video", source=os.fspath(out_path))
             writer.write(frame)
             n += 1
-            t += 1
     finally:
-        cap.release()
         if writer is not None:
             writer.release()
     if n == 0:

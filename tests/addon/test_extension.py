@@ -608,7 +608,7 @@ def _fake_run(monkeypatch, motion):
     monkeypatch.setattr(report, "write_report", write_report)
     return {"registration": None, "video_source": "performer.mp4",
             "frame_index": np.arange(len(result["frames"])), "lost_frames": [],
-            "border_frames": [], "stopped_at": None}
+            "border_frames": [], "video_notes": None}
 
 
 class _Reports:
@@ -711,7 +711,7 @@ def test_an_output_folder_lost_during_the_run_is_a_reported_error(golf, tmp_path
     Path(s.output_dir).write_text("")  # a file where the folder was to be
     op = _Reports()
     run = {"registration": None, "video_source": "", "frame_index": np.arange(3),
-           "lost_frames": [], "border_frames": [], "stopped_at": None}
+           "lost_frames": [], "border_frames": [], "video_notes": None}
     finish = operators.SPORTSREG_OT_register_video._finish
     assert finish(op, bpy.context, inputs, run) == {"CANCELLED"}
     kind, message = op.reports[-1]

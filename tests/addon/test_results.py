@@ -321,6 +321,38 @@ def test_write_overlay_video(take, tmp_path):
     assert ok and (np.abs(frame.astype(int) - 30).max(axis=2) > 60).sum() > 100
 
 
+def test_overlay_video_of_a_video_larger_than_it_was_registered_at(take, tmp_path):
+    """Registered shrunk (result.json's camera at the working size), drawn on the
+    video's own frames: the skeleton lands where the camera, scaled up, puts it."""
+    import cv2
+    from sportsreg.core.camera import Camera
+    from sportsreg.sportsreg_addon.results import result_arrays, write_overlay_video
+    arm, motion, result, *_ = take
+    cam = Camera.from_dict(result["camera"])
+    w, h = cam.size
+    video = tmp_path / "big.avi"
+    out = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30, (2 * w, 2 * h))
+    for _ in range(T2):
+        out.write(np.full((2 * h, 2 * w, 3), 30, np.uint8))
+    out.release()
+    sk = motion.skeleton
+    write_overlay_video(result, video, tmp_path / "overlay.mp4", sk.parents, list(sk.names))
+    cap = cv2.VideoCapture(str(tmp_path / "overlay.mp4"))
+    ok, frame = cap.read()
+    cap.release()
+    drawn = np.abs(frame.astype(int) - 30).max(axis=2) > 60
+    drawn[:30] = False                                    # the label
+    assert ok and frame.shape[:2] == (2 * h, 2 * w)
+    positions = result_arrays(result, list(sk.names))["positions"][0]
+    near = cv2.dilate(drawn.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+
+    def hit(camera):                                      # joints with ink within 2 px
+        xy = np.round(camera.project(positions)).astype(int)
+        inside = (xy[:, 0] >= 0) & (xy[:, 0] < 2 * w) & (xy[:, 1] >= 30) & (xy[:, 1] < 2 * h)
+        return np.mean(near[xy[inside, 1], xy[inside, 0]]) if inside.any() else 0.0
+    assert hit(cam.scaled(2.0)) == 1.0 and hit(cam) < 0.5
+
+
 # --- body model ---------------------------------------------------------------
 
 def test_read_motion_matches_pose_bones_under_an_object_transform(take):

@@ -288,6 +288,27 @@ def test_a_clip_shot_turned_is_named_and_rotate_turns_it_back(clip, video, tmp_p
     assert turned["camera"] == upright["camera"] and turned["frames"] == upright["frames"]
 
 
+def test_rotate_turns_masks_too_and_is_refused_with_blend(clip, tmp_path, capsys):
+    folder, ref = clip
+    turned = tmp_path / "turned"
+    turned.mkdir()
+    for name in sorted(os.listdir(folder / "masks")):
+        m = cv2.imread(str(folder / "masks" / name), cv2.IMREAD_GRAYSCALE)
+        cv2.imwrite(str(turned / name), np.ascontiguousarray(np.rot90(m)))
+    args = _common(folder, ref)
+    assert _run(args + ["--out", tmp_path / "upright"]) == 0
+    args[args.index("--masks") + 1] = turned
+    assert _run(args + ["--rotate", 90, "--out", tmp_path / "back"]) == 0
+    upright, back = (json.loads((tmp_path / o / "result.json").read_text())
+                     for o in ("upright", "back"))
+    assert back["frames"] == upright["frames"]
+    capsys.readouterr()
+    assert _run(args + ["--rotate", 90, "--blend", tmp_path / "r.blend",
+                        "--out", tmp_path / "b"]) == 1
+    assert "--blend with --rotate" in capsys.readouterr().err
+    assert not (tmp_path / "r.blend").exists()
+
+
 def test_reference_prior_covers_the_performer(clip):
     """The prior for plate-less segmentation contains the true silhouette (same take)."""
     from sportsreg.commands.register import camera_from_json
@@ -414,6 +435,22 @@ def test_with_a_plate_there_is_no_prior_and_one_fit(clip, video, spies):
     assert len(segs) == 1 and segs[0][0] is None
     np.testing.assert_array_equal(found.masks, segment(_frames(video), plate=plate).masks)
     assert found.camera == fits.cameras[0]
+
+
+def test_camera_values_fixed_in_a_large_videos_pixels_reach_stage_1_at_the_working_size(
+        clip, big_video, spies, tmp_path):
+    folder, ref = clip
+    fits, *_ = spies
+    args = _common(folder, ref)
+    i = args.index("--masks")
+    args[i:i + 2] = ["--video", big_video / "clip.avi", "--background", big_video / "plate.png"]
+    i = args.index("--camera-json")
+    args[i:i + 2] = ["--camera-scale", 180.0, "--offset", "100,80", "--azimuth", 3.0]
+    assert _run(args + ["--work-size", 120, "--out", tmp_path / "o"]) == 0
+    kw = fits.calls[0][1]                                 # the video is shrunk by half
+    assert kw["scale"] == pytest.approx(90.0) and kw["azimuth"] == 3.0
+    assert kw["offset"] == pytest.approx((49.75, 39.75))  # pixel centres: (x + 0.5) / 2 - 0.5
+    assert "elevation" not in kw                          # left to stage 1
 
 
 def test_segment_clip_refuses_a_camera_that_is_not_one(clip, video):

@@ -73,7 +73,7 @@ def test_check_masks_wrong_size_and_shape():
 
 
 def test_a_clip_turned_on_its_side_is_named_before_any_work():
-    ref, masks, cam = sample_clip(slice(200, 248), scale=60.0, size=(100, 130))
+    ref, masks, cam = sample_clip(slice(200, 248), scale=60.0, size=(130, 130))
     assert not sideways_frames(masks).any()
     check_upright(masks, ref)                                   # upright: nothing said
     turned = np.stack([np.rot90(m) for m in masks])
@@ -84,6 +84,11 @@ def test_a_clip_turned_on_its_side_is_named_before_any_work():
     with pytest.raises(InputError, match="lies on their side"):
         fit_camera(ref, turned, fps=30.0, config=Config(workers=1))
     check_upright(turned, ref, elevation=80.0)                  # seen from above: no test
+    # a third of the frames upright (lying in the rest, a move to the floor): allowed
+    mixed = masks.copy()
+    mixed[4:] = [np.rot90(m) for m in masks[4:]]
+    assert sideways_frames(mixed).sum() == 8
+    check_upright(mixed, ref)
     lying = transform_reference(ref, 0.0, ref.root[0])          # the reference lying down
     lying.rotations[:, 0] = rot.axis_rotation("X", np.pi / 2) @ lying.rotations[:, 0]
     check_upright(turned, lying)

@@ -506,3 +506,15 @@ def test_rotate_turns_the_frames_after_the_metadata(clip):
     for bad in (45, -90, 360, True):
         with pytest.raises(InputError, match="rotate must be 0, 90, 180 or 270"):
             open_video(clip, rotate=bad)
+
+
+def test_rotate_adds_to_the_files_rotation_metadata(clip, tmp_path):
+    stored = next(iter(open_video(clip)))
+    phone = _patch_rotation(clip, tmp_path / "phone.mp4", 90)
+    r = open_video(phone, rotate=90)                          # metadata 90, then 90 more
+    assert r.rotation == 180 and r.size == (W, H)
+    turned = next(iter(r))
+    # the white block, stored top left, is bottom right after half a turn
+    assert turned[-10:, -20:].min() > 200 and turned[:10, :20].max() < 100
+    assert np.abs(turned.astype(int) - np.rot90(stored, 2)).mean() < 8   # mp4 re-encoded
+    assert r.notes()["rotate"] == 90                         # the user's part, for result.json
