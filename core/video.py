@@ -217,6 +217,7 @@ class VideoReader:
         self._max_size = max_size
         self.timestamps_ms = []
         self.stopped_at = None
+        self._said = set()      # warnings given: a clip read again is not warned of again
 
         if not self._path.exists():
             raise InputError("no such file or folder", source=self.source)
@@ -343,6 +344,12 @@ class VideoReader:
             return
         yield from self._iter_capture()
 
+    def _say(self, message):
+        if message not in self._said:
+            self._said.add(message)
+            # stacklevel: the code iterating the reader (through __iter__)
+            warnings.warn(message, SportsRegWarning, stacklevel=4)
+
     def _iter_capture(self):
         wanted = self.frame_indices
         if len(wanted) == 0:
@@ -359,10 +366,9 @@ class VideoReader:
                 ok = cap.grab()
                 if not ok:
                     self.stopped_at = i
-                    warnings.warn(f"{self.source}: decoding stopped at frame {i}, before "
-                                  f"the {self.source_frames} frames the file states (it is cut "
-                                  f"short or damaged there); frames {i} on are left out",
-                                  SportsRegWarning, stacklevel=3)
+                    self._say(f"{self.source}: decoding stopped at frame {i}, before the "
+                              f"{self.source_frames} frames the file states (it is cut short "
+                              f"or damaged there); frames {i} on are left out")
                     return
                 ts = cap.get(cv2.CAP_PROP_POS_MSEC)
                 if self.timestamps_ms and np.isfinite(ts) and not warned:
@@ -381,8 +387,8 @@ class VideoReader:
                     if msg:
                         if self._on_vfr == "raise":
                             raise InputError(msg, source=self.source)
-                        warnings.warn(f"{self.source}: {msg}; frames are treated as evenly "
-                                      "spaced", SportsRegWarning, stacklevel=3)
+                        self._say(f"{self.source}: {msg}; frames are treated as evenly "
+                                  "spaced")
                         warned = True
                 self.timestamps_ms.append(ts)
                 if take:

@@ -261,6 +261,10 @@ def test_a_truncated_file_warns_and_stops(tmp_path):
         frames = list(r)
     assert 0 < len(frames) < N
     assert r.stopped_at == len(frames)                   # where result.json says it stopped
+    with warnings.catch_warnings(record=True) as again:   # read again (segmentation rounds)
+        warnings.simplefilter("always")
+        assert len(list(r)) == len(frames)
+    assert r.stopped_at == len(frames) and not again     # said once, not once a pass
 
 
 def test_missing_path_and_empty_folder(tmp_path):
