@@ -32,7 +32,7 @@ import numpy as np
 from . import silhouette as sil
 from .body import Body
 from .camera import Camera
-from .errors import InputError
+from .errors import InputError, SportsRegError
 from .segment import Segmentation, person_frames, segment
 
 __all__ = ["ClipMasks", "reference_prior", "segment_clip"]
@@ -137,7 +137,15 @@ def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None,
                           **({} if last else {"refits": 1}))
 
     n_rounds = 0 if plate is not None else rounds
-    s, keep = seg(None)
+    try:
+        s, keep = seg(None)
+    except SportsRegError as e:
+        if plate is not None:
+            raise
+        # the clip's own background holds whoever never moves out of it
+        raise SportsRegError(f"{e} without a plate: a performer who barely moves is part of "
+                             "the clip's own background; give a background plate "
+                             "(--background) or masks") from None
     f = None if camera is not None else fit(s, keep, n_rounds == 0)
     prior_camera = None
     for k in range(n_rounds):

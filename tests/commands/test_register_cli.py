@@ -453,6 +453,18 @@ def test_camera_values_fixed_in_a_large_videos_pixels_reach_stage_1_at_the_worki
     assert "elevation" not in kw                          # left to stage 1
 
 
+def test_a_performer_who_never_moves_without_a_plate_is_told_to_bring_one(clip, video):
+    from sportsreg.core.clip import segment_clip
+    from sportsreg.core.errors import SportsRegError
+    still = np.stack([next(iter(_frames(video)))] * 12)    # the first frame, held
+    with pytest.raises(SportsRegError, match="no person found in any frame of the clip "
+                                             "without a plate: a performer who barely moves"):
+        segment_clip(still, _reference(clip), fps=30.0)
+    # with a plate the same clip has its person
+    plate = cv2.cvtColor(cv2.imread(str(video / "plate.png")), cv2.COLOR_BGR2RGB)
+    assert segment_clip(still, _reference(clip), fps=30.0, plate=plate).masks.any()
+
+
 def test_segment_clip_refuses_a_camera_that_is_not_one(clip, video):
     from sportsreg.core.clip import segment_clip
     from sportsreg.core.errors import InputError
