@@ -170,9 +170,7 @@ def _given_camera(args, size, clip=None):
         camera = Camera(args.azimuth, args.elevation, args.camera_scale,
                         tuple(_floats(args.offset, 2, "offset")),
                         size if clip is None else clip.source_size)
-    if camera is not None and clip is not None and tuple(camera.size) == tuple(clip.source_size):
-        camera = camera.scaled(clip.scale)
-    return camera
+    return camera if camera is None or clip is None else clip.shrink_camera(camera)
 
 
 def _fixed(args, clip=None):
@@ -181,9 +179,9 @@ def _fixed(args, clip=None):
     from ..core.camera import Camera
     offset = tuple(_floats(args.offset, 2, "offset")) if args.offset else None
     scale = args.camera_scale
-    if clip is not None and clip.scale != 1.0:
-        shrunk = Camera(0.0, 0.0, scale or 1.0, offset or (0.0, 0.0),
-                        clip.source_size).scaled(clip.scale)
+    if clip is not None:
+        shrunk = clip.shrink_camera(Camera(0.0, 0.0, scale or 1.0, offset or (0.0, 0.0),
+                                           clip.source_size))
         scale = None if scale is None else shrunk.scale
         offset = None if offset is None else shrunk.offset
     return dict(azimuth=args.azimuth, elevation=args.elevation, scale=scale, offset=offset)

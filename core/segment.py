@@ -641,10 +641,12 @@ def _offsets(looked, plate):
     return float(dx), float(dy), offsets
 
 
-def _moved(img, dx, dy):
+def _moved(img, dx, dy, **border):
+    """`img` moved by (dx, dy) px, bilinear; its uncovered edge repeats it, or is
+    what `border` (cv2.warpAffine's borderMode, borderValue) says."""
     move = np.float32([[1, 0, dx], [0, 1, dy]])
     return cv2.warpAffine(img, move, img.shape[1::-1], flags=cv2.INTER_LINEAR,
-                          borderMode=cv2.BORDER_REPLICATE)
+                          **({"borderMode": cv2.BORDER_REPLICATE} | border))
 
 
 def _matches(frames, plate, dx, dy):
@@ -703,10 +705,9 @@ def align_plate(frames, plate, *, source=None, samples=9):
                   "the clip's frames (the camera moved between them); it was moved to match, "
                   "the strip it uncovers taken from the frames", SportsRegWarning,
                   stacklevel=3)
-    h, w = plate.shape[:2]
     moved = _moved(plate, dx, dy)
-    covered = cv2.warpAffine(np.ones((h, w), np.float32), np.float32([[1, 0, dx], [0, 1, dy]]),
-                             (w, h), flags=cv2.INTER_LINEAR, borderValue=0.0)
+    covered = _moved(np.ones(plate.shape[:2], np.float32), dx, dy,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
     strip = covered < 1.0 - 1e-6
     moved[strip] = np.median(np.stack(same)[:, strip], axis=0).round().astype(np.uint8)
     return moved

@@ -312,9 +312,14 @@ class VideoReader:
             raise InputError(f"the image is {w}x{h}, the frames of {self.source} "
                              f"{self.source_size[0]}x{self.source_size[1]}: it must be of "
                              "the same camera, at the video's size", source=source)
-        if self.size == self.source_size:
-            return image
-        return cv2.resize(image, self.size, interpolation=cv2.INTER_AREA)
+        return self._to_size(image)
+
+    def shrink_camera(self, camera):
+        """A core Camera of the video's own frames (``source_size``) -> the same view
+        at ``size``; a camera of any other size is returned as it is."""
+        if tuple(camera.size) != tuple(self.source_size) or self.scale == 1.0:
+            return camera
+        return camera.scaled(self.scale)
 
     # -- iteration ---------------------------------------------------------------
     def __len__(self):
@@ -332,9 +337,14 @@ class VideoReader:
                 f"frame {index}: size {w}x{h} differs from {self.source_size[0]}x"
                 f"{self.source_size[1]} of frame 0 (frames must not change size)",
                 source=self.source if self._files is None else str(self._files[index]))
-        if self.size != self.source_size:
-            bgr = cv2.resize(bgr, self.size, interpolation=cv2.INTER_AREA)
-        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        return cv2.cvtColor(self._to_size(bgr), cv2.COLOR_BGR2RGB)
+
+    def _to_size(self, image):
+        """An image of ``source_size`` resampled to ``size``: the one rule for the
+        frames and whatever must line up with them."""
+        if self.size == self.source_size:
+            return image
+        return cv2.resize(image, self.size, interpolation=cv2.INTER_AREA)
 
     def __iter__(self):
         """Yield the frames of ``frame_indices``, each ``(H, W, 3) uint8`` RGB."""

@@ -356,8 +356,8 @@ def run_registration(inputs, progress):
         # at the clip's own size
         frames = open_video(inputs["video"], fps=inputs.get("fps"), short_side=WORK_SHORT_SIDE)
         fps = frames.fps
-        if camera is not None and tuple(camera.size) == tuple(frames.source_size):
-            camera = camera.scaled(frames.scale)
+        if camera is not None:
+            camera = frames.shrink_camera(camera)
         plate = None
         if inputs.get("background"):
             plate = frames.shrink(_read_plate(inputs["background"]), inputs["background"])
