@@ -194,7 +194,8 @@ class Refinement:
 
 # --------------------------------------------------------------------------- input
 
-def _candidates(cand_rot, valid, n_parts=None):
+def _candidates(cand_rot, valid, n_parts=None, frames=None):
+    """frames : (T',) numbers the video frames in messages (default 0, 1, ...)."""
     r = np.asarray(cand_rot, dtype=float)
     if r.ndim != 5 or r.shape[-2:] != (3, 3):
         raise InputError(f"cand_rot must be (T', K, P, 3, 3), got {r.shape}")
@@ -206,7 +207,9 @@ def _candidates(cand_rot, valid, n_parts=None):
     v = v.astype(bool) & np.all(np.isfinite(r), axis=(2, 3, 4))
     empty = ~v.any(axis=1)
     if np.any(empty):
-        raise InputError(f"video frame {int(np.argmax(empty))} has no valid candidate")
+        first = int(np.argmax(empty))
+        number = first if frames is None else int(np.asarray(frames)[first])
+        raise InputError(f"video frame {number} has no valid candidate")
     return r, v
 
 
@@ -365,7 +368,12 @@ def performer_boundaries(boundaries_ref, C, cand_rot, valid, cand_pos, ref_rot, 
         with ``C(0)`` and ``C(T'-1)`` as the ends.
     """
     p = RefineParams() if params is None else params
-    cand_rot, valid = _candidates(cand_rot, valid, body.n_parts)
+    nv = np.shape(valid)[0] if np.ndim(valid) else 0
+    number = np.arange(nv) if frames is None else np.asarray(frames)
+    if number.shape != (nv,):
+        raise InputError(f"frames must give one number per video frame ({nv}), got shape "
+                         f"{number.shape}")
+    cand_rot, valid = _candidates(cand_rot, valid, body.n_parts, number)
     ref_rot = _reference(ref_rot, body.n_parts)
     nv, k = valid.shape
     n_ref = ref_rot.shape[0]
@@ -382,10 +390,6 @@ def performer_boundaries(boundaries_ref, C, cand_rot, valid, cand_pos, ref_rot, 
                          "one of its joints")
     joint = body.skeleton.index(p.joint)
     fps = _check_number("fps", fps, low=0.0, open_low=True)
-    number = np.arange(nv) if frames is None else np.asarray(frames)
-    if number.shape != (nv,):
-        raise InputError(f"frames must give one number per video frame ({nv}), got shape "
-                         f"{number.shape}")
     rb = _pinned_reference(_frames("boundaries_ref", boundaries_ref, n_ref), C)
     w = window_size(nv, n_ref, k=p.window)
     h = _lag_frames(p.lag, fps) + int(math.ceil(3 * p.smooth * fps)) + 1

@@ -621,6 +621,17 @@ def test_performer_boundaries_bad_input():
                              fps=float("nan"))
     with pytest.raises(InputError, match="boundaries_ref must be strictly"):
         performer_boundaries(np.array([0, 12, 9, 19]), C, cand_rot, valid, pos, ref_rot, **kw)
+    # a frame without candidates is named as the clip numbers it
+    no = valid.copy()
+    no[3] = False
+    with pytest.raises(InputError, match="video frame 43 has no valid candidate"):
+        performer_boundaries([0, 19], C, cand_rot, no, pos, ref_rot, frames=np.arange(6) + 40,
+                             **kw)
+    with pytest.raises(InputError, match="video frame 3 has no valid candidate"):
+        performer_boundaries([0, 19], C, cand_rot, no, pos, ref_rot, **kw)
+    with pytest.raises(InputError, match="one number per video frame"):
+        performer_boundaries([0, 19], C, cand_rot, valid, pos, ref_rot, frames=np.arange(5),
+                             **kw)
 
 
 def test_refine_dp_bad_input():
