@@ -349,14 +349,14 @@ def _inputs(args, config):
     start, stop = _frame_span(args.frames)
     fps, masks = args.fps, None
     if args.masks:
-        from ..core.video import open_video, read_masks
+        from ..core.video import open_video, read_masks, turn_masks
         count = size = None
         if args.video:    # the masks are the video's: one per frame, of its size
             clip = open_video(args.video, fps=args.fps)
             fps, count, size = clip.fps, len(clip), clip.size
         masks = read_masks(args.masks, count=count, size=size)
         if args.rotate:   # masks of a clip shot turned, as it is stored: turned alike
-            masks = np.ascontiguousarray(np.rot90(masks, k=-(args.rotate // 90), axes=(1, 2)))
+            masks = turn_masks(masks, args.rotate)
         if start >= len(masks):
             raise InputError(f"--frames starts at {start}, but there are {len(masks)} masks",
                              source=args.masks)

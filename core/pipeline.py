@@ -302,8 +302,8 @@ def check_upright(masks, reference, *, elevation=0.0, source=None):
         raise InputError(f"the person lies on their side in {lying.sum()} of the {len(masks)} "
                          "frames while the reference stands: the video is probably turned "
                          "90° without rotation metadata; turn it upright (sportsreg register "
-                         "--rotate 90 or 270), or give the camera's elevation if it looks "
-                         "down steeply", source=source)
+                         "--rotate 90 or 270, or the add-on's Rotate), or give the camera's "
+                         "elevation if it looks down steeply", source=source)
 
 
 def check_clip_length(n_video, reference, fps, overhang=0.0):

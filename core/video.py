@@ -59,7 +59,7 @@ from .camera import scaled_size
 from .errors import InputError, SportsRegWarning
 
 __all__ = ["VideoReader", "open_video", "read_masks", "write_video", "list_images", "turn",
-           "IMAGE_SUFFIXES", "MASK_SUFFIXES", "WORK_SHORT_SIDE"]
+           "turn_masks", "IMAGE_SUFFIXES", "MASK_SUFFIXES", "WORK_SHORT_SIDE"]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 MASK_SUFFIXES = (".png",)  # lossless only: a mask is read by its pixel values
@@ -105,6 +105,14 @@ a golf take at 1280x960 registers far worse than shrunk, tools/working_size.py).
 def turn(image, degrees):
     """(H, W, ...) image turned clockwise by `degrees` (0, 90, 180, 270)."""
     return cv2.rotate(image, _ROTATE_CODES[degrees]) if degrees else image
+
+
+def turn_masks(masks, degrees):
+    """(T, H, W) masks turned clockwise by `degrees` (0, 90, 180, 270), as :func:`turn`
+    turns each frame -> (T, H', W')."""
+    if not degrees:
+        return masks
+    return np.ascontiguousarray(np.rot90(masks, k=-(degrees // 90), axes=(1, 2)))
 
 
 def _fit_size(size, max_size, short_side=None):

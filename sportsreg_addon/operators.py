@@ -152,6 +152,10 @@ def check_inputs(context, settings):
         problems += output_problems(_abs(settings.output_dir))
     if settings.camera_mode == "OBJECT":
         problems += camera_problems(settings.camera, context.scene)
+        if settings.rotate != "0":
+            problems.append(f"Rotate {settings.rotate}° with a camera object: the object sees "
+                            "the clip as it is stored, unturned; set Camera to Estimate, or "
+                            "Rotate to None")
     if settings.boundaries == "MARKERS" and not any(
             m.name.startswith(REF_MARKER) for m in context.scene.timeline_markers):
         problems.append(f"no {REF_MARKER!r} markers: run Detect Boundaries or choose "
@@ -277,6 +281,7 @@ def registration_inputs(context, settings):
     inputs["warnings"] = duration_problems(motion, video_frames, video_fps) \
         if video_frames and video_fps > 0 else []
     inputs["background"] = _abs(settings.background) or None
+    inputs["rotate"] = int(settings.rotate)
     inputs["part_vertices"] = None  # (for core's mesh part shapes, when it takes them)
     if body_model.skinned_meshes(ref):  # the user's own body mesh, else core's capsules
         inputs["part_vertices"] = body_model.part_vertices(ref, body)
@@ -345,8 +350,9 @@ def run_registration(inputs, progress):
     from ..core import pipeline
     from ..core.clip import segment_clip
     from ..core.segment import border_frames, person_frames
-    from ..core.video import WORK_SHORT_SIDE, open_video, read_masks
+    from ..core.video import WORK_SHORT_SIDE, open_video, read_masks, turn, turn_masks
     config, seed = pipeline_config(inputs["config"])
+    rotate = int(inputs.get("rotate", 0))
     motion = inputs["motion"]
     camera = inputs.get("camera")
     if "video" in inputs:
@@ -354,20 +360,22 @@ def run_registration(inputs, progress):
         # person probably is (core.clip), and the camera is fitted there too
         # shrunk as the command line does by default; the camera object was read
         # at the clip's own size
-        frames = open_video(inputs["video"], fps=inputs.get("fps"), short_side=WORK_SHORT_SIDE)
+        frames = open_video(inputs["video"], fps=inputs.get("fps"), short_side=WORK_SHORT_SIDE,
+                            rotate=rotate)
         fps = frames.fps
         if camera is not None:
             camera = frames.shrink_camera(camera)
         plate = None
-        if inputs.get("background"):
-            plate = frames.shrink(_read_plate(inputs["background"]), inputs["background"])
+        if inputs.get("background"):  # of the same camera: turned alike
+            plate = frames.shrink(turn(_read_plate(inputs["background"]), rotate),
+                                  inputs["background"])
         progress("segment", 0, max(len(frames), 1))
         found = segment_clip(frames, motion, fps=fps, plate=plate, camera=camera,
                              config=config, rng=seed, progress=progress)
         masks, keep, camera, source = found.masks, found.keep, found.camera, inputs["video"]
         notes = frames.notes()
     else:
-        masks = read_masks(inputs["masks"])
+        masks = turn_masks(read_masks(inputs["masks"]), rotate)
         fps, source, notes = inputs["fps"], inputs["masks"], None
         keep = person_frames(None, len(masks))
         if camera is None:

@@ -43,6 +43,7 @@ class SPORTSREG_PT_register(_Panel, bpy.types.Panel):
             col.prop(s, "background")  # the masks need no background
         else:
             col.prop(s, "mask_dir")
+        col.prop(s, "rotate")
         col.separator()
         col.prop(s, "camera_mode")
         if s.camera_mode == "OBJECT":

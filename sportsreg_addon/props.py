@@ -93,6 +93,15 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
         name="Background", subtype="FILE_PATH", options=PATH_OPTIONS,
         description="An image of the empty scene, for background subtraction "
                     "(estimated from the clip when empty)")
+    rotate: EnumProperty(
+        name="Rotate", default="0",
+        description="Turn the clip's frames (its background image, the masks) for a clip "
+                    "shot turned whose file does not say so; Blender already shows a file's "
+                    "own rotation metadata, and so does the registration",
+        items=[("0", "None", "The frames as Blender shows them"),
+               ("90", "90° Clockwise", "Turn the frames a quarter clockwise"),
+               ("180", "180°", "Turn the frames upside down"),
+               ("270", "90° Counter-Clockwise", "Turn the frames a quarter counter-clockwise")])
 
     # camera
     camera_mode: EnumProperty(

@@ -567,6 +567,12 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
 
     # camera with the video behind
     video = result.get("video", {}).get("source", "")
+    turned = int(result.get("video", {}).get("rotate") or 0)
+    if turned:  # registered on frames turned by the user, which Blender shows unturned
+        warnings.append(f"the clip was turned {turned}° for the registration, and Blender "
+                        "shows it as stored: the camera has no background; Export Overlay "
+                        "Video draws the result on the turned clip")
+        clip, load_video = None, False
     if clip is None and load_video and video and os.path.isfile(video):
         try:
             clip = bpy.data.movieclips.load(video, check_existing=True)

@@ -977,6 +977,77 @@ def test_a_large_movie_clip_is_registered_shrunk_as_the_command_line_does(golf, 
     np.testing.assert_allclose(b.error_deg, a.error_deg, atol=1e-6)
 
 
+def test_blender_shows_a_movie_clip_by_its_rotation_metadata_as_core_reads_it(tmp_path):
+    """What makes the result's camera background right for a phone clip: Blender turns a
+    clip by its track matrix as core.video does, so only the user's Rotate needs telling."""
+    from sportsreg.core.video import open_video
+    from tests.core.test_video import _grey_frames, _patch_rotation, _write_cv2
+    phone = _patch_rotation(_write_cv2(tmp_path / "clip.mp4", _grey_frames()),
+                            tmp_path / "phone.mp4", 90)
+    core = next(iter(open_video(phone)))
+    clip = bpy.data.movieclips.load(str(phone))
+    assert tuple(clip.size) == core.shape[1::-1] != tuple(open_video(phone, auto_rotate=False)
+                                                          .size)
+    image = bpy.data.images.load(str(phone))  # the same decoder, whose pixels bpy gives
+    px = np.array(image.pixels[:]).reshape(image.size[1], image.size[0], 4)[::-1, :, :3]
+    assert np.abs(px * 255 - core).mean() < 8   # the same picture, bottom row first in bpy
+
+
+def test_a_clip_shot_turned_is_named_and_rotate_turns_it_back(golf, tmp_path):
+    """The clip and its plate stored a quarter turn anticlockwise, with no metadata: refused
+    with the way out named; with Rotate 90° the registration is the upright clip's, the
+    result says so, and its camera has no background (Blender shows the clip unturned)."""
+    import cv2
+    from sportsreg.core import video as core_video
+    from sportsreg.core.errors import InputError
+    from sportsreg.sportsreg_addon import operators, results
+    arm, motion, s = golf
+    silhouettes(motion, tmp_path / "truth", np.arange(0, 72, 12))
+    upright = _swing_movie(tmp_path)
+    side = tmp_path / "side"
+    side.mkdir()
+    core_video.write_video(side / "swing.avi", [np.rot90(f) for f in
+                                                core_video.open_video(upright)], 10.0,
+                           fourcc="FFV1")
+    cv2.imwrite(str(side / "plate.png"), np.rot90(cv2.imread(str(tmp_path / "plate.png"))))
+    s.source, s.preset, s.open_ends, s.camera_mode = "CLIP", "FAST", True, "ESTIMATE"
+    bpy.context.scene.render.fps = 10
+    runs = {}
+    for name, video, plate, rotate in (("upright", upright, tmp_path / "plate.png", "0"),
+                                       ("side", side / "swing.avi", side / "plate.png", "0"),
+                                       ("turned", side / "swing.avi", side / "plate.png", "90")):
+        s.clip = bpy.data.movieclips.load(str(video))
+        s.background, s.rotate = str(plate), rotate
+        inputs = operators.registration_inputs(bpy.context, s)
+        try:
+            runs[name] = operators.run_registration(inputs, lambda *a: None)
+        except InputError as e:
+            runs[name] = str(e)
+    assert "lies on their side in 6 of the 6 frames" in runs["side"]
+    assert "the add-on's Rotate" in runs["side"]
+    a, b = runs["upright"]["registration"], runs["turned"]["registration"]
+    assert b.camera.size == a.camera.size == (160, 120)
+    for key in ("azimuth", "elevation", "scale", "offset"):
+        np.testing.assert_allclose(getattr(b.camera, key), getattr(a.camera, key), atol=1e-4)
+    np.testing.assert_array_equal(b.C, a.C)
+    np.testing.assert_allclose(b.error_deg, a.error_deg, atol=1e-6)
+    assert runs["turned"]["video_notes"]["rotate"] == 90
+    # through the operator: result.json records the turn, the camera shows no sideways clip
+    assert bpy.ops.sportsreg.register_video() == {"FINISHED"}
+    data = results.load_result(Path(s.output_dir) / "result.json")
+    assert data["video"]["rotate"] == 90
+    camera = bpy.data.objects["SportsReg Camera"]
+    assert len(camera.data.background_images) == 0
+    # a camera object sees the clip as stored: refused with Rotate, by name
+    s.camera_mode = "OBJECT"
+    s.camera = results._camera_object(a.camera.to_dict(), None, bpy.context.scene.collection,
+                                      "video camera")
+    assert any("Rotate 90° with a camera object" in p
+               for p in operators.check_inputs(bpy.context, s))
+    s.rotate = "0"
+    assert not any("Rotate" in p for p in operators.check_inputs(bpy.context, s))
+
+
 def test_register_video_without_a_plate_fits_the_camera_to_the_final_masks(golf, tmp_path,
                                                                           camera_spies):
     """No plate: the clip's own background, its prior drawn with the last camera fit, the
