@@ -373,7 +373,8 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
     from ..core import pipeline, report
     from ..core.errors import InputError
 
-    (start, stop), camera, status, notes = span, None, None, None
+    (start, stop), camera, status = span, None, None
+    notes = {"rotate": args.rotate} if args.rotate else None    # masks turned by --rotate
     video_source = args.video or args.masks
     if masks is None:
         from ..core.clip import segment_clip

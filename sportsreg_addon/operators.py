@@ -376,7 +376,8 @@ def run_registration(inputs, progress):
         notes = frames.notes()
     else:
         masks = turn_masks(read_masks(inputs["masks"]), rotate)
-        fps, source, notes = inputs["fps"], inputs["masks"], None
+        fps, source = inputs["fps"], inputs["masks"]
+        notes = {"rotate": rotate} if rotate else None
         keep = person_frames(None, len(masks))
         if camera is None:
             progress("camera", 0, 1)

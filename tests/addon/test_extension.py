@@ -1046,6 +1046,19 @@ def test_a_clip_shot_turned_is_named_and_rotate_turns_it_back(golf, tmp_path):
                for p in operators.check_inputs(bpy.context, s))
     s.rotate = "0"
     assert not any("Rotate" in p for p in operators.check_inputs(bpy.context, s))
+    # masks of the turned clip are turned alike, and the turn is recorded
+    turned = tmp_path / "turned_masks"
+    turned.mkdir()
+    for f in sorted((tmp_path / "truth").iterdir()):
+        cv2.imwrite(str(turned / f.name), np.rot90(cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)))
+    s.source, s.camera_mode, s.mask_dir, s.rotate = "MASKS", "ESTIMATE", str(turned), "90"
+    m = operators.run_registration(operators.registration_inputs(bpy.context, s),
+                                   lambda *a: None)
+    s.mask_dir, s.rotate = str(tmp_path / "truth"), "0"
+    u = operators.run_registration(operators.registration_inputs(bpy.context, s),
+                                   lambda *a: None)
+    assert m["video_notes"] == {"rotate": 90} and u["video_notes"] is None
+    np.testing.assert_array_equal(m["registration"].C, u["registration"].C)
 
 
 def test_register_video_without_a_plate_fits_the_camera_to_the_final_masks(golf, tmp_path,

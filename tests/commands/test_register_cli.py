@@ -302,6 +302,7 @@ def test_rotate_turns_masks_too_and_is_refused_with_blend(clip, tmp_path, capsys
     upright, back = (json.loads((tmp_path / o / "result.json").read_text())
                      for o in ("upright", "back"))
     assert back["frames"] == upright["frames"]
+    assert (back["video"]["rotate"], upright["video"]["rotate"]) == (90, 0)
     capsys.readouterr()
     assert _run(args + ["--rotate", 90, "--blend", tmp_path / "r.blend",
                         "--out", tmp_path / "b"]) == 1
