@@ -272,10 +272,6 @@ def _check_options(args):
         raise InputError(f"--out: cannot make the folder: {e.strerror}", source=out) from None
     if not os.access(out, os.W_OK | os.X_OK):
         raise InputError("--out: the folder cannot be written to", source=out)
-    if args.blend and args.rotate:
-        raise InputError("--blend with --rotate: the .blend's camera would show the clip "
-                         "unturned behind the results; register without --blend, or turn "
-                         "the video itself")
     if args.blend:
         blend = os.path.abspath(args.blend)
         if os.path.isdir(blend):
@@ -397,20 +393,7 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
             plate = cv2.imread(args.background, cv2.IMREAD_COLOR)
             if plate is None:
                 raise InputError("cannot read the background plate", source=args.background)
-            plate = cv2.cvtColor(plate, cv2.COLOR_BGR2RGB)
-            if args.rotate:            # the plate is of the same camera, turned alike
-                from ..core.video import turn
-                plate = turn(plate, args.rotate)
-            if plate.shape[1::-1] != tuple(clip.source_size):
-                meta = (getattr(clip, "rotation", 0) - args.rotate) % 360
-                raise InputError(
-                    f"the background plate is {plate.shape[1]}x{plate.shape[0]}"
-                    + (f" (turned {args.rotate}° by --rotate)" if args.rotate else "")
-                    + f", the video's frames {clip.source_size[0]}x{clip.source_size[1]}"
-                    + (f" (turned {meta}° by the file's rotation metadata)" if meta else "")
-                    + ": the plate must be a frame of the same camera, at the video's size",
-                    source=args.background)
-            plate = clip.shrink(plate)
+            plate = clip.plate(cv2.cvtColor(plate, cv2.COLOR_BGR2RGB), args.background)
         # without a plate the clip's own background model leaves out where the person
         # probably is, and the camera (unless given) is fitted to each segmentation
         # (core.clip)

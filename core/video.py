@@ -312,14 +312,22 @@ class VideoReader:
         return {"decoding_stopped_at": self.stopped_at,
                 "source_size": [int(v) for v in self.source_size], "rotate": self._turn}
 
-    def shrink(self, image, source=None):
-        """(H, W, C) image of ``source_size`` -> resampled to ``size`` as the
-        frames are (a background plate, say); source : its file, for the message."""
+    def plate(self, image, source=None):
+        """(H, W, 3) background plate as stored, of the same camera -> turned as the
+        frames are (``rotate``; the file's metadata turns neither an image file nor
+        the plate) and shrunk to ``size``; source : its file, for the message,
+        which names both turns when the sizes differ."""
+        image = turn(image, self._turn)
         h, w = image.shape[:2]
         if (w, h) != tuple(self.source_size):
-            raise InputError(f"the image is {w}x{h}, the frames of {self.source} "
-                             f"{self.source_size[0]}x{self.source_size[1]}: it must be of "
-                             "the same camera, at the video's size", source=source)
+            meta = (self.rotation - self._turn) % 360
+            raise InputError(
+                f"the background plate is {w}x{h}"
+                + (f" (turned {self._turn}° clockwise, as asked)" if self._turn else "")
+                + f", the video's frames {self.source_size[0]}x{self.source_size[1]}"
+                + (f" (turned {meta}° by the file's rotation metadata)" if meta else "")
+                + ": the plate must be a frame of the same camera, at the video's size",
+                source=source)
         return self._to_size(image)
 
     def shrink_camera(self, camera):

@@ -286,6 +286,10 @@ def cli_command(argv):
             rest = [bvh if a == ARMATURE_ARG else a for a in rest]
         if own.camera:
             try:
+                if getattr(args, "rotate", 0):
+                    raise InputError(f"--camera with --rotate {args.rotate}: the camera object "
+                                     "sees the clip as it is stored, unturned; leave the "
+                                     "camera to be estimated, or drop --rotate")
                 rest += ["--camera-json", _camera_json(own.camera, clip, args, tmp)]
             except (InputError, SportsRegError) as e:
                 _error(e)

@@ -343,14 +343,14 @@ def run_registration(inputs, progress):
     -------
     dict: registration (core Registration), frame_index (video frame of each
     registered frame), lost_frames, border_frames (frames whose mask touches
-    the image border), video_notes (the video reader's notes for result.json,
-    or None for masks), video_source.
+    the image border), video_notes (the video reader's notes for result.json;
+    for masks None, or the turn when Rotate is set), video_source.
     """
     import numpy as np
     from ..core import pipeline
     from ..core.clip import segment_clip
     from ..core.segment import border_frames, person_frames
-    from ..core.video import WORK_SHORT_SIDE, open_video, read_masks, turn, turn_masks
+    from ..core.video import WORK_SHORT_SIDE, open_video, read_masks, turn_masks
     config, seed = pipeline_config(inputs["config"])
     rotate = int(inputs.get("rotate", 0))
     motion = inputs["motion"]
@@ -367,8 +367,7 @@ def run_registration(inputs, progress):
             camera = frames.shrink_camera(camera)
         plate = None
         if inputs.get("background"):  # of the same camera: turned alike
-            plate = frames.shrink(turn(_read_plate(inputs["background"]), rotate),
-                                  inputs["background"])
+            plate = frames.plate(_read_plate(inputs["background"]), inputs["background"])
         progress("segment", 0, max(len(frames), 1))
         found = segment_clip(frames, motion, fps=fps, plate=plate, camera=camera,
                              config=config, rng=seed, progress=progress)

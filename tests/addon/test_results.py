@@ -455,7 +455,45 @@ def test_headless_command_checks_inputs(take, tmp_path, capsys):
     assert "not orthographic" in err
     rc = headless.cli_command(["--clip", str(tmp_path / "missing.mp4"), "register"])
     assert rc == 1 and "no such video file" in capsys.readouterr().err
+    # a camera object sees the clip as stored: refused with --rotate, before any work
+    ortho = bpy.data.objects.new("ortho", bpy.data.cameras.new("ortho"))
+    ortho.data.type = "ORTHO"
+    scene.render.fps = 30
+    rc = headless.cli_command(["--clip", str(video), "--camera", "ortho", "register",
+                               "--reference", "x.bvh", "--video", str(video), "--rotate", "180",
+                               "--out", str(tmp_path / "o")])
+    assert rc == 1 and "--camera with --rotate 180: the camera object sees the clip as it " \
+        "is stored" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
     del persp, still
+
+
+def test_a_result_registered_turned_gets_a_camera_without_the_unturned_clip(take, tmp_path,
+                                                                         capsys):
+    """--blend (or the headless command) with --rotate: Blender shows the clip as stored,
+    so the result's camera goes without it, and says why."""
+    import cv2
+    from sportsreg.sportsreg_addon import headless
+    arm, motion, result, *_ = take
+    video = tmp_path / "clip.mp4"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 30, (64, 48))
+    for _ in range(5):
+        w.write(np.zeros((48, 64, 3), np.uint8))
+    w.release()
+    clip = bpy.data.movieclips.load(str(video))
+    for turn, blend in ((0, tmp_path / "upright.blend"), (90, tmp_path / "turned.blend")):
+        data = json.loads(json.dumps(result))
+        data["video"].update(source=str(video), rotate=turn)
+        path = tmp_path / f"result{turn}.json"
+        path.write_text(json.dumps(data))
+        headless.apply_and_save(bpy.context, str(path), arm, clip=clip, blend=str(blend))
+        err = capsys.readouterr().err
+        cam = bpy.data.objects["SportsReg Camera" if turn == 0 else "SportsReg Camera.001"]
+        if turn:
+            assert len(cam.data.background_images) == 0
+            assert "the clip was turned 90° for the registration" in err
+        else:
+            assert cam.data.background_images[0].clip == clip and "turned" not in err
 
 
 def test_read_motion_warns_when_bones_are_not_rigid(take):

@@ -288,7 +288,7 @@ def test_a_clip_shot_turned_is_named_and_rotate_turns_it_back(clip, video, tmp_p
     assert turned["camera"] == upright["camera"] and turned["frames"] == upright["frames"]
 
 
-def test_rotate_turns_masks_too_and_is_refused_with_blend(clip, tmp_path, capsys):
+def test_rotate_turns_masks_too_and_is_recorded(clip, tmp_path, capsys):
     folder, ref = clip
     turned = tmp_path / "turned"
     turned.mkdir()
@@ -303,10 +303,7 @@ def test_rotate_turns_masks_too_and_is_refused_with_blend(clip, tmp_path, capsys
                      for o in ("upright", "back"))
     assert back["frames"] == upright["frames"]
     assert (back["video"]["rotate"], upright["video"]["rotate"]) == (90, 0)
-    capsys.readouterr()
-    assert _run(args + ["--rotate", 90, "--blend", tmp_path / "r.blend",
-                        "--out", tmp_path / "b"]) == 1
-    assert "--blend with --rotate" in capsys.readouterr().err
+
     assert not (tmp_path / "r.blend").exists()
 
 

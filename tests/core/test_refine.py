@@ -629,9 +629,10 @@ def test_performer_boundaries_bad_input():
                              **kw)
     with pytest.raises(InputError, match="video frame 3 has no valid candidate"):
         performer_boundaries([0, 19], C, cand_rot, no, pos, ref_rot, **kw)
-    with pytest.raises(InputError, match="one number per video frame"):
-        performer_boundaries([0, 19], C, cand_rot, valid, pos, ref_rot, frames=np.arange(5),
-                             **kw)
+    for bad in (valid, no):     # too few numbers are named before any frame is looked up
+        with pytest.raises(InputError, match="one number per video frame"):
+            performer_boundaries([0, 19], C, cand_rot, bad, pos, ref_rot, frames=np.arange(2),
+                                 **kw)
 
 
 def test_refine_dp_bad_input():

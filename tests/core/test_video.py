@@ -487,10 +487,16 @@ def test_short_side_shrinks_the_frames_and_the_plate_alike(clip):
     assert first.shape == (H // 2, W // 2, 3)
     # a plate is shrunk as the frames are: the first frame, decoded whole, then shrunk
     whole = next(iter(full))
-    np.testing.assert_array_equal(r.shrink(whole), first)
-    with pytest.raises(InputError, match=f"plate.png: the image is 10x10, the frames of "
-                                         f".*{W}x{H}"):
-        r.shrink(np.zeros((10, 10, 3), np.uint8), source="plate.png")
+    np.testing.assert_array_equal(r.plate(whole), first)
+    with pytest.raises(InputError, match=f"plate.png: the background plate is 10x10, the "
+                                         f"video's frames {W}x{H}: "):
+        r.plate(np.zeros((10, 10, 3), np.uint8), source="plate.png")
+    # turned as the frames are; a plate of the stored size named with the turn
+    turned = open_video(clip, short_side=H // 2, rotate=90)
+    np.testing.assert_array_equal(turned.plate(whole), next(iter(turned)))
+    with pytest.raises(InputError, match=rf"the background plate is {W}x{H} \(turned 90° "
+                                         rf"clockwise, as asked\), the video's frames {H}x{W}"):
+        turned.plate(np.ascontiguousarray(np.rot90(whole)), source="plate.png")
     assert open_video(clip, short_side=10 * H).size == (W, H)       # never enlarged
     both = open_video(clip, short_side=H // 2, max_size=(W // 4, H))
     assert both.size == (W // 4, round(H / 4))                      # the smaller wins
