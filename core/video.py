@@ -313,10 +313,10 @@ class VideoReader:
                 "source_size": [int(v) for v in self.source_size], "rotate": self._turn}
 
     def plate(self, image, source=None):
-        """(H, W, 3) background plate as stored, of the same camera -> turned as the
-        frames are (``rotate``; the file's metadata turns neither an image file nor
-        the plate) and shrunk to ``size``; source : its file, for the message,
-        which names both turns when the sizes differ."""
+        """(H, W, 3) background plate of the same camera, as a player shows the video
+        (the file's rotation metadata applied, ``rotate`` not) -> turned by
+        ``rotate`` as the frames are and shrunk to ``size``; source : its file, for
+        the message, which names both turns when the sizes differ."""
         image = turn(image, self._turn)
         h, w = image.shape[:2]
         if (w, h) != tuple(self.source_size):
