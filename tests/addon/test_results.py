@@ -433,16 +433,18 @@ def test_headless_saves_a_blend_that_reopens_with_the_results(take, tmp_path):
     assert np.abs(heads - pos[[0, 9, 19]]).max() < TOL
 
 
+def _black_clip(path):
+    """A 5-frame 64x48 black mp4 at 30 fps -> its path."""
+    from sportsreg.core.video import write_video
+    write_video(path, [np.zeros((48, 64, 3), np.uint8)] * 5, 30.0)
+    return path
+
+
 def test_headless_command_checks_inputs(take, tmp_path, capsys):
-    import cv2
     from sportsreg.sportsreg_addon import headless
     arm, *_ = take
     scene = bpy.context.scene
-    video = tmp_path / "clip.mp4"
-    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 30, (64, 48))
-    for _ in range(5):
-        w.write(np.zeros((48, 64, 3), np.uint8))
-    w.release()
+    video = _black_clip(tmp_path / "clip.mp4")
     persp = bpy.data.objects.new("persp", bpy.data.cameras.new("persp"))
     still = bpy.data.objects.new("still", arm.data)
     scene.render.fps = 120
@@ -472,14 +474,9 @@ def test_a_result_registered_turned_gets_a_camera_without_the_unturned_clip(take
                                                                          capsys):
     """--blend (or the headless command) with --rotate: Blender shows the clip as stored,
     so the result's camera goes without it, and says why."""
-    import cv2
     from sportsreg.sportsreg_addon import headless
     arm, motion, result, *_ = take
-    video = tmp_path / "clip.mp4"
-    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 30, (64, 48))
-    for _ in range(5):
-        w.write(np.zeros((48, 64, 3), np.uint8))
-    w.release()
+    video = _black_clip(tmp_path / "clip.mp4")
     clip = bpy.data.movieclips.load(str(video))
     for turn, blend in ((0, tmp_path / "upright.blend"), (90, tmp_path / "turned.blend")):
         data = json.loads(json.dumps(result))
