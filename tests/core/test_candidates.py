@@ -36,6 +36,7 @@ def test_defaults_are_the_papers():
     ("a0", 0.0), ("neighbour_fraction", 1.2),
     ("sigma0", 0.0), ("temperature", float("nan")), ("rot_std0", -1.0),
     ("prior_deg", float("inf")), ("prior_widen", -0.1), ("prior_widen_max", 0.5),
+    ("prior_follow", 1.5), ("prior_follow_max", -0.1),
 ])
 def test_bad_parameters_name_themselves(name, value):
     with pytest.raises(InputError, match=name):
@@ -384,10 +385,45 @@ def test_the_prior_widens_only_for_a_posture_that_fits_badly(golf):
     start = _turned(np.random.default_rng(2), truth, 20.0)
     wide = widened_prior(params, obs, cam, body, body.pose_parts(local, start), root)
     assert params.prior_deg < wide.prior_deg <= 2.0 * params.prior_deg
-    assert dataclasses.replace(wide, prior_deg=params.prior_deg) == params
+    # and its centre follows the parents as far as it widens
+    assert wide.prior_follow == pytest.approx(wide.prior_deg / params.prior_deg - 1.0)
+    assert dataclasses.replace(wide, prior_deg=params.prior_deg, prior_follow=0.0) == params
+    half = dataclasses.replace(params, prior_follow_max=0.5)
+    assert widened_prior(half, obs, cam, body, body.pose_parts(local, start),
+                         root).prior_follow == pytest.approx(0.5 * wide.prior_follow)
     # off: never
     off = dataclasses.replace(params, prior_widen=0.0)
     assert widened_prior(off, obs, cam, body, body.pose_parts(local, start), root) is off
+
+
+def test_the_prior_centre_follows_the_parents_estimate_by_its_share(golf):
+    from sportsreg.core.candidates import _prior_centre
+    m, body, cam = golf
+    g, x = m.skeleton.forward_kinematics(m.rotations[100], m.root[100])
+    init, _ = body.part_frames(g, x)
+    axis = body.axis_local()
+    upper, fore = body.names.index("left_upper_arm"), body.names.index("left_forearm")
+    assert body.parent[fore] == upper and not body.full_frame[fore]
+    turn = rot.axis_angle_to_matrix(np.array([0.0, 0.0, np.radians(30.0)]))
+    est = init.copy()
+    est[upper] = turn @ init[upper]                    # BP turned the upper arm by 30°
+    own = init[fore] @ axis[fore]
+    np.testing.assert_allclose(_prior_centre(body, axis, init, est, fore, 0.0), own)
+    np.testing.assert_allclose(_prior_centre(body, axis, init, est, fore, 1.0), turn @ own,
+                               atol=1e-12)
+    half = _prior_centre(body, axis, init, est, fore, 0.5)   # half way, on the unit sphere
+    assert rot.direction_angle(half, own) == pytest.approx(
+        rot.direction_angle(half, turn @ own), abs=1e-9)
+    # a full-frame part takes the nearer of the two whole rotations; the root, its own
+    full = next(p for p in range(body.n_parts) if body.full_frame[p] and body.parent[p] >= 0)
+    est[body.parent[full]] = turn @ init[body.parent[full]]
+    np.testing.assert_allclose(_prior_centre(body, axis, init, est, full, 0.4), init[full])
+    np.testing.assert_allclose(_prior_centre(body, axis, init, est, full, 0.6),
+                               turn @ init[full], atol=1e-12)
+    root = int(np.flatnonzero(body.parent < 0)[0])
+    est[root] = turn @ init[root]
+    assert np.allclose(_prior_centre(body, axis, init, est, root, 1.0),
+                       init[root] if body.full_frame[root] else init[root] @ axis[root])
 
 
 def test_a_widened_prior_corrects_a_badly_fitting_start_further(golf):
