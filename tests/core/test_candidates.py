@@ -434,7 +434,8 @@ def test_a_widened_prior_corrects_a_badly_fitting_start_further(golf):
         obs, local, root, truth = _frame(golf, t)
         init_local = body.pose_parts(local, _turned(rng, truth, 20.0))
         for out, widen in ((fixed, 0.0), (widened, 0.3)):
-            params = BPParams(samples=40, iterations=6, prior_widen=widen)
+            # the widening alone (its centre following the parents is the bench's to judge)
+            params = BPParams(samples=40, iterations=6, prior_widen=widen, prior_follow_max=0.0)
             cands, _ = frame_candidates(obs, cam, body, init_local, root, params, rng=1)
             out.append(body.posture_error(cands.part_rotations, truth[None]).mean(-1).min())
     assert np.mean(widened) < np.mean(fixed) - 0.3, (fixed, widened)
