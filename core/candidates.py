@@ -79,9 +79,12 @@ class BPParams:
     prior_follow_max : the share at the widest prior (`prior_widen_max`).
         A performer far from the expert differs in joint angles, which the
         parent-relative centre keeps; one close to the expert is closer in
-        world directions (fast bench, selected posture: the deviated golf
-        views 16.8 -> 16.4° and 13.7 -> 13.2°, the same on two more seeds;
-        the real takes unchanged within 0.1° on the mean of three seeds).
+        world directions. On the fast bench 0.5 lowered the selected posture
+        on seven of the twelve cases (the deviated golf views 16.8 -> 16.5°
+        and 13.7 -> 13.4°, kick 10_03 13.6 -> 12.8°) and left the rest
+        within 0.1°; 1.0 gained more on the deviated views (16.4°, 13.2°)
+        but lost 0.3° on golf 64_03 and moved the face-on view's C and
+        boundaries later (6.4 -> 7.4 and 1.7 -> 2.3 frames).
     """
 
     samples: int = 300
@@ -106,7 +109,7 @@ class BPParams:
     min_gain: float = 0.0
     message_samples: int = 64
     prior_follow: float = 0.0
-    prior_follow_max: float = 1.0
+    prior_follow_max: float = 0.5
 
     def __post_init__(self):
         for name in ("samples", "iterations", "candidates", "message_samples", "chain_samples",

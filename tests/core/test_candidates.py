@@ -386,11 +386,13 @@ def test_the_prior_widens_only_for_a_posture_that_fits_badly(golf):
     wide = widened_prior(params, obs, cam, body, body.pose_parts(local, start), root)
     assert params.prior_deg < wide.prior_deg <= 2.0 * params.prior_deg
     # and its centre follows the parents as far as it widens
-    assert wide.prior_follow == pytest.approx(wide.prior_deg / params.prior_deg - 1.0)
+    assert wide.prior_follow == pytest.approx(params.prior_follow_max
+                                              * (wide.prior_deg / params.prior_deg - 1.0))
     assert dataclasses.replace(wide, prior_deg=params.prior_deg, prior_follow=0.0) == params
-    half = dataclasses.replace(params, prior_follow_max=0.5)
-    assert widened_prior(half, obs, cam, body, body.pose_parts(local, start),
-                         root).prior_follow == pytest.approx(0.5 * wide.prior_follow)
+    full = dataclasses.replace(params, prior_follow_max=1.0)
+    assert widened_prior(full, obs, cam, body, body.pose_parts(local, start),
+                         root).prior_follow == pytest.approx(wide.prior_follow
+                                                             / params.prior_follow_max)
     # off: never
     off = dataclasses.replace(params, prior_widen=0.0)
     assert widened_prior(off, obs, cam, body, body.pose_parts(local, start), root) is off
