@@ -422,8 +422,17 @@ def _after_the_move(azimuth, elevation, turn=0.0):
 
 
 def _chained_error(body, res, true_rot, frames):
+    """Mean part error in degrees of the results' first candidates against (T', P, 3, 3)."""
     return np.mean([body.posture_error(res[t][0].part_rotations[0], true_rot[t]).mean()
                     for t in frames])
+
+
+def _last_reference_parts(body):
+    """(P, 3, 3) part rotations of `_after_the_move`'s reference at its last frame."""
+    from sportsreg.core.bvh import read_bvh
+    from mocap import SAMPLE
+    ref = read_bvh(SAMPLE, scale=0.05644).frames(slice(204, 205))
+    return body.part_frames(*ref.forward_kinematics())[0][0]
 
 
 def test_frames_after_the_move_are_chained_outward_from_it():
@@ -438,8 +447,12 @@ def test_frames_after_the_move_are_chained_outward_from_it():
     assert all(out[t] is own[t] for t in range(n_in))           # inside: untouched
     late = range(n_in + 6, n)  # by then the performer is far from the last posture
     assert all(out[t] is not own[t] for t in late)
-    assert (_chained_error(body, out, true_rot, late)
-            < 0.8 * _chained_error(body, own, true_rot, late))
+    # the reference's last posture, which the frames outside started from
+    last = np.repeat(_last_reference_parts(body)[None], n, axis=0)
+    # started there, stage 3 stays nearer it than the performer; chained, nearer the performer
+    assert _chained_error(body, own, last, late) < _chained_error(body, own, true_rot, late)
+    assert _chained_error(body, out, true_rot, late) < 0.85 * _chained_error(body, out, last, late)
+    assert _chained_error(body, out, true_rot, late) < _chained_error(body, own, true_rot, late)
     # nothing outside: nothing to chain
     assert chain_outside(own, masks, np.ones(n, bool), cam, body, params, seed=0) is own
 
