@@ -84,7 +84,9 @@ class BPParams:
         and 13.7 -> 13.4°, kick 10_03 13.6 -> 12.8°) and left the rest
         within 0.1°; 1.0 gained more on the deviated views (16.4°, 13.2°)
         but lost 0.3° on golf 64_03 and moved the face-on view's C and
-        boundaries later (6.4 -> 7.4 and 1.7 -> 2.3 frames).
+        boundaries later (6.4 -> 7.4 and 1.7 -> 2.3 frames). At the paper's
+        settings 0.5 also moves the side view's C and boundaries later, by
+        half a frame over three seeds (docs/MEASUREMENTS.md).
     """
 
     samples: int = 300
