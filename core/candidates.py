@@ -577,11 +577,13 @@ def _prior_centre(body, axis, init_r, est_r, p, follow):
     full-frame part, else (3,) unit axis direction. axis : (P, 3) local part
     axes; init_r, est_r : (P, 3, 3) initial and current part rotations."""
     q = body.parent[p]
+    own = init_r[p] if body.full_frame[p] else init_r[p] @ axis[p]
+    if follow == 0 or q < 0:  # the world centre, as on most frames: nothing to carry
+        return own if body.full_frame[p] else own / np.linalg.norm(own)
     # the parent's turn from its initial pose, which a following centre takes on
-    carry = est_r[q] @ init_r[q].T if follow > 0 and q >= 0 else np.eye(3)
+    carry = est_r[q] @ init_r[q].T
     if body.full_frame[p]:
-        return (carry if follow >= 0.5 else np.eye(3)) @ init_r[p]
-    own = init_r[p] @ axis[p]
+        return carry @ own if follow >= 0.5 else own
     centre = (1.0 - follow) * own + follow * (carry @ own)
     return centre / np.linalg.norm(centre)
 

@@ -389,6 +389,10 @@ def test_stage3_chains_outward_from_the_best_fitting_frame_in_either_order(monke
         np.testing.assert_array_equal(occ_a, occ_b)
 
 
+# `_after_the_move`'s reference: the finish of the bundled golf take
+_AFTER_REFERENCE = slice(160, 205)
+
+
 def _after_the_move(azimuth, elevation, turn=0.0):
     """Core-rendered golf finish whose last 10 of 22 frames come after the
     reference's end, the performer turning `turn` degrees a frame about the
@@ -402,7 +406,7 @@ def _after_the_move(azimuth, elevation, turn=0.0):
     from mocap import SAMPLE
     take = read_bvh(SAMPLE, scale=0.05644)
     video = resample(take.frames(slice(160, 245)), 30.0)     # 22 frames, the last 10 after
-    ref = take.frames(slice(160, 205))                      # the reference's end
+    ref = take.frames(_AFTER_REFERENCE)                     # the reference's end
     n, n_in = video.n_frames, 12
     rotations = video.rotations.copy()
     for t in range(n_in, n):
@@ -431,7 +435,8 @@ def _last_reference_parts(body):
     """(P, 3, 3) part rotations of `_after_the_move`'s reference at its last frame."""
     from sportsreg.core.bvh import read_bvh
     from mocap import SAMPLE
-    ref = read_bvh(SAMPLE, scale=0.05644).frames(slice(204, 205))
+    last = _AFTER_REFERENCE.stop - 1
+    ref = read_bvh(SAMPLE, scale=0.05644).frames(slice(last, last + 1))
     return body.part_frames(*ref.forward_kinematics())[0][0]
 
 
