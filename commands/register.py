@@ -237,6 +237,7 @@ def _check_options(args):
     """The options core checks late (after minutes of work) or by its own names:
     InputError naming the option."""
     from ..core import pipeline
+    from ..core.checks import frame_rate
     from ..core.errors import InputError
 
     def number(option, value, low, *, above=True, high=None):
@@ -250,7 +251,8 @@ def _check_options(args):
             raise InputError(f"{option} must be a number {span}, got {value!r}")
 
     number("--reference-scale", args.reference_scale, 0)
-    number("--fps", args.fps, 0)
+    if args.fps is not None:
+        frame_rate("--fps", args.fps)
     number("--camera-scale", args.camera_scale, 0)
     number("--smoothness", args.smoothness, 0, above=False)
     number("--alpha", args.alpha, 0, high=180)
@@ -307,9 +309,17 @@ def _frame_span(text):
 
 
 def _check_reference_options(args, reference):
-    """--boundary-joint and --boundaries against the reference, before any work."""
+    """--boundary-joint and --boundaries against the reference, and its body
+    parts, before any work."""
+    from ..core.body import Body
     from ..core.boundaries import check_boundaries
-    from ..core.errors import InputError
+    from ..core.errors import InputError, NoPartMapError
+    try:
+        Body.from_skeleton(reference.skeleton)
+    except NoPartMapError as e:   # core's advice names a part map option register lacks
+        raise InputError(f"not a mocap skeleton whose body parts sportsreg knows "
+                         f"({'; '.join(e.tried)}): use a CMU or Neuron skeleton, or name its "
+                         "joints as one of them does", source=args.reference) from None
     names = reference.skeleton.names
     if args.boundary_joint not in names:
         raise InputError(f"--boundary-joint {args.boundary_joint!r} is not a joint of the "
@@ -356,13 +366,37 @@ def _inputs(args, config):
         if start >= len(masks):
             raise InputError(f"--frames starts at {start}, but there are {len(masks)} masks",
                              source=args.masks)
+        _warn_cut(args.frames, stop, len(masks), "masks")
         masks = masks[start:stop]
         if fps is None:
             raise InputError("--fps is needed with --masks alone (the masks carry no frame "
                              "rate)")
         check_masks(masks, frames=np.arange(start, start + len(masks)), source=args.masks)
         check_clip_length(len(masks), reference, fps, config.overhang)
+        _warn_durations(reference, len(masks), fps)
     return reference, (start, stop), masks, fps
+
+
+def _warn_cut(frames, stop, count, what):
+    """A warning when --frames' STOP is past the end, which cuts the range short."""
+    import warnings
+    from ..core.errors import SportsRegWarning
+    if stop is not None and count and stop > count:
+        warnings.warn(f"--frames {frames}: there are {count} {what}, so the range ends at "
+                      f"{count}", SportsRegWarning, stacklevel=2)
+
+
+def _warn_durations(reference, n_video, fps):
+    """A warning when the clip and the reference last very differently (a wrong rate)."""
+    import warnings
+    from ..core.errors import SportsRegWarning
+    from ..core.pipeline import duration_mismatch
+    found = duration_mismatch(reference, n_video, fps)
+    if found is not None:
+        warnings.warn(f"the reference lasts {found[0]:.1f} s at {reference.fps:g} fps, the "
+                      f"clip {found[1]:.1f} s at {fps:g} fps: if either rate is wrong (--fps, "
+                      "or the BVH's Frame Time), the registration is too", SportsRegWarning,
+                      stacklevel=2)
 
 
 def _run(args, config, pool, t_start, reference, span, masks, fps):
@@ -385,7 +419,9 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
         if len(clip) == 0 and args.frames:
             raise InputError(f"--frames {args.frames}: the video has {clip.source_frames} "
                              "frames", source=args.video)
+        _warn_cut(args.frames, stop, clip.source_frames, "frames in the video")
         pipeline.check_clip_length(len(clip), reference, fps, config.overhang)
+        _warn_durations(reference, len(clip), fps)
         plate = None
         if args.background:
             if not os.path.isfile(args.background):

@@ -36,6 +36,11 @@ __all__ = ["BoundaryParams", "direction_change", "turn_peaks", "detect_boundarie
            "reference_boundaries", "check_boundaries"]
 
 
+# the longest Gaussian smoothing over time, seconds (s.d.): beyond a few seconds a
+# motion's track is flat; a s.d. of 1e300 s once made scipy ask for a kernel that long
+MAX_SMOOTH_S = 10.0
+
+
 @dataclass(frozen=True)
 class BoundaryParams:
     """How segment boundaries are found from a joint's change of direction.
@@ -73,7 +78,7 @@ class BoundaryParams:
                       open_high=True)
         if not isinstance(self.joint, str) or not self.joint:
             raise InputError(f"joint must be a joint name, got {self.joint!r}")
-        _check_number("smooth", self.smooth, low=0.0)
+        _check_number("smooth", self.smooth, low=0.0, high=MAX_SMOOTH_S)
         _check_number("lag", self.lag, low=0.0, open_low=True)
         _check_number("min_speed", self.min_speed, low=0.0)
         _check_number("min_gap", self.min_gap, low=0.0)

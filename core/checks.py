@@ -6,7 +6,10 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["whole_number", "number"]
+__all__ = ["whole_number", "number", "frame_rate", "MAX_FPS"]
+
+# frames per second: above a high-speed camera's; more is a mistyped rate
+MAX_FPS = 10000.0
 
 
 def whole_number(name, value, minimum):
@@ -41,3 +44,8 @@ def number(name, value, *, minimum=None, above=None, maximum=None):
     if maximum is not None and x > maximum:
         raise InputError(f"{name} must be <= {maximum}, got {value!r}")
     return x
+
+
+def frame_rate(name, value):
+    """A frame rate in frames per second: a finite float > 0 and <= MAX_FPS."""
+    return number(name, value, above=0, maximum=MAX_FPS)

@@ -1,5 +1,6 @@
 """Small file helpers shared by every writer: atomic writes."""
 
+import errno
 import json
 import os
 import secrets
@@ -75,6 +76,12 @@ class atomic_paths:
     def __exit__(self, kind, value, tb):
         try:
             if kind is None:
+                # a folder in a file's place fails its rename: found before the first
+                # rename, so that the set is not left half old, half new
+                for path in self.paths:
+                    if os.path.isdir(path):
+                        raise IsADirectoryError(errno.EISDIR, "a folder is in the file's "
+                                                "place", path)
                 for tmp, path in zip(self.tmps, self.paths):
                     os.replace(tmp, path)
         finally:

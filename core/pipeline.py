@@ -42,6 +42,7 @@ from . import temporal
 from .body import Body
 from .camera import Camera
 from .camera_fit import _wrap, estimate_camera, refit_camera
+from .checks import frame_rate
 from .candidates import PRESETS, BPParams, frame_candidates
 from .errors import InputError, warn_no_workers
 from .framecost import FrameCost
@@ -50,7 +51,8 @@ from .refine import RefineParams, Refinement, refine, smooth_deviations
 
 __all__ = ["Config", "Registration", "register", "fit_camera", "stage3", "stage4",
            "research_lost", "chain_outside", "check_masks", "check_upright",
-           "sideways_frames", "transform_reference", "max_workers"]
+           "sideways_frames", "transform_reference", "max_workers", "check_clip_length",
+           "duration_mismatch"]
 
 _WORKERS_PER_CORE = 4  # processes; inside Blender `workers` counts stage 2's threads
 
@@ -321,9 +323,17 @@ def check_clip_length(n_video, reference, fps, overhang=0.0):
             "own (eq. 6); cut the clip to the move (--frames), or check both frame rates")
 
 
+def duration_mismatch(reference, n_video, fps, ratio=2.0):
+    """(reference seconds, clip seconds) when one lasts more than `ratio` times the
+    other, which usually means a wrong frame rate (of the video or of the
+    reference); None when they are alike. Only a warning's matter: with open
+    ends a clip may cover part of the move."""
+    ref_s, clip_s = reference.n_frames / reference.fps, n_video / fps
+    return None if clip_s / ratio <= ref_s <= ratio * clip_s else (ref_s, clip_s)
+
+
 def _check_fps(fps):
-    if not (isinstance(fps, (int, float, np.number)) and np.isfinite(fps) and fps > 0):
-        raise InputError(f"fps must be a positive number, got {fps!r}")
+    frame_rate("fps", fps)
 
 
 def _check_seed(rng):

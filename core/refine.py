@@ -50,8 +50,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .boundaries import (BoundaryParams, _check_number, _lag_frames, direction_change,
-                         reference_boundaries, turn_peaks)
+from .boundaries import (MAX_SMOOTH_S, BoundaryParams, _check_number, _lag_frames,
+                         direction_change, reference_boundaries, turn_peaks)
 from .errors import InputError, SportsRegError, SportsRegWarning
 from .rotations import smooth_rotations
 from .temporal import relative_step_costs, window_size
@@ -139,7 +139,7 @@ class RefineParams:
         _check_number("window", self.window, low=1.0)
         _check_number("omega", self.omega, low=0.0)
         _check_number("contender_ratio", self.contender_ratio, low=1.0)
-        _check_number("deviation_smooth", self.deviation_smooth, low=0.0)
+        _check_number("deviation_smooth", self.deviation_smooth, low=0.0, high=MAX_SMOOTH_S)
         for name in ("band", "sequences"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)):

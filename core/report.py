@@ -196,6 +196,8 @@ def write_report(out_dir, reg, *, reference_source="", video_source="", frame_in
             _png(png, img, paths["plot"])
             dump_json(js, data)
     except OSError as e:
+        # the file the error is about, if it is one of ours (not a temporary name)
+        named = e.filename if e.filename in paths.values() else out_dir
         raise InputError(f"cannot write the results there: {e.strerror or e}",
-                         source=os.fspath(out_dir)) from None
+                         source=os.fspath(named)) from None
     return paths

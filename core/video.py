@@ -56,6 +56,7 @@ import cv2
 import numpy as np
 
 from .camera import scaled_size
+from .checks import frame_rate
 from .errors import InputError, SportsRegWarning
 
 __all__ = ["VideoReader", "open_video", "read_masks", "write_video", "list_images", "turn",
@@ -213,8 +214,8 @@ class VideoReader:
         if short_side is not None and (isinstance(short_side, bool) or short_side < 1
                                        or int(short_side) != short_side):
             raise InputError(f"short_side must be a whole number > 0, got {short_side!r}")
-        if fps is not None and not (np.isfinite(fps) and fps > 0):
-            raise InputError(f"fps must be a positive number, got {fps!r}")
+        if fps is not None:
+            frame_rate("fps", fps)
         if rotate not in (0, 90, 180, 270) or isinstance(rotate, bool):
             raise InputError(f"rotate must be 0, 90, 180 or 270 (degrees clockwise), got "
                              f"{rotate!r}")
@@ -530,8 +531,7 @@ def write_video(path, frames, fps, *, fourcc=None):
         a file OpenCV cannot open for writing. The target is left untouched.
     """
     path = Path(path)
-    if not (np.isfinite(fps) and fps > 0):
-        raise InputError(f"fps must be a positive number, got {fps!r}")
+    frame_rate("fps", fps)
     code = fourcc or _FOURCC_BY_SUFFIX.get(path.suffix.lower())
     if code is None or len(code) != 4:
         raise InputError(f"no codec known for suffix {path.suffix!r}: pass fourcc",

@@ -529,7 +529,9 @@ def test_a_plate_of_another_scene_is_named_as_such(clip, video):
 @pytest.mark.parametrize("option, value, message", [
     ("--reference-scale", "0", "--reference-scale must be a number > 0"),
     ("--reference-scale", "nan", "--reference-scale must be a number > 0"),
-    ("--fps", "-1", "--fps must be a number > 0"),
+    ("--fps", "-1", "--fps must be > 0"),
+    ("--fps", "1e300", "--fps must be <= 10000"),   # once a traceback from the smoothing
+    ("--deviation-smooth", "1e300", "deviation_smooth must be <= 10"),   # the same
     ("--seed", "-1", "--seed must be a whole number >= 0"),
     ("--workers", "-1", "--workers must be a whole number >= 0"),
     ("--workers", "100000", "--workers must be at most"),
@@ -558,6 +560,59 @@ def test_bad_option_is_named_before_any_work(clip, tmp_path, capsys, monkeypatch
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
 
+
+
+def test_a_clip_that_lasts_unlike_the_reference_is_warned_of(clip, tmp_path, monkeypatch):
+    """--fps 1 makes the clip last many times as long as the move: said at once,
+    naming both durations and both rates (before, nothing was said)."""
+    from sportsreg.core import pipeline
+    folder, ref = clip
+    seen = {}
+
+    def stop(*a, fps, **k):
+        seen["fps"] = fps
+        raise AssertionError("stopped here")
+
+    monkeypatch.setattr(pipeline, "register", stop)
+    monkeypatch.setattr(pipeline, "fit_camera", stop)
+    args = _common(folder, ref)
+    args[args.index("--fps") + 1] = 1
+    with pytest.warns(SportsRegWarning, match=r"the reference lasts 0\.6 s at 120 fps, the "
+                                              r"clip 12\.0 s at 1 fps"):
+        with pytest.raises(AssertionError, match="stopped here"):
+            _run(args + ["--out", tmp_path / "o"])
+    assert seen["fps"] == 1.0
+
+
+def test_a_skeleton_without_known_body_parts_is_named_without_an_option_register_lacks(
+        clip, tmp_path, capsys):
+    folder, ref = clip
+    renamed = tmp_path / "renamed.bvh"
+    renamed.write_text(open(ref).read().replace("LeftUpLeg", "LeftThighBone"))
+    args = _common(folder, ref)
+    args[args.index("--reference") + 1] = renamed
+    assert _run(args + ["--out", tmp_path / "o"]) == 1
+    err = capsys.readouterr().err
+    assert f"{renamed}: not a mocap skeleton whose body parts sportsreg knows" in err
+    assert "LeftUpLeg" in err and "part map file" not in err and "Traceback" not in err
+    assert not (tmp_path / "o" / "result.json").exists()
+
+
+def test_frames_stopping_past_the_end_are_warned_of(clip, tmp_path, monkeypatch):
+    from sportsreg.core import pipeline
+    folder, ref = clip
+    seen = {}
+
+    def stop(reference, masks, **k):
+        seen["frames"] = len(masks)
+        raise AssertionError("stopped here")
+
+    monkeypatch.setattr(pipeline, "register", stop)
+    with pytest.warns(SportsRegWarning, match="--frames 5:100: there are 12 masks, so the "
+                                              "range ends at 12"):
+        with pytest.raises(AssertionError, match="stopped here"):
+            _run(_common(folder, ref) + ["--frames", "5:100", "--out", tmp_path / "o"])
+    assert seen["frames"] == 7
 
 def test_out_that_is_a_file_is_refused_before_any_work(clip, tmp_path, capsys):
     folder, ref = clip

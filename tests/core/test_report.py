@@ -209,3 +209,17 @@ def test_csv_rows_name_video_frames_like_the_json(tmp_path, reg):
     rows = list(csv.reader((tmp_path / "errors.csv").open()))[1:]
     assert [int(r[0]) for r in rows] == [f["t"] for f in d["frames"]] == index.tolist()
     assert [int(r[1]) for r in rows] == [f["reference_frame"] for f in d["frames"]]
+
+
+def test_a_folder_in_a_files_place_leaves_the_old_set_whole(tmp_path, reg):
+    """errors.png a folder: no file of the set is replaced (the CSV, renamed
+    first, would otherwise be the new run's beside the old result.json), and
+    the message names the file in the way."""
+    report.write_report(tmp_path, reg)
+    (tmp_path / "errors.png").unlink()
+    (tmp_path / "errors.png").mkdir()
+    before = {p: (tmp_path / p).read_bytes() for p in ("errors.csv", "result.json")}
+    with pytest.raises(InputError, match="errors.png.*folder is in the file's place"):
+        report.write_report(tmp_path, reg, reference_source="other.bvh")
+    assert {p: (tmp_path / p).read_bytes() for p in ("errors.csv", "result.json")} == before
+    assert _listing(tmp_path) == ["errors.csv", "errors.png", "result.json"]
