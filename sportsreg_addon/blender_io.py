@@ -14,14 +14,20 @@ import bpy
 from ..core.errors import InputError
 
 __all__ = ["reset_scene", "import_bvh", "joint_positions", "bone_names",
-           "scene_frame_range", "replace_markers"]
+           "scene_frame_range", "is_marker", "replace_markers"]
+
+
+def is_marker(name, prefix):
+    """A timeline marker of this kind: named `prefix`, or `prefix` and a space and
+    more ("sportsreg:seg 2"); "sportsreg:segment notes" is not "sportsreg:seg"."""
+    return name == prefix or name.startswith(prefix + " ")
 
 
 def replace_markers(scene, prefix, frames):
-    """Timeline markers ``"{prefix} k"`` at `frames`, in place of any named ``prefix...``
-    (ours from an earlier run); the user's other markers stay."""
+    """Timeline markers ``"{prefix} k"`` at `frames`, in place of those of this kind
+    (:func:`is_marker`: ours from an earlier run); the user's other markers stay."""
     markers = scene.timeline_markers
-    for m in [m for m in markers if m.name.startswith(prefix)]:
+    for m in [m for m in markers if is_marker(m.name, prefix)]:
         markers.remove(m)
     for k, f in enumerate(frames):
         markers.new(f"{prefix} {k}", frame=int(f))

@@ -58,8 +58,19 @@ def action_frames(action):
     An import with Scale FPS keys at fractional frames and its frame range can
     end at one (112.75): rounding would read a frame past the last key.
     """
+    if not _has_keys(action):  # Blender gives a keyless action a range of one frame
+        raise InputError(f"action {action.name!r} has no keyframes: import the reference's "
+                         "motion into it, or pick the action that holds it")
     a, b = action.frame_range
     return range(int(np.ceil(a - 1e-6)), int(np.floor(b + 1e-6)) + 1)
+
+
+def _has_keys(action):
+    """Whether an action holds a keyframe (slotted actions of Blender 4.4+, or legacy)."""
+    if not hasattr(action, "layers"):
+        return any(len(fc.keyframe_points) for fc in action.fcurves)
+    return any(len(fc.keyframe_points) for layer in action.layers for strip in layer.strips
+               for bag in strip.channelbags for fc in bag.fcurves)
 
 
 def bone_order(armature):

@@ -12,8 +12,9 @@ import queue
 import threading
 
 import bpy
-from bpy.props import IntProperty, StringProperty
+from bpy.props import BoolProperty, IntProperty, StringProperty
 
+from .blender_io import is_marker
 from .props import PATH_OPTIONS
 
 __all__ = ["RegistrationJob", "ModalRun", "Cancelled", "check_inputs", "clip_problems",
@@ -44,7 +45,7 @@ def clip_problems(clip, scene):
     path = _abs(clip.filepath)
     if not os.path.isfile(path) and not os.path.isdir(path):
         return [f"movie clip {clip.name!r}: cannot read {path!r}"]
-    if clip.frame_duration <= 0 or clip.size[0] == 0:
+    if clip.frame_duration <= 0 or clip.size[0] == 0 or clip.fps <= 0:
         return [f"movie clip {clip.name!r}: Blender cannot decode {path!r}"]
     if abs(clip.fps - _scene_fps(scene)) > 1e-3 * max(clip.fps, 1.0):
         return [f"scene frame rate {_scene_fps(scene):g} fps differs from the clip's "
@@ -142,7 +143,9 @@ def check_inputs(context, settings):
         else:
             problems += clip_problems(settings.clip, context.scene)
     elif not os.path.isdir(_abs(settings.mask_dir)):
-        problems.append(f"mask folder {settings.mask_dir!r} does not exist")
+        what = "is a file, not a folder" if os.path.isfile(_abs(settings.mask_dir)) else \
+            "does not exist"
+        problems.append(f"mask folder {settings.mask_dir!r} {what}")
     if settings.output_dir.startswith("//") and not bpy.data.filepath:
         problems.append("the output folder is relative to the .blend, which is not saved: "
                         "save the file or choose an absolute output folder")
@@ -157,7 +160,7 @@ def check_inputs(context, settings):
                             "the clip as it is stored, unturned; set Camera to Estimate, or "
                             "Rotate to None")
     if settings.boundaries == "MARKERS" and not any(
-            m.name.startswith(REF_MARKER) for m in context.scene.timeline_markers):
+            is_marker(m.name, REF_MARKER) for m in context.scene.timeline_markers):
         problems.append(f"no {REF_MARKER!r} markers: run Detect Boundaries or choose "
                         "Boundaries > Detect")
     return problems
@@ -186,9 +189,17 @@ def camera_from_object(ob, size):
     return Camera(float(azimuth), float(elevation), float(scale), offset, (int(w), int(h)))
 
 
-def _reference_markers(scene, start):
-    return sorted(m.frame - start for m in scene.timeline_markers
-                  if m.name.startswith(REF_MARKER))
+def _reference_markers(scene, frames):
+    """The reference boundary markers as reference frames (from 0); InputError
+    naming a marker outside `frames`, the scene frames of the reference action."""
+    from ..core.errors import InputError
+    found = sorted((m.frame, m.name) for m in scene.timeline_markers
+                   if is_marker(m.name, REF_MARKER))
+    for frame, name in found:
+        if frame not in frames:
+            raise InputError(f"marker {name!r} is at scene frame {frame}, outside the "
+                             f"reference's frames {frames.start}..{frames.stop - 1}")
+    return [frame - frames.start for frame, _ in found]
 
 
 def _first_image_size(folder):
@@ -214,9 +225,11 @@ def duration_problems(motion, frames, fps):
 
     Only a warning: with Open Ends a clip may cover part of the move.
     """
-    ref_s, clip_s = motion.n_frames / motion.fps, frames / fps
-    if 0.5 * clip_s <= ref_s <= 2.0 * clip_s:
+    from ..core.pipeline import duration_mismatch
+    found = duration_mismatch(motion, frames, fps)
+    if found is None:
         return []
+    ref_s, clip_s = found
     return [f"the reference lasts {ref_s:.1f} s at {motion.fps:g} fps, the clip "
             f"{clip_s:.1f} s: if the mocap take has another frame rate (Blender's BVH importer keys one file "
             "frame per scene frame unless Scale FPS is on), set Reference Rate to it"]
@@ -256,9 +269,9 @@ def registration_inputs(context, settings):
                                     fps=reference_fps(settings))
     body = _body(ref, motion.skeleton)
     config = settings_config(settings)
-    start = body_model.action_frames(action).start
     if settings.boundaries == "MARKERS":
-        config["reference_boundaries"] = _reference_markers(context.scene, start)
+        config["reference_boundaries"] = _reference_markers(context.scene,
+                                                            body_model.action_frames(action))
     inputs = {"motion": motion, "config": config,
               "apply": {"armature": ref.name, "action": action.name, "clip": None,
                         "output_dir": _abs(settings.output_dir)}}
@@ -588,7 +601,7 @@ class SPORTSREG_OT_register_video(bpy.types.Operator):
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        for w in inputs["warnings"]:
+        for w in inputs["warnings"]:  # said at the start and again in the last report
             self.report({"WARNING"}, w)
         try:
             result = run_registration(inputs, lambda stage, done=0, total=1: None)
@@ -698,6 +711,18 @@ class _FileOperator:
         context.window_manager.fileselect_add(self)
         return {"RUNNING_MODAL"}
 
+    def chosen(self):
+        """The chosen file's absolute path; InputError when none is chosen."""
+        from ..core.errors import InputError
+        if not self.filepath.strip():
+            raise InputError(f"{self.bl_label}: no file chosen")
+        return _abs(self.filepath)
+
+
+class _ExportOperator(_FileOperator):
+    # the file browser marks a name that exists (Blender's own exporters do so)
+    check_existing: BoolProperty(default=True, options={"HIDDEN", "SKIP_SAVE"})
+
 
 class SPORTSREG_OT_load_result(_FileOperator, bpy.types.Operator):
     """Load a result.json as keyframed annotations in a new collection"""
@@ -710,13 +735,14 @@ class SPORTSREG_OT_load_result(_FileOperator, bpy.types.Operator):
         from . import results
         settings = context.scene.sportsreg
         try:
-            data = results.load_result(_abs(self.filepath))
+            path = self.chosen()
+            data = results.load_result(path)
             if settings.reference is None:
                 from ..core.errors import InputError
                 raise InputError("pick the reference armature the result was made with")
             info = results.apply_result(context, data, settings.reference,
                                         clip=settings.clip, action=settings.reference_action,
-                                        source=_abs(self.filepath))
+                                        source=path)
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
@@ -727,7 +753,7 @@ class SPORTSREG_OT_load_result(_FileOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class SPORTSREG_OT_export_result(_FileOperator, bpy.types.Operator):
+class SPORTSREG_OT_export_result(_ExportOperator, bpy.types.Operator):
     """Save a copy of the current result.json"""
 
     bl_idname = "sportsreg.export_result"
@@ -740,11 +766,16 @@ class SPORTSREG_OT_export_result(_FileOperator, bpy.types.Operator):
         return s is not None and bool(s.result_path)
 
     def execute(self, context):
-        from ..core.io import write_json
+        from ..core.errors import InputError
+        from ..core.io import check_output_file, write_json
         from . import results
         try:
             data = results.load_result(context.scene.sportsreg.result_path)
-            write_json(_abs(self.filepath), data)
+            path = check_output_file(self.chosen(), "the export file")
+            try:
+                write_json(path, data)
+            except OSError as e:
+                raise InputError(f"cannot write: {e.strerror}", source=path) from None
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
@@ -752,7 +783,7 @@ class SPORTSREG_OT_export_result(_FileOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class SPORTSREG_OT_export_overlay(_FileOperator, bpy.types.Operator):
+class SPORTSREG_OT_export_overlay(_ExportOperator, bpy.types.Operator):
     """Write the video with the recovered skeleton and the expert's ghost drawn on it"""
 
     bl_idname = "sportsreg.export_overlay"
@@ -772,7 +803,7 @@ class SPORTSREG_OT_export_overlay(_FileOperator, bpy.types.Operator):
             data = results.load_result(settings.result_path)
             names, parents, _ = body_model.bone_order(settings.reference)
             n = results.write_overlay_video(data, _abs(settings.clip.filepath),
-                                            _abs(self.filepath), parents, names)
+                                            self.chosen(), parents, names)
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
@@ -810,7 +841,8 @@ class SPORTSREG_OT_jump_to_frame(bpy.types.Operator):
     bl_idname = "sportsreg.jump_to_frame"
     bl_label = "Jump to Frame"
 
-    frame: IntProperty(name="Frame", default=-1,
+    # Blender's own frame limits (MAXFRAME); -1, below them all, stands for the worst frame
+    frame: IntProperty(name="Frame", default=-1, min=-1, max=1048574,
                        description="Scene frame; -1: the selected part's worst frame")
 
     def execute(self, context):

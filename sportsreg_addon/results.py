@@ -65,22 +65,109 @@ def load_result(path):
 
 
 def check_result(data, *, source="result"):
-    """InputError naming the first problem of a result dict."""
+    """InputError naming the first problem of a result dict.
+
+    Checks what :func:`apply_result` reads, types and shapes included, so that
+    a damaged file is refused before anything is added to the scene.
+    """
     if not isinstance(data, dict) or data.get("schema") != SCHEMA:
         got = data.get("schema") if isinstance(data, dict) else type(data).__name__
         raise InputError(f"not a {SCHEMA} file (schema {got!r})", source=source)
     for key in ("joints", "parts", "frames"):
-        if not data.get(key):
-            raise InputError(f"result has no {key!r}", source=source)
+        if not data.get(key) or not isinstance(data[key], list):
+            raise InputError(f"result has no list {key!r}", source=source)
     joints = data["joints"]
+    n_ref = _section(data, "reference", source).get("frames")
+    if n_ref is not None and not _whole(n_ref, 1):
+        raise InputError(f"reference.frames must be a whole number >= 1, got {n_ref!r}",
+                         source=source)
+    n_video = _section(data, "video", source).get("frames")
+    if n_video is not None and not _whole(n_video, 1):
+        raise InputError(f"video.frames must be a whole number >= 1, got {n_video!r}",
+                         source=source)
+    seen = set()
     for k, fr in enumerate(data["frames"]):
+        if not isinstance(fr, dict):
+            raise InputError(f"frame entry {k} is not an object", source=source)
         for key in ("t", "reference_frame", "error_deg", "positions"):
             if key not in fr:
-                raise InputError(f"frame {k} has no {key!r}", source=source)
-        missing = [j for j in joints if j not in fr["positions"]]
-        if missing:
-            raise InputError(f"frame {k} has no position for joint {missing[0]!r}",
+                raise InputError(f"frame entry {k} has no {key!r}", source=source)
+        t = fr["t"]  # a video frame: with a frame range, not below video.frames
+        if not _whole(t, 0):
+            raise InputError(f"frame entry {k}: t must be a whole number >= 0, got {t!r}",
                              source=source)
+        if t in seen:
+            raise InputError(f"frame entry {k}: a second entry for video frame {t}",
+                             source=source)
+        seen.add(t)
+        c = fr["reference_frame"]
+        if not _whole(c, 0) or (n_ref is not None and c >= n_ref):
+            span = "" if n_ref is None else f" below reference.frames ({n_ref})"
+            raise InputError(f"video frame {t}: reference_frame must be a whole number >= 0"
+                             f"{span}, got {c!r}", source=source)
+        if not _finite(fr["error_deg"]):
+            raise InputError(f"video frame {t}: error_deg must be a number, got "
+                             f"{fr['error_deg']!r}", source=source)
+        errors = fr.get("part_error_deg", {})
+        bad = ([None] if not isinstance(errors, dict) else
+               [p for p, v in errors.items() if v is not None and not _finite(v)])
+        if bad:
+            raise InputError(f"video frame {t}: part_error_deg must map parts to numbers",
+                             source=source)
+        for key in ("positions", "reference_positions", "rotations"):
+            if key not in fr and key != "positions":
+                continue
+            where = fr[key]
+            if not isinstance(where, dict):
+                raise InputError(f"video frame {t}: {key} is not an object", source=source)
+            missing = [j for j in joints if j not in where]
+            if missing:
+                raise InputError(f"video frame {t}: {key} has no entry for joint "
+                                 f"{missing[0]!r}", source=source)
+            sizes = (3,) if key != "rotations" else (4, 9)
+            for j in joints:
+                if not _numbers(where[j], sizes):
+                    raise InputError(f"video frame {t}: {key} of joint {j!r} must be "
+                                     f"{' or '.join(map(str, sizes))} numbers, got "
+                                     f"{where[j]!r}", source=source)
+    bounds = _section(data, "boundaries", source)
+    for side in ("reference", "performer"):
+        values = bounds.get(side, [])
+        if not isinstance(values, list) or not all(_whole(v, 0) for v in values):
+            raise InputError(f"boundaries.{side} must be a list of frames (whole numbers "
+                             f">= 0), got {values!r}", source=source)
+    mean = _section(data, "summary", source).get("mean_error_deg")
+    if mean is not None and not _finite(mean):
+        raise InputError(f"summary.mean_error_deg must be a number, got {mean!r}",
+                         source=source)
+
+
+def _section(data, key, source):
+    """data[key] as a dict ({} when absent); InputError when it is something else."""
+    value = data.get(key, {})
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise InputError(f"{key!r} must be an object, got {type(value).__name__}", source=source)
+    return value
+
+
+def _whole(v, least):
+    """v is an int (not a bool) >= least."""
+    return isinstance(v, int) and not isinstance(v, bool) and v >= least
+
+
+def _finite(v):
+    """v is a finite int or float (not a bool)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
+
+
+def _numbers(v, sizes):
+    """v is a list of finite numbers, of one of the lengths `sizes` (nested lists flattened)."""
+    flat = v
+    if isinstance(v, list) and v and all(isinstance(r, list) for r in v):
+        flat = [x for r in v for x in r]
+    return isinstance(flat, list) and len(flat) in sizes and all(_finite(x) for x in flat)
 
 
 def result_arrays(data, names):
@@ -95,9 +182,7 @@ def result_arrays(data, names):
     """
     frames = sorted(data["frames"], key=lambda f: f["t"])
     parts = data["parts"]
-    t = np.array([f["t"] for f in frames], dtype=np.intp)
-    if len(np.unique(t)) != len(t):
-        raise InputError("result has two entries for one video frame")
+    t = np.array([f["t"] for f in frames], dtype=np.intp)   # unique: check_result
     pos = np.array([[f["positions"][n] for n in names] for f in frames], dtype=float)
     ref = None
     if all("reference_positions" in f for f in frames):
@@ -235,11 +320,27 @@ def write_overlay_video(data, video_path, out_path, parents, names):
     registered at to its own frames (read as the registration read them: the
     file's rotation metadata, then the result's ``video.rotate``).
     """
-    import cv2
-    from ..core.camera import Camera
+    from ..core.io import atomic_path, check_output_file
     from ..core.video import open_video
+    out_path = check_output_file(out_path, "the overlay video")
+    if os.path.exists(out_path) and os.path.exists(video_path) \
+            and os.path.samefile(out_path, video_path):
+        raise InputError("the overlay video would be written over the video it is drawn "
+                         "on: choose another file", source=out_path)
     video = data["video"]
     clip = open_video(video_path, fps=video.get("fps"), rotate=int(video.get("rotate", 0)))
+    with atomic_path(out_path) as tmp:  # the user's file, if any, stays until the end
+        n = _write_overlay(clip, data, tmp, out_path, parents, names)
+        if n == 0:
+            raise InputError("the video has no frames", source=os.fspath(video_path))
+    return n
+
+
+def _write_overlay(clip, data, tmp, out_path, parents, names):
+    """:func:`write_overlay_video`'s frames, from an open clip into the file `tmp`
+    that becomes `out_path` -> their count."""
+    import cv2
+    from ..core.camera import Camera
     cam = Camera.from_dict(data["camera"])
     if tuple(clip.size) != tuple(cam.size):
         cam = cam.scaled(clip.size[0] / cam.size[0])
@@ -260,8 +361,7 @@ def write_overlay_video(data, video_path, out_path, parents, names):
                                            f"err={arr['error'][k]:.1f} deg")
             if writer is None:
                 h, w = frame.shape[:2]
-                writer = cv2.VideoWriter(os.fspath(out_path),
-                                         cv2.VideoWriter_fourcc(*"mp4v"), clip.fps, (w, h))
+                writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), clip.fps, (w, h))
                 if not writer.isOpened():
                     raise InputError("cannot write the video", source=os.fspath(out_path))
             writer.write(frame)
@@ -269,8 +369,6 @@ def write_overlay_video(data, video_path, out_path, parents, names):
     finally:
         if writer is not None:
             writer.release()
-    if n == 0:
-        raise InputError("the video has no frames", source=os.fspath(video_path))
     return n
 
 
@@ -466,7 +564,6 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
     dict: collection, performer, ghost, camera (objects), markers (scene
     frames of the performer's segment boundaries), warnings (list of str).
     """
-    import bpy
     from . import body_model
 
     check_result(result, source=source or "result")
@@ -487,12 +584,16 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
     ref_frames = body_model.action_frames(action)
     ref_start = ref_frames.start
     arr = result_arrays(result, names)
-    n_ref = int(result.get("reference", {}).get("frames", 0)) or len(ref_frames)
-    c = np.clip(arr["reference_frame"], 0, n_ref - 1)
+    warnings = []
+    n_ref = (result.get("reference") or {}).get("frames") or len(ref_frames)
+    if n_ref != len(ref_frames):
+        warnings.append(f"the result was registered against a reference of {n_ref} frames; "
+                        f"action {action.name!r} has {len(ref_frames)}: the expert ghost "
+                        "may be out of step")
+    c = np.clip(arr["reference_frame"], 0, len(ref_frames) - 1)
     if frame_start is None:
         frame_start = clip.frame_start if clip is not None else scene.frame_start
     frames = frame_start + arr["t"]
-    warnings = []
 
     # the expert at C(t'), read from Blender (the keys of the reference action)
     ref_motion = body_model.read_motion(reference_armature, frames=ref_start + c,
@@ -507,6 +608,42 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
         raise InputError(f"rotations must be {ref_motion.rotations.shape}, got "
                          f"{rotations.shape}")
 
+    with _undone_on_error():
+        return _add_result(context, result, reference_armature, names, skeleton, arr, frames,
+                           frame_start, rotations, ref_motion, clip, load_video,
+                           collection_name, source, warnings)
+
+
+_ADDED_KINDS = ("collections", "objects", "armatures", "cameras", "actions", "movieclips")
+
+
+class _undone_on_error:
+    """Context manager: when its body raises, the datablocks it added to the
+    file are removed again, so a failed load leaves the file as it was."""
+
+    def __enter__(self):
+        import bpy
+        self.before = {kind: set(getattr(bpy.data, kind)) for kind in _ADDED_KINDS}
+        return self
+
+    def __exit__(self, kind, value, tb):
+        if kind is None:
+            return False
+        import bpy
+        for name in _ADDED_KINDS:  # users first (objects before their data)
+            store = getattr(bpy.data, name)
+            for block in [b for b in store if b not in self.before[name]]:
+                store.remove(block)
+        return False
+
+
+def _add_result(context, result, reference_armature, names, skeleton, arr, frames,
+                frame_start, rotations, ref_motion, clip, load_video, collection_name,
+                source, warnings):
+    """:func:`apply_result`'s additions to the file, its inputs checked -> its dict."""
+    import bpy
+    from . import body_model
+    scene = context.scene
     collection = bpy.data.collections.new(collection_name)
     scene.collection.children.link(collection)
     collection["sportsreg_source"] = source

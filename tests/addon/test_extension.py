@@ -751,6 +751,7 @@ def test_a_skeleton_without_a_part_map_is_worded_for_the_panel(golf):
 
 
 def test_markers_mode_without_markers_is_an_input_problem(golf):
+    from sportsreg.core.errors import InputError
     from sportsreg.sportsreg_addon import operators
     arm, motion, s = golf
     s.boundaries = "MARKERS"
@@ -759,6 +760,11 @@ def test_markers_mode_without_markers_is_an_input_problem(golf):
         "no 'sportsreg:ref' markers: run Detect Boundaries or choose Boundaries > Detect"]
     bpy.ops.sportsreg.detect_boundaries()
     assert operators.check_inputs(bpy.context, s) == []
+    # a marker outside the take is named by its own name and scene frame
+    bpy.context.scene.timeline_markers.new("sportsreg:ref early", frame=-50)
+    with pytest.raises(InputError, match=r"marker 'sportsreg:ref early' is at scene frame "
+                                         r"-50, outside the reference's frames 1\.\.448"):
+        operators.registration_inputs(bpy.context, s)
 
 
 class _Layout:

@@ -262,6 +262,90 @@ def test_load_result_operator_and_file_roundtrip(take, tmp_path):
         sportsreg.unregister()
 
 
+
+def _damaged(result, change):
+    bad = json.loads(json.dumps(result))
+    change(bad)
+    return bad
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda r: r["frames"][2].update(t="abc"), "frame entry 2: t must be a whole number"),
+    (lambda r: r["frames"][4].update(t=r["frames"][3]["t"]), "a second entry for video frame 3"),
+    (lambda r: r["frames"][1]["positions"].update(Hips=[0.0, 1.0]),
+     "video frame 1: positions of joint 'Hips' must be 3 numbers"),
+    (lambda r: r["frames"][0].update(reference_frame=99999),
+     "reference_frame must be a whole number >= 0 below reference.frames"),
+    (lambda r: r["frames"][5].update(error_deg=None), "video frame 5: error_deg must be a number"),
+    (lambda r: r["reference"].update(frames="many"), "reference.frames must be a whole number"),
+    (lambda r: r["boundaries"].update(performer=["x"]), "boundaries.performer must be a list"),
+    (lambda r: r["summary"].update(mean_error_deg="n/a"), "summary.mean_error_deg"),
+])
+def test_a_damaged_result_is_refused_before_the_scene_changes(take, change, message):
+    """Types and shapes are checked as well as keys; a refused result adds
+    nothing to the file, nor changes the panel's list."""
+    from sportsreg.sportsreg_addon import results
+    arm, motion, result, *_ = take
+    before = _file_state()
+    with pytest.raises(InputError, match=message):
+        results.apply_result(bpy.context, _damaged(result, change), arm, source="r.json")
+    assert _file_state() == before
+
+
+def test_a_failure_while_adding_a_result_removes_what_it_added(take, monkeypatch):
+    """Whatever goes wrong once the collection is made (here: the camera's
+    maker), the file is left as it was."""
+    from sportsreg.sportsreg_addon import results
+    arm, motion, result, *_ = take
+    before = _file_state()
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("made to fail")
+    monkeypatch.setattr(results, "_camera_object", broken)
+    with pytest.raises(RuntimeError, match="made to fail"):
+        results.apply_result(bpy.context, result, arm)
+    assert _file_state() == before
+    assert "SportsReg Results" not in bpy.data.collections
+
+
+def test_file_operators_report_bad_paths_without_a_traceback(take, tmp_path):
+    """Export onto a folder, under a file, or with no name; Load with no name."""
+    import sportsreg
+    arm, motion, result, *_ = take
+    path = tmp_path / "result.json"
+    path.write_text(json.dumps(result))
+    (tmp_path / "plain").write_text("a file")
+    sportsreg.register()
+    try:
+        bpy.context.scene.sportsreg.reference = arm
+        with pytest.raises(RuntimeError, match="no file chosen"):
+            bpy.ops.sportsreg.load_result(filepath="")
+        assert bpy.ops.sportsreg.load_result(filepath=str(path)) == {"FINISHED"}
+        for target, message in ((tmp_path, "must name a file; this is a folder"),
+                                (tmp_path / "plain" / "x.json", "cannot make its folder"),
+                                ("", "no file chosen")):
+            with pytest.raises(RuntimeError, match=message) as err:
+                bpy.ops.sportsreg.export_result(filepath=str(target))
+            assert "Traceback" not in str(err.value)
+    finally:
+        sportsreg.unregister()
+
+
+def test_segment_markers_replace_only_their_own(take):
+    """Mark Segments replaces 'sportsreg:seg N' markers, not a user's marker
+    whose name merely begins with the same letters."""
+    from sportsreg.sportsreg_addon import results
+    arm, motion, result, *_ = take
+    scene = bpy.context.scene
+    scene.timeline_markers.new("sportsreg:segment notes", frame=3)
+    scene.timeline_markers.new("sportsreg:seg 9", frame=4)   # an earlier run's
+    info = results.apply_result(bpy.context, result, arm)
+    frames = results.mark_segments(scene, info["collection"])
+    names = sorted(m.name for m in scene.timeline_markers)
+    assert names == sorted(["sportsreg:segment notes"]
+                           + [f"sportsreg:seg {k}" for k in range(len(frames))])
+
+
 # --- pure parts -------------------------------------------------------------
 
 def test_solve_rotations_recovers_positions_and_keeps_reference(mocap_dir):
@@ -302,15 +386,21 @@ def test_draw_overlay_draws_both_skeletons():
     assert out2[30, 40].max() == 0 and out2[10, 25].max() > 0
 
 
+def _grey_video(path):
+    """T2 grey 320x240 frames at 30 fps as an mp4 -> its path."""
+    import cv2
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 30, (320, 240))
+    for _ in range(T2):
+        w.write(np.full((240, 320, 3), 30, np.uint8))
+    w.release()
+    return path
+
+
 def test_write_overlay_video(take, tmp_path):
     import cv2
     from sportsreg.sportsreg_addon.results import write_overlay_video
     arm, motion, result, *_ = take
-    video = tmp_path / "in.mp4"
-    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 30, (320, 240))
-    for _ in range(T2):
-        w.write(np.full((240, 320, 3), 30, np.uint8))
-    w.release()
+    video = _grey_video(tmp_path / "in.mp4")
     out = tmp_path / "overlay.mp4"
     sk = motion.skeleton
     n = write_overlay_video(result, video, out, sk.parents, list(sk.names))
@@ -320,6 +410,25 @@ def test_write_overlay_video(take, tmp_path):
     cap.release()
     assert ok and (np.abs(frame.astype(int) - 30).max(axis=2) > 60).sum() > 100
 
+
+def test_overlay_video_never_overwrites_its_source_nor_a_file_half_way(take, tmp_path):
+    """Written over the clip it draws on, it is refused; a failure while
+    drawing leaves the file that was there as it was, and no temporary file."""
+    from sportsreg.sportsreg_addon.results import write_overlay_video
+    arm, motion, result, *_ = take
+    video = _grey_video(tmp_path / "in.mp4")
+    sk = motion.skeleton
+    size = video.stat().st_size
+    with pytest.raises(InputError, match="over the video it is drawn on"):
+        write_overlay_video(result, video, video, sk.parents, list(sk.names))
+    assert video.stat().st_size == size
+    out = tmp_path / "overlay.mp4"
+    out.write_bytes(b"the user's earlier overlay")
+    broken = {**result, "camera": {"model": "scaled_orthographic"}}   # no scale: fails
+    with pytest.raises(Exception):
+        write_overlay_video(broken, video, out, sk.parents, list(sk.names))
+    assert out.read_bytes() == b"the user's earlier overlay"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.mp4", "overlay.mp4"]
 
 def test_overlay_video_of_a_video_larger_than_it_was_registered_at(take, tmp_path):
     """Registered shrunk (result.json's camera at the working size), drawn on the
@@ -407,6 +516,10 @@ def test_body_model_bad_input(clean_scene):
     data.edit_bones.new("root").tail = (0, 0, 1)
     bpy.ops.object.mode_set(mode="OBJECT")
     with pytest.raises(InputError, match="has no action"):
+        body_model.read_motion(ob)
+    # an action without keys is refused, not read as a motion of one frame
+    ob.animation_data_create().action = bpy.data.actions.new("empty")
+    with pytest.raises(InputError, match="'empty' has no keyframes"):
         body_model.read_motion(ob)
     cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
     with pytest.raises(InputError, match="not an armature"):
