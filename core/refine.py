@@ -404,7 +404,9 @@ def performer_boundaries(boundaries_ref, C, cand_rot, valid, cand_pos, ref_rot, 
         hi = min(prev_v + (tb - prev_t), nv - 1 - max(remaining, -(-end_span // (w + 1))))
         if lo > hi:
             raise SportsRegError(f"no performer frame can match reference boundary {tb}: "
-                                 "the boundaries are too close for the clip")
+                                 f"the clip's {nv} frames are too few for the reference's "
+                                 f"{len(rb) - 1} segments (boundaries {list(map(int, rb))}): "
+                                 "register a longer clip, or give fewer boundaries")
         t0 = int(np.argmin(np.abs(C - tb)))
         a, e = max(t0 - omega, lo), min(t0 + omega, hi)
         if a > e:

@@ -629,6 +629,11 @@ def test_performer_boundaries_bad_input():
                              **kw)
     with pytest.raises(InputError, match="video frame 3 has no valid candidate"):
         performer_boundaries([0, 19], C, cand_rot, no, pos, ref_rot, **kw)
+    # six frames cannot hold eight segments: said in the user's terms
+    with pytest.raises(SportsRegError, match=r"the clip's 6 frames are too few for the "
+                                             r"reference's 8 segments \(boundaries \[0, 2, "):
+        performer_boundaries([0, 2, 4, 6, 8, 10, 12, 14, 19], C, cand_rot, valid, pos, ref_rot,
+                             **kw)
     for bad in (valid, no):     # too few numbers are named before any frame is looked up
         with pytest.raises(InputError, match="one number per video frame"):
             performer_boundaries([0, 19], C, cand_rot, bad, pos, ref_rot, frames=np.arange(2),
