@@ -1,17 +1,21 @@
 """What every front end writes: result.json (schema sportsreg.result/1), a CSV of
 per-frame per-part errors, and a plot of error over time with the segment
-boundaries (like the paper's Fig. 14). All files are written atomically."""
+boundaries (like the paper's Fig. 14). All files are written atomically. And
+result.json read back, checked, as arrays (:func:`load_result`)."""
 
 import csv
+import json
 import os
 
 import cv2
 import numpy as np
 
+from . import rotations as rot
 from .errors import InputError
 from .io import dump_json, atomic_path, atomic_paths
 
-__all__ = ["SCHEMA", "result_dict", "write_csv", "plot_errors", "write_report"]
+__all__ = ["SCHEMA", "result_dict", "write_csv", "plot_errors", "write_report", "load_result",
+           "check_result", "result_arrays"]
 
 SCHEMA = "sportsreg.result/1"
 
@@ -201,3 +205,158 @@ def write_report(out_dir, reg, *, reference_source="", video_source="", frame_in
         raise InputError(f"cannot write the results there: {e.strerror or e}",
                          source=os.fspath(named)) from None
     return paths
+
+
+# ---------------------------------------------------------------------------
+# result.json read back
+
+def load_result(path):
+    """Read and check a result.json -> dict."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = json.load(f)
+    except OSError as e:
+        raise InputError(f"cannot read result: {e.strerror}", source=os.fspath(path)) from None
+    except json.JSONDecodeError as e:
+        raise InputError(f"not valid JSON: {e.msg}", source=os.fspath(path),
+                         line=e.lineno) from None
+    check_result(data, source=os.fspath(path))
+    return data
+
+
+def check_result(data, *, source="result"):
+    """InputError naming the first problem of a result dict.
+
+    Checks what :func:`apply_result` reads, types and shapes included, so that
+    a damaged file is refused before anything is added to the scene.
+    """
+    if not isinstance(data, dict) or data.get("schema") != SCHEMA:
+        got = data.get("schema") if isinstance(data, dict) else type(data).__name__
+        raise InputError(f"not a {SCHEMA} file (schema {got!r})", source=source)
+    for key in ("joints", "parts", "frames"):
+        if not data.get(key) or not isinstance(data[key], list):
+            raise InputError(f"result has no list {key!r}", source=source)
+    joints = data["joints"]
+    n_ref = _section(data, "reference", source).get("frames")
+    if n_ref is not None and not _whole(n_ref, 1):
+        raise InputError(f"reference.frames must be a whole number >= 1, got {n_ref!r}",
+                         source=source)
+    n_video = _section(data, "video", source).get("frames")
+    if n_video is not None and not _whole(n_video, 1):
+        raise InputError(f"video.frames must be a whole number >= 1, got {n_video!r}",
+                         source=source)
+    seen = set()
+    for k, fr in enumerate(data["frames"]):
+        if not isinstance(fr, dict):
+            raise InputError(f"frame entry {k} is not an object", source=source)
+        for key in ("t", "reference_frame", "error_deg", "positions"):
+            if key not in fr:
+                raise InputError(f"frame entry {k} has no {key!r}", source=source)
+        t = fr["t"]  # a video frame: with a frame range, not below video.frames
+        if not _whole(t, 0):
+            raise InputError(f"frame entry {k}: t must be a whole number >= 0, got {t!r}",
+                             source=source)
+        if t in seen:
+            raise InputError(f"frame entry {k}: a second entry for video frame {t}",
+                             source=source)
+        seen.add(t)
+        c = fr["reference_frame"]
+        if not _whole(c, 0) or (n_ref is not None and c >= n_ref):
+            span = "" if n_ref is None else f" below reference.frames ({n_ref})"
+            raise InputError(f"video frame {t}: reference_frame must be a whole number >= 0"
+                             f"{span}, got {c!r}", source=source)
+        if not _finite(fr["error_deg"]):
+            raise InputError(f"video frame {t}: error_deg must be a number, got "
+                             f"{fr['error_deg']!r}", source=source)
+        errors = fr.get("part_error_deg", {})
+        bad = ([None] if not isinstance(errors, dict) else
+               [p for p, v in errors.items() if v is not None and not _finite(v)])
+        if bad:
+            raise InputError(f"video frame {t}: part_error_deg must map parts to numbers",
+                             source=source)
+        for key in ("positions", "reference_positions", "rotations"):
+            if key not in fr and key != "positions":
+                continue
+            where = fr[key]
+            if not isinstance(where, dict):
+                raise InputError(f"video frame {t}: {key} is not an object", source=source)
+            missing = [j for j in joints if j not in where]
+            if missing:
+                raise InputError(f"video frame {t}: {key} has no entry for joint "
+                                 f"{missing[0]!r}", source=source)
+            sizes = (3,) if key != "rotations" else (4, 9)
+            for j in joints:
+                if not _numbers(where[j], sizes):
+                    raise InputError(f"video frame {t}: {key} of joint {j!r} must be "
+                                     f"{' or '.join(map(str, sizes))} numbers, got "
+                                     f"{where[j]!r}", source=source)
+    bounds = _section(data, "boundaries", source)
+    for side in ("reference", "performer"):
+        values = bounds.get(side, [])
+        if not isinstance(values, list) or not all(_whole(v, 0) for v in values):
+            raise InputError(f"boundaries.{side} must be a list of frames (whole numbers "
+                             f">= 0), got {values!r}", source=source)
+    mean = _section(data, "summary", source).get("mean_error_deg")
+    if mean is not None and not _finite(mean):
+        raise InputError(f"summary.mean_error_deg must be a number, got {mean!r}",
+                         source=source)
+
+
+def _section(data, key, source):
+    """data[key] as a dict ({} when absent); InputError when it is something else."""
+    value = data.get(key, {})
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise InputError(f"{key!r} must be an object, got {type(value).__name__}", source=source)
+    return value
+
+
+def _whole(v, least):
+    """v is an int (not a bool) >= least."""
+    return isinstance(v, int) and not isinstance(v, bool) and v >= least
+
+
+def _finite(v):
+    """v is a finite int or float (not a bool)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
+
+
+def _numbers(v, sizes):
+    """v is a list of finite numbers, of one of the lengths `sizes` (nested lists flattened)."""
+    flat = v
+    if isinstance(v, list) and v and all(isinstance(r, list) for r in v):
+        flat = [x for r in v for x in r]
+    return isinstance(flat, list) and len(flat) in sizes and all(_finite(x) for x in flat)
+
+
+def result_arrays(data, names):
+    """Arrays of a result over joints `names` (in that order).
+
+    Returns
+    -------
+    dict with t (T',) int, reference_frame (T',) int, error (T',),
+    part_error (T', P) (NaN where missing), positions (T', J, 3),
+    reference_positions (T', J, 3) or None, rotations (T', J, 3, 3) or None
+    (from an optional per-frame ``"rotations": {joint: 3x3 or [w, x, y, z]}``).
+    """
+    frames = sorted(data["frames"], key=lambda f: f["t"])
+    parts = data["parts"]
+    t = np.array([f["t"] for f in frames], dtype=np.intp)   # unique: check_result
+    pos = np.array([[f["positions"][n] for n in names] for f in frames], dtype=float)
+    ref = None
+    if all("reference_positions" in f for f in frames):
+        ref = np.array([[f["reference_positions"][n] for n in names] for f in frames],
+                       dtype=float)
+    rots = None
+    if all("rotations" in f for f in frames):
+        raw = np.array([[f["rotations"][n] for n in names] for f in frames], dtype=float)
+        rots = rot.quat_to_matrix(raw) if raw.shape[-1] == 4 else raw.reshape(
+            raw.shape[:2] + (3, 3))
+    part_error = np.array([[f.get("part_error_deg", {}).get(p, np.nan) for p in parts]
+                           for f in frames], dtype=float)
+    return {"t": t, "reference_frame": np.array([f["reference_frame"] for f in frames],
+                                                 dtype=np.intp),
+            "error": np.array([f["error_deg"] for f in frames], dtype=float),
+            "part_error": part_error, "positions": pos, "reference_positions": ref,
+            "rotations": rots}

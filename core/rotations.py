@@ -10,7 +10,7 @@ __all__ = [
     "axis_rotation", "euler_to_matrix", "matrix_to_euler", "matrix_to_quat",
     "quat_to_matrix", "slerp", "rotation_angle", "direction_angle",
     "axis_angle_to_matrix", "dot_last", "matrix_to_axis_angle", "rotation_between",
-    "smooth_rotations",
+    "smooth_rotations", "rigid_rotation",
 ]
 
 _AXES = {"X": 0, "Y": 1, "Z": 2}
@@ -230,3 +230,12 @@ def rotation_between(a, b):
     n = np.linalg.norm(axis, axis=-1, keepdims=True)
     axis = axis / np.where(n < 1e-300, 1.0, n)
     return axis_angle_to_matrix(axis * angle[..., None])
+
+
+def rigid_rotation(a, b):
+    """(T, 3, 3) rotations R minimising sum_j |R a_j - b_j|^2 (Kabsch), for (T, J, 3) a, b."""
+    h = np.einsum("tja,tjb->tab", np.asarray(b, dtype=float), np.asarray(a, dtype=float))
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(u @ vt))
+    u[:, :, 2] *= d[:, None]
+    return u @ vt

@@ -4,9 +4,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import rotations as rot
 from .errors import InputError
 
-__all__ = ["Skeleton"]
+__all__ = ["Skeleton", "solve_rotations"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -119,3 +120,54 @@ class Skeleton:
                                      np.nan_to_num(self.tips))
         tips[..., np.isnan(self.tips[:, 0]), :] = np.nan
         return tips
+
+
+def solve_rotations(skeleton, positions, reference_local, *, eps=1e-6):
+    """Local rotations that put `skeleton`'s joints at `positions`.
+
+    Each bone is aimed at its child (the smallest rotation from the reference's
+    bone direction, so the reference's twist is kept); a joint with several
+    non-collinear children takes the rotation that best fits all of them
+    (Kabsch); a leaf keeps the reference's local rotation.
+
+    Parameters
+    ----------
+    skeleton : core Skeleton (J joints)
+    positions : (T, J, 3) wanted world joint positions.
+    reference_local : (T, J, 3, 3) the reference's local rotations at the
+        matching frames (for twist and leaves).
+
+    Returns
+    -------
+    (T, J, 3, 3) local rotations; with ``positions[:, 0]`` as root, forward
+    kinematics gives back `positions` wherever the bone lengths agree.
+    """
+    positions = np.asarray(positions, dtype=float)
+    ref = np.asarray(reference_local, dtype=float)
+    sk = skeleton
+    g_ref, _ = sk.forward_kinematics(ref, positions[:, 0])
+    g = np.empty_like(ref)
+    local = np.empty_like(ref)
+    length = sk.bone_lengths()
+    for j in range(sk.n_joints):
+        q = sk.parents[j]
+        kids = [c for c in sk.children(j) if length[c] > eps]
+        if not kids:
+            g[:, j] = ref[:, j] if q < 0 else g[:, q] @ ref[:, j]
+        else:
+            want = positions[:, kids] - positions[:, j, None]          # (T, C, 3)
+            have = np.einsum("tab,cb->tca", g_ref[:, j], sk.offsets[kids])  # ref dirs
+            # Kabsch: rotation R with R have ~ want, for several children
+            h = np.einsum("tca,tcb->tab", want, have)
+            u, s, vt = np.linalg.svd(h)
+            d = np.sign(np.linalg.det(u @ vt))
+            fix = np.ones_like(s)
+            fix[:, 2] = d
+            kabsch = (u * fix[:, None, :]) @ vt
+            # one child (or collinear children): aim the mean direction
+            aim = rot.rotation_between(have.sum(1), want.sum(1))
+            multi = (len(kids) > 1) & (s[:, 1] > 1e-3 * np.maximum(s[:, 0], 1e-300))
+            r = np.where(multi[:, None, None], kabsch, aim)
+            g[:, j] = r @ g_ref[:, j]
+        local[:, j] = g[:, j] if q < 0 else np.swapaxes(g[:, q], -1, -2) @ g[:, j]
+    return local

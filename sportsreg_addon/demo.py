@@ -302,6 +302,7 @@ def _decorate_and_render(blend, result, picture, *, size=PICTURE_SIZE):
     """
     import bpy
     from ..core.errors import SportsRegError
+    from ..core import report
     from . import results
     bpy.ops.wm.open_mainfile(filepath=str(blend))
     scene = bpy.context.scene
@@ -315,7 +316,7 @@ def _decorate_and_render(blend, result, picture, *, size=PICTURE_SIZE):
     _give_body(performer, PERFORMER_COLOUR)
     _give_body(ghost, GHOST_COLOUR).show_in_front = True  # seen through the performer
 
-    arr = results.result_arrays(result, list(result["joints"]))
+    arr = report.result_arrays(result, list(result["joints"]))
     pos = arr["positions"]
     ref = arr["reference_positions"] if arr["reference_positions"] is not None else pos
     everything = np.concatenate([pos, ref], axis=1).reshape(-1, 3)
@@ -364,8 +365,8 @@ def _decorate_and_render(blend, result, picture, *, size=PICTURE_SIZE):
 def run(args):
     import bpy  # noqa: F401  (the demo renders with Blender)
     from ..core.errors import InputError
+    from ..core import report
     from ..core.io import check_output_file
-    from . import results
 
     t_start = time.perf_counter()
     frames = QUICK_FRAMES if args.quick and args.frames is None else args.frames
@@ -398,7 +399,7 @@ def run(args):
     times["register"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    result = results.load_result(result_dir / "result.json")
+    result = report.load_result(result_dir / "result.json")
     shown = _decorate_and_render(blend, result, picture)
     times["picture"] = time.perf_counter() - t0
     if picture_copy:

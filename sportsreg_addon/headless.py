@@ -159,8 +159,9 @@ def apply_and_save(context, result_path, armature, *, clip=None, blend=None, ado
         moved into the result collection, so that the file gains that
         collection and nothing else.
     """
+    from ..core import report
     from . import results
-    data = results.load_result(result_path)
+    data = report.load_result(result_path)
     info = results.apply_result(context, data, armature, clip=clip, source=result_path)
     if adopt:
         for col in list(armature.users_collection):
@@ -203,8 +204,9 @@ def save_result_blend(result_path, blend, *, reference_bvh, scale=None, video=No
     over the video's frames, as the results are keyed per video frame (the
     importer leaves it at the BVH's rate and length).
     """
-    from . import blender_io, results
-    data = results.load_result(result_path)
+    from ..core import report
+    from . import blender_io
+    data = report.load_result(result_path)
     scene = blender_io.reset_scene()
     armature = import_reference(reference_bvh, data, scale=scale)
     fps = float(data.get("video", {}).get("fps") or 0)
@@ -305,8 +307,8 @@ def cli_command(argv):
         if armature is not None:
             ob = bpy.data.objects[armature]
         else:  # the reference BVH joins the open file, inside the result collection
-            from . import results
-            ob = import_reference(args.reference, results.load_result(path),
+            from ..core import report
+            ob = import_reference(args.reference, report.load_result(path),
                                   scale=args.reference_scale, update_scene=False)
         saved = apply_and_save(context, path, ob, clip=_resolve_clip(clip), blend=own.blend,
                                adopt=armature is None)

@@ -486,7 +486,7 @@ def _write_and_apply(context, inputs, run):
     which the user may have changed during the run.
     """
     from ..core.errors import InputError
-    from ..core.report import write_report
+    from ..core.report import load_result, write_report
     from . import results
     snap = inputs["apply"]
     folder = _free_output_folder(snap["output_dir"])
@@ -503,7 +503,7 @@ def _write_and_apply(context, inputs, run):
             raise InputError(f"the reference {what} {name!r} was deleted (or renamed) during "
                              f"the run; the result is in {paths['result']}")
     clip = bpy.data.movieclips.get(snap["clip"]) if snap["clip"] else None
-    data = results.load_result(paths["result"])
+    data = load_result(paths["result"])
     info = results.apply_result(context, data, armature, clip=clip, action=action,
                                 source=paths["result"])
     return paths["result"], info
@@ -732,11 +732,12 @@ class SPORTSREG_OT_load_result(_FileOperator, bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context):
+        from ..core import report
         from . import results
         settings = context.scene.sportsreg
         try:
             path = self.chosen()
-            data = results.load_result(path)
+            data = report.load_result(path)
             if settings.reference is None:
                 from ..core.errors import InputError
                 raise InputError("pick the reference armature the result was made with")
@@ -766,11 +767,11 @@ class SPORTSREG_OT_export_result(_ExportOperator, bpy.types.Operator):
         return s is not None and bool(s.result_path)
 
     def execute(self, context):
+        from ..core import report
         from ..core.errors import InputError
         from ..core.io import check_output_file, write_json
-        from . import results
         try:
-            data = results.load_result(context.scene.sportsreg.result_path)
+            data = report.load_result(context.scene.sportsreg.result_path)
             path = check_output_file(self.chosen(), "the export file")
             try:
                 write_json(path, data)
@@ -797,12 +798,13 @@ class SPORTSREG_OT_export_overlay(_ExportOperator, bpy.types.Operator):
         return s is not None and bool(s.result_path) and s.clip is not None
 
     def execute(self, context):
-        from . import body_model, results
+        from ..core import overlay, report
+        from . import body_model
         settings = context.scene.sportsreg
         try:
-            data = results.load_result(settings.result_path)
+            data = report.load_result(settings.result_path)
             names, parents, _ = body_model.bone_order(settings.reference)
-            n = results.write_overlay_video(data, _abs(settings.clip.filepath),
+            n = overlay.write_overlay_video(data, _abs(settings.clip.filepath),
                                             self.chosen(), parents, names)
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))

@@ -866,6 +866,7 @@ def test_registration_inputs_take_an_orthographic_camera_object(golf):
 
 def test_register_video_end_to_end_with_core(golf, monkeypatch):
     """The real pipeline (fast preset) on silhouettes of the reference itself."""
+    from sportsreg.core import report
     from sportsreg.sportsreg_addon import blender_io, operators, results
     arm, motion, s = golf
     picked = np.arange(0, 72, 12)
@@ -889,7 +890,7 @@ def test_register_video_end_to_end_with_core(golf, monkeypatch):
     path = Path(s.output_dir) / "result.json"
     assert s.result_path == str(path)
     assert (Path(s.output_dir) / "errors.csv").is_file()
-    data = results.load_result(path)
+    data = report.load_result(path)
     assert len(data["frames"]) == len(picked) and data["joints"] == list(motion.skeleton.names)
     c = [f["reference_frame"] for f in data["frames"]]
     assert all(b >= a for a, b in zip(c, c[1:]))  # C is monotone
@@ -927,7 +928,7 @@ def _swing_movie(tmp_path):
 
 def test_register_video_from_a_movie_clip_with_an_estimated_camera(golf, tmp_path):
     """Movie clip -> core segmentation against the plate -> camera fit -> pipeline."""
-    from sportsreg.sportsreg_addon import results
+    from sportsreg.core import report
     arm, motion, s = golf
     cam = silhouettes(motion, tmp_path / "truth", np.arange(0, 72, 12))
     video = _swing_movie(tmp_path)
@@ -937,7 +938,7 @@ def test_register_video_from_a_movie_clip_with_an_estimated_camera(golf, tmp_pat
     s.preset, s.open_ends, s.camera_mode = "FAST", True, "ESTIMATE"
     bpy.context.scene.render.fps = 10
     assert bpy.ops.sportsreg.register_video() == {"FINISHED"}
-    data = results.load_result(Path(s.output_dir) / "result.json")
+    data = report.load_result(Path(s.output_dir) / "result.json")
     assert len(data["frames"]) == 6 and data["video"]["source"] == str(video)
     assert abs(data["camera"]["azimuth_deg"] - cam.azimuth) < 10.0
     assert data["camera"]["scale_px_per_m"] == pytest.approx(cam.scale, rel=0.15)
@@ -1007,6 +1008,7 @@ def test_a_clip_shot_turned_is_named_and_rotate_turns_it_back(golf, tmp_path):
     from sportsreg.core import video as core_video
     from sportsreg.core.errors import InputError
     from sportsreg.sportsreg_addon import operators, results
+    from sportsreg.core import report
     arm, motion, s = golf
     silhouettes(motion, tmp_path / "truth", np.arange(0, 72, 12))
     upright = _swing_movie(tmp_path)
@@ -1040,7 +1042,7 @@ def test_a_clip_shot_turned_is_named_and_rotate_turns_it_back(golf, tmp_path):
     assert runs["turned"]["video_notes"]["rotate"] == 90
     # through the operator: result.json records the turn, the camera shows no sideways clip
     assert bpy.ops.sportsreg.register_video() == {"FINISHED"}
-    data = results.load_result(Path(s.output_dir) / "result.json")
+    data = report.load_result(Path(s.output_dir) / "result.json")
     assert data["video"]["rotate"] == 90
     camera = bpy.data.objects["SportsReg Camera"]
     assert len(camera.data.background_images) == 0
@@ -1071,7 +1073,7 @@ def test_register_video_without_a_plate_fits_the_camera_to_the_final_masks(golf,
                                                                           camera_spies):
     """No plate: the clip's own background, its prior drawn with the last camera fit, the
     registration run under the camera fitted to the final masks (core.clip)."""
-    from sportsreg.sportsreg_addon import results
+    from sportsreg.core import report
     arm, motion, s = golf
     # the whole swing: without a plate the clip's own background needs the motion
     silhouettes(motion, tmp_path / "truth", np.linspace(0, motion.n_frames - 1, 16).astype(int))
@@ -1085,7 +1087,7 @@ def test_register_video_without_a_plate_fits_the_camera_to_the_final_masks(golf,
     assert bpy.ops.sportsreg.register_video() == {"FINISHED"}
     # a fit on the first segmentation, then one after each of the two rounds with a prior
     assert len(fitted) == 3 and seen == [f.camera for f in fitted[:2]]
-    data = results.load_result(Path(s.output_dir) / "result.json")
+    data = report.load_result(Path(s.output_dir) / "result.json")
     assert data["camera"]["azimuth_deg"] == pytest.approx(fitted[2].camera.azimuth)
     assert data["camera"]["elevation_deg"] == pytest.approx(fitted[2].camera.elevation)
 

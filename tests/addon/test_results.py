@@ -236,11 +236,11 @@ def test_apply_result_bad_input(take):
 
 def test_load_result_operator_and_file_roundtrip(take, tmp_path):
     import sportsreg
-    from sportsreg.sportsreg_addon import results
+    from sportsreg.core import report
     arm, motion, result, pos, err, body, _ = take
     path = tmp_path / "result.json"
     path.write_text(json.dumps(result))
-    assert results.load_result(path)["joints"] == result["joints"]
+    assert report.load_result(path)["joints"] == result["joints"]
     sportsreg.register()
     try:
         bpy.context.scene.sportsreg.reference = arm
@@ -349,7 +349,7 @@ def test_segment_markers_replace_only_their_own(take):
 # --- pure parts -------------------------------------------------------------
 
 def test_solve_rotations_recovers_positions_and_keeps_reference(mocap_dir):
-    from sportsreg.sportsreg_addon.results import solve_rotations
+    from sportsreg.core.skeleton import solve_rotations
     motion = read_bvh(mocap_dir / TAKE, scale=SCALE).frames(slice(0, 30))
     sk = motion.skeleton
     # the reference itself: rotations come back (up to the twist of leaf-less joints)
@@ -365,7 +365,7 @@ def test_solve_rotations_recovers_positions_and_keeps_reference(mocap_dir):
 
 
 def test_draw_overlay_draws_both_skeletons():
-    from sportsreg.sportsreg_addon.results import draw_overlay
+    from sportsreg.core.overlay import draw_overlay
     img = np.zeros((60, 80, 3), dtype=np.uint8)
     parents = np.array([-1, 0, 1])
     perf = np.array([[10, 10], [40, 10], [40, 50]], dtype=float)
@@ -398,7 +398,7 @@ def _grey_video(path):
 
 def test_write_overlay_video(take, tmp_path):
     import cv2
-    from sportsreg.sportsreg_addon.results import write_overlay_video
+    from sportsreg.core.overlay import write_overlay_video
     arm, motion, result, *_ = take
     video = _grey_video(tmp_path / "in.mp4")
     out = tmp_path / "overlay.mp4"
@@ -414,7 +414,7 @@ def test_write_overlay_video(take, tmp_path):
 def test_overlay_video_never_overwrites_its_source_nor_a_file_half_way(take, tmp_path):
     """Written over the clip it draws on, it is refused; a failure while
     drawing leaves the file that was there as it was, and no temporary file."""
-    from sportsreg.sportsreg_addon.results import write_overlay_video
+    from sportsreg.core.overlay import write_overlay_video
     arm, motion, result, *_ = take
     video = _grey_video(tmp_path / "in.mp4")
     sk = motion.skeleton
@@ -435,7 +435,8 @@ def test_overlay_video_of_a_video_larger_than_it_was_registered_at(take, tmp_pat
     video's own frames: the skeleton lands where the camera, scaled up, puts it."""
     import cv2
     from sportsreg.core.camera import Camera
-    from sportsreg.sportsreg_addon.results import result_arrays, write_overlay_video
+    from sportsreg.core.overlay import write_overlay_video
+    from sportsreg.core.report import result_arrays
     arm, motion, result, *_ = take
     cam = Camera.from_dict(result["camera"])
     w, h = cam.size
@@ -679,6 +680,7 @@ def _performer(collection):
 def test_headless_registers_into_the_open_blend(take, tmp_path):
     """blender -b golf.blend -c sportsreg register --reference @armature ... (the real CLI)."""
     from sportsreg.sportsreg_addon import blender_io, headless, results
+    from sportsreg.core import report
     arm, motion, *_ = take
     picked = np.arange(0, 72, 12)
     cam = silhouettes(motion, tmp_path / "masks", picked)
@@ -691,7 +693,7 @@ def test_headless_registers_into_the_open_blend(take, tmp_path):
         "--fps", "10", "--out", str(tmp_path / "out"), "--preset", "fast", "--open-end",
         "--workers", "1", "--quiet", "--armature", arm.name, "--camera", "Cam"])
     assert rc == 0
-    data = results.load_result(tmp_path / "out" / "result.json")
+    data = report.load_result(tmp_path / "out" / "result.json")
     # the file's camera object reached the command line (not estimated)
     assert data["camera"]["azimuth_deg"] == pytest.approx(cam.azimuth, abs=1e-3)
     assert data["camera"]["elevation_deg"] == pytest.approx(cam.elevation, abs=1e-3)
