@@ -151,9 +151,19 @@ def camera_from_json(path):
     try:
         with open(path, encoding="utf-8") as f:
             data = json.load(f)
+    except OSError as e:
+        raise InputError(f"cannot read: {e.strerror}", source=path) from None
+    except ValueError as e:
+        raise InputError(f"not valid JSON ({e})", source=path) from None
+    if not isinstance(data, dict) or not isinstance(data.get("camera"), dict):
+        raise InputError("no \"camera\" object in this file (a result.json, or "
+                         "{\"camera\": {...}} as result.json has it)", source=path)
+    try:
         return Camera.from_dict(data["camera"])
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise InputError(f"no camera in this file ({e})", source=path) from None
+    except KeyError as e:
+        raise InputError(f"the camera has no {e.args[0]!r}", source=path) from None
+    except (ValueError, TypeError) as e:
+        raise InputError(f"the camera is not usable: {e}", source=path) from None
 
 
 def _given_camera(args, size, clip=None):

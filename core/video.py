@@ -501,6 +501,10 @@ def read_masks(folder, *, size=None, count=None):
             masks = np.empty((len(files), want[1], want[0]), dtype=bool)
         half = (np.iinfo(plane.dtype).max + 1) // 2 if plane.dtype.kind in "ui" else 0.5
         masks[t] = plane >= half
+        if not masks[t].any() and plane.any():  # else check_masks says "empty", which it is not
+            raise InputError(f"frame {t}: no pixel of the mask reaches half its range ({half}; "
+                             f"its brightest is {plane.max()}): a person is white, or at least "
+                             "half-bright, on black", source=str(file))
     return masks
 
 

@@ -614,6 +614,26 @@ def test_frames_stopping_past_the_end_are_warned_of(clip, tmp_path, monkeypatch)
             _run(_common(folder, ref) + ["--frames", "5:100", "--out", tmp_path / "o"])
     assert seen["frames"] == 7
 
+
+@pytest.mark.parametrize("content, message", [
+    ("{", "not valid JSON"),
+    ('{"frames": []}', 'no "camera" object in this file'),
+    ('{"camera": {"azimuth_deg": 0, "elevation_deg": 0, "scale_px_per_m": 90, '
+     '"offset_px": [0, 0]}}', "the camera has no 'size'"),
+    ('{"camera": {"azimuth_deg": NaN, "elevation_deg": 0, "scale_px_per_m": 90, '
+     '"offset_px": [0, 0], "size": [160, 120]}}', "the camera is not usable: camera azimuth"),
+])
+def test_a_camera_file_is_told_apart_from_a_bad_camera_in_it(clip, tmp_path, capsys, content,
+                                                             message):
+    folder, ref = clip
+    cam = tmp_path / "cam.json"
+    cam.write_text(content)
+    args = _common(folder, ref)
+    args[args.index("--camera-json") + 1] = cam
+    assert _run(args + ["--out", tmp_path / "o"]) == 1
+    err = capsys.readouterr().err
+    assert f"{cam}: {message}" in err and "Traceback" not in err
+
 def test_out_that_is_a_file_is_refused_before_any_work(clip, tmp_path, capsys):
     folder, ref = clip
     (tmp_path / "o").write_text("mine")
