@@ -102,6 +102,9 @@ def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None,
     fixed = {k: v for k, v in (fixed or {}).items() if v is not None}
     if not (isinstance(frames, np.ndarray) or hasattr(frames, "__len__")):
         frames = list(frames)           # a one-shot iterator: it is read several times
+    if len(frames) < 2:   # before the segmentation, which without a plate finds no person
+        raise InputError(f"the clip has {len(frames)} frame(s); a registration needs at least 2",
+                         source=getattr(frames, "source", None))
 
     def seg(prior):
         cb = None if progress is None else (lambda done, total: progress("segment", done, total))
@@ -111,9 +114,6 @@ def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None,
     def enough(s, keep):
         if len(keep) < 2:
             source = getattr(frames, "source", None)
-            if len(s.masks) < 2:
-                raise InputError(f"the clip has {len(s.masks)} frame(s); a registration needs "
-                                 "at least 2", source=source)
             how, hint = (("against the plate", "check that the plate is of this clip's "
                           "empty scene, or give masks") if plate is not None else
                          ("without a plate", "give a background plate or masks"))

@@ -524,6 +524,19 @@ def test_a_plate_of_another_scene_is_named_as_such(clip, video):
         segment_clip(open_video(video / "clip.avi"), _reference(clip), fps=30.0, plate=other)
 
 
+def test_a_clip_of_one_frame_is_named_so_with_or_without_a_plate(clip, video):
+    """Without a plate it had been 'no person found', the segmentation's own failure."""
+    from sportsreg.core.clip import segment_clip
+    from sportsreg.core.errors import InputError
+    from sportsreg.core.video import open_video
+    plate = cv2.cvtColor(cv2.imread(str(video / "plate.png")), cv2.COLOR_BGR2RGB)
+    for given in (None, plate):
+        with pytest.raises(InputError, match=r"clip\.avi: the clip has 1 frame\(s\); a "
+                                             r"registration needs at least 2"):
+            segment_clip(open_video(video / "clip.avi", stop=1), _reference(clip), fps=30.0,
+                         plate=given)
+
+
 # --- options checked before any work, by their own names -------------------------
 
 @pytest.mark.parametrize("option, value, message", [
