@@ -146,7 +146,7 @@ def load_reference(path, scale=None, performer_skeleton=None):
 
 
 def camera_from_json(path):
-    from ..core.camera import Camera
+    from ..core.camera import camera_from_dict
     from ..core.errors import InputError
     try:
         with open(path, encoding="utf-8") as f:
@@ -158,12 +158,7 @@ def camera_from_json(path):
     if not isinstance(data, dict) or not isinstance(data.get("camera"), dict):
         raise InputError("no \"camera\" object in this file (a result.json, or "
                          "{\"camera\": {...}} as result.json has it)", source=path)
-    try:
-        return Camera.from_dict(data["camera"])
-    except KeyError as e:
-        raise InputError(f"the camera has no {e.args[0]!r}", source=path) from None
-    except (ValueError, TypeError) as e:
-        raise InputError(f"the camera is not usable: {e}", source=path) from None
+    return camera_from_dict(data["camera"], source=path)
 
 
 def _given_camera(args, size, clip=None):
@@ -329,7 +324,8 @@ def _check_reference_options(args, reference):
     except NoPartMapError as e:   # core's advice names a part map option register lacks
         raise InputError(f"not a mocap skeleton whose body parts sportsreg knows "
                          f"({'; '.join(e.tried)}): use a CMU or Neuron skeleton, or name its "
-                         "joints as one of them does", source=args.reference) from None
+                         "joints as one of them does",
+                         source=args.performer_skeleton or args.reference) from None
     names = reference.skeleton.names
     if args.boundary_joint not in names:
         raise InputError(f"--boundary-joint {args.boundary_joint!r} is not a joint of the "

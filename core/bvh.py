@@ -11,6 +11,7 @@ import os
 import numpy as np
 
 from . import rotations as rot
+from .checks import MAX_FPS
 from .errors import InputError
 from .io import atomic_path
 from .motion import Motion
@@ -181,6 +182,9 @@ def read_bvh(path, *, scale=1.0, z_up=True, fps=None):
         raise InputError("the file has zero frames", source=src, line=m + 2)
     if not np.isfinite(frame_time) or frame_time <= 0:
         raise InputError("'Frame Time:' must be positive", source=src, line=m + 3)
+    if fps is None and 1.0 / frame_time > MAX_FPS:
+        raise InputError(f"'Frame Time:' {frame_time:g} s is {1.0 / frame_time:g} frames per "
+                         f"second, above {MAX_FPS:g}", source=src, line=m + 3)
 
     n_channels = sum(len(j.channels) for j in joints)
     first = m + 3

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Camera", "view_matrix", "scaled_size"]
+__all__ = ["Camera", "view_matrix", "scaled_size", "camera_from_dict"]
 
 
 def scaled_size(size, factor):
@@ -124,3 +124,15 @@ class Camera:
     def from_dict(cls, d):
         return cls(d["azimuth_deg"], d["elevation_deg"], d["scale_px_per_m"],
                    tuple(d["offset_px"]), tuple(d["size"]))
+
+
+def camera_from_dict(d, *, source=None):
+    """:meth:`Camera.from_dict` of a file's camera -> Camera; InputError naming the
+    key it lacks or what is wrong with a value, and `source`, the file."""
+    from .errors import InputError
+    try:
+        return Camera.from_dict(d)
+    except KeyError as e:
+        raise InputError(f"the camera has no {e.args[0]!r}", source=source) from None
+    except (TypeError, ValueError) as e:
+        raise InputError(f"the camera is not usable: {e}", source=source) from None

@@ -29,7 +29,7 @@ def whole_number(name, value, minimum):
 
 def number(name, value, *, minimum=None, above=None, maximum=None):
     """A finite float, optionally bounded (``above`` is strict)."""
-    if isinstance(value, (bool, np.bool_)):
+    if isinstance(value, (bool, np.bool_, str, bytes)):   # float() would take "30"
         raise InputError(f"{name} must be a number, got {value!r}")
     try:
         x = float(value)

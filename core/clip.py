@@ -79,6 +79,12 @@ class ClipMasks:
         return self.segmentation.masks
 
 
+def _too_few(count, source):
+    """The InputError of a clip with fewer than 2 frames."""
+    return InputError(f"the clip has {count} frame(s); a registration needs at least 2",
+                      source=source)
+
+
 def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None, config=None,
                  rng=0, grabcut=True, rounds=2, progress=None, pool=None):
     """Silhouettes of a clip and, unless given, its camera -> ClipMasks.
@@ -103,8 +109,7 @@ def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None,
     if not (isinstance(frames, np.ndarray) or hasattr(frames, "__len__")):
         frames = list(frames)           # a one-shot iterator: it is read several times
     if len(frames) < 2:   # before the segmentation, which without a plate finds no person
-        raise InputError(f"the clip has {len(frames)} frame(s); a registration needs at least 2",
-                         source=getattr(frames, "source", None))
+        raise _too_few(len(frames), getattr(frames, "source", None))
 
     def seg(prior):
         cb = None if progress is None else (lambda done, total: progress("segment", done, total))
@@ -114,6 +119,8 @@ def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None,
     def enough(s, keep):
         if len(keep) < 2:
             source = getattr(frames, "source", None)
+            if len(s.masks) < 2:   # a damaged file that decodes fewer frames than it states
+                raise _too_few(len(s.masks), source)
             how, hint = (("against the plate", "check that the plate is of this clip's "
                           "empty scene, or give masks") if plate is not None else
                          ("without a plate", "give a background plate or masks"))

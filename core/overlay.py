@@ -75,7 +75,10 @@ def write_overlay_video(data, video_path, out_path, parents, names):
             and os.path.samefile(out_path, video_path):
         raise InputError("the overlay video would be written over the video it is drawn "
                          "on: choose another file", source=out_path)
-    video = data["video"]
+    if not data.get("camera"):
+        raise InputError("the result has no camera, so it cannot be drawn on a video",
+                         source=out_path)
+    video = data.get("video", {})
     clip = open_video(video_path, fps=video.get("fps"), rotate=int(video.get("rotate", 0)))
     with atomic_path(out_path) as tmp:  # the user's file, if any, stays until the end
         n = _write_overlay(clip, data, tmp, out_path, parents, names)

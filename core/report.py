@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 
 from . import rotations as rot
+from .camera import camera_from_dict
 from .errors import InputError
 from .io import dump_json, atomic_path, atomic_paths
 
@@ -183,8 +184,8 @@ def write_report(out_dir, reg, *, reference_source="", video_source="", frame_in
 
     The three are written under temporary names and renamed together once all
     are written, so a failure leaves the folder's earlier set whole (and no
-    temporary file behind). InputError naming the folder when it cannot be
-    written. The keywords are :func:`result_dict`'s.
+    temporary file behind). InputError naming the file in the way, or the
+    folder, when they cannot be written. The keywords are :func:`result_dict`'s.
     """
     paths = {"result": os.path.join(out_dir, "result.json"),
              "csv": os.path.join(out_dir, "errors.csv"),
@@ -227,8 +228,9 @@ def load_result(path):
 def check_result(data, *, source="result"):
     """InputError naming the first problem of a result dict.
 
-    Checks what :func:`apply_result` reads, types and shapes included, so that
-    a damaged file is refused before anything is added to the scene.
+    Checks everything the front ends read (the add-on's Load Result, the
+    overlay video), types and shapes included, so that a damaged file is
+    refused before anything is made of it.
     """
     if not isinstance(data, dict) or data.get("schema") != SCHEMA:
         got = data.get("schema") if isinstance(data, dict) else type(data).__name__
@@ -236,16 +238,30 @@ def check_result(data, *, source="result"):
     for key in ("joints", "parts", "frames"):
         if not data.get(key) or not isinstance(data[key], list):
             raise InputError(f"result has no list {key!r}", source=source)
+    for key in ("joints", "parts"):
+        names = data[key]
+        if not all(isinstance(n, str) for n in names) or len(set(names)) != len(names):
+            raise InputError(f"{key} must be distinct names, got {names!r}", source=source)
     joints = data["joints"]
     n_ref = _section(data, "reference", source).get("frames")
     if n_ref is not None and not _whole(n_ref, 1):
         raise InputError(f"reference.frames must be a whole number >= 1, got {n_ref!r}",
                          source=source)
-    n_video = _section(data, "video", source).get("frames")
+    video = _section(data, "video", source)
+    n_video = video.get("frames")
     if n_video is not None and not _whole(n_video, 1):
         raise InputError(f"video.frames must be a whole number >= 1, got {n_video!r}",
                          source=source)
-    seen = set()
+    if video.get("rotate", 0) not in (0, 90, 180, 270) or isinstance(video.get("rotate"), bool):
+        raise InputError(f"video.rotate must be 0, 90, 180 or 270, got {video['rotate']!r}",
+                         source=source)
+    if not isinstance(video.get("source", ""), str):
+        raise InputError(f"video.source must be a path, got {video['source']!r}",
+                         source=source)
+    camera = _section(data, "camera", source)
+    if camera:
+        camera_from_dict(camera, source=source)
+    seen, layout = set(), {}
     for k, fr in enumerate(data["frames"]):
         if not isinstance(fr, dict):
             raise InputError(f"frame entry {k} is not an object", source=source)
@@ -284,31 +300,35 @@ def check_result(data, *, source="result"):
             if missing:
                 raise InputError(f"video frame {t}: {key} has no entry for joint "
                                  f"{missing[0]!r}", source=source)
-            sizes = (3,) if key != "rotations" else (4, 9)
             for j in joints:
-                if not _numbers(where[j], sizes):
-                    raise InputError(f"video frame {t}: {key} of joint {j!r} must be "
-                                     f"{' or '.join(map(str, sizes))} numbers, got "
-                                     f"{where[j]!r}", source=source)
+                shape = _shape(where[j])
+                # positions [x, y, z]; rotations [w, x, y, z] or 3x3, one way in all the file
+                allowed = ((3,),) if key != "rotations" else ((4,), (3, 3), (9,))
+                if shape not in allowed or layout.setdefault(key, shape) != shape or (
+                        shape == (4,) and not any(where[j])):
+                    want = ("3 numbers" if key != "rotations" else
+                            "a quaternion [w, x, y, z] (not all 0) or a 3x3 matrix, one form "
+                            "in all the file")
+                    raise InputError(f"video frame {t}: {key} of joint {j!r} must be {want}, "
+                                     f"got {where[j]!r}", source=source)
     bounds = _section(data, "boundaries", source)
     for side in ("reference", "performer"):
         values = bounds.get(side, [])
         if not isinstance(values, list) or not all(_whole(v, 0) for v in values):
             raise InputError(f"boundaries.{side} must be a list of frames (whole numbers "
                              f">= 0), got {values!r}", source=source)
-    mean = _section(data, "summary", source).get("mean_error_deg")
-    if mean is not None and not _finite(mean):
-        raise InputError(f"summary.mean_error_deg must be a number, got {mean!r}",
-                         source=source)
+    summary = _section(data, "summary", source)
+    if "mean_error_deg" in summary and not _finite(summary["mean_error_deg"]):
+        raise InputError(f"summary.mean_error_deg must be a number, got "
+                         f"{summary['mean_error_deg']!r}", source=source)
 
 
 def _section(data, key, source):
-    """data[key] as a dict ({} when absent); InputError when it is something else."""
+    """data[key], a dict ({} when absent); InputError when it is anything else (null too:
+    the readers take a missing section, not a null one)."""
     value = data.get(key, {})
-    if value is None:
-        return {}
     if not isinstance(value, dict):
-        raise InputError(f"{key!r} must be an object, got {type(value).__name__}", source=source)
+        raise InputError(f"{key!r} must be an object, got {value!r}", source=source)
     return value
 
 
@@ -322,12 +342,15 @@ def _finite(v):
     return isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
 
 
-def _numbers(v, sizes):
-    """v is a list of finite numbers, of one of the lengths `sizes` (nested lists flattened)."""
-    flat = v
-    if isinstance(v, list) and v and all(isinstance(r, list) for r in v):
-        flat = [x for r in v for x in r]
-    return isinstance(flat, list) and len(flat) in sizes and all(_finite(x) for x in flat)
+def _shape(v):
+    """The shape of a list of finite numbers, or of a list of such lists of one
+    length; None for anything else."""
+    if isinstance(v, list) and v and all(_finite(x) for x in v):
+        return (len(v),)
+    if isinstance(v, list) and v and all(isinstance(r, list) and r and all(_finite(x) for x in r)
+                                         for r in v) and len({len(r) for r in v}) == 1:
+        return (len(v), len(v[0]))
+    return None
 
 
 def result_arrays(data, names):

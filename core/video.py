@@ -56,7 +56,7 @@ import cv2
 import numpy as np
 
 from .camera import scaled_size
-from .checks import frame_rate
+from .checks import MAX_FPS, frame_rate
 from .errors import InputError, SportsRegWarning
 
 __all__ = ["VideoReader", "open_video", "read_masks", "write_video", "list_images", "turn",
@@ -262,8 +262,12 @@ class VideoReader:
                 cap.release()
             if fps is not None:
                 self.source_fps = float(fps)
-            elif np.isfinite(native) and native > 0:
+            elif np.isfinite(native) and 0 < native <= MAX_FPS:
                 self.source_fps = float(native)
+            elif np.isfinite(native) and native > MAX_FPS:
+                raise InputError(f"the file states {native:g} frames per second, above "
+                                 f"{MAX_FPS:g}: pass the true rate (--fps on the command line)",
+                                 source=self.source)
             else:
                 raise InputError("the file states no frame rate: pass fps (--fps on the command "
                                  "line)", source=self.source)
@@ -501,10 +505,6 @@ def read_masks(folder, *, size=None, count=None):
             masks = np.empty((len(files), want[1], want[0]), dtype=bool)
         half = (np.iinfo(plane.dtype).max + 1) // 2 if plane.dtype.kind in "ui" else 0.5
         masks[t] = plane >= half
-        if not masks[t].any() and plane.any():  # else check_masks says "empty", which it is not
-            raise InputError(f"frame {t}: no pixel of the mask reaches half its range ({half}; "
-                             f"its brightest is {plane.max()}): a person is white, or at least "
-                             "half-bright, on black", source=str(file))
     return masks
 
 

@@ -23,11 +23,14 @@ def is_marker(name, prefix):
     return name == prefix or name.startswith(prefix + " ")
 
 
-def replace_markers(scene, prefix, frames):
+def replace_markers(scene, prefix, frames, *, strict=True):
     """Timeline markers ``"{prefix} k"`` at `frames`, in place of those of this kind
-    (:func:`is_marker`: ours from an earlier run); the user's other markers stay."""
+    (:func:`is_marker`: ours from an earlier run; without `strict`, every name that
+    starts with `prefix`); the user's other markers stay."""
     markers = scene.timeline_markers
-    for m in [m for m in markers if is_marker(m.name, prefix)]:
+    ours = [m for m in markers
+            if (is_marker(m.name, prefix) if strict else m.name.startswith(prefix))]
+    for m in ours:
         markers.remove(m)
     for k, f in enumerate(frames):
         markers.new(f"{prefix} {k}", frame=int(f))

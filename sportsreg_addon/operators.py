@@ -14,7 +14,6 @@ import threading
 import bpy
 from bpy.props import BoolProperty, IntProperty, StringProperty
 
-from .blender_io import is_marker
 from .props import PATH_OPTIONS
 
 __all__ = ["RegistrationJob", "ModalRun", "Cancelled", "check_inputs", "clip_problems",
@@ -160,7 +159,7 @@ def check_inputs(context, settings):
                             "the clip as it is stored, unturned; set Camera to Estimate, or "
                             "Rotate to None")
     if settings.boundaries == "MARKERS" and not any(
-            is_marker(m.name, REF_MARKER) for m in context.scene.timeline_markers):
+            m.name.startswith(REF_MARKER) for m in context.scene.timeline_markers):
         problems.append(f"no {REF_MARKER!r} markers: run Detect Boundaries or choose "
                         "Boundaries > Detect")
     return problems
@@ -193,8 +192,9 @@ def _reference_markers(scene, frames):
     """The reference boundary markers as reference frames (from 0); InputError
     naming a marker outside `frames`, the scene frames of the reference action."""
     from ..core.errors import InputError
+    # a marker the user names "sportsreg:ref1" or "sportsreg:ref top" counts too
     found = sorted((m.frame, m.name) for m in scene.timeline_markers
-                   if is_marker(m.name, REF_MARKER))
+                   if m.name.startswith(REF_MARKER))
     for frame, name in found:
         if frame not in frames:
             raise InputError(f"marker {name!r} is at scene frame {frame}, outside the "
@@ -677,7 +677,8 @@ class SPORTSREG_OT_detect_boundaries(bpy.types.Operator):
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
         from .blender_io import replace_markers
-        replace_markers(context.scene, REF_MARKER, [start + b for b in found])
+        # every marker read as a boundary is replaced (_reference_markers reads them all)
+        replace_markers(context.scene, REF_MARKER, [start + b for b in found], strict=False)
         settings.boundaries = "MARKERS"
         self.report({"INFO"}, f"{len(found)} reference boundaries; move the markers to edit")
         return {"FINISHED"}

@@ -15,6 +15,9 @@ PATH_OPTIONS = ({"PATH_SUPPORTS_BLEND_RELATIVE"} if bpy.app.version >= (4, 5, 0)
 # The paper's values (§8) and a quicker setting for a first look; the same as
 # core.candidates.PRESETS (a test keeps them equal; core is not imported here so
 # that enabling the add-on stays fast).
+# core.checks.MAX_FPS, for the same reason (a test keeps them equal)
+MAX_FPS = 10000.0
+
 PRESETS = {
     "PAPER": {"samples": 300, "iterations": 40, "lam": 0.9, "candidates": 30},
     "FAST": {"samples": 80, "iterations": 12, "lam": 0.75, "candidates": 24},
@@ -72,7 +75,7 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
         name="Action", type=bpy.types.Action,
         description="The reference motion (defaults to the armature's action)")
     reference_fps: FloatProperty(
-        name="Reference Rate", default=0.0, min=0.0, soft_max=240.0,
+        name="Reference Rate", default=0.0, min=0.0, max=MAX_FPS, soft_max=240.0,
         description="Frame rate of the reference motion, frames per second (0: the "
                     "scene's). Blender's BVH importer keys one file frame per scene frame "
                     "unless its Scale FPS is on: a 120 fps mocap take imported without "

@@ -87,6 +87,15 @@ def test_presets_are_cores(addon):
     assert s.samples == 300  # the paper's N_l
 
 
+def test_reference_rate_is_held_to_cores_frame_rate_limit(addon):
+    from sportsreg.core.checks import MAX_FPS
+    from sportsreg.sportsreg_addon import props
+    assert props.MAX_FPS == MAX_FPS
+    s = bpy.context.scene.sportsreg
+    s.reference_fps = 1e9      # a mistyped rate: once a kernel of gigabytes in stage 4
+    assert s.reference_fps == MAX_FPS
+
+
 def test_settings_become_the_pipelines_config(addon):
     from sportsreg.sportsreg_addon.operators import pipeline_config
     from sportsreg.sportsreg_addon.props import settings_config
@@ -765,6 +774,13 @@ def test_markers_mode_without_markers_is_an_input_problem(golf):
     with pytest.raises(InputError, match=r"marker 'sportsreg:ref early' is at scene frame "
                                          r"-50, outside the reference's frames 1\.\.448"):
         operators.registration_inputs(bpy.context, s)
+    # a name the user gave by hand counts, and Detect Boundaries replaces it with the rest
+    markers = bpy.context.scene.timeline_markers
+    markers.remove(markers["sportsreg:ref early"])
+    markers.new("sportsreg:ref1", frame=11)
+    assert 10 in operators.registration_inputs(bpy.context, s)["config"]["reference_boundaries"]
+    bpy.ops.sportsreg.detect_boundaries()
+    assert "sportsreg:ref1" not in markers and "mine" in markers
 
 
 class _Layout:

@@ -280,6 +280,17 @@ def _damaged(result, change):
     (lambda r: r["reference"].update(frames="many"), "reference.frames must be a whole number"),
     (lambda r: r["boundaries"].update(performer=["x"]), "boundaries.performer must be a list"),
     (lambda r: r["summary"].update(mean_error_deg="n/a"), "summary.mean_error_deg"),
+    (lambda r: r["summary"].update(mean_error_deg=None), "summary.mean_error_deg"),
+    (lambda r: r.update(video=None), "'video' must be an object"),
+    (lambda r: r["video"].update(rotate="x"), "video.rotate must be 0, 90, 180 or 270"),
+    (lambda r: r["joints"].append(3), "joints must be distinct names"),
+    (lambda r: r["camera"].pop("size"), "the camera has no 'size'"),
+    (lambda r: r["frames"][1]["positions"].update(Hips=[[0.0, 1.0, 2.0]]),
+     "positions of joint 'Hips' must be 3 numbers"),
+    (lambda r: [f.update(rotations={j: [1.0, 0.0, 0.0, 0.0] for j in r["joints"]})
+                for f in r["frames"]] and r["frames"][2]["rotations"].update(
+                    Hips=[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),
+     "video frame 2: rotations of joint 'Hips' must be a quaternion"),
 ])
 def test_a_damaged_result_is_refused_before_the_scene_changes(take, change, message):
     """Types and shapes are checked as well as keys; a refused result adds

@@ -170,6 +170,9 @@ BAD = {
     "bad offset": (_replace(TINY, 8, "    OFFSET 1 0"), 8, "OFFSET"),
     "extra frame lines": (TINY + ["0 0 0 0 0 0 0 0 0"], 21, "more frame lines"),
     "no hierarchy": (_replace(TINY, 1, "HIERARCH"), 1, "HIERARCHY"),
+    # a billion frames a second: stage 4's smoothing would ask for a kernel of gigabytes
+    "frame time too small": (_replace(TINY, 18, "Frame Time: 1e-9"), 18,
+                             "1e+09 frames per second, above 10000"),
 }
 
 

@@ -412,13 +412,6 @@ def test_read_masks_errors_name_the_file(tmp_path):
     with pytest.raises(InputError, match="no png"):
         (tmp_path / "e").mkdir()
         read_masks(tmp_path / "e")
-    # a dim person is named as dim, not as an empty silhouette
-    dim = np.zeros((H, W), np.uint8)
-    dim[10:30, 20:30] = 127
-    cv2.imwrite(str(folder / "mask_3.png"), dim)
-    with pytest.raises(InputError, match=r"mask_3\.png: frame 3: no pixel of the mask reaches "
-                                         r"half its range \(128; its brightest is 127\)"):
-        read_masks(folder)
 
 
 def test_a_gap_in_the_numbering_is_named(tmp_path):
