@@ -82,11 +82,18 @@ def import_bvh(path, *, scale=1.0, frame_start=1, rotate_mode="NATIVE", update_s
         raise InputError("no such BVH file", source=src)
     _enable_bvh_importer()
     before = set(bpy.data.objects)
-    result = bpy.ops.import_anim.bvh(filepath=src, global_scale=float(scale),
-                                     frame_start=int(frame_start), target="ARMATURE",
-                                     rotate_mode=rotate_mode,
-                                     update_scene_fps=bool(update_scene),
-                                     update_scene_duration=bool(update_scene))
+    try:
+        result = bpy.ops.import_anim.bvh(filepath=src, global_scale=float(scale),
+                                         frame_start=int(frame_start), target="ARMATURE",
+                                         rotate_mode=rotate_mode,
+                                         update_scene_fps=bool(update_scene),
+                                         update_scene_duration=bool(update_scene))
+    except RuntimeError as e:   # the importer's own exception, passed on by the operator
+        for ob in [ob for ob in bpy.data.objects if ob not in before]:
+            bpy.data.objects.remove(ob)
+        said = str(e).strip().splitlines()
+        raise InputError(f"Blender's BVH importer cannot read it ({said[-1] if said else e})",
+                         source=src) from None
     if "FINISHED" not in result:
         raise InputError(f"Blender's BVH importer failed ({result})", source=src)
     new = [ob for ob in bpy.data.objects if ob not in before and ob.type == "ARMATURE"]

@@ -54,3 +54,19 @@ def test_unknown_bone_is_named(clean_scene, mocap_dir):
         blender_io.joint_positions(arm, ["Hips", "Elbow.tip"], [1])
     with pytest.raises(InputError, match="no such BVH"):
         blender_io.import_bvh(mocap_dir / "missing.bvh")
+
+
+def test_a_bvh_blenders_importer_rejects_is_named_and_leaves_nothing(clean_scene, mocap_dir,
+                                                                     tmp_path):
+    """A file cut off mid-motion: Blender's importer raises (it had reached the user as
+    a traceback); the message names the file, and no object is left behind."""
+    import bpy
+    from sportsreg.core.errors import InputError
+    from sportsreg.sportsreg_addon import blender_io
+    text = (mocap_dir / "golf_cmu64_01.bvh").read_text()
+    cut = tmp_path / "cut.bvh"
+    cut.write_text(text[:text.index("MOTION")] + "MOTION\nFrames: 3\nFrame Time: 0.0083\n1 2\n")
+    objects = set(bpy.data.objects)
+    with pytest.raises(InputError, match=r"cut\.bvh: Blender's BVH importer cannot read it"):
+        blender_io.import_bvh(cut, scale=0.05644)
+    assert set(bpy.data.objects) == objects
