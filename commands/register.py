@@ -8,6 +8,7 @@ DIR/errors.png; with --blend OUT.blend (needs bpy) also a .blend with the
 results as keyframed annotations.
 """
 
+import contextlib
 import json
 import os
 import sys
@@ -223,19 +224,36 @@ def _config(args):
     over = {k: getattr(args, k) for k in ("samples", "iterations", "lam", "candidates")
             if getattr(args, k) is not None}
     if over:
-        bp = replace(bp, **over)
+        with _as_options({f"BP parameter {k}": f"--{k}" for k in over}):
+            bp = replace(bp, **over)
     boundaries = tuple(int(v) for v in _floats(args.boundaries, len(args.boundaries.split(",")),
                                                 "boundaries")) if args.boundaries else None
+    with _as_options({"alpha_deg": "--alpha", "lam": "--smoothness",
+                      "deviation_smooth": "--deviation-smooth"}):
+        refine = RefineParams(alpha_deg=args.alpha, joint=args.boundary_joint,
+                              lam=args.smoothness, deviation_smooth=args.deviation_smooth)
     return pipeline.Config(preset=args.preset, bp=bp, k=args.k, beta=args.beta,
                            slope_weight=args.slope_weight,
                            open_begin=args.open_begin, open_end=args.open_end,
                            open_fraction=args.open_fraction,
                            overhang=args.overhang, chain_outside=args.chain_outside,
                            retrieve_lost=args.retrieve_lost,
-                           workers=args.workers, boundaries=boundaries,
-                           refine=RefineParams(alpha_deg=args.alpha, joint=args.boundary_joint,
-                                               lam=args.smoothness,
-                                               deviation_smooth=args.deviation_smooth))
+                           workers=args.workers, boundaries=boundaries, refine=refine)
+
+
+@contextlib.contextmanager
+def _as_options(names):
+    """InputErrors of core's parameters, reworded with the options that set them:
+    names {core's name as its message starts: the option}."""
+    from ..core.errors import InputError
+    try:
+        yield
+    except InputError as e:
+        message = str(e)
+        for name, option in names.items():
+            if message.startswith(f"{name} "):
+                raise InputError(option + message[len(name):]) from None
+        raise
 
 
 def _check_options(args):

@@ -66,7 +66,7 @@ def test_register_writes_result_csv_and_plot(clip, tmp_path):
 
 
 @pytest.mark.parametrize("option, value, name", [("--beta", "nan", "beta"),
-                                                 ("--deviation-smooth", "-1", "deviation_smooth"),
+                                                 ("--deviation-smooth", "-1", "--deviation-smooth"),
                                                  ("--open-fraction", "0", "open_fraction")])
 def test_bad_parameter_is_named_and_nothing_is_written(clip, tmp_path, capsys, option, value,
                                                        name):
@@ -544,7 +544,9 @@ def test_a_clip_of_one_frame_is_named_so_with_or_without_a_plate(clip, video):
     ("--reference-scale", "nan", "--reference-scale must be a number > 0"),
     ("--fps", "-1", "--fps must be > 0"),
     ("--fps", "1e300", "--fps must be <= 10000"),   # once a traceback from the smoothing
-    ("--deviation-smooth", "1e300", "deviation_smooth must be <= 10"),   # the same
+    ("--deviation-smooth", "1e300", "--deviation-smooth must be <= 10"),   # the same
+    ("--samples", "0", "--samples must be a whole number >= 1"),   # core's own names, reworded
+    ("--lam", "2", "--lam must be in (0, 1]"),
     ("--seed", "-1", "--seed must be a whole number >= 0"),
     ("--workers", "-1", "--workers must be a whole number >= 0"),
     ("--workers", "100000", "--workers must be at most"),
