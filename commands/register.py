@@ -228,8 +228,7 @@ def _config(args):
             bp = replace(bp, **over)
     boundaries = tuple(int(v) for v in _floats(args.boundaries, len(args.boundaries.split(",")),
                                                 "boundaries")) if args.boundaries else None
-    with _as_options({"alpha_deg": "--alpha", "lam": "--smoothness",
-                      "deviation_smooth": "--deviation-smooth"}):
+    with _as_options({"deviation_smooth": "--deviation-smooth"}):  # the rest: _check_options
         refine = RefineParams(alpha_deg=args.alpha, joint=args.boundary_joint,
                               lam=args.smoothness, deviation_smooth=args.deviation_smooth)
     return pipeline.Config(preset=args.preset, bp=bp, k=args.k, beta=args.beta,

@@ -42,8 +42,8 @@ from . import temporal
 from .body import Body
 from .camera import Camera
 from .camera_fit import _wrap, estimate_camera, refit_camera
-from .checks import frame_rate
 from .candidates import PRESETS, BPParams, frame_candidates
+from .checks import frame_rate
 from .errors import InputError, warn_no_workers
 from .framecost import FrameCost
 from .motion import Motion

@@ -14,7 +14,27 @@ import bpy
 from ..core.errors import InputError
 
 __all__ = ["reset_scene", "import_bvh", "joint_positions", "bone_names",
-           "scene_frame_range", "is_marker", "replace_markers"]
+           "scene_frame_range", "is_marker", "replace_markers", "undone_on_error"]
+
+_ADDED_KINDS = ("collections", "objects", "armatures", "cameras", "actions", "movieclips")
+
+
+class undone_on_error:
+    """Context manager: when its body raises, the datablocks it added to the
+    file are removed again, so a failed step leaves the file as it was."""
+
+    def __enter__(self):
+        self.before = {kind: set(getattr(bpy.data, kind)) for kind in _ADDED_KINDS}
+        return self
+
+    def __exit__(self, kind, value, tb):
+        if kind is None:
+            return False
+        for name in _ADDED_KINDS:  # users first (objects before their data)
+            store = getattr(bpy.data, name)
+            for block in [b for b in store if b not in self.before[name]]:
+                store.remove(block)
+        return False
 
 
 def is_marker(name, prefix):
@@ -82,18 +102,17 @@ def import_bvh(path, *, scale=1.0, frame_start=1, rotate_mode="NATIVE", update_s
         raise InputError("no such BVH file", source=src)
     _enable_bvh_importer()
     before = set(bpy.data.objects)
-    try:
-        result = bpy.ops.import_anim.bvh(filepath=src, global_scale=float(scale),
-                                         frame_start=int(frame_start), target="ARMATURE",
-                                         rotate_mode=rotate_mode,
-                                         update_scene_fps=bool(update_scene),
-                                         update_scene_duration=bool(update_scene))
-    except RuntimeError as e:   # the importer's own exception, passed on by the operator
-        for ob in [ob for ob in bpy.data.objects if ob not in before]:
-            bpy.data.objects.remove(ob)
-        said = str(e).strip().splitlines()
-        raise InputError(f"Blender's BVH importer cannot read it ({said[-1] if said else e})",
-                         source=src) from None
+    with undone_on_error():   # what the importer made before it failed goes again
+        try:
+            result = bpy.ops.import_anim.bvh(filepath=src, global_scale=float(scale),
+                                             frame_start=int(frame_start), target="ARMATURE",
+                                             rotate_mode=rotate_mode,
+                                             update_scene_fps=bool(update_scene),
+                                             update_scene_duration=bool(update_scene))
+        except RuntimeError as e:   # the importer's own exception, passed on by the operator
+            said = str(e).strip().splitlines()
+            raise InputError(f"Blender's BVH importer cannot read it "
+                             f"({said[-1] if said else e})", source=src) from None
     if "FINISHED" not in result:
         raise InputError(f"Blender's BVH importer failed ({result})", source=src)
     new = [ob for ob in bpy.data.objects if ob not in before and ob.type == "ARMATURE"]

@@ -12,12 +12,12 @@ __all__ = ["SPORTSREG_PG_part_result", "SPORTSREG_PG_scene", "PRESETS", "PATH_OP
 PATH_OPTIONS = ({"PATH_SUPPORTS_BLEND_RELATIVE"} if bpy.app.version >= (4, 5, 0)
                 else set())
 
-# The paper's values (§8) and a quicker setting for a first look; the same as
-# core.candidates.PRESETS (a test keeps them equal; core is not imported here so
-# that enabling the add-on stays fast).
-# core.checks.MAX_FPS, for the same reason (a test keeps them equal)
+# core.checks.MAX_FPS (a test keeps them equal; core is not imported here so
+# that enabling the add-on stays fast)
 MAX_FPS = 10000.0
 
+# The paper's values (§8) and a quicker setting for a first look; the same as
+# core.candidates.PRESETS (a test keeps them equal, as above).
 PRESETS = {
     "PAPER": {"samples": 300, "iterations": 40, "lam": 0.9, "candidates": 30},
     "FAST": {"samples": 80, "iterations": 12, "lam": 0.75, "candidates": 24},

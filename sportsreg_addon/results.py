@@ -282,33 +282,11 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
         raise InputError(f"rotations must be {ref_motion.rotations.shape}, got "
                          f"{rotations.shape}")
 
-    with _undone_on_error():
+    from .blender_io import undone_on_error
+    with undone_on_error():
         return _add_result(context, result, reference_armature, names, skeleton, arr, frames,
                            frame_start, rotations, ref_motion, clip, load_video,
                            collection_name, source, warnings)
-
-
-_ADDED_KINDS = ("collections", "objects", "armatures", "cameras", "actions", "movieclips")
-
-
-class _undone_on_error:
-    """Context manager: when its body raises, the datablocks it added to the
-    file are removed again, so a failed load leaves the file as it was."""
-
-    def __enter__(self):
-        import bpy
-        self.before = {kind: set(getattr(bpy.data, kind)) for kind in _ADDED_KINDS}
-        return self
-
-    def __exit__(self, kind, value, tb):
-        if kind is None:
-            return False
-        import bpy
-        for name in _ADDED_KINDS:  # users first (objects before their data)
-            store = getattr(bpy.data, name)
-            for block in [b for b in store if b not in self.before[name]]:
-                store.remove(block)
-        return False
 
 
 def _add_result(context, result, reference_armature, names, skeleton, arr, frames,
