@@ -135,7 +135,8 @@ from .camera import Camera
 from .checks import number, whole_number
 from .errors import InputError, SportsRegError, SportsRegWarning, warn_no_workers
 from .motion import Motion
-from .silhouette import Observation, project_capsules, render_mask
+from .silhouette import (Observation, capsule_distance, project_capsules, render_crop,
+                         render_mask)
 
 __all__ = ["CameraHypothesis", "CameraFit", "estimate_camera", "refit_camera", "twin_azimuth",
            "monotone_path"]
@@ -431,7 +432,7 @@ class _Problem:
         total = 0.0
         for g, x, obs in self.pairs:
             ends, radius = project_capsules(self.body, g, x, cam)
-            total += _distance(self.window.render(ends, radius), obs)
+            total += capsule_distance(ends - self.window.shift, radius, obs)
         return total / len(self.pairs)
 
 
@@ -640,12 +641,11 @@ class _Clip:
                                                     self.centre, self.centroid, self.obs):
             lo, hi = _extent(ends, radius)
             shift = centre - (lo + hi) / 2.0
-            m = render_mask(ends + shift, radius, self.window.size)
-            ys, xs = np.nonzero(m)
+            crop, (x0, y0, _, _) = render_crop(ends + shift, radius, self.window.size)
+            ys, xs = np.nonzero(crop)
             if len(xs):
-                shift = shift + mid - (xs.mean(), ys.mean())
-            total += _distance(Observation.from_mask(render_mask(ends + shift, radius,
-                                                                 self.window.size)), obs)
+                shift = shift + mid - ((xs + x0).mean(), (ys + y0).mean())
+            total += capsule_distance(ends + shift, radius, obs)
             offsets.append(shift + self.window.shift)
         return total / len(self.obs), np.median(offsets, axis=0)
 

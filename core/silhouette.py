@@ -25,7 +25,7 @@ import numpy as np
 
 __all__ = [
     "project_capsules", "posture_mask", "render_mask", "render_masks", "render_crop",
-    "mask_edges", "Observation", "silhouette_distance", "PartScorer",
+    "mask_edges", "Observation", "silhouette_distance", "capsule_distance", "PartScorer",
 ]
 
 
@@ -246,6 +246,19 @@ class Observation:
         """(W, H)."""
         return (self.mask.shape[1], self.mask.shape[0])
 
+    @functools.cached_property
+    def count(self):
+        """|S'|, the number of its pixels (0 for an empty mask; `area` is at least 1)."""
+        return int(np.count_nonzero(self.mask))
+
+    @functools.cached_property
+    def edge_box(self):
+        """(x0, y0, x1, y1), x1 and y1 past the end: the box of the edge pixels, or None."""
+        ys, xs = np.nonzero(self.edges)
+        if not len(xs):
+            return None
+        return int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1
+
 
 def silhouette_distance(mask, obs, *, chamfer_weight=0.05):
     """d_S between a rendered (H, W) bool mask and an Observation -> float."""
@@ -256,6 +269,36 @@ def silhouette_distance(mask, obs, *, chamfer_weight=0.05):
         return region + chamfer_weight * float(max(mask.shape))
     to_obs = float(obs.distance[edges].mean())
     to_model = float(_distance_to(edges)[obs.edges].mean()) if obs.edges.any() else 0.0
+    return region + chamfer_weight * 0.5 * (to_obs + to_model)
+
+
+def capsule_distance(ends, radius, obs, *, chamfer_weight=0.05):
+    """d_S of 2-D capsules (C, 2, 2) px, (C,) px against an Observation -> float.
+
+    The same number, to the bit, as ``silhouette_distance(render_mask(ends,
+    radius, obs.size), obs)``, worked out in boxes rather than the whole
+    frame: the model's pixels and edges in its own box, and the distance to
+    its edges in the box that holds them and the observed edges (an exact
+    distance transform is the same there as over the frame, since every edge
+    it measures to lies inside). About twice as fast for a body that fills a
+    fraction of the frame.
+    """
+    crop, (x0, y0, x1, y1) = render_crop(ends, radius, obs.size)
+    edges = mask_edges(crop) if crop.size else crop
+    if not edges.any():
+        region = obs.count / obs.area           # a model without pixels: S' alone
+        return region + chamfer_weight * float(max(obs.mask.shape))
+    # |S xor S'| = |S| + |S'| - 2 |S and S'|, S lying inside its box
+    both = np.count_nonzero(crop & obs.mask[y0:y1, x0:x1])
+    region = (np.count_nonzero(crop) + obs.count - 2 * both) / obs.area
+    to_obs = float(obs.distance[y0:y1, x0:x1][edges].mean())
+    to_model = 0.0
+    if obs.edge_box is not None:
+        ex0, ey0, ex1, ey1 = obs.edge_box
+        u0, v0, u1, v1 = min(x0, ex0), min(y0, ey0), max(x1, ex1), max(y1, ey1)
+        model = np.zeros((v1 - v0, u1 - u0), dtype=bool)
+        model[y0 - v0:y1 - v0, x0 - u0:x1 - u0] = edges
+        to_model = float(_distance_to(model)[obs.edges[v0:v1, u0:u1]].mean())
     return region + chamfer_weight * 0.5 * (to_obs + to_model)
 
 

@@ -189,6 +189,31 @@ def test_silhouette_distance_chamfer_by_hand():
     assert 0.5 < chamfer <= 3.0
 
 
+def test_capsule_distance_is_silhouette_distance_to_the_bit():
+    # bodies of many capsules and single ones, partly or wholly off the frame,
+    # against observed masks that overlap them, are elsewhere, or are empty
+    rng = np.random.default_rng(11)
+    size = (90, 70)
+    for k in range(300):
+        n = int(rng.integers(1, 22))
+        ends = rng.uniform(-20, [110, 90], (1, 1, 2)) + rng.normal(0, 20, (n, 2, 2))
+        radius = rng.uniform(0.5, 9.0, n)
+        if k % 3 == 0:
+            seen = np.zeros((70, 90), bool)
+        else:
+            seen = sil.render_mask(ends + rng.normal(0, 4, ends.shape), radius, size)
+            if k % 3 == 2:
+                seen = seen[::-1]
+        obs = sil.Observation.from_mask(seen)
+        assert sil.capsule_distance(ends, radius, obs) == sil.silhouette_distance(
+            sil.render_mask(ends, radius, size), obs), k
+    # a body wholly outside the frame: the model is empty
+    obs = sil.Observation.from_mask(_blob())
+    far = [[[-50.0, -50.0], [-40.0, -50.0]]]
+    assert sil.capsule_distance(far, [3.0], obs) == sil.silhouette_distance(
+        np.zeros_like(obs.mask), obs)
+
+
 # ------------------------------------------------------------------ PartScorer vs exact
 
 @pytest.fixture(scope="module")
