@@ -80,11 +80,33 @@ def write_overlay_video(data, video_path, out_path, parents, names):
                          source=out_path)
     video = data.get("video", {})
     clip = open_video(video_path, fps=video.get("fps"), rotate=int(video.get("rotate", 0)))
+    _check_same_clip(data, clip, video_path)
     with atomic_path(out_path) as tmp:  # the user's file, if any, stays until the end
         n = _write_overlay(clip, data, tmp, out_path, parents, names)
         if n == 0:
             raise InputError("the video has no frames", source=os.fspath(video_path))
     return n
+
+
+def _check_same_clip(data, clip, video_path):
+    """Refuse a clip the result cannot have been registered from: frames of another
+    shape, or fewer frames than the result has. (A clip of the same shape and
+    length, or longer, cannot be told from the one registered.)"""
+    w, h = Camera.from_dict(data["camera"]).size
+    cw, ch = clip.size
+    if abs((cw / ch) / (w / h) - 1.0) > _SHAPE_TOLERANCE:
+        raise InputError(f"the result was registered on {w}x{h} frames, this video's are "
+                         f"{cw}x{ch}, of another shape: it was not registered from this "
+                         "video", source=os.fspath(video_path))
+    last = max((int(f["t"]) for f in data.get("frames", [])), default=-1)
+    if last >= len(clip):
+        raise InputError(f"the result has frames up to {last}, this video only "
+                         f"{len(clip)} (0..{len(clip) - 1}): it was not registered from "
+                         "this video", source=os.fspath(video_path))
+
+
+# a working size rounds each side to whole pixels (1920x1080 worked at 427x240)
+_SHAPE_TOLERANCE = 0.01
 
 
 def _write_overlay(clip, data, tmp, out_path, parents, names):

@@ -474,6 +474,31 @@ def test_overlay_video_of_a_video_larger_than_it_was_registered_at(take, tmp_pat
     assert hit(cam.scaled(2.0)) == 1.0 and hit(cam) < 0.5
 
 
+def test_overlay_video_refuses_a_clip_the_result_is_not_from(take, tmp_path):
+    """Frames of another shape, or fewer frames than the result has: named, and
+    nothing written."""
+    import cv2
+    from sportsreg.core.overlay import write_overlay_video
+    arm, motion, result, *_ = take
+    sk = motion.skeleton
+    square = tmp_path / "square.avi"
+    out = cv2.VideoWriter(str(square), cv2.VideoWriter_fourcc(*"MJPG"), 30, (240, 240))
+    for _ in range(T2):
+        out.write(np.full((240, 240, 3), 30, np.uint8))
+    out.release()
+    with pytest.raises(InputError, match=r"square\.avi: the result was registered on "
+                                         r"320x240 frames, this video's are 240x240"):
+        write_overlay_video(result, square, tmp_path / "a.mp4", sk.parents, list(sk.names))
+    short = tmp_path / "short.avi"
+    out = cv2.VideoWriter(str(short), cv2.VideoWriter_fourcc(*"MJPG"), 30, (320, 240))
+    for _ in range(T2 - 3):
+        out.write(np.full((240, 320, 3), 30, np.uint8))
+    out.release()
+    with pytest.raises(InputError, match=rf"frames up to {T2 - 1}, this video only {T2 - 3}"):
+        write_overlay_video(result, short, tmp_path / "b.mp4", sk.parents, list(sk.names))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["short.avi", "square.avi"]
+
+
 # --- body model ---------------------------------------------------------------
 
 def test_read_motion_matches_pose_bones_under_an_object_transform(take):
