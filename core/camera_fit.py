@@ -135,8 +135,8 @@ from .camera import Camera
 from .checks import number, whole_number
 from .errors import InputError, SportsRegError, SportsRegWarning, warn_no_workers
 from .motion import Motion
-from .silhouette import (Observation, capsule_distance, project_capsules, render_crop,
-                         render_mask)
+from .silhouette import (Observation, capsule_distance, crop_distance, project_capsules,
+                         render_crops, render_mask)
 
 __all__ = ["CameraHypothesis", "CameraFit", "estimate_camera", "refit_camera", "twin_azimuth",
            "monotone_path"]
@@ -636,18 +636,25 @@ class _Clip:
 
     def score(self, az, el, scale):
         """-> (mean d_S over the pairs, (2,) median image offset of the world origin)."""
-        total, offsets = 0.0, []
-        for (ends, radius), centre, mid, obs in zip(self._projected(az, el, scale),
-                                                    self.centre, self.centroid, self.obs):
-            lo, hi = _extent(ends, radius)
-            shift = centre - (lo + hi) / 2.0
-            crop, (x0, y0, _, _) = render_crop(ends + shift, radius, self.window.size)
+        projected = self._projected(az, el, scale)
+        ends = np.array([e for e, _ in projected])                     # (M, C, 2, 2)
+        radius = projected[0][1]
+        shift = []
+        for (e, r), centre in zip(projected, self.centre):
+            lo, hi = _extent(e, r)
+            shift.append(centre - (lo + hi) / 2.0)
+        shift = np.array(shift)
+        size = self.window.size
+        for i, (crop, (x0, y0, _, _)) in enumerate(render_crops(ends + shift[:, None, None],
+                                                                radius, size)):
             ys, xs = np.nonzero(crop)
             if len(xs):
-                shift = shift + mid - ((xs + x0).mean(), (ys + y0).mean())
-            total += capsule_distance(ends + shift, radius, obs)
-            offsets.append(shift + self.window.shift)
-        return total / len(self.obs), np.median(offsets, axis=0)
+                shift[i] = shift[i] + self.centroid[i] - ((xs + x0).mean(), (ys + y0).mean())
+        total = 0.0
+        for (crop, box), obs in zip(render_crops(ends + shift[:, None, None], radius, size),
+                                    self.obs):
+            total += crop_distance(crop, box, obs)
+        return total / len(self.obs), np.median(shift + self.window.shift, axis=0)
 
 
 def _view(clip, scale, az, el):

@@ -752,7 +752,8 @@ def _first(res):
 
 def _fit(body, camera, posture, obs):
     """d_S of a posture (local rotations, root) against an Observation."""
-    return sil.silhouette_distance(sil.posture_mask(body, *posture, camera), obs)
+    g, x = body.skeleton.forward_kinematics(*posture)
+    return sil.capsule_distance(*sil.project_capsules(body, g, x, camera), obs)
 
 
 def _fits(results, masks, frames, body, camera):

@@ -25,7 +25,9 @@ import numpy as np
 
 __all__ = [
     "project_capsules", "posture_mask", "render_mask", "render_masks", "render_crop",
-    "mask_edges", "Observation", "silhouette_distance", "capsule_distance", "PartScorer",
+    "render_crops",
+    "mask_edges", "Observation", "silhouette_distance", "capsule_distance", "crop_distance",
+    "PartScorer",
 ]
 
 
@@ -57,7 +59,11 @@ def render_mask(ends, radius, size):
 
 def render_masks(ends, radius, size):
     """:func:`render_mask` frame by frame: (T, C, 2, 2) ends -> (T, H, W) bool."""
-    return np.stack([render_mask(e, radius, size) for e in ends])
+    ends = np.asarray(ends, dtype=float)
+    out = np.zeros((len(ends), int(size[1]), int(size[0])), dtype=bool)
+    for m, (crop, (x0, y0, x1, y1)) in zip(out, render_crops(ends, radius, size)):
+        m[y0:y1, x0:x1] = crop
+    return out
 
 
 def render_crop(ends, radius, size):
@@ -82,7 +88,13 @@ def render_crop(ends, radius, size):
     bx0, by0 = min(s[3] for s in spans), min(s[4] for s in spans)
     bx1, by1 = max(s[5] for s in spans) + 1, max(s[6] for s in spans) + 1
     if len(spans) >= _ROW_SPANS_FROM:
-        return _render_rows(spans, (bx0, by0, bx1, by1)), (bx0, by0, bx1, by1)
+        a = np.array([s[0] for s in spans])
+        d = np.array([s[1] for s in spans]) - a
+        r, x0, y0, x1, y1 = (np.array(v) for v in list(zip(*spans))[2:])
+        n = len(spans)
+        out = _render_rows(a, d, r, x0, y0, x1, y1, np.full(n, -bx0), np.full(n, -by0),
+                           (by1 - by0, bx1 - bx0))
+        return out, (bx0, by0, bx1, by1)
     out = np.zeros((by1 - by0, bx1 - bx0), dtype=bool)
     for a, b, r, x0, y0, x1, y1 in spans:
         xs = np.arange(x0, x1 + 1, dtype=float)
@@ -91,6 +103,76 @@ def render_crop(ends, radius, size):
         out[y0 - by0:y1 - by0 + 1, x0 - bx0:x1 - bx0 + 1] |= _within(
             xs - a[0], ys - a[1], d[0], d[1], float(d @ d), r * r)
     return out, (bx0, by0, bx1, by1)
+
+
+def render_crops(ends, radius, size):
+    """:func:`render_crop` of B bodies at once: (B, C, 2, 2) ends, (C,) radii -> a list
+    of B (crop, box), each the same to the bit as render_crop's.
+
+    The bodies' runs are drawn in one pass over a canvas that stacks their
+    boxes (in batches of about `_CANVAS_PIXELS`), so numpy's cost per call is
+    paid once a canvas, not once a body: about a third of the time for 24
+    bodies of 21 capsules. The geometry is computed in image coordinates as render_crop's
+    is; only where each pixel lands in the canvas differs.
+    """
+    w, h = int(size[0]), int(size[1])
+    ends = np.asarray(ends, dtype=float)
+    if ends.ndim != 4 or ends.shape[2:] != (2, 2):
+        raise ValueError(f"ends must be (B, C, 2, 2), got shape {ends.shape}")
+    nb, nc = ends.shape[:2]
+    radius = np.broadcast_to(np.asarray(radius, dtype=float), (nb, nc))
+    if nc < _ROW_SPANS_FROM:
+        return [render_crop(e, r, size) for e, r in zip(ends, radius)]
+    a, b = ends[:, :, 0], ends[:, :, 1]                              # (B, C, 2)
+    # render_crop's bounds, in arrays: clipped before the cast, so a capsule far
+    # outside cannot overflow it (clipping to whole bounds commutes with floor
+    # and ceil)
+    with np.errstate(invalid="ignore", over="ignore"):
+        ok = np.isfinite(a.sum(-1) + b.sum(-1) + radius)
+        lo = np.where(ok[..., None], np.minimum(a, b) - radius[..., None], 0.0)
+        hi = np.where(ok[..., None], np.maximum(a, b) + radius[..., None], -1.0)
+    x0 = np.floor(np.clip(lo[..., 0], 0, w)).astype(np.intp)
+    y0 = np.floor(np.clip(lo[..., 1], 0, h)).astype(np.intp)
+    x1 = np.ceil(np.clip(hi[..., 0], -1, w - 1)).astype(np.intp)
+    y1 = np.ceil(np.clip(hi[..., 1], -1, h - 1)).astype(np.intp)
+    keep = ok & (x0 <= x1) & (y0 <= y1)
+    out = [None] * nb
+    rows = np.flatnonzero(keep.sum(1) >= _ROW_SPANS_FROM)
+    for i in np.setdiff1d(np.arange(nb), rows):    # few capsules in the image: as one
+        out[i] = render_crop(ends[i], radius[i], size)
+    if not len(rows):
+        return out
+    far = np.iinfo(np.intp).max
+    kb = keep[rows]
+    bx0 = np.where(kb, x0[rows], far).min(1)
+    by0 = np.where(kb, y0[rows], far).min(1)
+    bx1 = np.where(kb, x1[rows], -1).max(1) + 1
+    by1 = np.where(kb, y1[rows], -1).max(1) + 1
+    heights, widths = by1 - by0, bx1 - bx0
+    start = 0
+    while start < len(rows):
+        # bodies [start, stop) share a canvas of at most _CANVAS_PIXELS (one at least)
+        area = np.cumsum(heights[start:] * (widths[start:].max() + 1))
+        stop = start + max(1, int(np.searchsorted(area, _CANVAS_PIXELS, side="right")))
+        top = np.concatenate([[0], np.cumsum(heights[start:stop])])
+        bi, ci = np.nonzero(kb[start:stop])              # body in the canvas, capsule
+        body = rows[start:stop][bi]
+        canvas = _render_rows(a[body, ci], b[body, ci] - a[body, ci], radius[body, ci],
+                              x0[body, ci], y0[body, ci], x1[body, ci], y1[body, ci],
+                              -bx0[start:stop][bi], top[bi] - by0[start:stop][bi],
+                              (int(top[-1]), int(widths[start:stop].max())))
+        for j in range(stop - start):
+            g = start + j
+            box = (int(bx0[g]), int(by0[g]), int(bx1[g]), int(by1[g]))
+            out[rows[g]] = canvas[top[j]:top[j + 1], :widths[g]], box
+        start = stop
+    return out
+
+
+# render_crops' canvas, in pixels: its counts (8 bytes a pixel) stay in a core's
+# cache (1 MB of L2 here); 24 bodies of golf 64_02 took 6-8 ms so against 14 ms
+# on one canvas of 2^19 and 23 ms body by body
+_CANVAS_PIXELS = 1 << 16
 
 
 # from this many capsules on, render_crop works row by row over all of them at
@@ -116,9 +198,12 @@ def _within(px, py, dx, dy, dd, r2):
     return (px - u * dx) ** 2 + (py - u * dy) ** 2 <= r2
 
 
-def _render_rows(spans, box):
-    """render_crop's mask over `box` from its spans [(a, b, r, x0, y0, x1, y1)],
-    every capsule's rows at once.
+def _render_rows(a, d, r, x0, y0, x1, y1, ox, oy, shape):
+    """Capsules drawn row by row, all at once, into a (rows, cols) bool canvas of
+    `shape`: (N, 2) first ends `a`, (N, 2) vectors `d` to the second, (N,)
+    radii, (N,) int pixel boxes x0..x1, y0..y1 (inclusive, inside the image);
+    capsule n's pixel (x, y) lands at canvas (y + oy[n], x + ox[n]), and its
+    box must land inside the canvas, apart from other bodies' boxes.
 
     A capsule is convex, so each row crosses it in one run of pixels: the
     hull of the runs through its two end discs and the strip between them,
@@ -127,12 +212,8 @@ def _render_rows(spans, box):
     lies within `_BOUND_SLACK` of its bound gets `_within`'s exact test, so
     the mask is `_within`'s to the pixel.
     """
-    bx0, by0, bx1, by1 = box
-    a = np.array([s[0] for s in spans])
-    d = np.array([s[1] for s in spans]) - a
-    r, x0, y0, x1, y1 = (np.array(v) for v in list(zip(*spans))[2:])
     rows = y1 - y0 + 1
-    c = np.repeat(np.arange(len(spans)), rows)          # one entry per (capsule, row)
+    c = np.repeat(np.arange(len(a)), rows)              # one entry per (capsule, row)
     yi = np.arange(len(c)) + np.repeat(y0 - (np.cumsum(rows) - rows), rows)
     (ax, ay), (dx, dy), r = a[c].T, d[c].T, r[c]
     r2, dd, ry = r * r, dx * dx + dy * dy, yi - ay
@@ -161,19 +242,21 @@ def _render_rows(spans, box):
     sure_l, sure_r = np.ceil(lo + _BOUND_SLACK), np.floor(hi - _BOUND_SLACK)
     left, right = np.maximum(sure_l, xlo), np.minimum(sure_r, xhi)
     run = np.flatnonzero(left <= right)
-    width = bx1 - bx0 + 1                                # a column past the box for the -1s
-    base = (yi[run] - by0) * width - bx0
-    n_flat = (by1 - by0) * width
+    oy, ox = oy[c], ox[c]                                # per (capsule, row)
+    width = shape[1] + 1                                 # a column past the box for the -1s
+    base = (yi[run] + oy[run]) * width + ox[run]
+    n_flat = shape[0] * width
     step = np.bincount(base + left[run].astype(np.intp), minlength=n_flat) \
         - np.bincount(base + right[run].astype(np.intp) + 1, minlength=n_flat)
-    out = np.cumsum(step.reshape(by1 - by0, width), axis=1)[:, :-1] > 0
+    out = np.cumsum(step.reshape(shape[0], width), axis=1)[:, :-1] > 0
     # the unsure pixels, one at most each side of a run
     xs = np.concatenate([np.ceil(lo - _BOUND_SLACK), np.floor(hi + _BOUND_SLACK)])
     k = np.flatnonzero(np.concatenate([xs[:len(c)] < sure_l, xs[len(c):] > sure_r])
                        & (xs >= np.tile(xlo, 2)) & (xs <= np.tile(xhi, 2)))
     xs, k = xs[k], k % len(c)
     hit = _within(xs - ax[k], ry[k], dx[k], dy[k], dd[k], r2[k])
-    out[yi[k[hit]] - by0, xs[hit].astype(np.intp) - bx0] = True
+    k = k[hit]
+    out[yi[k] + oy[k], xs[hit].astype(np.intp) + ox[k]] = True
     return out
 
 
@@ -283,7 +366,14 @@ def capsule_distance(ends, radius, obs, *, chamfer_weight=0.05):
     it measures to lies inside). About twice as fast for a body that fills a
     fraction of the frame.
     """
-    crop, (x0, y0, x1, y1) = render_crop(ends, radius, obs.size)
+    return crop_distance(*render_crop(ends, radius, obs.size), obs,
+                         chamfer_weight=chamfer_weight)
+
+
+def crop_distance(crop, box, obs, *, chamfer_weight=0.05):
+    """:func:`capsule_distance` of a model already drawn: `crop` and `box` as
+    :func:`render_crop` (or :func:`render_crops`) gives them -> float."""
+    x0, y0, x1, y1 = box
     edges = mask_edges(crop) if crop.size else crop
     if not edges.any():
         region = obs.count / obs.area           # a model without pixels: S' alone

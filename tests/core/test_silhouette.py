@@ -72,6 +72,33 @@ def test_render_crop_is_the_mask_in_its_box():
     assert crop.sum() == 5 and box == (4, 4, 7, 7)
 
 
+def test_render_crops_is_render_crop_body_by_body(monkeypatch):
+    # bodies of many capsules (drawn on shared canvases, several canvases when
+    # they are many), of few, wholly or partly off the image, with a capsule
+    # that is not finite
+    monkeypatch.setattr(sil, "_CANVAS_PIXELS", 3000)
+    rng = np.random.default_rng(8)
+    for k in range(60):
+        nb, nc = int(rng.integers(1, 12)), int(rng.integers(1, 22))
+        size = (int(rng.integers(10, 90)), int(rng.integers(10, 70)))
+        ends = (rng.uniform(-20, [size[0] + 20, size[1] + 20], (nb, 1, 1, 2))
+                + rng.normal(0, 15, (nb, nc, 2, 2)))
+        radius = rng.uniform(0.3, 6.0, nc)
+        if k % 4 == 0:
+            ends[0] += 500.0                     # a body wholly off the image
+        if k % 5 == 0:
+            ends[-1, 0, 0, 0] = np.nan
+        got = sil.render_crops(ends, radius, size)
+        assert len(got) == nb
+        for e, (crop, box) in zip(ends, got):
+            want, want_box = sil.render_crop(e, radius, size)
+            assert box == want_box and crop.shape == want.shape
+            np.testing.assert_array_equal(crop, want)
+    masks = sil.render_masks(ends, radius, size)
+    for e, m in zip(ends, masks):
+        np.testing.assert_array_equal(m, sil.render_mask(e, radius, size))
+
+
 def _rule(ends, radius, size):
     """The rasterising rule pixel by pixel over the whole image, capsule by capsule."""
     w, h = size
