@@ -111,7 +111,9 @@ the same take (-3.4 to +0.1 % across takes), -2.4 to -3.2 % face-on (-4.7 to
 +2.5 % across takes); on oblique views (30°, 60°, 135°, 200°) azimuth error at
 most 1.4° and scale error -1.0 to -2.2 % on the same take, at most 11.5° and
 -3.0 % across takes. About 2-5 s an estimate on the shared 2-core machine
-before step 4, which adds about 5 s (24 pairs, about 85 views scored).
+before step 4, which adds about 1.5 s (24 pairs, about 85 views scored; 4 s
+before the pairs were scored in boxes and drawn together,
+:func:`.silhouette.render_crops`).
 
 On the bench's cases (``sportsreg bench camera``, Blender renders, steps 1-5;
 the README has the figures) the azimuth comes within 5° and the scale within
