@@ -106,14 +106,14 @@ def render_crop(ends, radius, size):
 
 
 def render_crops(ends, radius, size):
-    """:func:`render_crop` of B bodies at once: (B, C, 2, 2) ends, (C,) radii -> a list
-    of B (crop, box), each the same to the bit as render_crop's.
+    """:func:`render_crop` of B bodies: (B, C, 2, 2) ends, (C,) or (B, C) radii -> a
+    list of B (crop, box), each the same to the bit as render_crop's.
 
     The bodies' runs are drawn in one pass over a canvas that stacks their
     boxes (in batches of about `_CANVAS_PIXELS`), so numpy's cost per call is
     paid once a canvas, not once a body: about a third of the time for 24
-    bodies of 21 capsules. The geometry is computed in image coordinates as render_crop's
-    is; only where each pixel lands in the canvas differs.
+    bodies of 21 capsules. The geometry is computed in image coordinates, as
+    render_crop's is; only where each pixel lands in the canvas differs.
     """
     w, h = int(size[0]), int(size[1])
     ends = np.asarray(ends, dtype=float)
@@ -170,7 +170,7 @@ def render_crops(ends, radius, size):
 
 
 # render_crops' canvas, in pixels: its counts (8 bytes a pixel) stay in a core's
-# cache (1 MB of L2 here); 24 bodies of golf 64_02 took 6-8 ms so against 14 ms
+# cache (1 MB of L2 here); 24 bodies of golf 64_02 took 6-8 ms so, against 14 ms
 # on one canvas of 2^19 and 23 ms body by body
 _CANVAS_PIXELS = 1 << 16
 
