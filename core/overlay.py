@@ -80,25 +80,27 @@ def write_overlay_video(data, video_path, out_path, parents, names):
                          source=out_path)
     video = data.get("video", {})
     clip = open_video(video_path, fps=video.get("fps"), rotate=int(video.get("rotate", 0)))
-    _check_same_clip(data, clip, video_path)
+    cam, arr = Camera.from_dict(data["camera"]), result_arrays(data, names)
+    _check_same_clip(cam, arr["t"], clip, video_path)
     with atomic_path(out_path) as tmp:  # the user's file, if any, stays until the end
-        n = _write_overlay(clip, data, tmp, out_path, parents, names)
+        n = _write_overlay(clip, cam, arr, tmp, out_path, parents)
         if n == 0:
             raise InputError("the video has no frames", source=os.fspath(video_path))
     return n
 
 
-def _check_same_clip(data, clip, video_path):
-    """Refuse a clip the result cannot have been registered from: frames of another
-    shape, or fewer frames than the result has. (A clip of the same shape and
-    length, or longer, cannot be told from the one registered.)"""
-    w, h = Camera.from_dict(data["camera"]).size
+def _check_same_clip(cam, t, clip, video_path):
+    """Refuse a clip a result (its Camera, (T',) video frames t) cannot have been
+    registered from: frames of another shape, or fewer frames than the result
+    has. (A clip of the same shape and length, or longer, cannot be told from
+    the one registered.)"""
+    w, h = cam.size
     cw, ch = clip.size
     if abs((cw / ch) / (w / h) - 1.0) > _SHAPE_TOLERANCE:
         raise InputError(f"the result was registered on {w}x{h} frames, this video's are "
                          f"{cw}x{ch}, of another shape: it was not registered from this "
                          "video", source=os.fspath(video_path))
-    last = max((int(f["t"]) for f in data.get("frames", [])), default=-1)
+    last = int(t.max()) if len(t) else -1
     if last >= len(clip):
         raise InputError(f"the result has frames up to {last}, this video only "
                          f"{len(clip)} (0..{len(clip) - 1}): it was not registered from "
@@ -109,13 +111,12 @@ def _check_same_clip(data, clip, video_path):
 _SHAPE_TOLERANCE = 0.01
 
 
-def _write_overlay(clip, data, tmp, out_path, parents, names):
+def _write_overlay(clip, cam, arr, tmp, out_path, parents):
     """:func:`write_overlay_video`'s frames, from an open clip into the file `tmp`
-    that becomes `out_path` -> their count."""
-    cam = Camera.from_dict(data["camera"])
+    that becomes `out_path`, with the result's Camera and :func:`result_arrays`
+    -> their count."""
     if tuple(clip.size) != tuple(cam.size):
         cam = cam.scaled(clip.size[0] / cam.size[0])
-    arr = result_arrays(data, names)
     perf = cam.project(arr["positions"])
     ghost = None if arr["reference_positions"] is None else cam.project(
         arr["reference_positions"])
