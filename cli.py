@@ -19,6 +19,8 @@ COMMANDS = {
               "truth from mocap, with Blender"),
     "register": (".commands.register", "register a reference motion against a "
                  "video or masks"),
+    "criteria": (".commands.criteria", "map a result's posture errors by domain "
+                 "criteria: per-part weights, tolerances and tilt rules (paper §10)"),
     "bench": (".commands.bench", "measure accuracy and speed"),
 }
 

@@ -34,6 +34,7 @@ def add_arguments(p):
     from ..core import pipeline
     from ..core.candidates import BPParams
     from ..core.refine import RefineParams
+    from ..core.criteria import criteria_files
     from ..core.video import WORK_SHORT_SIDE
     bp, rf = BPParams(), RefineParams()
     io = p.add_argument_group("input and output")
@@ -62,6 +63,11 @@ def add_arguments(p):
                          "frames (as --rotate turns them); result.json's camera is at the "
                          "working size")
     io.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    io.add_argument("--criteria", metavar="FILE|NAME",
+                    help="domain criteria (paper §10): per-part weights and tolerances and "
+                         "tilt rules that map the posture error to what matters in the sport; "
+                         "adds each frame's domain_error_deg (a file, or a bundled one by "
+                         "name: " + ", ".join(criteria_files()) + ")")
     io.add_argument("--blend", metavar="OUT.blend",
                     help="also write a new .blend with the results (needs bpy; an existing "
                          ".blend is never replaced)")
@@ -331,13 +337,14 @@ def _frame_span(text):
 
 
 def _check_reference_options(args, reference):
-    """--boundary-joint and --boundaries against the reference, and its body
-    parts, before any work."""
+    """--boundary-joint, --boundaries and --criteria against the reference, and
+    its body parts, before any work -> the Criteria, or None."""
     from ..core.body import Body
     from ..core.boundaries import check_boundaries
+    from ..core.criteria import load_criteria
     from ..core.errors import InputError, NoPartMapError
     try:
-        Body.from_skeleton(reference.skeleton)
+        body = Body.from_skeleton(reference.skeleton)
     except NoPartMapError as e:   # core's advice names a part map option register lacks
         raise InputError(f"not a mocap skeleton whose body parts sportsreg knows "
                          f"({'; '.join(e.tried)}): use a CMU or Neuron skeleton, or name its "
@@ -351,6 +358,7 @@ def _check_reference_options(args, reference):
     if args.boundaries:
         check_boundaries(_floats(args.boundaries, len(args.boundaries.split(",")),
                                  "boundaries"), reference.n_frames, name="--boundaries")
+    return None if args.criteria is None else load_criteria(args.criteria, body.names)
 
 
 def run(args):
@@ -359,22 +367,22 @@ def run(args):
     t_start = time.perf_counter()
     _check_options(args)
     config = _config(args)
-    reference, span, masks, fps = _inputs(args, config)
+    reference, span, masks, fps, criteria = _inputs(args, config)
     # one set of worker processes for the segmentation, stage 1 and stage 3
     with pipeline.worker_pool(config.workers) as pool:
-        return _run(args, config, pool, t_start, reference, span, masks, fps)
+        return _run(args, config, pool, t_start, reference, span, masks, fps, criteria)
 
 
 def _inputs(args, config):
     """The reference, the frame range (start, stop), the masks if given (else
-    None) and the frame rate if known, each checked."""
+    None), the frame rate if known and the criteria if given, each checked."""
     from ..core.errors import InputError
     from ..core.pipeline import check_clip_length, check_masks
 
     if not args.video and not args.masks:
         raise InputError("give --video or --masks (or both)")
     reference = load_reference(args.reference, args.reference_scale, args.performer_skeleton)
-    _check_reference_options(args, reference)
+    criteria = _check_reference_options(args, reference)
     start, stop = _frame_span(args.frames)
     fps, masks = args.fps, None
     if args.masks:
@@ -397,7 +405,7 @@ def _inputs(args, config):
         check_masks(masks, frames=np.arange(start, start + len(masks)), source=args.masks)
         check_clip_length(len(masks), reference, fps, config.overhang)
         _warn_durations(reference, len(masks), fps)
-    return reference, (start, stop), masks, fps
+    return reference, (start, stop), masks, fps, criteria
 
 
 def _warn_cut(frames, stop, count, what):
@@ -422,7 +430,7 @@ def _warn_durations(reference, n_video, fps):
                       stacklevel=2)
 
 
-def _run(args, config, pool, t_start, reference, span, masks, fps):
+def _run(args, config, pool, t_start, reference, span, masks, fps, criteria):
     from ..core import pipeline, report
     from ..core.errors import InputError
 
@@ -500,7 +508,7 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
                                 video_source=video_source, frame_index=keep + start,
                                 lost_frames=lost + start,
                                 border_frames=keep[border_frames(masks[keep])] + start,
-                                video_notes=notes)
+                                video_notes=notes, criteria=criteria)
     if args.blend:
         from ..sportsreg_addon.headless import save_result_blend
         try:
@@ -514,5 +522,8 @@ def _run(args, config, pool, t_start, reference, span, masks, fps):
           f"mean posture error {reg.mean_error_deg:.1f} deg; "
           f"{len(keep) / s['total']:.2f} frames/s in stages 2-4 ({s['total']:.1f} s), "
           f"{len(keep) / whole:.2f} from start to end ({whole:.1f} s)")
+    if criteria is not None:
+        found = report.domain_of(reg, criteria)
+        print(f"domain error ({criteria.name}): mean {found.total_deg.mean():.1f} deg")
     print(f"wrote {paths['result']}, {paths['csv']}, {paths['plot']}")
     return 0

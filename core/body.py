@@ -219,6 +219,11 @@ class Body:
         """(..., P, 3, 3) part rotations -> (..., P, 3) unit axis directions, world."""
         return np.einsum("...pab,pb->...pa", part_rotations, self.axis_local())
 
+    def tilt_deg(self, part_rotations):
+        """(..., P, 3, 3) part rotations -> (..., P) angle of each part's axis (from
+        its joint towards its end) from the world's up, +Z, degrees in [0, 180]."""
+        return rot.direction_angle(self.part_axes(part_rotations), np.array([0.0, 0.0, 1.0]))
+
     def capsules_local(self, global_rotations, positions):
         """(..., C, 2, 3) capsule end points in their own part's frame."""
         r, o = self.part_frames(global_rotations, positions)

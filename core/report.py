@@ -12,11 +12,12 @@ import numpy as np
 
 from . import rotations as rot
 from .camera import camera_from_dict
+from .criteria import domain_errors
 from .errors import InputError
 from .io import dump_json, atomic_path, atomic_paths
 
-__all__ = ["SCHEMA", "result_dict", "write_csv", "plot_errors", "write_report", "load_result",
-           "check_result", "result_arrays"]
+__all__ = ["SCHEMA", "result_dict", "domain_of", "domain_summary", "write_csv", "plot_errors",
+           "write_report", "load_result", "check_result", "result_arrays"]
 
 SCHEMA = "sportsreg.result/1"
 
@@ -26,7 +27,7 @@ def _xyz(p):
 
 
 def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
-                lost_frames=(), border_frames=(), video_notes=None):
+                lost_frames=(), border_frames=(), video_notes=None, criteria=None):
     """Registration -> dict in the DESIGN.md result schema.
 
     frame_index : optional (T',) video frame number of each registered frame
@@ -42,27 +43,43 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
         turn, degrees clockwise, after the file's metadata):
         :meth:`.video.VideoReader.notes`. Without it: None, the camera's
         size, 0.
+    criteria : optional :class:`.criteria.Criteria` for the body's parts: each
+        frame gets its ``domain_error_deg`` and the summary a ``domain`` block.
     """
     names = reg.reference.skeleton.names
     parts = list(reg.body.names)
+    tilt, ref_tilt = _tilts(reg)
+    domain = domain_of(reg, criteria)
     index = np.arange(len(reg.C)) if frame_index is None else np.asarray(frame_index)
     frames = []
     for t in range(len(reg.C)):
         f = {"t": int(index[t]), "reference_frame": int(reg.C[t]),
              "error_deg": float(reg.error_deg[t]),
              "part_error_deg": {p: float(v) for p, v in zip(parts, reg.part_error_deg[t])},
+             # each part's axis from the world's up: the performer's, the expert's at C
+             "part_tilt_deg": {p: round(float(v), 3) for p, v in zip(parts, tilt[t])},
+             "reference_part_tilt_deg": {p: round(float(v), 3)
+                                         for p, v in zip(parts, ref_tilt[t])},
              "positions": {n: _xyz(p) for n, p in zip(names, reg.positions[t])},
              "reference_positions": {n: _xyz(p) for n, p in zip(names, reg.reference_positions[t])},
              "candidates": int(np.count_nonzero(reg.cand_valid[t])),
              # False before the reference's start / after its end (overhang)
              "inside_reference": bool(reg.inside[t]),
              "occluded_parts": [parts[p] for p in np.flatnonzero(reg.occluded[t])]}
+        if domain is not None:
+            f["domain_error_deg"] = float(domain.total_deg[t])
         frames.append(f)
     w, h = reg.camera.size
     camera = reg.camera.to_dict()
     camera["rigid_transform"] = {"yaw_deg": float(reg.yaw_deg),
                                  "shift_px": [[float(a), float(b)] for a, b in reg.shift_px],
                                  "scale": [float(s) for s in reg.scale]}
+    summary = {"mean_error_deg": reg.mean_error_deg,
+               "part_mean_error_deg": {p: float(v) for p, v in
+                                       zip(parts, reg.part_error_deg.mean(0))},
+               "seconds": {k: float(v) for k, v in reg.seconds.items()}}
+    if domain is not None:
+        summary["domain"] = domain_summary(criteria, domain)
     return {
         "schema": SCHEMA,
         "reference": {"source": os.fspath(reference_source), "frames": reg.reference.n_frames,
@@ -80,11 +97,34 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
         "boundaries": {"reference": [int(b) for b in reg.boundaries_reference],
                        "performer": [int(index[b]) for b in reg.boundaries_video]},
         "frames": frames,
-        "summary": {"mean_error_deg": reg.mean_error_deg,
-                    "part_mean_error_deg": {p: float(v) for p, v in
-                                            zip(parts, reg.part_error_deg.mean(0))},
-                    "seconds": {k: float(v) for k, v in reg.seconds.items()}},
+        "summary": summary,
     }
+
+
+def _tilts(reg):
+    """(T', P) angles from the up of the performer's parts and of the expert's at C."""
+    return reg.body.tilt_deg(reg.part_rotations), reg.body.tilt_deg(reg.reference_part_rotations)
+
+
+def domain_of(reg, criteria):
+    """A Registration's :class:`.criteria.DomainErrors` under `criteria` (None: None)."""
+    if criteria is None:
+        return None
+    return domain_errors(criteria, reg.part_error_deg, reg.body.tilt_deg(reg.part_rotations))
+
+
+def domain_summary(criteria, domain):
+    """Criteria and their DomainErrors -> result.json's ``summary.domain`` block: the
+    rules, the mean domain error, each part's mean excess and each tilt rule's
+    mean violation and the number of frames that break it."""
+    out = criteria.to_dict()
+    out["mean_error_deg"] = float(np.mean(domain.total_deg))
+    out["part_mean_excess_deg"] = {p: float(v) for p, v in
+                                   zip(criteria.parts, domain.excess_deg.mean(0))}
+    for rule, v in zip(out["tilt"], domain.violation_deg.T):
+        rule["mean_violation_deg"] = float(v.mean())
+        rule["frames_outside"] = int(np.count_nonzero(v > 0))
+    return out
 
 
 _VIDEO_NOTES = ("decoding_stopped_at", "source_size", "rotate")
@@ -101,31 +141,41 @@ def _video_notes(notes, size):
             "rotate": int(notes.get("rotate", 0))}
 
 
-def write_csv(path, reg, *, frame_index=None):
+def write_csv(path, reg, *, frame_index=None, criteria=None):
     """One row per video frame: t, C(t), total error, then one column per part.
 
     frame_index : optional (T',) video frame number of each registered frame, as
         for result_dict (so the rows' t are result.json's).
+    criteria : optional Criteria: a ``domain_error_deg`` column after the total.
     """
     with atomic_path(path, ".csv") as tmp:
-        _csv_rows(tmp, reg, frame_index)
+        _csv_rows(tmp, reg, frame_index, criteria)
 
 
-def _csv_rows(path, reg, frame_index):
+def _csv_rows(path, reg, frame_index, criteria=None):
     index = np.arange(len(reg.C)) if frame_index is None else np.asarray(frame_index)
+    domain = [] if criteria is None else [domain_of(reg, criteria).total_deg]
     with open(path, "w", newline="", encoding="utf-8") as f:
         out = csv.writer(f)
-        out.writerow(["t", "reference_frame", "error_deg"] + list(reg.body.names))
+        out.writerow(["t", "reference_frame", "error_deg"]
+                     + ["domain_error_deg"] * len(domain) + list(reg.body.names))
         for t in range(len(reg.C)):
             out.writerow([int(index[t]), int(reg.C[t]), f"{reg.error_deg[t]:.3f}"]
+                         + [f"{d[t]:.3f}" for d in domain]
                          + [f"{v:.3f}" for v in reg.part_error_deg[t]])
 
 
-def plot_errors(error_deg, boundaries, *, size=(800, 300), reverse=None, algorithmic=None):
+# BGR colour of the domain error's line
+DOMAIN_COLOUR = (170, 40, 150)
+
+
+def plot_errors(error_deg, boundaries, *, size=(800, 300), reverse=None, algorithmic=None,
+                domain=None):
     """(T',) errors -> (H, W, 3) uint8 BGR plot; vertical lines at boundaries.
 
     reverse : optional (T',) errors of a reverse-time run, drawn dotted.
     algorithmic : optional level (degrees) drawn as a horizontal line.
+    domain : optional (T',) domain errors (:mod:`.criteria`), drawn in DOMAIN_COLOUR.
     """
     w, h = size
     img = np.full((h, w, 3), 255, np.uint8)
@@ -133,8 +183,9 @@ def plot_errors(error_deg, boundaries, *, size=(800, 300), reverse=None, algorit
     e = np.asarray(error_deg, float)
     n = len(e)
     top_val = max(10.0, float(np.nanmax(e)) * 1.1 if n else 10.0)
-    if reverse is not None:
-        top_val = max(top_val, float(np.nanmax(reverse)) * 1.1)
+    for other in (reverse, domain):
+        if other is not None and n:
+            top_val = max(top_val, float(np.nanmax(other)) * 1.1)
 
     def xy(t, v):
         x = left + (w - left - right) * (t / max(n - 1, 1))
@@ -160,6 +211,11 @@ def plot_errors(error_deg, boundaries, *, size=(800, 300), reverse=None, algorit
     if algorithmic is not None:
         y = xy(0, algorithmic)[1]
         cv2.line(img, (left, y), (w - right, y), (120, 120, 120), 1)
+    if domain is not None and n:
+        pts = np.array([xy(t, v) for t, v in enumerate(domain)], np.int32)
+        cv2.polylines(img, [pts], False, DOMAIN_COLOUR, 2, cv2.LINE_AA)
+        cv2.putText(img, "domain error", (w - right - 100, top + 14), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.45, DOMAIN_COLOUR, 1, cv2.LINE_AA)
     pts = np.array([xy(t, v) for t, v in enumerate(e)], np.int32)
     cv2.polylines(img, [pts], False, (0, 0, 200), 2, cv2.LINE_AA)
     if reverse is not None:
@@ -179,7 +235,7 @@ def _png(path, img, name):
 
 
 def write_report(out_dir, reg, *, reference_source="", video_source="", frame_index=None,
-                 lost_frames=(), border_frames=(), video_notes=None):
+                 lost_frames=(), border_frames=(), video_notes=None, criteria=None):
     """Write result.json, errors.csv and errors.png into `out_dir` -> dict of paths.
 
     The three are written under temporary names and renamed together once all
@@ -194,10 +250,13 @@ def write_report(out_dir, reg, *, reference_source="", video_source="", frame_in
         os.makedirs(out_dir, exist_ok=True)     # first: an unusable folder fails first
         data = result_dict(reg, reference_source=reference_source, video_source=video_source,
                            frame_index=frame_index, lost_frames=lost_frames,
-                           border_frames=border_frames, video_notes=video_notes)
-        img = plot_errors(reg.error_deg, reg.boundaries_video)
+                           border_frames=border_frames, video_notes=video_notes,
+                           criteria=criteria)
+        domain = domain_of(reg, criteria)
+        img = plot_errors(reg.error_deg, reg.boundaries_video,
+                          domain=None if domain is None else domain.total_deg)
         with atomic_paths([paths["csv"], paths["plot"], paths["result"]]) as (csv_, png, js):
-            _csv_rows(csv_, reg, frame_index)
+            _csv_rows(csv_, reg, frame_index, criteria)
             _png(png, img, paths["plot"])
             dump_json(js, data)
     except OSError as e:
@@ -284,12 +343,16 @@ def check_result(data, *, source="result"):
         if not _finite(fr["error_deg"]):
             raise InputError(f"video frame {t}: error_deg must be a number, got "
                              f"{fr['error_deg']!r}", source=source)
-        errors = fr.get("part_error_deg", {})
-        bad = ([None] if not isinstance(errors, dict) else
-               [p for p, v in errors.items() if v is not None and not _finite(v)])
-        if bad:
-            raise InputError(f"video frame {t}: part_error_deg must map parts to numbers",
-                             source=source)
+        for key in ("part_error_deg", "part_tilt_deg", "reference_part_tilt_deg"):
+            errors = fr.get(key, {})
+            bad = ([None] if not isinstance(errors, dict) else
+                   [p for p, v in errors.items() if v is not None and not _finite(v)])
+            if bad:
+                raise InputError(f"video frame {t}: {key} must map parts to numbers",
+                                 source=source)
+        if "domain_error_deg" in fr and not _finite(fr["domain_error_deg"]):
+            raise InputError(f"video frame {t}: domain_error_deg must be a number, got "
+                             f"{fr['domain_error_deg']!r}", source=source)
         for key in ("positions", "reference_positions", "rotations"):
             if key not in fr and key != "positions":
                 continue
@@ -359,7 +422,9 @@ def result_arrays(data, names):
     Returns
     -------
     dict with t (T',) int, reference_frame (T',) int, error (T',),
-    part_error (T', P) (NaN where missing), positions (T', J, 3),
+    part_error (T', P) (NaN where missing), part_tilt (T', P) the parts' angles
+    from the up (NaN where missing; all NaN in a result written before they
+    were), positions (T', J, 3),
     reference_positions (T', J, 3) or None, rotations (T', J, 3, 3) or None
     (from an optional per-frame ``"rotations": {joint: 3x3 or [w, x, y, z]}``).
     """
@@ -378,8 +443,10 @@ def result_arrays(data, names):
             raw.shape[:2] + (3, 3))
     part_error = np.array([[f.get("part_error_deg", {}).get(p, np.nan) for p in parts]
                            for f in frames], dtype=float)
+    part_tilt = np.array([[f.get("part_tilt_deg", {}).get(p, np.nan) for p in parts]
+                          for f in frames], dtype=float)
     return {"t": t, "reference_frame": np.array([f["reference_frame"] for f in frames],
-                                                 dtype=np.intp),
+                                                 dtype=np.intp), "part_tilt": part_tilt,
             "error": np.array([f["error_deg"] for f in frames], dtype=float),
             "part_error": part_error, "positions": pos, "reference_positions": ref,
             "rotations": rots}

@@ -253,9 +253,9 @@ def registration_inputs(context, settings):
     """Everything the pipeline needs, read from bpy on the main thread (a dict).
 
     Also what applying the result needs, as names and paths (``inputs["apply"]``:
-    armature, action, clip (None for masks), output_dir), so that edits to the
-    settings during a run change nothing of it. InputError with every problem
-    of :func:`check_inputs`.
+    armature, action, clip (None for masks), output_dir, and the criteria loaded), so
+    that edits to the settings during a run change nothing of it. InputError
+    with every problem of :func:`check_inputs`, or naming the criteria file.
     """
     from ..core.errors import InputError
     from . import body_model
@@ -268,13 +268,18 @@ def registration_inputs(context, settings):
     motion = body_model.read_motion(ref, scene=context.scene, action=action,
                                     fps=reference_fps(settings))
     body = _body(ref, motion.skeleton)
+    criteria = None
+    if settings.criteria:
+        from ..core.criteria import criteria_files, load_criteria
+        name = settings.criteria
+        criteria = load_criteria(name if name in criteria_files() else _abs(name), body.names)
     config = settings_config(settings)
     if settings.boundaries == "MARKERS":
         config["reference_boundaries"] = _reference_markers(context.scene,
                                                             body_model.action_frames(action))
     inputs = {"motion": motion, "config": config,
               "apply": {"armature": ref.name, "action": action.name, "clip": None,
-                        "output_dir": _abs(settings.output_dir)}}
+                        "output_dir": _abs(settings.output_dir), "criteria": criteria}}
     if settings.source == "CLIP":
         clip = settings.clip
         inputs["video"] = _abs(clip.filepath)
@@ -494,7 +499,8 @@ def _write_and_apply(context, inputs, run):
     paths = write_report(folder, run["registration"], reference_source=snap["armature"],
                          video_source=run["video_source"],
                          frame_index=run["frame_index"], lost_frames=run["lost_frames"],
-                         border_frames=run["border_frames"], video_notes=run["video_notes"])
+                         border_frames=run["border_frames"], video_notes=run["video_notes"],
+                         criteria=snap.get("criteria"))
     armature = bpy.data.objects.get(snap["armature"])
     action = bpy.data.actions.get(snap["action"])
     for what, name, found in (("armature", snap["armature"], armature),

@@ -54,6 +54,7 @@ class SPORTSREG_PT_register(_Panel, bpy.types.Panel):
         row.operator("sportsreg.detect_boundaries", icon="MARKER_HLT")
         col.prop(s, "preset")
         col.prop(s, "output_dir")
+        col.prop(s, "criteria")
         layout.operator("sportsreg.register_video", icon="PLAY")
 
 
@@ -86,6 +87,8 @@ class SPORTSREG_PT_results(_Panel, bpy.types.Panel):
         layout = self.layout
         if s.results:
             layout.label(text=f"Mean error {s.mean_error_deg:.1f}°")
+            if s.domain_name:
+                layout.label(text=f"{s.domain_name}: {s.domain_error_deg:.1f}°")
         layout.template_list("SPORTSREG_UL_results", "", s, "results", s, "results_index",
                              rows=4)
         row = layout.row(align=True)

@@ -180,6 +180,11 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
     output_dir: StringProperty(name="Output", subtype="DIR_PATH", default="//sportsreg/",
                              options=PATH_OPTIONS,
                                description="Folder for result.json, the CSV and plots")
+    criteria: StringProperty(
+        name="Criteria", subtype="FILE_PATH", options=PATH_OPTIONS,
+        description="Domain criteria (paper §10): per-part weights and tolerances and tilt "
+                    "rules that map the posture error to what matters in the sport; a "
+                    "criteria JSON file, or a bundled one by name (taichi). Empty: none")
 
     # results
     result_path: StringProperty(name="Result", subtype="FILE_PATH", options=PATH_OPTIONS,
@@ -190,6 +195,10 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
     results: CollectionProperty(type=SPORTSREG_PG_part_result)
     results_index: IntProperty(name="Part", default=0, update=_jump_to_worst)
     mean_error_deg: FloatProperty(name="Mean Error", precision=1)
+    domain_name: StringProperty(name="Criteria Applied",
+                                description="The criteria of the result last applied "
+                                            "(empty: none)")
+    domain_error_deg: FloatProperty(name="Mean Domain Error", precision=1)
 
 
 def settings_config(settings):

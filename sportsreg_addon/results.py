@@ -395,6 +395,9 @@ def _add_result(context, result, reference_armature, names, skeleton, arr, frame
             row.worst_frame = int(frames[worst])
         settings.mean_error_deg = float(result.get("summary", {}).get(
             "mean_error_deg", np.mean(arr["error"])))
+        domain = result.get("summary", {}).get("domain") or {}
+        settings.domain_name = str(domain.get("name", ""))
+        settings.domain_error_deg = float(domain.get("mean_error_deg", 0.0))
         settings.result_path = source
         settings.result_collection = collection
     return {"collection": collection, "performer": performer, "ghost": ghost,

@@ -290,6 +290,20 @@ def test_register_video_reports_bad_input_and_changes_nothing(golf):
     assert not os.path.exists(s.output_dir)
 
 
+def test_bad_criteria_are_named_and_change_nothing(golf, tmp_path):
+    arm, motion, s = golf
+    silhouettes(motion, Path(s.mask_dir), np.arange(0, 72, 12))
+    mine = tmp_path / "mine.json"
+    mine.write_text('{"schema": "sportsreg.criteria/1", "tilt": [{"part": "torso"}]}')
+    s.criteria = str(mine)
+    before = _file_state()
+    with pytest.raises(RuntimeError) as e:
+        bpy.ops.sportsreg.register_video()
+    assert "mine.json" in str(e.value) and "tilt[0] has no 'range_deg'" in str(e.value)
+    assert _file_state() == before
+    assert not os.path.exists(Path(s.output_dir) / "result.json")
+
+
 def test_modal_run_reports_progress_and_finishes(golf):
     from sportsreg.sportsreg_addon import operators
     arm, motion, s = golf
@@ -890,6 +904,7 @@ def test_register_video_end_to_end_with_core(golf, monkeypatch):
     s.preset, s.open_ends, s.camera_mode = "FAST", True, "OBJECT"
     s.camera = results._camera_object(cam.to_dict(), None, bpy.context.scene.collection,
                                       "video camera")
+    s.criteria = "taichi"   # a bundled one, by name
     bpy.context.scene.render.fps = 10
     seen, stages = {}, []
     real = operators.run_registration
@@ -908,6 +923,11 @@ def test_register_video_end_to_end_with_core(golf, monkeypatch):
     assert (Path(s.output_dir) / "errors.csv").is_file()
     data = report.load_result(path)
     assert len(data["frames"]) == len(picked) and data["joints"] == list(motion.skeleton.names)
+    domain = data["summary"]["domain"]
+    assert s.domain_name == domain["name"] and domain["name"].startswith("Taichi")
+    assert s.domain_error_deg == pytest.approx(domain["mean_error_deg"], abs=1e-4)
+    assert domain["mean_error_deg"] == pytest.approx(
+        np.mean([f["domain_error_deg"] for f in data["frames"]]))
     c = [f["reference_frame"] for f in data["frames"]]
     assert all(b >= a for a, b in zip(c, c[1:]))  # C is monotone
     perf = bpy.data.collections["SportsReg Results"].objects

@@ -78,6 +78,71 @@ def test_bad_parameter_is_named_and_nothing_is_written(clip, tmp_path, capsys, o
     assert not out.exists() or not os.listdir(out)
 
 
+def test_criteria_reach_the_result_and_the_criteria_command_maps_it_again(clip, tmp_path,
+                                                                          capsys):
+    import csv
+    folder, ref = clip
+    out = tmp_path / "out"
+    assert _run(_common(folder, ref) + ["--out", out, "--criteria", "taichi"]) == 0
+    assert "domain error (Taichi" in capsys.readouterr().out
+    data = json.loads((out / "result.json").read_text())
+    assert data["summary"]["domain"]["name"].startswith("Taichi")
+    written = [f["domain_error_deg"] for f in data["frames"]]
+    assert data["summary"]["domain"]["mean_error_deg"] == pytest.approx(np.mean(written))
+    assert "domain_error_deg" in (out / "errors.csv").read_text().splitlines()[0]
+
+    def criteria(*args):
+        assert cli.main(["criteria", str(out / "result.json"), *map(str, args)]) == 0
+        return capsys.readouterr().out
+
+    # the same criteria from the result alone give what register wrote
+    criteria("taichi", "--csv", tmp_path / "taichi.csv")
+    with open(tmp_path / "taichi.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    np.testing.assert_allclose([float(r["domain_error_deg"]) for r in rows], written, atol=2e-3)
+    assert float(rows[0]["tilt:torso"]) >= 0
+    # a criteria file that tolerates everything: no domain error anywhere
+    lenient = tmp_path / "lenient.json"
+    lenient.write_text(json.dumps({"schema": "sportsreg.criteria/1", "name": "lenient",
+                                   "default": {"tolerance_deg": 180}}))
+    printed = criteria(lenient, "--csv", tmp_path / "lenient.csv")
+    assert "mean domain error 0.0 deg over 12 frames" in printed and "worst frames" in printed
+    with open(tmp_path / "lenient.csv", newline="") as f:
+        assert [float(r["domain_error_deg"]) for r in csv.DictReader(f)] == [0.0] * 12
+
+
+def test_bad_criteria_are_named_before_any_work(clip, tmp_path, capsys):
+    folder, ref = clip
+    mine = tmp_path / "mine.json"
+    mine.write_text(json.dumps({"schema": "sportsreg.criteria/1",
+                                "parts": {"spine": {"weight": 2}}}))
+    out = tmp_path / "out"
+    assert _run(_common(folder, ref) + ["--out", out, "--criteria", mine]) == 1
+    err = capsys.readouterr().err
+    assert "mine.json" in err and "no part 'spine'" in err and "torso" in err
+    assert not out.exists() or not os.listdir(out)
+
+
+def test_the_criteria_command_refuses_a_result_without_tilts(clip, tmp_path, capsys):
+    folder, ref = clip
+    out = tmp_path / "out"
+    assert _run(_common(folder, ref) + ["--out", out]) == 0
+    data = json.loads((out / "result.json").read_text())
+    for f in data["frames"]:      # as a result written before the tilts were
+        del f["part_tilt_deg"]
+    (out / "old.json").write_text(json.dumps(data))
+    capsys.readouterr()
+    assert cli.main(["criteria", str(out / "old.json"), "taichi"]) == 1
+    err = capsys.readouterr().err
+    assert "old.json" in err and "no part_tilt_deg for part 'torso'" in err
+    assert "register again" in err
+    # criteria without tilt rules need none
+    plain = tmp_path / "plain.json"
+    plain.write_text(json.dumps({"schema": "sportsreg.criteria/1"}))
+    assert cli.main(["criteria", str(out / "old.json"), str(plain)]) == 0
+    assert "mean domain error" in capsys.readouterr().out
+
+
 def test_stage3_and_stage4_options_reach_the_config():
     from sportsreg.commands.register import _config
     args = cli._parser(["register"]).parse_args(

@@ -29,7 +29,7 @@ SUMMARY = {"mean_error_deg", "seconds"}
 # keys that report.py adds beyond DESIGN.md (documented in result_dict)
 EXTRA_VIDEO = {"lost_frames", "at_border_frames", "outside_reference_frames",
                "decoding_stopped_at", "source_size", "rotate"}
-EXTRA_FRAME = {"occluded_parts", "inside_reference"}
+EXTRA_FRAME = {"occluded_parts", "inside_reference", "part_tilt_deg", "reference_part_tilt_deg"}
 EXTRA_SUMMARY = {"part_mean_error_deg"}
 
 
@@ -87,6 +87,62 @@ def test_result_dict_follows_the_schema(reg):
     assert set(d["summary"]) == SUMMARY | EXTRA_SUMMARY
     assert d["summary"]["mean_error_deg"] == pytest.approx(np.mean(reg.error_deg))
     assert all(isinstance(v, float) for v in d["summary"]["seconds"].values())
+
+
+def test_part_tilts_are_the_performers_and_the_experts(reg):
+    d = report.result_dict(reg)
+    parts = list(reg.body.names)
+    for key, rotations in (("part_tilt_deg", reg.part_rotations),
+                           ("reference_part_tilt_deg", reg.reference_part_rotations)):
+        got = np.array([[f[key][p] for p in parts] for f in d["frames"]])
+        np.testing.assert_allclose(got, reg.body.tilt_deg(rotations), atol=1e-3)
+    arrays = report.result_arrays(d, d["joints"])
+    np.testing.assert_allclose(arrays["part_tilt"], reg.body.tilt_deg(reg.part_rotations),
+                               atol=1e-3)
+
+
+def test_criteria_add_a_domain_error_to_each_frame_and_the_summary(tmp_path, reg):
+    from sportsreg.core.criteria import criteria_from_dict, domain_errors
+    parts = list(reg.body.names)
+    c = criteria_from_dict({"schema": "sportsreg.criteria/1", "name": "upright",
+                            "parts": {"torso": {"weight": 4, "tolerance_deg": 1}},
+                            "tilt": [{"part": "torso", "range_deg": [0, 5]}]}, parts)
+    want = domain_errors(c, reg.part_error_deg, reg.body.tilt_deg(reg.part_rotations))
+    d = json.loads(json.dumps(report.result_dict(reg, criteria=c), allow_nan=False))
+    got = [f["domain_error_deg"] for f in d["frames"]]
+    np.testing.assert_allclose(got, want.total_deg)
+    assert want.total_deg.std() > 0          # the frames differ, so the order is checked
+    domain = d["summary"]["domain"]
+    assert domain["name"] == "upright" and domain["mean_error_deg"] == pytest.approx(np.mean(got))
+    assert domain["parts"]["torso"] == {"weight": 4.0, "tolerance_deg": 1.0}
+    assert domain["part_mean_excess_deg"]["torso"] == pytest.approx(
+        np.maximum(reg.part_error_deg[:, parts.index("torso")] - 1, 0).mean())
+    (rule,) = domain["tilt"]
+    assert rule["frames_outside"] == int((want.violation_deg[:, 0] > 0).sum())
+    report.check_result(d)
+    # and without criteria none of it
+    plain = report.result_dict(reg)
+    assert "domain" not in plain["summary"] and "domain_error_deg" not in plain["frames"][0]
+    paths = report.write_report(tmp_path, reg, criteria=c)
+    with open(paths["csv"], newline="") as f:
+        rows = list(csv.reader(f))
+    assert rows[0][:4] == ["t", "reference_frame", "error_deg", "domain_error_deg"]
+    np.testing.assert_allclose([float(r[3]) for r in rows[1:]], want.total_deg, atol=1e-3)
+    # the plot draws the domain error as a second line
+    img = cv2.imread(paths["plot"])
+    assert (img == report.DOMAIN_COLOUR).all(-1).sum() > 50
+    plain_plot = report.plot_errors(reg.error_deg, reg.boundaries_video)
+    assert not (plain_plot == report.DOMAIN_COLOUR).all(-1).any()
+
+
+@pytest.mark.parametrize("key, value", [("domain_error_deg", "high"),
+                                        ("part_tilt_deg", {"torso": None, "pelvis": "x"}),
+                                        ("reference_part_tilt_deg", [1, 2])])
+def test_check_result_refuses_bad_tilts_and_domain_errors(reg, key, value):
+    d = json.loads(json.dumps(report.result_dict(reg)))
+    d["frames"][2][key] = value
+    with pytest.raises(InputError, match=f"video frame 2: {key}"):
+        report.check_result(d)
 
 
 def test_result_dict_with_lost_frames(reg):
