@@ -424,7 +424,8 @@ def result_arrays(data, names):
     dict with t (T',) int, reference_frame (T',) int, error (T',),
     part_error (T', P) (NaN where missing), part_tilt (T', P) the parts' angles
     from the up (NaN where missing; all NaN in a result written before they
-    were), positions (T', J, 3),
+    were), domain (T',) the domain error or None (registered without
+    criteria), positions (T', J, 3),
     reference_positions (T', J, 3) or None, rotations (T', J, 3, 3) or None
     (from an optional per-frame ``"rotations": {joint: 3x3 or [w, x, y, z]}``).
     """
@@ -445,8 +446,12 @@ def result_arrays(data, names):
                            for f in frames], dtype=float)
     part_tilt = np.array([[f.get("part_tilt_deg", {}).get(p, np.nan) for p in parts]
                           for f in frames], dtype=float)
+    domain = None
+    if all("domain_error_deg" in f for f in frames):
+        domain = np.array([f["domain_error_deg"] for f in frames], dtype=float)
     return {"t": t, "reference_frame": np.array([f["reference_frame"] for f in frames],
                                                  dtype=np.intp), "part_tilt": part_tilt,
+            "domain": domain,
             "error": np.array([f["error_deg"] for f in frames], dtype=float),
             "part_error": part_error, "positions": pos, "reference_positions": ref,
             "rotations": rots}

@@ -10,7 +10,9 @@ user's:
   at C(t') per video frame, its root placed where the result's
   ``reference_positions`` put it (the expert under the rigid transform T);
 * ``sportsreg_error_deg`` on every pose bone of the performer (its part's
-  error) and on the performer object (the total), keyframed per frame;
+  error) and on the performer object (the total), keyframed per frame; with
+  criteria (``sportsreg register --criteria``) also ``sportsreg_domain_error_deg``
+  on the performer object;
 * the performer's segment boundaries, as scene frames, in the collection's
   ``sportsreg_boundaries`` (:func:`mark_segments` puts them on the timeline as
   markers ``sportsreg:seg N`` when the user asks: the timeline is the scene's);
@@ -40,11 +42,12 @@ from ..core.report import check_result, result_arrays
 from ..core.rotations import rigid_rotation
 from ..core.skeleton import solve_rotations
 
-__all__ = ["COLLECTION", "ERROR_PROP", "BOUNDARIES_PROP", "MARKER_PREFIX", "mark_segments",
-           "apply_result", "write_fcurves"]
+__all__ = ["COLLECTION", "ERROR_PROP", "DOMAIN_PROP", "BOUNDARIES_PROP", "MARKER_PREFIX",
+           "mark_segments", "apply_result", "write_fcurves"]
 
 COLLECTION = "SportsReg Results"
 ERROR_PROP = "sportsreg_error_deg"
+DOMAIN_PROP = "sportsreg_domain_error_deg"   # with criteria (core.criteria)
 MARKER_PREFIX = "sportsreg:seg"
 BOUNDARIES_PROP = "sportsreg_boundaries"
 
@@ -192,10 +195,10 @@ def _camera_object(cam_dict, clip, collection, name, distance=50.0):
     return ob
 
 
-def _error_property(owner, description):
-    owner[ERROR_PROP] = 0.0
-    owner.id_properties_ui(ERROR_PROP).update(description=f"SportsReg: {description}, "
-                                              "degrees", min=0.0, soft_max=90.0)
+def _error_property(owner, description, prop=ERROR_PROP):
+    owner[prop] = 0.0
+    owner.id_properties_ui(prop).update(description=f"SportsReg: {description}, "
+                                        "degrees", min=0.0, soft_max=90.0)
 
 
 def _part_of_joints(skeleton, parts):
@@ -317,6 +320,10 @@ def _add_result(context, result, reference_armature, names, skeleton, arr, frame
                                    "Error", np.nan_to_num(bone_err[:, j])))
     _error_property(performer, "total posture error of the frame")
     error_channels.append((f'["{ERROR_PROP}"]', 0, "Error", arr["error"]))
+    if arr["domain"] is not None:
+        name = result.get("summary", {}).get("domain", {}).get("name", "the criteria")
+        _error_property(performer, f"domain error of the frame under {name}", DOMAIN_PROP)
+        error_channels.append((f'["{DOMAIN_PROP}"]', 0, "Error", arr["domain"]))
     q, loc = body_model.pose_channels(performer, rotations, arr["positions"][:, 0])
     _, bag = _slotted_action(performer, f"{performer.name} (SportsReg)")
     write_fcurves(bag, frames, _pose_channels(performer, names, q, loc, error_channels))

@@ -928,6 +928,15 @@ def test_register_video_end_to_end_with_core(golf, monkeypatch):
     assert s.domain_error_deg == pytest.approx(domain["mean_error_deg"], abs=1e-4)
     assert domain["mean_error_deg"] == pytest.approx(
         np.mean([f["domain_error_deg"] for f in data["frames"]]))
+    # the domain error keyed per frame on the performer, beside the total error
+    perf_ob = next(ob for ob in bpy.data.collections["SportsReg Results"].objects
+                   if ob.name.endswith("performer"))
+    keyed = []
+    for k in range(len(picked)):
+        bpy.context.scene.frame_set(bpy.context.scene.frame_start + k)
+        keyed.append(perf_ob[results.DOMAIN_PROP])
+    np.testing.assert_allclose(keyed, [f["domain_error_deg"] for f in data["frames"]],
+                               atol=1e-4)
     c = [f["reference_frame"] for f in data["frames"]]
     assert all(b >= a for a, b in zip(c, c[1:]))  # C is monotone
     perf = bpy.data.collections["SportsReg Results"].objects

@@ -162,6 +162,7 @@ def test_apply_result_error_curves_and_boundaries(take):
     hand = sk.names.index("RightHand")
     assert perf.pose.bones["RightHand"]["sportsreg_error_deg"] == pytest.approx(
         err[5, body.joint_part[hand]], abs=1e-3)
+    assert "sportsreg_domain_error_deg" not in perf       # registered without criteria
 
     # the boundaries stay with the result; the timeline gets markers only on request
     assert info["markers"] == [1, 8, 20]
