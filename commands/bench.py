@@ -823,7 +823,12 @@ def evaluate(case, data, *, preset, rng=0, register=None, progress=None):
     best, _ = mt.best_candidate_error(err(reg.cand_part_rotations), reg.cand_valid)
     selected = mt.mean_part_error(err(reg.part_rotations))
     candidate = mt.mean_part_error(err(reg.cand_part_rotations[np.arange(n), reg.selected]))
-    true_eps = mt.mean_part_error(err(reference_part_rotations(reference, body, C_true, yaw)))
+    ref_at_true = reference_part_rotations(reference, body, C_true, yaw)
+    true_eps = mt.mean_part_error(err(ref_at_true))
+    true_tilt = body.tilt_deg(true_rot)
+
+    def tilt_err(rot_a):                  # (T', P, 3, 3) -> (P,) mean |tilt error|, degrees
+        return np.abs(body.tilt_deg(rot_a) - true_tilt).mean(0).tolist()
     C_dtw = silhouette_dtw(reference, data["masks"], data["camera"])
     base_dtw = mt.mean_part_error(err(reference_part_rotations(reference, body, C_dtw, yaw)))
 
@@ -860,6 +865,10 @@ def evaluate(case, data, *, preset, rng=0, register=None, progress=None):
                 "selected_outside": mt.summary(selected[~reg.inside])}
                if 0 < reg.inside.sum() < n else {}),
         },
+        # each part's axis from the up (result.json's part_tilt_deg) against the truth's
+        "tilt_error_deg": {"parts": list(body.names),
+                           "selected": tilt_err(reg.part_rotations),
+                           "no_articulation_true_C": tilt_err(ref_at_true)},
         "computed_vs_true_error": {**mt.error_agreement(reg.error_deg, true_eps),
                                    "computed_mean": float(np.mean(reg.error_deg)),
                                    "true_mean": float(np.mean(true_eps))},
@@ -954,6 +963,21 @@ def _f(v, fmt="{:6.2f}"):
     return "   n/a" if v is None or not np.isfinite(v) else fmt.format(v)
 
 
+def _tilt_lines(tilt):
+    """The tilt errors' rows: left and right parts together, then the mean over parts."""
+    groups = {}
+    for k, name in enumerate(tilt["parts"]):
+        groups.setdefault(name.removeprefix("left_").removeprefix("right_"), []).append(k)
+    head = "".join(f"{g[:9]:>10}" for g in groups) + "      all"
+    lines = ["   part tilt from the up, |error| vs truth, deg " + head]
+    for label, key in (("selected posture", "selected"),
+                       ("no articulation, reference at true C", "no_articulation_true_C")):
+        v = np.asarray(tilt[key])
+        lines.append(f"     {label:<42}" + "".join(f"{v[i].mean():10.1f}" for i in groups.values())
+                     + f"{v.mean():9.1f}")
+    return lines
+
+
 def format_case(fig):
     """One case's figures as the table the bench prints (str)."""
     w, h = fig["size"]
@@ -977,6 +1001,8 @@ def format_case(fig):
         lines.append(f"     {label:<36}{_f(s['mean'])} {_f(s['min'])} {_f(s['max'])} "
                      f"{_f(s['sd'])}")
     lines.append("     (paper, best candidate on synthetic Taichi: mean 7, range 2-15, s.d. 2.6)")
+    if "tilt_error_deg" in fig:            # (not in a bench.json of an older version)
+        lines += _tilt_lines(fig["tilt_error_deg"])
     a = fig["computed_vs_true_error"]
     lines.append(f"   computed eps vs true eps: mean {a['computed_mean']:.2f}° vs "
                  f"{a['true_mean']:.2f}°, mean |diff| {a['mad']:.2f}°, bias "

@@ -183,6 +183,11 @@ def test_measures_read_zero_on_the_truth(quick):
     assert fig["computed_vs_true_error"]["pearson"] == pytest.approx(1.0)
     # the reference at the true C differs from the performer by the deviations only
     assert 3.0 < fig["posture_deg"]["no_articulation_true_C"]["mean"] < 20.0
+    # and so do the parts' tilts from the up
+    tilt = fig["tilt_error_deg"]
+    assert max(tilt["selected"]) < 1e-3 and np.mean(tilt["no_articulation_true_C"]) > 1.0
+    text = bench.format_case(fig)
+    assert "part tilt from the up" in text and "thigh" in text and "upper_arm" in text
     assert fig["frames_per_second"]["total"] == pytest.approx(len(data["masks"]) / 4.0)
     assert fig["reference_frames"] == ref.n_frames == int(np.ceil(data["C_true"][-1])) + 1
 
