@@ -15,7 +15,8 @@ def add_arguments(p):
                         + ", ".join(criteria_files()))
     p.add_argument("--csv", metavar="OUT.csv",
                    help="also write per frame the domain error, each part's error beyond its "
-                        "tolerance and each tilt rule's violation (degrees)")
+                        "tolerance (excess:PART) and each tilt rule's violation (tilt:PART), "
+                        "degrees")
     p.add_argument("--worst", type=int, default=5, metavar="N",
                    help="frames to name with the largest domain error (5)")
 
@@ -34,8 +35,8 @@ def run(args):
     arrays = result_arrays(data, data["joints"])
     part_error, tilt = arrays["part_error"], arrays["part_tilt"]
     counted = [(part_error, np.flatnonzero(criteria.weight > 0), ""),
-               (tilt, criteria.tilt_part, " (a result written before part tilts were "
-                                          "recorded: register again)")]
+               (tilt, criteria.tilt_part[criteria.tilt_weight > 0],
+                " (a result written before part tilts were recorded: register again)")]
     for name, (table, parts, hint) in zip(("part_error_deg", "part_tilt_deg"), counted):
         gaps = np.argwhere(np.isnan(table[:, parts]))
         if len(gaps):
@@ -74,10 +75,12 @@ def _print(summary, found, arrays, data, worst):
 
 
 def _write_csv(path, criteria, found, arrays):
-    rules = [f"tilt:{criteria.parts[p]}" for p in criteria.tilt_part]
+    # one tilt rule per part (load_criteria), so the columns' names are distinct
+    columns = ([f"excess:{p}" for p in criteria.parts]
+               + [f"tilt:{criteria.parts[p]}" for p in criteria.tilt_part])
     with open(path, "w", newline="", encoding="utf-8") as f:
         out = csv.writer(f)
-        out.writerow(["t", "reference_frame", "domain_error_deg"] + list(criteria.parts) + rules)
+        out.writerow(["t", "reference_frame", "domain_error_deg"] + columns)
         for k, t in enumerate(arrays["t"]):
             out.writerow([int(t), int(arrays["reference_frame"][k]),
                           f"{found.total_deg[k]:.3f}"]

@@ -9,7 +9,6 @@ results as keyframed annotations.
 """
 
 import contextlib
-import json
 import os
 import sys
 import time
@@ -155,13 +154,8 @@ def load_reference(path, scale=None, performer_skeleton=None):
 def camera_from_json(path):
     from ..core.camera import camera_from_dict
     from ..core.errors import InputError
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-    except OSError as e:
-        raise InputError(f"cannot read: {e.strerror}", source=path) from None
-    except ValueError as e:
-        raise InputError(f"not valid JSON ({e})", source=path) from None
+    from ..core.io import read_json
+    data = read_json(path, "the camera file")
     if not isinstance(data, dict) or not isinstance(data.get("camera"), dict):
         raise InputError("no \"camera\" object in this file (a result.json, or "
                          "{\"camera\": {...}} as result.json has it)", source=path)

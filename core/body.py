@@ -12,7 +12,6 @@ ancestor, and keeps its own local rotation when the part moves (the part is
 rigid).
 """
 
-import json
 import math
 import os
 from dataclasses import dataclass, field
@@ -21,6 +20,7 @@ import numpy as np
 
 from . import rotations as rot
 from .errors import InputError, NoPartMapError
+from .io import read_json
 from .skeleton import Skeleton
 
 __all__ = ["Body", "load_part_map", "part_maps", "find_part_map"]
@@ -37,13 +37,7 @@ def part_maps():
 
 def load_part_map(path):
     """Read a part map JSON file -> dict, with its structure checked."""
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-    except OSError as e:
-        raise InputError(f"cannot read part map: {e.strerror}", source=path) from None
-    except json.JSONDecodeError as e:
-        raise InputError(f"not valid JSON: {e.msg}", source=path, line=e.lineno) from None
+    data = read_json(path, "part map")
     parts = data.get("parts") if isinstance(data, dict) else None
     if not parts:
         raise InputError("part map has no 'parts' list", source=path)

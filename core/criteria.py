@@ -22,10 +22,10 @@ tolerance and every rule is kept)::
      "tilt": [{"part": "torso", "range_deg": [0, 10], "weight": 3}]}
 
 Part names are the body's (``result.json``'s ``parts``). Bundled files are
-``core/data/criteria_*.json`` and can be named without their path (``taichi``).
+``core/data/criteria_*.json`` and are named by their name alone (``taichi``),
+which is looked up there before anywhere else.
 """
 
-import json
 import math
 import os
 from dataclasses import dataclass
@@ -33,15 +33,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
+from .io import read_json
 
-__all__ = ["SCHEMA", "Criteria", "DomainErrors", "criteria_files", "load_criteria",
-           "domain_errors"]
+__all__ = ["SCHEMA", "Criteria", "DomainErrors", "criteria_files", "criteria_path",
+           "load_criteria", "criteria_from_dict", "domain_errors"]
 
 SCHEMA = "sportsreg.criteria/1"
 _DATA = os.path.join(os.path.dirname(__file__), "data")
 _KEYS = {"schema", "name", "description", "default", "parts", "tilt"}
 _PART_KEYS = {"weight", "tolerance_deg"}
 _TILT_KEYS = {"part", "range_deg", "weight"}
+_MAX_WEIGHT = 1e6   # a sum of weights stays finite
 
 
 def criteria_files():
@@ -49,6 +51,12 @@ def criteria_files():
     return {f[len("criteria_"):-len(".json")]: os.path.join(_DATA, f)
             for f in sorted(os.listdir(_DATA))
             if f.startswith("criteria_") and f.endswith(".json")}
+
+
+def criteria_path(text):
+    """The file of a criteria argument: a bundled name's file, else `text` as given."""
+    text = os.fspath(text)
+    return criteria_files().get(text, text)
 
 
 @dataclass(frozen=True, eq=False)
@@ -99,10 +107,15 @@ class DomainErrors:
 
 
 def _number(value, what, source, *, low=0.0, high=math.inf):
-    if isinstance(value, bool) or not isinstance(value, (int, float)) \
-            or not math.isfinite(value) or not low <= value <= high:
+    try:
+        ok = not isinstance(value, bool) and isinstance(value, (int, float)) \
+            and math.isfinite(value) and low <= value <= high
+    except OverflowError:          # an integer of hundreds of digits
+        ok = False
+    if not ok:
         span = f">= {low:g}" if high == math.inf else f"in [{low:g}, {high:g}]"
-        raise InputError(f"{what} must be a number {span}, got {value!r}", source=source)
+        shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:37] + "..."
+        raise InputError(f"{what} must be a number {span}, got {shown}", source=source)
     return float(value)
 
 
@@ -119,21 +132,11 @@ def load_criteria(path, parts):
     InputError naming the file and the entry when it is not valid, or names a
     part the body does not have.
     """
-    path = os.fspath(path)
-    bundled = criteria_files()
-    if path in bundled and not os.path.exists(path):
-        path = bundled[path]
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-    except FileNotFoundError:
+    path = criteria_path(path)
+    if not os.path.exists(path):
         raise InputError("no such criteria file (bundled: "
-                         f"{', '.join(bundled) or 'none'})", source=path) from None
-    except OSError as e:
-        raise InputError(f"cannot read criteria: {e.strerror}", source=path) from None
-    except json.JSONDecodeError as e:
-        raise InputError(f"not valid JSON: {e.msg}", source=path, line=e.lineno) from None
-    return criteria_from_dict(data, parts, source=path)
+                         f"{', '.join(criteria_files()) or 'none'})", source=path)
+    return criteria_from_dict(read_json(path, "criteria", unique_keys=True), parts, source=path)
 
 
 def criteria_from_dict(data, parts, *, source="criteria"):
@@ -146,7 +149,7 @@ def criteria_from_dict(data, parts, *, source="criteria"):
     index = {p: k for k, p in enumerate(parts)}
 
     def part_index(name, where):
-        if name not in index:
+        if not isinstance(name, str) or name not in index:
             raise InputError(f"{where}: no part {name!r} in this body (its parts: "
                              f"{', '.join(parts)})", source=source)
         return index[name]
@@ -155,7 +158,8 @@ def criteria_from_dict(data, parts, *, source="criteria"):
         if not isinstance(entry, dict):
             raise InputError(f"{where} must be an object, got {entry!r}", source=source)
         _unknown(entry, _PART_KEYS, where, source)
-        return (_number(entry.get("weight", base[0]), f"{where}.weight", source),
+        return (_number(entry.get("weight", base[0]), f"{where}.weight", source,
+                        high=_MAX_WEIGHT),
                 _number(entry.get("tolerance_deg", base[1]), f"{where}.tolerance_deg",
                         source, high=180.0))
 
@@ -181,7 +185,11 @@ def criteria_from_dict(data, parts, *, source="criteria"):
         for key in ("part", "range_deg"):
             if key not in entry:
                 raise InputError(f"{where} has no {key!r}", source=source)
-        tilt_part.append(part_index(entry["part"], where))
+        p = part_index(entry["part"], where)
+        if p in tilt_part:
+            raise InputError(f"{where}: a second tilt rule for part {entry['part']!r} (one "
+                             "range per part)", source=source)
+        tilt_part.append(p)
         span = entry["range_deg"]
         if not isinstance(span, list) or len(span) != 2:
             raise InputError(f"{where}.range_deg must be [low, high] degrees from the up, got "
@@ -191,12 +199,16 @@ def criteria_from_dict(data, parts, *, source="criteria"):
             raise InputError(f"{where}.range_deg must be [low, high] with low <= high, got "
                              f"{span!r}", source=source)
         tilt_range.append((lo, hi))
-        tilt_weight.append(_number(entry.get("weight", 1.0), f"{where}.weight", source))
+        tilt_weight.append(_number(entry.get("weight", 1.0), f"{where}.weight", source,
+                                   high=_MAX_WEIGHT))
     if weight.sum() + sum(tilt_weight) <= 0:
         raise InputError("every weight is 0: nothing would count", source=source)
     name = data.get("name", os.path.splitext(os.path.basename(source))[0])
-    if not isinstance(name, str):
-        raise InputError(f"name must be a string, got {name!r}", source=source)
+    if not isinstance(name, str) or not name.strip():
+        raise InputError(f"name must be a non-empty string, got {name!r}", source=source)
+    if not isinstance(data.get("description", ""), str):
+        raise InputError(f"description must be a string, got {data['description']!r}",
+                         source=source)
     return Criteria(name=name, source=source, parts=parts, weight=weight,
                     tolerance_deg=tolerance, tilt_part=np.array(tilt_part, dtype=np.intp),
                     tilt_range_deg=np.array(tilt_range, dtype=float).reshape(-1, 2),
@@ -206,8 +218,9 @@ def criteria_from_dict(data, parts, *, source="criteria"):
 def domain_errors(criteria, part_error_deg, tilt_deg):
     """Criteria, (T, P) part errors, (T, P) parts' angles from the up -> DomainErrors.
 
-    A part whose error is NaN (not known on that frame) counts as within its
-    tolerance only if its weight is 0; otherwise the frame's total is NaN.
+    A part's error (or a tilt rule's tilt) that is NaN, not known on that
+    frame, leaves its excess (violation) NaN, and the frame's total NaN
+    unless its weight is 0.
     """
     part_error_deg = np.asarray(part_error_deg, dtype=float)
     tilt_deg = np.asarray(tilt_deg, dtype=float)
@@ -220,9 +233,9 @@ def domain_errors(criteria, part_error_deg, tilt_deg):
     tilt = tilt_deg[:, criteria.tilt_part]
     lo, hi = criteria.tilt_range_deg.T
     violation = np.maximum(np.maximum(lo - tilt, tilt - hi), 0.0)
-    counted = criteria.weight > 0
-    total = ((excess[:, counted] * criteria.weight[counted]).sum(1)
-             + (violation * criteria.tilt_weight).sum(1)) \
+    parts, rules = criteria.weight > 0, criteria.tilt_weight > 0
+    total = ((excess[:, parts] * criteria.weight[parts]).sum(1)
+             + (violation[:, rules] * criteria.tilt_weight[rules]).sum(1)) \
         / (criteria.weight.sum() + criteria.tilt_weight.sum())
     return DomainErrors(total_deg=total, excess_deg=excess, violation_deg=violation,
                         tilt_deg=tilt)

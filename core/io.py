@@ -1,11 +1,40 @@
-"""Small file helpers shared by every writer: atomic writes."""
+"""Small file helpers shared by every reader and writer: JSON read with its errors
+named, atomic writes."""
 
 import errno
 import json
 import os
 import secrets
 
-__all__ = ["write_json", "dump_json", "atomic_path", "atomic_paths", "check_output_file"]
+__all__ = ["read_json", "write_json", "dump_json", "atomic_path", "atomic_paths",
+           "check_output_file"]
+
+
+def read_json(path, what, *, unique_keys=False):
+    """A JSON file's content; InputError naming the file (and the line) when it
+    cannot be read or is not JSON. `what` names the file's kind in the message
+    ("cannot read result: ..."); with `unique_keys`, an object with a key twice
+    is refused (json keeps the last silently). A UTF-8 byte order mark is taken."""
+    from .errors import InputError
+    path = os.fspath(path)
+
+    def pairs(items):
+        seen = set()
+        for key, _ in items:
+            if key in seen:
+                raise InputError(f"the key {key!r} is there twice in one object", source=path)
+            seen.add(key)
+        return dict(items)
+
+    try:
+        with open(path, encoding="utf-8-sig") as f:
+            return json.load(f, object_pairs_hook=pairs if unique_keys else None)
+    except OSError as e:
+        raise InputError(f"cannot read {what}: {e.strerror or e}", source=path) from None
+    except json.JSONDecodeError as e:
+        raise InputError(f"not valid JSON: {e.msg}", source=path, line=e.lineno) from None
+    except UnicodeDecodeError:
+        raise InputError(f"cannot read {what}: not UTF-8 text", source=path) from None
 
 
 def check_output_file(path, what):

@@ -4,7 +4,6 @@ boundaries (like the paper's Fig. 14). All files are written atomically. And
 result.json read back, checked, as arrays (:func:`load_result`)."""
 
 import csv
-import json
 import os
 
 import cv2
@@ -14,7 +13,7 @@ from . import rotations as rot
 from .camera import camera_from_dict
 from .criteria import domain_errors
 from .errors import InputError
-from .io import dump_json, atomic_path, atomic_paths
+from .io import dump_json, atomic_path, atomic_paths, read_json
 
 __all__ = ["SCHEMA", "result_dict", "domain_of", "domain_summary", "write_csv", "plot_errors",
            "write_report", "load_result", "check_result", "result_arrays"]
@@ -49,7 +48,7 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
     names = reg.reference.skeleton.names
     parts = list(reg.body.names)
     tilt, ref_tilt = _tilts(reg)
-    domain = domain_of(reg, criteria)
+    domain = None if criteria is None else _domain(reg, criteria, tilt)
     index = np.arange(len(reg.C)) if frame_index is None else np.asarray(frame_index)
     frames = []
     for t in range(len(reg.C)):
@@ -57,9 +56,8 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
              "error_deg": float(reg.error_deg[t]),
              "part_error_deg": {p: float(v) for p, v in zip(parts, reg.part_error_deg[t])},
              # each part's axis from the world's up: the performer's, the expert's at C
-             "part_tilt_deg": {p: round(float(v), 3) for p, v in zip(parts, tilt[t])},
-             "reference_part_tilt_deg": {p: round(float(v), 3)
-                                         for p, v in zip(parts, ref_tilt[t])},
+             "part_tilt_deg": {p: float(v) for p, v in zip(parts, tilt[t])},
+             "reference_part_tilt_deg": {p: float(v) for p, v in zip(parts, ref_tilt[t])},
              "positions": {n: _xyz(p) for n, p in zip(names, reg.positions[t])},
              "reference_positions": {n: _xyz(p) for n, p in zip(names, reg.reference_positions[t])},
              "candidates": int(np.count_nonzero(reg.cand_valid[t])),
@@ -110,7 +108,14 @@ def domain_of(reg, criteria):
     """A Registration's :class:`.criteria.DomainErrors` under `criteria` (None: None)."""
     if criteria is None:
         return None
-    return domain_errors(criteria, reg.part_error_deg, reg.body.tilt_deg(reg.part_rotations))
+    return _domain(reg, criteria, reg.body.tilt_deg(reg.part_rotations))
+
+
+def _domain(reg, criteria, tilt):
+    if tuple(criteria.parts) != tuple(reg.body.names):
+        raise ValueError(f"the criteria were read for the parts {list(criteria.parts)}, "
+                         f"the registration's are {list(reg.body.names)}")
+    return domain_errors(criteria, reg.part_error_deg, tilt)
 
 
 def domain_summary(criteria, domain):
@@ -148,13 +153,15 @@ def write_csv(path, reg, *, frame_index=None, criteria=None):
         for result_dict (so the rows' t are result.json's).
     criteria : optional Criteria: a ``domain_error_deg`` column after the total.
     """
+    domain = domain_of(reg, criteria)
     with atomic_path(path, ".csv") as tmp:
-        _csv_rows(tmp, reg, frame_index, criteria)
+        _csv_rows(tmp, reg, frame_index, None if domain is None else domain.total_deg)
 
 
-def _csv_rows(path, reg, frame_index, criteria=None):
+def _csv_rows(path, reg, frame_index, domain=None):
+    """domain : optional (T',) domain errors, a column after the total."""
     index = np.arange(len(reg.C)) if frame_index is None else np.asarray(frame_index)
-    domain = [] if criteria is None else [domain_of(reg, criteria).total_deg]
+    domain = [] if domain is None else [domain]
     with open(path, "w", newline="", encoding="utf-8") as f:
         out = csv.writer(f)
         out.writerow(["t", "reference_frame", "error_deg"]
@@ -252,11 +259,12 @@ def write_report(out_dir, reg, *, reference_source="", video_source="", frame_in
                            frame_index=frame_index, lost_frames=lost_frames,
                            border_frames=border_frames, video_notes=video_notes,
                            criteria=criteria)
-        domain = domain_of(reg, criteria)
-        img = plot_errors(reg.error_deg, reg.boundaries_video,
-                          domain=None if domain is None else domain.total_deg)
+        # the CSV and the plot show the domain errors the JSON holds
+        domain = None if criteria is None else np.array([f["domain_error_deg"]
+                                                         for f in data["frames"]])
+        img = plot_errors(reg.error_deg, reg.boundaries_video, domain=domain)
         with atomic_paths([paths["csv"], paths["plot"], paths["result"]]) as (csv_, png, js):
-            _csv_rows(csv_, reg, frame_index, criteria)
+            _csv_rows(csv_, reg, frame_index, domain)
             _png(png, img, paths["plot"])
             dump_json(js, data)
     except OSError as e:
@@ -272,14 +280,7 @@ def write_report(out_dir, reg, *, reference_source="", video_source="", frame_in
 
 def load_result(path):
     """Read and check a result.json -> dict."""
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-    except OSError as e:
-        raise InputError(f"cannot read result: {e.strerror}", source=os.fspath(path)) from None
-    except json.JSONDecodeError as e:
-        raise InputError(f"not valid JSON: {e.msg}", source=os.fspath(path),
-                         line=e.lineno) from None
+    data = read_json(path, "result")
     check_result(data, source=os.fspath(path))
     return data
 
@@ -343,12 +344,15 @@ def check_result(data, *, source="result"):
         if not _finite(fr["error_deg"]):
             raise InputError(f"video frame {t}: error_deg must be a number, got "
                              f"{fr['error_deg']!r}", source=source)
-        for key in ("part_error_deg", "part_tilt_deg", "reference_part_tilt_deg"):
+        for key, top in (("part_error_deg", None), ("part_tilt_deg", 180.0),
+                         ("reference_part_tilt_deg", 180.0)):
             errors = fr.get(key, {})
             bad = ([None] if not isinstance(errors, dict) else
-                   [p for p, v in errors.items() if v is not None and not _finite(v)])
+                   [p for p, v in errors.items() if v is not None and not (
+                       _finite(v) and (top is None or 0.0 <= v <= top))])
             if bad:
-                raise InputError(f"video frame {t}: {key} must map parts to numbers",
+                span = "" if top is None else f" in [0, {top:g}]"
+                raise InputError(f"video frame {t}: {key} must map parts to numbers{span}",
                                  source=source)
         if "domain_error_deg" in fr and not _finite(fr["domain_error_deg"]):
             raise InputError(f"video frame {t}: domain_error_deg must be a number, got "
@@ -384,6 +388,14 @@ def check_result(data, *, source="result"):
     if "mean_error_deg" in summary and not _finite(summary["mean_error_deg"]):
         raise InputError(f"summary.mean_error_deg must be a number, got "
                          f"{summary['mean_error_deg']!r}", source=source)
+    if "domain" in summary:
+        domain = _section(summary, "domain", source)
+        if not isinstance(domain.get("name"), str) or not domain["name"].strip():
+            raise InputError(f"summary.domain.name must be the criteria's name, got "
+                             f"{domain.get('name')!r}", source=source)
+        if not _finite(domain.get("mean_error_deg")):
+            raise InputError(f"summary.domain.mean_error_deg must be a number, got "
+                             f"{domain.get('mean_error_deg')!r}", source=source)
 
 
 def _section(data, key, source):

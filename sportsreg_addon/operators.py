@@ -269,10 +269,10 @@ def registration_inputs(context, settings):
                                     fps=reference_fps(settings))
     body = _body(ref, motion.skeleton)
     criteria = None
-    if settings.criteria:
-        from ..core.criteria import criteria_files, load_criteria
-        name = settings.criteria
-        criteria = load_criteria(name if name in criteria_files() else _abs(name), body.names)
+    if settings.criteria:   # a bundled name, or a path (relative to the .blend with //)
+        from ..core.criteria import criteria_path, load_criteria
+        path = criteria_path(settings.criteria)
+        criteria = load_criteria(_abs(path) if path == settings.criteria else path, body.names)
     config = settings_config(settings)
     if settings.boundaries == "MARKERS":
         config["reference_boundaries"] = _reference_markers(context.scene,

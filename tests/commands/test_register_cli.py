@@ -99,8 +99,19 @@ def test_criteria_reach_the_result_and_the_criteria_command_maps_it_again(clip, 
     criteria("taichi", "--csv", tmp_path / "taichi.csv")
     with open(tmp_path / "taichi.csv", newline="") as f:
         rows = list(csv.DictReader(f))
-    np.testing.assert_allclose([float(r["domain_error_deg"]) for r in rows], written, atol=2e-3)
-    assert float(rows[0]["tilt:torso"]) >= 0
+    np.testing.assert_allclose([float(r["domain_error_deg"]) for r in rows], written, atol=1e-3)
+    # its columns: each part's error beyond its tolerance, the torso's tilt beyond 10 deg
+    frames = sorted(data["frames"], key=lambda f: f["t"])
+    np.testing.assert_allclose([float(r["excess:left_shank"]) for r in rows],
+                               [max(f["part_error_deg"]["left_shank"] - 20, 0) for f in frames],
+                               atol=1e-3)
+    np.testing.assert_allclose([float(r["excess:torso"]) for r in rows],
+                               [f["part_error_deg"]["torso"] for f in frames], atol=1e-3)
+    np.testing.assert_allclose([float(r["tilt:torso"]) for r in rows],
+                               [max(f["part_tilt_deg"]["torso"] - 10, 0) for f in frames],
+                               atol=1e-3)
+    outside = sum(f["part_tilt_deg"]["torso"] > 10 for f in frames)
+    assert data["summary"]["domain"]["tilt"][0]["frames_outside"] == outside
     # a criteria file that tolerates everything: no domain error anywhere
     lenient = tmp_path / "lenient.json"
     lenient.write_text(json.dumps({"schema": "sportsreg.criteria/1", "name": "lenient",
@@ -141,6 +152,8 @@ def test_the_criteria_command_refuses_a_result_without_tilts(clip, tmp_path, cap
     plain.write_text(json.dumps({"schema": "sportsreg.criteria/1"}))
     assert cli.main(["criteria", str(out / "old.json"), str(plain)]) == 0
     assert "mean domain error" in capsys.readouterr().out
+    assert cli.main(["criteria", str(out / "old.json"), str(plain), "--worst", "-1"]) == 1
+    assert "--worst must be a whole number >= 0" in capsys.readouterr().err
 
 
 def test_stage3_and_stage4_options_reach_the_config():
@@ -696,12 +709,12 @@ def test_frames_stopping_past_the_end_are_warned_of(clip, tmp_path, monkeypatch)
 
 
 @pytest.mark.parametrize("content, message", [
-    ("{", "not valid JSON"),
-    ('{"frames": []}', 'no "camera" object in this file'),
+    ("{", ":1: not valid JSON"),          # the line named
+    ('{"frames": []}', ': no "camera" object in this file'),
     ('{"camera": {"azimuth_deg": 0, "elevation_deg": 0, "scale_px_per_m": 90, '
-     '"offset_px": [0, 0]}}', "the camera has no 'size'"),
+     '"offset_px": [0, 0]}}', ": the camera has no 'size'"),
     ('{"camera": {"azimuth_deg": NaN, "elevation_deg": 0, "scale_px_per_m": 90, '
-     '"offset_px": [0, 0], "size": [160, 120]}}', "the camera is not usable: camera azimuth"),
+     '"offset_px": [0, 0], "size": [160, 120]}}', ": the camera is not usable: camera azimuth"),
 ])
 def test_a_camera_file_is_told_apart_from_a_bad_camera_in_it(clip, tmp_path, capsys, content,
                                                              message):
@@ -712,7 +725,7 @@ def test_a_camera_file_is_told_apart_from_a_bad_camera_in_it(clip, tmp_path, cap
     args[args.index("--camera-json") + 1] = cam
     assert _run(args + ["--out", tmp_path / "o"]) == 1
     err = capsys.readouterr().err
-    assert f"{cam}: {message}" in err and "Traceback" not in err
+    assert f"{cam}{message}" in err and "Traceback" not in err
 
 def test_out_that_is_a_file_is_refused_before_any_work(clip, tmp_path, capsys):
     folder, ref = clip

@@ -72,13 +72,21 @@ def test_an_unknown_error_counts_only_where_it_weighs():
     assert np.isnan(cr.domain_errors(_criteria(), err, np.zeros_like(err)).total_deg[0])
     c = _criteria(parts={"torso": {"weight": 0}})
     assert cr.domain_errors(c, err, np.zeros_like(err)).total_deg[0] == pytest.approx(1.0)
+    # so with a tilt rule of weight 0 on a part whose tilt is not known
+    tilt = np.array([[0.0, np.nan, 0.0, 0.0]])
+    c = _criteria(tilt=[{"part": "torso", "range_deg": [0, 10], "weight": 0}])
+    found = cr.domain_errors(c, np.ones_like(tilt), tilt)
+    assert found.total_deg[0] == pytest.approx(1.0) and np.isnan(found.violation_deg[0, 0])
 
 
 @pytest.mark.parametrize("data, words", [
     ({"schema": "other/1"}, "not a sportsreg.criteria/1 file"),
     ({"weights": {}}, "unknown key 'weights'"),
     ({"parts": {"tail": {"weight": 2}}}, "parts.tail: no part 'tail'"),
-    ({"parts": {"torso": {"weight": -1}}}, "parts.torso.weight must be a number >= 0"),
+    ({"parts": {"torso": {"weight": -1}}}, "parts.torso.weight must be a number in [0, 1e+06]"),
+    ({"parts": {"torso": {"weight": 1e308}}}, "parts.torso.weight must be a number in"),
+    ({"default": {"weight": 10 ** 400}}, "default.weight must be a number in"),
+    ({"parts": {"torso": {"weight": "2"}}}, "parts.torso.weight must be a number"),
     ({"parts": {"torso": {"tolerance_deg": "big"}}}, "parts.torso.tolerance_deg"),
     ({"parts": {"torso": {"tolerence_deg": 3}}}, "parts.torso has unknown key"),
     ({"parts": ["torso"]}, "parts must be an object"),
@@ -87,6 +95,13 @@ def test_an_unknown_error_counts_only_where_it_weighs():
     ({"tilt": [{"part": "torso", "range_deg": [20, 10]}]}, "low <= high"),
     ({"tilt": [{"part": "torso", "range_deg": [0, 200]}]}, "in [0, 180]"),
     ({"tilt": [{"part": "neck", "range_deg": [0, 10]}]}, "tilt[0]: no part 'neck'"),
+    ({"tilt": [{"part": ["torso"], "range_deg": [0, 10]}]}, "tilt[0]: no part ['torso']"),
+    ({"tilt": [{"part": "torso", "range_deg": [0, "ten"]}]}, "tilt[0].range_deg must be a"),
+    ({"tilt": [{"part": "torso", "range_deg": [0, 10]}, {"part": "torso", "range_deg": [0, 5]}]},
+     "tilt[1]: a second tilt rule for part 'torso'"),
+    ({"name": ""}, "name must be a non-empty string"),
+    ({"name": 3}, "name must be a non-empty string"),
+    ({"description": ["x"]}, "description must be a string"),
     ({"default": {"weight": 0}}, "every weight is 0"),
 ])
 def test_bad_criteria_are_named(tmp_path, data, words):
@@ -98,6 +113,18 @@ def test_bad_criteria_are_named(tmp_path, data, words):
 
 
 def test_unreadable_criteria_are_named(tmp_path):
+    (tmp_path / "twice.json").write_text('{"schema": "sportsreg.criteria/1", "parts": '
+                                         '{"torso": {"weight": 2}, "torso": {"weight": 0}}}')
+    with pytest.raises(InputError, match="twice.json.*'torso' is there twice"):
+        cr.load_criteria(tmp_path / "twice.json", PARTS)
+    (tmp_path / "latin.json").write_bytes('{"schema": "sportsreg.criteria/1", "name": "Übung"}'
+                                          .encode("latin-1"))
+    with pytest.raises(InputError, match="latin.json.*not UTF-8"):
+        cr.load_criteria(tmp_path / "latin.json", PARTS)
+    (tmp_path / "bom.json").write_bytes(b"\xef\xbb\xbf" + b'{"schema": "sportsreg.criteria/1"}')
+    assert cr.load_criteria(tmp_path / "bom.json", PARTS).name == "bom"
+    with pytest.raises(InputError, match="cannot read criteria"):
+        cr.load_criteria(tmp_path, PARTS)                    # a folder
     with pytest.raises(InputError, match="no such criteria file.*taichi"):
         cr.load_criteria(tmp_path / "missing.json", PARTS)
     (tmp_path / "bad.json").write_text("{\"schema\": ")

@@ -137,12 +137,33 @@ def test_criteria_add_a_domain_error_to_each_frame_and_the_summary(tmp_path, reg
 
 @pytest.mark.parametrize("key, value", [("domain_error_deg", "high"),
                                         ("part_tilt_deg", {"torso": None, "pelvis": "x"}),
+                                        ("part_tilt_deg", {"torso": 200.0}),
                                         ("reference_part_tilt_deg", [1, 2])])
 def test_check_result_refuses_bad_tilts_and_domain_errors(reg, key, value):
     d = json.loads(json.dumps(report.result_dict(reg)))
     d["frames"][2][key] = value
     with pytest.raises(InputError, match=f"video frame 2: {key}"):
         report.check_result(d)
+
+
+@pytest.mark.parametrize("domain, words", [([1, 2], "'domain' must be an object"),
+                                           ({"name": "", "mean_error_deg": 1.0},
+                                            "summary.domain.name"),
+                                           ({"name": "Taichi", "mean_error_deg": "low"},
+                                            "summary.domain.mean_error_deg")])
+def test_check_result_refuses_a_bad_domain_summary(reg, domain, words):
+    d = json.loads(json.dumps(report.result_dict(reg)))
+    d["summary"]["domain"] = domain
+    with pytest.raises(InputError, match=words):
+        report.check_result(d)
+
+
+def test_criteria_for_other_parts_are_refused(reg):
+    from sportsreg.core.criteria import criteria_from_dict
+    parts = list(reg.body.names)
+    other = criteria_from_dict({"schema": "sportsreg.criteria/1"}, parts[::-1])
+    with pytest.raises(ValueError, match="the criteria were read for the parts"):
+        report.result_dict(reg, criteria=other)
 
 
 def test_result_dict_with_lost_frames(reg):
