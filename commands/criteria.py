@@ -45,7 +45,7 @@ def run(args):
                              f"{data['parts'][parts[k]]!r}{hint}", source=args.result)
     found = domain_errors(criteria, part_error, tilt)
     summary = domain_summary(criteria, found)
-    _print(summary, found, arrays, data, args.worst)
+    _print(summary, found, arrays, args.worst)
     if out:
         with atomic_path(out, ".csv") as tmp:
             _write_csv(tmp, criteria, found, arrays)
@@ -53,7 +53,7 @@ def run(args):
     return 0
 
 
-def _print(summary, found, arrays, data, worst):
+def _print(summary, found, arrays, worst):
     n = len(found.total_deg)
     print(f"{summary['name']} ({summary['source']})")
     print(f"mean domain error {summary['mean_error_deg']:.1f} deg over {n} frames "

@@ -47,8 +47,9 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
     """
     names = reg.reference.skeleton.names
     parts = list(reg.body.names)
-    tilt, ref_tilt = _tilts(reg)
-    domain = None if criteria is None else _domain(reg, criteria, tilt)
+    tilt = reg.body.tilt_deg(reg.part_rotations)
+    ref_tilt = reg.body.tilt_deg(reg.reference_part_rotations)
+    domain = domain_of(reg, criteria, tilt)
     index = np.arange(len(reg.C)) if frame_index is None else np.asarray(frame_index)
     frames = []
     for t in range(len(reg.C)):
@@ -99,22 +100,16 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
     }
 
 
-def _tilts(reg):
-    """(T', P) angles from the up of the performer's parts and of the expert's at C."""
-    return reg.body.tilt_deg(reg.part_rotations), reg.body.tilt_deg(reg.reference_part_rotations)
-
-
-def domain_of(reg, criteria):
-    """A Registration's :class:`.criteria.DomainErrors` under `criteria` (None: None)."""
+def domain_of(reg, criteria, tilt=None):
+    """A Registration's :class:`.criteria.DomainErrors` under `criteria` (None: None);
+    tilt : optional (T', P) its parts' tilts, when already at hand."""
     if criteria is None:
         return None
-    return _domain(reg, criteria, reg.body.tilt_deg(reg.part_rotations))
-
-
-def _domain(reg, criteria, tilt):
     if tuple(criteria.parts) != tuple(reg.body.names):
         raise ValueError(f"the criteria were read for the parts {list(criteria.parts)}, "
                          f"the registration's are {list(reg.body.names)}")
+    if tilt is None:
+        tilt = reg.body.tilt_deg(reg.part_rotations)
     return domain_errors(criteria, reg.part_error_deg, tilt)
 
 
