@@ -38,7 +38,7 @@ SAMPLE = os.path.join(REPO, "data", "sample", "golf_cmu64_01.bvh")
 def add_arguments(parser):
     parser.add_argument("suite", nargs="?", default=None,
                         choices=["silhouette", "registration", "segmentation", "camera",
-                                 "reverse", "candidates", "workbench"],
+                                 "reverse", "candidates", "workbench", "order"],
                         help="what to measure (default: silhouette; registration with "
                         "--quick or --case)")
     parser.add_argument("--repeat", type=int, default=7,
@@ -72,6 +72,13 @@ def add_arguments(parser):
     reg.add_argument("--descent", type=int, default=0, metavar="N",
                      help="candidates: also take each frame's first candidate N greedy "
                      "steps down the exact d_S, to see what the objective prefers")
+    order = parser.add_argument_group("order suite (skipped and repeated segments)")
+    order.add_argument("--jump-weight", type=float, default=None, metavar="F",
+                       help="what a jump between segments costs (default: register's, "
+                       "Config.jump_weight)")
+    order.add_argument("--register", action="store_true",
+                       help="also register one segment's repeat and skip, with and without "
+                       "--free-order, against the truth")
     parser.add_argument("--workers", type=int, default=2,
                         help="silhouette: processes scoring at once (the machine's cores)")
 
@@ -160,6 +167,9 @@ def run(args):
         return run_reverse(args)
     if args.suite == "candidates":
         return run_candidates(args)
+    if args.suite == "order":
+        from .bench_order import run_order
+        return run_order(args)
     if not registration:
         return run_silhouette(args)
     if args.list:

@@ -96,6 +96,12 @@ def add_arguments(p):
     st.add_argument("--overhang", type=float, default=0.0, metavar="F",
                     help="part of the clip that may come before the move's start and (as much "
                          "again) after its end; those frames are flagged outside_reference")
+    st.add_argument("--free-order", action="store_true",
+                    help="the performer may have skipped or repeated segments of the reference: "
+                         "find which, and in what order (result.json's segments)")
+    st.add_argument("--jump-weight", type=float, default=pipeline.Config.jump_weight,
+                    metavar="F", help="with --free-order, what a skip or a repeat costs, in "
+                                      f"typical frame costs ({pipeline.Config.jump_weight:g})")
     st.add_argument("--no-outside-chain", dest="chain_outside", action="store_false",
                     help="start the frames flagged outside from the reference's first / last "
                          "posture only, not also from their neighbour nearer the move")
@@ -236,7 +242,8 @@ def _config(args):
                            open_begin=args.open_begin, open_end=args.open_end,
                            open_fraction=args.open_fraction,
                            overhang=args.overhang, chain_outside=args.chain_outside,
-                           retrieve_lost=args.retrieve_lost,
+                           retrieve_lost=args.retrieve_lost, free_order=args.free_order,
+                           jump_weight=args.jump_weight,
                            workers=args.workers, boundaries=boundaries, refine=refine)
 
 
@@ -519,5 +526,7 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria):
     if criteria is not None:
         found = report.domain_of(reg, criteria)
         print(f"domain error ({criteria.name}): mean {found.total_deg.mean():.1f} deg")
+    if reg.order is not None:
+        print(report.describe_order(reg.order))
     print(f"wrote {paths['result']}, {paths['csv']}, {paths['plot']}")
     return 0

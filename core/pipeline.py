@@ -38,8 +38,10 @@ import numpy as np
 
 from . import rotations as rot
 from . import silhouette as sil
+from . import order as segment_order
 from . import temporal
 from .body import Body
+from .boundaries import reference_boundaries
 from .camera import Camera
 from .camera_fit import _wrap, estimate_camera, refit_camera
 from .candidates import PRESETS, BPParams, frame_candidates
@@ -50,7 +52,7 @@ from .motion import Motion
 from .refine import RefineParams, Refinement, refine, smooth_deviations
 
 __all__ = ["Config", "Registration", "register", "fit_camera", "stage3", "stage4",
-           "research_lost", "chain_outside", "check_masks", "check_upright",
+           "research_lost", "chain_outside", "check_masks", "find_order", "check_upright",
            "sideways_frames", "transform_reference", "max_workers", "check_clip_length",
            "duration_mismatch"]
 
@@ -98,6 +100,17 @@ class Config:
     chain_outside : stage 3 again on the frames flagged outside the reference
         (overhang), chained outward from the move (:func:`chain_outside`),
         with at most the fast preset's search (:func:`_chain_params`).
+    free_order : beyond the paper (§10, third limitation): the performer may
+        have skipped a segment of the reference or repeated one. Before stage
+        2, :func:`find_order` finds the segments performed, in order, over
+        every (video frame, reference frame) pair; when that is not the
+        reference's own order, stages 2-4 run on the reference's frames laid
+        out as performed, and C and the boundaries are given back in the
+        reference's own frames (Registration.order).
+    jump_weight : what a jump between segments costs in :func:`find_order`,
+        in typical matched frame costs (the median over video frames of a
+        frame's least cost): how many frames' worth a skip or a repeat must
+        explain better to be believed.
     retrieve_lost : a frame whose result fits its silhouette worse than
         ``_LOST_FIT`` times the median of the frames inside has lost the
         performer (a golfer lowering the club while the expert at C still
@@ -124,12 +137,14 @@ class Config:
     boundaries: tuple = None
     chain_outside: bool = True
     retrieve_lost: bool = True
+    free_order: bool = False
+    jump_weight: float = 2.0
 
     def __post_init__(self):
         if self.preset not in PRESETS:
             raise InputError(f"preset must be one of {', '.join(PRESETS)}, got {self.preset!r}")
         for name in ("k", "beta", "slope_weight", "overhang", "yaw_range_deg",
-                     "translation_px"):
+                     "translation_px", "jump_weight"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.number)) and np.isfinite(v) and v >= 0):
                 raise InputError(f"parameter {name} must be a finite number >= 0, got {v!r}")
@@ -156,7 +171,7 @@ class Config:
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v < 1:
                 raise InputError(f"parameter {name} must be a whole number >= 1, got {v!r}")
-        for name in ("chain_outside", "retrieve_lost"):
+        for name in ("chain_outside", "retrieve_lost", "free_order"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise InputError(f"parameter {name} must be True or False, got "
                                  f"{getattr(self, name)!r}")
@@ -188,6 +203,12 @@ class Registration:
     boundaries_reference, boundaries_video : segment boundaries.
     occluded : (T', P) parts found totally occluded.
     seconds : {stage: seconds}.
+    order : the segments performed (order.SegmentOrder over
+        `segment_boundaries`) when Config.free_order, else None; C and the
+        boundaries are then in `reference`'s frames however the clip ordered
+        them (C goes back where a segment is repeated).
+    segment_boundaries : (S + 1,) the reference's segment boundaries the order
+        is over, or None.
     """
 
     body: Body
@@ -217,6 +238,8 @@ class Registration:
     occluded: np.ndarray
     stage2_cost: np.ndarray
     seconds: dict
+    order: object = None
+    segment_boundaries: np.ndarray = None
 
     @property
     def mean_error_deg(self):
@@ -1078,9 +1101,18 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     check_upright(masks, reference, elevation=camera.elevation, source=source)
     body = Body.from_skeleton(reference.skeleton)
     seconds = {}
+    given, order, bounds, laid_out = reference, None, None, None
     # started now (unless given): their imports overlap stage 2
     with worker_pool(config.workers, given=pool) as pool:
         t0 = time.perf_counter()
+        if config.free_order:
+            bounds = reference_boundaries(reference, params=config.refine.boundary_params(),
+                                          boundaries=config.boundaries)
+            order = find_order(reference, body, masks, camera, config, bounds)
+            if not order.in_order:
+                laid_out, vb = segment_order.virtual_frames(bounds, order.segments)
+                reference = reference.frames(laid_out)
+                config = dataclasses.replace(config, boundaries=tuple(int(b) for b in vb))
         C2, inside, yaw, shift, scale, cost2, ref_t = _stage2(reference, body, masks, camera,
                                                              config, rng, progress)
         seconds["stage2"] = time.perf_counter() - t0
@@ -1128,7 +1160,7 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     # the expert at C under T: the same image shift as the performer
     ref_pos = x[fin.C] + np.stack([_frame_posture(ref_t, 0, shift[t], scale[t], camera)[1]
                                    - ref_t.root[0] for t in tv])[:, None, :]
-    return Registration(
+    reg = Registration(
         body=body, camera=cam, fps=float(fps), reference=ref_t, C=fin.C, C_stage2=C2,
         inside=inside,
         yaw_deg=yaw, shift_px=shift, scale=scale, cand_part_rotations=cand_rot,
@@ -1137,4 +1169,52 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
         reference_part_rotations=ref_rot[fin.C], reference_positions=ref_pos,
         error_deg=part_err.mean(-1), part_error_deg=part_err,
         boundaries_reference=fin.boundaries_ref, boundaries_video=fin.boundaries_video,
-        occluded=occluded, stage2_cost=cost2, seconds=seconds)
+        occluded=occluded, stage2_cost=cost2, seconds=seconds, order=order,
+        segment_boundaries=bounds)
+    if laid_out is None:
+        return reg
+    # back to the reference's own frames, under the same T
+    own = given if yaw == 0.0 else transform_reference(given, yaw, reference.root[0].copy())
+    return dataclasses.replace(reg, reference=own, C=laid_out[reg.C],
+                               C_stage2=laid_out[reg.C_stage2],
+                               boundaries_reference=laid_out[reg.boundaries_reference])
+
+
+def find_order(reference, body, masks, camera, config, boundaries):
+    """The reference segments the clip performs, in order (§10) -> order.SegmentOrder.
+
+    Every video frame is scored against every reference frame (a grid of
+    them, about two per video frame, that holds every boundary) by stage 2's
+    first cost (the silhouettes at the working size, brought together by
+    their centroids), and :func:`.order.segment_order` finds the path; the
+    order's path is in reference frames. boundaries : (S + 1,) the
+    reference's segment boundaries; config : Config (k, the open ends and
+    jump_weight).
+    """
+    d, grid, w = _order_costs(reference, body, masks, camera, config, boundaries)
+    jump = config.jump_weight * float(np.median(d.min(1)))
+    found = segment_order.segment_order(d, np.searchsorted(grid, boundaries), w=w,
+                                        jump_cost=jump, slope_weight=config.slope_weight,
+                                        open_begin=config.open_begin,
+                                        overhang=config.overhang > 0,
+                                        open_end=config.open_end)
+    return dataclasses.replace(found, path=grid[found.path])
+
+
+def _order_costs(reference, body, masks, camera, config, boundaries):
+    """:func:`find_order`'s frame costs -> ((T', M) costs, (M,) the reference frame of
+    each column, the longest step of C in columns)."""
+    n_video, n_ref = len(masks), reference.n_frames
+    factor = min(1.0, config.work_height / camera.size[1])
+    wcam = camera.scaled(factor)
+    step = max(1, n_ref // (2 * n_video))
+    grid = np.union1d(np.arange(0, n_ref, step), boundaries)
+    ref_masks, anchor = _reference_masks(body, reference.frames(grid), wcam)
+    cost = FrameCost(ref_masks, anchor, _downsample(masks, wcam.size), factor=factor,
+                     threads=_cores(config.workers))
+    tv = np.repeat(np.arange(n_video), len(grid))
+    tc = np.tile(np.arange(len(grid)), n_video)
+    d = np.concatenate([cost(tv[a:a + 65536], tc[a:a + 65536],
+                             cost.centroid_shift(tv[a:a + 65536], tc[a:a + 65536]))
+                        for a in range(0, len(tv), 65536)]).reshape(n_video, len(grid))
+    return d, grid, -(-(temporal.window_size(n_video, n_ref, k=config.k) + 1) // step)

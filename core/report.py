@@ -79,7 +79,7 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
                "seconds": {k: float(v) for k, v in reg.seconds.items()}}
     if domain is not None:
         summary["domain"] = domain_summary(criteria, domain)
-    return {
+    out = {
         "schema": SCHEMA,
         "reference": {"source": os.fspath(reference_source), "frames": reg.reference.n_frames,
                       "fps": reg.reference.fps},
@@ -98,6 +98,27 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
         "frames": frames,
         "summary": summary,
     }
+    if reg.order is not None:
+        # Config.free_order: the reference's segments as the clip performed them
+        o = reg.order
+        out["segments"] = {"reference": [int(b) for b in reg.segment_boundaries],
+                           "order": list(o.segments),
+                           "starts": [int(index[t]) for t in o.starts],
+                           "skipped": list(o.skipped), "repeated": list(o.repeated),
+                           "in_order": bool(o.in_order)}
+    return out
+
+
+def describe_order(order):
+    """One line on an order.SegmentOrder: the segments performed, and which were
+    skipped or repeated (segments numbered from 1, as a coach counts them)."""
+    done = " ".join(str(s + 1) for s in order.segments)
+    if order.in_order:
+        return f"segments performed in the reference's order: {done}"
+    notes = [f"{what} {', '.join(str(s + 1) for s in which)}"
+             for what, which in (("skipped", order.skipped), ("repeated", order.repeated))
+             if which]
+    return f"segments performed: {done} ({'; '.join(notes) or 'out of order'})"
 
 
 def domain_of(reg, criteria, tilt=None):
@@ -379,6 +400,19 @@ def check_result(data, *, source="result"):
         if not isinstance(values, list) or not all(_whole(v, 0) for v in values):
             raise InputError(f"boundaries.{side} must be a list of frames (whole numbers "
                              f">= 0), got {values!r}", source=source)
+    if "segments" in data:
+        seg = _section(data, "segments", source)
+        bounds = seg.get("reference")
+        if not (isinstance(bounds, list) and len(bounds) >= 2
+                and all(_whole(v, 0) for v in bounds)):
+            raise InputError(f"segments.reference must be the reference's segment boundaries "
+                             f"(2 or more frames), got {bounds!r}", source=source)
+        for key in ("order", "skipped", "repeated"):
+            values = seg.get(key)
+            if not isinstance(values, list) or not all(
+                    _whole(v, 0) and v < len(bounds) - 1 for v in values):
+                raise InputError(f"segments.{key} must be a list of segments (0 .. "
+                                 f"{len(bounds) - 2}), got {values!r}", source=source)
     summary = _section(data, "summary", source)
     if "mean_error_deg" in summary and not _finite(summary["mean_error_deg"]):
         raise InputError(f"summary.mean_error_deg must be a number, got "

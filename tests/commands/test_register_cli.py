@@ -65,9 +65,24 @@ def test_register_writes_result_csv_and_plot(clip, tmp_path):
     assert not [f for f in os.listdir(out) if f.startswith(".tmp")]
 
 
+def test_free_order_says_which_segments_were_performed(clip, tmp_path, capsys):
+    folder, ref = clip
+    out = tmp_path / "out"
+    assert _run(_common(folder, ref) + ["--out", out, "--free-order",
+                                        "--boundaries", "20,45"]) == 0
+    assert "segments performed in the reference's order: 1 2 3" in capsys.readouterr().out
+    data = json.loads((out / "result.json").read_text())
+    assert data["segments"]["reference"] == [0, 20, 45, 69]
+    assert data["segments"]["order"] == [0, 1, 2] and data["segments"]["in_order"]
+    # without the option the result has no segments block
+    assert _run(_common(folder, ref) + ["--out", tmp_path / "plain"]) == 0
+    assert "segments" not in json.loads((tmp_path / "plain" / "result.json").read_text())
+
+
 @pytest.mark.parametrize("option, value, name", [("--beta", "nan", "beta"),
                                                  ("--deviation-smooth", "-1", "--deviation-smooth"),
-                                                 ("--open-fraction", "0", "open_fraction")])
+                                                 ("--open-fraction", "0", "open_fraction"),
+                                                 ("--jump-weight", "nan", "jump_weight")])
 def test_bad_parameter_is_named_and_nothing_is_written(clip, tmp_path, capsys, option, value,
                                                        name):
     folder, ref = clip

@@ -590,3 +590,62 @@ def test_the_chained_search_is_never_heavier_than_the_fast_preset():
     assert (light.samples, light.iterations) == (fast.samples, fast.iterations)
     assert light.candidates == paper.candidates
     assert _chain_params(fast) is fast and _chain_params(SMALL) is SMALL
+
+
+# ------------------------------------------------------------ segment order (§10)
+
+@pytest.fixture(scope="module")
+def order_case():
+    """The whole golf take (448 frames at 120 fps; boundaries detected at 258, 336, 408)
+    as reference, core's silhouettes of it at 15 fps, and the clip with its second
+    segment (the downswing, video frames 32-41) played twice -> (reference, masks,
+    masks of the clip with the repeat, the repeat's true C, camera)."""
+    ref, masks, cam = sample_clip(slice(0, 448), scale=45.0, size=(90, 120))
+    masks = masks[::2]                                    # 56 frames at 15 fps
+    played = np.r_[0:42, 32:56]
+    true_C = np.rint(np.arange(len(masks)) * 447 / (len(masks) - 1)).astype(int)[played]
+    return ref, masks, masks[played], true_C, cam
+
+
+def _register_order(ref, masks, cam, free):
+    config = Config(preset="fast", bp=SMALL, workers=1, free_order=free)
+    return register(ref, masks, camera=cam, fps=15.0, config=config)
+
+
+def test_a_repeated_segment_is_registered_against_the_reference_played_as_performed(
+        order_case):
+    ref, _, masks, true_C, cam = order_case
+    reg = _register_order(ref, masks, cam, free=True)
+    assert reg.order.segments == (0, 1, 1, 2, 3) and reg.order.repeated == (1,)
+    assert abs(reg.order.starts[2] - 42) <= 2
+    assert reg.segment_boundaries.tolist() == [0, 258, 336, 408, 447]
+    # C is in the reference's own frames and goes back where the segment starts again
+    assert reg.reference.n_frames == ref.n_frames
+    assert reg.C.min() >= 0 and reg.C.max() <= ref.n_frames - 1
+    assert reg.C[44:47].max() < reg.C[38:41].min()
+    assert reg.boundaries_reference.tolist() == [0, 258, 258, 336, 408, 447]
+    # in order, the clip is matched to the reference once through: further off
+    plain = _register_order(ref, masks, cam, free=False)
+    assert plain.order is None and np.all(np.diff(plain.C) >= 0)
+    again = slice(43, 50)                     # the repeat, after its first frame
+    assert np.abs(plain.C - true_C)[again].mean() > 3 * np.abs(reg.C - true_C)[again].mean()
+    assert plain.error_deg[again].mean() > 2 * reg.error_deg[again].mean()
+    out = report.result_dict(reg, reference_source="ref.bvh", video_source="masks")
+    assert out["segments"]["order"] == [0, 1, 1, 2, 3] and out["segments"]["repeated"] == [1]
+    assert out["segments"]["reference"] == [0, 258, 336, 408, 447]
+    assert [f["reference_frame"] for f in out["frames"]] == reg.C.tolist()
+    report.check_result(out)
+    assert report.describe_order(reg.order) == "segments performed: 1 2 2 3 4 (repeated 2)"
+
+
+def test_a_clip_in_order_is_registered_as_without_free_order(order_case):
+    ref, masks, _, _, cam = order_case
+    reg = _register_order(ref, masks, cam, free=True)
+    assert reg.order.in_order and reg.order.segments == (0, 1, 2, 3)
+    plain = _register_order(ref, masks, cam, free=False)
+    assert np.array_equal(reg.C, plain.C) and np.allclose(reg.error_deg, plain.error_deg)
+    out = report.result_dict(reg, reference_source="ref.bvh", video_source="masks")
+    assert out["segments"]["in_order"] and out["segments"]["skipped"] == []
+    bad = dict(out, segments=dict(out["segments"], order=[0, 5]))
+    with pytest.raises(InputError, match=r"segments.order must be a list of segments \(0 .. 3\)"):
+        report.check_result(bad)

@@ -1,0 +1,98 @@
+"""core.order: the segment order a clip performs (paper §10, third limitation)."""
+
+import numpy as np
+import pytest
+
+from sportsreg.core import order
+from sportsreg.core.errors import InputError
+
+BOUNDS = np.array([0, 30, 60, 99])          # three segments over 100 columns
+
+
+def _path(*pieces):
+    """A clip's true columns: each piece (first, last, frames) walked evenly."""
+    return np.concatenate([np.rint(np.linspace(a, b, n)) for a, b, n in pieces]).astype(int)
+
+
+def _cost(path, m=100, seed=0):
+    """(T', m) costs with a valley along `path`: |column - path| plus noise."""
+    rng = np.random.default_rng(seed)
+    cols = np.arange(m)
+    d = np.minimum(np.abs(cols[None, :] - path[:, None]) / 10.0, 1.0)
+    return d + 0.05 + 0.02 * rng.random(d.shape)
+
+
+def _order(path, **kw):
+    kw.setdefault("jump_cost", 0.5)
+    return order.segment_order(_cost(path), BOUNDS, w=8, **kw)
+
+
+def test_a_clip_in_the_reference_order_is_found_in_order():
+    found = _order(_path((0, 29, 15), (30, 59, 15), (60, 99, 20)))
+    assert found.segments == (0, 1, 2) and found.in_order
+    assert found.skipped == () and found.repeated == ()
+    assert found.starts[0] == 0 and abs(found.starts[1] - 15) <= 1 and abs(found.starts[2] - 30) <= 1
+
+
+def test_a_repeated_segment_is_found_with_where_it_starts_again():
+    true = _path((0, 29, 15), (30, 59, 15), (30, 59, 15), (60, 99, 20))
+    found = _order(true)
+    assert found.segments == (0, 1, 1, 2) and not found.in_order
+    assert found.repeated == (1,) and found.skipped == ()
+    assert abs(found.starts[2] - 30) <= 1
+    assert np.abs(found.path - true).mean() < 2.0
+
+
+def test_a_skipped_segment_is_found():
+    found = _order(_path((0, 29, 15), (60, 99, 20)))
+    assert found.segments == (0, 2) and found.skipped == (1,)
+
+
+def test_a_clip_that_starts_after_the_first_segment_is_said_to_skip_it():
+    found = _order(_path((30, 59, 15), (60, 99, 20)))
+    assert found.segments == (1, 2) and found.skipped == (0,)
+    # with an open begin a clip may start anywhere: nothing was skipped
+    found = _order(_path((30, 59, 15), (60, 99, 20)), open_begin=True)
+    assert found.segments == (1, 2) and found.skipped == () and found.in_order
+
+
+def test_a_jump_that_costs_more_than_it_explains_is_not_taken():
+    true = _path((0, 29, 15), (30, 59, 15), (30, 59, 15), (60, 99, 20))
+    assert _order(true, jump_cost=100.0).segments == (0, 1, 2)
+
+
+def test_a_segment_rushed_through_in_a_frame_or_two_counts_as_skipped():
+    # a path that crosses segment 1 in 2 frames, where the others take 15-20
+    path = _path((0, 29, 15), (34, 56, 2), (60, 99, 20))
+    assert order.order_of_path(path, BOUNDS).segments == (0, 2)
+    assert order.order_of_path(path, BOUNDS, min_share=0.0).segments == (0, 1, 2)
+    # stepping back inside a segment is a repeat of it
+    back = _path((0, 29, 15), (30, 59, 15), (35, 59, 12), (60, 99, 20))
+    assert order.order_of_path(back, BOUNDS).segments == (0, 1, 1, 2)
+
+
+def test_the_reference_laid_out_as_performed():
+    b = [0, 3, 6, 9]
+    idx, vb = order.virtual_frames(b, (0, 1, 1, 2))
+    assert idx.tolist() == [0, 1, 2, 3, 4, 5, 3, 4, 5, 6, 7, 8, 9]
+    assert vb.tolist() == [0, 3, 6, 9, 12]
+    idx, vb = order.virtual_frames(b, (0, 2))
+    assert idx.tolist() == [0, 1, 2, 6, 7, 8, 9] and vb.tolist() == [0, 3, 6]
+    with pytest.raises(InputError, match="segment 3 is not one of the reference's 3"):
+        order.virtual_frames(b, (0, 3))
+
+
+def test_bad_input_is_named():
+    cost = _cost(_path((0, 99, 30)))
+    with pytest.raises(InputError, match="boundaries must rise by 2 or more from 0"):
+        order.segment_order(cost, [1, 50, 99], w=8, jump_cost=1.0)
+    with pytest.raises(InputError, match=r"boundaries must rise .* to the last column \(99\)"):
+        order.segment_order(cost, [0, 50, 98], w=8, jump_cost=1.0)
+    bad = cost.copy()
+    bad[3, 4] = np.nan
+    with pytest.raises(InputError, match="cost must be finite"):
+        order.segment_order(bad, BOUNDS, w=8, jump_cost=1.0)
+    with pytest.raises(InputError, match="jump_cost must be a finite number >= 0"):
+        order.segment_order(cost, BOUNDS, w=8, jump_cost=float("nan"))
+    with pytest.raises(InputError, match="w must be a whole number >= 1"):
+        order.segment_order(cost, BOUNDS, w=0, jump_cost=1.0)
