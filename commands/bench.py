@@ -24,6 +24,7 @@ protocol) and ``reverse`` (§8.4: stage 3 run backwards in time).
 import dataclasses
 import hashlib
 import json
+import math
 import os
 import sys
 import time
@@ -144,6 +145,9 @@ def _check_options(args):
                                ("--workers", args.workers, 1), ("--descent", args.descent, 0)):
         if value < low:
             raise InputError(f"{option} must be a whole number >= {low}, got {value}")
+    if args.jump_weight is not None and not (math.isfinite(args.jump_weight)
+                                             and args.jump_weight >= 0):
+        raise InputError(f"--jump-weight must be a number >= 0, got {args.jump_weight}")
     if args.json:
         args.json = check_output_file(args.json, "--json")
 

@@ -29,17 +29,23 @@ def segment_frames(C_true, boundaries):
 
 
 def edits(C_true, boundaries, *, min_frames=3):
-    """{name: (T2,) video frames kept, in order}: the clip as it is, each segment of at
-    least `min_frames` frames played twice ('repeat s') and left out ('skip s')."""
+    """{name: ((T2,) video frames kept, in order, (T2,) bool the frames the edit moves)}:
+    the clip as it is, each segment of at least `min_frames` frames played twice
+    ('repeat s': its second play moves) and left out ('skip s': what comes after it
+    moves). Segments are numbered from 1."""
     b = segment_frames(C_true, boundaries)
     n = len(C_true)
-    out = {"as is": np.arange(n)}
+    out = {"as is": (np.arange(n), np.zeros(n, dtype=bool))}
     for s in range(len(b) - 1):
-        if b[s + 1] - b[s] < min_frames:
+        length = b[s + 1] - b[s]
+        if length < min_frames:
             continue
-        out[f"repeat {s + 1}"] = np.concatenate([np.arange(b[s + 1]), np.arange(b[s], n)])
-        if n - (b[s + 1] - b[s]) >= 8:
-            out[f"skip {s + 1}"] = np.concatenate([np.arange(b[s]), np.arange(b[s + 1], n)])
+        keep = np.concatenate([np.arange(b[s + 1]), np.arange(b[s], n)])
+        out[f"repeat {s + 1}"] = (keep, np.isin(np.arange(len(keep)),
+                                                np.arange(b[s + 1], b[s + 1] + length)))
+        if n - length >= 8:
+            keep = np.concatenate([np.arange(b[s]), np.arange(b[s + 1], n)])
+            out[f"skip {s + 1}"] = (keep, np.arange(len(keep)) >= b[s])
     return out
 
 
@@ -90,7 +96,7 @@ def run_order(args):
         rb = reference_boundaries(reference, params=config.refine.boundary_params())
         rows = []
         print(f"{name}: {len(rb) - 1} reference segments (boundaries {rb.tolist()})")
-        for label, keep in edits(data["C_true"], rb).items():
+        for label, (keep, _) in edits(data["C_true"], rb).items():
             want = true_order(data["C_true"][keep], rb, reference.n_frames)
             t0 = time.perf_counter()
             got = find_order(reference, body, data["masks"][keep], data["camera"], config, rb)
@@ -131,7 +137,8 @@ def _register_pair(case, data, rb, args, jump):
     for label in (f"repeat {s}", f"skip {s}"):
         if label not in clips:
             continue
-        clip = _clip(data, clips[label])
+        keep, moved = clips[label]
+        clip = _clip(data, keep)
         perf = clip["performer"]
         for free in (False, True):
             config = Config(preset="fast", free_order=free, jump_weight=jump,
@@ -143,13 +150,22 @@ def _register_pair(case, data, rb, args, jump):
             ref_true = bench.reference_part_rotations(clip["reference"], reg.body,
                                                       clip["C_true"], clip["yaw_true_deg"])
             true_eps = mt.mean_part_error(reg.body.posture_error(ref_true, true_rot))
+            c_err = np.abs(reg.C - clip["C_true"])
             fig = {"selected_deg": float(np.mean(selected)),
-                   "C_error_frames": float(np.mean(np.abs(reg.C - clip["C_true"]))),
+                   "C_error_frames": float(np.mean(c_err)),
                    "computed_vs_true_error": mt.error_agreement(reg.error_deg, true_eps),
+                   # over the frames the edit moved (the second play; what follows a skip)
+                   "moved": {"frames": int(moved.sum()),
+                             "selected_deg": float(np.mean(selected[moved])),
+                             "C_error_frames": float(np.mean(c_err[moved])),
+                             "computed_deg": float(np.mean(reg.error_deg[moved])),
+                             "true_deg": float(np.mean(true_eps[moved]))},
                    "order": None if reg.order is None else list(reg.order.segments)}
             found[f"{label}, {'free' if free else 'in order'}"] = fig
+            m = fig["moved"]
             print(f"    {label:<9} {'--free-order' if free else 'in order':<12} selected "
-                  f"{fig['selected_deg']:5.1f} deg  C error {fig['C_error_frames']:6.1f} frames"
-                  f"  eps vs true: r {fig['computed_vs_true_error']['pearson']:.2f}, mean "
-                  f"|diff| {fig['computed_vs_true_error']['mad']:.1f} deg")
+                  f"{fig['selected_deg']:5.1f} deg, C error {fig['C_error_frames']:5.1f} "
+                  f"frames, eps vs true mean |diff| {fig['computed_vs_true_error']['mad']:4.1f}"
+                  f" deg; on the {m['frames']} frames moved: C error {m['C_error_frames']:5.1f},"
+                  f" eps {m['computed_deg']:4.1f} against a true {m['true_deg']:4.1f} deg")
     return found

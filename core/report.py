@@ -413,6 +413,13 @@ def check_result(data, *, source="result"):
                     _whole(v, 0) and v < len(bounds) - 1 for v in values):
                 raise InputError(f"segments.{key} must be a list of segments (0 .. "
                                  f"{len(bounds) - 2}), got {values!r}", source=source)
+        starts = seg.get("starts", [])
+        if not (isinstance(starts, list) and all(_whole(v, 0) for v in starts)):
+            raise InputError(f"segments.starts must be a list of video frames, got "
+                             f"{starts!r}", source=source)
+        if not isinstance(seg.get("in_order", False), bool):
+            raise InputError(f"segments.in_order must be true or false, got "
+                             f"{seg['in_order']!r}", source=source)
     summary = _section(data, "summary", source)
     if "mean_error_deg" in summary and not _finite(summary["mean_error_deg"]):
         raise InputError(f"summary.mean_error_deg must be a number, got "

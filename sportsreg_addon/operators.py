@@ -336,6 +336,8 @@ def pipeline_config(config):
         open_fraction=float(config.get("open_fraction", pipeline.Config.open_fraction)),
         overhang=float(config.get("overhang", 0.0)),
         workers=config["workers"],
+        free_order=bool(config.get("free_order", False)),
+        jump_weight=float(config.get("jump_weight", pipeline.Config.jump_weight)),
         boundaries=None if boundaries is None else tuple(boundaries)), config["seed"]
 
 

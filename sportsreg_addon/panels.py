@@ -52,6 +52,7 @@ class SPORTSREG_PT_register(_Panel, bpy.types.Panel):
         col.prop(s, "boundaries")
         row = col.row(align=True)
         row.operator("sportsreg.detect_boundaries", icon="MARKER_HLT")
+        col.prop(s, "free_order")
         col.prop(s, "preset")
         col.prop(s, "output_dir")
         col.prop(s, "criteria")
@@ -73,8 +74,8 @@ class SPORTSREG_PT_advanced(_Panel, bpy.types.Panel):
             bp.prop(s, name)
         col = layout.column()
         for name in ("k", "beta", "slope_weight", "open_ends", "open_fraction", "overhang",
-                     "alpha_deg", "boundary_joint", "smoothness", "deviation_smooth", "seed",
-                     "workers"):
+                     "jump_weight", "alpha_deg", "boundary_joint", "smoothness",
+                     "deviation_smooth", "seed", "workers"):
             col.prop(s, name)
 
 
@@ -89,6 +90,8 @@ class SPORTSREG_PT_results(_Panel, bpy.types.Panel):
             layout.label(text=f"Mean error {s.mean_error_deg:.1f}°")
             if s.domain_name:
                 layout.label(text=f"{s.domain_name}: {s.domain_error_deg:.1f}°")
+            if s.order_text:
+                layout.label(text=s.order_text)
         layout.template_list("SPORTSREG_UL_results", "", s, "results", s, "results_index",
                              rows=4)
         row = layout.row(align=True)

@@ -128,6 +128,14 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
     boundary_joint: StringProperty(name="Joint", default="RightHand",
                                    description="Joint whose change of direction marks "
                                                "segment boundaries (paper: right wrist)")
+    free_order: BoolProperty(
+        name="Free Order", default=False,
+        description="The performer may have skipped or repeated segments of the reference: "
+                    "find which, and register against the reference as performed")
+    jump_weight: FloatProperty(
+        name="Jump Weight", default=2.0, min=0.0, soft_max=10.0,  # core.pipeline.Config's
+        description="With Free Order: what a skip or a repeat costs, in typical frame costs "
+                    "(how many frames' worth it must explain better to be believed)")
 
     # parameters
     preset: EnumProperty(
@@ -199,6 +207,9 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
                                 description="The criteria of the result last applied "
                                             "(empty: none)")
     domain_error_deg: FloatProperty(name="Mean Domain Error", precision=1)
+    order_text: StringProperty(name="Segment Order",
+                               description="The segments the result last applied performs, "
+                                           "with Free Order (empty: registered without)")
 
 
 def settings_config(settings):
@@ -210,6 +221,7 @@ def settings_config(settings):
             "alpha_deg": settings.alpha_deg, "boundary_joint": settings.boundary_joint,
             "open_ends": settings.open_ends, "open_fraction": settings.open_fraction,
             "overhang": settings.overhang, "workers": settings.workers,
+            "free_order": settings.free_order, "jump_weight": settings.jump_weight,
             "smoothness": settings.smoothness, "deviation_smooth": settings.deviation_smooth}
 
 

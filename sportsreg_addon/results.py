@@ -17,7 +17,8 @@ user's:
   ``sportsreg_boundaries`` (:func:`mark_segments` puts them on the timeline as
   markers ``sportsreg:seg N`` when the user asks: the timeline is the scene's);
 * an orthographic camera with the video as background image;
-* the per-part rows of the panel's results list.
+* the per-part rows of the panel's results list, and its summary lines (the
+  mean error, the criteria's, the segments performed with Free Order).
 
 Keys are written through Blender 5.0's slotted actions (layer > keyframe strip >
 channelbag), in bulk: ``keyframe_points.add(n)`` + ``foreach_set("co", ...)``.
@@ -33,23 +34,37 @@ video (:mod:`..core.overlay`).
 
 import os
 import warnings as warnings_module
+from types import SimpleNamespace
 
 import numpy as np
 
 from ..core.errors import InputError
 from ..core.overlay import error_colours
-from ..core.report import check_result, result_arrays
+from ..core.report import check_result, describe_order, result_arrays
 from ..core.rotations import rigid_rotation
 from ..core.skeleton import solve_rotations
 
 __all__ = ["COLLECTION", "ERROR_PROP", "DOMAIN_PROP", "BOUNDARIES_PROP", "MARKER_PREFIX",
-           "mark_segments", "apply_result", "write_fcurves"]
+           "mark_segments", "apply_result", "order_text", "write_fcurves"]
 
 COLLECTION = "SportsReg Results"
 ERROR_PROP = "sportsreg_error_deg"
 DOMAIN_PROP = "sportsreg_domain_error_deg"   # with criteria (core.criteria)
 MARKER_PREFIX = "sportsreg:seg"
 BOUNDARIES_PROP = "sportsreg_boundaries"
+
+
+def order_text(result):
+    """core.report.describe_order's line on a result's ``segments`` (Free Order), or ""
+    for a result without them."""
+    seg = result.get("segments")
+    if seg is None:
+        return ""
+    # the file's own skipped and in_order: they hang on the open ends, which it does
+    # not hold, so a SegmentOrder could not be rebuilt from it
+    return describe_order(SimpleNamespace(
+        segments=tuple(seg["order"]), skipped=tuple(seg["skipped"]),
+        repeated=tuple(seg["repeated"]), in_order=seg.get("in_order") is True))
 
 
 def _slotted_action(ob, name):
@@ -405,6 +420,7 @@ def _add_result(context, result, reference_armature, names, skeleton, arr, frame
         domain = result.get("summary", {}).get("domain") or {}
         settings.domain_name = str(domain.get("name", ""))
         settings.domain_error_deg = float(domain.get("mean_error_deg", 0.0))
+        settings.order_text = order_text(result)
         settings.result_path = source
         settings.result_collection = collection
     return {"collection": collection, "performer": performer, "ghost": ghost,

@@ -125,6 +125,19 @@ def test_settings_become_the_pipelines_config(addon):
     assert config.bp.samples == 55 and config.bp_params.samples == 55
 
 
+def test_free_order_reaches_the_pipelines_config(addon):
+    from sportsreg.core.pipeline import Config
+    from sportsreg.sportsreg_addon.operators import pipeline_config
+    from sportsreg.sportsreg_addon.props import settings_config
+    s = bpy.context.scene.sportsreg
+    assert s.free_order is False and s.jump_weight == pytest.approx(Config.jump_weight)
+    config, _ = pipeline_config(settings_config(s))
+    assert config.free_order is False   # the paper's single pass through the reference
+    s.free_order, s.jump_weight = True, 3.5
+    config, _ = pipeline_config(settings_config(s))
+    assert config.free_order is True and config.jump_weight == pytest.approx(3.5)
+
+
 def test_path_settings_take_blend_relative_paths(addon):
     import warnings
     s = bpy.context.scene.sportsreg
@@ -615,11 +628,12 @@ def test_scale_fps_import_reads_whole_frames_up_to_the_last_key(clean_scene, add
                                atol=1e-3)
 
 
-def _fake_run(monkeypatch, motion):
+def _fake_run(monkeypatch, motion, **sections):
     """A finished run (what run_registration returns), its report written by a stand-in
-    for core.report.write_report (the result of :func:`_fake_result`)."""
+    for core.report.write_report (the result of :func:`_fake_result`, with `sections`
+    added)."""
     from sportsreg.core import report
-    result = _fake_result(motion)
+    result = dict(_fake_result(motion), **sections)
 
     def write_report(out_dir, reg, **kw):
         os.makedirs(out_dir, exist_ok=True)
@@ -692,6 +706,20 @@ def test_a_second_run_writes_beside_the_first_never_over_it(golf, monkeypatch):
     sources = [bpy.data.collections[n]["sportsreg_source"] for n in
                ("SportsReg Results", "SportsReg Results.001", "SportsReg Results.002")]
     assert sources == paths and s.result_path == paths[-1]
+
+
+def test_a_free_order_run_shows_the_segments_performed(golf, monkeypatch):
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    s.free_order = True
+    inputs = operators.registration_inputs(bpy.context, s)
+    assert inputs["config"]["free_order"] is True
+    run = _fake_run(monkeypatch, motion, segments={
+        "reference": [0, 20, 40, 60], "order": [0, 2], "starts": [0, 6], "skipped": [1],
+        "repeated": [], "in_order": False})
+    finish = operators.SPORTSREG_OT_register_video._finish
+    assert finish(_Reports(), bpy.context, inputs, run) == {"FINISHED"}
+    assert s.order_text == "segments performed: 1 3 (skipped 2)"
 
 
 def test_mark_segments_puts_the_last_results_boundaries_on_the_timeline(golf, tmp_path):
@@ -851,6 +879,25 @@ def test_background_is_drawn_only_for_a_movie_clip(golf):
         drawn[source] = {a[1] for n, a, k in calls if n == "prop"}
     assert "background" in drawn["CLIP"] and "background" not in drawn["MASKS"]
     assert "mask_dir" in drawn["MASKS"]
+
+
+def test_segment_order_is_drawn_beside_registration_and_only_when_found(golf):
+    from sportsreg.sportsreg_addon import panels
+    arm, motion, s = golf
+
+    def drawn(panel):
+        calls = []
+        panel.draw(type("P", (), {"layout": _Layout(calls)})(), bpy.context)
+        return calls
+
+    assert ("prop", (s, "free_order"), {}) in drawn(panels.SPORTSREG_PT_register)
+    assert ("prop", (s, "jump_weight"), {}) in drawn(panels.SPORTSREG_PT_advanced)
+    s.results.add().name = "torso"
+    labels = [k.get("text") for n, a, k in drawn(panels.SPORTSREG_PT_results) if n == "label"]
+    assert labels and not any("segments" in t for t in labels)
+    s.order_text = "segments performed: 1 3 (skipped 2)"
+    labels = [k.get("text") for n, a, k in drawn(panels.SPORTSREG_PT_results) if n == "label"]
+    assert s.order_text in labels
 
 
 def test_export_overlay_operator(golf, tmp_path):

@@ -264,6 +264,39 @@ def test_load_result_operator_and_file_roundtrip(take, tmp_path):
 
 
 
+def test_a_result_with_segments_shows_the_order_performed(take, tmp_path):
+    import sportsreg
+    from sportsreg.core import report
+    from sportsreg.core.order import SegmentOrder
+    arm, motion, result, *_ = take
+    found = SegmentOrder(segments=(0, 1, 1, 2), starts=(0, 5, 10, 15), path=np.zeros(T2),
+                         n_segments=3)
+    performed = json.loads(json.dumps(result))
+    performed["segments"] = {"reference": [0, 20, 40, 60], "order": [0, 1, 1, 2],
+                             "starts": [0, 5, 10, 15], "skipped": [], "repeated": [1],
+                             "in_order": False}
+    sportsreg.register()
+    try:
+        s = bpy.context.scene.sportsreg
+        s.reference = arm
+        for data, want in ((performed, report.describe_order(found)), (result, "")):
+            path = tmp_path / "result.json"
+            path.write_text(json.dumps(data))
+            assert bpy.ops.sportsreg.load_result(filepath=str(path)) == {"FINISHED"}
+            assert s.order_text == want   # the second, without segments, clears the first's
+        assert report.describe_order(found) == "segments performed: 1 2 2 3 (repeated 2)"
+        skipped = dict(performed["segments"], order=[0, 2], starts=[0, 9], skipped=[1],
+                       repeated=[])
+        from sportsreg.sportsreg_addon import results
+        assert results.order_text({"segments": skipped}) == \
+            "segments performed: 1 3 (skipped 2)"
+        assert results.order_text({"segments": dict(skipped, order=[0, 1, 2], skipped=[],
+                                                    in_order=True)}) == \
+            "segments performed in the reference's order: 1 2 3"
+    finally:
+        sportsreg.unregister()
+
+
 def _damaged(result, change):
     bad = json.loads(json.dumps(result))
     change(bad)

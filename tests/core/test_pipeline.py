@@ -649,3 +649,9 @@ def test_a_clip_in_order_is_registered_as_without_free_order(order_case):
     bad = dict(out, segments=dict(out["segments"], order=[0, 5]))
     with pytest.raises(InputError, match=r"segments.order must be a list of segments \(0 .. 3\)"):
         report.check_result(bad)
+    bad = dict(out, segments=dict(out["segments"], in_order="yes"))
+    with pytest.raises(InputError, match="segments.in_order must be true or false"):
+        report.check_result(bad)
+    bad = dict(out, segments=dict(out["segments"], starts=[0, -3]))
+    with pytest.raises(InputError, match="segments.starts must be a list of video frames"):
+        report.check_result(bad)
