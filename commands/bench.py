@@ -146,8 +146,8 @@ def _check_options(args):
         if value < low:
             raise InputError(f"{option} must be a whole number >= {low}, got {value}")
     if args.jump_weight is not None and not (math.isfinite(args.jump_weight)
-                                             and args.jump_weight >= 0):
-        raise InputError(f"--jump-weight must be a number >= 0, got {args.jump_weight}")
+                                             and args.jump_weight > 0):
+        raise InputError(f"--jump-weight must be a finite number > 0, got {args.jump_weight}")
     if args.json:
         args.json = check_output_file(args.json, "--json")
 

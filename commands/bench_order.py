@@ -4,17 +4,16 @@ No take in the mocap data skips or repeats a segment, so the clips are made from
 the bench's Blender renders of real takes: the performer's frames of one segment
 (where the true C crosses the reference's boundaries) left out, or played twice.
 Every such clip, and the clip as it is, goes through :func:`.pipeline.find_order`;
-the order found is compared with the order the true C performs (by the same rule,
-:func:`.order.order_of_path`). With ``--register`` the repeat and the skip of one
-segment are also registered, with and without ``--free-order``, and measured
-against the truth.
+the order found is compared with the order the edit made. With ``--register`` the
+repeat and the skip of one segment are also registered, with and without
+``--free-order``, and measured against the truth.
 """
 
 import time
 
 import numpy as np
 
-# the real takes and the warped renders whose clip starts and ends as the reference
+# the real golf takes and kick 10_02 (open ends), the warped golf and pitch renders
 ORDER_CASES = ("golf_take_02", "golf_take_03", "golf_take_04", "golf_take_05",
                "golf_take_06", "golf_warp_side", "golf_warp_face", "kick_take_02", "pitch_warp")
 
@@ -29,31 +28,31 @@ def segment_frames(C_true, boundaries):
 
 
 def edits(C_true, boundaries, *, min_frames=3):
-    """{name: ((T2,) video frames kept, in order, (T2,) bool the frames the edit moves)}:
-    the clip as it is, each segment of at least `min_frames` frames played twice
-    ('repeat s': its second play moves) and left out ('skip s': what comes after it
-    moves). Segments are numbered from 1."""
+    """{name: ((T2,) video frames kept, in order, (T2,) bool the frames the edit moves,
+    the segments the clip performs)}: the clip as it is, each segment of at least
+    `min_frames` frames played twice ('repeat s': its second play moves) and left out
+    ('skip s': what comes after it moves). Names number segments from 1. The clip as
+    it is performs the segments from the one its true C starts in to the one it ends
+    in (with open ends a clip may cover part of the reference), each once."""
     b = segment_frames(C_true, boundaries)
     n = len(C_true)
-    out = {"as is": (np.arange(n), np.zeros(n, dtype=bool))}
+    seg_of = np.searchsorted(boundaries[1:-1], np.asarray(C_true)[[0, -1]], side="right")
+    base = tuple(range(int(seg_of[0]), int(seg_of[1]) + 1))
+    out = {"as is": (np.arange(n), np.zeros(n, dtype=bool), base)}
     for s in range(len(b) - 1):
         length = b[s + 1] - b[s]
-        if length < min_frames:
+        if length < min_frames or s not in base:
             continue
+        at = base.index(s)
         keep = np.concatenate([np.arange(b[s + 1]), np.arange(b[s], n)])
         out[f"repeat {s + 1}"] = (keep, np.isin(np.arange(len(keep)),
-                                                np.arange(b[s + 1], b[s + 1] + length)))
+                                                np.arange(b[s + 1], b[s + 1] + length)),
+                                  base[:at + 1] + base[at:])
         if n - length >= 8:
             keep = np.concatenate([np.arange(b[s]), np.arange(b[s + 1], n)])
-            out[f"skip {s + 1}"] = (keep, np.arange(len(keep)) >= b[s])
+            out[f"skip {s + 1}"] = (keep, np.arange(len(keep)) >= b[s],
+                                    base[:at] + base[at + 1:])
     return out
-
-
-def true_order(C_true, boundaries, n_ref, open_begin=False, open_end=False):
-    """The order the true C performs (the same rule as the pipeline's)."""
-    from ..core import order
-    path = np.clip(np.rint(np.asarray(C_true, dtype=float)), 0, n_ref - 1).astype(np.intp)
-    return order.order_of_path(path, boundaries, open_begin=open_begin, open_end=open_end)
 
 
 def _case_data(name, cache):
@@ -96,20 +95,19 @@ def run_order(args):
         rb = reference_boundaries(reference, params=config.refine.boundary_params())
         rows = []
         print(f"{name}: {len(rb) - 1} reference segments (boundaries {rb.tolist()})")
-        for label, (keep, _) in edits(data["C_true"], rb).items():
-            want = true_order(data["C_true"][keep], rb, reference.n_frames)
+        for label, (keep, _, want) in edits(data["C_true"], rb).items():
             t0 = time.perf_counter()
             got = find_order(reference, body, data["masks"][keep], data["camera"], config, rb)
             seconds = time.perf_counter() - t0
-            ok = got.segments == want.segments
+            ok = got.segments == want
             kind = label if label == "as is" else label.split()[0]
             total[kind][0] += ok
             total[kind][1] += 1
-            rows.append({"clip": label, "frames": len(keep), "true": list(want.segments),
+            rows.append({"clip": label, "frames": len(keep), "true": list(want),
                          "found": list(got.segments), "correct": bool(ok),
                          "C_error_frames": float(np.mean(np.abs(got.path - data["C_true"][keep]))),
                          "seconds": seconds})
-            print(f"  {label:<10} {len(keep):4d} frames  true {_seq(want.segments):<22} found "
+            print(f"  {label:<10} {len(keep):4d} frames  true {_seq(want):<22} found "
                   f"{_seq(got.segments):<22} {'ok' if ok else 'MISSED'}  ({seconds:.1f} s)")
         out["cases"][name] = {"boundaries": rb.tolist(), "clips": rows}
         if args.register:
@@ -137,7 +135,7 @@ def _register_pair(case, data, rb, args, jump):
     for label in (f"repeat {s}", f"skip {s}"):
         if label not in clips:
             continue
-        keep, moved = clips[label]
+        keep, moved, _ = clips[label]
         clip = _clip(data, keep)
         perf = clip["performer"]
         for free in (False, True):

@@ -99,7 +99,7 @@ def add_arguments(p):
     st.add_argument("--free-order", action="store_true",
                     help="the performer may have skipped or repeated segments of the reference: "
                          "find which, and in what order (result.json's segments)")
-    st.add_argument("--jump-weight", type=float, default=pipeline.Config.jump_weight,
+    st.add_argument("--jump-weight", type=float, default=None,
                     metavar="F", help="with --free-order, what a skip or a repeat costs, in "
                                       f"typical frame costs ({pipeline.Config.jump_weight:g})")
     st.add_argument("--no-outside-chain", dest="chain_outside", action="store_false",
@@ -243,7 +243,8 @@ def _config(args):
                            open_fraction=args.open_fraction,
                            overhang=args.overhang, chain_outside=args.chain_outside,
                            retrieve_lost=args.retrieve_lost, free_order=args.free_order,
-                           jump_weight=args.jump_weight,
+                           jump_weight=(pipeline.Config.jump_weight if args.jump_weight is None
+                                        else args.jump_weight),
                            workers=args.workers, boundaries=boundaries, refine=refine)
 
 
@@ -285,6 +286,10 @@ def _check_options(args):
     number("--camera-scale", args.camera_scale, 0)
     number("--smoothness", args.smoothness, 0, above=False)
     number("--alpha", args.alpha, 0, high=180)
+    number("--jump-weight", args.jump_weight, 0)
+    if args.jump_weight is not None and not args.free_order:
+        raise InputError("--jump-weight is what a skip or a repeat costs with --free-order; "
+                         "add --free-order, or leave it out")
     if args.work_size != 0 and args.work_size < MIN_SIDE:
         raise InputError(f"--work-size must be 0 (the video's own size) or at least "
                          f"{MIN_SIDE} pixels, got {args.work_size}")

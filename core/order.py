@@ -4,7 +4,8 @@ The paper's third limitation: "the user may forget to perform a motion segment o
 repeat some motion segments". Stage 2's C passes through the reference's segments
 once, in order, inside a band about the diagonal, so a repeated segment is matched
 to whatever comes next, and a skipped one is rushed through or pushes C off its
-band. Here a dynamic programme over every (video frame, reference frame) pair lets
+band. Here a dynamic programme over (video frame, reference column) pairs (the
+pipeline's columns are a grid of reference frames) lets
 C step forward as stage 2's does and, at the end of a segment, jump to the start of
 any segment but the next one, at a cost; the segments its path visits are the
 order. :func:`virtual_frames` then lays the reference's frames out in that order,
@@ -15,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, SportsRegError
 from .temporal import _sliding_min, _window_min_with_steps, relative_step_costs
 
 
@@ -64,9 +65,9 @@ def _columns(name, boundaries, n_columns):
     b = np.asarray(boundaries)
     if b.ndim != 1 or len(b) < 2 or not np.issubdtype(b.dtype, np.integer):
         raise InputError(f"{name} must be 2 or more whole-number columns, got {boundaries!r}")
-    if b[0] != 0 or b[-1] != n_columns - 1 or np.any(np.diff(b) < 2):
-        raise InputError(f"{name} must rise by 2 or more from 0 to the last column "
-                         f"({n_columns - 1}), got {b.tolist()}")
+    if b[0] != 0 or b[-1] != n_columns - 1 or np.any(np.diff(b) < 1):
+        raise InputError(f"{name} must rise from 0 to the last column ({n_columns - 1}), "
+                         f"got {b.tolist()}")
     return b.astype(np.intp)
 
 
@@ -104,7 +105,7 @@ def segment_order(cost, boundaries, *, w, jump_cost, slope_weight=0.2, open_begi
 
     A segment is exited from its last columns only (as many as C covers in
     two video frames at the clip's mean rate), so a jump back does not cut a
-    segment short. O(T' (M + S²)).
+    segment short. O(T' (M w + S²)).
     """
     cost = np.asarray(cost, dtype=float)
     if cost.ndim != 2 or cost.shape[0] < 1 or cost.shape[1] < 3:
@@ -158,6 +159,9 @@ def segment_order(cost, boundaries, *, w, jump_cost, slope_weight=0.2, open_begi
         final = np.full(m, np.inf)
         final[last] = big_d[last] + jump_cost
         final[m - 1] = big_d[m - 1]
+    if not np.isfinite(final).any():
+        raise SportsRegError(f"no path of steps of at most w = {w} columns reaches the "
+                             f"reference's end in {n_video} video frames")
     path = np.empty(n_video, dtype=np.intp)
     path[-1] = int(np.argmin(final))
     for t in range(n_video - 1, 0, -1):
@@ -173,7 +177,10 @@ def order_of_path(path, boundaries, *, open_begin=False, open_end=False, min_sha
     columns. A new entry starts wherever the path steps back (a repeat) or
     enters another segment; an entry that lasts fewer than `min_share` of
     the frames its segment takes at the path's mean rate is a segment
-    skipped.
+    skipped. That rate is the columns the path covers inside its entries
+    over the frames it moves in: frames held on the first column before the
+    move or on the last after it (an overhang) do not count, nor the part of
+    a first / last segment an open begin / end leaves out.
     """
     path = np.asarray(path, dtype=np.intp)
     b = np.asarray(boundaries, dtype=np.intp)
@@ -187,7 +194,13 @@ def order_of_path(path, boundaries, *, open_begin=False, open_end=False, min_sha
     at = np.flatnonzero(new)
     spent = np.diff(np.append(at, n_video))
     seg = seg_of[at]
-    rate = np.sum(ends[seg] - starts[seg]) / n_video     # columns per video frame
+    stop = np.append(at[1:], n_video) - 1
+    covered = np.sum(np.maximum(path[stop] - path[at], 0) + 1)
+    held = np.argmax(path != 0) if path[0] == 0 else 0         # before the move
+    last_col = ends[-1]
+    if path[-1] == last_col:                                   # after it
+        held += np.argmax(path[::-1] != last_col) if (path != last_col).any() else n_video
+    rate = covered / max(n_video - held, 1)                    # columns per video frame
     keep = spent >= min_share * (ends[seg] - starts[seg]) / max(rate, 1e-9)
     if open_begin:
         keep[0] = True

@@ -50,6 +50,7 @@ from .errors import InputError, warn_no_workers
 from .framecost import FrameCost
 from .motion import Motion
 from .refine import RefineParams, Refinement, refine, smooth_deviations
+from .report import describe_order
 
 __all__ = ["Config", "Registration", "register", "fit_camera", "stage3", "stage4",
            "research_lost", "chain_outside", "check_masks", "find_order", "check_upright",
@@ -103,7 +104,7 @@ class Config:
     free_order : beyond the paper (§10, third limitation): the performer may
         have skipped a segment of the reference or repeated one. Before stage
         2, :func:`find_order` finds the segments performed, in order, over
-        every (video frame, reference frame) pair; when that is not the
+        every video frame against a grid of reference frames; when that is not the
         reference's own order, stages 2-4 run on the reference's frames laid
         out as performed, and C and the boundaries are given back in the
         reference's own frames (Registration.order).
@@ -152,6 +153,10 @@ class Config:
         if self.k < 1:
             raise InputError(f"parameter k must be >= 1 (the window w = kL/L' must let C "
                              f"step), got {self.k!r}")
+        if self.jump_weight <= 0:
+            raise InputError(f"parameter jump_weight must be > 0 (what a skip or a repeat "
+                             f"costs; at 0 a clip could start at any segment for free), got "
+                             f"{self.jump_weight!r}")
         if self.beta <= 0:
             raise InputError(f"parameter beta must be > 0 (the band's half-width, a fraction "
                              f"of the reference), got {self.beta!r}")
@@ -1113,6 +1118,11 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
                 laid_out, vb = segment_order.virtual_frames(bounds, order.segments)
                 reference = reference.frames(laid_out)
                 config = dataclasses.replace(config, boundaries=tuple(int(b) for b in vb))
+                try:
+                    check_clip_length(len(masks), reference, fps, config.overhang)
+                except InputError as e:
+                    raise InputError(f"{describe_order(order)}: as performed {e}; or "
+                                     "register without free order", source=source) from None
         C2, inside, yaw, shift, scale, cost2, ref_t = _stage2(reference, body, masks, camera,
                                                              config, rng, progress)
         seconds["stage2"] = time.perf_counter() - t0
@@ -1183,13 +1193,13 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
 def find_order(reference, body, masks, camera, config, boundaries):
     """The reference segments the clip performs, in order (§10) -> order.SegmentOrder.
 
-    Every video frame is scored against every reference frame (a grid of
-    them, about two per video frame, that holds every boundary) by stage 2's
-    first cost (the silhouettes at the working size, brought together by
+    Every video frame is scored against a grid of reference frames (every
+    ``n_ref // (2 T')``-th, at least every one, and every boundary) by stage
+    2's first cost (the silhouettes at the working size, brought together by
     their centroids), and :func:`.order.segment_order` finds the path; the
     order's path is in reference frames. boundaries : (S + 1,) the
-    reference's segment boundaries; config : Config (k, the open ends and
-    jump_weight).
+    reference's segment boundaries; config : Config (k, slope_weight, the
+    open ends, overhang, jump_weight, work_height, workers).
     """
     d, grid, w = _order_costs(reference, body, masks, camera, config, boundaries)
     jump = config.jump_weight * float(np.median(d.min(1)))

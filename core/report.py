@@ -404,19 +404,24 @@ def check_result(data, *, source="result"):
         seg = _section(data, "segments", source)
         bounds = seg.get("reference")
         if not (isinstance(bounds, list) and len(bounds) >= 2
-                and all(_whole(v, 0) for v in bounds)):
+                and all(_whole(v, 0) for v in bounds)
+                and all(b > a for a, b in zip(bounds, bounds[1:]))):
             raise InputError(f"segments.reference must be the reference's segment boundaries "
-                             f"(2 or more frames), got {bounds!r}", source=source)
+                             f"(2 or more frames, increasing), got {bounds!r}", source=source)
         for key in ("order", "skipped", "repeated"):
             values = seg.get(key)
             if not isinstance(values, list) or not all(
                     _whole(v, 0) and v < len(bounds) - 1 for v in values):
                 raise InputError(f"segments.{key} must be a list of segments (0 .. "
                                  f"{len(bounds) - 2}), got {values!r}", source=source)
-        starts = seg.get("starts", [])
-        if not (isinstance(starts, list) and all(_whole(v, 0) for v in starts)):
-            raise InputError(f"segments.starts must be a list of video frames, got "
-                             f"{starts!r}", source=source)
+        if not seg["order"]:
+            raise InputError("segments.order must name the segments performed, got []",
+                             source=source)
+        starts = seg.get("starts", [0] * len(seg["order"]))
+        if not (isinstance(starts, list) and all(_whole(v, 0) for v in starts)
+                and len(starts) == len(seg["order"])):
+            raise InputError(f"segments.starts must be a list of video frames, one per entry "
+                             f"of segments.order, got {starts!r}", source=source)
         if not isinstance(seg.get("in_order", False), bool):
             raise InputError(f"segments.in_order must be true or false, got "
                              f"{seg['in_order']!r}", source=source)

@@ -133,7 +133,7 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
         description="The performer may have skipped or repeated segments of the reference: "
                     "find which, and register against the reference as performed")
     jump_weight: FloatProperty(
-        name="Jump Weight", default=2.0, min=0.0, soft_max=10.0,  # core.pipeline.Config's
+        name="Jump Weight", default=2.0, min=0.01, soft_max=10.0,  # core.pipeline.Config's
         description="With Free Order: what a skip or a repeat costs, in typical frame costs "
                     "(how many frames' worth it must explain better to be believed)")
 

@@ -1,4 +1,4 @@
-"""`sportsreg bench order`: the clips it cuts from a case, and the order their true C performs."""
+"""`sportsreg bench order`: the clips it cuts from a case, and the order each performs."""
 
 import numpy as np
 import pytest
@@ -18,25 +18,28 @@ def test_each_segment_is_played_twice_and_left_out():
     clips = bench_order.edits(C_TRUE, BOUNDS)
     assert sorted(clips) == ["as is", "repeat 1", "repeat 2", "repeat 3",
                              "skip 1", "skip 2", "skip 3"]
-    keep, moved = clips["repeat 2"]
+    keep, moved, order = clips["repeat 2"]
     assert keep.tolist() == list(range(20)) + list(range(10, 31))
     assert np.flatnonzero(moved).tolist() == list(range(20, 30))
-    keep, moved = clips["skip 2"]
+    assert order == (0, 1, 1, 2)
+    keep, moved, order = clips["skip 2"]
     assert keep.tolist() == list(range(10)) + list(range(20, 31))
     assert np.flatnonzero(moved).tolist() == list(range(10, 21))
-    assert not clips["as is"][1].any()
+    assert order == (0, 2)
+    assert not clips["as is"][1].any() and clips["as is"][2] == (0, 1, 2)
+    assert clips["skip 1"][2] == (1, 2) and clips["repeat 3"][2] == (0, 1, 2, 2)
 
 
-@pytest.mark.parametrize("label, segments, skipped, repeated", [
-    ("as is", (0, 1, 2), (), ()), ("repeat 2", (0, 1, 1, 2), (), (1,)),
-    ("skip 2", (0, 2), (1,), ()), ("skip 1", (1, 2), (0,), ())])
-def test_the_true_order_of_each_clip(label, segments, skipped, repeated):
-    keep, _ = bench_order.edits(C_TRUE, BOUNDS)[label]
-    order = bench_order.true_order(C_TRUE[keep], BOUNDS, 121)
-    assert (order.segments, order.skipped, order.repeated) == (segments, skipped, repeated)
+def test_a_clip_cut_by_open_ends_performs_the_segments_its_true_C_covers():
+    # the true C starts in segment 1 and ends in segment 2: segment 0 is not the clip's
+    clips = bench_order.edits(np.arange(45, 111, 3.0), BOUNDS)
+    assert clips["as is"][2] == (1, 2)
+    assert "repeat 1" not in clips and clips["repeat 2"][2] == (1, 1, 2)
 
 
 def test_a_bad_jump_weight_is_named_before_any_measuring(capsys, monkeypatch):
     monkeypatch.setattr(bench_order, "run_order", lambda args: pytest.fail("measured"))
-    assert cli.main(["bench", "order", "--jump-weight", "-1"]) == 1
-    assert "--jump-weight must be a number >= 0, got -1" in capsys.readouterr().err
+    for bad in ("-1", "0", "inf"):
+        assert cli.main(["bench", "order", "--jump-weight", bad]) == 1
+        assert f"--jump-weight must be a finite number > 0, got {float(bad)}" in \
+            capsys.readouterr().err

@@ -77,12 +77,16 @@ def test_free_order_says_which_segments_were_performed(clip, tmp_path, capsys):
     # without the option the result has no segments block
     assert _run(_common(folder, ref) + ["--out", tmp_path / "plain"]) == 0
     assert "segments" not in json.loads((tmp_path / "plain" / "result.json").read_text())
+    # a jump weight means nothing without it
+    assert _run(_common(folder, ref) + ["--out", tmp_path / "jw", "--jump-weight", "3"]) == 1
+    assert "--jump-weight is what a skip or a repeat costs with --free-order" in \
+        capsys.readouterr().err
 
 
 @pytest.mark.parametrize("option, value, name", [("--beta", "nan", "beta"),
                                                  ("--deviation-smooth", "-1", "--deviation-smooth"),
                                                  ("--open-fraction", "0", "open_fraction"),
-                                                 ("--jump-weight", "nan", "jump_weight")])
+                                                 ("--jump-weight", "nan", "--jump-weight")])
 def test_bad_parameter_is_named_and_nothing_is_written(clip, tmp_path, capsys, option, value,
                                                        name):
     folder, ref = clip

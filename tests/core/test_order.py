@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from sportsreg.core import order
-from sportsreg.core.errors import InputError
+from sportsreg.core.errors import InputError, SportsRegError
 
 BOUNDS = np.array([0, 30, 60, 99])          # three segments over 100 columns
 
@@ -84,7 +84,7 @@ def test_the_reference_laid_out_as_performed():
 
 def test_bad_input_is_named():
     cost = _cost(_path((0, 99, 30)))
-    with pytest.raises(InputError, match="boundaries must rise by 2 or more from 0"):
+    with pytest.raises(InputError, match="boundaries must rise from 0"):
         order.segment_order(cost, [1, 50, 99], w=8, jump_cost=1.0)
     with pytest.raises(InputError, match=r"boundaries must rise .* to the last column \(99\)"):
         order.segment_order(cost, [0, 50, 98], w=8, jump_cost=1.0)
@@ -96,3 +96,44 @@ def test_bad_input_is_named():
         order.segment_order(cost, BOUNDS, w=8, jump_cost=float("nan"))
     with pytest.raises(InputError, match="w must be a whole number >= 1"):
         order.segment_order(cost, BOUNDS, w=0, jump_cost=1.0)
+
+
+def test_frames_held_before_and_after_the_move_do_not_make_a_segment_look_rushed():
+    # 20 frames held on the first column and 20 on the last (an overhang), and the
+    # middle segment done in 7 frames where the others take 15-20
+    true = _path((0, 0, 20), (0, 29, 15), (30, 59, 7), (60, 99, 20), (99, 99, 20))
+    found = _order(true, overhang=True)
+    assert found.segments == (0, 1, 2)
+    assert np.abs(found.path - true).mean() < 1.5
+    # the same cost without free stays: holding costs the rate prior's step 0
+    held = _order(true, jump_cost=0.5)
+    assert held.segments == (0, 1, 2)
+
+
+def test_a_clip_cut_by_open_ends_is_judged_by_the_part_it_covers():
+    # the clip covers the last 10 columns of segment 0, all of 1 (in 3 frames: a rush)
+    # and 20 columns of 2; with the cut segments at full length the rush was missed
+    path = _path((20, 29, 5), (30, 59, 3), (60, 79, 10))
+    assert order.order_of_path(path, BOUNDS, open_begin=True, open_end=True).segments == (0, 2)
+    found = _order(_path((30, 59, 15), (60, 80, 10)), open_end=True)
+    assert found.segments == (1, 2) and found.skipped == (0,)
+    assert abs(int(found.path[-1]) - 80) <= 3
+
+
+def test_a_clip_that_stops_before_the_last_segment_pays_a_jump():
+    true = _path((0, 29, 15), (30, 59, 15))
+    found = _order(true)
+    assert found.segments == (0, 1) and found.skipped == (2,)
+    # unless a jump costs more than the rest of the reference explains
+    assert _order(true, jump_cost=100.0).segments[-1] == 2
+
+
+def test_the_first_start_is_the_clip_start_when_a_rushed_first_entry_is_dropped():
+    path = _path((20, 29, 1), (30, 59, 15), (60, 99, 20))
+    found = order.order_of_path(path, BOUNDS)
+    assert found.segments == (1, 2) and found.starts == (0, 16)
+
+
+def test_no_path_to_the_end_is_said():
+    with pytest.raises(SportsRegError, match="no path of steps of at most w = 2 columns"):
+        order.segment_order(_cost(_path((0, 99, 10))), BOUNDS, w=2, jump_cost=1.0)

@@ -624,6 +624,9 @@ def test_a_repeated_segment_is_registered_against_the_reference_played_as_perfor
     assert reg.C.min() >= 0 and reg.C.max() <= ref.n_frames - 1
     assert reg.C[44:47].max() < reg.C[38:41].min()
     assert reg.boundaries_reference.tolist() == [0, 258, 258, 336, 408, 447]
+    # the expert at C is the reference's own frame C
+    own, _ = reg.body.part_frames(*reg.reference.frames(reg.C).forward_kinematics())
+    assert np.allclose(own, reg.reference_part_rotations, atol=1e-9)
     # in order, the clip is matched to the reference once through: further off
     plain = _register_order(ref, masks, cam, free=False)
     assert plain.order is None and np.all(np.diff(plain.C) >= 0)
@@ -652,6 +655,24 @@ def test_a_clip_in_order_is_registered_as_without_free_order(order_case):
     bad = dict(out, segments=dict(out["segments"], in_order="yes"))
     with pytest.raises(InputError, match="segments.in_order must be true or false"):
         report.check_result(bad)
-    bad = dict(out, segments=dict(out["segments"], starts=[0, -3]))
-    with pytest.raises(InputError, match="segments.starts must be a list of video frames"):
-        report.check_result(bad)
+    for key, value, message in (
+            ("starts", [0, -3, 4, 9], "segments.starts must be a list of video frames, one"),
+            ("starts", [0, 3], "segments.starts must be a list of video frames, one"),
+            ("order", [], "segments.order must name the segments performed"),
+            ("reference", [0, 258, 200, 447], r"segments.reference must be .* increasing")):
+        with pytest.raises(InputError, match=message):
+            report.check_result(dict(out, segments=dict(out["segments"], **{key: value})))
+
+
+def test_a_skip_that_leaves_the_reference_shorter_than_the_clip_is_named(order_case):
+    ref, masks, _, _, cam = order_case
+    # the reference at the clip's 15 fps (56 frames), and a clip that does its first
+    # segment at half speed (each frame twice) and then leaves the second out
+    slow = resample(ref, 15.0)
+    b = (0, 20, 40, 55)
+    played = np.r_[np.repeat(np.arange(0, 20), 2), 40:56]
+    assert len(played) == slow.n_frames
+    config = Config(preset="fast", bp=SMALL, workers=1, free_order=True, boundaries=b)
+    with pytest.raises(InputError, match=r"segments performed: 1 3 \(skipped 2\): as performed "
+                                         r"the clip has 56 frames .* a reference of 36 frames"):
+        register(slow, masks[played], camera=cam, fps=15.0, config=config)
