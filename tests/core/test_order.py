@@ -137,3 +137,31 @@ def test_the_first_start_is_the_clip_start_when_a_rushed_first_entry_is_dropped(
 def test_no_path_to_the_end_is_said():
     with pytest.raises(SportsRegError, match="no path of steps of at most w = 2 columns"):
         order.segment_order(_cost(_path((0, 99, 10))), BOUNDS, w=2, jump_cost=1.0)
+
+
+def test_an_overhang_holds_on_the_first_and_last_column_for_free():
+    # with a strong rate prior, holding still costs every frame unless the clip may
+    # overhang the reference: then C stays at the ends and the move is found in place
+    true = _path((0, 0, 20), (0, 29, 15), (30, 59, 15), (60, 99, 20), (99, 99, 20))
+    free = _order(true, overhang=True, slope_weight=2.0)
+    held = _order(true, slope_weight=2.0)
+    assert np.abs(free.path - true).mean() < 1.0
+    assert np.abs(held.path - true).mean() > 2 * np.abs(free.path - true).mean()
+
+
+def test_an_open_end_keeps_a_last_segment_the_clip_only_begins():
+    path = _path((0, 29, 15), (30, 59, 15), (60, 62, 2))
+    assert order.order_of_path(path, BOUNDS, open_end=True).segments == (0, 1, 2)
+    # with a fixed end two frames of a 40-column segment are a rush, not a performance
+    assert order.order_of_path(path, BOUNDS).segments == (0, 1)
+
+
+def test_the_rate_prior_keeps_C_moving_where_the_frames_cannot_be_told_apart():
+    true = _path((0, 29, 15), (30, 59, 15), (60, 99, 20))
+    cost = _cost(true)
+    cost[:15, :30] = 0.06                 # the first segment's frames all look alike
+    kw = dict(w=8, jump_cost=0.5)
+    with_prior = order.segment_order(cost, BOUNDS, **kw)
+    without = order.segment_order(cost, BOUNDS, slope_weight=0.0, **kw)
+    assert np.abs(with_prior.path[:15] - true[:15]).mean() < 4.0
+    assert np.abs(without.path[:15] - true[:15]).mean() > 8.0
