@@ -1123,9 +1123,11 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
                 except InputError as e:
                     raise InputError(f"{describe_order(order)}: as performed {e}; or "
                                      "register without free order", source=source) from None
+            seconds["order"] = time.perf_counter() - t0
+        t_stage2 = time.perf_counter()
         C2, inside, yaw, shift, scale, cost2, ref_t = _stage2(reference, body, masks, camera,
                                                              config, rng, progress)
-        seconds["stage2"] = time.perf_counter() - t0
+        seconds["stage2"] = time.perf_counter() - t_stage2
         t1 = time.perf_counter()
         results, cam = _stage3_passes(masks, ref_t, C2, inside, shift, scale, camera, body,
                                       config, rng, reverse, progress, pool)

@@ -617,6 +617,9 @@ def test_a_repeated_segment_is_registered_against_the_reference_played_as_perfor
     ref, _, masks, true_C, cam = order_case
     reg = _register_order(ref, masks, cam, free=True)
     assert reg.order.segments == (0, 1, 1, 2, 3) and reg.order.repeated == (1,)
+    # the search has its own time, counted in the total
+    assert 0 < reg.seconds["order"] < reg.seconds["total"]
+    assert reg.seconds["total"] >= reg.seconds["order"] + reg.seconds["stage2"]
     assert abs(reg.order.starts[2] - 42) <= 2
     assert reg.segment_boundaries.tolist() == [0, 258, 336, 408, 447]
     # C is in the reference's own frames and goes back where the segment starts again
