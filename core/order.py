@@ -154,7 +154,7 @@ def segment_order(cost, boundaries, *, w, jump_cost, slope_weight=0.2, open_begi
                 idx[starts[s]] = exit_idx[k]
         big_d = cost[t] + vals
         back[t] = idx
-    final = big_d.copy()
+    final = big_d
     if not open_end:
         final = np.full(m, np.inf)
         final[last] = big_d[last] + jump_cost

@@ -383,6 +383,13 @@ def _downsample(masks, size):
                      for m in masks])
 
 
+def _working_view(masks, camera, config):
+    """Stage 2's working size -> (factor, the camera scaled to it, (T', h, w) masks at it)."""
+    factor = min(1.0, config.work_height / camera.size[1])
+    wcam = camera.scaled(factor)
+    return factor, wcam, _downsample(masks, wcam.size)
+
+
 def _reference_masks(body, motion, camera):
     g, x = motion.forward_kinematics()
     ends, radius = sil.project_capsules(body, g, x, camera)
@@ -392,9 +399,7 @@ def _reference_masks(body, motion, camera):
 def _stage2(reference, body, masks, camera, config, rng, progress):
     """-> (C, inside (T',), yaw, shift (T', 2), scale (T',), frame costs, reference under T)."""
     n_video, n_ref = len(masks), reference.n_frames
-    factor = min(1.0, config.work_height / camera.size[1])
-    wcam = camera.scaled(factor)
-    video_small = _downsample(masks, wcam.size)
+    factor, wcam, video_small = _working_view(masks, camera, config)
     pivot = reference.root[0].copy()
     # threads, not processes: the cost's tables are large and shared, and a
     # thread is as welcome inside Blender
@@ -1217,16 +1222,15 @@ def _order_costs(reference, body, masks, camera, config, boundaries):
     """:func:`find_order`'s frame costs -> ((T', M) costs, (M,) the reference frame of
     each column, the longest step of C in columns)."""
     n_video, n_ref = len(masks), reference.n_frames
-    factor = min(1.0, config.work_height / camera.size[1])
-    wcam = camera.scaled(factor)
+    factor, wcam, video_small = _working_view(masks, camera, config)
     step = max(1, n_ref // (2 * n_video))
     grid = np.union1d(np.arange(0, n_ref, step), boundaries)
     ref_masks, anchor = _reference_masks(body, reference.frames(grid), wcam)
-    cost = FrameCost(ref_masks, anchor, _downsample(masks, wcam.size), factor=factor,
+    cost = FrameCost(ref_masks, anchor, video_small, factor=factor,
                      threads=_cores(config.workers))
+    # every pair, brought together by their centroids as in stage 2's first pass
+    # (FrameCost batches and threads them itself)
     tv = np.repeat(np.arange(n_video), len(grid))
     tc = np.tile(np.arange(len(grid)), n_video)
-    d = np.concatenate([cost(tv[a:a + 65536], tc[a:a + 65536],
-                             cost.centroid_shift(tv[a:a + 65536], tc[a:a + 65536]))
-                        for a in range(0, len(tv), 65536)]).reshape(n_video, len(grid))
+    d = cost(tv, tc, cost.centroid_shift(tv, tc)).reshape(n_video, len(grid))
     return d, grid, -(-(temporal.window_size(n_video, n_ref, k=config.k) + 1) // step)
