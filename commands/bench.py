@@ -77,6 +77,9 @@ def add_arguments(parser):
     order.add_argument("--jump-weight", type=float, default=None, metavar="F",
                        help="what a jump between segments costs (default: register's, "
                        "Config.jump_weight)")
+    order.add_argument("--max-jump", type=int, default=None, metavar="N",
+                       help="how many segments a jump may reach (default: register's, "
+                       "Config.max_jump)")
     order.add_argument("--register", action="store_true",
                        help="also register one segment's repeat and skip, with and without "
                        "--free-order, against the truth")
@@ -148,6 +151,8 @@ def _check_options(args):
     if args.jump_weight is not None and not (math.isfinite(args.jump_weight)
                                              and args.jump_weight > 0):
         raise InputError(f"--jump-weight must be a finite number > 0, got {args.jump_weight}")
+    if args.max_jump is not None and args.max_jump < 1:
+        raise InputError(f"--max-jump must be a whole number >= 1, got {args.max_jump}")
     if args.json:
         args.json = check_output_file(args.json, "--json")
 

@@ -82,14 +82,17 @@ def run_order(args):
     names = list(args.case or ORDER_CASES)
     bench.check_case_names(names)
     jump = Config.jump_weight if args.jump_weight is None else args.jump_weight
+    reach = Config.max_jump if args.max_jump is None else args.max_jump
     out = {"schema": bench.BENCH_SCHEMA, "suite": "order", "git_commit": bench._git_commit(),
-           "jump_weight": jump, "cases": {}}
-    print(f"segment order (--free-order, jump weight {jump:g}) on clips made from the bench's "
-          "renders: a segment played twice or left out; found vs the true C's order")
+           "jump_weight": jump, "max_jump": reach, "cases": {}}
+    print(f"segment order (--free-order, jump weight {jump:g}, max jump {reach}) on clips made "
+          "from the bench's renders: a segment played twice or left out; found vs the true C's "
+          "order")
     total = {"as is": [0, 0], "repeat": [0, 0], "skip": [0, 0]}
     for name in names:
         case, data = _case_data(name, args.cache)
-        config = Config(preset="fast", jump_weight=jump, free_order=True, **dict(case.config))
+        config = Config(preset="fast", jump_weight=jump, max_jump=reach, free_order=True,
+                        **dict(case.config))
         reference = data["reference"]
         body = Body.from_skeleton(reference.skeleton)
         rb = reference_boundaries(reference, params=config.refine.boundary_params())
@@ -111,7 +114,7 @@ def run_order(args):
                   f"{_seq(got.segments):<22} {'ok' if ok else 'MISSED'}  ({seconds:.1f} s)")
         out["cases"][name] = {"boundaries": rb.tolist(), "clips": rows}
         if args.register:
-            out["cases"][name]["registration"] = _register_pair(case, data, rb, args, jump)
+            out["cases"][name]["registration"] = _register_pair(case, data, rb, args, jump, reach)
     print("correct: " + ", ".join(f"{k} {v[0]} of {v[1]}" for k, v in total.items()))
     out["correct"] = {k: {"correct": v[0], "clips": v[1]} for k, v in total.items()}
     if args.json:
@@ -123,7 +126,7 @@ def _seq(segments):
     return " ".join(str(s + 1) for s in segments)
 
 
-def _register_pair(case, data, rb, args, jump):
+def _register_pair(case, data, rb, args, jump, reach):
     """Register one segment's repeat and skip with and without --free-order -> figures."""
     from ..core import metrics as mt
     from ..core.pipeline import Config, register
@@ -140,7 +143,7 @@ def _register_pair(case, data, rb, args, jump):
         perf = clip["performer"]
         for free in (False, True):
             config = Config(preset="fast", free_order=free, jump_weight=jump,
-                            **dict(case.config))
+                            max_jump=reach, **dict(case.config))
             reg = register(clip["reference"], clip["masks"], camera=clip["camera"],
                            fps=clip["fps"], config=config, rng=args.seed)
             true_rot = bench.true_part_rotations(perf, reg.body)

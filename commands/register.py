@@ -102,6 +102,10 @@ def add_arguments(p):
     st.add_argument("--jump-weight", type=float, default=None,
                     metavar="F", help="with --free-order, what a skip or a repeat costs, in "
                                       f"typical frame costs ({pipeline.Config.jump_weight:g})")
+    st.add_argument("--max-jump", type=int, default=None, metavar="N",
+                    help="with --free-order, how many segments a skip may leave out or a repeat "
+                         f"go back ({pipeline.Config.max_jump}; the reference's segment count: "
+                         "any)")
     st.add_argument("--no-outside-chain", dest="chain_outside", action="store_false",
                     help="start the frames flagged outside from the reference's first / last "
                          "posture only, not also from their neighbour nearer the move")
@@ -245,6 +249,8 @@ def _config(args):
                            retrieve_lost=args.retrieve_lost, free_order=args.free_order,
                            jump_weight=(pipeline.Config.jump_weight if args.jump_weight is None
                                         else args.jump_weight),
+                           max_jump=(pipeline.Config.max_jump if args.max_jump is None
+                                     else args.max_jump),
                            workers=args.workers, boundaries=boundaries, refine=refine)
 
 
@@ -290,6 +296,12 @@ def _check_options(args):
     if args.jump_weight is not None and not args.free_order:
         raise InputError("--jump-weight is what a skip or a repeat costs with --free-order; "
                          "add --free-order, or leave it out")
+    if args.max_jump is not None:
+        if args.max_jump < 1:
+            raise InputError(f"--max-jump must be a whole number >= 1, got {args.max_jump}")
+        if not args.free_order:
+            raise InputError("--max-jump is how far a skip or a repeat may reach with "
+                             "--free-order; add --free-order, or leave it out")
     if args.work_size != 0 and args.work_size < MIN_SIDE:
         raise InputError(f"--work-size must be 0 (the video's own size) or at least "
                          f"{MIN_SIDE} pixels, got {args.work_size}")

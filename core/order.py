@@ -5,11 +5,11 @@ repeat some motion segments". Stage 2's C passes through the reference's segment
 once, in order, inside a band about the diagonal, so a repeated segment is matched
 to whatever comes next, and a skipped one is rushed through or pushes C off its
 band. Here a dynamic programme over (video frame, reference column) pairs (the
-pipeline's columns are a grid of reference frames) lets
-C step forward as stage 2's does and, at the end of a segment, jump to the start of
-any segment but the next one, at a cost; the segments its path visits are the
-order. :func:`virtual_frames` then lays the reference's frames out in that order,
-so stages 2-4 run unchanged on a reference the performer did follow.
+pipeline's columns are a grid of reference frames) lets C step forward as stage
+2's does and, at the end of a segment, jump back to repeat the segments just
+done or ahead over the next ones, at a cost; the segments its path visits are
+the order. :func:`virtual_frames` then lays the reference's frames out in that
+order, so stages 2-4 run unchanged on a reference the performer did follow.
 """
 
 from dataclasses import dataclass
@@ -72,7 +72,7 @@ def _columns(name, boundaries, n_columns):
 
 
 def segment_order(cost, boundaries, *, w, jump_cost, slope_weight=0.2, open_begin=False,
-                  open_end=False, overhang=False, min_share=0.4):
+                  open_end=False, overhang=False, min_share=0.4, max_jump=1):
     """The segment order that matches the clip best -> SegmentOrder.
 
     cost : (T', M) frame costs of every video frame against M reference
@@ -82,9 +82,9 @@ def segment_order(cost, boundaries, *, w, jump_cost, slope_weight=0.2, open_begi
         boundaries[s + 1] - 1 (the last one also holds M - 1).
     w : C steps forward by 0 .. w columns a video frame, as in stage 2.
     jump_cost : what a jump costs (in the units of `cost`): from the end of a
-        segment to the start of any segment but the next, and, with a fixed
-        begin / end, a clip that starts after the first segment or ends
-        before the last.
+        segment to the start of a segment other than the next (within
+        `max_jump`), and, with a fixed begin / end, a clip that starts after
+        the first segment or ends before the last.
     slope_weight : stage 2's prior on the rate of C (temporal.step_costs)
         at the clip's mean rate, relative to the typical least cost of a
         frame: without it the path rushes through a segment as readily as
@@ -102,6 +102,13 @@ def segment_order(cost, boundaries, *, w, jump_cost, slope_weight=0.2, open_begi
         from the end of segment s straight to the start of s + 2 is matched
         by a rush through s + 1 as well as by a jump. (Not for a first / last
         segment cut by an open begin / end.)
+    max_jump : a jump repeats at most this many of the segments just done, or
+        skips at most this many (so does a fixed begin / end): a performer
+        forgets or repeats a move, not a third of the form, and a reference
+        whose moves recur (five swings, a Taichi form) otherwise has the path
+        jump between its alike segments wherever another fits a little
+        better. A whole number >= 1; the reference's segment count or more
+        lifts the limit.
 
     A segment is exited from its last columns only (as many as C covers in
     two video frames at the clip's mean rate), so a jump back does not cut a
@@ -119,6 +126,9 @@ def segment_order(cost, boundaries, *, w, jump_cost, slope_weight=0.2, open_begi
         raise InputError(f"w must be a whole number >= 1, got {w!r}")
     if not (np.isfinite(jump_cost) and jump_cost >= 0):
         raise InputError(f"jump_cost must be a finite number >= 0, got {jump_cost!r}")
+    if not (isinstance(max_jump, (int, np.integer)) and not isinstance(max_jump, bool)
+            and max_jump >= 1):
+        raise InputError(f"max_jump must be a whole number >= 1, got {max_jump!r}")
     starts, ends = b[:-1], b[1:]
     n_seg = len(starts)
     # the last column of each segment (the last segment also holds column M - 1)
@@ -131,11 +141,15 @@ def segment_order(cost, boundaries, *, w, jump_cost, slope_weight=0.2, open_begi
     if open_begin:
         first[:] = 0.0
     else:
-        first[starts] = jump_cost
+        first[starts[:max_jump + 1]] = jump_cost
         first[0] = 0.0
     big_d = cost[0] + first
     back = np.zeros((n_video, m), dtype=np.intp)
     back[0] = -1
+    # into segment s from the end of segment k: k + 1 is a step, not a jump; the rest
+    # within max_jump of it
+    gap = np.arange(n_seg)[:, None] - (np.arange(n_seg)[None, :] + 1)     # [s, k]
+    may_jump = (gap != 0) & (np.abs(gap) <= max_jump)
     for t in range(1, n_video):
         vals, idx = _window_min_with_steps(big_d, step_cost, 1)   # from m - w .. m: a step
         if overhang:
@@ -146,10 +160,8 @@ def segment_order(cost, boundaries, *, w, jump_cost, slope_weight=0.2, open_begi
         near, near_idx = _sliding_min(big_d, exit_width)
         exit_val, exit_idx = near[last], near_idx[last]
         for s in range(n_seg):
-            # into segment s from the end of any segment but s - 1 (that is a step)
-            others = np.arange(n_seg) != s - 1
-            k = int(np.argmin(np.where(others, exit_val, np.inf)))
-            if others[k] and exit_val[k] + jump_cost < vals[starts[s]]:
+            k = int(np.argmin(np.where(may_jump[s], exit_val, np.inf)))
+            if may_jump[s, k] and exit_val[k] + jump_cost < vals[starts[s]]:
                 vals[starts[s]] = exit_val[k] + jump_cost
                 idx[starts[s]] = exit_idx[k]
         big_d = cost[t] + vals
@@ -157,7 +169,8 @@ def segment_order(cost, boundaries, *, w, jump_cost, slope_weight=0.2, open_begi
     final = big_d
     if not open_end:
         final = np.full(m, np.inf)
-        final[last] = big_d[last] + jump_cost
+        ends_near = last[max(0, n_seg - 1 - max_jump):]     # at most max_jump skipped
+        final[ends_near] = big_d[ends_near] + jump_cost
         final[m - 1] = big_d[m - 1]
     if not np.isfinite(final).any():
         raise SportsRegError(f"no path of steps of at most w = {w} columns reaches the "

@@ -112,6 +112,11 @@ class Config:
         in typical matched frame costs (the median over video frames of a
         frame's least cost): how many frames' worth a skip or a repeat must
         explain better to be believed.
+    max_jump : how many segments a jump in :func:`find_order` may go back
+        (a repeat of the segments just done) or ahead (a skip), and so may
+        a fixed begin / end skip; the reference's segment count or more:
+        any. 1 keeps a reference whose moves recur (five swings, a Taichi
+        form) from having its alike segments swapped.
     retrieve_lost : a frame whose result fits its silhouette worse than
         ``_LOST_FIT`` times the median of the frames inside has lost the
         performer (a golfer lowering the club while the expert at C still
@@ -140,6 +145,7 @@ class Config:
     retrieve_lost: bool = True
     free_order: bool = False
     jump_weight: float = 2.0
+    max_jump: int = 1
 
     def __post_init__(self):
         if self.preset not in PRESETS:
@@ -172,9 +178,9 @@ class Config:
         if not (isinstance(v, (int, float, np.number)) and 0 < v <= 1):
             raise InputError(f"parameter open_fraction must be a number in (0, 1] (the part of "
                              f"the reference an open begin or end may fall in), got {v!r}")
-        for name in ("work_height", "chunk"):
+        for name in ("work_height", "chunk", "max_jump"):
             v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or v < 1:
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
                 raise InputError(f"parameter {name} must be a whole number >= 1, got {v!r}")
         for name in ("chain_outside", "retrieve_lost", "free_order"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
@@ -1206,7 +1212,7 @@ def find_order(reference, body, masks, camera, config, boundaries):
     their centroids), and :func:`.order.segment_order` finds the path; the
     order's path is in reference frames. boundaries : (S + 1,) the
     reference's segment boundaries; config : Config (k, slope_weight, the
-    open ends, overhang, jump_weight, work_height, workers).
+    open ends, overhang, jump_weight, max_jump, work_height, workers).
     """
     d, grid, w = _order_costs(reference, body, masks, camera, config, boundaries)
     jump = config.jump_weight * float(np.median(d.min(1)))
@@ -1214,7 +1220,8 @@ def find_order(reference, body, masks, camera, config, boundaries):
                                         jump_cost=jump, slope_weight=config.slope_weight,
                                         open_begin=config.open_begin,
                                         overhang=config.overhang > 0,
-                                        open_end=config.open_end)
+                                        open_end=config.open_end,
+                                        max_jump=int(config.max_jump))
     return dataclasses.replace(found, path=grid[found.path])
 
 

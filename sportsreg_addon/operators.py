@@ -338,6 +338,7 @@ def pipeline_config(config):
         workers=config["workers"],
         free_order=bool(config.get("free_order", False)),
         jump_weight=float(config.get("jump_weight", pipeline.Config.jump_weight)),
+        max_jump=int(config.get("max_jump", pipeline.Config.max_jump)),
         boundaries=None if boundaries is None else tuple(boundaries)), config["seed"]
 
 

@@ -74,7 +74,7 @@ class SPORTSREG_PT_advanced(_Panel, bpy.types.Panel):
             bp.prop(s, name)
         col = layout.column()
         for name in ("k", "beta", "slope_weight", "open_ends", "open_fraction", "overhang",
-                     "jump_weight", "alpha_deg", "boundary_joint", "smoothness",
+                     "jump_weight", "max_jump", "alpha_deg", "boundary_joint", "smoothness",
                      "deviation_smooth", "seed", "workers"):
             col.prop(s, name)
 

@@ -136,6 +136,10 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
         name="Jump Weight", default=2.0, min=0.01, soft_max=10.0,  # core.pipeline.Config's
         description="With Free Order: what a skip or a repeat costs, in typical frame costs "
                     "(how many frames' worth it must explain better to be believed)")
+    max_jump: IntProperty(
+        name="Max Jump", default=1, min=1, soft_max=5,  # core.pipeline.Config's
+        description="With Free Order: how many segments a skip may leave out, or a repeat "
+                    "go back (1 keeps a reference whose moves recur from swapping them)")
 
     # parameters
     preset: EnumProperty(
@@ -222,6 +226,7 @@ def settings_config(settings):
             "open_ends": settings.open_ends, "open_fraction": settings.open_fraction,
             "overhang": settings.overhang, "workers": settings.workers,
             "free_order": settings.free_order, "jump_weight": settings.jump_weight,
+            "max_jump": settings.max_jump,
             "smoothness": settings.smoothness, "deviation_smooth": settings.deviation_smooth}
 
 

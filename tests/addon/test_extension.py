@@ -133,9 +133,11 @@ def test_free_order_reaches_the_pipelines_config(addon):
     assert s.free_order is False and s.jump_weight == pytest.approx(Config.jump_weight)
     config, _ = pipeline_config(settings_config(s))
     assert config.free_order is False   # the paper's single pass through the reference
-    s.free_order, s.jump_weight = True, 3.5
+    assert s.max_jump == Config.max_jump
+    s.free_order, s.jump_weight, s.max_jump = True, 3.5, 3
     config, _ = pipeline_config(settings_config(s))
     assert config.free_order is True and config.jump_weight == pytest.approx(3.5)
+    assert config.max_jump == 3
 
 
 def test_path_settings_take_blend_relative_paths(addon):
@@ -892,6 +894,7 @@ def test_segment_order_is_drawn_beside_registration_and_only_when_found(golf):
 
     assert ("prop", (s, "free_order"), {}) in drawn(panels.SPORTSREG_PT_register)
     assert ("prop", (s, "jump_weight"), {}) in drawn(panels.SPORTSREG_PT_advanced)
+    assert ("prop", (s, "max_jump"), {}) in drawn(panels.SPORTSREG_PT_advanced)
     s.results.add().name = "torso"
     labels = [k.get("text") for n, a, k in drawn(panels.SPORTSREG_PT_results) if n == "label"]
     assert labels and not any("segments" in t for t in labels)

@@ -43,3 +43,5 @@ def test_a_bad_jump_weight_is_named_before_any_measuring(capsys, monkeypatch):
         assert cli.main(["bench", "order", "--jump-weight", bad]) == 1
         assert f"--jump-weight must be a finite number > 0, got {float(bad)}" in \
             capsys.readouterr().err
+    assert cli.main(["bench", "order", "--max-jump", "0"]) == 1
+    assert "--max-jump must be a whole number >= 1, got 0" in capsys.readouterr().err

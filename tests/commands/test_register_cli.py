@@ -81,6 +81,14 @@ def test_free_order_says_which_segments_were_performed(clip, tmp_path, capsys):
     assert _run(_common(folder, ref) + ["--out", tmp_path / "jw", "--jump-weight", "3"]) == 1
     assert "--jump-weight is what a skip or a repeat costs with --free-order" in \
         capsys.readouterr().err
+    # and so does a reach
+    assert _run(_common(folder, ref) + ["--out", tmp_path / "mj", "--max-jump", "2"]) == 1
+    assert "--max-jump is how far a skip or a repeat may reach with --free-order" in \
+        capsys.readouterr().err
+    assert _run(_common(folder, ref) + ["--out", tmp_path / "mj", "--free-order",
+                                        "--max-jump", "0"]) == 1
+    assert "--max-jump must be a whole number >= 1, got 0" in capsys.readouterr().err
+    assert not (tmp_path / "mj").exists()
 
 
 @pytest.mark.parametrize("option, value, name", [("--beta", "nan", "beta"),

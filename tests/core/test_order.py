@@ -165,3 +165,55 @@ def test_the_rate_prior_keeps_C_moving_where_the_frames_cannot_be_told_apart():
     without = order.segment_order(cost, BOUNDS, slope_weight=0.0, **kw)
     assert np.abs(with_prior.path[:15] - true[:15]).mean() < 4.0
     assert np.abs(without.path[:15] - true[:15]).mean() > 8.0
+
+
+FIVE = np.array([0, 20, 40, 60, 80, 99])    # five segments over 100 columns
+
+
+def _five(path, cost=None, **kw):
+    kw.setdefault("jump_cost", 0.5)
+    return order.segment_order(_cost(path) if cost is None else cost, FIVE, w=8, **kw)
+
+
+def test_a_jump_goes_back_or_ahead_by_at_most_max_jump_segments():
+    # segments 1 and 2 done twice: the jump back from 2's end to 1's start is two back
+    true = _path((0, 19, 10), (20, 39, 10), (40, 59, 10), (20, 39, 10), (40, 59, 10),
+                 (60, 79, 10), (80, 99, 10))
+    assert _five(true, max_jump=2).segments == (0, 1, 2, 1, 2, 3, 4)
+    assert _five(true).segments != (0, 1, 2, 1, 2, 3, 4)
+    # segments 1 and 2 left out: two ahead, or, within one, a rush through segment 1
+    # and a jump over 2, which the rush rule still reads as both skipped
+    skip = _path((0, 19, 10), (60, 79, 10), (80, 99, 10))
+    two, one = _five(skip, max_jump=2), _five(skip)
+    assert two.segments == (0, 3, 4) and one.segments == (0, 3, 4)
+    in_1 = (FIVE[1] <= one.path) & (one.path < FIVE[2])
+    assert in_1.any() and not ((FIVE[1] <= two.path) & (two.path < FIVE[3])).any()
+
+
+def test_a_recurring_move_does_not_pull_the_path_to_its_other_performance():
+    # the reference's segment 3 looks like its segment 1, and fits the performer's
+    # segment 1 a little better: with jumps anywhere the path goes 0 -> 3 -> back to 2
+    true = _path((0, 19, 10), (20, 39, 10), (40, 59, 10), (60, 79, 10), (80, 99, 10))
+    cost = _cost(true)
+    cost[10:20, 60:80] = cost[10:20, 20:40] - 0.1
+    assert _five(true, cost, max_jump=4).segments == (0, 3, 2, 3, 4)
+    limited = _five(true, cost)
+    assert limited.segments == (0, 1, 2, 3, 4) and limited.in_order
+
+
+def test_a_fixed_begin_and_end_skip_at_most_max_jump_segments():
+    # a clip that starts at segment 2 starts, within one, at segment 1's start
+    late = _path((40, 59, 10), (60, 79, 10), (80, 99, 10))
+    assert _five(late, max_jump=2).path[0] == FIVE[2]
+    assert _five(late).path[0] == FIVE[1]
+    # one that ends with segment 2 ends, within one, in segment 3
+    early = _path((0, 19, 10), (20, 39, 10), (40, 59, 10))
+    assert _five(early, max_jump=2).path[-1] == FIVE[3] - 1
+    assert FIVE[3] <= _five(early).path[-1] < FIVE[4]
+
+
+def test_a_bad_max_jump_is_named():
+    cost = _cost(_path((0, 99, 30)))
+    for bad in (0, -1, 1.5, True, None):
+        with pytest.raises(InputError, match="max_jump must be a whole number >= 1"):
+            order.segment_order(cost, FIVE, w=8, jump_cost=0.5, max_jump=bad)

@@ -15,8 +15,8 @@ from sportsreg.core.candidates import BPParams
 from sportsreg.core.errors import InputError
 from sportsreg.core.motion import resample
 from sportsreg.core.pipeline import (Config, Registration, _run_stage3, check_masks,
-                                     check_upright, fit_camera, register, sideways_frames,
-                                     transform_reference)
+                                     check_upright, find_order, fit_camera, register,
+                                     sideways_frames, transform_reference)
 from sportsreg.core.refine import RefineParams
 
 from mocap import sample_clip  # tests/core/mocap.py
@@ -259,6 +259,9 @@ def test_register_bad_input(case):
     for v in (0.0, 1.5, float("nan")):
         with pytest.raises(InputError, match="open_fraction"):
             Config(open_fraction=v)
+    for v in (0, 1.5, True):
+        with pytest.raises(InputError, match="parameter max_jump must be a whole number >= 1"):
+            Config(max_jump=v)
 
 
 def test_workers_beyond_the_machine_are_refused(monkeypatch):
@@ -665,6 +668,22 @@ def test_a_clip_in_order_is_registered_as_without_free_order(order_case):
             ("reference", [0, 258, 200, 447], r"segments.reference must be .* increasing")):
         with pytest.raises(InputError, match=message):
             report.check_result(dict(out, segments=dict(out["segments"], **{key: value})))
+
+
+def test_the_search_reaches_as_many_segments_back_as_max_jump(order_case):
+    ref, masks, _, _, cam = order_case
+    # the downswing and the follow-through (video frames 32-50) done twice: the jump
+    # from the follow-through's end to the downswing's start goes two segments back
+    played = np.r_[0:51, 32:56]
+    body, b = Body.from_skeleton(ref.skeleton), np.array([0, 258, 336, 408, 447])
+
+    def found(max_jump):
+        config = Config(preset="fast", workers=1, free_order=True, max_jump=max_jump)
+        return find_order(ref, body, masks[played], cam, config, b)
+
+    two = found(2)
+    assert two.segments == (0, 1, 2, 1, 2, 3) and abs(two.starts[3] - 51) <= 2
+    assert found(Config.max_jump).segments != two.segments
 
 
 def test_a_skip_that_leaves_the_reference_shorter_than_the_clip_is_named(order_case):
