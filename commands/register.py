@@ -103,9 +103,9 @@ def add_arguments(p):
                     metavar="F", help="with --free-order, what a skip or a repeat costs, in "
                                       f"typical frame costs ({pipeline.Config.jump_weight:g})")
     st.add_argument("--max-jump", type=int, default=None, metavar="N",
-                    help="with --free-order, how many segments a skip may leave out or a repeat "
-                         f"go back ({pipeline.Config.max_jump}; the reference's segment count: "
-                         "any)")
+                    help="with --free-order, how many segments a skip may leave out (at the "
+                         "clip's start and end too) or a repeat go back "
+                         f"({pipeline.Config.max_jump}; the reference's segment count: any)")
     st.add_argument("--no-outside-chain", dest="chain_outside", action="store_false",
                     help="start the frames flagged outside from the reference's first / last "
                          "posture only, not also from their neighbour nearer the move")

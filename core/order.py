@@ -134,6 +134,9 @@ def segment_order(cost, boundaries, *, w, jump_cost, slope_weight=0.2, open_begi
     # the last column of each segment (the last segment also holds column M - 1)
     last = np.append(ends[:-1] - 1, m - 1)
     exit_width = min(w + 1, max(1, int(np.ceil(2.0 * (m - 1) / max(n_video - 1, 1)))))
+    # segments shorter than that window: their exit is searched in their own columns,
+    # or a jump "from" one would leave from the segment before it
+    short = np.flatnonzero(last - starts + 1 < exit_width)
     step_cost = relative_step_costs(w - 1, (m - 1) / max(n_video - 1, 1), slope_weight,
                                     cost.min(1))        # steps 0 .. w
 
@@ -159,6 +162,9 @@ def segment_order(cost, boundaries, *, w, jump_cost, slope_weight=0.2, open_begi
         # a segment's exit: the best of its last columns
         near, near_idx = _sliding_min(big_d, exit_width)
         exit_val, exit_idx = near[last], near_idx[last]
+        for k in short:
+            j = starts[k] + int(np.argmin(big_d[starts[k]:last[k] + 1]))
+            exit_val[k], exit_idx[k] = big_d[j], j
         for s in range(n_seg):
             k = int(np.argmin(np.where(may_jump[s], exit_val, np.inf)))
             if may_jump[s, k] and exit_val[k] + jump_cost < vals[starts[s]]:

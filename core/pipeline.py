@@ -161,7 +161,7 @@ class Config:
                              f"step), got {self.k!r}")
         if self.jump_weight <= 0:
             raise InputError(f"parameter jump_weight must be > 0 (what a skip or a repeat "
-                             f"costs; at 0 a clip could start at any segment for free), got "
+                             f"costs; at 0 a clip could skip segments for free), got "
                              f"{self.jump_weight!r}")
         if self.beta <= 0:
             raise InputError(f"parameter beta must be > 0 (the band's half-width, a fraction "

@@ -138,8 +138,9 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
                     "(how many frames' worth it must explain better to be believed)")
     max_jump: IntProperty(
         name="Max Jump", default=1, min=1, soft_max=5,  # core.pipeline.Config's
-        description="With Free Order: how many segments a skip may leave out, or a repeat "
-                    "go back (1 keeps a reference whose moves recur from swapping them)")
+        description="With Free Order: how many segments a skip may leave out (at the clip's "
+                    "start and end too), or a repeat go back; the reference's segment count: "
+                    "any (1 keeps a reference whose moves recur from swapping them)")
 
     # parameters
     preset: EnumProperty(

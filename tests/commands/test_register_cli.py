@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from sportsreg import cli
-from sportsreg.core import bvh, silhouette as sil
+from sportsreg.core import bvh, pipeline, silhouette as sil
 from sportsreg.core.body import Body
 from sportsreg.core.camera import Camera
 from sportsreg.core.errors import SportsRegWarning
@@ -188,14 +188,18 @@ def test_stage3_and_stage4_options_reach_the_config():
     args = cli._parser(["register"]).parse_args(
         ["register", "--reference", "r.bvh", "--masks", "m", "--out", "o",
          "--smoothness", "0.3", "--deviation-smooth", "0", "--no-outside-chain",
-         "--no-retrieve-lost", "--open-begin", "--open-fraction", "0.4"])
+         "--no-retrieve-lost", "--open-begin", "--open-fraction", "0.4", "--free-order",
+         "--jump-weight", "3.5", "--max-jump", "3"])
     config = _config(args)
     assert config.open_begin is True and config.open_fraction == pytest.approx(0.4)
+    assert config.free_order is True and config.jump_weight == pytest.approx(3.5)
+    assert config.max_jump == 3
     assert config.refine.lam == pytest.approx(0.3) and config.refine.deviation_smooth == 0.0
     assert config.chain_outside is False and config.retrieve_lost is False
     default = _config(cli._parser(["register"]).parse_args(
         ["register", "--reference", "r.bvh", "--masks", "m", "--out", "o"]))
     assert default.chain_outside is True and default.retrieve_lost is True
+    assert default.free_order is False and default.max_jump == pipeline.Config.max_jump
 
 
 def test_missing_reference_names_the_file(clip, tmp_path, capsys):

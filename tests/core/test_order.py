@@ -210,6 +210,24 @@ def test_a_fixed_begin_and_end_skip_at_most_max_jump_segments():
     early = _path((0, 19, 10), (20, 39, 10), (40, 59, 10))
     assert _five(early, max_jump=2).path[-1] == FIVE[3] - 1
     assert FIVE[3] <= _five(early).path[-1] < FIVE[4]
+    # the reference's segment count or more: any
+    assert _five(early, max_jump=5).path[-1] == FIVE[3] - 1
+    # an open begin / end may start / stop anywhere, whatever the limit
+    assert _five(late, open_begin=True).path[0] == FIVE[2]
+    assert _five(early, open_end=True).path[-1] == FIVE[3] - 1
+
+
+def test_a_jump_leaves_a_short_segment_from_its_own_columns():
+    # segment 3 has 4 columns, fewer than the exit window (w + 1 = 5): a jump labelled
+    # from segment 3 must not leave from segment 2 and so skip two segments in one
+    b = np.array([0, 8, 39, 42, 46, 61, 62])
+    path = _path((0, 7, 2), (8, 41, 2), (61, 62, 3))
+    cost = _cost(path, m=63)
+    found = order.segment_order(cost, b, w=4, jump_cost=0.5)
+    seg = np.searchsorted(b[1:-1], found.path, side="right")
+    back = np.diff(found.path) < 0
+    forward = np.diff(seg)
+    assert not back.any() and forward.max() <= 2        # at most one segment skipped
 
 
 def test_a_bad_max_jump_is_named():
