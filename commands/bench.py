@@ -78,11 +78,12 @@ def add_arguments(parser):
                        help="what a jump between segments costs (default: register's, "
                        "Config.jump_weight)")
     order.add_argument("--max-jump", type=int, default=None, metavar="N",
-                       help="how many segments a jump may reach (default: register's, "
-                       "Config.max_jump)")
+                       help="how many segments a skip may leave out or a repeat go back "
+                       "(default: register's, Config.max_jump)")
     order.add_argument("--register", action="store_true",
                        help="also register one segment's repeat and skip, with and without "
-                       "--free-order, against the truth")
+                       "--free-order, against the truth (with --estimate-camera, under stage "
+                       "1's camera)")
     parser.add_argument("--workers", type=int, default=2,
                         help="silhouette: processes scoring at once (the machine's cores)")
 

@@ -127,9 +127,10 @@ def _seq(segments):
 
 
 def _register_pair(case, data, rb, args, jump, reach):
-    """Register one segment's repeat and skip with and without --free-order -> figures."""
+    """Register one segment's repeat and skip with and without --free-order, under the
+    true camera or (--estimate-camera) stage 1's -> figures."""
     from ..core import metrics as mt
-    from ..core.pipeline import Config, register
+    from ..core.pipeline import Config, fit_camera, register
     from . import bench
     clips = edits(data["C_true"], rb)
     # the second segment (the first one holds the address a golfer may hold at will)
@@ -141,10 +142,20 @@ def _register_pair(case, data, rb, args, jump, reach):
         keep, moved, _ = clips[label]
         clip = _clip(data, keep)
         perf = clip["performer"]
+        camera, fit = clip["camera"], {}
+        if args.estimate_camera:
+            # stage 1 as `sportsreg register` runs it (in the reference's order either way)
+            camera = fit_camera(clip["reference"], clip["masks"], fps=clip["fps"],
+                                config=Config(preset="fast", **dict(case.config)),
+                                rng=args.seed).camera
+            fit = {"camera": bench.camera_error(camera, clip["camera"])}
+            print(f"    {label:<9} camera estimated: azimuth "
+                  f"{fit['camera']['azimuth_error_deg']:+.1f} deg, scale "
+                  f"{fit['camera']['scale_error_pct']:+.1f} %")
         for free in (False, True):
             config = Config(preset="fast", free_order=free, jump_weight=jump,
                             max_jump=reach, **dict(case.config))
-            reg = register(clip["reference"], clip["masks"], camera=clip["camera"],
+            reg = register(clip["reference"], clip["masks"], camera=camera,
                            fps=clip["fps"], config=config, rng=args.seed)
             true_rot = bench.true_part_rotations(perf, reg.body)
             selected = mt.mean_part_error(reg.body.posture_error(reg.part_rotations, true_rot))
@@ -161,7 +172,7 @@ def _register_pair(case, data, rb, args, jump, reach):
                              "C_error_frames": float(np.mean(c_err[moved])),
                              "computed_deg": float(np.mean(reg.error_deg[moved])),
                              "true_deg": float(np.mean(true_eps[moved]))},
-                   "order": None if reg.order is None else list(reg.order.segments)}
+                   "order": None if reg.order is None else list(reg.order.segments), **fit}
             found[f"{label}, {'free' if free else 'in order'}"] = fig
             m = fig["moved"]
             print(f"    {label:<9} {'--free-order' if free else 'in order':<12} selected "
