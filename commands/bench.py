@@ -154,6 +154,9 @@ def _check_options(args):
         raise InputError(f"--jump-weight must be a finite number > 0, got {args.jump_weight}")
     if args.max_jump is not None and args.max_jump < 1:
         raise InputError(f"--max-jump must be a whole number >= 1, got {args.max_jump}")
+    if args.suite == "order" and args.estimate_camera and not args.register:
+        raise InputError("bench order --estimate-camera fits the camera for the registrations "
+                         "of --register; add --register, or leave it out")
     if args.json:
         args.json = check_output_file(args.json, "--json")
 

@@ -45,3 +45,7 @@ def test_a_bad_jump_weight_is_named_before_any_measuring(capsys, monkeypatch):
             capsys.readouterr().err
     assert cli.main(["bench", "order", "--max-jump", "0"]) == 1
     assert "--max-jump must be a whole number >= 1, got 0" in capsys.readouterr().err
+    # the camera is estimated for the registrations only
+    assert cli.main(["bench", "order", "--estimate-camera"]) == 1
+    assert "bench order --estimate-camera fits the camera for the registrations of --register" \
+        in capsys.readouterr().err
