@@ -235,3 +235,25 @@ def test_a_bad_max_jump_is_named():
     for bad in (0, -1, 1.5, True, None):
         with pytest.raises(InputError, match="max_jump must be a whole number >= 1"):
             order.segment_order(cost, FIVE, w=8, jump_cost=0.5, max_jump=bad)
+
+
+def test_the_next_segment_is_entered_by_a_step_not_a_jump():
+    # C may step w columns a frame; a "jump" into the next segment would let it go
+    # further at a segment's end (from its exit window to the next start) for the jump's
+    # cost alone. Two segments, so no skip can stand in for it; the clip outruns C.
+    b = np.array([0, 50, 99])
+    true = _path((0, 40, 30), (43, 60, 6), (61, 99, 30))   # 3.4 columns a frame at 50
+    found = order.segment_order(_cost(true), b, w=2, jump_cost=0.01)
+    assert found.segments == (0, 1) and np.diff(found.path).max() <= 2
+
+
+def test_a_jump_back_leaves_from_the_segments_last_columns():
+    # the first play of segment 1 stops 10 columns short of its end: C runs on to the
+    # segment's last columns (as many as it covers in two frames at the clip's rate)
+    # before it goes back, so a jump back never cuts a segment short
+    true = _path((0, 29, 15), (30, 49, 10), (30, 59, 15), (60, 99, 20))
+    found = _order(true)
+    assert found.segments == (0, 1, 1, 2)
+    back = int(np.flatnonzero(np.diff(found.path) < 0)[0])
+    rate = 99 / (len(true) - 1)
+    assert found.path[back] >= BOUNDS[2] - np.ceil(2 * rate)
