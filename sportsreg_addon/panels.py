@@ -73,9 +73,15 @@ class SPORTSREG_PT_advanced(_Panel, bpy.types.Panel):
         for name in ("samples", "iterations", "lam", "candidates"):
             bp.prop(s, name)
         col = layout.column()
-        for name in ("k", "beta", "slope_weight", "open_ends", "open_fraction", "overhang",
-                     "jump_weight", "max_jump", "alpha_deg", "boundary_joint", "smoothness",
-                     "deviation_smooth", "seed", "workers"):
+        for name in ("k", "beta", "slope_weight", "open_ends", "open_fraction", "overhang"):
+            col.prop(s, name)
+        order = layout.column()
+        order.active = s.free_order  # they weigh Free Order's search only
+        for name in ("jump_weight", "max_jump"):
+            order.prop(s, name)
+        col = layout.column()
+        for name in ("alpha_deg", "boundary_joint", "smoothness", "deviation_smooth", "seed",
+                     "workers"):
             col.prop(s, name)
 
 

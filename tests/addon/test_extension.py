@@ -839,6 +839,8 @@ class _Layout:
         return self._record(name)
 
     def __setattr__(self, name, value):
+        if name != "calls":           # a layout's enabled / active, recorded as set
+            self.calls.append(("set", (name, value), {}))
         object.__setattr__(self, name, value)
 
     def _record(self, name):
@@ -895,6 +897,14 @@ def test_segment_order_is_drawn_beside_registration_and_only_when_found(golf):
     assert ("prop", (s, "free_order"), {}) in drawn(panels.SPORTSREG_PT_register)
     assert ("prop", (s, "jump_weight"), {}) in drawn(panels.SPORTSREG_PT_advanced)
     assert ("prop", (s, "max_jump"), {}) in drawn(panels.SPORTSREG_PT_advanced)
+    # the free-order weights are greyed while Free Order is off
+    for free in (False, True):
+        s.free_order = free
+        calls = drawn(panels.SPORTSREG_PT_advanced)
+        at = calls.index(("prop", (s, "jump_weight"), {}))
+        active = [a[1] for n, a, _ in calls[:at] if n == "set" and a[0] == "active"]
+        assert active and active[-1] is free
+    s.free_order = False
     s.results.add().name = "torso"
     labels = [k.get("text") for n, a, k in drawn(panels.SPORTSREG_PT_results) if n == "label"]
     assert labels and not any("segments" in t for t in labels)
