@@ -165,11 +165,13 @@ def segment_order(cost, boundaries, *, w, jump_cost, slope_weight=0.2, open_begi
         for k in short:
             j = starts[k] + int(np.argmin(big_d[starts[k]:last[k] + 1]))
             exit_val[k], exit_idx[k] = big_d[j], j
-        for s in range(n_seg):
-            k = int(np.argmin(np.where(may_jump[s], exit_val, np.inf)))
-            if may_jump[s, k] and exit_val[k] + jump_cost < vals[starts[s]]:
-                vals[starts[s]] = exit_val[k] + jump_cost
-                idx[starts[s]] = exit_idx[k]
+        # into each segment's start from the best exit it may jump from (every row may
+        # jump: a segment may repeat itself), where that beats the step
+        k = np.argmin(np.where(may_jump, exit_val, np.inf), axis=1)
+        jump = exit_val[k] + jump_cost
+        better = jump < vals[starts]
+        vals[starts[better]] = jump[better]
+        idx[starts[better]] = exit_idx[k[better]]
         big_d = cost[t] + vals
         back[t] = idx
     final = big_d
