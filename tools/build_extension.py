@@ -36,6 +36,14 @@ def blender_ext_script():
             / "blender_ext.py")
 
 
+def valid_tags_file():
+    """Path of Blender's list of the tags an extension may carry (the one that
+    ``blender -c extension validate`` and the Extensions Platform check against)."""
+    import bpy
+    return (Path(bpy.utils.system_resource("SCRIPTS")) / "modules" / "_bpy_internal"
+            / "extensions" / "tags.py")
+
+
 def manifest():
     with open(REPO / "blender_manifest.toml", "rb") as f:
         return tomllib.load(f)
@@ -77,11 +85,12 @@ def build(out_dir, *, download=True, split_platforms=True):
     """Download wheels, validate, build. -> list of built zip paths."""
     if download:
         download_wheels()
-    run_ext("validate", str(REPO))
+    run_ext("validate", str(REPO), f"--valid-tags={valid_tags_file()}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     before = set(out_dir.glob("*.zip"))
-    args = ["build", "--source-dir", str(REPO), "--output-dir", str(out_dir)]
+    args = ["build", "--source-dir", str(REPO), "--output-dir", str(out_dir),
+            f"--valid-tags={valid_tags_file()}"]
     if split_platforms:
         args.append("--split-platforms")
     run_ext(*args)

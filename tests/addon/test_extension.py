@@ -179,7 +179,11 @@ def _ext(*args, **kw):
 
 
 def test_manifest_validates():
-    r = _ext("validate", str(REPO))
+    # with Blender's own tag list, as `blender -c extension validate` and the
+    # Extensions Platform check it ("Motion Tracking" was refused there)
+    tags = build_extension.valid_tags_file()
+    assert tags.is_file()
+    r = _ext("validate", str(REPO), f"--valid-tags={tags}")
     assert r.returncode == 0, r.stdout + r.stderr
 
 
