@@ -290,6 +290,12 @@ def _check_options(args):
     if args.fps is not None:
         frame_rate("--fps", args.fps)
     number("--camera-scale", args.camera_scale, 0)
+    for option, value in (("--azimuth", args.azimuth), ("--elevation", args.elevation)):
+        if value is not None and not np.isfinite(value):
+            raise InputError(f"{option} must be a finite number of degrees, got {value!r}")
+    if args.elevation is not None and not -90.0 <= args.elevation <= 90.0:
+        raise InputError(f"--elevation must be within -90 and 90 degrees (positive looks "
+                         f"down), got {args.elevation!r}")
     number("--smoothness", args.smoothness, 0, above=False)
     number("--alpha", args.alpha, 0, high=180)
     number("--jump-weight", args.jump_weight, 0)
@@ -420,6 +426,10 @@ def _inputs(args, config):
         if fps is None:
             raise InputError("--fps is needed with --masks alone (the masks carry no frame "
                              "rate)")
+        if len(masks) < 2:
+            raise InputError(f"a registration needs at least 2 frames; there are {len(masks)}"
+                             + (f" in --frames {args.frames}" if args.frames else ""),
+                             source=args.masks)
         check_masks(masks, frames=np.arange(start, start + len(masks)), source=args.masks)
         check_clip_length(len(masks), reference, fps, config.overhang)
         _warn_durations(reference, len(masks), fps)
@@ -513,8 +523,13 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria):
         _say_camera(fit)
         camera = fit.camera
     if tuple(camera.size) != (w, h):
-        raise InputError(f"the camera image is {camera.size[0]}x{camera.size[1]} but the "
-                         f"video is {w}x{h}")
+        given = ("--camera-json" if args.camera_json else
+                 "the camera of --azimuth, --elevation, --camera-scale and --offset")
+        raise InputError(f"the camera image ({given}) is {camera.size[0]}x{camera.size[1]} but "
+                         f"the masks are {w}x{h}"
+                         + (f" (turned by --rotate {args.rotate})" if args.rotate else "")
+                         + ": the camera must be of the masks' size",
+                         source=args.camera_json or args.masks)
     # lost frames are left out, and listed; so are those where the person may be cut off
     from ..core.segment import border_frames, person_frames
     keep = person_frames(status, len(masks))

@@ -34,6 +34,16 @@ def view_matrix(azimuth, elevation):
     return np.array([right, up, fwd])
 
 
+def _numbers(values, kind):
+    """tuple of `kind` (float or int) of a sequence of numbers, None when it is not one."""
+    try:
+        if any(isinstance(v, (bool, str, bytes)) for v in values):
+            return None
+        return tuple(kind(v) for v in values)
+    except (TypeError, ValueError):
+        return None
+
+
 @dataclass(frozen=True)
 class Camera:
     """Scaled orthographic camera.
@@ -55,15 +65,19 @@ class Camera:
     def __post_init__(self):
         for name in ("azimuth", "elevation", "scale"):
             v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)):
+                raise ValueError(f"camera {name} must be a number, got {v!r}")
             if not np.isfinite(v):
                 raise ValueError(f"camera {name} must be finite, got {v!r}")
+        if not -90.0 <= self.elevation <= 90.0:  # beyond, the camera is upside down
+            raise ValueError(f"camera elevation must be within -90 and 90 degrees (positive "
+                             f"looks down), got {self.elevation!r}")
         if self.scale <= 0:
             raise ValueError(f"camera scale must be positive, got {self.scale!r}")
-        offset = tuple(float(v) for v in self.offset)
-        size = tuple(int(v) for v in self.size)
-        if len(offset) != 2 or not np.all(np.isfinite(offset)):
+        offset, size = _numbers(self.offset, float), _numbers(self.size, int)
+        if offset is None or len(offset) != 2 or not np.all(np.isfinite(offset)):
             raise ValueError(f"camera offset must be two finite numbers, got {self.offset!r}")
-        if len(size) != 2 or min(size) < 1:
+        if size is None or len(size) != 2 or min(size) < 1:
             raise ValueError(f"camera size must be (width, height) > 0, got {self.size!r}")
         object.__setattr__(self, "offset", offset)
         object.__setattr__(self, "size", size)
@@ -122,8 +136,8 @@ class Camera:
 
     @classmethod
     def from_dict(cls, d):
-        return cls(d["azimuth_deg"], d["elevation_deg"], d["scale_px_per_m"],
-                   tuple(d["offset_px"]), tuple(d["size"]))
+        return cls(d["azimuth_deg"], d["elevation_deg"], d["scale_px_per_m"], d["offset_px"],
+                   d["size"])
 
 
 def camera_from_dict(d, *, source=None):

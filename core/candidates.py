@@ -640,8 +640,8 @@ def estimate_parts(obs, camera, body, init_rotations, init_origins, geometry, pa
                                rng)
         starts_r = np.concatenate([cr[None], init_rotations])
         starts_o = np.concatenate([co[None], init_origins])
-    # iteration 0: every starting posture, jittered
-    m = len(starts_r)
+    # iteration 0: every starting posture, jittered (as many as there are samples)
+    m = min(len(starts_r), n)
     pick = np.arange(n) % m
     rots = np.swapaxes(starts_r[pick], 0, 1).copy()  # (P, N, 3, 3)
     orig = np.swapaxes(starts_o[pick], 0, 1).copy()  # (P, N, 3)

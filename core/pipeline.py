@@ -268,11 +268,12 @@ def check_masks(masks, *, size=None, frames=None, source=None):
     if masks.ndim != 3:
         raise InputError(f"masks must be (frames, height, width), got shape {masks.shape}")
     if len(masks) < 2:
-        raise InputError(f"the video needs at least 2 frames, got {len(masks)}")
+        raise InputError(f"a registration needs at least 2 frames, got {len(masks)}",
+                         source=source)
     masks = masks.astype(bool, copy=False)
     if size is not None and (masks.shape[2], masks.shape[1]) != tuple(size):
         raise InputError(f"masks are {masks.shape[2]}x{masks.shape[1]} but the camera image "
-                         f"is {size[0]}x{size[1]}")
+                         f"is {size[0]}x{size[1]}", source=source)
     name = np.arange(len(masks)) if frames is None else np.asarray(frames)
     if name.shape != (len(masks),):
         raise InputError(f"frames must give one number per mask ({len(masks)}), got shape "

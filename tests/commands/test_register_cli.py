@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 
 import cv2
 import numpy as np
@@ -217,7 +218,28 @@ def test_masks_of_the_wrong_size_are_refused(clip, tmp_path, capsys):
     args = _common(folder, ref)
     args[args.index("--camera-json") + 1] = other
     assert _run(args + ["--out", tmp_path / "o"]) == 1
-    assert "320x240" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    # the camera's file is named, and what it was checked against
+    assert f"{other}: the camera image (--camera-json) is 320x240 but the masks are" in err
+
+
+@pytest.mark.parametrize("frames", [None, "0:1"])
+def test_one_mask_is_refused_naming_the_folder(clip, tmp_path, capsys, frames):
+    folder, ref = clip
+    args = _common(folder, ref)
+    if frames is None:
+        one = tmp_path / "one"
+        one.mkdir()
+        first = sorted(os.listdir(folder / "masks"))[0]
+        shutil.copy(folder / "masks" / first, one / first)
+        args[args.index("--masks") + 1] = one
+    else:
+        args += ["--frames", frames]
+    assert _run(args + ["--out", tmp_path / "o"]) == 1
+    err = capsys.readouterr().err
+    where = tmp_path / "one" if frames is None else folder / "masks"
+    assert f"{where}: a registration needs at least 2 frames; there are 1" in err
+    assert ("--frames 0:1" in err) == (frames is not None)
 
 
 def _masks_blanked(folder, out, blank):
@@ -663,6 +685,10 @@ def test_a_clip_of_one_frame_is_named_so_with_or_without_a_plate(clip, video):
     ("--smoothness", "nan", "--smoothness must be a number >= 0"),
     ("--alpha", "180", "--alpha must be a number > 0 and < 180"),
     ("--camera-scale", "0", "--camera-scale must be a number > 0"),
+    # once a traceback when all four camera options were given, and 200 was taken
+    ("--azimuth", "nan", "--azimuth must be a finite number of degrees"),
+    ("--elevation", "nan", "--elevation must be a finite number of degrees"),
+    ("--elevation", "200", "--elevation must be within -90 and 90 degrees"),
     ("--k", "0", "parameter k must be >= 1"),
     ("--beta", "0", "parameter beta must be > 0"),
     ("--frames", "-3:", "--frames must be START:STOP with 0 <= START < STOP"),
@@ -746,6 +772,15 @@ def test_frames_stopping_past_the_end_are_warned_of(clip, tmp_path, monkeypatch)
      '"offset_px": [0, 0]}}', ": the camera has no 'size'"),
     ('{"camera": {"azimuth_deg": NaN, "elevation_deg": 0, "scale_px_per_m": 90, '
      '"offset_px": [0, 0], "size": [160, 120]}}', ": the camera is not usable: camera azimuth"),
+    ('{"camera": {"azimuth_deg": 0, "elevation_deg": 0, "scale_px_per_m": "big", '
+     '"offset_px": [0, 0], "size": [160, 120]}}',
+     ": the camera is not usable: camera scale must be a number, got 'big'"),
+    ('{"camera": {"azimuth_deg": 0, "elevation_deg": 400, "scale_px_per_m": 90, '
+     '"offset_px": [0, 0], "size": [160, 120]}}',
+     ": the camera is not usable: camera elevation must be within -90 and 90 degrees"),
+    ('{"camera": {"azimuth_deg": 0, "elevation_deg": 0, "scale_px_per_m": 90, '
+     '"offset_px": 5, "size": [160, 120]}}',
+     ": the camera is not usable: camera offset must be two finite numbers, got 5"),
 ])
 def test_a_camera_file_is_told_apart_from_a_bad_camera_in_it(clip, tmp_path, capsys, content,
                                                              message):

@@ -99,6 +99,18 @@ def test_candidate_shapes_and_count(golf, run330):
     np.testing.assert_allclose(cands.positions, x, atol=1e-12)
 
 
+@pytest.mark.parametrize("samples", [1, 2])
+def test_fewer_samples_than_starts_keep_the_first_starts(golf, samples):
+    """The chained search's start, the reference and the previous frame's posture
+    are three starts: with fewer samples BP keeps the first ones (it raised)."""
+    obs, local, root, _ = _frame(golf, 330)
+    params = BPParams(samples=samples, iterations=2, candidates=4)
+    cands, beliefs = frame_candidates(obs, golf[2], golf[1], local, root, params,
+                                      previous=(local, root), rng=0)
+    assert beliefs.rotations.shape[1] == samples
+    assert np.isfinite(beliefs.log_weights).all() and len(cands.flips) >= 1
+
+
 def test_fewer_candidates_when_asked(golf):
     obs, local, root, _ = _frame(golf, 330)
     params = BPParams(samples=20, iterations=2, candidates=4)
