@@ -14,7 +14,8 @@ import bpy
 from ..core.errors import InputError
 
 __all__ = ["reset_scene", "import_bvh", "joint_positions", "bone_names",
-           "scene_frame_range", "is_marker", "replace_markers", "undone_on_error"]
+           "scene_frame_range", "is_marker", "is_numbered_marker", "replace_markers",
+           "undone_on_error", "check_evaluated", "kept_pose"]
 
 _ADDED_KINDS = ("collections", "objects", "armatures", "cameras", "actions", "movieclips")
 
@@ -37,19 +38,70 @@ class undone_on_error:
         return False
 
 
+def check_evaluated(armature):
+    """InputError naming `armature` and what to change when Blender does not play
+    its action: in Edit Mode, or left out of the depsgraph (Disable in Viewports
+    on it or on a collection that holds it, or its collection excluded from the
+    view layer). Frame by frame it would read as one frozen pose. Hidden with the
+    eye it is still evaluated."""
+    if armature.mode == "EDIT":
+        raise InputError(f"armature {armature.name!r} is in Edit Mode, where Blender does not "
+                         "play its action: switch it to Object or Pose Mode")
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    if not any(i.original == armature for i in depsgraph.ids):
+        raise InputError(f"armature {armature.name!r} is not evaluated by Blender, so its action "
+                         "does not play: Disable in Viewports is on for it or for a collection "
+                         "that holds it, or its collection is excluded from the view layer; "
+                         "enable it (hiding it with the eye is fine)")
+
+
+_POSE_CHANNELS = (("location", 3), ("rotation_quaternion", 4), ("rotation_euler", 3),
+                  ("rotation_axis_angle", 4), ("scale", 3))
+
+
+class kept_pose:
+    """Context manager: the armature's pose channels as they were before its body
+    (which steps through frames, each re-evaluating the action) are put back, so a
+    pose the user set and has not keyed is not lost to reading the motion."""
+
+    def __init__(self, armature):
+        self.bones = armature.pose.bones
+
+    def __enter__(self):
+        self.kept = []
+        for name, width in _POSE_CHANNELS:
+            buf = np.empty(len(self.bones) * width, dtype=np.float32)
+            self.bones.foreach_get(name, buf)
+            self.kept.append((name, buf))
+        return self
+
+    def __exit__(self, kind, value, tb):
+        for name, buf in self.kept:
+            self.bones.foreach_set(name, buf)
+        return False
+
+
 def is_marker(name, prefix):
     """A timeline marker of this kind: named `prefix`, or `prefix` and a space and
     more ("sportsreg:seg 2"); "sportsreg:segment notes" is not "sportsreg:seg"."""
     return name == prefix or name.startswith(prefix + " ")
 
 
+def is_numbered_marker(name, prefix):
+    """:func:`is_marker`, or `prefix` and a digit right after it: a marker the user
+    names by hand ("sportsreg:ref1"); "sportsreg:reference notes" is not one."""
+    return is_marker(name, prefix) or name[len(prefix):len(prefix) + 1].isdigit() \
+        and name.startswith(prefix)
+
+
 def replace_markers(scene, prefix, frames, *, strict=True):
     """Timeline markers ``"{prefix} k"`` at `frames`, in place of those of this kind
-    (:func:`is_marker`: ours from an earlier run; without `strict`, every name that
-    starts with `prefix`); the user's other markers stay."""
+    (:func:`is_marker`: ours from an earlier run; without `strict` also those
+    :func:`is_numbered_marker` takes for the user's own); the user's other markers
+    stay."""
     markers = scene.timeline_markers
     ours = [m for m in markers
-            if (is_marker(m.name, prefix) if strict else m.name.startswith(prefix))]
+            if (is_marker if strict else is_numbered_marker)(m.name, prefix)]
     for m in ours:
         markers.remove(m)
     for k, f in enumerate(frames):
@@ -174,13 +226,15 @@ def joint_positions(armature, names, frames, *, scene=None):
     idx, is_tail = np.array(idx, dtype=np.intp), np.array(is_tail, dtype=bool)
     frames = [int(f) for f in frames]
     out = np.empty((len(frames), len(idx), 3))
+    check_evaluated(armature)
     current = scene.frame_current
-    try:
-        for k, f in enumerate(frames):
-            scene.frame_set(f)
-            out[k] = _world_points(armature, "head")[idx]
-            if is_tail.any():
-                out[k, is_tail] = _world_points(armature, "tail")[idx[is_tail]]
-    finally:
-        scene.frame_set(current)
+    with kept_pose(armature):
+        try:
+            for k, f in enumerate(frames):
+                scene.frame_set(f)
+                out[k] = _world_points(armature, "head")[idx]
+                if is_tail.any():
+                    out[k, is_tail] = _world_points(armature, "tail")[idx[is_tail]]
+        finally:
+            scene.frame_set(current)
     return out

@@ -14,6 +14,7 @@ import threading
 import bpy
 from bpy.props import BoolProperty, IntProperty, StringProperty
 
+from .blender_io import check_evaluated, is_numbered_marker
 from .props import PATH_OPTIONS
 
 __all__ = ["RegistrationJob", "ModalRun", "Cancelled", "check_inputs", "clip_problems",
@@ -131,6 +132,7 @@ def check_inputs(context, settings):
     problems = []
     try:
         body_model.armature_action(settings.reference, settings.reference_action)
+        check_evaluated(settings.reference)
         problems += body_model.unit_problems(settings.reference)
     except _domain_errors() as e:
         problems.append(str(e) if settings.reference is not None else
@@ -159,7 +161,7 @@ def check_inputs(context, settings):
                             "the clip as it is stored, unturned; set Camera to Estimate, or "
                             "Rotate to None")
     if settings.boundaries == "MARKERS" and not any(
-            m.name.startswith(REF_MARKER) for m in context.scene.timeline_markers):
+            is_numbered_marker(m.name, REF_MARKER) for m in context.scene.timeline_markers):
         problems.append(f"no {REF_MARKER!r} markers: run Detect Boundaries or choose "
                         "Boundaries > Detect")
     return problems
@@ -192,9 +194,10 @@ def _reference_markers(scene, frames):
     """The reference boundary markers as reference frames (from 0); InputError
     naming a marker outside `frames`, the scene frames of the reference action."""
     from ..core.errors import InputError
-    # a marker the user names "sportsreg:ref1" or "sportsreg:ref top" counts too
+    # a marker the user names "sportsreg:ref1" or "sportsreg:ref top" counts too;
+    # "sportsreg:reference notes" does not
     found = sorted((m.frame, m.name) for m in scene.timeline_markers
-                   if m.name.startswith(REF_MARKER))
+                   if is_numbered_marker(m.name, REF_MARKER))
     for frame, name in found:
         if frame not in frames:
             raise InputError(f"marker {name!r} is at scene frame {frame}, outside the "

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
 import threading
@@ -520,6 +521,77 @@ def test_reading_another_action_restores_the_assignment(golf):
     np.testing.assert_allclose(b.rotations, a.rotations, atol=1e-6)
 
 
+def _park(arm, how):
+    """Leave `arm` where Blender stops playing its action -> what undoes that."""
+    scene = bpy.context.scene
+    if how == "edit":
+        bpy.context.view_layer.objects.active = arm
+        bpy.ops.object.mode_set(mode="EDIT")
+        return lambda: bpy.ops.object.mode_set(mode="OBJECT")
+    if how == "disabled":
+        arm.hide_viewport = True
+        return lambda: setattr(arm, "hide_viewport", False)
+    col = bpy.data.collections.new("parked")
+    scene.collection.children.link(col)
+    col.objects.link(arm)
+    scene.collection.objects.unlink(arm)
+    layer = bpy.context.view_layer.layer_collection.children["parked"]
+    if how == "collection disabled":
+        col.hide_viewport = True
+        return lambda: setattr(col, "hide_viewport", False)
+    layer.exclude = True
+    return lambda: setattr(layer, "exclude", False)
+
+
+@pytest.mark.parametrize("how, says", [
+    ("edit", "is in Edit Mode, where Blender does not play its action"),
+    ("disabled", "is not evaluated by Blender"),
+    ("collection disabled", "is not evaluated by Blender"),
+    ("excluded", "is not evaluated by Blender")])
+def test_a_reference_blender_does_not_play_is_refused_not_read_frozen(golf, how, says):
+    """Read there, every frame gave the same pose (0.000 m of motion) and the run
+    went ahead on it."""
+    from sportsreg.core.errors import InputError
+    from sportsreg.sportsreg_addon import blender_io, body_model, operators
+    arm, _, s = golf
+    moving = body_model.read_motion(arm, frames=[1, 200]).positions()
+    assert np.ptp(moving, axis=0).max() > 0.3
+    arm.hide_set(True)   # the eye: still evaluated, read as it moves
+    np.testing.assert_allclose(body_model.read_motion(arm, frames=[1, 200]).positions(),
+                               moving, atol=1e-6)
+    arm.hide_set(False)
+    undo = _park(arm, how)
+    message = f"armature {arm.name!r} {says}"
+    with pytest.raises(InputError, match=re.escape(message)):
+        body_model.read_motion(arm, frames=[1, 200])
+    with pytest.raises(InputError, match=re.escape(message)):
+        blender_io.joint_positions(arm, ["Hips"], [1, 200])
+    assert any(message in p for p in operators.check_inputs(bpy.context, s))
+    undo()
+    np.testing.assert_allclose(body_model.read_motion(arm, frames=[1, 200]).positions(),
+                               moving, atol=1e-6)
+
+
+def test_reading_the_motion_keeps_a_pose_the_user_has_not_keyed(golf):
+    from sportsreg.sportsreg_addon import blender_io, body_model
+    arm, _, _ = golf
+    scene = bpy.context.scene
+    scene.frame_set(20)
+    bone = arm.pose.bones["LeftArm"]
+    keyed = tuple(bone.rotation_euler)
+    bone.rotation_euler = (1.0, 0.5, 0.2)
+    hips = arm.pose.bones["Hips"]   # the one bone that moves by location
+    hips.location = (0.01, 0.02, 0.03)
+    body_model.read_motion(arm, frames=range(1, 60))
+    blender_io.joint_positions(arm, ["Hips"], [1, 2])
+    assert scene.frame_current == 20
+    np.testing.assert_allclose(tuple(bone.rotation_euler), (1.0, 0.5, 0.2), atol=1e-7)
+    np.testing.assert_allclose(tuple(hips.location), (0.01, 0.02, 0.03), atol=1e-7)
+    scene.frame_set(21)   # Blender's own frame change plays the action over it, as ever
+    assert not np.allclose(tuple(bone.rotation_euler), (1.0, 0.5, 0.2))
+    assert keyed != (1.0, 0.5, 0.2)
+
+
 @pytest.mark.parametrize("unassign", ["action", "animation_data"])
 def test_the_action_field_alone_names_the_reference(golf, unassign):
     from sportsreg.sportsreg_addon import operators
@@ -826,9 +898,14 @@ def test_markers_mode_without_markers_is_an_input_problem(golf):
     markers = bpy.context.scene.timeline_markers
     markers.remove(markers["sportsreg:ref early"])
     markers.new("sportsreg:ref1", frame=11)
-    assert 10 in operators.registration_inputs(bpy.context, s)["config"]["reference_boundaries"]
+    # the user's notes whose names merely start so are neither read nor removed
+    markers.new("sportsreg:reference notes", frame=-40)
+    markers.new("sportsreg:refine here", frame=30)
+    boundaries = operators.registration_inputs(bpy.context, s)["config"]["reference_boundaries"]
+    assert 10 in boundaries and 29 not in boundaries
     bpy.ops.sportsreg.detect_boundaries()
     assert "sportsreg:ref1" not in markers and "mine" in markers
+    assert "sportsreg:reference notes" in markers and "sportsreg:refine here" in markers
 
 
 class _Layout:
