@@ -13,6 +13,10 @@ user's:
   error) and on the performer object (the total), keyframed per frame; with
   criteria (``sportsreg register --criteria``) also ``sportsreg_domain_error_deg``
   on the performer object;
+* where the performer was lost (``video.lost_frames``: no posture was
+  registered there), ``sportsreg_lost`` on the performer object keyed 1 (else
+  0), and every curve of the performer and the ghost holds its last registered
+  key over those frames instead of ramping through them;
 * the performer's segment boundaries, as scene frames, in the collection's
   ``sportsreg_boundaries`` (:func:`mark_segments` puts them on the timeline as
   markers ``sportsreg:seg N`` when the user asks: the timeline is the scene's);
@@ -44,12 +48,13 @@ from ..core.report import check_result, describe_order, result_arrays
 from ..core.rotations import rigid_rotation
 from ..core.skeleton import solve_rotations
 
-__all__ = ["COLLECTION", "ERROR_PROP", "DOMAIN_PROP", "BOUNDARIES_PROP", "MARKER_PREFIX",
-           "mark_segments", "apply_result", "order_text", "write_fcurves"]
+__all__ = ["COLLECTION", "ERROR_PROP", "DOMAIN_PROP", "LOST_PROP", "BOUNDARIES_PROP",
+           "MARKER_PREFIX", "mark_segments", "apply_result", "order_text", "write_fcurves"]
 
 COLLECTION = "SportsReg Results"
 ERROR_PROP = "sportsreg_error_deg"
 DOMAIN_PROP = "sportsreg_domain_error_deg"   # with criteria (core.criteria)
+LOST_PROP = "sportsreg_lost"                 # 1 on the frames where the performer was lost
 MARKER_PREFIX = "sportsreg:seg"
 BOUNDARIES_PROP = "sportsreg_boundaries"
 
@@ -107,11 +112,13 @@ def write_fcurves(bag, frames, channels, *, interpolation="LINEAR"):
     bag : bpy.types.ActionChannelbag
     frames : (N,) scene frames.
     channels : iterable of (data_path, index, group, (N,) values).
+    interpolation : "CONSTANT", "LINEAR" or "BEZIER", or (N,) of them, key by key.
     """
     frames = np.asarray(frames, dtype=np.float32)
     n = len(frames)
-    interp = {"CONSTANT": 0, "LINEAR": 1, "BEZIER": 2}[interpolation]
-    modes = np.full(n, interp, dtype=np.int32)
+    codes = {"CONSTANT": 0, "LINEAR": 1, "BEZIER": 2}
+    modes = np.array([codes[m] for m in np.broadcast_to(np.asarray(interpolation), (n,))],
+                     dtype=np.int32)
     for path, index, group, values in channels:
         fc = bag.fcurves.new(path, index=index, group_name=group)
         fc.keyframe_points.add(n)
@@ -208,6 +215,18 @@ def _camera_object(cam_dict, clip, collection, name, distance=50.0):
         bg.alpha = 1.0
         data.show_background_images = True
     return ob
+
+
+def _holds(frames, lost):
+    """(N,) key interpolations: CONSTANT for a key that a lost frame follows
+    before the next key (the curve holds it, not ramps through the gap), else
+    LINEAR."""
+    frames = np.asarray(frames)
+    after = np.searchsorted(lost, frames, side="right")        # first lost frame past each key
+    nxt = np.r_[frames[1:], np.inf]
+    gap = (after < len(lost)) & (np.asarray(lost)[np.minimum(after, len(lost) - 1)] < nxt) \
+        if len(lost) else np.zeros(len(frames), bool)
+    return np.where(gap, "CONSTANT", "LINEAR")
 
 
 def _error_property(owner, description, prop=ERROR_PROP):
@@ -341,7 +360,23 @@ def _add_result(context, result, reference_armature, names, skeleton, arr, frame
         error_channels.append((f'["{DOMAIN_PROP}"]', 0, "Error", arr["domain"]))
     q, loc = body_model.pose_channels(performer, rotations, arr["positions"][:, 0])
     _, bag = _slotted_action(performer, f"{performer.name} (SportsReg)")
-    write_fcurves(bag, frames, _pose_channels(performer, names, q, loc, error_channels))
+    lost = frame_start + np.asarray(result.get("video", {}).get("lost_frames") or [], int)
+    hold = _holds(frames, lost)
+    write_fcurves(bag, frames, _pose_channels(performer, names, q, loc, error_channels),
+                  interpolation=hold)
+    if len(lost):
+        # a flag the user can key on (drivers, the Graph Editor): no posture here
+        performer[LOST_PROP] = 0
+        performer.id_properties_ui(LOST_PROP).update(
+            description="SportsReg: 1 where the performer was lost and nothing was "
+                        "registered (the curves hold the last registered frame)", min=0, max=1)
+        every = np.union1d(frames, lost)
+        write_fcurves(bag, every, [(f'["{LOST_PROP}"]', 0, "Error",
+                                    np.isin(every, lost).astype(float))],
+                      interpolation="CONSTANT")
+        warnings.append(f"the performer was lost on {len(lost)} video frame(s) (from scene "
+                        f"frame {int(lost.min())}): nothing is registered there; "
+                        f"{LOST_PROP} is 1 on them and the result holds the frame before")
 
     # bone colours by each part's mean error
     performer.data.show_bone_colors = True
@@ -374,7 +409,7 @@ def _add_result(context, result, reference_armature, names, skeleton, arr, frame
         ghost_root = want[:, 0]
     gq, gloc = body_model.pose_channels(ghost, ghost_rot, ghost_root)
     _, gbag = _slotted_action(ghost, f"{ghost.name} (SportsReg)")
-    write_fcurves(gbag, frames, _pose_channels(ghost, names, gq, gloc))
+    write_fcurves(gbag, frames, _pose_channels(ghost, names, gq, gloc), interpolation=hold)
 
     # camera with the video behind
     video = result.get("video", {}).get("source", "")

@@ -178,6 +178,33 @@ def test_apply_result_error_curves_and_boundaries(take):
     assert cw.custom.normal[0] - cw.custom.normal[1] > cb.custom.normal[0] - cb.custom.normal[1]
 
 
+def test_frames_where_the_performer_was_lost_are_flagged_and_held_not_invented(take):
+    """Video frames 8-11 lost: the keys used to ramp smoothly through them, as if
+    registered. Now the curves hold frame 7, sportsreg_lost is 1 there, and the
+    run says so."""
+    from sportsreg.sportsreg_addon import results
+    arm, motion, result, pos, err, body, _ = take
+    lost = [8, 9, 10, 11]
+    result["frames"] = [f for f in result["frames"] if f["t"] not in lost]
+    result["video"]["lost_frames"] = lost
+    info = results.apply_result(bpy.context, result, arm)
+    assert any("lost on 4 video frame(s)" in w for w in info["warnings"])
+    perf, ghost, scene = info["performer"], info["ghost"], bpy.context.scene
+    start = scene.frame_start
+    for t in range(T2):
+        scene.frame_set(start + t)
+        assert perf[results.LOST_PROP] == (1 if t in lost else 0), t
+        held = 7 if t in lost else t
+        assert perf["sportsreg_error_deg"] == pytest.approx(err[held].mean(), abs=1e-3), t
+    # every curve of both armatures holds its key before the gap
+    for ob in (perf, ghost):
+        for fc in _bag(ob).fcurves:
+            if fc.data_path == f'["{results.LOST_PROP}"]':
+                continue
+            modes = [k.interpolation for k in fc.keyframe_points]
+            assert modes[7] == "CONSTANT" and modes.count("CONSTANT") == 1, fc.data_path
+
+
 def test_apply_result_leaves_the_users_data_alone(take):
     from sportsreg.sportsreg_addon import results
     arm, motion, result, *_ = take
