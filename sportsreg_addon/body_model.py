@@ -27,7 +27,7 @@ from ..core.skeleton import Skeleton
 from .blender_io import check_evaluated, kept_pose
 
 __all__ = ["armature_action", "action_frames", "bone_order", "rest_matrices", "read_skeleton",
-           "unit_problems",
+           "unit_problems", "animates_bones",
            "read_motion", "pose_channels", "skinned_meshes", "part_vertices",
            "capsule_mesh", "make_capsule_body"]
 
@@ -44,13 +44,39 @@ def armature_action(armature, action=None):
     """The reference motion of `armature`: `action` when given, else the action
     assigned to it; InputError that says what to do when there is none."""
     _check_armature(armature)
-    if action is not None:
-        return action
-    ad = armature.animation_data
-    if ad is None or ad.action is None:
-        raise InputError(f"armature {armature.name!r} has no action: import a BVH "
-                         "(File > Import > Motion Capture) or pick the reference action")
-    return ad.action
+    if action is None:
+        ad = armature.animation_data
+        if ad is None or ad.action is None:
+            raise InputError(f"armature {armature.name!r} has no action: import a BVH "
+                             "(File > Import > Motion Capture) or pick the reference action")
+        action = ad.action
+    if not animates_bones(action, armature):
+        raise InputError(f"action {action.name!r} keys none of the bones of armature "
+                         f"{armature.name!r}: pick the action that holds its motion")
+    return action
+
+
+def _fcurves(action):
+    """Every F-curve of an action (slotted actions of Blender 4.4+, or legacy)."""
+    if not hasattr(action, "layers"):
+        return list(action.fcurves)
+    return [fc for layer in action.layers for strip in layer.strips
+            for bag in strip.channelbags for fc in bag.fcurves]
+
+
+def animates_bones(action, armature):
+    """Whether `action` has a curve of a pose bone of `armature` (an object's
+    own action, or another rig's, moves none of its bones)."""
+    if armature.pose is None:   # an armature never evaluated yet has no pose
+        return False
+    bones = armature.pose.bones
+    for fc in _fcurves(action):
+        path = fc.data_path
+        if path.startswith('pose.bones["'):
+            name = path[len('pose.bones["'):].split('"]', 1)[0].replace('\\"', '"')
+            if name in bones:
+                return True
+    return False
 
 
 def action_frames(action):
@@ -68,10 +94,7 @@ def action_frames(action):
 
 def _has_keys(action):
     """Whether an action holds a keyframe (slotted actions of Blender 4.4+, or legacy)."""
-    if not hasattr(action, "layers"):
-        return any(len(fc.keyframe_points) for fc in action.fcurves)
-    return any(len(fc.keyframe_points) for layer in action.layers for strip in layer.strips
-               for bag in strip.channelbags for fc in bag.fcurves)
+    return any(len(fc.keyframe_points) for fc in _fcurves(action))
 
 
 def bone_order(armature):

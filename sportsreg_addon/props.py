@@ -40,10 +40,16 @@ def _apply_preset(self, context):
 
 
 def _reference_changed(self, context):
+    """The Action follows the Reference: its own action, else the Action field
+    only while it moves the new armature's bones (not the last rig's motion)."""
+    from .body_model import animates_bones
     ob = self.reference
     ad = ob.animation_data if ob is not None else None
     if ad is not None and ad.action is not None:
         self.reference_action = ad.action
+    elif self.reference_action is not None and (
+            ob is None or not animates_bones(self.reference_action, ob)):
+        self.reference_action = None
 
 
 def _jump_to_worst(self, context):

@@ -592,6 +592,32 @@ def test_reading_the_motion_keeps_a_pose_the_user_has_not_keyed(golf):
     assert keyed != (1.0, 0.5, 0.2)
 
 
+def test_an_action_that_moves_none_of_the_references_bones_is_refused(golf):
+    """A cube's action picked as the Action read as a static reference, and Detect
+    Boundaries went ahead on it."""
+    from sportsreg.sportsreg_addon import operators
+    arm, _, s = golf
+    mesh = bpy.data.meshes.new("cube")
+    cube = bpy.data.objects.new("Cube", mesh)
+    bpy.context.scene.collection.objects.link(cube)
+    cube.keyframe_insert("location", frame=1)
+    cube.location.x = 1.0
+    cube.keyframe_insert("location", frame=10)
+    s.reference_action = cube.animation_data.action
+    message = (f"action {cube.animation_data.action.name!r} keys none of the bones of "
+               f"armature {arm.name!r}")
+    assert any(message in p for p in operators.check_inputs(bpy.context, s))
+    with pytest.raises(RuntimeError, match=re.escape(message)):
+        bpy.ops.sportsreg.detect_boundaries()
+    # another rig with no action of its own: the cube's action is not kept for it
+    rig = bpy.data.objects.new("rig", bpy.data.armatures.new("rig"))
+    bpy.context.scene.collection.objects.link(rig)
+    s.reference = rig
+    assert s.reference_action is None
+    s.reference = arm     # its own action again
+    assert s.reference_action == arm.animation_data.action
+
+
 @pytest.mark.parametrize("unassign", ["action", "animation_data"])
 def test_the_action_field_alone_names_the_reference(golf, unassign):
     from sportsreg.sportsreg_addon import operators
