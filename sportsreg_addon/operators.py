@@ -19,7 +19,7 @@ from .props import PATH_OPTIONS
 
 __all__ = ["RegistrationJob", "ModalRun", "Cancelled", "check_inputs", "clip_problems",
            "camera_problems", "duration_problems", "output_problems", "reference_fps",
-           "registration_inputs", "run_registration", "classes"]
+           "registration_inputs", "run_registration", "settings_problems", "classes"]
 
 REF_MARKER = "sportsreg:ref"
 
@@ -126,10 +126,37 @@ def output_problems(folder):
     return []
 
 
+# the settings a run reads as numbers (props.settings_config, and the reference's rate)
+_NUMBER_SETTINGS = ("reference_fps", "alpha_deg", "lam", "k", "beta", "slope_weight",
+                    "smoothness", "deviation_smooth", "jump_weight", "open_fraction",
+                    "overhang")
+
+
+def settings_problems(settings, *, boundaries=True):
+    """The panel's settings a run cannot use, named by their labels (list of str):
+    a number that is not one (NaN, typed into a field whose limits it passes), and
+    with `boundaries` a Joint that is not a bone of the reference."""
+    import math
+    from .blender_io import bone_names
+    problems = []
+    for name in _NUMBER_SETTINGS:
+        value = getattr(settings, name)
+        if not math.isfinite(value):
+            label = settings.bl_rna.properties[name].name
+            problems.append(f"{label} is {value}: type a number")
+    ref = settings.reference
+    if boundaries and ref is not None and getattr(ref, "type", None) == "ARMATURE" \
+            and settings.boundary_joint not in bone_names(ref):
+        problems.append(f"Joint {settings.boundary_joint!r} is not a bone of armature "
+                        f"{ref.name!r}: name the bone whose change of direction marks the "
+                        "segment boundaries (paper: the right wrist, RightHand)")
+    return problems
+
+
 def check_inputs(context, settings):
     """Problems that stop a registration, as messages that say what to do (list of str)."""
     from . import body_model
-    problems = []
+    problems = settings_problems(settings, boundaries=settings.boundaries == "DETECT")
     try:
         body_model.armature_action(settings.reference, settings.reference_action)
         check_evaluated(settings.reference)
@@ -143,6 +170,9 @@ def check_inputs(context, settings):
                             "editor and pick it")
         else:
             problems += clip_problems(settings.clip, context.scene)
+        if settings.background and not os.path.isfile(_abs(settings.background)):
+            problems.append(f"background image {settings.background!r} does not exist: pick "
+                            "the image of the empty scene, or leave Background empty")
     elif not os.path.isdir(_abs(settings.mask_dir)):
         what = "is a file, not a folder" if os.path.isfile(_abs(settings.mask_dir)) else \
             "does not exist"
@@ -676,7 +706,7 @@ class SPORTSREG_OT_detect_boundaries(bpy.types.Operator):
         try:
             action = body_model.armature_action(settings.reference,
                                                 settings.reference_action)
-            units = body_model.unit_problems(settings.reference)
+            units = settings_problems(settings) + body_model.unit_problems(settings.reference)
             if units:
                 raise InputError(units[0])
             motion = body_model.read_motion(settings.reference, scene=context.scene,

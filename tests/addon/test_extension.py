@@ -592,6 +592,51 @@ def test_reading_the_motion_keeps_a_pose_the_user_has_not_keyed(golf):
     assert keyed != (1.0, 0.5, 0.2)
 
 
+def test_settings_a_run_cannot_use_are_named_by_their_labels_before_it_starts(golf):
+    """NaN typed into a field passes its limits; it was refused once the run had
+    started, under core's names (Smoothness as 'lam'), or ignored (Reference Rate).
+    A Joint that is no bone was found only by the run too."""
+    from sportsreg.sportsreg_addon import operators
+    arm, _, s = golf
+    assert operators.check_inputs(bpy.context, s) == []
+    s.smoothness = float("nan")
+    s.reference_fps = float("nan")
+    s.boundary_joint = "RightWrist"
+    problems = operators.check_inputs(bpy.context, s)
+    assert "Smoothness is nan: type a number" in problems
+    assert "Reference Rate is nan: type a number" in problems
+    assert any(p.startswith(f"Joint 'RightWrist' is not a bone of armature {arm.name!r}")
+               for p in problems)
+    with pytest.raises(RuntimeError, match="Reference Rate is nan"):
+        bpy.ops.sportsreg.detect_boundaries()
+    s.smoothness, s.reference_fps, s.boundary_joint = 0.5, 0.0, "RightHand"
+    s.alpha_deg = float("nan")
+    with pytest.raises(RuntimeError, match="α is nan: type a number"):
+        bpy.ops.sportsreg.detect_boundaries()
+    assert not any(m.name.startswith("sportsreg:ref") for m in bpy.context.scene.timeline_markers)
+    # with the boundaries from markers the Joint is not used
+    s.alpha_deg, s.boundary_joint, s.boundaries = 60.0, "RightWrist", "MARKERS"
+    assert not any("Joint" in p for p in operators.check_inputs(bpy.context, s))
+
+
+def test_a_background_image_that_is_not_there_is_named_before_the_run(golf, tmp_path):
+    import cv2
+    from sportsreg.sportsreg_addon import operators
+    arm, _, s = golf
+    video = tmp_path / "clip.mp4"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 30, (320, 240))
+    for _ in range(12):
+        w.write(np.full((240, 320, 3), 20, np.uint8))
+    w.release()
+    s.clip = bpy.data.movieclips.load(str(video))
+    s.source = "CLIP"
+    before = operators.check_inputs(bpy.context, s)
+    s.background = str(tmp_path / "plate.png")
+    assert operators.check_inputs(bpy.context, s) == before + [
+        f"background image {s.background!r} does not exist: pick the image of the empty "
+        "scene, or leave Background empty"]
+
+
 def test_an_action_that_moves_none_of_the_references_bones_is_refused(golf):
     """A cube's action picked as the Action read as a static reference, and Detect
     Boundaries went ahead on it."""
