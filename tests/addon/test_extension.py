@@ -619,16 +619,21 @@ def test_settings_a_run_cannot_use_are_named_by_their_labels_before_it_starts(go
     assert not any("Joint" in p for p in operators.check_inputs(bpy.context, s))
 
 
-def test_a_background_image_that_is_not_there_is_named_before_the_run(golf, tmp_path):
+def _grey_clip(tmp_path):
+    """A 12-frame grey 320x240 mp4 loaded as a movie clip."""
     import cv2
-    from sportsreg.sportsreg_addon import operators
-    arm, _, s = golf
     video = tmp_path / "clip.mp4"
     w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 30, (320, 240))
     for _ in range(12):
         w.write(np.full((240, 320, 3), 20, np.uint8))
     w.release()
-    s.clip = bpy.data.movieclips.load(str(video))
+    return bpy.data.movieclips.load(str(video))
+
+
+def test_a_background_image_that_is_not_there_is_named_before_the_run(golf, tmp_path):
+    from sportsreg.sportsreg_addon import operators
+    arm, _, s = golf
+    s.clip = _grey_clip(tmp_path)
     s.source = "CLIP"
     before = operators.check_inputs(bpy.context, s)
     s.background = str(tmp_path / "plate.png")
@@ -1068,12 +1073,7 @@ def test_segment_order_is_drawn_beside_registration_and_only_when_found(golf):
 def test_export_overlay_operator(golf, tmp_path):
     import cv2
     arm, motion, s = golf
-    video = tmp_path / "clip.mp4"
-    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 30, (320, 240))
-    for _ in range(12):
-        w.write(np.full((240, 320, 3), 20, np.uint8))
-    w.release()
-    s.clip = bpy.data.movieclips.load(str(video))
+    s.clip = _grey_clip(tmp_path)
     s.source = "CLIP"
     path = tmp_path / "result.json"
     path.write_text(json.dumps(_fake_result(motion)))
