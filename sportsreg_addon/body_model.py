@@ -50,7 +50,7 @@ def armature_action(armature, action=None):
             raise InputError(f"armature {armature.name!r} has no action: import a BVH "
                              "(File > Import > Motion Capture) or pick the reference action")
         action = ad.action
-    if not animates_bones(action, armature):
+    if _has_keys(action) and not animates_bones(action, armature):  # keyless: action_frames
         raise InputError(f"action {action.name!r} keys none of the bones of armature "
                          f"{armature.name!r}: pick the action that holds its motion")
     return action

@@ -17,6 +17,9 @@ user's:
   registered there), ``sportsreg_lost`` on the performer object keyed 1 (else
   0), and every curve of the performer and the ghost holds its last registered
   key over those frames instead of ramping through them;
+* the scene frame of video frame 0 (result.json's and errors.csv's ``t``
+  count from it) in the collection's ``sportsreg_frame_start``, and the error
+  curves grouped by body part in the Graph Editor ("Error: pelvis");
 * the performer's segment boundaries, as scene frames, in the collection's
   ``sportsreg_boundaries`` (:func:`mark_segments` puts them on the timeline as
   markers ``sportsreg:seg N`` when the user asks: the timeline is the scene's);
@@ -48,13 +51,14 @@ from ..core.report import check_result, describe_order, result_arrays
 from ..core.rotations import rigid_rotation
 from ..core.skeleton import solve_rotations
 
-__all__ = ["COLLECTION", "ERROR_PROP", "DOMAIN_PROP", "LOST_PROP", "BOUNDARIES_PROP",
-           "MARKER_PREFIX", "mark_segments", "apply_result", "order_text", "write_fcurves"]
+__all__ = ["COLLECTION", "ERROR_PROP", "DOMAIN_PROP", "LOST_PROP", "FRAME_START_PROP",
+           "BOUNDARIES_PROP", "MARKER_PREFIX", "mark_segments", "apply_result", "order_text", "write_fcurves"]
 
 COLLECTION = "SportsReg Results"
 ERROR_PROP = "sportsreg_error_deg"
 DOMAIN_PROP = "sportsreg_domain_error_deg"   # with criteria (core.criteria)
 LOST_PROP = "sportsreg_lost"                 # 1 on the frames where the performer was lost
+FRAME_START_PROP = "sportsreg_frame_start"   # the scene frame of video frame 0
 MARKER_PREFIX = "sportsreg:seg"
 BOUNDARIES_PROP = "sportsreg_boundaries"
 
@@ -336,6 +340,8 @@ def _add_result(context, result, reference_armature, names, skeleton, arr, frame
     collection = bpy.data.collections.new(collection_name)
     scene.collection.children.link(collection)
     collection["sportsreg_source"] = source
+    # video frame t (result.json's and errors.csv's t) is scene frame frame_start + t
+    collection[FRAME_START_PROP] = int(frame_start)
 
     # performer: recovered posture + error properties
     performer = _copy_armature(reference_armature, f"{reference_armature.name} performer",
@@ -350,8 +356,11 @@ def _add_result(context, result, reference_armature, names, skeleton, arr, frame
         if part_index[j] >= 0:
             _error_property(performer.pose.bones[name],
                             f"posture error of part {result['parts'][part_index[j]]!r}")
+            # grouped by part: the Graph Editor lists the bones of one part (which
+            # hold one curve) under its name
             error_channels.append((f'pose.bones["{_escape(name)}"]["{ERROR_PROP}"]', 0,
-                                   "Error", np.nan_to_num(bone_err[:, j])))
+                                   f"Error: {result['parts'][part_index[j]]}",
+                                   np.nan_to_num(bone_err[:, j])))
     _error_property(performer, "total posture error of the frame")
     error_channels.append((f'["{ERROR_PROP}"]', 0, "Error", arr["error"]))
     if arr["domain"] is not None:

@@ -947,12 +947,13 @@ def test_a_skeleton_without_a_part_map_is_worded_for_the_panel(golf):
     from sportsreg.core.errors import InputError
     from sportsreg.sportsreg_addon import operators
     arm, motion, s = golf
-    arm.data.bones["RightHand"].name = "rhand"  # no bundled part map fits now
+    # no bundled part map fits now (RightHand, the default Joint, would be named as that)
+    arm.data.bones["LeftHand"].name = "lhand"
     with pytest.raises(InputError) as e:
         operators.registration_inputs(bpy.context, s)
     message = str(e.value)
     assert f"armature {arm.name!r} is not a mocap skeleton" in message
-    assert "lacks RightHand" in message and "part map file" not in message
+    assert "lacks LeftHand" in message and "part map file" not in message
 
 
 def test_markers_mode_without_markers_is_an_input_problem(golf):

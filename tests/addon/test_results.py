@@ -154,6 +154,8 @@ def test_apply_result_error_curves_and_boundaries(take):
         fc = curves[f'pose.bones["{name}"]["sportsreg_error_deg"]']
         p = body.joint_part[j]
         np.testing.assert_allclose(_keys(fc)[:, 1], err[:, p], atol=1e-3)
+        assert fc.group.name == f"Error: {body.names[p]}"   # which part, in the Graph Editor
+    assert info["collection"][results.FRAME_START_PROP] == bpy.context.scene.frame_start
         # and Blender evaluates it: the property follows the frame
     total = curves['["sportsreg_error_deg"]']
     np.testing.assert_allclose(_keys(total)[:, 1], err.mean(1), atol=1e-3)
