@@ -735,8 +735,15 @@ class SPORTSREG_OT_generate_capsule_body(bpy.types.Operator):
 
     def execute(self, context):
         from . import body_model
+        from ..core.errors import InputError
+        reference = context.scene.sportsreg.reference
         try:
-            ob = body_model.make_capsule_body(context.scene.sportsreg.reference)
+            skinned = body_model.skinned_meshes(reference) if reference is not None else []
+            if skinned:   # a second body would be read as part of the first
+                raise InputError(f"armature {reference.name!r} already has a body mesh, "
+                                 f"{skinned[0].name!r}, that the registration takes the "
+                                 "body's shape from: delete it first to make a new one")
+            ob = body_model.make_capsule_body(reference)
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}

@@ -309,6 +309,12 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
     if frame_start is None:
         frame_start = clip.frame_start if clip is not None else scene.frame_start
     frames = frame_start + arr["t"]
+    first, last = int(frames.min()), int(frames.max())
+    if first < scene.frame_start or last > scene.frame_end:
+        # the scene is the user's: said, not changed
+        warnings.append(f"the result covers scene frames {first}..{last}, beyond the scene's "
+                        f"frame range {scene.frame_start}..{scene.frame_end}: set the scene's "
+                        "Start and End to play all of it")
 
     # the expert at C(t'), read from Blender (the keys of the reference action)
     ref_motion = body_model.read_motion(reference_armature, frames=ref_start + c,

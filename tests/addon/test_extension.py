@@ -416,6 +416,10 @@ def test_generate_capsule_body_operator(golf):
     ob = next(o for o in bpy.data.objects if o.type == "MESH")
     assert ob.find_armature() == arm
     assert {vg.name for vg in ob.vertex_groups} <= set(motion.skeleton.names)
+    # a second run stacked a second body, both then read as the body's shape
+    with pytest.raises(RuntimeError, match=f"already has a body mesh, {ob.name!r}"):
+        bpy.ops.sportsreg.generate_capsule_body()
+    assert [o for o in bpy.data.objects if o.type == "MESH"] == [ob]
 
 
 def test_camera_object_round_trip(golf):

@@ -180,6 +180,20 @@ def test_apply_result_error_curves_and_boundaries(take):
     assert cw.custom.normal[0] - cw.custom.normal[1] > cb.custom.normal[0] - cb.custom.normal[1]
 
 
+def test_a_result_longer_than_the_scene_is_said_and_the_scene_left_alone(take):
+    from sportsreg.sportsreg_addon import results
+    arm, motion, result, *_ = take
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, 12
+    info = results.apply_result(bpy.context, result, arm)
+    assert (f"the result covers scene frames 1..{T2}, beyond the scene's frame range 1..12: "
+            "set the scene's Start and End to play all of it") in info["warnings"]
+    assert (scene.frame_start, scene.frame_end) == (1, 12)
+    scene.frame_end = T2
+    assert not any("beyond" in w for w in results.apply_result(bpy.context, result,
+                                                                arm)["warnings"])
+
+
 def test_frames_where_the_performer_was_lost_are_flagged_and_held_not_invented(take):
     """Video frames 8-11 lost: the keys used to ramp smoothly through them, as if
     registered. Now the curves hold frame 7, sportsreg_lost is 1 there, and the
