@@ -37,8 +37,9 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
         person may be cut off): listed under ``video.at_border_frames``.
     video_notes : optional dict of the video block's ``decoding_stopped_at``
         (the frame where a cut-short or damaged file stopped decoding, else
-        None), ``source_size`` (the video's own frames, as turned, before
-        they were shrunk to the camera's size) and ``rotate`` (the user's
+        None), ``variable_rate_from`` (the first frame whose timestamp showed
+        a variable frame rate, else None), ``source_size`` (the video's own
+        frames, as turned, before they were shrunk to the camera's size) and ``rotate`` (the user's
         turn, degrees clockwise, after the file's metadata):
         :meth:`.video.VideoReader.notes`. Without it: None, the camera's
         size, 0.
@@ -148,7 +149,7 @@ def domain_summary(criteria, domain):
     return out
 
 
-_VIDEO_NOTES = ("decoding_stopped_at", "source_size", "rotate")
+_VIDEO_NOTES = ("decoding_stopped_at", "variable_rate_from", "source_size", "rotate")
 
 
 def _video_notes(notes, size):
@@ -156,8 +157,9 @@ def _video_notes(notes, size):
     unknown = set(notes) - set(_VIDEO_NOTES)
     if unknown:
         raise ValueError(f"unknown video notes {sorted(unknown)}; known: {_VIDEO_NOTES}")
-    stopped = notes.get("decoding_stopped_at")
+    stopped, variable = notes.get("decoding_stopped_at"), notes.get("variable_rate_from")
     return {"decoding_stopped_at": None if stopped is None else int(stopped),
+            "variable_rate_from": None if variable is None else int(variable),
             "source_size": [int(v) for v in notes.get("source_size", size)],
             "rotate": int(notes.get("rotate", 0))}
 

@@ -226,6 +226,7 @@ class VideoReader:
         self._max_size = max_size
         self.timestamps_ms = []
         self.stopped_at = None
+        self.variable_rate_from = None   # the first frame whose timestamp strays
         self._said = set()      # warnings given: a clip read again is not warned of again
 
         if not self._path.exists():
@@ -312,9 +313,11 @@ class VideoReader:
 
     def notes(self):
         """What result.json's video block says of this reader -> dict (see
-        :func:`.report.result_dict`): where decoding stopped short (after an
-        iteration), the frames' own size, the user's turn."""
+        :func:`.report.result_dict`): where decoding stopped short and where the
+        frame rate turned out variable (after an iteration; frames are taken as
+        evenly spaced), the frames' own size, the user's turn."""
         return {"decoding_stopped_at": self.stopped_at,
+                "variable_rate_from": self.variable_rate_from,
                 "source_size": [int(v) for v in self.source_size], "rotate": self._turn}
 
     def plate(self, image, source=None):
@@ -418,6 +421,7 @@ class VideoReader:
                     if msg:
                         if self._on_vfr == "raise":
                             raise InputError(msg, source=self.source)
+                        self.variable_rate_from = i
                         self._say(f"{self.source}: {msg}; frames are treated as evenly "
                                   "spaced")
                         warned = True

@@ -347,6 +347,7 @@ def test_variable_frame_rate_warns_or_raises(clip, tmp_path):
         frames = list(r)
     assert len(frames) == N
     assert np.diff(r.timestamps_ms)[4] == pytest.approx(80, abs=1)
+    assert r.notes()["variable_rate_from"] == 5   # for result.json's video block
     with pytest.raises(InputError, match=r"vfr\.mp4: frame 5: .*variable frame rate"):
         list(open_video(vfr, on_vfr="raise"))
     # a looser tolerance accepts it
