@@ -273,6 +273,7 @@ def _check_options(args):
     """The options core checks late (after minutes of work) or by its own names:
     InputError naming the option."""
     from ..core import pipeline
+    from ..core.camera_fit import ELEVATION_LIMITS
     from ..core.checks import frame_rate
     from ..core.errors import InputError
 
@@ -296,6 +297,14 @@ def _check_options(args):
     if args.elevation is not None and not -90.0 <= args.elevation <= 90.0:
         raise InputError(f"--elevation must be within -90 and 90 degrees (positive looks "
                          f"down), got {args.elevation!r}")
+    whole = args.camera_json or None not in (args.azimuth, args.elevation, args.camera_scale,
+                                             args.offset)
+    low, high = ELEVATION_LIMITS
+    if args.elevation is not None and not whole and not low <= args.elevation <= high:
+        # fixed for stage 1, which fits views within these
+        raise InputError(f"--elevation must be within {low:g} and {high:g} degrees when the "
+                         f"camera is fitted (give all four camera options for another), got "
+                         f"{args.elevation!r}")
     number("--smoothness", args.smoothness, 0, above=False)
     number("--alpha", args.alpha, 0, high=180)
     number("--jump-weight", args.jump_weight, 0)

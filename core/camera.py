@@ -35,12 +35,15 @@ def view_matrix(azimuth, elevation):
 
 
 def _numbers(values, kind):
-    """tuple of `kind` (float or int) of a sequence of numbers, None when it is not one."""
+    """tuple of `kind` (float, or int for whole numbers) of a sequence of numbers,
+    None when it is not one (a size of 160.9 is not cut to 160)."""
     try:
         if any(isinstance(v, (bool, str, bytes)) for v in values):
             return None
+        if kind is int and not all(float(v).is_integer() for v in values):
+            return None
         return tuple(kind(v) for v in values)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         return None
 
 
@@ -78,7 +81,8 @@ class Camera:
         if offset is None or len(offset) != 2 or not np.all(np.isfinite(offset)):
             raise ValueError(f"camera offset must be two finite numbers, got {self.offset!r}")
         if size is None or len(size) != 2 or min(size) < 1:
-            raise ValueError(f"camera size must be (width, height) > 0, got {self.size!r}")
+            raise ValueError(f"camera size must be two whole numbers (width, height) > 0, "
+                             f"got {self.size!r}")
         object.__setattr__(self, "offset", offset)
         object.__setattr__(self, "size", size)
         r = view_matrix(self.azimuth, self.elevation)

@@ -141,11 +141,11 @@ from .silhouette import (Observation, capsule_distance, crop_distance, project_c
                          render_crops, render_mask)
 
 __all__ = ["CameraHypothesis", "CameraFit", "estimate_camera", "refit_camera", "twin_azimuth",
-           "monotone_path"]
+           "monotone_path", "ELEVATION_LIMITS"]
 
 _ELEVATIONS = (-10.0, 0.0, 10.0, 20.0, 30.0)
 _MIN_PIXELS = 20          # fewer foreground pixels than this is "no person"
-_ELEVATION_LIMITS = (-60.0, 80.0)
+ELEVATION_LIMITS = (-60.0, 80.0)  # degrees: the views stage 1 fits (and a user may fix)
 
 
 @dataclass(frozen=True)
@@ -220,8 +220,8 @@ def _overrides(azimuth, elevation, scale, offset):
         fixed["azimuth"] = _finite("azimuth", azimuth)
     if elevation is not None:
         fixed["elevation"] = _finite("elevation", elevation)
-        if not _ELEVATION_LIMITS[0] <= fixed["elevation"] <= _ELEVATION_LIMITS[1]:
-            raise InputError(f"elevation must be within {_ELEVATION_LIMITS} degrees, "
+        if not ELEVATION_LIMITS[0] <= fixed["elevation"] <= ELEVATION_LIMITS[1]:
+            raise InputError(f"elevation must be within {ELEVATION_LIMITS} degrees, "
                              f"got {elevation!r}")
     if scale is not None:
         fixed["scale"] = _finite("scale", scale, positive=True)
@@ -392,7 +392,7 @@ class _Problem:
 
     def camera(self, p):
         az = self.fixed.get("azimuth", p[0])
-        el = float(np.clip(self.fixed.get("elevation", p[1]), *_ELEVATION_LIMITS))
+        el = float(np.clip(self.fixed.get("elevation", p[1]), *ELEVATION_LIMITS))
         s = self.fixed.get("scale", float(np.exp(p[2])))
         if "offset" in self.fixed:
             off = self.fixed["offset"]
@@ -462,7 +462,7 @@ def _local_search(problem, p, score, *, rng, rounds=8, samples=12, shrink=0.65, 
         improved = False
         for step in rng.normal(size=(samples, 5)) * sigma:
             q = best + step
-            q[1] = np.clip(q[1], *_ELEVATION_LIMITS)
+            q[1] = np.clip(q[1], *ELEVATION_LIMITS)
             s = problem.score(q)
             if s < best_score:
                 best, best_score, improved = q, s, True
@@ -661,7 +661,7 @@ class _Clip:
 
 def _view(clip, scale, az, el):
     """One view of :func:`_clip_view`'s search -> (mean d_S, az, el, scale, offset)."""
-    el = float(np.clip(el, *_ELEVATION_LIMITS))
+    el = float(np.clip(el, *ELEVATION_LIMITS))
     s = scale or clip.scale(az, el)
     d, off = clip.score(az, el, s)
     return d, az, el, s, off

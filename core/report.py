@@ -336,6 +336,11 @@ def check_result(data, *, source="result"):
     if not isinstance(video.get("source", ""), str):
         raise InputError(f"video.source must be a path, got {video['source']!r}",
                          source=source)
+    for key in ("lost_frames", "at_border_frames"):   # lists of video frames, if there
+        listed = video.get(key, [])
+        if not isinstance(listed, list) or not all(_whole(t, 0) for t in listed):
+            raise InputError(f"video.{key} must be a list of whole frame numbers >= 0, got "
+                             f"{listed!r}", source=source)
     camera = _section(data, "camera", source)
     if camera:
         camera_from_dict(camera, source=source)

@@ -50,9 +50,10 @@ def check_evaluated(armature):
     depsgraph = bpy.context.evaluated_depsgraph_get()
     if not any(i.original == armature for i in depsgraph.ids):
         raise InputError(f"armature {armature.name!r} is not evaluated by Blender, so its action "
-                         "does not play: Disable in Viewports is on for it or for a collection "
-                         "that holds it, or its collection is excluded from the view layer; "
-                         "enable it (hiding it with the eye is fine)")
+                         "does not play: it is not in this scene, Disable in Viewports is on "
+                         "for it or for a collection that holds it, or its collection is "
+                         "excluded from the view layer; enable it (hiding it with the eye is "
+                         "fine)")
 
 
 _POSE_CHANNELS = (("location", 3), ("rotation_quaternion", 4), ("rotation_euler", 3),
@@ -65,6 +66,7 @@ class kept_pose:
     pose the user set and has not keyed is not lost to reading the motion."""
 
     def __init__(self, armature):
+        self.armature = armature
         self.bones = armature.pose.bones
 
     def __enter__(self):
@@ -78,6 +80,7 @@ class kept_pose:
     def __exit__(self, kind, value, tb):
         for name, buf in self.kept:
             self.bones.foreach_set(name, buf)
+        self.armature.update_tag()   # and the pose shown follows them
         return False
 
 

@@ -66,17 +66,13 @@ def _fcurves(action):
 
 def animates_bones(action, armature):
     """Whether `action` has a curve of a pose bone of `armature` (an object's
-    own action, or another rig's, moves none of its bones)."""
-    if armature.pose is None:   # an armature never evaluated yet has no pose
-        return False
-    bones = armature.pose.bones
-    for fc in _fcurves(action):
-        path = fc.data_path
-        if path.startswith('pose.bones["'):
-            name = path[len('pose.bones["'):].split('"]', 1)[0].replace('\\"', '"')
-            if name in bones:
-                return True
-    return False
+    own action, or another rig's, moves none of its bones). The bones are the
+    armature data's: an armature Blender has not evaluated yet has no pose."""
+    # a bone's curves start 'pose.bones["NAME"]', NAME escaped as Blender writes it
+    prefixes = tuple(f'pose.bones["{bpy.utils.escape_identifier(b.name)}"]'
+                     for b in armature.data.bones)
+    return bool(prefixes) and any(fc.data_path.startswith(prefixes)
+                                  for fc in _fcurves(action))
 
 
 def action_frames(action):
@@ -341,7 +337,7 @@ def skinned_meshes(armature):
     """Mesh objects deformed by `armature` (Armature modifier or armature parent)."""
     out = []
     for ob in bpy.data.objects:
-        if ob.type != "MESH":
+        if ob.type != "MESH" or not ob.users:   # one removed from every collection
             continue
         mod = any(md.type == "ARMATURE" and md.object == armature for md in ob.modifiers)
         if mod or (ob.parent == armature and ob.parent_type == "ARMATURE"):

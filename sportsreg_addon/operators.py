@@ -132,12 +132,12 @@ _NUMBER_SETTINGS = ("reference_fps", "alpha_deg", "lam", "k", "beta", "slope_wei
                     "overhang")
 
 
-def settings_problems(settings, *, boundaries=True):
+def settings_problems(settings):
     """The panel's settings a run cannot use, named by their labels (list of str):
     a number that is not one (NaN, typed into a field whose limits it passes), and
-    with `boundaries` a Joint that is not a bone of the reference."""
+    a Joint that is not a bone of the reference (stage 4 reads the performer's
+    boundaries by it, with the reference's from markers too)."""
     import math
-    from .blender_io import bone_names
     problems = []
     for name in _NUMBER_SETTINGS:
         value = getattr(settings, name)
@@ -145,8 +145,8 @@ def settings_problems(settings, *, boundaries=True):
             label = settings.bl_rna.properties[name].name
             problems.append(f"{label} is {value}: type a number")
     ref = settings.reference
-    if boundaries and ref is not None and getattr(ref, "type", None) == "ARMATURE" \
-            and settings.boundary_joint not in bone_names(ref):
+    if ref is not None and getattr(ref, "type", None) == "ARMATURE" \
+            and settings.boundary_joint not in ref.data.bones:
         problems.append(f"Joint {settings.boundary_joint!r} is not a bone of armature "
                         f"{ref.name!r}: name the bone whose change of direction marks the "
                         "segment boundaries (paper: the right wrist, RightHand)")
@@ -156,10 +156,11 @@ def settings_problems(settings, *, boundaries=True):
 def check_inputs(context, settings):
     """Problems that stop a registration, as messages that say what to do (list of str)."""
     from . import body_model
-    problems = settings_problems(settings, boundaries=settings.boundaries == "DETECT")
+    problems = settings_problems(settings)
     try:
+        if settings.reference is not None:   # (armature_action names a missing one)
+            check_evaluated(settings.reference)
         body_model.armature_action(settings.reference, settings.reference_action)
-        check_evaluated(settings.reference)
         problems += body_model.unit_problems(settings.reference)
     except _domain_errors() as e:
         problems.append(str(e) if settings.reference is not None else

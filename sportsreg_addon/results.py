@@ -375,7 +375,8 @@ def _add_result(context, result, reference_armature, names, skeleton, arr, frame
         error_channels.append((f'["{DOMAIN_PROP}"]', 0, "Error", arr["domain"]))
     q, loc = body_model.pose_channels(performer, rotations, arr["positions"][:, 0])
     _, bag = _slotted_action(performer, f"{performer.name} (SportsReg)")
-    lost = frame_start + np.asarray(result.get("video", {}).get("lost_frames") or [], int)
+    lost = frame_start + np.unique(np.asarray(result.get("video", {}).get("lost_frames")
+                                              or [], int))
     hold = _holds(frames, lost)
     write_fcurves(bag, frames, _pose_channels(performer, names, q, loc, error_channels),
                   interpolation=hold)
@@ -391,7 +392,8 @@ def _add_result(context, result, reference_armature, names, skeleton, arr, frame
                       interpolation="CONSTANT")
         warnings.append(f"the performer was lost on {len(lost)} video frame(s) (from scene "
                         f"frame {int(lost.min())}): nothing is registered there; "
-                        f"{LOST_PROP} is 1 on them and the result holds the frame before")
+                        f"{LOST_PROP} is 1 on them and the result holds the registered "
+                        "frame before (before the first, the first)")
 
     # bone colours by each part's mean error
     performer.data.show_bone_colors = True

@@ -586,9 +586,13 @@ def test_reading_the_motion_keeps_a_pose_the_user_has_not_keyed(golf):
     bone.rotation_euler = (1.0, 0.5, 0.2)
     hips = arm.pose.bones["Hips"]   # the one bone that moves by location
     hips.location = (0.01, 0.02, 0.03)
+    bpy.context.view_layer.update()
+    shown = np.array(arm.pose.bones["LeftArm"].matrix)   # the pose Blender shows
     body_model.read_motion(arm, frames=range(1, 60))
     blender_io.joint_positions(arm, ["Hips"], [1, 2])
     assert scene.frame_current == 20
+    bpy.context.view_layer.update()
+    np.testing.assert_allclose(np.array(arm.pose.bones["LeftArm"].matrix), shown, atol=1e-6)
     np.testing.assert_allclose(tuple(bone.rotation_euler), (1.0, 0.5, 0.2), atol=1e-7)
     np.testing.assert_allclose(tuple(hips.location), (0.01, 0.02, 0.03), atol=1e-7)
     scene.frame_set(21)   # Blender's own frame change plays the action over it, as ever
@@ -618,9 +622,10 @@ def test_settings_a_run_cannot_use_are_named_by_their_labels_before_it_starts(go
     with pytest.raises(RuntimeError, match="α is nan: type a number"):
         bpy.ops.sportsreg.detect_boundaries()
     assert not any(m.name.startswith("sportsreg:ref") for m in bpy.context.scene.timeline_markers)
-    # with the boundaries from markers the Joint is not used
+    # stage 4 reads the performer's boundaries by the Joint with markers too
     s.alpha_deg, s.boundary_joint, s.boundaries = 60.0, "RightWrist", "MARKERS"
-    assert not any("Joint" in p for p in operators.check_inputs(bpy.context, s))
+    assert any(p.startswith("Joint 'RightWrist' is not a bone")
+               for p in operators.check_inputs(bpy.context, s))
 
 
 def _grey_clip(tmp_path):

@@ -202,7 +202,7 @@ def test_frames_where_the_performer_was_lost_are_flagged_and_held_not_invented(t
     arm, motion, result, pos, err, body, _ = take
     lost = [8, 9, 10, 11]
     result["frames"] = [f for f in result["frames"] if f["t"] not in lost]
-    result["video"]["lost_frames"] = lost
+    result["video"]["lost_frames"] = [10, 8, 11, 9]   # as listed, not sorted: held all the same
     info = results.apply_result(bpy.context, result, arm)
     assert any("lost on 4 video frame(s)" in w for w in info["warnings"])
     perf, ghost, scene = info["performer"], info["ghost"], bpy.context.scene

@@ -223,6 +223,29 @@ def test_masks_of_the_wrong_size_are_refused(clip, tmp_path, capsys):
     assert f"{other}: the camera image (--camera-json) is 320x240 but the masks are" in err
 
 
+def test_an_elevation_stage_1_cannot_fit_is_named_unless_the_camera_is_whole(
+        clip, tmp_path, capsys, monkeypatch):
+    """Fixed for stage 1 (the camera fitted) it must lie in the views stage 1
+    fits; it was refused there under core's name ('elevation must be within')."""
+    from sportsreg.core import pipeline
+    folder, ref = clip
+    args = _common(folder, ref)
+    at = args.index("--camera-json")
+    del args[at:at + 2]
+
+    def no_work(*a, **k):
+        raise AssertionError("the registration started")
+
+    monkeypatch.setattr(pipeline, "register", no_work)
+    monkeypatch.setattr(pipeline, "fit_camera", no_work)
+    assert _run(args + ["--out", tmp_path / "o", "--elevation", "85"]) == 1
+    err = capsys.readouterr().err
+    assert "--elevation must be within -60 and 80 degrees when the camera is fitted" in err
+    whole = ["--azimuth", "0", "--camera-scale", "80", "--offset", "80,120"]
+    with pytest.raises(AssertionError, match="the registration started"):   # taken as given
+        _run(args + ["--out", tmp_path / "o", "--elevation", "85"] + whole)
+
+
 @pytest.mark.parametrize("frames", [None, "0:1"])
 def test_one_mask_is_refused_naming_the_folder(clip, tmp_path, capsys, frames):
     folder, ref = clip
@@ -781,6 +804,12 @@ def test_frames_stopping_past_the_end_are_warned_of(clip, tmp_path, monkeypatch)
     ('{"camera": {"azimuth_deg": 0, "elevation_deg": 0, "scale_px_per_m": 90, '
      '"offset_px": 5, "size": [160, 120]}}',
      ": the camera is not usable: camera offset must be two finite numbers, got 5"),
+    ('{"camera": {"azimuth_deg": 0, "elevation_deg": 0, "scale_px_per_m": 90, '
+     '"offset_px": [0, 0], "size": [1e999, 120]}}',     # once an OverflowError
+     ": the camera is not usable: camera size must be two whole numbers (width, height) > 0, got [inf, 120]"),
+    ('{"camera": {"azimuth_deg": 0, "elevation_deg": 0, "scale_px_per_m": 90, '
+     '"offset_px": [0, 0], "size": [160.9, 120]}}',     # once cut to 160 unsaid
+     ": the camera is not usable: camera size must be two whole numbers (width, height) > 0, got [160.9, 120]"),
 ])
 def test_a_camera_file_is_told_apart_from_a_bad_camera_in_it(clip, tmp_path, capsys, content,
                                                              message):

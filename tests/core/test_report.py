@@ -146,6 +146,18 @@ def test_check_result_refuses_bad_tilts_and_domain_errors(reg, key, value):
         report.check_result(d)
 
 
+@pytest.mark.parametrize("key, value", [("lost_frames", [3, -1]), ("lost_frames", 4),
+                                        ("at_border_frames", [1.5]),
+                                        ("lost_frames", [True])])
+def test_check_result_refuses_frame_lists_that_are_not_frames(reg, key, value):
+    d = json.loads(json.dumps(report.result_dict(reg)))
+    d["video"][key] = value
+    with pytest.raises(InputError, match=f"video.{key} must be a list of whole frame numbers"):
+        report.check_result(d)
+    d["video"][key] = [5, 2]     # unsorted is fine: the add-on sorts them
+    report.check_result(d)
+
+
 @pytest.mark.parametrize("domain, words", [([1, 2], "'domain' must be an object"),
                                            ({"name": "", "mean_error_deg": 1.0},
                                             "summary.domain.name"),
