@@ -31,7 +31,7 @@ def _floats(text, n, name):
 
 def add_arguments(p):
     from ..core import pipeline
-    from ..core.candidates import BPParams
+    from ..core.candidates import PRESETS, BPParams
     from ..core.refine import RefineParams
     from ..core.criteria import criteria_files
     from ..core.video import WORK_SHORT_SIDE
@@ -78,11 +78,17 @@ def add_arguments(p):
     cam.add_argument("--camera-scale", type=float, help="pixels per metre")
     cam.add_argument("--offset", metavar="X,Y", help="image position of the world origin")
     st = p.add_argument_group("parameters (paper defaults)")
-    st.add_argument("--preset", choices=["paper", "fast"], default="paper")
+    fast = PRESETS["fast"]
+    st.add_argument("--preset", choices=["paper", "fast"], default="paper",
+                    help=f"stage 3's parameters: the paper's (default), or fast ({fast.samples} "
+                         f"samples, {fast.iterations} iterations, λ {fast.lam:g}, "
+                         f"{fast.candidates} candidates); the options below override them")
     st.add_argument("--samples", type=int, help=f"BP samples per part (paper: {bp.samples})")
     st.add_argument("--iterations", type=int, help=f"BP iterations (paper: {bp.iterations})")
     st.add_argument("--lam", type=float, help=f"BP decreasing factor λ (paper: {bp.lam})")
-    st.add_argument("--candidates", type=int, help=f"posture candidates per frame ({bp.candidates})")
+    st.add_argument("--candidates", type=int,
+                    help=f"posture candidates per frame (paper: {bp.candidates}; fast: "
+                         f"{fast.candidates})")
     st.add_argument("--k", type=float, default=10.0, help="stage 2 window factor k (paper: 10)")
     st.add_argument("--beta", type=float, default=0.2, help="stage 2 band β/L (paper: 0.2)")
     st.add_argument("--slope-weight", type=float, default=pipeline.Config.slope_weight,
@@ -95,7 +101,8 @@ def add_arguments(p):
                                       f"(1: anywhere; {pipeline.Config.open_fraction:g})")
     st.add_argument("--overhang", type=float, default=0.0, metavar="F",
                     help="part of the clip that may come before the move's start and (as much "
-                         "again) after its end; those frames are flagged outside_reference")
+                         "again) after its end; those frames are flagged in result.json "
+                         "(inside_reference false, video.outside_reference_frames)")
     st.add_argument("--free-order", action="store_true",
                     help="the performer may have skipped or repeated segments of the reference: "
                          "find which, and in what order (result.json's segments)")
@@ -121,7 +128,8 @@ def add_arguments(p):
                     metavar="SECONDS",
                     help=f"s.d. of the smoothing over time of each part's deviation from the "
                          f"expert, after selection (0: none; {rf.deviation_smooth:g})")
-    st.add_argument("--seed", type=int, default=0)
+    st.add_argument("--seed", type=int, default=0,
+                    help="random seed of stages 1 and 3 (0); one seed, one result")
     st.add_argument("--workers", type=int, default=0,
                     help="processes for the segmentation, stage 1's view search and stage 3, "
                          "and threads for stage 2 (0: all cores)")
@@ -241,17 +249,19 @@ def _config(args):
     with _as_options({"deviation_smooth": "--deviation-smooth"}):  # the rest: _check_options
         refine = RefineParams(alpha_deg=args.alpha, joint=args.boundary_joint,
                               lam=args.smoothness, deviation_smooth=args.deviation_smooth)
-    return pipeline.Config(preset=args.preset, bp=bp, k=args.k, beta=args.beta,
-                           slope_weight=args.slope_weight,
-                           open_begin=args.open_begin, open_end=args.open_end,
-                           open_fraction=args.open_fraction,
-                           overhang=args.overhang, chain_outside=args.chain_outside,
-                           retrieve_lost=args.retrieve_lost, free_order=args.free_order,
-                           jump_weight=(pipeline.Config.jump_weight if args.jump_weight is None
-                                        else args.jump_weight),
-                           max_jump=(pipeline.Config.max_jump if args.max_jump is None
-                                     else args.max_jump),
-                           workers=args.workers, boundaries=boundaries, refine=refine)
+    with _as_options({f"parameter {name}": f"--{name.replace('_', '-')}" for name in
+                      ("k", "beta", "slope_weight", "open_fraction", "overhang", "jump_weight",
+                       "max_jump")} | {"overhang": "--overhang"}):
+        return pipeline.Config(
+            preset=args.preset, bp=bp, k=args.k, beta=args.beta,
+            slope_weight=args.slope_weight, open_begin=args.open_begin,
+            open_end=args.open_end, open_fraction=args.open_fraction,
+            overhang=args.overhang, chain_outside=args.chain_outside,
+            retrieve_lost=args.retrieve_lost, free_order=args.free_order,
+            jump_weight=(pipeline.Config.jump_weight if args.jump_weight is None
+                         else args.jump_weight),
+            max_jump=(pipeline.Config.max_jump if args.max_jump is None else args.max_jump),
+            workers=args.workers, boundaries=boundaries, refine=refine)
 
 
 @contextlib.contextmanager
@@ -306,6 +316,7 @@ def _check_options(args):
                          f"camera is fitted (give all four camera options for another), got "
                          f"{args.elevation!r}")
     number("--smoothness", args.smoothness, 0, above=False)
+    number("--overhang", args.overhang, 0, above=False, high=1)
     number("--alpha", args.alpha, 0, high=180)
     number("--jump-weight", args.jump_weight, 0)
     if args.jump_weight is not None and not args.free_order:

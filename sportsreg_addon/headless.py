@@ -8,8 +8,8 @@ few that name things in the open .blend::
                       path; default the command's --video); the camera background
     --camera NAME     an orthographic camera object of the file, passed on as the
                       command's camera (--camera-json)
-    --blend OUT       save the file with the results to OUT (default: when a
-                      .blend is open, save it in place)
+    --blend OUT       save the file with the results to OUT, a new file (default:
+                      when a .blend is open, save it in place)
 
 An argument ``@armature`` stands for the reference armature's motion: it is
 written to a temporary BVH (metres, read back by core) whose path replaces it::
@@ -270,6 +270,14 @@ def cli_command(argv):
         action = settings.reference_action
     problems = check_scene_inputs(context, armature=armature, clip=clip, camera=own.camera,
                                   action=action)
+    if own.blend:
+        target = os.path.abspath(own.blend)
+        open_file = os.path.abspath(bpy.data.filepath) if bpy.data.filepath else None
+        if os.path.exists(target) and target != open_file:
+            # as the command line's --blend: what the user had in that file is theirs
+            problems.append(str(InputError(
+                "--blend never replaces a .blend: name a new file, or leave --blend out to "
+                "save the open .blend in place", source=target)))
     if problems:
         for p in problems:
             _error(p)

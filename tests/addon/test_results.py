@@ -694,6 +694,14 @@ def test_headless_command_checks_inputs(take, tmp_path, capsys):
     assert rc == 1 and "--camera with --rotate 180: the camera object sees the clip as it " \
         "is stored" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+    # --blend names a new file, as on the command line: an existing one was replaced
+    other = tmp_path / "precious.blend"
+    other.write_bytes(b"the user's")
+    rc = headless.cli_command(["--clip", str(video), "--blend", str(other), "register",
+                               "--reference", "x.bvh", "--video", str(video),
+                               "--out", str(tmp_path / "o")])
+    assert rc == 1 and f"{other}: --blend never replaces a .blend" in capsys.readouterr().err
+    assert other.read_bytes() == b"the user's" and not (tmp_path / "o").exists()
     del persp, still
 
 
