@@ -2,7 +2,7 @@
 
 No UI here. numpy goes in and out of Blender through ``foreach_get`` /
 ``foreach_set``; the only Python loop is the one over frames that
-``scene.frame_set`` makes unavoidable.
+``scene.frame_set`` makes unavoidable (:func:`at_frames`).
 """
 
 import os
@@ -15,7 +15,7 @@ from ..core.errors import InputError
 
 __all__ = ["reset_scene", "import_bvh", "joint_positions", "bone_names",
            "scene_frame_range", "is_marker", "is_numbered_marker", "replace_markers",
-           "undone_on_error", "check_evaluated", "kept_pose"]
+           "undone_on_error", "check_evaluated", "kept_pose", "at_frames"]
 
 _ADDED_KINDS = ("collections", "objects", "armatures", "cameras", "actions", "movieclips")
 
@@ -229,15 +229,27 @@ def joint_positions(armature, names, frames, *, scene=None):
     idx, is_tail = np.array(idx, dtype=np.intp), np.array(is_tail, dtype=bool)
     frames = [int(f) for f in frames]
     out = np.empty((len(frames), len(idx), 3))
+
+    def read(k):
+        out[k] = _world_points(armature, "head")[idx]
+        if is_tail.any():
+            out[k, is_tail] = _world_points(armature, "tail")[idx[is_tail]]
+
+    at_frames(armature, scene, frames, read)
+    return out
+
+
+def at_frames(armature, scene, frames, read):
+    """Call ``read(k)`` with the scene at each of `frames` (scene frames) in turn,
+    the armature's action played there; the scene's frame and the armature's
+    unkeyed pose are put back after (:func:`kept_pose`). InputError first when
+    Blender does not play the armature (:func:`check_evaluated`)."""
     check_evaluated(armature)
     current = scene.frame_current
     with kept_pose(armature):
         try:
             for k, f in enumerate(frames):
-                scene.frame_set(f)
-                out[k] = _world_points(armature, "head")[idx]
-                if is_tail.any():
-                    out[k, is_tail] = _world_points(armature, "tail")[idx[is_tail]]
+                scene.frame_set(int(f))
+                read(k)
         finally:
             scene.frame_set(current)
-    return out

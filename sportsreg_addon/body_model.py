@@ -24,7 +24,7 @@ from ..core import rotations as rot
 from ..core.errors import InputError
 from ..core.motion import Motion
 from ..core.skeleton import Skeleton
-from .blender_io import check_evaluated, kept_pose
+from .blender_io import at_frames
 
 __all__ = ["armature_action", "action_frames", "bone_order", "rest_matrices", "read_skeleton",
            "unit_problems", "animates_bones",
@@ -231,15 +231,11 @@ def read_motion(armature, *, frames=None, scene=None, action=None, fps=None):
     rest = rest[idx]
     n = len(armature.pose.bones)
     pose = np.empty((len(frames), n, 4, 4))
-    check_evaluated(armature)
-    current = scene.frame_current
-    with kept_pose(armature):
-        try:
-            for k, f in enumerate(frames):
-                scene.frame_set(f)
-                pose[k] = _matrices(armature.pose.bones, "matrix", n)
-        finally:
-            scene.frame_set(current)
+
+    def read(k):
+        pose[k] = _matrices(armature.pose.bones, "matrix", n)
+
+    at_frames(armature, scene, frames, read)
     pose = pose[:, idx]
     # G = A Pm Rest^T A^T, then local = G_parent^T G
     g = a @ pose[..., :3, :3] @ np.swapaxes(rest, -1, -2) @ a.T
