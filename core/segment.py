@@ -701,10 +701,14 @@ def align_plate(frames, plate, *, source=None, samples=9):
                       "assumes a still camera", SportsRegWarning, stacklevel=3)
     if max(abs(dx), abs(dy)) <= _SHIFT_PX:
         return plate
-    warnings.warn(f"{name}the background plate is offset by ({dx:+.1f}, {dy:+.1f}) px from "
-                  "the clip's frames (the camera moved between them); it was moved to match, "
-                  "the strip it uncovers taken from the frames", SportsRegWarning,
-                  stacklevel=3)
+    # said in the video's own pixels, as the camera options are, for a reader that
+    # shrinks the frames (and the plate with them)
+    scale = float(getattr(frames, "scale", 1.0) or 1.0)
+    own = " of the video's own" if abs(scale - 1.0) > 1e-9 else ""
+    warnings.warn(f"{name}the clip's frames are the background plate moved by "
+                  f"({dx / scale:+.1f}, {dy / scale:+.1f}) px{own} (x right, y down; the camera "
+                  "moved between them); the plate was moved to match, the strip it uncovers "
+                  "taken from the frames", SportsRegWarning, stacklevel=3)
     moved = _moved(plate, dx, dy)
     covered = _moved(np.ones(plate.shape[:2], np.float32), dx, dy,
                      borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)

@@ -156,13 +156,28 @@ def test_a_plate_from_before_the_camera_was_bumped_is_moved_onto_the_frames(scen
     dx, dy, offsets, picked = plate_offset(frames, bumped)
     assert dx == pytest.approx(7, abs=0.3) and dy == pytest.approx(-4, abs=0.3)
     assert offsets.shape == (len(picked), 2) and not np.isnan(offsets).any()
-    with pytest.warns(SportsRegWarning, match=r"the background plate is offset by "
-                                              r"\(\+7\.\d, -4\.\d\) px from the clip's frames"):
+    with pytest.warns(SportsRegWarning, match=r"the clip's frames are the background plate "
+                                              r"moved by \(\+7\.\d, -4\.\d\) px \(x right"):
         found = segment(frames, plate=bumped)
     iou = mask_iou(found.masks, bodies)
     assert iou.mean() >= 0.95 and iou.min() >= 0.93
     np.testing.assert_allclose(found.background[10:-10, 10:-10].astype(float),
                                plate[10:-10, 10:-10], atol=12)     # the plate, back in place
+
+
+class _Shrunk(np.ndarray):
+    """Frames as a reader that shrank them by `scale` gives them."""
+    scale = 0.5
+
+
+def test_a_moved_plate_is_said_in_the_videos_own_pixels_when_the_frames_are_shrunk(scene):
+    """The camera options are in the video's own pixels; the warning was in the
+    working frames' (a (+25, -3) px bump read (-17.1, +2.0) at --work-size 160)."""
+    frames, plate, _ = _busy(scene)
+    bumped = _moved(plate, -7, 4)
+    with pytest.warns(SportsRegWarning, match=r"moved by \(\+1[34]\.\d, -8\.\d\) px of the "
+                                              r"video's own \(x right"):
+        align_plate(frames.view(_Shrunk), bumped)
 
 
 def test_a_plate_in_place_or_of_another_scene_is_left_as_it_is(scene):
