@@ -92,9 +92,9 @@ def test_free_order_says_which_segments_were_performed(clip, tmp_path, capsys):
     assert not (tmp_path / "mj").exists()
 
 
-@pytest.mark.parametrize("option, value, name", [("--beta", "nan", "beta"),
+@pytest.mark.parametrize("option, value, name", [("--beta", "nan", "--beta must be"),
                                                  ("--deviation-smooth", "-1", "--deviation-smooth"),
-                                                 ("--open-fraction", "0", "open_fraction"),
+                                                 ("--open-fraction", "0", "--open-fraction must"),
                                                  ("--jump-weight", "nan", "--jump-weight")])
 def test_bad_parameter_is_named_and_nothing_is_written(clip, tmp_path, capsys, option, value,
                                                        name):
