@@ -85,8 +85,8 @@ def add_arguments(parser):
                        "--free-order, against the truth (with --estimate-camera, under stage "
                        "1's camera)")
     parser.add_argument("--workers", type=int, default=2,
-                        help="silhouette: processes scoring at once (2, this machine's cores; "
-                             "the registration suites use every core)")
+                        help="silhouette: processes scoring at once (default 2; the "
+                             "registration suites use every core)")
 
 
 def _median_rate(fn, count, repeat):

@@ -129,7 +129,7 @@ def add_arguments(p):
                     help=f"s.d. of the smoothing over time of each part's deviation from the "
                          f"expert, after selection (0: none; {rf.deviation_smooth:g})")
     st.add_argument("--seed", type=int, default=0,
-                    help="random seed of stages 1 and 3 (0); one seed, one result")
+                    help="random seed of stages 1-3 (0); one seed, one result")
     st.add_argument("--workers", type=int, default=0,
                     help="processes for the segmentation, stage 1's view search and stage 3, "
                          "and threads for stage 2 (0: all cores)")

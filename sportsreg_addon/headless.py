@@ -17,8 +17,8 @@ written to a temporary BVH (metres, read back by core) whose path replaces it::
     blender -b golf.blend -c sportsreg register --reference @armature \
         --armature Expert --video swing.mp4 --camera Cam --out result/
 
-Without --armature the reference BVH is imported into the file (at the scale
-the registration used). Before anything runs, the inputs are checked
+``@armature`` without --armature is the panel's Reference. With neither, the
+reference BVH is imported into the file (at the scale the registration used). Before anything runs, the inputs are checked
 (armature without action, unreadable clip, non-orthographic camera, scene fps
 different from the clip's); a problem is printed as ``sportsreg: error: ...``
 and the exit code is non-zero. After ``register`` succeeds, its result.json is
@@ -169,12 +169,36 @@ def apply_and_save(context, result_path, armature, *, clip=None, blend=None, ado
         info["collection"].objects.link(armature)
     for w in info["warnings"]:
         print(f"sportsreg: warning: {w}", file=sys.stderr)
-    target = blend or bpy.data.filepath
+    target = _blend_path(blend) if blend else bpy.data.filepath
     if not target:
         raise _input_error("no .blend is open: pass --blend OUT.blend")
     target = os.path.abspath(target)
     bpy.ops.wm.save_as_mainfile(filepath=target, check_existing=False, copy=False)
     return target
+
+
+def _blend_path(blend):
+    """--blend's path, absolute; ``//`` is the open .blend's folder, as Blender reads it."""
+    return os.path.abspath(bpy.path.abspath(blend))
+
+
+def _blend_problems(blend):
+    """Why --blend OUT cannot be saved to, before any work (list of str), as the
+    command line's --blend: a new file in a folder that exists, or the open
+    .blend itself (saved in place)."""
+    from ..core.errors import InputError
+    target = _blend_path(blend)
+    if os.path.isdir(target):
+        return [str(InputError("--blend must name a .blend file; this is a folder",
+                               source=target))]
+    if not os.path.isdir(os.path.dirname(target)):
+        return [str(InputError("--blend: its folder does not exist", source=target))]
+    if os.path.exists(target) and not (bpy.data.filepath and os.path.exists(bpy.data.filepath)
+                                       and os.path.samefile(target, bpy.data.filepath)):
+        # what the user had in that file is theirs
+        return [str(InputError("--blend never replaces a .blend: name a new file, or leave "
+                               "--blend out to save the open .blend in place", source=target))]
+    return []
 
 
 def _input_error(message):
@@ -258,7 +282,10 @@ def cli_command(argv):
     context = bpy.context
     settings = getattr(context.scene, "sportsreg", None)
     armature = own.armature
-    if armature is None and settings is not None and settings.reference is not None:
+    # the panel's Reference stands in for --armature only where @armature asks for
+    # the file's motion; a --reference BVH is imported (its result is its own)
+    if armature is None and ARMATURE_ARG in rest and settings is not None \
+            and settings.reference is not None:
         armature = settings.reference.name
     args = register_args(rest)
     to_blend = args is not None and bool(own.blend or bpy.data.filepath)
@@ -271,13 +298,7 @@ def cli_command(argv):
     problems = check_scene_inputs(context, armature=armature, clip=clip, camera=own.camera,
                                   action=action)
     if own.blend:
-        target = os.path.abspath(own.blend)
-        open_file = os.path.abspath(bpy.data.filepath) if bpy.data.filepath else None
-        if os.path.exists(target) and target != open_file:
-            # as the command line's --blend: what the user had in that file is theirs
-            problems.append(str(InputError(
-                "--blend never replaces a .blend: name a new file, or leave --blend out to "
-                "save the open .blend in place", source=target)))
+        problems += _blend_problems(own.blend)
     if problems:
         for p in problems:
             _error(p)

@@ -1359,6 +1359,35 @@ def test_register_video_without_a_plate_fits_the_camera_to_the_final_masks(golf,
     assert data["camera"]["elevation_deg"] == pytest.approx(fitted[2].camera.elevation)
 
 
+def test_headless_reference_bvh_is_imported_even_with_a_panel_reference(golf, tmp_path,
+                                                                       monkeypatch):
+    """The panel's Reference stood in for --armature whenever it was set, so a
+    --reference BVH's result was keyed onto that other armature."""
+    from sportsreg import cli
+    from sportsreg.sportsreg_addon import headless
+    arm, motion, s = golf      # the panel's Reference is set
+    result = _fake_result(motion)
+    out = tmp_path / "o"
+
+    def fake_main(argv):   # the registration, as its result.json
+        out.mkdir()
+        (out / "result.json").write_text(json.dumps(result))
+        return 0
+
+    imported = []
+
+    def fake_import(path, data, **kw):
+        imported.append(path)
+        return arm
+
+    monkeypatch.setattr(cli, "main", fake_main)
+    monkeypatch.setattr(headless, "import_reference", fake_import)
+    rc = headless.cli_command(["--blend", str(tmp_path / "r.blend"), "register", "--reference",
+                               "expert.bvh", "--masks", str(tmp_path), "--fps", "30",
+                               "--out", str(out)])
+    assert rc == 0 and imported == ["expert.bvh"]
+
+
 def test_headless_armature_bvh_is_the_panels_action(golf, monkeypatch, tmp_path):
     from sportsreg import cli
     from sportsreg.core.bvh import read_bvh

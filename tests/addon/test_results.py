@@ -702,7 +702,30 @@ def test_headless_command_checks_inputs(take, tmp_path, capsys):
                                "--out", str(tmp_path / "o")])
     assert rc == 1 and f"{other}: --blend never replaces a .blend" in capsys.readouterr().err
     assert other.read_bytes() == b"the user's" and not (tmp_path / "o").exists()
+    # a folder that is not there was found only by the save, after the whole run
+    rc = headless.cli_command(["--clip", str(video), "--blend", str(tmp_path / "no" / "x.blend"),
+                               "register", "--reference", "x.bvh", "--video", str(video),
+                               "--out", str(tmp_path / "o")])
+    assert rc == 1 and "x.blend: --blend: its folder does not exist" in capsys.readouterr().err
     del persp, still
+
+
+def test_headless_blend_paths_are_read_as_blender_reads_them(take, tmp_path, capsys):
+    """'//' is the open .blend's folder (it was saved at the filesystem root), and
+    the open file itself, by any path to it, is saved in place."""
+    from sportsreg.sportsreg_addon import headless
+    opened = tmp_path / "open.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(opened))
+    link = tmp_path / "link.blend"
+    link.symlink_to(opened)
+    assert headless._blend_problems("//new.blend") == []
+    assert headless._blend_path("//new.blend") == str(tmp_path / "new.blend")
+    assert headless._blend_problems(str(link)) == []          # the open file: in place
+    (tmp_path / "other.blend").write_bytes(b"x")
+    assert headless._blend_problems("//other.blend") == [
+        f"{tmp_path / 'other.blend'}: --blend never replaces a .blend: name a new file, or "
+        "leave --blend out to save the open .blend in place"]
+    assert "this is a folder" in headless._blend_problems("//")[0]
 
 
 def test_a_result_registered_turned_gets_a_camera_without_the_unturned_clip(take, tmp_path,
