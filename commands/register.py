@@ -249,9 +249,9 @@ def _config(args):
     with _as_options({"deviation_smooth": "--deviation-smooth"}):  # the rest: _check_options
         refine = RefineParams(alpha_deg=args.alpha, joint=args.boundary_joint,
                               lam=args.smoothness, deviation_smooth=args.deviation_smooth)
+    # (--overhang, --jump-weight and --max-jump are checked by _check_options)
     with _as_options({f"parameter {name}": f"--{name.replace('_', '-')}" for name in
-                      ("k", "beta", "slope_weight", "open_fraction", "overhang", "jump_weight",
-                       "max_jump")} | {"overhang": "--overhang"}):
+                      ("k", "beta", "slope_weight", "open_fraction")}):
         return pipeline.Config(
             preset=args.preset, bp=bp, k=args.k, beta=args.beta,
             slope_weight=args.slope_weight, open_begin=args.open_begin,

@@ -39,8 +39,8 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
         (the frame where a cut-short or damaged file stopped decoding, else
         None), ``variable_rate_from`` (the first frame whose timestamp showed
         a variable frame rate, else None), ``source_size`` (the video's own
-        frames, as turned, before they were shrunk to the camera's size) and ``rotate`` (the user's
-        turn, degrees clockwise, after the file's metadata):
+        frames, as turned, before they were shrunk to the camera's size) and
+        ``rotate`` (the user's turn, degrees clockwise, after the file's metadata):
         :meth:`.video.VideoReader.notes`. Without it: None, the camera's
         size, 0.
     criteria : optional :class:`.criteria.Criteria` for the body's parts: each

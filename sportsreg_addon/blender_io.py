@@ -93,8 +93,8 @@ def is_marker(name, prefix):
 def is_numbered_marker(name, prefix):
     """:func:`is_marker`, or `prefix` and a digit right after it: a marker the user
     names by hand ("sportsreg:ref1"); "sportsreg:reference notes" is not one."""
-    return is_marker(name, prefix) or name[len(prefix):len(prefix) + 1].isdigit() \
-        and name.startswith(prefix)
+    return is_marker(name, prefix) or (name.startswith(prefix)
+                                        and name[len(prefix):len(prefix) + 1].isdigit())
 
 
 def replace_markers(scene, prefix, frames, *, strict=True):

@@ -18,11 +18,12 @@ written to a temporary BVH (metres, read back by core) whose path replaces it::
         --armature Expert --video swing.mp4 --camera Cam --out result/
 
 ``@armature`` without --armature is the panel's Reference. With neither, the
-reference BVH is imported into the file (at the scale the registration used). Before anything runs, the inputs are checked
-(armature without action, unreadable clip, non-orthographic camera, scene fps
-different from the clip's); a problem is printed as ``sportsreg: error: ...``
-and the exit code is non-zero. After ``register`` succeeds, its result.json is
-applied to the scene (:func:`results.apply_result`) and the .blend is saved.
+reference BVH is imported into the file (at the scale the registration used).
+Before anything runs, the inputs are checked (armature without action,
+unreadable clip, non-orthographic camera, scene fps different from the clip's);
+a problem is printed as ``sportsreg: error: ...`` and the exit code is non-zero.
+After ``register`` succeeds, its result.json is applied to the scene
+(:func:`results.apply_result`) and the .blend is saved.
 
 :func:`save_result_blend` is the same last step for ``python -m sportsreg
 register ... --blend OUT`` on the bpy module, where no .blend is open.

@@ -126,20 +126,18 @@ def output_problems(folder):
     return []
 
 
-# the settings a run reads as numbers (props.settings_config, and the reference's rate)
-_NUMBER_SETTINGS = ("reference_fps", "alpha_deg", "lam", "k", "beta", "slope_weight",
-                    "smoothness", "deviation_smooth", "jump_weight", "open_fraction",
-                    "overhang")
-
-
 def settings_problems(settings):
     """The panel's settings a run cannot use, named by their labels (list of str):
     a number that is not one (NaN, typed into a field whose limits it passes), and
     a Joint that is not a bone of the reference (stage 4 reads the performer's
     boundaries by it, with the reference's from markers too)."""
     import math
+    from .props import settings_config
     problems = []
-    for name in _NUMBER_SETTINGS:
+    # the settings a run reads as numbers: settings_config's (named as the
+    # properties) and the reference's rate
+    numbers = [k for k, v in settings_config(settings).items() if isinstance(v, float)]
+    for name in ["reference_fps"] + numbers:
         value = getattr(settings, name)
         if not math.isfinite(value):
             label = settings.bl_rna.properties[name].name
@@ -707,9 +705,9 @@ class SPORTSREG_OT_detect_boundaries(bpy.types.Operator):
         try:
             action = body_model.armature_action(settings.reference,
                                                 settings.reference_action)
-            units = settings_problems(settings) + body_model.unit_problems(settings.reference)
-            if units:
-                raise InputError(units[0])
+            problems = settings_problems(settings) + body_model.unit_problems(settings.reference)
+            if problems:
+                raise InputError(problems[0])
             motion = body_model.read_motion(settings.reference, scene=context.scene,
                                             action=action, fps=reference_fps(settings))
             params = BoundaryParams(alpha_deg=settings.alpha_deg,

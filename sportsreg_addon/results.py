@@ -52,7 +52,8 @@ from ..core.rotations import rigid_rotation
 from ..core.skeleton import solve_rotations
 
 __all__ = ["COLLECTION", "ERROR_PROP", "DOMAIN_PROP", "LOST_PROP", "FRAME_START_PROP",
-           "BOUNDARIES_PROP", "MARKER_PREFIX", "mark_segments", "apply_result", "order_text", "write_fcurves"]
+           "BOUNDARIES_PROP", "MARKER_PREFIX", "mark_segments", "apply_result", "order_text",
+           "write_fcurves"]
 
 COLLECTION = "SportsReg Results"
 ERROR_PROP = "sportsreg_error_deg"
@@ -226,10 +227,9 @@ def _holds(frames, lost):
     before the next key (the curve holds it, not ramps through the gap), else
     LINEAR."""
     frames = np.asarray(frames)
-    after = np.searchsorted(lost, frames, side="right")        # first lost frame past each key
     nxt = np.r_[frames[1:], np.inf]
-    gap = (after < len(lost)) & (np.asarray(lost)[np.minimum(after, len(lost) - 1)] < nxt) \
-        if len(lost) else np.zeros(len(frames), bool)
+    # lost frames before the next key outnumber those up to this one
+    gap = np.searchsorted(lost, nxt, side="left") > np.searchsorted(lost, frames, side="right")
     return np.where(gap, "CONSTANT", "LINEAR")
 
 
