@@ -45,8 +45,13 @@ def _format_warning(message, category, filename, lineno, line=None):
 
 def main(argv=None):
     if argv is None:  # run as the program (a caller's own warnings are left alone)
+        import os
         import warnings
         warnings.formatwarning = _format_warning
+        # FFmpeg's own log ("moov atom not found") would come before the command's
+        # message on a damaged file; the command names the file and frame itself.
+        # Set before any video is opened; the worker processes inherit it.
+        os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = _parser(argv)
     args = parser.parse_args(argv)

@@ -286,6 +286,8 @@ def _check_options(args):
     from ..core.camera_fit import ELEVATION_LIMITS
     from ..core.checks import frame_rate
     from ..core.errors import InputError
+    from ..core.io import output_folder_problem
+    from ..core.report import RESULT_FILES
 
     def number(option, value, low, *, above=True, high=None):
         if value is None:
@@ -340,12 +342,10 @@ def _check_options(args):
     out = os.fspath(args.out)
     if os.path.exists(out) and not os.path.isdir(out):
         raise InputError("--out must be a folder; this is a file", source=out)
-    try:
-        os.makedirs(out, exist_ok=True)
-    except OSError as e:
-        raise InputError(f"--out: cannot make the folder: {e.strerror}", source=out) from None
-    if not os.access(out, os.W_OK | os.X_OK):
-        raise InputError("--out: the folder cannot be written to", source=out)
+    # made only when the results are written: a run refused later leaves no folder
+    problem = output_folder_problem(out, RESULT_FILES.values())
+    if problem:
+        raise InputError(f"--out: {problem}", source=out)
     if args.blend:
         blend = os.path.abspath(args.blend)
         if os.path.isdir(blend):

@@ -7,7 +7,7 @@ import os
 import secrets
 
 __all__ = ["read_json", "write_json", "dump_json", "atomic_path", "atomic_paths",
-           "check_output_file"]
+           "check_output_file", "output_folder_problem"]
 
 
 def read_json(path, what, *, unique_keys=False):
@@ -56,6 +56,45 @@ def check_output_file(path, what):
     if not os.access(folder, os.W_OK | os.X_OK):
         raise InputError(f"{what}: its folder cannot be written to", source=path)
     return path
+
+
+def output_folder_problem(folder, files=()):
+    """Why results cannot be written into `folder` -> str, or None when they can.
+
+    Proven by writing there: a missing folder is made and a temporary file
+    created, and both are removed again, so a check made before a run leaves
+    no trace if the run then fails or is stopped. `files` are the names the
+    results will take inside it: a folder standing at one of them is named.
+    """
+    import tempfile
+    folder = os.path.abspath(os.fspath(folder))
+    if os.path.exists(folder) and not os.path.isdir(folder):
+        return "this is a file, not a folder"
+    made, p = [], folder
+    while not os.path.exists(p) and p != os.path.dirname(p):
+        made.append(p)
+        p = os.path.dirname(p)
+    try:
+        try:
+            os.makedirs(folder, exist_ok=True)
+        except OSError as e:
+            return f"cannot make the folder ({e.strerror})"
+        try:
+            fd, tmp = tempfile.mkstemp(dir=folder, prefix=".sportsreg-")
+            os.close(fd)
+            os.remove(tmp)
+        except OSError as e:
+            return f"cannot write there ({e.strerror})"
+    finally:
+        for d in made:  # deepest first
+            try:
+                os.rmdir(d)
+            except OSError:
+                break
+    folders = [f for f in files if os.path.isdir(os.path.join(folder, f))]
+    if folders:
+        return f"{folders[0]}: a folder is in the file's place"
+    return None
 
 
 def _temporary(path, suffix):

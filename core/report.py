@@ -259,6 +259,10 @@ def _png(path, img, name):
         raise OSError(f"OpenCV could not write {os.path.basename(name)}")
 
 
+# what write_report writes into its folder
+RESULT_FILES = {"result": "result.json", "csv": "errors.csv", "plot": "errors.png"}
+
+
 def write_report(out_dir, reg, *, reference_source="", video_source="", frame_index=None,
                  lost_frames=(), border_frames=(), video_notes=None, criteria=None):
     """Write result.json, errors.csv and errors.png into `out_dir` -> dict of paths.
@@ -268,9 +272,7 @@ def write_report(out_dir, reg, *, reference_source="", video_source="", frame_in
     temporary file behind). InputError naming the file in the way, or the
     folder, when they cannot be written. The keywords are :func:`result_dict`'s.
     """
-    paths = {"result": os.path.join(out_dir, "result.json"),
-             "csv": os.path.join(out_dir, "errors.csv"),
-             "plot": os.path.join(out_dir, "errors.png")}
+    paths = {key: os.path.join(out_dir, name) for key, name in RESULT_FILES.items()}
     try:
         os.makedirs(out_dir, exist_ok=True)     # first: an unusable folder fails first
         data = result_dict(reg, reference_source=reference_source, video_source=video_source,

@@ -100,30 +100,12 @@ def camera_problems(ob, scene=None):
 
 
 def output_problems(folder):
-    """Why results cannot be written into `folder` (list of str).
-
-    Proven by writing there: the folder is made if missing and a temporary file
-    created; both are removed again, so a run that never ends leaves no trace.
-    """
-    import tempfile
-    made, p = [], folder
-    while p and not os.path.exists(p) and p != os.path.dirname(p):
-        made.append(p)
-        p = os.path.dirname(p)
-    try:
-        os.makedirs(folder, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".sportsreg-")
-        os.close(fd)
-        os.remove(tmp)
-    except OSError as e:
-        return [f"output folder {folder!r}: cannot write there ({e.strerror}): choose another"]
-    finally:
-        for d in made:  # deepest first
-            try:
-                os.rmdir(d)
-            except OSError:
-                break
-    return []
+    """Why results cannot be written into `folder` (list of str); checked by
+    writing there, leaving no trace (core.io.output_folder_problem)."""
+    from ..core.io import output_folder_problem
+    from ..core.report import RESULT_FILES
+    problem = output_folder_problem(folder, RESULT_FILES.values())
+    return [] if problem is None else [f"output folder {folder!r}: {problem}: choose another"]
 
 
 def settings_problems(settings):

@@ -910,7 +910,7 @@ def test_an_unusable_output_folder_is_an_input_problem(golf, tmp_path):
     s.output_dir = str(afile / "out")
     problems = operators.check_inputs(bpy.context, s)
     assert len(problems) == 1 and str(afile / "out") in problems[0]
-    with pytest.raises(RuntimeError, match="cannot write there"):
+    with pytest.raises(RuntimeError, match="cannot make the folder"):
         bpy.ops.sportsreg.register_video()
     # a usable folder that is missing passes, and checking it leaves no trace
     s.output_dir = str(tmp_path / "new" / "out")

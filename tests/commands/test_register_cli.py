@@ -834,6 +834,29 @@ def test_out_that_is_a_file_is_refused_before_any_work(clip, tmp_path, capsys):
     assert (tmp_path / "o").read_text() == "mine"
 
 
+def test_out_is_made_only_once_the_results_are_written(clip, tmp_path, capsys):
+    # a run refused after the options are checked (here: masks that are not there)
+    # leaves no empty --out behind, nor the folders it would have made for it
+    folder, ref = clip
+    args = _common(folder, ref)
+    args[args.index("--masks") + 1] = tmp_path / "no_masks"
+    assert _run(args + ["--out", tmp_path / "new" / "o"]) == 1
+    assert "no_masks" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_a_folder_where_a_result_goes_is_named_before_any_work(clip, tmp_path, capsys,
+                                                                monkeypatch):
+    from sportsreg.core import pipeline
+    folder, ref = clip
+    (tmp_path / "o" / "errors.png").mkdir(parents=True)
+    monkeypatch.setattr(pipeline, "register", lambda *a, **k: pytest.fail("registered"))
+    assert _run(_common(folder, ref) + ["--out", tmp_path / "o"]) == 1
+    assert f"{tmp_path / 'o'}: --out: errors.png: a folder is in the file's place" \
+        in capsys.readouterr().err
+    assert [p.name for p in (tmp_path / "o").iterdir()] == ["errors.png"]
+
+
 def test_an_existing_blend_is_never_replaced(clip, tmp_path, capsys):
     folder, ref = clip
     blend = tmp_path / "mine.blend"

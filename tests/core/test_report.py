@@ -314,3 +314,18 @@ def test_a_folder_in_a_files_place_leaves_the_old_set_whole(tmp_path, reg):
         report.write_report(tmp_path, reg, reference_source="other.bvh")
     assert {p: (tmp_path / p).read_bytes() for p in ("errors.csv", "result.json")} == before
     assert _listing(tmp_path) == ["errors.csv", "errors.png", "result.json"]
+
+
+def test_output_folder_problem_leaves_no_trace(tmp_path):
+    from sportsreg.core.io import output_folder_problem
+    assert output_folder_problem(tmp_path / "a" / "b", report.RESULT_FILES.values()) is None
+    assert list(tmp_path.iterdir()) == []          # proven by writing there, then undone
+    (tmp_path / "file").write_text("mine")
+    assert output_folder_problem(tmp_path / "file") == "this is a file, not a folder"
+    assert output_folder_problem(tmp_path / "file" / "out").startswith("cannot make the folder")
+    (tmp_path / "o" / "errors.png").mkdir(parents=True)
+    (tmp_path / "o" / "mine.txt").write_text("mine")
+    assert output_folder_problem(tmp_path / "o", report.RESULT_FILES.values()) \
+        == "errors.png: a folder is in the file's place"
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["errors.png", "mine.txt"]
+    assert (tmp_path / "file").read_text() == "mine"
