@@ -29,7 +29,10 @@ def run(args):
 
     if args.worst < 0:
         raise InputError(f"--worst must be a whole number >= 0, got {args.worst}")
-    out = check_output_file(args.csv, "--csv") if args.csv else None
+    if args.csv is not None and not args.csv.strip():
+        raise InputError("--csv must name a file, got an empty name")
+    out = (check_output_file(args.csv, "--csv", inputs=(args.result, args.criteria))
+           if args.csv is not None else None)
     data = load_result(args.result)
     criteria = load_criteria(args.criteria, data["parts"])
     arrays = result_arrays(data, data["joints"])

@@ -37,39 +37,56 @@ def read_json(path, what, *, unique_keys=False):
         raise InputError(f"cannot read {what}: not UTF-8 text", source=path) from None
 
 
-def check_output_file(path, what):
+def check_output_file(path, what, inputs=()):
     """A file the user asked for, checked before any work -> its absolute path.
 
-    InputError naming `what` (e.g. "--json") when it is a folder or its folder
-    cannot be made: found now, not after minutes of work, and not named by
-    the temporary file it would have been written through.
+    InputError naming `what` (e.g. "--json") when it is a folder, a link, a
+    device or a pipe (the atomic write would put a plain file in its place),
+    one of the command's `inputs` (paths it reads), or cannot be written: found
+    now, not after minutes of work. Its folder is made only when the file is
+    written (:class:`atomic_paths`).
     """
+    import stat
     from .errors import InputError
     path = os.path.abspath(os.fspath(path))
     if os.path.isdir(path):
         raise InputError(f"{what} must name a file; this is a folder", source=path)
-    folder = os.path.dirname(path)
-    try:
-        os.makedirs(folder, exist_ok=True)
-    except OSError as e:
-        raise InputError(f"{what}: cannot make its folder: {e.strerror}", source=path) from None
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise InputError(f"{what}: its folder cannot be written to", source=path)
+    if os.path.lexists(path):
+        if os.path.islink(path):
+            raise InputError(f"{what} must name a plain file; this is a symbolic link (name "
+                             "the file it points to)", source=path)
+        if not stat.S_ISREG(os.stat(path).st_mode):
+            raise InputError(f"{what} must name a plain file; this is a device, pipe or "
+                             "socket", source=path)
+        for given in inputs:
+            if given and os.path.exists(given) and os.path.samefile(path, given):
+                raise InputError(f"{what} is an input of this command; name a new file",
+                                 source=path)
+    problem = output_folder_problem(os.path.dirname(path), name="its folder")
+    if problem is None and os.path.exists(path):
+        try:   # opened to be appended to, not changed: can it be replaced?
+            with open(path, "ab"):
+                pass
+        except OSError as e:
+            problem = f"cannot be written ({e.strerror})"
+    if problem:
+        raise InputError(f"{what}: {problem}", source=path)
     return path
 
 
-def output_folder_problem(folder, files=()):
+def output_folder_problem(folder, files=(), *, name="the folder"):
     """Why results cannot be written into `folder` -> str, or None when they can.
 
     Proven by writing there: a missing folder is made and a temporary file
     created, and both are removed again, so a check made before a run leaves
     no trace if the run then fails or is stopped. `files` are the names the
     results will take inside it: a folder standing at one of them is named.
+    `name` is how the messages call the folder.
     """
     import tempfile
     folder = os.path.abspath(os.fspath(folder))
     if os.path.exists(folder) and not os.path.isdir(folder):
-        return "this is a file, not a folder"
+        return f"cannot make {name}: a file is in its place"
     made, p = [], folder
     while not os.path.exists(p) and p != os.path.dirname(p):
         made.append(p)
@@ -78,13 +95,13 @@ def output_folder_problem(folder, files=()):
         try:
             os.makedirs(folder, exist_ok=True)
         except OSError as e:
-            return f"cannot make the folder ({e.strerror})"
+            return f"cannot make {name} ({e.strerror})"
         try:
             fd, tmp = tempfile.mkstemp(dir=folder, prefix=".sportsreg-")
             os.close(fd)
             os.remove(tmp)
         except OSError as e:
-            return f"cannot write there ({e.strerror})"
+            return f"cannot write in {name} ({e.strerror})"
     finally:
         for d in made:  # deepest first
             try:
@@ -130,7 +147,11 @@ class atomic_paths:
     def __enter__(self):
         try:
             for path, suffix in zip(self.paths, self.suffixes):
-                self.tmps.append(_temporary(path, suffix))
+                os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+                try:
+                    self.tmps.append(_temporary(path, suffix))
+                except OSError as e:
+                    raise _named(e, path) from None
         except BaseException:
             self._clean()
             raise
@@ -151,10 +172,21 @@ class atomic_paths:
                         raise IsADirectoryError(errno.EISDIR, "a folder is in the file's "
                                                 "place", path)
                 for tmp, path in zip(self.tmps, self.paths):
-                    os.replace(tmp, path)
+                    try:
+                        os.replace(tmp, path)
+                    except OSError as e:
+                        raise _named(e, path) from None
+            elif isinstance(value, OSError) and value.filename in self.tmps:
+                # a write into a temporary file failed (a full disk): named by its file
+                raise _named(value, self.paths[self.tmps.index(value.filename)]) from None
         finally:
             self._clean()
         return False
+
+
+def _named(error, path):
+    """OSError `error` again, naming `path` (not the temporary file it came through)."""
+    return type(error)(error.errno, error.strerror, os.fspath(path))
 
 
 class atomic_path(atomic_paths):

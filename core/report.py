@@ -322,7 +322,7 @@ def check_result(data, *, source="result"):
         names = data[key]
         if not all(isinstance(n, str) for n in names) or len(set(names)) != len(names):
             raise InputError(f"{key} must be distinct names, got {names!r}", source=source)
-    joints = data["joints"]
+    joints, parts = data["joints"], set(data["parts"])
     n_ref = _section(data, "reference", source).get("frames")
     if n_ref is not None and not _whole(n_ref, 1):
         raise InputError(f"reference.frames must be a whole number >= 1, got {n_ref!r}",
@@ -366,19 +366,22 @@ def check_result(data, *, source="result"):
             span = "" if n_ref is None else f" below reference.frames ({n_ref})"
             raise InputError(f"video frame {t}: reference_frame must be a whole number >= 0"
                              f"{span}, got {c!r}", source=source)
-        if not _finite(fr["error_deg"]):
-            raise InputError(f"video frame {t}: error_deg must be a number, got "
+        # every angle here is one between two directions or rotations: 0..180 degrees
+        if not (_finite(fr["error_deg"]) and 0.0 <= fr["error_deg"] <= 180.0):
+            raise InputError(f"video frame {t}: error_deg must be a number in [0, 180], got "
                              f"{fr['error_deg']!r}", source=source)
-        for key, top in (("part_error_deg", None), ("part_tilt_deg", 180.0),
-                         ("reference_part_tilt_deg", 180.0)):
+        for key in ("part_error_deg", "part_tilt_deg", "reference_part_tilt_deg"):
             errors = fr.get(key, {})
-            bad = ([None] if not isinstance(errors, dict) else
-                   [p for p, v in errors.items() if v is not None and not (
-                       _finite(v) and (top is None or 0.0 <= v <= top))])
-            if bad:
-                span = "" if top is None else f" in [0, {top:g}]"
-                raise InputError(f"video frame {t}: {key} must map parts to numbers{span}",
-                                 source=source)
+            if not isinstance(errors, dict):
+                raise InputError(f"video frame {t}: {key} must map parts to numbers in "
+                                 f"[0, 180], got {errors!r}", source=source)
+            for part, v in errors.items():
+                if part not in parts:
+                    raise InputError(f"video frame {t}: {key} names {part!r}, which is not "
+                                     "in the result's parts", source=source)
+                if v is not None and not (_finite(v) and 0.0 <= v <= 180.0):
+                    raise InputError(f"video frame {t}: {key} of {part!r} must be a number "
+                                     f"in [0, 180], got {v!r}", source=source)
         if "domain_error_deg" in fr and not _finite(fr["domain_error_deg"]):
             raise InputError(f"video frame {t}: domain_error_deg must be a number, got "
                              f"{fr['domain_error_deg']!r}", source=source)

@@ -25,6 +25,7 @@ This module must not import bpy at import time (the CLI imports it to build
 its arguments); bpy is imported inside :func:`run`.
 """
 
+import contextlib
 import os
 import shutil
 import sys
@@ -49,6 +50,8 @@ BLEND_NAME = "sportsreg_demo.blend"
 PICTURE_COLLECTION = "SportsReg Demo Picture"
 PICTURE_NAME = "result.png"
 STAMP = ".sportsreg-demo"  # marks a folder the demo wrote: its outputs may be replaced
+ASIDE = ".sportsreg-demo-earlier"  # an earlier demo's outputs while a new one runs
+OUTPUTS = ("performer", "result", BLEND_NAME, PICTURE_NAME)
 
 PERFORMER_COLOUR = (0.12, 0.32, 0.85, 1.0)
 GHOST_COLOUR = (0.1, 0.8, 0.25, 0.22)
@@ -124,6 +127,45 @@ def _cli(argv):
         raise SportsRegError(f"sportsreg {argv[0]} failed (exit code {rc})")
 
 
+@contextlib.contextmanager
+def _earlier_kept(out):
+    """An earlier demo's outputs in `out` set aside while this one runs: put
+    back if it fails (or is stopped), removed once it has written its own.
+
+    A set-aside left by a run that was killed is put back first: it holds the
+    last complete outputs, the folder that run's unfinished ones.
+    """
+    aside = out / ASIDE
+
+    def remove(path):
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        elif path.exists() or path.is_symlink():
+            path.unlink()
+
+    def put_back():
+        for name in OUTPUTS:
+            if (aside / name).exists():
+                remove(out / name)
+                os.replace(aside / name, out / name)
+        aside.rmdir()
+
+    if aside.is_dir():
+        put_back()
+    aside.mkdir()
+    for name in OUTPUTS:
+        if (out / name).exists():
+            os.replace(out / name, aside / name)
+    try:
+        yield
+    except BaseException:
+        for name in OUTPUTS:           # this run's unfinished outputs
+            remove(out / name)
+        put_back()
+        raise
+    shutil.rmtree(aside)
+
+
 def _prepare(out, force):
     """The output folder, made, and stamped as the demo's -> Path.
 
@@ -135,7 +177,7 @@ def _prepare(out, force):
     out = Path(out).resolve()
     if out.exists() and not out.is_dir():
         raise InputError("output exists and is not a folder", source=str(out))
-    ours = {"performer", "result", BLEND_NAME, PICTURE_NAME, STAMP}
+    ours = {*OUTPUTS, STAMP, ASIDE}
     if out.is_dir() and not force:
         stamped = (out / STAMP).is_file()
         other = [p.name for p in out.iterdir() if not stamped or p.name not in ours]
@@ -365,7 +407,6 @@ def _decorate_and_render(blend, result, picture, *, size=PICTURE_SIZE):
 def run(args):
     import bpy  # noqa: F401  (the demo renders with Blender)
     from ..core.errors import InputError
-    from ..core import report
     from ..core.io import check_output_file
 
     t_start = time.perf_counter()
@@ -377,10 +418,19 @@ def run(args):
         _check_frames(performer, frames)
     picture_copy = check_output_file(args.picture, "--picture") if args.picture else None
     out = _prepare(args.out, args.force)
+    if picture_copy and Path(picture_copy).resolve() == out / PICTURE_NAME:
+        picture_copy = None            # it is the demo's own picture
+    with _earlier_kept(out):
+        return _run(args, out, frames, reference, performer, picture_copy, t_start)
+
+
+def _run(args, out, frames, reference, performer, picture_copy, t_start):
+    from ..core import report
+    from ..core.io import atomic_path
+
     clip_dir, result_dir = out / "performer", out / "result"
     blend, picture = out / BLEND_NAME, out / PICTURE_NAME
     times = {}
-
     t0 = time.perf_counter()
     synth = ["synth", "--performer", str(performer), "--scale", str(CMU_SCALE),
              "--fps", str(FPS), "--size", SIZE, "--azimuth", str(AZIMUTH),
@@ -388,8 +438,6 @@ def run(args):
     _cli(synth + (["--frames", str(frames)] if frames else []))
     times["synth"] = time.perf_counter() - t0
 
-    for old in (blend, picture):  # an earlier demo's (no .blend1 backups left behind)
-        old.unlink(missing_ok=True)
     t0 = time.perf_counter()
     register = ["register", "--reference", str(reference), "--reference-scale", str(CMU_SCALE),
                 "--masks", str(clip_dir / "masks"), "--video", str(clip_dir / "video.mp4"),
@@ -403,7 +451,8 @@ def run(args):
     shown = _decorate_and_render(blend, result, picture)
     times["picture"] = time.perf_counter() - t0
     if picture_copy:
-        shutil.copyfile(picture, picture_copy)
+        with atomic_path(picture_copy) as tmp:
+            shutil.copyfile(picture, tmp)
 
     n = len(result["frames"])
     reg_s = result["summary"]["seconds"].get("total", times["register"])

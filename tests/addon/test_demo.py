@@ -1,11 +1,13 @@
 """``sportsreg demo --quick``: the bundled sample end to end, and what it leaves behind."""
 
 import json
+import os
 
 import cv2
 import numpy as np
 
 from sportsreg.cli import main
+from sportsreg.core.errors import SportsRegError
 from sportsreg.sportsreg_addon import demo
 
 
@@ -109,3 +111,51 @@ def test_demo_bad_output_paths_are_named_before_any_work(tmp_path, capsys):
     assert main(["demo", "--frames", "1000", "--out", str(tmp_path / "o")]) == 1
     assert "--frames 1000: the sample swing has 124 video frames" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def _earlier_demo(out):
+    """A folder as an earlier demo left it -> {relative path: bytes}."""
+    files = {demo.STAMP: b"written by sportsreg demo\n", "performer/video.mp4": b"old video",
+             "result/result.json": b"{}", demo.BLEND_NAME: b"BLENDER old",
+             demo.PICTURE_NAME: b"old picture"}
+    for rel, data in files.items():
+        (out / rel).parent.mkdir(parents=True, exist_ok=True)
+        (out / rel).write_bytes(data)
+    return files
+
+
+def _listing(out):
+    return {str(p.relative_to(out)): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+
+
+def test_a_failed_demo_leaves_the_earlier_one_whole(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "demo"
+    before = _earlier_demo(out)
+    ran = []
+
+    def cli(argv):       # synth writes its clip; register fails
+        ran.append(argv[0])
+        if argv[0] == "synth":
+            clip = argv[argv.index("--out") + 1]
+            os.makedirs(clip)
+            with open(os.path.join(clip, "video.mp4"), "wb") as f:
+                f.write(b"new video")
+            return
+        raise SportsRegError("sportsreg register failed (exit code 1)")
+
+    monkeypatch.setattr(demo, "_cli", cli)
+    assert main(["demo", "--quick", "--out", str(out)]) == 1
+    assert ran == ["synth", "register"]
+    assert "register failed" in capsys.readouterr().err
+    assert _listing(out) == before
+
+    # a run killed while its outputs were half written left the earlier ones aside:
+    # they are put back before the next run sets them aside again
+    (out / demo.ASIDE).mkdir()
+    for name in ("performer", demo.BLEND_NAME):
+        os.replace(out / name, out / demo.ASIDE / name)
+    (out / "performer").mkdir()
+    (out / "performer" / "video.mp4").write_bytes(b"half written")
+    ran.clear()
+    assert main(["demo", "--quick", "--out", str(out)]) == 1
+    assert _listing(out) == before

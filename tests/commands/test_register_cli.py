@@ -148,6 +148,13 @@ def test_criteria_reach_the_result_and_the_criteria_command_maps_it_again(clip, 
     assert "mean domain error 0.0 deg over 12 frames" in printed and "worst frames" in printed
     with open(tmp_path / "lenient.csv", newline="") as f:
         assert [float(r["domain_error_deg"]) for r in csv.DictReader(f)] == [0.0] * 12
+    # --csv naming one of the command's inputs would write the CSV over it
+    for given in (out / "result.json", lenient):
+        before = given.read_bytes()
+        assert cli.main(["criteria", str(out / "result.json"), str(lenient), "--csv",
+                         str(given)]) == 1
+        assert "--csv is an input of this command" in capsys.readouterr().err
+        assert given.read_bytes() == before
 
 
 def test_bad_criteria_are_named_before_any_work(clip, tmp_path, capsys):

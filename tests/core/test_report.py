@@ -138,7 +138,11 @@ def test_criteria_add_a_domain_error_to_each_frame_and_the_summary(tmp_path, reg
 @pytest.mark.parametrize("key, value", [("domain_error_deg", "high"),
                                         ("part_tilt_deg", {"torso": None, "pelvis": "x"}),
                                         ("part_tilt_deg", {"torso": 200.0}),
-                                        ("reference_part_tilt_deg", [1, 2])])
+                                        ("reference_part_tilt_deg", [1, 2]),
+                                        ("part_error_deg", {"torso": -5.0}),
+                                        ("part_error_deg", {"torso": 1e300}),
+                                        ("part_error_deg", {"tail": 3.0}),
+                                        ("error_deg", -7.0)])
 def test_check_result_refuses_bad_tilts_and_domain_errors(reg, key, value):
     d = json.loads(json.dumps(report.result_dict(reg)))
     d["frames"][2][key] = value
@@ -321,7 +325,8 @@ def test_output_folder_problem_leaves_no_trace(tmp_path):
     assert output_folder_problem(tmp_path / "a" / "b", report.RESULT_FILES.values()) is None
     assert list(tmp_path.iterdir()) == []          # proven by writing there, then undone
     (tmp_path / "file").write_text("mine")
-    assert output_folder_problem(tmp_path / "file") == "this is a file, not a folder"
+    assert output_folder_problem(tmp_path / "file") == \
+        "cannot make the folder: a file is in its place"
     assert output_folder_problem(tmp_path / "file" / "out").startswith("cannot make the folder")
     (tmp_path / "o" / "errors.png").mkdir(parents=True)
     (tmp_path / "o" / "mine.txt").write_text("mine")
@@ -329,3 +334,31 @@ def test_output_folder_problem_leaves_no_trace(tmp_path):
         == "errors.png: a folder is in the file's place"
     assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["errors.png", "mine.txt"]
     assert (tmp_path / "file").read_text() == "mine"
+
+
+def test_an_output_file_is_checked_as_a_file_of_the_users(tmp_path):
+    from sportsreg.core.io import check_output_file
+    mine = tmp_path / "mine.json"
+    mine.write_text("mine")
+    with pytest.raises(InputError, match="--csv is an input of this command"):
+        check_output_file(mine, "--csv", inputs=(tmp_path / "other.json", mine))
+    (tmp_path / "link.csv").symlink_to(mine)
+    os.mkfifo(tmp_path / "pipe.csv")
+    for name, kind in (("link.csv", "symbolic link"), ("pipe.csv", "device, pipe or socket")):
+        with pytest.raises(InputError, match=f"--csv must name a plain file; this is a .*{kind}"):
+            check_output_file(tmp_path / name, "--csv")
+    # its folder is made when the file is written, not by the check
+    assert check_output_file(tmp_path / "new" / "x.csv", "--csv") == str(tmp_path / "new" / "x.csv")
+    assert not (tmp_path / "new").exists()
+    assert mine.read_text() == "mine" and os.path.islink(tmp_path / "link.csv")
+
+
+def test_an_atomic_write_names_the_file_not_its_temporary(tmp_path, monkeypatch):
+    from sportsreg.core import io
+    def full(tmp, path):
+        raise OSError(28, "No space left on device", tmp)
+    monkeypatch.setattr(io.os, "replace", full)
+    with pytest.raises(OSError) as e:
+        io.write_json(tmp_path / "sub" / "x.json", {"a": 1})
+    assert e.value.filename == str(tmp_path / "sub" / "x.json")
+    assert os.listdir(tmp_path / "sub") == []          # made for the write, nothing left in it
