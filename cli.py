@@ -64,13 +64,6 @@ def main(argv=None):
     except (InputError, SportsRegError) as e:
         print(f"sportsreg {args.command}: error: {e}", file=sys.stderr)
         return 1
-    except OSError as e:
-        if e.filename is None:   # not about a file the user named: a bug to report
-            raise
-        # a file checked before the work but not usable at its end (a full disk)
-        print(f"sportsreg {args.command}: error: {e.filename}: {e.strerror or e}",
-              file=sys.stderr)
-        return 1
     except KeyboardInterrupt:
         # Ctrl-C: the output files are written as one set at the end, so nothing
         # half-written is left; no traceback from the worker pool's threads
@@ -81,4 +74,11 @@ def main(argv=None):
         # none from Python flushing stdout at exit either
         import os
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
+    except OSError as e:
+        if e.filename is None:   # not about a file the user named: a bug to report
+            raise
+        # a file checked before the work but not usable at its end (a full disk)
+        print(f"sportsreg {args.command}: error: {e.filename}: {e.strerror or e}",
+              file=sys.stderr)
         return 1
