@@ -13,7 +13,8 @@ named by a hash of its parameters), and prints per case the paper's measures
 error) plus the selected candidate's error, the computed-vs-true error, the
 C error, speed per stage, and two baselines (plain DTW on silhouette
 features for C; the reference posture itself, "no articulation", for the
-posture). All figures also go to bench.json (``--json``).
+posture). All figures also go to bench.json (``--json``), which keeps every case's
+latest figures: a run adds its cases', a case run again replacing its own.
 
 The other suites measure one stage alone on the same cases: ``segmentation``
 (IoU of the performer segmented from the RGB video), ``camera`` (stage 1's
@@ -47,7 +48,8 @@ def add_arguments(parser):
     parser.add_argument("--samples", type=int, default=300,
                         help="silhouette: poses per part per call")
     parser.add_argument("--json", metavar="FILE", help="also write the figures to FILE "
-                        "(registration: default <cache>/bench.json)")
+                        "(registration: default <cache>/bench.json, to which each run adds "
+                        "its cases' figures, a case run again replacing its own)")
     reg = parser.add_argument_group("registration suite")
     reg.add_argument("--quick", action="store_true",
                      help=f"only the quick case(s) ({', '.join(QUICK)}): about a minute")
@@ -56,12 +58,14 @@ def add_arguments(parser):
     reg.add_argument("--preset", choices=["paper", "fast"],
                      help="stage 3 preset for every case (default: each case's own)")
     reg.add_argument("--frames", type=int, metavar="N",
-                     help="register only the first N video frames of each case (the "
-                     "reference is cut where the true C of frame N-1 lies)")
+                     help="register only the first N video frames of each case (N >= 2; "
+                     "all of a case that has fewer; the reference is cut where the true C "
+                     "of frame N-1 lies)")
     reg.add_argument("--cache", metavar="DIR", default=os.path.join(REPO, "bench_cache"),
                      help="folder of rendered cases (default <repo>/bench_cache)")
     reg.add_argument("--seed", type=int, default=0, help="seed of the registration")
-    reg.add_argument("--list", action="store_true", help="list the cases and exit")
+    reg.add_argument("--list", action="store_true",
+                     help="list the suite's cases (* those the run would take) and exit")
     reg.add_argument("--source", choices=["masks", "video", "video-noplate", "core"],
                      default="masks",
                      help="silhouettes from the true masks (default), segmented from the "
@@ -85,8 +89,8 @@ def add_arguments(parser):
                        "--free-order, against the truth (with --estimate-camera, under stage "
                        "1's camera)")
     parser.add_argument("--workers", type=int, default=2,
-                        help="silhouette: processes scoring at once (default 2; the "
-                             "registration suites use every core)")
+                        help="silhouette: processes scoring at once (default 2, at most 4 "
+                             "per core; the registration suites use every core)")
 
 
 def _median_rate(fn, count, repeat):
@@ -142,58 +146,175 @@ def bench_silhouette(*, samples=300, repeat=7, rng=0):
             "parts": body.n_parts, "samples": samples, "repeat": repeat}
 
 
+# the options each suite reads besides --json; any other given is refused (_check_options)
+_CASE_OPTIONS = ("--case", "--cache", "--list")
+SUITE_OPTIONS = {
+    "silhouette": ("--repeat", "--samples", "--workers"),
+    "workbench": (),
+    "registration": _CASE_OPTIONS + ("--quick", "--preset", "--frames", "--seed", "--source",
+                                     "--estimate-camera"),
+    "segmentation": _CASE_OPTIONS,
+    "camera": _CASE_OPTIONS + ("--seed", "--source"),
+    "reverse": _CASE_OPTIONS + ("--preset", "--frames", "--seed"),
+    "candidates": _CASE_OPTIONS + ("--preset", "--frames", "--seed", "--source", "--descent"),
+    "order": _CASE_OPTIONS + ("--seed", "--estimate-camera", "--register", "--jump-weight",
+                              "--max-jump"),
+}
+# the --source values of the suites that take one (None: every choice)
+SUITE_SOURCES = {"registration": None, "camera": None, "candidates": ("masks", "core")}
+
+
+def suite_of(args):
+    """The suite a bench command runs: its name, or registration for a bare --quick,
+    --case or --list, else silhouette."""
+    if args.suite:
+        return args.suite
+    return "registration" if args.quick or args.case or args.list else "silhouette"
+
+
+def _given(args):
+    """{option: value} of the bench options whose value is not their default (what the
+    command line gave, as far as it can be told)."""
+    import argparse
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    return {a.option_strings[-1]: getattr(args, a.dest) for a in parser._actions
+            if a.option_strings and a.dest != "help"
+            and getattr(args, a.dest, a.default) != a.default}
+
+
+def suite_cases(suite, args):
+    """The case names `suite` runs with these options (--case, --quick or its own), checked:
+    InputError for a name that is not a case, or that the suite cannot run."""
+    if args.case:
+        names = list(args.case)
+    elif suite == "order":
+        from .bench_order import ORDER_CASES
+        names = list(ORDER_CASES)
+    else:
+        names = list(QUICK if args.quick else DEFAULT_CASES[suite])
+    check_case_names(names)
+    if suite == "candidates":
+        for name in names:
+            _check_synthetic(CASES[name])
+    return names
+
+
+def _listable(suite):
+    """The cases `suite` can run, in CASES' order."""
+    if suite == "candidates":
+        return [n for n, c in CASES.items() if c.kind in ("warp", "long")]
+    return list(CASES)
+
+
+def _check_cache(cache, names, *, writes):
+    """--cache before any work: a folder, or one that can be made; written to when a case
+    must be rendered or (`writes`) bench.json goes there -> its absolute path."""
+    from ..core.errors import InputError
+    from ..core.io import output_folder_problem
+    path = os.path.abspath(os.fspath(cache))
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise InputError("--cache must be a folder; this is a file", source=path)
+    rendered = all(os.path.isfile(os.path.join(path, f"{n}-{CASES[n].key()}", "case.json"))
+                   for n in names)
+    if writes or not rendered:
+        problem = output_folder_problem(path, ("bench.json",) if writes else ())
+        if problem:
+            raise InputError(f"--cache: {problem}", source=path)
+    elif not os.access(path, os.R_OK | os.X_OK):
+        raise InputError("--cache: the folder cannot be read", source=path)
+    return path
+
+
 def _check_options(args):
-    """Bad numbers and a --json that cannot be written, before any measuring."""
+    """Bad numbers, options the suite does not use, unknown cases, and a --json or
+    --cache that cannot be written, before any measuring: InputError naming the option."""
     from ..core.errors import InputError
     from ..core.io import check_output_file
+    from ..core.pipeline import max_workers
+    suite = suite_of(args)
+    given = _given(args)
+    unused = [o for o in given if o != "--json" and o not in SUITE_OPTIONS[suite]]
+    if unused:
+        how = (" (the suite when none is named, but for --quick, --case or --list)"
+               if args.suite is None and suite == "silhouette" else "")
+        raise InputError(f"bench {suite}{how} does not use {', '.join(unused)}; it takes "
+                         f"{', '.join(SUITE_OPTIONS[suite] + ('--json',))}")
+    sources = SUITE_SOURCES.get(suite)
+    if "--source" in given and sources is not None and args.source not in sources:
+        raise InputError(f"--source must be {' or '.join(sources)} for bench {suite}, got "
+                         f"{args.source}")
+    if args.quick and args.case:
+        raise InputError("--quick runs the quick case(s) and --case the cases named; give "
+                         "one of them")
     for option, value, low in (("--repeat", args.repeat, 1), ("--samples", args.samples, 1),
                                ("--workers", args.workers, 1), ("--descent", args.descent, 0)):
         if value < low:
             raise InputError(f"{option} must be a whole number >= {low}, got {value}")
+    if args.workers > max_workers():
+        raise InputError(f"--workers must be at most {max_workers()} (4 per core on this "
+                         f"machine), got {args.workers}")
+    if args.frames is not None and args.frames < 2:
+        # (a registration needs 2 frames; 0 and negative N are no count of frames)
+        raise InputError(f"--frames must be a whole number >= 2, got {args.frames}")
     if args.jump_weight is not None and not (math.isfinite(args.jump_weight)
                                              and args.jump_weight > 0):
         raise InputError(f"--jump-weight must be a finite number > 0, got {args.jump_weight}")
     if args.max_jump is not None and args.max_jump < 1:
         raise InputError(f"--max-jump must be a whole number >= 1, got {args.max_jump}")
-    if args.suite == "order" and args.estimate_camera and not args.register:
-        raise InputError("bench order --estimate-camera fits the camera for the registrations "
-                         "of --register; add --register, or leave it out")
+    if suite == "order" and not args.register:
+        for option, what in (("--estimate-camera", "fits the camera for"),
+                             ("--seed", "seeds")):
+            if option in given:
+                raise InputError(f"bench order {option} {what} the registrations of "
+                                 "--register; add --register, or leave it out")
+    if "--case" in SUITE_OPTIONS[suite]:
+        names = suite_cases(suite, args)
+        if not args.list:
+            writes = suite == "registration" and not args.json
+            args.cache = _check_cache(args.cache, names, writes=writes)
     if args.json:
         args.json = check_output_file(args.json, "--json")
 
 
+def _print_cases(suite, names):
+    """--list: the cases `suite` can run, * before those `names` (this run's)."""
+    print(f"bench {suite}: its cases (* those this run takes; pick others with --case)")
+    for name in _listable(suite):
+        case = CASES[name]
+        preset = f"preset {case.preset:<5} " if "--preset" in SUITE_OPTIONS[suite] else ""
+        tag = " (quick)" if name in QUICK else ""
+        print(f"{'*' if name in names else ' '} {name:<18} {preset}{case.note}{tag}")
+
+
 def run(args):
     _check_options(args)
-    registration = args.suite == "registration" or (
-        args.suite is None and (args.quick or args.case or args.list))
-    if args.suite == "segmentation":
+    suite = suite_of(args)
+    if args.list:
+        _print_cases(suite, suite_cases(suite, args))
+        return 0
+    if suite == "segmentation":
         return run_segmentation(args)
-    if args.suite == "camera":
+    if suite == "camera":
         return run_camera(args)
-    if args.suite == "workbench":
+    if suite == "workbench":
         # Blender's Workbench silhouettes of the capsule body vs core's rasteriser
         import argparse
         from ..sportsreg_addon import silhouette_check
         p = argparse.ArgumentParser(prog="sportsreg bench workbench")
         silhouette_check.add_arguments(p)
         return silhouette_check.run(p.parse_args(["--json", args.json] if args.json else []))
-    if args.suite == "reverse":
+    if suite == "reverse":
         return run_reverse(args)
-    if args.suite == "candidates":
+    if suite == "candidates":
         return run_candidates(args)
-    if args.suite == "order":
+    if suite == "order":
         from .bench_order import run_order
         return run_order(args)
-    if not registration:
+    if suite == "silhouette":
         return run_silhouette(args)
-    if args.list:
-        for name, case in CASES.items():
-            tag = " (quick)" if name in QUICK else ""
-            print(f"{name:<18} preset {case.preset:<5} {case.note}{tag}")
-        return 0
-    names = list(args.case or (QUICK if args.quick else SUITE))
-    run_suite(names, cache=args.cache, preset=args.preset, frames=args.frames,
-              json_path=args.json, rng=args.seed, source=args.source,
+    run_suite(suite_cases(suite, args), cache=args.cache, preset=args.preset,
+              frames=args.frames, json_path=args.json, rng=args.seed, source=args.source,
               estimate=args.estimate_camera)
     sys.stdout.flush()
     return 0
@@ -562,7 +683,7 @@ def _render(case, folder, performer_bvh, scale, azimuth, log):
     cmd = [sys.executable, "-m", "sportsreg", "synth", "--performer", performer_bvh,
            "--scale", repr(scale), "--fps", str(case.fps),
            "--size", f"{case.size[0]}x{case.size[1]}", "--azimuth", f"{azimuth:.6f}",
-           "--elevation", repr(case.elevation), "--out", str(folder), "--force"]
+           "--elevation", repr(case.elevation), "--out", str(folder)]
     log(f"  rendering {case.name} with sportsreg synth -> {folder}")
     t = time.perf_counter()
     res = subprocess.run(cmd, capture_output=True, text=True)
@@ -593,6 +714,11 @@ def prepare_case(case, cache, *, log=print):
     folder = cache / f"{case.name}-{case.key()}"
     if (folder / "case.json").is_file():
         return folder
+    if folder.exists():
+        # a render stopped before its case.json: the bench's own folder, made again
+        # (synth --force would refuse it for the reference.bvh the bench added)
+        import shutil
+        shutil.rmtree(folder)
     reference = _build_reference(case)
     with tempfile.TemporaryDirectory(prefix=".src-", dir=cache) as tmp:
         if case.kind == "take":
@@ -1136,8 +1262,7 @@ def run_camera(args):
     minus the turn); the targets are counted on the former.
     """
     from ..core.io import write_json
-    names = list(args.case or SUITE)
-    check_case_names(names)
+    names = suite_cases("camera", args)
     out = {"schema": BENCH_SCHEMA, "suite": "camera", "source": args.source,
            "git_commit": _git_commit(), "targets": CAMERA_TARGETS, "cases": {}}
     what = {"core": "core silhouettes"}.get(args.source, args.source)
@@ -1198,14 +1323,16 @@ def run_camera(args):
 
 SEGMENT_CASES = ("golf_take_02", "golf_take_03", "golf_warp_side", "golf_warp_face", "pitch_warp",
                  "kick_take_02")
+# the cases a suite runs without --case (order: bench_order.ORDER_CASES)
+DEFAULT_CASES = {"registration": SUITE, "segmentation": SEGMENT_CASES, "camera": SUITE,
+                 "reverse": ("golf_take_02",), "candidates": ("golf_warp_side", "golf_warp_face")}
 
 
 def run_segmentation(args):
     """IoU of the performer's segmentation from the RGB video against the true masks."""
     from ..core.io import write_json
     from ..core.pipeline import worker_pool
-    names = list(args.case or SEGMENT_CASES)
-    check_case_names(names)
+    names = suite_cases("segmentation", args)
     out = {"schema": BENCH_SCHEMA, "suite": "segmentation", "git_commit": _git_commit(),
            "cases": {}}
     print("segmentation from the RGB video vs the true masks (IoU per frame); bumped: the "
@@ -1391,14 +1518,8 @@ def run_candidates(args):
     from ..core import metrics as mt
     from ..core.body import Body
     from ..core.io import write_json
-    from ..core.errors import InputError
-    names = list(args.case or ("golf_warp_side", "golf_warp_face"))
-    check_case_names(names)
-    if args.source not in ("masks", "core"):
-        raise InputError(f"the candidates suite runs on the true masks or --source core, not "
-                         f"--source {args.source}")
-    for name in names:
-        _check_synthetic(CASES[name])
+    # (--source and the cases were checked by _check_options: SUITE_SOURCES, suite_cases)
+    names = suite_cases("candidates", args)
     out = {"schema": BENCH_SCHEMA, "suite": "candidates", "git_commit": _git_commit(),
            "cases": {}}
     for name in names:
@@ -1472,8 +1593,7 @@ def run_reverse(args):
     """§8.4: stage 3 in reverse time order must give the same per-frame errors."""
     from ..core.io import write_json
     from ..core.pipeline import Config, register
-    names = list(args.case or ("golf_take_02",))
-    check_case_names(names)
+    names = suite_cases("reverse", args)
     out = {"schema": BENCH_SCHEMA, "suite": "reverse", "git_commit": _git_commit(),
            "cases": {}}
     for name in names:
@@ -1533,25 +1653,37 @@ def from_video(case, folder, data, *, plate=True, estimate=False, rng=0):
 
 def run_suite(names, *, cache, preset=None, frames=None, json_path=None, rng=0, log=print,
               register=None, source="masks", estimate=False):
-    """Render (once) and register each named case; print its table; write bench.json.
+    """Render (once) and register each named case; print its table; add its figures
+    to bench.json.
 
     source : "masks" (the true masks), "video" (segmented from the RGB video with
     the clean plate), "video-noplate", or "core" (the truth drawn by core's body,
-    :func:`core_silhouettes`); estimate : estimate the camera.
+    :func:`core_silhouettes`); estimate : estimate the camera. frames : the first
+    N >= 2 video frames of each case (None: all; `sportsreg bench` checks --frames).
+
+    `json_path` (default <cache>/bench.json) keeps the figures of every case run
+    into it: after each case, its figures replace that case's own from an earlier
+    run and the other cases' stay, so a run of a few cases, or one stopped part-way,
+    loses none. Each case's "run" says when, at which commit and with which frame
+    limit it ran; the top-level "started", "git_commit" and "frames_limit" are the
+    latest run's.
 
     Returns
     -------
-    dict, the figures written (schema sportsreg.bench/1).
+    dict, the figures written (schema sportsreg.bench/1): this run's cases and
+    those kept from earlier runs.
     """
-    from ..core.errors import InputError
     from ..core.io import write_json
     check_case_names(names)
-    if frames is not None and frames < 2:
-        raise InputError(f"--frames must be at least 2, got {frames}")
-    out = {"schema": BENCH_SCHEMA, "cpu_count": os.cpu_count(), "cache": os.fspath(cache),
-           "frames_limit": frames, "git_commit": _git_commit(),
-           "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "cases": {}}
-    json_path = json_path or os.path.join(cache, "bench.json")
+    json_path = os.fspath(json_path or os.path.join(cache, "bench.json"))
+    _earlier_figures(json_path)  # a file this run cannot add to is refused before any work
+    this_run = {"started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                "git_commit": _git_commit(), "frames_limit": frames,
+                "cpu_count": os.cpu_count()}
+    out = {"schema": BENCH_SCHEMA, "cpu_count": this_run["cpu_count"],
+           "cache": os.fspath(cache), "frames_limit": frames,
+           "git_commit": this_run["git_commit"], "started": this_run["started"], "cases": {}}
+    written = out
     for name in names:
         case = CASES[name]
         t = time.perf_counter()
@@ -1575,13 +1707,39 @@ def run_suite(names, *, cache, preset=None, frames=None, json_path=None, rng=0, 
             log(f"   camera estimated: azimuth error {fig['camera_estimate']['azimuth_error_deg']:+.1f} "
                 f"deg, scale error {fig['camera_estimate']['scale_error_pct']:+.1f}%")
         fig["wall_seconds"] = time.perf_counter() - t
+        fig["run"] = this_run
         out["cases"][name] = fig
         log(format_case(fig))
-        write_json(json_path, _json_safe(out))     # after every case: partial runs keep figures
+        # after every case: partial runs keep figures. Read again just before: another
+        # run into the same file may have added cases since this one started
+        written = _json_safe(dict(out, cases={**_earlier_figures(json_path), **out["cases"]}))
+        write_json(json_path, written)
     if len(out["cases"]) > 1:
         log(format_summary(out["cases"]))
-    log(f"figures written to {json_path}")
-    return _json_safe(out)
+    others = [n for n in written["cases"] if n not in out["cases"]]
+    log(f"figures written to {json_path}"
+        + (f", beside those of {', '.join(others)} from earlier runs" if others else ""))
+    return written
+
+
+def _earlier_figures(path):
+    """{case: figures} of the registration bench file at `path` ({} when there is none).
+
+    InputError when the file is something else: writing this run's figures over it
+    would lose what it holds.
+    """
+    from ..core.errors import InputError
+    from ..core.io import read_json
+    if not os.path.exists(path):
+        return {}
+    old = read_json(path, "the bench's figures")
+    if not (isinstance(old, dict) and old.get("schema") == BENCH_SCHEMA
+            and old.get("suite", "registration") == "registration"
+            and isinstance(old.get("cases"), dict)):
+        raise InputError(f"not a {BENCH_SCHEMA} file of the registration suite, to which "
+                         "this run would add its cases' figures: name another --json, or "
+                         "move this one away", source=path)
+    return old["cases"]
 
 
 def _git_commit():

@@ -378,7 +378,7 @@ def test_core_silhouettes_make_the_truth_fit_exactly(quick, tmp_path, capsys):
     # the protocol has no video path: it says so rather than run on the masks
     assert main(["bench", "candidates", "--case", bench.QUICK[0], "--source", "video",
                  "--cache", str(quick.cache)]) == 1
-    assert "runs on the true masks or --source core" in capsys.readouterr().err
+    assert "--source must be masks or core for bench candidates" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("suite", [[], ["reverse"], ["candidates"], ["segmentation"],
