@@ -11,12 +11,12 @@ Speeds are in reference seconds per video second: 1 is the expert's tempo,
 
 import json
 import os
-import tempfile
 
 import numpy as np
 
 from . import rotations as rot
 from .errors import InputError
+from .io import atomic_path
 from .motion import Motion, sample_at
 
 __all__ = ["time_warp", "warp_speeds", "video_frame_count", "random_deviations",
@@ -293,19 +293,12 @@ def truth_dict(*, names, positions, warp, camera, fps, reference_frames,
 
 
 def write_truth(path, truth):
-    """Write a truth dict as JSON atomically (temporary file, then rename)."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".truth-", suffix=".json", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
+    """Write a truth dict as JSON atomically (temporary file, then rename), with
+    the mode a plain ``open`` gives (not mkstemp's 0600)."""
+    with atomic_path(path, ".json") as tmp:
+        with open(tmp, "w", encoding="utf-8") as f:
             json.dump(truth, f, indent=1)
             f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def read_truth(path):
