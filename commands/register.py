@@ -299,6 +299,12 @@ def _check_options(args):
                 span += f" and < {high:g}"
             raise InputError(f"{option} must be a number {span}, got {value!r}")
 
+    # an empty name would be taken as not given (or, for --out, as this folder)
+    for option in ("--reference", "--performer-skeleton", "--video", "--masks", "--background",
+                   "--out", "--criteria", "--blend", "--camera-json"):
+        value = getattr(args, option[2:].replace("-", "_"))
+        if value is not None and not str(value).strip():
+            raise InputError(f"{option} must name a file or folder, got an empty name")
     number("--reference-scale", args.reference_scale, 0)
     if args.fps is not None:
         frame_rate("--fps", args.fps)

@@ -841,6 +841,21 @@ def test_out_that_is_a_file_is_refused_before_any_work(clip, tmp_path, capsys):
     assert (tmp_path / "o").read_text() == "mine"
 
 
+@pytest.mark.parametrize("option", ["--out", "--background", "--blend", "--camera-json",
+                                    "--masks"])
+def test_an_empty_path_is_not_taken_as_none_given(clip, tmp_path, capsys, monkeypatch, option):
+    folder, ref = clip
+    monkeypatch.chdir(tmp_path)            # --out "" had been this folder, after the run
+    args = _common(folder, ref) + ["--out", tmp_path / "o"]
+    if option in args:
+        args[args.index(option) + 1] = ""
+    else:
+        args += [option, ""]
+    assert _run(args) == 1
+    assert f"{option} must name a file or folder, got an empty name" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_out_is_made_only_once_the_results_are_written(clip, tmp_path, capsys):
     # a run refused after the options are checked (here: masks that are not there)
     # leaves no empty --out behind, nor the folders it would have made for it
