@@ -26,15 +26,19 @@ Decisions worth knowing
   orientation itself.
 * **Variable frame rate.** The registration treats video frames as evenly
   spaced. While decoding, the reader compares each frame's
-  ``CAP_PROP_POS_MSEC`` timestamp step with ``1000 / fps``; a step off by more
-  than ``vfr_tolerance`` (a fraction of the nominal step) is a variable frame
-  rate (a dropped or duplicated frame, or a truly VFR phone clip), and so is a
-  timestamp more than a frame (and 0.5 % of the time elapsed) from where the
-  stated rate puts it (a clip at 30 fps, then 24, whose steps all stay near
-  the mean). By default
-  that *warns* once (:class:`SportsRegWarning`, naming the file and frame) and
-  decoding goes on, since the temporal alignment (§5) absorbs small timing
-  errors; ``on_vfr="raise"`` makes it an :class:`InputError`. The timestamps
+  ``CAP_PROP_POS_MSEC`` timestamp step with the file's own step: ``1000 /``
+  the rate the file states or, where it states none (or one above
+  ``MAX_FPS``), the median of its first timestamp steps. A ``fps`` given to
+  the reader does not enter: it sets the rate the clip is *taken* at (and
+  warns, naming the file, where it is more than 1 % off the file's), not the
+  file's timing. A step off by more than ``vfr_tolerance`` (a fraction of the
+  file's step) is a variable frame rate (a dropped or duplicated frame, or a
+  truly VFR phone clip), and so is a timestamp more than a frame (and 0.5 % of
+  the time elapsed) from where the file's rate puts it (a clip at 30 fps, then
+  24, whose steps all stay near the mean). By default that *warns* once
+  (:class:`SportsRegWarning`, naming the file and frame) and decoding goes
+  on, since the temporal alignment (§5) absorbs small timing errors;
+  ``on_vfr="raise"`` makes it an :class:`InputError`. The timestamps
   seen so far are in ``VideoReader.timestamps_ms``.
 * **Frame count.** ``len()`` comes from the container's frame count
   (exact for mp4/mov/avi written by FFmpeg); a container without one is
@@ -69,7 +73,62 @@ _ROTATE_CODES = {90: cv2.ROTATE_90_CLOCKWISE, 180: cv2.ROTATE_180,
 # a stated rate a little off the true one (29.97 stated as 30) drifts this share of the
 # time elapsed; a variable rate drifts more, and at least a whole frame
 _VFR_DRIFT = 0.005
+# a given fps this share off the file's is another rate, not the file's rounded
+# (29.97 given as 30)
+_FPS_DIFFERS = 0.01
+# a file without a usable stated rate is timed by the median of this many of its
+# first timestamp steps: enough to outvote a dropped or doubled frame among them
+_MEDIAN_STEPS = 24
 _FOURCC_BY_SUFFIX = {".mp4": "mp4v", ".mov": "mp4v", ".m4v": "mp4v", ".avi": "MJPG"}
+
+
+# the last bytes of an image file read to find its format's end marker: room
+# for the zero padding some writers add after it
+_TAIL_BYTES = 4096
+# (signature, what the file ends with, the end's name for messages)
+_IMAGE_ENDS = ((b"\xff\xd8\xff", b"\xff\xd9", "a JPEG ends with the marker FF D9"),
+               (b"\x89PNG\r\n\x1a\n", b"IEND\xaeB`\x82", "a PNG ends with an IEND chunk"))
+
+
+def _cut_short(file):
+    """Why an image file is cut short -> str, or None when its end marker is there
+    (or its format is not known here, or it cannot be opened: decoding says so).
+
+    libjpeg decodes a cut JPEG, grey past the cut, with only "Premature end of
+    JPEG file" on stderr, and OpenCV returns that image as good."""
+    try:
+        with open(file, "rb") as f:
+            head = f.read(8)
+            size = f.seek(0, os.SEEK_END)
+            f.seek(max(0, size - _TAIL_BYTES))
+            tail = f.read().rstrip(b"\0")
+    except OSError:
+        return None
+    for signature, end, why in _IMAGE_ENDS:
+        if head.startswith(signature):
+            # data appended after the end marker (a phone's "motion photo") is
+            # refused too: the tail alone cannot tell it from a cut
+            return None if tail.endswith(end) else why
+    return None
+
+
+def _imread(file, index, flags):
+    """cv2.imread of a folder's frame `index` -> array; InputError naming the file
+    and frame where it is cut short or cannot be decoded."""
+    why = _cut_short(file)
+    if why:
+        raise InputError(f"frame {index}: cannot read image: the file is cut short or "
+                         f"damaged ({why}; this one does not)", source=str(file))
+    img = cv2.imread(str(file), flags)
+    if img is None:
+        raise InputError(f"frame {index}: cannot read image", source=str(file))
+    return img
+
+
+def _ms(value, sign=""):
+    """A time in ms for messages: one decimal, more where it is under a ms (a file
+    stating 20000 fps steps 0.05 ms)."""
+    return f"{value:{sign}.1f}" if abs(value) >= 1 or value == 0 else f"{value:{sign}.2g}"
 
 
 def _natural_key(path):
@@ -80,14 +139,26 @@ def _natural_key(path):
 
 def list_images(folder, suffixes=IMAGE_SUFFIXES):
     """The image files of a folder in frame order (natural name order) -> list of
-    Path; InputError where their numbers skip (00009.png, then 00015.png: five
-    frames missing) while the others go up one (or n) at a time."""
+    Path; hidden files (names starting with ".") are left out. InputError where
+    two files have the same number (00050.jpg and 00050.png), or where the
+    numbers skip (00009.png, then 00015.png: five frames missing) while the
+    others go up one (or n) at a time."""
+    # macOS writes an AppleDouble "._00000.png" beside each file it copies to a
+    # foreign disk: metadata, not a frame
     files = sorted((p for p in Path(folder).iterdir()
-                    if p.is_file() and p.suffix.lower() in suffixes), key=_natural_key)
+                    if p.is_file() and p.suffix.lower() in suffixes
+                    and not p.name.startswith(".")), key=_natural_key)
     numbers = [re.search(r"(\d+)$", p.stem) for p in files]
+    if len(files) > 1 and all(numbers):
+        step = np.diff([int(m.group(1)) for m in numbers])
+        # natural order puts files of one number side by side
+        same = np.flatnonzero(step == 0)
+        if len(same):
+            k = int(same[0])
+            raise InputError(f"two files are frame {k}: {files[k].name} and "
+                             f"{files[k + 1].name}", source=str(folder))
     if len(files) > 2 and all(numbers):
         # every other frame exported (0, 2, 4, ...) is a frame rate, not a gap
-        step = np.diff([int(m.group(1)) for m in numbers])
         gap = np.flatnonzero(step != np.median(step))
         if len(gap):
             a, b = files[gap[0]], files[gap[0] + 1]
@@ -140,7 +211,9 @@ class VideoReader:
         folder of png / jpg images, taken in natural name order.
     fps : float, optional
         Frame rate. Required for a folder; for a file it overrides the
-        container's rate (e.g. for a file that states none).
+        container's rate (e.g. for a file that states none, or an absurd one),
+        with a warning where the file states another (more than 1 % off). The
+        variable-rate check keeps to the file's own timing.
     start, stop, step : int
         Frame range in source frames, as in ``range(start, stop, step)``;
         ``stop=None`` is the end of the clip.
@@ -155,7 +228,8 @@ class VideoReader:
     on_vfr : {"warn", "raise"}
         What an unevenly spaced timestamp does.
     vfr_tolerance : float
-        Allowed deviation of a timestamp step, as a fraction of ``1000/fps`` ms.
+        Allowed deviation of a timestamp step, as a fraction of the file's own
+        step (see the module notes).
 
     Attributes
     ----------
@@ -164,7 +238,10 @@ class VideoReader:
     fps : float
         Rate of the yielded frames (the source rate divided by ``step``).
     source_fps : float
-        The file's (or given) rate.
+        The given rate, else the file's.
+    file_fps : float or None
+        The rate the file states, where it states one in (0, ``MAX_FPS``];
+        else (and for a folder) None.
     size : (2,) int
         (w, h) of the yielded frames.
     source_size : (2,) int
@@ -227,6 +304,7 @@ class VideoReader:
         self.timestamps_ms = []
         self.stopped_at = None
         self.variable_rate_from = None   # the first frame whose timestamp strays
+        self.file_fps = None
         self._said = set()      # warnings given: a clip read again is not warned of again
 
         if not self._path.exists():
@@ -261,10 +339,21 @@ class VideoReader:
                         count += 1
             finally:
                 cap.release()
+            if np.isfinite(native) and 0 < native <= MAX_FPS:
+                self.file_fps = float(native)
             if fps is not None:
                 self.source_fps = float(fps)
-            elif np.isfinite(native) and 0 < native <= MAX_FPS:
-                self.source_fps = float(native)
+                # no word where the file's rate is absent or absurd: the given one
+                # is then the one asked for, not a second opinion
+                if (self.file_fps is not None
+                        and abs(self.source_fps - self.file_fps) > _FPS_DIFFERS * self.file_fps):
+                    # stacklevel: the caller of open_video
+                    warnings.warn(f"{self.source}: a frame rate of {self.source_fps:g} fps "
+                                  f"was given, the file states {self.file_fps:g} fps: the "
+                                  f"clip is taken as {self.source_fps:g} fps",
+                                  SportsRegWarning, stacklevel=3)
+            elif self.file_fps is not None:
+                self.source_fps = self.file_fps
             elif np.isfinite(native) and native > MAX_FPS:
                 raise InputError(f"the file states {native:g} frames per second, above "
                                  f"{MAX_FPS:g}: pass the true rate (--fps on the command line)",
@@ -306,10 +395,7 @@ class VideoReader:
         return turn(bgr, self._turn)
 
     def _read_image(self, file, index):
-        bgr = cv2.imread(str(file), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise InputError(f"frame {index}: cannot read image", source=str(file))
-        return bgr
+        return _imread(file, index, cv2.IMREAD_COLOR)
 
     def notes(self):
         """What result.json's video block says of this reader -> dict (see
@@ -378,11 +464,11 @@ class VideoReader:
             return
         yield from self._iter_capture()
 
-    def _say(self, message):
+    def _say(self, message, stacklevel=4):
         if message not in self._said:
             self._said.add(message)
             # stacklevel: the code iterating the reader (through __iter__)
-            warnings.warn(message, SportsRegWarning, stacklevel=4)
+            warnings.warn(message, SportsRegWarning, stacklevel=stacklevel)
 
     def _iter_capture(self):
         wanted = self.frame_indices
@@ -391,8 +477,10 @@ class VideoReader:
         cap = self._open_capture()
         self.timestamps_ms = []
         self.stopped_at = None
-        nominal = 1000.0 / self.source_fps
-        warned = False
+        # the file's own step, not that of a given fps: a 30 fps file taken as 60
+        # still has its frames 33.3 ms apart
+        step_ms = None if self.file_fps is None else 1000.0 / self.file_fps
+        checked = 0             # frames 1..checked have had their timing checked
         try:
             last = wanted[-1]
             for i in range(last + 1):
@@ -403,36 +491,67 @@ class VideoReader:
                     self._say(f"{self.source}: decoding stopped at frame {i}, before the "
                               f"{self.source_frames} frames the file states (it is cut short "
                               f"or damaged there); frames {i} on are left out")
-                    return
-                ts = cap.get(cv2.CAP_PROP_POS_MSEC)
-                if self.timestamps_ms and np.isfinite(ts) and not warned:
-                    dt = ts - self.timestamps_ms[-1]
-                    # a rate that changes part way (30 fps, then 24) keeps every step
-                    # near the mean one but strays from where an even rate puts it
-                    drift = ts - self.timestamps_ms[0] - i * nominal
-                    msg = None
-                    if abs(dt - nominal) > self._vfr_tolerance * nominal:
-                        msg = (f"frame {i}: timestamp step {dt:.1f} ms where "
-                               f"{nominal:.1f} ms ({self.source_fps:g} fps) was expected: "
-                               "variable frame rate")
-                    elif abs(drift) > max(nominal, _VFR_DRIFT * i * nominal):
-                        msg = (f"frame {i}: timestamp {drift:+.1f} ms from where "
-                               f"{self.source_fps:g} fps puts it: variable frame rate")
-                    if msg:
-                        if self._on_vfr == "raise":
-                            raise InputError(msg, source=self.source)
-                        self.variable_rate_from = i
-                        self._say(f"{self.source}: {msg}; frames are treated as evenly "
-                                  "spaced")
-                        warned = True
-                self.timestamps_ms.append(ts)
+                    break
+                self.timestamps_ms.append(cap.get(cv2.CAP_PROP_POS_MSEC))
+                if checked is not None:
+                    if step_ms is None and i == _MEDIAN_STEPS:
+                        step_ms = self._median_step()
+                    if step_ms is not None:
+                        # a median step found only now checks the frames before it too
+                        found = self._stray(range(checked + 1, i + 1), step_ms)
+                        checked = i if found is None else None     # said once a pass
+                        self._vfr(found)
                 if take:
                     ok, bgr = cap.retrieve()
                     if not ok or bgr is None:
                         raise InputError(f"frame {i}: cannot be decoded", source=self.source)
                     yield self._finish(self._rotate(bgr), i)
+            if checked is not None and step_ms is None:      # fewer frames than _MEDIAN_STEPS
+                step_ms = self._median_step()
+                if step_ms is not None:
+                    self._vfr(self._stray(range(1, len(self.timestamps_ms)), step_ms))
         finally:
             cap.release()
+
+    def _median_step(self):
+        """Median step of the timestamps so far (ms) -> float, or None where they
+        do not advance (there is no timing to check against)."""
+        steps = np.diff(np.asarray(self.timestamps_ms, float))
+        steps = steps[np.isfinite(steps)]
+        step = float(np.median(steps)) if len(steps) else 0.0
+        return step if step > 0 else None
+
+    def _stray(self, frames, step_ms):
+        """The first of `frames` whose timestamp strays from an even `step_ms` ->
+        (frame, message), or None."""
+        ts = self.timestamps_ms
+        rate = (f"{self.file_fps:g} fps" if self.file_fps is not None else
+                f"{1000 / step_ms:.4g} fps by the median step")
+        for i in frames:
+            dt = ts[i] - ts[i - 1]
+            if not np.isfinite(dt):
+                continue
+            # a rate that changes part way (30 fps, then 24) keeps every step
+            # near the mean one but strays from where an even rate puts it
+            drift = ts[i] - ts[0] - i * step_ms
+            if abs(dt - step_ms) > self._vfr_tolerance * step_ms:
+                return i, (f"frame {i}: timestamp step {_ms(dt)} ms where {_ms(step_ms)} ms "
+                           f"({rate}) was expected: variable frame rate")
+            if abs(drift) > max(step_ms, _VFR_DRIFT * i * step_ms):
+                return i, (f"frame {i}: timestamp {_ms(drift, '+')} ms from where {rate} "
+                           "puts it: variable frame rate")
+        return None
+
+    def _vfr(self, found):
+        """Warn of (or, with on_vfr="raise", refuse) a stray timestamp from _stray."""
+        if found is None:
+            return
+        i, msg = found
+        if self._on_vfr == "raise":
+            raise InputError(msg, source=self.source)
+        self.variable_rate_from = i
+        # stacklevel: the code iterating the reader (through __iter__)
+        self._say(f"{self.source}: {msg}; frames are treated as evenly spaced", stacklevel=5)
 
 
 def open_video(path, *, fps=None, start=0, stop=None, step=1, max_size=None, short_side=None,
@@ -495,9 +614,7 @@ def read_masks(folder, *, size=None, count=None):
     want = None if size is None else (int(size[0]), int(size[1]))
     masks = None
     for t, file in enumerate(files):
-        img = cv2.imread(str(file), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise InputError(f"frame {t}: cannot read image", source=str(file))
+        img = _imread(file, t, cv2.IMREAD_UNCHANGED)
         plane = _mask_plane(img, file)
         got = (plane.shape[1], plane.shape[0])
         if want is None:

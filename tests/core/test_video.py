@@ -145,7 +145,8 @@ def test_downscale_keeps_aspect_and_never_enlarges(tmp_path):
 
 
 def test_fps_override(clip):
-    assert open_video(clip, fps=50).fps == 50
+    with pytest.warns(SportsRegWarning, match="the clip is taken as 50 fps"):
+        assert open_video(clip, fps=50).fps == 50
 
 
 def test_image_folder(tmp_path):
@@ -366,6 +367,104 @@ def test_a_rate_that_changes_part_way_is_variable(clip, tmp_path):
         assert len(list(open_video(vfr))) == N
 
 
+def test_a_given_fps_other_than_the_files_is_said_and_no_variable_rate(clip, tmp_path):
+    # the timing check keeps to the file's own 25 fps, whatever the clip is taken as
+    with pytest.warns(SportsRegWarning) as said:
+        r = open_video(clip, fps=60)
+    assert [str(w.message) for w in said] == [
+        f"{clip}: a frame rate of 60 fps was given, the file states 25 fps: the clip is "
+        "taken as 60 fps"]
+    assert (r.fps, r.source_fps, r.file_fps) == (60, 60, 25)
+    with pytest.warns(SportsRegWarning, match="a frame rate of 3 fps was given"):
+        slow = open_video(clip, fps=3, step=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert len(list(r)) == N and len(list(slow)) == N // 2
+        assert len(list(r)) == N                             # read again: not said again
+        open_video(clip, fps=25.2)                           # within 1 %: the file's, rounded
+    assert r.variable_rate_from is None and r.notes()["variable_rate_from"] is None
+    # a dropped frame is still one, and is timed by the file's rate
+    vfr = _patch_stts(clip, tmp_path / "vfr.mp4", [(4, 512), (1, 1024), (2, 256), (5, 512)])
+    with pytest.warns(SportsRegWarning, match="vfr.mp4: a frame rate of 60 fps was given"):
+        r = open_video(vfr, fps=60)
+    with pytest.warns(SportsRegWarning, match=r"vfr\.mp4: frame 5: timestamp step 80\.0 ms where "
+                                              r"40\.0 ms \(25 fps\) was expected"):
+        list(r)
+    assert r.variable_rate_from == 5
+
+
+def _patch_timescale(src, dst, ticks_per_second):
+    """Copy an mp4 with its media timescale changed, so that it states another rate
+    (its samples keep their 512 ticks each)."""
+    i, _ = _boxes(src)[b"mdhd"]
+    b = bytearray(open(src, "rb").read())
+    assert b[i + 8] == 0                                 # version 0: 32-bit times
+    b[i + 20:i + 24] = struct.pack(">I", ticks_per_second)
+    open(dst, "wb").write(b)
+    return dst
+
+
+def test_an_absurd_stated_rate_overridden_is_timed_by_the_files_own_steps(clip, tmp_path):
+    absurd = _patch_timescale(clip, tmp_path / "fast.mp4", 512 * 20000)
+    with pytest.raises(InputError, match=r"fast\.mp4: the file states 20000 frames per second"):
+        open_video(absurd)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")        # the rate asked for: no override, no VFR
+        r = open_video(absurd, fps=30)
+        assert len(list(r)) == N
+    assert r.timestamps_ms == pytest.approx(0.05 * np.arange(N))
+    assert (r.fps, r.file_fps, r.variable_rate_from) == (30, None, None)
+
+
+class _TimedCapture(_ChangingCapture):
+    """A stand-in for cv2.VideoCapture that states a rate of FPS_PROP and times
+    its frames STEPS ms apart (frame 0 at 0)."""
+    FPS_PROP, STEPS = 0.0, [40.0] * 5
+
+    def __init__(self, *args):
+        self.frames = _grey_frames(len(self.STEPS) + 1)
+        self.times = np.concatenate([[0.0], np.cumsum(self.STEPS)])
+        self.i = -1
+
+    def get(self, prop):
+        return {cv2.CAP_PROP_FPS: self.FPS_PROP, cv2.CAP_PROP_FRAME_COUNT: len(self.frames),
+                cv2.CAP_PROP_POS_MSEC: self.times[max(self.i, 0)]}.get(prop, 0.0)
+
+
+@pytest.mark.parametrize("n, dropped", [(12, 5), (40, 5), (40, 31)])
+@pytest.mark.parametrize("stated", [0.0, float("nan"), 20000.0])
+def test_a_file_without_a_usable_rate_is_timed_by_its_median_step(tmp_path, monkeypatch, n,
+                                                                    dropped, stated):
+    path = tmp_path / "norate.mp4"
+    path.write_bytes(b"x")
+    steps = [40.0] * (n - 1)
+
+    class Even(_TimedCapture):
+        FPS_PROP, STEPS = stated, steps
+
+    monkeypatch.setattr(video.cv2, "VideoCapture", Even)
+    with pytest.raises(InputError, match="norate.mp4: the file states"):
+        open_video(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        r = open_video(path, fps=60)                         # not 25: no word either way
+        assert len(list(r)) == n and r.variable_rate_from is None
+    steps[dropped - 1] = 80.0                                # the step to frame `dropped`
+
+    class Dropped(_TimedCapture):
+        FPS_PROP, STEPS = stated, steps
+
+    monkeypatch.setattr(video.cv2, "VideoCapture", Dropped)
+    r = open_video(path, fps=60)
+    with pytest.warns(SportsRegWarning, match=rf"norate\.mp4: frame {dropped}: timestamp step "
+                                              r"80\.0 ms where 40\.0 ms \(25 fps by the median "
+                                              r"step\) was expected"):
+        assert len(list(r)) == n
+    assert r.variable_rate_from == dropped
+    with pytest.raises(InputError, match=rf"norate\.mp4: frame {dropped}: .*variable frame rate"):
+        list(open_video(path, fps=60, on_vfr="raise"))
+
+
 # -- masks --------------------------------------------------------------------------
 def _write_masks(folder, masks):
     folder.mkdir(exist_ok=True)
@@ -429,6 +528,77 @@ def test_a_gap_in_the_numbering_is_named(tmp_path):
         (folder / f"mask_{i}.png").unlink()
     (folder / "mask_4.png").write_bytes((folder / "mask_0.png").read_bytes())
     assert len(read_masks(folder)) == 4
+
+
+def test_hidden_files_in_an_image_folder_are_not_frames(tmp_path):
+    folder = tmp_path / "seq"
+    folder.mkdir()
+    for i, f in enumerate(_grey_frames(6)):
+        cv2.imwrite(str(folder / f"{i:05d}.png"), f)
+        # macOS's AppleDouble companion of each file, copied to a foreign disk
+        (folder / f"._{i:05d}.png").write_bytes(b"\0\5\26\7" + bytes(4000))
+    (folder / ".hidden.png").write_bytes((folder / "00000.png").read_bytes())
+    r = open_video(folder, fps=25)
+    assert len(r) == 6 and np.allclose([_level(f) for f in r], np.arange(6), atol=0.3)
+    masks = tmp_path / "m"
+    _write_masks(masks, np.ones((4, H, W), bool))
+    (masks / "._mask_0.png").write_bytes(b"\0\5\26\7" + bytes(4000))
+    assert len(read_masks(masks, count=4)) == 4
+
+
+def test_two_files_of_one_frame_number_are_named(tmp_path):
+    folder = tmp_path / "seq"
+    folder.mkdir()
+    frames = _grey_frames(6)
+    for i, f in enumerate(frames):
+        cv2.imwrite(str(folder / f"{i:05d}.png"), f)
+    cv2.imwrite(str(folder / "00003.jpg"), frames[3])
+    with pytest.raises(InputError, match=r"seq: two files are frame 3: 00003\.jpg and "
+                                         r"00003\.png$"):
+        open_video(folder, fps=25)
+    for i in (1, 2, 4, 5):                                # two files in all: still said
+        (folder / f"{i:05d}.png").unlink()
+    (folder / "00000.png").unlink()
+    with pytest.raises(InputError, match="two files are frame 0: 00003.jpg and 00003.png"):
+        open_video(folder, fps=25)
+
+
+def _noise_jpeg(seed):
+    """The bytes of a JPEG of noise (big enough that a cut lands in its image data)."""
+    rng = np.random.default_rng(seed)
+    return cv2.imencode(".jpg", rng.integers(0, 256, (H, W, 3), dtype=np.uint8))[1].tobytes()
+
+
+def test_a_cut_short_image_is_refused_naming_file_and_frame(tmp_path):
+    folder = tmp_path / "seq"
+    folder.mkdir()
+    for i in range(5):
+        (folder / f"{i:05d}.jpg").write_bytes(_noise_jpeg(i))
+    whole = (folder / "00003.jpg").read_bytes()
+    (folder / "00003.jpg").write_bytes(whole[: len(whole) * 2 // 3])
+    (folder / "00004.jpg").write_bytes(_noise_jpeg(4) + bytes(300))   # padded: whole
+    # what the check is for: libjpeg decodes the cut file (grey past the cut) and
+    # OpenCV returns that as good
+    assert cv2.imread(str(folder / "00003.jpg")) is not None
+    r = open_video(folder, fps=25)
+    with pytest.raises(InputError, match=r"00003\.jpg: frame 3: cannot read image: the file is "
+                                         r"cut short or damaged \(a JPEG ends with the marker "
+                                         r"FF D9; this one does not\)"):
+        list(r)
+    (folder / "00003.jpg").write_bytes(whole)
+    assert len(list(open_video(folder, fps=25))) == 5
+    # the first frame, read on opening, and a png without its IEND chunk
+    (folder / "00000.jpg").write_bytes(_noise_jpeg(0)[:-2])
+    with pytest.raises(InputError, match=r"00000\.jpg: frame 0: cannot read image: the file is "
+                                         "cut short"):
+        open_video(folder, fps=25)
+    masks = tmp_path / "m"
+    _write_masks(masks, np.ones((3, H, W), bool))
+    png = (masks / "mask_1.png").read_bytes()
+    (masks / "mask_1.png").write_bytes(png[:-12])
+    with pytest.raises(InputError, match=r"mask_1\.png: frame 1: cannot read image: the file is "
+                                         r"cut short or damaged \(a PNG ends with an IEND chunk"):
+        read_masks(masks)
 
 
 # -- writing ---------------------------------------------------------------------------
