@@ -484,6 +484,30 @@ def _warn_durations(reference, n_video, fps):
                       stacklevel=2)
 
 
+def _warn_frames(source, status, lost, border, start, count):
+    """Warnings naming the frames a segmentation lost the person in, and those where
+    the person touches the image border (frame numbers of the clip: + `start`)."""
+    import warnings
+    from ..core.errors import SportsRegWarning
+    from ..core.segment import FrameStatus, describe_frames
+    whole = lost[(np.asarray(status)[lost] & FrameStatus.WHOLE_IMAGE) != 0] if len(lost) \
+        else lost
+    empty = np.setdiff1d(lost, whole)
+    for frames, what in ((empty, "no person was found"),
+                         (whole, "nearly the whole image differed from the background (a "
+                                 "black or flashed frame?)")):
+        if len(frames):
+            warnings.warn(f"{source}: {what} in {len(frames)} of {count} frames "
+                          f"({describe_frames(frames + start)}): they are left out and "
+                          "listed as video.lost_frames in result.json", SportsRegWarning,
+                          stacklevel=2)
+    if len(border):
+        warnings.warn(f"{source}: the person touches the image border in {len(border)} "
+                      f"frames ({describe_frames(border + start)}) and may be cut off there "
+                      "(video.at_border_frames in result.json)", SportsRegWarning,
+                      stacklevel=2)
+
+
 def _run(args, config, pool, t_start, reference, span, masks, fps, criteria):
     from ..core import pipeline, report
     from ..core.errors import InputError
@@ -560,13 +584,15 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria):
     from ..core.segment import border_frames, person_frames
     keep = person_frames(status, len(masks))
     lost = np.setdiff1d(np.arange(len(masks)), keep)
+    border = keep[border_frames(masks[keep])]
+    _warn_frames(video_source, status, lost, border, start, len(masks))
     reg = pipeline.register(reference, masks[keep], camera=camera, fps=fps, config=config,
                             progress=_Bar(not args.quiet), rng=args.seed, pool=pool,
                             frames=keep + start, source=video_source)
     paths = report.write_report(args.out, reg, reference_source=args.reference,
                                 video_source=video_source, frame_index=keep + start,
                                 lost_frames=lost + start,
-                                border_frames=keep[border_frames(masks[keep])] + start,
+                                border_frames=border + start,
                                 video_notes=notes, criteria=criteria)
     if args.blend:
         from ..sportsreg_addon.headless import save_result_blend
@@ -577,7 +603,8 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria):
             raise InputError(f"Blender could not save the .blend: {e}",
                              source=args.blend) from None
     s, whole = reg.seconds, time.perf_counter() - t_start
-    print(f"registered {len(keep)} frames against {reference.n_frames} reference frames: "
+    of = f" of {len(masks)}" if len(lost) else ""
+    print(f"registered {len(keep)}{of} frames against {reference.n_frames} reference frames: "
           f"mean posture error {reg.mean_error_deg:.1f} deg; "
           f"{len(keep) / s['total']:.2f} frames/s in stages 2-4 ({s['total']:.1f} s), "
           f"{len(keep) / whole:.2f} from start to end ({whole:.1f} s)")

@@ -38,8 +38,9 @@ from .segment import Segmentation, person_frames, segment
 __all__ = ["ClipMasks", "reference_prior", "segment_clip"]
 
 # a person covering more than this share of the image, on the median frame, against a
-# plate: the plate is not of this scene (the bench's clips: 3-6 %)
-_PLATE_COVER = 0.5
+# plate: the plate is not of this scene (the bench's clips: 3-6 %; a whole body filling
+# the frame's height, arms spread, about 12 %; the scene's plate mirrored: 25 %)
+_PLATE_COVER = 0.2
 
 
 def reference_prior(reference, camera, n_video, *, margin_m=0.12):
@@ -117,6 +118,12 @@ def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None,
         return s, person_frames(s.status, len(s.masks))
 
     def enough(s, keep):
+        # over every frame: those where nearly all of a wrong plate differs are lost
+        cover = float(np.median(s.masks.mean(axis=(1, 2))))
+        if plate is not None and cover > _PLATE_COVER:
+            raise InputError(f"against the background plate the person covers {cover:.0%} of "
+                             "the image: check that the plate is a frame of this clip's empty "
+                             "scene, from the same camera", source=getattr(frames, "source", None))
         if len(keep) < 2:
             source = getattr(frames, "source", None)
             if len(s.masks) < 2:   # a damaged file that decodes fewer frames than it states
@@ -126,11 +133,6 @@ def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None,
                          ("without a plate", "give a background plate or masks"))
             raise InputError(f"a person was found in {len(keep)} of the {len(s.masks)} frames "
                              f"({how}); at least 2 are needed: {hint}", source=source)
-        cover = float(np.median(s.masks[keep].mean(axis=(1, 2))))
-        if plate is not None and cover > _PLATE_COVER:
-            raise InputError(f"against the background plate the person covers {cover:.0%} of "
-                             "the image: check that the plate is a frame of this clip's empty "
-                             "scene, from the same camera", source=getattr(frames, "source", None))
 
     def fit(s, keep, last):
         enough(s, keep)

@@ -51,6 +51,7 @@ from .framecost import FrameCost
 from .motion import Motion
 from .refine import RefineParams, Refinement, refine, smooth_deviations
 from .report import describe_order
+from .segment import FULL_COVER
 
 __all__ = ["Config", "Registration", "register", "fit_camera", "stage3", "stage4",
            "research_lost", "chain_outside", "check_masks", "find_order", "check_upright",
@@ -283,7 +284,7 @@ def check_masks(masks, *, size=None, frames=None, source=None):
     if len(empty):
         raise InputError(f"frame {int(name[empty[0]])}: the silhouette is empty "
                          f"({len(empty)} empty frames in all)", source=source)
-    full = np.flatnonzero(area > 0.9)
+    full = np.flatnonzero(area > FULL_COVER)
     if len(full):
         raise InputError(f"frame {int(name[full[0]])}: the silhouette covers "
                          f"{area[full[0]]:.0%} of the image (foreground everywhere: wrong mask "

@@ -87,7 +87,7 @@ from .video import read_masks
 
 __all__ = ["SegmentParams", "Segmentation", "FrameStatus", "segment", "segment_with_plate",
            "estimate_background", "difference", "clean_mask", "frame_status", "person_frames",
-           "border_frames", "mask_iou", "plate_offset", "align_plate"]
+           "border_frames", "mask_iou", "plate_offset", "align_plate", "describe_frames"]
 
 
 class FrameStatus(enum.IntFlag):
@@ -96,6 +96,12 @@ class FrameStatus(enum.IntFlag):
     OK = 0
     NO_PERSON = 1        # empty mask: nothing big enough differed from the background
     AT_BORDER = 2        # the person touches the image border (may be cut off)
+    WHOLE_IMAGE = 4      # nearly all the image differed (a black or flashed frame): no person
+
+
+# a silhouette covering more than this share of the image is no person's: given
+# masks that do are refused (wrong polarity), segmented frames that do are lost
+FULL_COVER = 0.9
 
 
 @dataclass(frozen=True)
@@ -864,24 +870,30 @@ def estimate_background(frames, *, prior=None, method="median", samples=40, prio
 
 
 # -- front door -----------------------------------------------------------------
-def frame_status(masks):
+def frame_status(masks, *, segmented=False):
     """Per-frame :class:`FrameStatus` flags of a mask stack.
 
     Parameters
     ----------
     masks : (T', H, W) array_like of bool
+    segmented : the masks are a segmentation's, whose frames covering more than
+        FULL_COVER of the image found no person (given masks are checked by
+        ``pipeline.check_masks`` instead, which names the polarity)
 
     Returns
     -------
     (T',) ndarray of uint8
-        ``NO_PERSON`` for an empty mask, ``AT_BORDER`` for a mask touching
-        the outermost row or column.
+        ``NO_PERSON`` for an empty mask, ``WHOLE_IMAGE`` (segmented) for one
+        covering nearly all of it, ``AT_BORDER`` for a mask touching the
+        outermost row or column.
     """
     m = np.asarray(masks, dtype=bool)
     if m.ndim != 3:
         raise ValueError(f"masks must be (T', H, W), got shape {m.shape}")
     status = np.zeros(m.shape[0], np.uint8)
     status[~m.any(axis=(1, 2))] |= np.uint8(FrameStatus.NO_PERSON)  # numpy 2: no int64 |= into uint8
+    if segmented:
+        status[m.mean(axis=(1, 2)) > FULL_COVER] |= np.uint8(FrameStatus.WHOLE_IMAGE)
     border = (m[:, 0].any(1) | m[:, -1].any(1) | m[:, :, 0].any(1) | m[:, :, -1].any(1))
     status[border] |= np.uint8(FrameStatus.AT_BORDER)
     return status
@@ -893,11 +905,25 @@ def border_frames(masks):
     return np.flatnonzero(frame_status(masks) & FrameStatus.AT_BORDER)
 
 
+def describe_frames(frames, most=5):
+    """Frame numbers (K,) -> "40..60, 70" (runs of consecutive frames; after `most`
+    runs, how many more)."""
+    f = np.unique(np.asarray(frames, dtype=int))
+    if not len(f):
+        return "none"
+    starts = np.flatnonzero(np.diff(f, prepend=f[0] - 2) != 1)
+    ends = np.append(starts[1:], len(f)) - 1
+    runs = [f"{f[a]}" if a == b else f"{f[a]}..{f[b]}" for a, b in zip(starts, ends)]
+    more = f", and {len(runs) - most} more runs" if len(runs) > most else ""
+    return ", ".join(runs[:most]) + more
+
+
 def person_frames(status, n):
     """(K,) indices of the frames with a person: all n when `status` (T',) is None."""
     if status is None:
         return np.arange(n)
-    return np.flatnonzero((np.asarray(status) & FrameStatus.NO_PERSON) == 0)
+    lost = FrameStatus.NO_PERSON | FrameStatus.WHOLE_IMAGE
+    return np.flatnonzero((np.asarray(status) & lost) == 0)
 
 
 def _frames_size(frames):
@@ -995,7 +1021,8 @@ def segment(frames, *, masks=None, plate=None, prior=None, grabcut=True, method=
     m = segment_with_plate(frames, plate, grabcut=grabcut,
                            estimated=estimated and prior is None, params=params,
                            progress=progress, pool=pool)
-    return Segmentation(masks=m, status=frame_status(m), background=np.asarray(plate))
+    return Segmentation(masks=m, status=frame_status(m, segmented=True),
+                        background=np.asarray(plate))
 
 
 def mask_iou(a, b):

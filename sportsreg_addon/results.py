@@ -49,6 +49,7 @@ from ..core.errors import InputError
 from ..core.overlay import error_colours
 from ..core.report import check_result, describe_order, result_arrays
 from ..core.rotations import rigid_rotation
+from ..core.segment import describe_frames
 from ..core.skeleton import solve_rotations
 
 __all__ = ["COLLECTION", "ERROR_PROP", "DOMAIN_PROP", "LOST_PROP", "FRAME_START_PROP",
@@ -390,8 +391,8 @@ def _add_result(context, result, reference_armature, names, skeleton, arr, frame
         write_fcurves(bag, every, [(f'["{LOST_PROP}"]', 0, "Error",
                                     np.isin(every, lost).astype(float))],
                       interpolation="CONSTANT")
-        warnings.append(f"the performer was lost on {len(lost)} video frame(s) (from scene "
-                        f"frame {int(lost.min())}): nothing is registered there; "
+        warnings.append(f"the performer was lost on {len(lost)} video frame(s) (scene "
+                        f"frames {describe_frames(lost)}): nothing is registered there; "
                         f"{LOST_PROP} is 1 on them and the result holds the registered "
                         "frame before (before the first, the first)")
 

@@ -375,6 +375,36 @@ def test_a_video_cut_short_is_registered_up_to_the_cut_and_says_so(clip, video, 
     assert any(f"decoding stopped at frame {stopped}," in str(w.message) for w in said)
 
 
+def test_frames_without_the_person_are_named_and_left_out(clip, video, tmp_path):
+    # frames 3 and 4 the empty scene (the person left), frame 8 black (a failed frame):
+    # each is named on the terminal and in result.json, and none gets a posture
+    from sportsreg.core.video import open_video, write_video
+    folder, ref = clip
+    frames = list(open_video(video / "clip.avi"))
+    plate = cv2.cvtColor(cv2.imread(str(video / "plate.png")), cv2.COLOR_BGR2RGB)
+    frames[3], frames[4], frames[8] = plate, plate, np.zeros_like(plate)
+    write_video(tmp_path / "gaps.avi", frames, 30.0, fourcc="FFV1")
+    args = _common(folder, ref)
+    i = args.index("--masks")
+    args[i:i + 2] = ["--video", tmp_path / "gaps.avi", "--background", video / "plate.png"]
+    with pytest.warns(SportsRegWarning) as said:
+        assert _run(args + ["--out", tmp_path / "out"]) == 0
+    said = [str(w.message) for w in said]
+    assert f"{tmp_path / 'gaps.avi'}: no person was found in 2 of 12 frames (3..4)" in "".join(said)
+    assert any("whole image differed from the background (a black or flashed frame?) in 1 of "
+               "12 frames (8)" in w for w in said)
+    data = json.loads((tmp_path / "out" / "result.json").read_text())
+    assert data["video"]["lost_frames"] == [3, 4, 8]
+    assert not {3, 4, 8} & {f["t"] for f in data["frames"]} and len(data["frames"]) == 9
+
+
+def test_describe_frames_gives_runs():
+    from sportsreg.core.segment import describe_frames
+    assert describe_frames([40, 41, 42, 70, 5]) == "5, 40..42, 70"
+    assert describe_frames(range(0, 20, 2), most=3) == "0, 2, 4, and 7 more runs"
+    assert describe_frames([]) == "none"
+
+
 @pytest.fixture(scope="module")
 def big_video(video, tmp_path_factory):
     """The RGB clip and its plate at twice the size (320x240)."""
