@@ -279,6 +279,12 @@ def _as_options(names):
         raise
 
 
+def _within(path, folder):
+    """Whether `path` is `folder` or lies inside it (links followed)."""
+    path, folder = os.path.realpath(path), os.path.realpath(folder)
+    return os.path.commonpath([path, folder]) == folder
+
+
 def _check_options(args):
     """The options core checks late (after minutes of work) or by its own names:
     InputError naming the option."""
@@ -348,6 +354,12 @@ def _check_options(args):
     out = os.fspath(args.out)
     if os.path.exists(out) and not os.path.isdir(out):
         raise InputError("--out must be a folder; this is a file", source=out)
+    # the results written among the frames would be read as frames by the next run
+    for option in ("--masks", "--video"):
+        folder = getattr(args, option[2:])
+        if folder and os.path.isdir(folder) and _within(out, folder):
+            raise InputError(f"--out is inside the {option} folder: the results would be "
+                             "read as frames by the next run; name another folder", source=out)
     # made only when the results are written: a run refused later leaves no folder
     problem = output_folder_problem(out, RESULT_FILES.values())
     if problem:
@@ -533,6 +545,9 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria):
         _warn_durations(reference, len(clip), fps)
         plate = None
         if args.background:
+            if os.path.isdir(args.background):
+                raise InputError("--background must name an image file; this is a folder",
+                                 source=args.background)
             if not os.path.isfile(args.background):
                 raise InputError("--background: no such file", source=args.background)
             plate = cv2.imread(args.background, cv2.IMREAD_COLOR)

@@ -339,7 +339,8 @@ def check_upright(masks, reference, *, elevation=0.0, source=None):
     if lying.sum() >= _LYING_SHARE * len(masks):
         raise InputError(f"the person lies on their side in {lying.sum()} of the {len(masks)} "
                          "frames while the reference stands: the video is probably turned "
-                         "90° without rotation metadata; turn it upright (sportsreg register "
+                         "90° (shot so, with its rotation metadata missing or wrong); turn it "
+                         "upright (sportsreg register "
                          "--rotate 90 or 270, or the add-on's Rotate), or give the camera's "
                          "elevation if it looks down steeply", source=source)
 

@@ -595,7 +595,12 @@ def segment_with_plate(frames, plate, *, grabcut=True, estimated=False, params=S
         raise InputError("no frames to segment", source=source)
     masks = np.stack(out) if total is None else out[:n]
     if not masks.any():
-        raise SportsRegError(f"no person found in any frame of {source or 'the clip'}")
+        grey = plate.ndim == 3 and all(np.array_equal(plate[..., 0], plate[..., c])
+                                       for c in (1, 2))
+        raise SportsRegError(f"no person found in any frame of {source or 'the clip'}"
+                             + (" (its background is grey: with no colour to tell the "
+                                "person from it, only a large difference in brightness shows; "
+                                "give masks)" if grey else ""))
     return masks
 
 

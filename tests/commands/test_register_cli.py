@@ -886,6 +886,24 @@ def test_an_empty_path_is_not_taken_as_none_given(clip, tmp_path, capsys, monkey
     assert list(tmp_path.iterdir()) == []
 
 
+def test_out_inside_the_masks_folder_is_refused(clip, tmp_path, capsys):
+    folder, ref = clip
+    before = sorted(os.listdir(folder / "masks"))
+    for out in (folder / "masks", folder / "masks" / "result"):
+        assert _run(_common(folder, ref) + ["--out", out]) == 1
+        assert "--out is inside the --masks folder" in capsys.readouterr().err
+    assert sorted(os.listdir(folder / "masks")) == before
+
+
+def test_a_folder_given_as_background_is_named_so(clip, video, tmp_path, capsys):
+    folder, ref = clip
+    args = _common(folder, ref)
+    i = args.index("--masks")
+    args[i:i + 2] = ["--video", video / "clip.avi", "--background", tmp_path]
+    assert _run(args + ["--out", tmp_path / "o"]) == 1
+    assert "--background must name an image file; this is a folder" in capsys.readouterr().err
+
+
 def test_out_is_made_only_once_the_results_are_written(clip, tmp_path, capsys):
     # a run refused after the options are checked (here: masks that are not there)
     # leaves no empty --out behind, nor the folders it would have made for it

@@ -745,3 +745,22 @@ def test_masked_median_matches_nanmedian():
                 naive[y, x] = np.median(stack[keep, y, x].astype(float), axis=0)
     assert np.allclose(got, naive, equal_nan=True)
     assert np.isnan(got[4, 7]).all()
+
+
+def test_a_grey_clip_finding_no_person_says_why():
+    from sportsreg.core.errors import SportsRegError
+    rng = np.random.default_rng(0)
+    grey = rng.integers(60, 120, (60, 80)).astype(np.uint8)
+    plate = np.repeat(grey[..., None], 3, axis=2)
+    frames = []
+    for k in range(3):           # a figure 15 levels brighter, grey like the rest
+        f = plate.astype(int)
+        f[10:50, 30 + k:45 + k] += 15
+        frames.append(f.astype(np.uint8))
+    with pytest.raises(SportsRegError, match=r"no person found in any frame of the clip \(its "
+                                             r"background is grey: with no colour"):
+        segment_with_plate(frames, plate, grabcut=False)
+    coloured = plate.copy()
+    coloured[..., 2] //= 2       # the same clip against a plate with colour: no grey hint
+    with pytest.raises(SportsRegError, match=r"no person found in any frame of the clip$"):
+        segment_with_plate([coloured] * 3, coloured, grabcut=False)
