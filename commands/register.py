@@ -496,7 +496,7 @@ def _warn_durations(reference, n_video, fps):
                       stacklevel=2)
 
 
-def _warn_frames(source, status, lost, border, start, count):
+def _warn_frames(source, status, lost, border, start, count, open_ends=(False, False)):
     """Warnings naming the frames a segmentation lost the person in, and those where
     the person touches the image border (frame numbers of the clip: + `start`)."""
     import warnings
@@ -513,6 +513,17 @@ def _warn_frames(source, status, lost, border, start, count):
                           f"({describe_frames(frames + start)}): they are left out and "
                           "listed as video.lost_frames in result.json", SportsRegWarning,
                           stacklevel=2)
+    # stage 2 pairs the first registered frame with the reference's first (eq. 6)
+    kept = np.setdiff1d(np.arange(count), lost)
+    ends = [(option, where, first, frame) for option, where, first, frame, lost_end, on in (
+        ("--open-begin", "start", "first", kept[:1], 0 in lost, open_ends[0]),
+        ("--open-end", "end", "last", kept[-1:], count - 1 in lost, open_ends[1]))
+        if lost_end and not on and len(frame)]
+    for option, where, first, frame in ends:
+        warnings.warn(f"{source}: the person is lost at the clip's {where}, so its {first} "
+                      f"registered frame ({int(frame[0]) + start}) is taken as the move's "
+                      f"{where}; if the move is under way there, register with {option}",
+                      SportsRegWarning, stacklevel=2)
     if len(border):
         warnings.warn(f"{source}: the person touches the image border in {len(border)} "
                       f"frames ({describe_frames(border + start)}) and may be cut off there "
@@ -600,7 +611,8 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria):
     keep = person_frames(status, len(masks))
     lost = np.setdiff1d(np.arange(len(masks)), keep)
     border = keep[border_frames(masks[keep])]
-    _warn_frames(video_source, status, lost, border, start, len(masks))
+    _warn_frames(video_source, status, lost, border, start, len(masks),
+                 (config.open_begin, config.open_end))
     reg = pipeline.register(reference, masks[keep], camera=camera, fps=fps, config=config,
                             progress=_Bar(not args.quiet), rng=args.seed, pool=pool,
                             frames=keep + start, source=video_source)

@@ -3,6 +3,7 @@
 import json
 import os
 import shutil
+import warnings
 
 import cv2
 import numpy as np
@@ -393,9 +394,31 @@ def test_frames_without_the_person_are_named_and_left_out(clip, video, tmp_path)
     assert f"{tmp_path / 'gaps.avi'}: no person was found in 2 of 12 frames (3..4)" in "".join(said)
     assert any("whole image differed from the background (a black or flashed frame?) in 1 of "
                "12 frames (8)" in w for w in said)
+    assert not any("--open-begin" in w or "--open-end" in w for w in said)
     data = json.loads((tmp_path / "out" / "result.json").read_text())
     assert data["video"]["lost_frames"] == [3, 4, 8]
     assert not {3, 4, 8} & {f["t"] for f in data["frames"]} and len(data["frames"]) == 9
+
+
+def test_a_clip_whose_start_is_lost_suggests_an_open_begin(clip, video, tmp_path):
+    from sportsreg.core.video import open_video, write_video
+    folder, ref = clip
+    frames = list(open_video(video / "clip.avi"))
+    plate = cv2.cvtColor(cv2.imread(str(video / "plate.png")), cv2.COLOR_BGR2RGB)
+    frames[0] = frames[1] = plate
+    write_video(tmp_path / "late.avi", frames, 30.0, fourcc="FFV1")
+    args = _common(folder, ref)
+    i = args.index("--masks")
+    args[i:i + 2] = ["--video", tmp_path / "late.avi", "--background", video / "plate.png"]
+    with pytest.warns(SportsRegWarning) as said:
+        assert _run(args + ["--out", tmp_path / "out"]) == 0
+    assert any("the person is lost at the clip's start, so its first registered frame (2) is "
+               "taken as the move's start; if the move is under way there, register with "
+               "--open-begin" in str(w.message) for w in said)
+    with warnings.catch_warnings(record=True) as again:
+        warnings.simplefilter("always")
+        assert _run(args + ["--out", tmp_path / "open", "--open-begin"]) == 0
+    assert not any("--open-begin" in str(w.message) for w in again)
 
 
 def test_describe_frames_gives_runs():
