@@ -376,18 +376,27 @@ def test_a_video_cut_short_is_registered_up_to_the_cut_and_says_so(clip, video, 
     assert any(f"decoding stopped at frame {stopped}," in str(w.message) for w in said)
 
 
-def test_frames_without_the_person_are_named_and_left_out(clip, video, tmp_path):
-    # frames 3 and 4 the empty scene (the person left), frame 8 black (a failed frame):
-    # each is named on the terminal and in result.json, and none gets a posture
+def _clip_changed(clip, video, path, changes):
+    """The RGB clip written to `path` with frames replaced ({frame: "plate" | "black"})
+    -> register's arguments for it, with the plate."""
     from sportsreg.core.video import open_video, write_video
     folder, ref = clip
     frames = list(open_video(video / "clip.avi"))
     plate = cv2.cvtColor(cv2.imread(str(video / "plate.png")), cv2.COLOR_BGR2RGB)
-    frames[3], frames[4], frames[8] = plate, plate, np.zeros_like(plate)
-    write_video(tmp_path / "gaps.avi", frames, 30.0, fourcc="FFV1")
+    for t, what in changes.items():
+        frames[t] = plate if what == "plate" else np.zeros_like(plate)
+    write_video(path, frames, 30.0, fourcc="FFV1")
     args = _common(folder, ref)
     i = args.index("--masks")
-    args[i:i + 2] = ["--video", tmp_path / "gaps.avi", "--background", video / "plate.png"]
+    args[i:i + 2] = ["--video", path, "--background", video / "plate.png"]
+    return args
+
+
+def test_frames_without_the_person_are_named_and_left_out(clip, video, tmp_path):
+    # frames 3 and 4 the empty scene (the person left), frame 8 black (a failed frame):
+    # each is named on the terminal and in result.json, and none gets a posture
+    args = _clip_changed(clip, video, tmp_path / "gaps.avi",
+                         {3: "plate", 4: "plate", 8: "black"})
     with pytest.warns(SportsRegWarning) as said:
         assert _run(args + ["--out", tmp_path / "out"]) == 0
     said = [str(w.message) for w in said]
@@ -401,15 +410,7 @@ def test_frames_without_the_person_are_named_and_left_out(clip, video, tmp_path)
 
 
 def test_a_clip_whose_start_is_lost_suggests_an_open_begin(clip, video, tmp_path):
-    from sportsreg.core.video import open_video, write_video
-    folder, ref = clip
-    frames = list(open_video(video / "clip.avi"))
-    plate = cv2.cvtColor(cv2.imread(str(video / "plate.png")), cv2.COLOR_BGR2RGB)
-    frames[0] = frames[1] = plate
-    write_video(tmp_path / "late.avi", frames, 30.0, fourcc="FFV1")
-    args = _common(folder, ref)
-    i = args.index("--masks")
-    args[i:i + 2] = ["--video", tmp_path / "late.avi", "--background", video / "plate.png"]
+    args = _clip_changed(clip, video, tmp_path / "late.avi", {0: "plate", 1: "plate"})
     with pytest.warns(SportsRegWarning) as said:
         assert _run(args + ["--out", tmp_path / "out"]) == 0
     assert any("the person is lost at the clip's start, so its first registered frame (2) is "
