@@ -373,8 +373,10 @@ def _check_options(args):
             raise InputError("--blend never replaces a .blend: name a new file, or add the "
                              "results to this one inside Blender (blender -b FILE.blend -c "
                              "sportsreg register ...)", source=blend)
-        if not os.path.isdir(os.path.dirname(blend)):
-            raise InputError("--blend: its folder does not exist", source=blend)
+        # its folder is made (as --out's is) when the .blend is saved
+        problem = output_folder_problem(os.path.dirname(blend), name="its folder")
+        if problem:
+            raise InputError(f"--blend: {problem}", source=blend)
         try:
             import bpy  # noqa: F401  (the .blend is written by Blender as a module)
         except ImportError:
@@ -540,7 +542,7 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria):
     video_source = args.video or args.masks
     if masks is None:
         from ..core.clip import segment_clip
-        from ..core.video import open_video
+        from ..core.video import open_video, read_image
         import cv2
         clip = open_video(args.video, fps=args.fps, start=start, stop=stop,
                           short_side=args.work_size or None, rotate=args.rotate)
@@ -561,9 +563,7 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria):
                                  source=args.background)
             if not os.path.isfile(args.background):
                 raise InputError("--background: no such file", source=args.background)
-            plate = cv2.imread(args.background, cv2.IMREAD_COLOR)
-            if plate is None:
-                raise InputError("cannot read the background plate", source=args.background)
+            plate = read_image(args.background, what="the background plate")
             plate = clip.plate(cv2.cvtColor(plate, cv2.COLOR_BGR2RGB), args.background)
         # without a plate the clip's own background model leaves out where the person
         # probably is, and the camera (unless given) is fitted to each segmentation
@@ -623,6 +623,7 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria):
                                 video_notes=notes, criteria=criteria)
     if args.blend:
         from ..sportsreg_addon.headless import save_result_blend
+        os.makedirs(os.path.dirname(os.path.abspath(args.blend)), exist_ok=True)
         try:
             save_result_blend(paths["result"], args.blend, reference_bvh=args.reference,
                               scale=args.reference_scale, video=args.video)

@@ -6,6 +6,7 @@ whole body turned and moved), so the true postures, C and errors are known.
 """
 
 import hashlib
+import os
 import warnings
 import json
 
@@ -895,3 +896,37 @@ def test_save_result_blend_imports_the_reference_at_the_registered_scale(take, t
     heads = blender_io.joint_positions(_performer("SportsReg Results"),
                                        motion.skeleton.names, [1, 20])
     assert np.abs(heads - pos[[0, 19]]).max() < TOL
+
+
+def test_register_blend_inside_a_new_out_is_saved(tmp_path, monkeypatch):
+    """--out and --blend both in a folder not made yet: the check had made --out, then
+    left --blend's folder to the save; both are made when the results are written."""
+    import cv2
+    from sportsreg import cli
+    from sportsreg.core import silhouette as sil
+    from sportsreg.core.camera import Camera
+    from sportsreg.core.motion import resample
+    from sportsreg.sportsreg_addon import headless
+    sample = __file__.rsplit("/tests/", 1)[0] + "/data/sample/golf_cmu64_01.bvh"
+    ref = read_bvh(sample, scale=0.05644)
+    perf = resample(ref, 30.0).frames(slice(40, 46))
+    body = Body.from_skeleton(ref.skeleton)
+    g, x = perf.forward_kinematics()
+    cam = Camera(azimuth=0, elevation=5, scale=90.0, size=(160, 120)).looking_at(x[0, 0])
+    (tmp_path / "masks").mkdir()
+    ends, radius = sil.project_capsules(body, g, x, cam)
+    for t, e in enumerate(ends):
+        cv2.imwrite(str(tmp_path / "masks" / f"{t:05d}.png"),
+                    sil.render_mask(e, radius, cam.size).astype(np.uint8) * 255)
+    (tmp_path / "cam.json").write_text(json.dumps({"camera": cam.to_dict()}))
+    saved = []
+    monkeypatch.setattr(headless, "save_result_blend",
+                        lambda result, blend, **k: saved.append(os.path.isdir(
+                            os.path.dirname(blend))))
+    new = tmp_path / "new"
+    assert cli.main(["register", "--reference", sample, "--reference-scale", "0.05644",
+                     "--masks", str(tmp_path / "masks"), "--fps", "30", "--camera-json",
+                     str(tmp_path / "cam.json"), "--preset", "fast", "--samples", "10",
+                     "--iterations", "2", "--workers", "1", "--quiet", "--out", str(new),
+                     "--blend", str(new / "blend" / "r.blend")]) == 0
+    assert saved == [True] and (new / "result.json").is_file()
