@@ -64,7 +64,7 @@ from .checks import MAX_FPS, frame_rate
 from .errors import InputError, SportsRegWarning
 
 __all__ = ["VideoReader", "open_video", "read_masks", "write_video", "list_images", "turn",
-           "turn_masks", "IMAGE_SUFFIXES", "MASK_SUFFIXES", "WORK_SHORT_SIDE"]
+           "turn_masks", "read_image", "IMAGE_SUFFIXES", "MASK_SUFFIXES", "WORK_SHORT_SIDE"]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 MASK_SUFFIXES = (".png",)  # lossless only: a mask is read by its pixel values
@@ -112,17 +112,23 @@ def _cut_short(file):
     return None
 
 
-def _imread(file, index, flags):
-    """cv2.imread of a folder's frame `index` -> array; InputError naming the file
-    and frame where it is cut short or cannot be decoded."""
+def read_image(file, flags=cv2.IMREAD_COLOR, *, what="image"):
+    """cv2.imread of an image file -> array (BGR for colour); InputError naming the
+    file and `what` it is (e.g. "frame 30") where it is cut short or cannot be
+    decoded."""
     why = _cut_short(file)
     if why:
-        raise InputError(f"frame {index}: cannot read image: the file is cut short or "
-                         f"damaged ({why}; this one does not)", source=str(file))
+        raise InputError(f"{what}: cannot read image: the file is cut short or damaged "
+                         f"({why}; this one does not)", source=str(file))
     img = cv2.imread(str(file), flags)
     if img is None:
-        raise InputError(f"frame {index}: cannot read image", source=str(file))
+        raise InputError(f"{what}: cannot read image", source=str(file))
     return img
+
+
+def _imread(file, index, flags):
+    """read_image of a folder's frame `index`."""
+    return read_image(file, flags, what=f"frame {index}")
 
 
 def _ms(value, sign=""):
@@ -155,8 +161,8 @@ def list_images(folder, suffixes=IMAGE_SUFFIXES):
         same = np.flatnonzero(step == 0)
         if len(same):
             k = int(same[0])
-            raise InputError(f"two files are frame {k}: {files[k].name} and "
-                             f"{files[k + 1].name}", source=str(folder))
+            raise InputError(f"two files have the number {int(numbers[k].group(1))}: "
+                             f"{files[k].name} and {files[k + 1].name}", source=str(folder))
     if len(files) > 2 and all(numbers):
         # every other frame exported (0, 2, 4, ...) is a frame rate, not a gap
         gap = np.flatnonzero(step != np.median(step))
@@ -305,6 +311,7 @@ class VideoReader:
         self.stopped_at = None
         self.variable_rate_from = None   # the first frame whose timestamp strays
         self.file_fps = None
+        self._timing_fps = None
         self._said = set()      # warnings given: a clip read again is not warned of again
 
         if not self._path.exists():
@@ -341,12 +348,16 @@ class VideoReader:
                 cap.release()
             if np.isfinite(native) and 0 < native <= MAX_FPS:
                 self.file_fps = float(native)
+            self._timing_fps = self.file_fps      # the rate the frames' timestamps keep
             if fps is not None:
                 self.source_fps = float(fps)
                 # no word where the file's rate is absent or absurd: the given one
                 # is then the one asked for, not a second opinion
                 if (self.file_fps is not None
                         and abs(self.source_fps - self.file_fps) > _FPS_DIFFERS * self.file_fps):
+                    # the file's rate is then in doubt (a field rate, a container's
+                    # timebase): its frames' own steps time them, as with none stated
+                    self._timing_fps = None
                     # stacklevel: the caller of open_video
                     warnings.warn(f"{self.source}: a frame rate of {self.source_fps:g} fps "
                                   f"was given, the file states {self.file_fps:g} fps: the "
@@ -479,7 +490,7 @@ class VideoReader:
         self.stopped_at = None
         # the file's own step, not that of a given fps: a 30 fps file taken as 60
         # still has its frames 33.3 ms apart
-        step_ms = None if self.file_fps is None else 1000.0 / self.file_fps
+        step_ms = None if self._timing_fps is None else 1000.0 / self._timing_fps
         checked = 0             # frames 1..checked have had their timing checked
         try:
             last = wanted[-1]
@@ -525,7 +536,7 @@ class VideoReader:
         """The first of `frames` whose timestamp strays from an even `step_ms` ->
         (frame, message), or None."""
         ts = self.timestamps_ms
-        rate = (f"{self.file_fps:g} fps" if self.file_fps is not None else
+        rate = (f"{self._timing_fps:g} fps" if self._timing_fps is not None else
                 f"{1000 / step_ms:.4g} fps by the median step")
         for i in frames:
             dt = ts[i] - ts[i - 1]

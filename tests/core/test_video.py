@@ -368,7 +368,7 @@ def test_a_rate_that_changes_part_way_is_variable(clip, tmp_path):
 
 
 def test_a_given_fps_other_than_the_files_is_said_and_no_variable_rate(clip, tmp_path):
-    # the timing check keeps to the file's own 25 fps, whatever the clip is taken as
+    # the timing check keeps to the frames' own 40 ms steps, whatever the clip is taken as
     with pytest.warns(SportsRegWarning) as said:
         r = open_video(clip, fps=60)
     assert [str(w.message) for w in said] == [
@@ -383,12 +383,14 @@ def test_a_given_fps_other_than_the_files_is_said_and_no_variable_rate(clip, tmp
         assert len(list(r)) == N                             # read again: not said again
         open_video(clip, fps=25.2)                           # within 1 %: the file's, rounded
     assert r.variable_rate_from is None and r.notes()["variable_rate_from"] is None
-    # a dropped frame is still one, and is timed by the file's rate
+    # a dropped frame is still one, timed by the frames' own steps (the given rate puts
+    # the file's in doubt)
     vfr = _patch_stts(clip, tmp_path / "vfr.mp4", [(4, 512), (1, 1024), (2, 256), (5, 512)])
     with pytest.warns(SportsRegWarning, match="vfr.mp4: a frame rate of 60 fps was given"):
         r = open_video(vfr, fps=60)
     with pytest.warns(SportsRegWarning, match=r"vfr\.mp4: frame 5: timestamp step 80\.0 ms where "
-                                              r"40\.0 ms \(25 fps\) was expected"):
+                                              r"40\.0 ms \(25 fps by the median step\) was "
+                                              r"expected"):
         list(r)
     assert r.variable_rate_from == 5
 
@@ -463,6 +465,25 @@ def test_a_file_without_a_usable_rate_is_timed_by_its_median_step(tmp_path, monk
     assert r.variable_rate_from == dropped
     with pytest.raises(InputError, match=rf"norate\.mp4: frame {dropped}: .*variable frame rate"):
         list(open_video(path, fps=60, on_vfr="raise"))
+
+
+def test_a_wrong_stated_rate_overridden_is_timed_by_the_frames_own_steps(tmp_path,
+                                                                          monkeypatch):
+    # a file stating 59.94 fps (a field rate) whose frames are 33.4 ms apart, taken
+    # at the 29.97 the user gives: the override is said, no variable rate
+    path = tmp_path / "fields.mp4"
+    path.write_bytes(b"x")
+
+    class Fields(_TimedCapture):
+        FPS_PROP, STEPS = 59.94, [1000 / 29.97] * 30
+
+    monkeypatch.setattr(video.cv2, "VideoCapture", Fields)
+    with pytest.warns(SportsRegWarning) as said:
+        r = open_video(path, fps=29.97)
+        assert len(list(r)) == 31 and r.variable_rate_from is None
+    assert [str(w.message) for w in said] == [
+        f"{path}: a frame rate of 29.97 fps was given, the file states 59.94 fps: the clip "
+        "is taken as 29.97 fps"]
 
 
 # -- masks --------------------------------------------------------------------------
@@ -553,13 +574,13 @@ def test_two_files_of_one_frame_number_are_named(tmp_path):
     for i, f in enumerate(frames):
         cv2.imwrite(str(folder / f"{i:05d}.png"), f)
     cv2.imwrite(str(folder / "00003.jpg"), frames[3])
-    with pytest.raises(InputError, match=r"seq: two files are frame 3: 00003\.jpg and "
+    with pytest.raises(InputError, match=r"seq: two files have the number 3: 00003\.jpg and "
                                          r"00003\.png$"):
         open_video(folder, fps=25)
     for i in (1, 2, 4, 5):                                # two files in all: still said
         (folder / f"{i:05d}.png").unlink()
     (folder / "00000.png").unlink()
-    with pytest.raises(InputError, match="two files are frame 0: 00003.jpg and 00003.png"):
+    with pytest.raises(InputError, match="two files have the number 3: 00003.jpg and 00003.png"):
         open_video(folder, fps=25)
 
 
