@@ -39,8 +39,11 @@ __all__ = ["ClipMasks", "reference_prior", "segment_clip"]
 
 # a person covering more than this share of the image, on the median frame, against a
 # plate: the plate is not of this scene (the bench's clips: 3-6 %; a whole body filling
-# the frame's height, arms spread, about 12 %; the scene's plate mirrored: 25 %)
-_PLATE_COVER = 0.2
+# a portrait frame, 22 %)...
+_PLATE_COVER = 0.5
+# ...or more than this share, lying on their side: a wrong plate's differences (the
+# scene's plate mirrored: 25 %, wall stripes and floor), not a turned clip's person
+_PLATE_COVER_SIDEWAYS = 0.2
 
 
 def reference_prior(reference, camera, n_video, *, margin_m=0.12):
@@ -119,8 +122,11 @@ def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None,
 
     def enough(s, keep):
         # over every frame: those where nearly all of a wrong plate differs are lost
+        from .pipeline import LYING_SHARE, sideways_frames
         cover = float(np.median(s.masks.mean(axis=(1, 2))))
-        if plate is not None and cover > _PLATE_COVER:
+        if plate is not None and (cover > _PLATE_COVER or (
+                cover > _PLATE_COVER_SIDEWAYS
+                and sideways_frames(s.masks).mean() >= LYING_SHARE)):
             raise InputError(f"against the background plate the person covers {cover:.0%} of "
                              "the image: check that the plate is a frame of this clip's empty "
                              "scene, from the same camera", source=getattr(frames, "source", None))

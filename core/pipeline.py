@@ -295,7 +295,7 @@ def check_masks(masks, *, size=None, frames=None, source=None):
 _LYING_DEG = 45.0    # a silhouette whose long axis is nearer the horizontal than this...
 _LYING_ELONGATION = 1.5  # ...and that is this much longer than wide lies on its side
 _STEEP_DEG = 45.0    # a camera looking down more steeply than this sees no one upright
-_LYING_SHARE = 0.8   # a clip is turned when this share of its frames lie on their side
+LYING_SHARE = 0.8   # a clip is turned when this share of its frames lie on their side
 
 
 def sideways_frames(masks):
@@ -323,7 +323,7 @@ def sideways_frames(masks):
 
 
 def check_upright(masks, reference, *, elevation=0.0, source=None):
-    """InputError when ``_LYING_SHARE`` of the silhouettes lie on their side while
+    """InputError when ``LYING_SHARE`` of the silhouettes lie on their side while
     the reference stands (a clip turned 90° without rotation metadata: the
     camera model keeps the world's up the image's up). Skipped for a camera
     known to look down steeply (``elevation`` degrees) or a reference that
@@ -336,7 +336,7 @@ def check_upright(masks, reference, *, elevation=0.0, source=None):
     if np.median(height) <= np.median(width):
         return
     lying = sideways_frames(masks)
-    if lying.sum() >= _LYING_SHARE * len(masks):
+    if lying.sum() >= LYING_SHARE * len(masks):
         raise InputError(f"the person lies on their side in {lying.sum()} of the {len(masks)} "
                          "frames while the reference stands: the video is probably turned "
                          "90° (shot so, with its rotation metadata missing or wrong); turn it "

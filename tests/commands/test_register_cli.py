@@ -739,6 +739,23 @@ def test_a_plate_of_another_scene_is_named_as_such(clip, video):
         segment_clip(open_video(video / "clip.avi"), _reference(clip), fps=30.0, plate=other)
 
 
+def test_a_person_filling_the_frame_upright_is_no_sign_of_a_wrong_plate(clip, video):
+    # a close, upright figure covering 23 % of the image (a portrait clip framed on
+    # the person) against the scene's own plate: segmented, not refused as another
+    # scene's plate (a limit of 20 % had refused it)
+    from sportsreg.core.camera import camera_from_dict
+    from sportsreg.core.clip import segment_clip
+    plate = cv2.cvtColor(cv2.imread(str(video / "plate.png")), cv2.COLOR_BGR2RGB)
+    frames = []
+    for k in range(6):
+        f = plate.copy()
+        f[5:115, 55 + k:95 + k] = (200, 60, 40)
+        frames.append(f)
+    cam = camera_from_dict(json.loads((clip[0] / "camera.json").read_text())["camera"])
+    found = segment_clip(frames, _reference(clip), fps=30.0, plate=plate, camera=cam)
+    assert np.median(found.masks.mean(axis=(1, 2))) > 0.2
+
+
 def test_a_clip_of_one_frame_is_named_so_with_or_without_a_plate(clip, video):
     """Without a plate it had been 'no person found', the segmentation's own failure."""
     from sportsreg.core.clip import segment_clip
@@ -917,6 +934,21 @@ def test_out_inside_the_masks_folder_is_refused(clip, tmp_path, capsys):
         assert _run(_common(folder, ref) + ["--out", out]) == 1
         assert "--out is inside the --masks folder" in capsys.readouterr().err
     assert sorted(os.listdir(folder / "masks")) == before
+
+
+def test_a_cut_short_plate_is_refused(clip, video, tmp_path, capsys):
+    # libjpeg decodes it grey past the cut: that grey would be read as the person
+    folder, ref = clip
+    plate = cv2.imread(str(video / "plate.png"))
+    cv2.imwrite(str(tmp_path / "plate.jpg"), plate)
+    data = (tmp_path / "plate.jpg").read_bytes()
+    (tmp_path / "cut.jpg").write_bytes(data[:len(data) // 2])
+    args = _common(folder, ref)
+    i = args.index("--masks")
+    args[i:i + 2] = ["--video", video / "clip.avi", "--background", tmp_path / "cut.jpg"]
+    assert _run(args + ["--out", tmp_path / "o"]) == 1
+    assert f"{tmp_path / 'cut.jpg'}: the background plate: cannot read image: the file is cut " \
+        "short" in capsys.readouterr().err
 
 
 def test_a_folder_given_as_background_is_named_so(clip, video, tmp_path, capsys):
