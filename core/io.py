@@ -62,13 +62,8 @@ def check_output_file(path, what, inputs=()):
             if given and os.path.exists(given) and os.path.samefile(path, given):
                 raise InputError(f"{what} is an input of this command; name a new file",
                                  source=path)
+    # (the file itself is replaced by a rename: only its folder must be writable)
     problem = output_folder_problem(os.path.dirname(path), name="its folder")
-    if problem is None and os.path.exists(path):
-        try:   # opened to be appended to, not changed: can it be replaced?
-            with open(path, "ab"):
-                pass
-        except OSError as e:
-            problem = f"cannot be written ({e.strerror})"
     if problem:
         raise InputError(f"{what}: {problem}", source=path)
     return path
@@ -143,10 +138,15 @@ class atomic_paths:
         self.paths = [os.fspath(p) for p in paths]
         self.suffixes = suffixes or [os.path.splitext(p)[1] for p in self.paths]
         self.tmps = []
+        self.made = []   # folders made for the files, deepest first: removed on failure
 
     def __enter__(self):
         try:
             for path, suffix in zip(self.paths, self.suffixes):
+                p = os.path.dirname(os.path.abspath(path))
+                while not os.path.exists(p) and p != os.path.dirname(p):
+                    self.made.append(p)
+                    p = os.path.dirname(p)
                 os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
                 try:
                     self.tmps.append(_temporary(path, suffix))
@@ -154,6 +154,7 @@ class atomic_paths:
                     raise _named(e, path) from None
         except BaseException:
             self._clean()
+            self._unmake()
             raise
         return list(self.tmps)
 
@@ -162,7 +163,15 @@ class atomic_paths:
             if os.path.exists(tmp):
                 os.remove(tmp)
 
+    def _unmake(self):
+        for folder in sorted(self.made, key=len, reverse=True):   # deepest first
+            try:
+                os.rmdir(folder)
+            except OSError:    # something else is in it now
+                pass
+
     def __exit__(self, kind, value, tb):
+        renamed = False
         try:
             if kind is None:
                 # a folder in a file's place fails its rename: found before the first
@@ -176,11 +185,14 @@ class atomic_paths:
                         os.replace(tmp, path)
                     except OSError as e:
                         raise _named(e, path) from None
+                    renamed = True
             elif isinstance(value, OSError) and value.filename in self.tmps:
                 # a write into a temporary file failed (a full disk): named by its file
                 raise _named(value, self.paths[self.tmps.index(value.filename)]) from None
         finally:
             self._clean()
+            if not renamed:
+                self._unmake()
         return False
 
 

@@ -51,6 +51,7 @@ PICTURE_COLLECTION = "SportsReg Demo Picture"
 PICTURE_NAME = "result.png"
 STAMP = ".sportsreg-demo"  # marks a folder the demo wrote: its outputs may be replaced
 ASIDE = ".sportsreg-demo-earlier"  # an earlier demo's outputs while a new one runs
+DONE = ".sportsreg-demo-replaced"   # ...and once it has written its own, until removed
 OUTPUTS = ("performer", "result", BLEND_NAME, PICTURE_NAME)
 
 PERFORMER_COLOUR = (0.12, 0.32, 0.85, 1.0)
@@ -133,9 +134,11 @@ def _earlier_kept(out):
     back if it fails (or is stopped), removed once it has written its own.
 
     A set-aside left by a run that was killed is put back first: it holds the
-    last complete outputs, the folder that run's unfinished ones.
+    last complete outputs, the folder that run's unfinished ones. Once a run has
+    written its outputs the set-aside is renamed (one step) before it is
+    removed, so a run stopped while removing it leaves nothing to put back.
     """
-    aside = out / ASIDE
+    aside, done = out / ASIDE, out / DONE
 
     def remove(path):
         if path.is_dir() and not path.is_symlink():
@@ -150,6 +153,8 @@ def _earlier_kept(out):
                 os.replace(aside / name, out / name)
         aside.rmdir()
 
+    if done.is_dir():
+        shutil.rmtree(done)
     if aside.is_dir():
         put_back()
     aside.mkdir()
@@ -163,7 +168,25 @@ def _earlier_kept(out):
             remove(out / name)
         put_back()
         raise
-    shutil.rmtree(aside)
+    os.replace(aside, done)
+    shutil.rmtree(done)
+
+
+def _check_subfolders(out):
+    """InputError when the demo's performer/ or result/ in `out` holds files the
+    demo did not write: replacing the folder would delete them, --force or not."""
+    from ..core.errors import InputError
+    from ..core.report import RESULT_FILES
+    from .synth import _not_written
+    for name, other in (("performer", _not_written),
+                        ("result", lambda f: sorted(p.name for p in f.iterdir()
+                                                    if p.name not in RESULT_FILES.values()))):
+        folder = out / name
+        if folder.is_dir() and not folder.is_symlink() and other(folder):
+            raise InputError(f"{name}/ holds files the demo did not write "
+                             f"({', '.join(other(folder)[:3])}): the demo replaces that folder "
+                             "whole; move them, or choose another output folder",
+                             source=str(folder))
 
 
 def _prepare(out, force):
@@ -177,7 +200,7 @@ def _prepare(out, force):
     out = Path(out).resolve()
     if out.exists() and not out.is_dir():
         raise InputError("output exists and is not a folder", source=str(out))
-    ours = {*OUTPUTS, STAMP, ASIDE}
+    ours = {*OUTPUTS, STAMP, ASIDE, DONE}
     if out.is_dir() and not force:
         stamped = (out / STAMP).is_file()
         other = [p.name for p in out.iterdir() if not stamped or p.name not in ours]
@@ -186,6 +209,8 @@ def _prepare(out, force):
                              f"({', '.join(sorted(other)[:3])}): choose another, or pass "
                              "--force to write the demo's performer/, result/, "
                              f"{BLEND_NAME} and {PICTURE_NAME} into it", source=str(out))
+    if out.is_dir():
+        _check_subfolders(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
         (out / STAMP).write_text("written by sportsreg demo\n")

@@ -358,11 +358,8 @@ def pipeline_config(config):
 
 def _read_plate(path):
     import cv2
-    from ..core.errors import InputError
-    img = cv2.imread(path, cv2.IMREAD_COLOR)
-    if img is None:
-        raise InputError("cannot read the background image", source=path)
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    from ..core.video import read_image
+    return cv2.cvtColor(read_image(path, what="the background image"), cv2.COLOR_BGR2RGB)
 
 
 def run_registration(inputs, progress):

@@ -159,3 +159,31 @@ def test_a_failed_demo_leaves_the_earlier_one_whole(tmp_path, monkeypatch, capsy
     ran.clear()
     assert main(["demo", "--quick", "--out", str(out)]) == 1
     assert _listing(out) == before
+
+
+def test_files_of_the_users_in_the_demos_subfolders_are_never_replaced(tmp_path, capsys):
+    out = tmp_path / "demo"
+    _earlier_demo(out)
+    (out / "result" / "my_notes.txt").write_text("mine")
+    for force in ([], ["--force"]):
+        assert main(["demo", "--quick", "--out", str(out)] + force) == 1
+        assert "result/ holds files the demo did not write (my_notes.txt)" in \
+            capsys.readouterr().err
+    assert (out / "result" / "my_notes.txt").read_text() == "mine"
+
+
+def test_a_run_stopped_while_removing_the_earlier_outputs_brings_none_back(tmp_path,
+                                                                          monkeypatch, capsys):
+    # what a finished run had set aside, renamed before its removal was stopped, is
+    # removed by the next run, not put back over the finished run's outputs
+    out = tmp_path / "demo"
+    before = _earlier_demo(out)
+    (out / demo.DONE / "performer").mkdir(parents=True)
+    (out / demo.DONE / demo.BLEND_NAME).write_bytes(b"BLENDER older still")
+
+    def cli(argv):
+        raise SportsRegError(f"sportsreg {argv[0]} failed (exit code 1)")
+
+    monkeypatch.setattr(demo, "_cli", cli)
+    assert main(["demo", "--quick", "--out", str(out)]) == 1
+    assert _listing(out) == before and not (out / demo.DONE).exists()

@@ -359,6 +359,6 @@ def test_an_atomic_write_names_the_file_not_its_temporary(tmp_path, monkeypatch)
         raise OSError(28, "No space left on device", tmp)
     monkeypatch.setattr(io.os, "replace", full)
     with pytest.raises(OSError) as e:
-        io.write_json(tmp_path / "sub" / "x.json", {"a": 1})
-    assert e.value.filename == str(tmp_path / "sub" / "x.json")
-    assert os.listdir(tmp_path / "sub") == []          # made for the write, nothing left in it
+        io.write_json(tmp_path / "sub" / "deeper" / "x.json", {"a": 1})
+    assert e.value.filename == str(tmp_path / "sub" / "deeper" / "x.json")
+    assert os.listdir(tmp_path) == []          # the folder made for the write is gone again
