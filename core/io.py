@@ -82,10 +82,7 @@ def output_folder_problem(folder, files=(), *, name="the folder"):
     folder = os.path.abspath(os.fspath(folder))
     if os.path.exists(folder) and not os.path.isdir(folder):
         return f"cannot make {name}: a file is in its place"
-    made, p = [], folder
-    while not os.path.exists(p) and p != os.path.dirname(p):
-        made.append(p)
-        p = os.path.dirname(p)
+    made = _missing_folders(folder)
     try:
         try:
             os.makedirs(folder, exist_ok=True)
@@ -98,15 +95,29 @@ def output_folder_problem(folder, files=(), *, name="the folder"):
         except OSError as e:
             return f"cannot write in {name} ({e.strerror})"
     finally:
-        for d in made:  # deepest first
-            try:
-                os.rmdir(d)
-            except OSError:
-                break
+        _remove_folders(made)
     folders = [f for f in files if os.path.isdir(os.path.join(folder, f))]
     if folders:
         return f"{folders[0]}: a folder is in the file's place"
     return None
+
+
+def _missing_folders(folder):
+    """The folders ``os.makedirs(folder)`` would make -> list, deepest first."""
+    made, p = [], os.path.abspath(folder)
+    while not os.path.exists(p) and p != os.path.dirname(p):
+        made.append(p)
+        p = os.path.dirname(p)
+    return made
+
+
+def _remove_folders(folders):
+    """Remove the folders among `folders` that are (by then) empty, deepest first."""
+    for folder in sorted(folders, key=len, reverse=True):
+        try:
+            os.rmdir(folder)
+        except OSError:    # something else is in it now
+            pass
 
 
 def _temporary(path, suffix):
@@ -138,23 +149,21 @@ class atomic_paths:
         self.paths = [os.fspath(p) for p in paths]
         self.suffixes = suffixes or [os.path.splitext(p)[1] for p in self.paths]
         self.tmps = []
-        self.made = []   # folders made for the files, deepest first: removed on failure
+        self.made = []   # folders made for the files: removed on failure
 
     def __enter__(self):
         try:
             for path, suffix in zip(self.paths, self.suffixes):
-                p = os.path.dirname(os.path.abspath(path))
-                while not os.path.exists(p) and p != os.path.dirname(p):
-                    self.made.append(p)
-                    p = os.path.dirname(p)
-                os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+                folder = os.path.dirname(os.path.abspath(path))
+                self.made += _missing_folders(folder)
+                os.makedirs(folder, exist_ok=True)
                 try:
                     self.tmps.append(_temporary(path, suffix))
                 except OSError as e:
                     raise _named(e, path) from None
         except BaseException:
             self._clean()
-            self._unmake()
+            _remove_folders(self.made)
             raise
         return list(self.tmps)
 
@@ -162,13 +171,6 @@ class atomic_paths:
         for tmp in self.tmps:
             if os.path.exists(tmp):
                 os.remove(tmp)
-
-    def _unmake(self):
-        for folder in sorted(self.made, key=len, reverse=True):   # deepest first
-            try:
-                os.rmdir(folder)
-            except OSError:    # something else is in it now
-                pass
 
     def __exit__(self, kind, value, tb):
         renamed = False
@@ -192,7 +194,7 @@ class atomic_paths:
         finally:
             self._clean()
             if not renamed:
-                self._unmake()
+                _remove_folders(self.made)
         return False
 
 

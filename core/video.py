@@ -28,10 +28,10 @@ Decisions worth knowing
   spaced. While decoding, the reader compares each frame's
   ``CAP_PROP_POS_MSEC`` timestamp step with the file's own step: ``1000 /``
   the rate the file states or, where it states none (or one above
-  ``MAX_FPS``), the median of its first timestamp steps. A ``fps`` given to
-  the reader does not enter: it sets the rate the clip is *taken* at (and
-  warns, naming the file, where it is more than 1 % off the file's), not the
-  file's timing. A step off by more than ``vfr_tolerance`` (a fraction of the
+  ``MAX_FPS``), or a ``fps`` given to the reader is more than 1 % off it, the
+  median of its first timestamp steps. A given ``fps`` sets the rate the clip
+  is *taken* at (and warns, naming the file, where it differs from the
+  file's), never the step its timestamps are checked against. A step off by more than ``vfr_tolerance`` (a fraction of the
   file's step) is a variable frame rate (a dropped or duplicated frame, or a
   truly VFR phone clip), and so is a timestamp more than a frame (and 0.5 % of
   the time elapsed) from where the file's rate puts it (a clip at 30 fps, then
@@ -218,8 +218,8 @@ class VideoReader:
     fps : float, optional
         Frame rate. Required for a folder; for a file it overrides the
         container's rate (e.g. for a file that states none, or an absurd one),
-        with a warning where the file states another (more than 1 % off). The
-        variable-rate check keeps to the file's own timing.
+        with a warning where the file states another (more than 1 % off); the
+        variable-rate check then times the frames by their own median step.
     start, stop, step : int
         Frame range in source frames, as in ``range(start, stop, step)``;
         ``stop=None`` is the end of the clip.

@@ -182,9 +182,10 @@ def _check_subfolders(out):
                         ("result", lambda f: sorted(p.name for p in f.iterdir()
                                                     if p.name not in RESULT_FILES.values()))):
         folder = out / name
-        if folder.is_dir() and not folder.is_symlink() and other(folder):
+        foreign = other(folder) if folder.is_dir() and not folder.is_symlink() else []
+        if foreign:
             raise InputError(f"{name}/ holds files the demo did not write "
-                             f"({', '.join(other(folder)[:3])}): the demo replaces that folder "
+                             f"({', '.join(foreign[:3])}): the demo replaces that folder "
                              "whole; move them, or choose another output folder",
                              source=str(folder))
 
