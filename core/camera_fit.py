@@ -141,7 +141,7 @@ from .silhouette import (Observation, capsule_distance, crop_distance, project_c
                          render_crops, render_mask)
 
 __all__ = ["CameraHypothesis", "CameraFit", "estimate_camera", "refit_camera", "twin_azimuth",
-           "monotone_path", "ELEVATION_LIMITS"]
+           "monotone_path", "turned_fit", "ELEVATION_LIMITS"]
 
 _ELEVATIONS = (-10.0, 0.0, 10.0, 20.0, 30.0)
 _MIN_PIXELS = 20          # fewer foreground pixels than this is "no person"
@@ -436,6 +436,67 @@ class _Problem:
             ends, radius = project_capsules(self.body, g, x, cam)
             total += capsule_distance(ends - self.window.shift, radius, obs)
         return total / len(self.pairs)
+
+
+def _grid(problem, azs, els):
+    """Step 1's grid -> ((A, E) d_S, (A, E, 5) parameters), each view in closed form."""
+    grid = np.empty((len(azs), len(els)))
+    params = np.empty((len(azs), len(els), 5))
+    for a, az in enumerate(azs):
+        for e, el in enumerate(els):
+            params[a, e] = problem.initial(az, el)
+            grid[a, e] = problem.score(params[a, e])
+    return grid, params
+
+
+def _static_mask(first):
+    """(F, H, W) bool first masks -> (H, W) bool, their per-pixel majority
+    (the first with a person when the majority is too small)."""
+    present = first.reshape(len(first), -1).sum(1) >= _MIN_PIXELS
+    if not present.any():
+        raise SportsRegError(f"no person in the first {len(first)} masks "
+                             f"(fewer than {_MIN_PIXELS} foreground pixels each)")
+    static = first[present].mean(0) >= 0.5
+    return static if static.sum() >= _MIN_PIXELS else first[present][0]
+
+
+def turned_fit(masks, reference, *, body=None, frames=5, azimuth=None, elevation=None,
+               elevations=_ELEVATIONS, max_height=200):
+    """How well the first masks fit the reference's first posture as they are
+    and turned by 180° -> (d_S as given, d_S turned), each the best of step 1's grid.
+
+    A clip shot upside down (a phone's rotation metadata of 180° lost, or a
+    camera hung so) keeps the world's vertical, so no view of the scaled
+    orthographic camera explains it: its best view scores worse than that of
+    the same masks turned the right way up. On the bench's cases the turned
+    masks score 1.30-4.5 times worse than the given ones (the lower figures
+    where the performer deviates from the reference by ±20° at every joint).
+
+    masks : (T', H, W) bool; reference : Motion; body : Body, optional;
+    frames : first masks merged, as in :func:`estimate_camera`; azimuth,
+    elevation : degrees, the view when known (each fixes its axis of the
+    grid); elevations : the grid's elevations (degrees); max_height : as in
+    :func:`estimate_camera`.
+    """
+    m = _check_masks(masks)
+    reference = _check_reference(reference)
+    body = body or Body.from_skeleton(reference.skeleton)
+    static = _static_mask(m[:_whole("frames", frames, 1)])
+    lo, hi = _mask_box(static)
+    factor = max(1, int(np.ceil((hi[1] - lo[1] + 1) / _whole("max_height", max_height, 16))))
+    if factor > 1:
+        static = _shrink(static[None], factor)[0]
+    size = (static.shape[1], static.shape[0])
+    g, x = reference.skeleton.forward_kinematics(reference.rotations[0], reference.root[0])
+    azs = [float(azimuth)] if azimuth is not None else list(np.arange(-180.0, 180.0, 10.0))
+    els = [float(elevation)] if elevation is not None else list(elevations)
+    best = []
+    for mask in (static, static[::-1, ::-1]):
+        window = _Window(mask[None], size)
+        problem = _Problem(body, x[0], window, size, {}, _mask_box(mask))
+        problem.pairs = [(g, x, window.observe(mask))]
+        best.append(float(_grid(problem, azs, els)[0].min()))
+    return best[0], best[1]
 
 
 def _free_mask(fixed):
@@ -907,14 +968,7 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
     elevations = _elevations(elevations)
     gen = np.random.default_rng(rng)
 
-    first = m[:frames]
-    present = first.reshape(len(first), -1).sum(1) >= _MIN_PIXELS
-    if not present.any():
-        raise SportsRegError(f"no person in the first {len(first)} masks "
-                             f"(fewer than {_MIN_PIXELS} foreground pixels each)")
-    static = first[present].mean(0) >= 0.5
-    if static.sum() < _MIN_PIXELS:
-        static = first[present][0]
+    static = _static_mask(m[:frames])
     lo, hi = _mask_box(static)
     if lo.min() <= 0 or hi[0] >= m.shape[2] - 1 or hi[1] >= m.shape[1] - 1:
         warnings.warn("the person touches the image border in the first masks: part of "
@@ -941,12 +995,7 @@ def estimate_camera(masks, reference, *, body=None, frames=5, azimuth=None, elev
     azs = ([fixed["azimuth"]] if "azimuth" in fixed
            else list(np.arange(-180.0, 180.0, azimuth_step)))
     els = [fixed["elevation"]] if "elevation" in fixed else list(elevations)
-    grid = np.empty((len(azs), len(els)))
-    params = np.empty((len(azs), len(els), 5))
-    for a, az in enumerate(azs):
-        for e, el in enumerate(els):
-            params[a, e] = problem.initial(az, el)
-            grid[a, e] = problem.score(params[a, e])
+    grid, params = _grid(problem, azs, els)
     profile = grid.min(1)
     if len(azs) > 2:
         minima = [a for a in range(len(azs))

@@ -43,10 +43,10 @@ from . import temporal
 from .body import Body
 from .boundaries import reference_boundaries
 from .camera import Camera
-from .camera_fit import _wrap, estimate_camera, refit_camera
+from .camera_fit import _wrap, estimate_camera, refit_camera, turned_fit
 from .candidates import PRESETS, BPParams, frame_candidates
 from .checks import frame_rate
-from .errors import InputError, warn_no_workers
+from .errors import InputError, SportsRegError, warn_no_workers
 from .framecost import FrameCost
 from .motion import Motion
 from .refine import RefineParams, Refinement, refine, smooth_deviations
@@ -296,6 +296,10 @@ _LYING_DEG = 45.0    # a silhouette whose long axis is nearer the horizontal tha
 _LYING_ELONGATION = 1.5  # ...and that is this much longer than wide lies on its side
 _STEEP_DEG = 45.0    # a camera looking down more steeply than this sees no one upright
 LYING_SHARE = 0.8   # a clip is turned when this share of its frames lie on their side
+# ...or upside down when turned by 180° its first frames fit this many times better. On the
+# bench's 13 cases, as given they fit 1.09-4.9 times better than turned (the least where
+# the performer starts unlike the reference: kick 10_03, 3.4 s into it, elevation given)
+_TURNED_RATIO = 1.1
 
 
 def sideways_frames(masks):
@@ -322,13 +326,16 @@ def sideways_frames(masks):
     return out
 
 
-def check_upright(masks, reference, *, elevation=0.0, source=None):
-    """InputError when ``LYING_SHARE`` of the silhouettes lie on their side while
-    the reference stands (a clip turned 90° without rotation metadata: the
-    camera model keeps the world's up the image's up). Skipped for a camera
-    known to look down steeply (``elevation`` degrees) or a reference that
+def check_upright(masks, reference, *, elevation=None, source=None):
+    """InputError when the clip is turned while the reference stands: when
+    ``LYING_SHARE`` of the silhouettes lie on their side (turned 90°), or when
+    the first silhouettes fit the reference's first posture ``_TURNED_RATIO``
+    times better turned by 180° (:func:`.camera_fit.turned_fit`): shot so,
+    with the rotation metadata missing or wrong, since the camera model keeps
+    the world's up the image's up. Skipped for a camera known to look down
+    steeply (``elevation`` degrees, None when not known) or a reference that
     does not stand; source : the video or masks, for the message."""
-    if abs(elevation) > _STEEP_DEG:
+    if elevation is not None and abs(elevation) > _STEEP_DEG:
         return
     x = reference.forward_kinematics()[1]
     height = np.ptp(x[..., 2], axis=1)
@@ -343,6 +350,17 @@ def check_upright(masks, reference, *, elevation=0.0, source=None):
                          "upright (sportsreg register "
                          "--rotate 90 or 270, or the add-on's Rotate), or give the camera's "
                          "elevation if it looks down steeply", source=source)
+    try:
+        given, turned = turned_fit(masks[:5], reference, elevation=elevation)
+    except SportsRegError:
+        return  # no person at the start: said where one is needed
+    if turned * _TURNED_RATIO < given:
+        raise InputError(f"the person looks upside down: the first frames fit the "
+                         f"reference's first posture {given / turned:.1f} times better turned "
+                         f"by 180° (d_S {turned:.2f} against {given:.2f}); the video is "
+                         "probably upside down (shot so, with its rotation metadata missing or "
+                         "wrong): turn it upright (sportsreg register --rotate 180, or the "
+                         "add-on's Rotate)", source=source)
 
 
 def check_clip_length(n_video, reference, fps, overhang=0.0):
@@ -1022,7 +1040,7 @@ def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, eleva
     _check_seed(rng)
     masks = check_masks(masks, source=source)
     check_clip_length(len(masks), reference, fps, config.overhang)
-    check_upright(masks, reference, elevation=elevation or 0.0, source=source)
+    check_upright(masks, reference, elevation=elevation, source=source)
     if not isinstance(refits, (int, np.integer)) or isinstance(refits, bool) or refits < 1:
         raise InputError(f"refits must be a whole number >= 1, got {refits!r}")
     fixed = dict(azimuth=azimuth, elevation=elevation, scale=scale, offset=offset)

@@ -94,3 +94,24 @@ def test_camera_of_a_rendered_golf_take(clips, references, view, reference):
     g, x = ref.skeleton.forward_kinematics(ref.rotations[0], ref.root[0])
     model = render_mask(*project_capsules(Body.from_skeleton(ref.skeleton), g, x, cam), cam.size)
     assert np.count_nonzero(model & masks[0]) > 0.85 * masks[0].sum()
+
+
+@pytest.mark.parametrize("view", list(VIEWS))
+def test_an_upside_down_render_is_refused_and_the_upright_one_is_not(clips, references, view):
+    """A clip turned by 180° (rotation metadata lost) fits no view of the camera
+    model, which keeps the world's up the image's up; it is named before stage 1."""
+    from sportsreg.core.camera_fit import turned_fit
+    from sportsreg.core.errors import InputError
+    from sportsreg.core.pipeline import check_upright
+    masks, truth = clips[view]
+    ref = references["01"]
+    given, turned = turned_fit(masks, ref)
+    assert turned > 1.5 * given            # measured 3.9 (side) and 4.3 (face-on)
+    check_upright(masks, ref)
+    check_upright(masks, ref, elevation=truth.elevation)
+    upside_down = masks[:, ::-1, ::-1]
+    for elevation in (None, truth.elevation):   # stage 1's grid; a given camera's elevation
+        with pytest.raises(InputError, match=r"clip\.mp4: the person looks upside down.*"
+                                             r"--rotate 180"):
+            check_upright(upside_down, ref, elevation=elevation, source="clip.mp4")
+    check_upright(upside_down, ref, elevation=60.0)   # seen steeply from above: no test

@@ -94,6 +94,25 @@ def test_a_clip_turned_on_its_side_is_named_before_any_work():
     check_upright(turned, lying)
 
 
+def test_a_clip_upside_down_is_named_before_any_work():
+    ref, masks, cam = sample_clip(slice(200, 248), scale=60.0, size=(130, 130))
+    upside_down = masks[:, ::-1, ::-1]
+    assert not sideways_frames(upside_down).any()          # not caught as lying
+    check_upright(masks, ref)
+    with pytest.raises(InputError, match=r"clip\.mp4: the person looks upside down: the "
+                                         r"first frames fit the reference's first posture "
+                                         r"[\d.]+ times better turned by 180°"):
+        check_upright(upside_down, ref, source="clip.mp4")
+    with pytest.raises(InputError, match="--rotate 180"):
+        fit_camera(ref, upside_down, fps=30.0, config=Config(workers=1))
+    with pytest.raises(InputError, match="looks upside down"):
+        register(ref, upside_down, camera=cam, fps=30.0, config=Config(workers=1))
+    check_upright(upside_down, ref, elevation=80.0)         # seen from above: no test
+    lying = transform_reference(ref, 0.0, ref.root[0])      # a reference that does not stand
+    lying.rotations[:, 0] = rot.axis_rotation("X", np.pi / 2) @ lying.rotations[:, 0]
+    check_upright(upside_down, lying)
+
+
 # ------------------------------------------------------------------ register
 
 @pytest.fixture(scope="module")
