@@ -40,7 +40,9 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
         None), ``variable_rate_from`` (the first frame whose timestamp showed
         a variable frame rate, else None), ``source_size`` (the video's own
         frames, as turned, before they were shrunk to the camera's size) and
-        ``rotate`` (the user's turn, degrees clockwise, after the file's metadata):
+        ``rotate`` (the user's turn, degrees clockwise, after the file's metadata),
+        ``rotation_metadata`` (the turn of the file's own rotation metadata,
+        degrees clockwise, that the reader applied first):
         :meth:`.video.VideoReader.notes`. Without it: None, the camera's
         size, 0.
     criteria : optional :class:`.criteria.Criteria` for the body's parts: each
@@ -149,7 +151,8 @@ def domain_summary(criteria, domain):
     return out
 
 
-_VIDEO_NOTES = ("decoding_stopped_at", "variable_rate_from", "source_size", "rotate")
+_VIDEO_NOTES = ("decoding_stopped_at", "variable_rate_from", "source_size", "rotate",
+                "rotation_metadata")
 
 
 def _video_notes(notes, size):
@@ -161,7 +164,8 @@ def _video_notes(notes, size):
     return {"decoding_stopped_at": None if stopped is None else int(stopped),
             "variable_rate_from": None if variable is None else int(variable),
             "source_size": [int(v) for v in notes.get("source_size", size)],
-            "rotate": int(notes.get("rotate", 0))}
+            "rotate": int(notes.get("rotate", 0)),
+            "rotation_metadata": int(notes.get("rotation_metadata", 0))}
 
 
 def write_csv(path, reg, *, frame_index=None, criteria=None):
@@ -332,9 +336,10 @@ def check_result(data, *, source="result"):
     if n_video is not None and not _whole(n_video, 1):
         raise InputError(f"video.frames must be a whole number >= 1, got {n_video!r}",
                          source=source)
-    if video.get("rotate", 0) not in (0, 90, 180, 270) or isinstance(video.get("rotate"), bool):
-        raise InputError(f"video.rotate must be 0, 90, 180 or 270, got {video['rotate']!r}",
-                         source=source)
+    for key in ("rotate", "rotation_metadata"):
+        if video.get(key, 0) not in (0, 90, 180, 270) or isinstance(video.get(key), bool):
+            raise InputError(f"video.{key} must be 0, 90, 180 or 270, got {video[key]!r}",
+                             source=source)
     if not isinstance(video.get("source", ""), str):
         raise InputError(f"video.source must be a path, got {video['source']!r}",
                          source=source)

@@ -361,6 +361,8 @@ def _damaged(result, change):
     (lambda r: r["summary"].update(mean_error_deg=None), "summary.mean_error_deg"),
     (lambda r: r.update(video=None), "'video' must be an object"),
     (lambda r: r["video"].update(rotate="x"), "video.rotate must be 0, 90, 180 or 270"),
+    (lambda r: r["video"].update(rotation_metadata=45),
+     "video.rotation_metadata must be 0, 90, 180 or 270"),
     (lambda r: r["joints"].append(3), "joints must be distinct names"),
     (lambda r: r["camera"].pop("size"), "the camera has no 'size'"),
     (lambda r: r["frames"][1]["positions"].update(Hips=[[0.0, 1.0, 2.0]]),

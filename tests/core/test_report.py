@@ -28,7 +28,8 @@ FRAME = {"t", "reference_frame", "error_deg", "part_error_deg", "positions",
 SUMMARY = {"mean_error_deg", "seconds"}
 # keys that report.py adds beyond DESIGN.md (documented in result_dict)
 EXTRA_VIDEO = {"lost_frames", "at_border_frames", "outside_reference_frames",
-               "decoding_stopped_at", "variable_rate_from", "source_size", "rotate"}
+               "decoding_stopped_at", "variable_rate_from", "source_size", "rotate",
+               "rotation_metadata"}
 EXTRA_FRAME = {"occluded_parts", "inside_reference", "part_tilt_deg", "reference_part_tilt_deg"}
 EXTRA_SUMMARY = {"part_mean_error_deg"}
 
@@ -188,13 +189,16 @@ def test_result_dict_with_lost_frames(reg):
     d = report.result_dict(reg, frame_index=index, lost_frames=[1], border_frames=[3, 4],
                            video_notes={"decoding_stopped_at": n + 1,
                                         "variable_rate_from": 7,
-                                        "source_size": (640, 520), "rotate": 90})
+                                        "source_size": (640, 520), "rotate": 90,
+                                        "rotation_metadata": 270})
     assert d["video"]["frames"] == n + 1 and d["video"]["lost_frames"] == [1]
     assert d["video"]["at_border_frames"] == [3, 4]
     assert d["video"]["decoding_stopped_at"] == n + 1 and d["video"]["variable_rate_from"] == 7
     assert d["video"]["source_size"] == [640, 520] and d["video"]["rotate"] == 90
+    assert d["video"]["rotation_metadata"] == 270
     plain = report.result_dict(reg)["video"]
     assert plain["decoding_stopped_at"] is None and plain["rotate"] == 0
+    assert plain["rotation_metadata"] == 0
     assert plain["variable_rate_from"] is None
     assert plain["source_size"] == plain["size"]
     with pytest.raises(ValueError, match="unknown video notes"):

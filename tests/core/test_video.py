@@ -720,3 +720,5 @@ def test_rotate_adds_to_the_files_rotation_metadata(clip, tmp_path):
     assert turned[-10:, -20:].min() > 200 and turned[:10, :20].max() < 100
     assert np.abs(turned.astype(int) - np.rot90(stored, 2)).mean() < 8   # mp4 re-encoded
     assert r.notes()["rotate"] == 90                         # the user's part, for result.json
+    assert r.notes()["rotation_metadata"] == 90               # and the file's, applied first
+    assert open_video(clip).notes()["rotation_metadata"] == 0
