@@ -38,6 +38,19 @@ def _parser(argv):
     return parser
 
 
+def _ranges_joined(argv):
+    """`--frames -5:10` as `--frames=-5:10`: argparse takes a value that starts
+    with "-" and is not a number for an option, and would refuse it as a
+    missing value; joined, the command names what is wrong with the range."""
+    out = []
+    for a in argv:
+        if out and out[-1] == "--frames" and a.startswith("-") and ":" in a:
+            out[-1] = f"--frames={a}"
+        else:
+            out.append(a)
+    return out
+
+
 def _format_warning(message, category, filename, lineno, line=None):
     """A warning as the command's one line, without the library's source line."""
     return f"sportsreg: warning: {message}\n"
@@ -52,7 +65,7 @@ def main(argv=None):
         # message on a damaged file; the command names the file and frame itself.
         # Set before any video is opened; the worker processes inherit it.
         os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
-    argv = sys.argv[1:] if argv is None else list(argv)
+    argv = _ranges_joined(sys.argv[1:] if argv is None else list(argv))
     parser = _parser(argv)
     args = parser.parse_args(argv)
     if not getattr(args, "_run", None):

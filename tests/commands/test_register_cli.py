@@ -816,6 +816,17 @@ def test_bad_option_is_named_before_any_work(clip, tmp_path, capsys, monkeypatch
     assert message in err and "Traceback" not in err
 
 
+def test_a_negative_frame_range_given_apart_is_named_not_taken_for_an_option(clip, tmp_path,
+                                                                             capsys):
+    """`--frames -5:10` (not `--frames=-5:10`): argparse took "-5:10" for an option
+    and refused it as a missing value, exit 2; the command names the range now."""
+    folder, ref = clip
+    assert _run(_common(folder, ref) + ["--out", tmp_path / "o", "--frames", "-5:10"]) == 1
+    err = capsys.readouterr().err
+    assert "--frames must be START:STOP with 0 <= START < STOP" in err and "'-5:10'" in err
+    assert not (tmp_path / "o").exists()
+
+
 
 def test_a_clip_that_lasts_unlike_the_reference_is_warned_of(clip, tmp_path, monkeypatch):
     """--fps 1 makes the clip last many times as long as the move: said at once,
