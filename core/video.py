@@ -106,10 +106,52 @@ def _cut_short(file):
         return None
     for signature, end, why in _IMAGE_ENDS:
         if head.startswith(signature):
-            # data appended after the end marker (a phone's "motion photo") is
-            # refused too: the tail alone cannot tell it from a cut
-            return None if tail.endswith(end) else why
+            if tail.endswith(end) or (end == b"\xff\xd9" and _jpeg_ends(file)):
+                return None
+            return why
     return None
+
+
+def _jpeg_ends(file):
+    """Whether a JPEG's own data ends with its EOI marker, data after it allowed
+    (a phone's "motion photo" appends a movie there) -> bool.
+
+    The markers are walked from the start: segments by their lengths (an EXIF
+    thumbnail's own FF D9 lies inside one), the entropy-coded data after each
+    SOS to the next marker (in it FF is followed by 00 or a restart marker).
+    """
+    try:
+        with open(file, "rb") as f:
+            data = f.read()
+    except OSError:
+        return False
+    pos, n = 2, len(data)
+    while pos + 1 < n:
+        if data[pos] != 0xFF:
+            return False
+        marker = data[pos + 1]
+        if marker == 0xFF:                       # fill byte before a marker
+            pos += 1
+            continue
+        if marker == 0xD9:
+            return True
+        if marker == 0x01 or 0xD0 <= marker <= 0xD8:   # markers without a length
+            pos += 2
+            continue
+        if pos + 3 >= n:
+            return False
+        pos += 2 + ((data[pos + 2] << 8) | data[pos + 3])
+        if marker == 0xDA:                       # scan data: to the next real marker
+            while True:
+                pos = data.find(b"\xff", pos)
+                if pos < 0 or pos + 1 >= n:
+                    return False
+                after = data[pos + 1]
+                if after == 0x00 or 0xD0 <= after <= 0xD7:
+                    pos += 2
+                else:
+                    break
+    return False
 
 
 def read_image(file, flags=cv2.IMREAD_COLOR, *, what="image"):

@@ -606,8 +606,25 @@ def test_a_cut_short_image_is_refused_naming_file_and_frame(tmp_path):
                                          r"cut short or damaged \(a JPEG ends with the marker "
                                          r"FF D9; this one does not\)"):
         list(r)
+    # a cut file whose EXIF thumbnail holds an FF D9 of its own: still cut short
+    thumb = cv2.imencode(".jpg", np.zeros((8, 8, 3), np.uint8))[1].tobytes()
+    app1 = b"Exif\0\0" + thumb
+    exif = whole[:2] + b"\xff\xe1" + (len(app1) + 2).to_bytes(2, "big") + app1 + whole[2:]
+    (folder / "00003.jpg").write_bytes(exif[: len(exif) * 2 // 3])
+    with pytest.raises(InputError, match=r"00003\.jpg: frame 3: cannot read image: the file is "
+                                         "cut short"):
+        list(open_video(folder, fps=25))
     (folder / "00003.jpg").write_bytes(whole)
     assert len(list(open_video(folder, fps=25))) == 5
+    # a movie appended after the end marker (a phone's "motion photo"): whole,
+    # and read as the JPEG it is; and the thumbnail's file whole too
+    (folder / "00002.jpg").write_bytes(_noise_jpeg(2) + b"\0\0\0\x18ftypmp42" + bytes(5000))
+    (folder / "00001.jpg").write_bytes(exif)
+    frames = list(open_video(folder, fps=25))
+    assert len(frames) == 5
+    np.testing.assert_array_equal(frames[2], cv2.cvtColor(
+        cv2.imdecode(np.frombuffer(_noise_jpeg(2), np.uint8), cv2.IMREAD_COLOR),
+        cv2.COLOR_BGR2RGB))
     # the first frame, read on opening, and a png without its IEND chunk
     (folder / "00000.jpg").write_bytes(_noise_jpeg(0)[:-2])
     with pytest.raises(InputError, match=r"00000\.jpg: frame 0: cannot read image: the file is "
