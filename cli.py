@@ -39,13 +39,16 @@ def _parser(argv):
 
 
 def _ranges_joined(argv):
-    """`--frames -5:10` as `--frames=-5:10`: argparse takes a value that starts
-    with "-" and is not a number for an option, and would refuse it as a
-    missing value; joined, the command names what is wrong with the range."""
+    """`--frames -5:10` as `--frames=-5:10`, `--offset -20,30` as `--offset=-20,30`:
+    argparse takes a value that starts with "-" and is not a number for an
+    option, and refuses it as a missing value (a negative offset is a good
+    one). A word that starts with "-" and holds ":" or "," cannot be an
+    option, so it is joined to the option before it."""
     out = []
     for a in argv:
-        if out and out[-1] == "--frames" and a.startswith("-") and ":" in a:
-            out[-1] = f"--frames={a}"
+        if (out and out[-1].startswith("--") and "=" not in out[-1] and a.startswith("-")
+                and (":" in a or "," in a)):
+            out[-1] = f"{out[-1]}={a}"
         else:
             out.append(a)
     return out

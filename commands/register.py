@@ -323,6 +323,13 @@ def _check_options(args):
                          f"down), got {args.elevation!r}")
     whole = args.camera_json or None not in (args.azimuth, args.elevation, args.camera_scale,
                                              args.offset)
+    also = [o for o, v in (("--azimuth", args.azimuth), ("--elevation", args.elevation),
+                           ("--camera-scale", args.camera_scale), ("--offset", args.offset))
+            if v is not None]
+    if args.camera_json and also:   # once silently left out
+        raise InputError(f"--camera-json gives the whole camera: {', '.join(also)} cannot be "
+                         "given with it (edit the camera file, or give the camera options "
+                         "alone)")
     low, high = ELEVATION_LIMITS
     if args.elevation is not None and not whole and not low <= args.elevation <= high:
         # fixed for stage 1, which fits views within these

@@ -468,9 +468,12 @@ def turned_fit(masks, reference, *, body=None, frames=5, azimuth=None, elevation
     A clip shot upside down (a phone's rotation metadata of 180° lost, or a
     camera hung so) keeps the world's vertical, so no view of the scaled
     orthographic camera explains it: its best view scores worse than that of
-    the same masks turned the right way up. On the bench's cases the turned
-    masks score 1.30-4.5 times worse than the given ones (the lower figures
-    where the performer deviates from the reference by ±20° at every joint).
+    the same masks turned the right way up. On the bench's 13 cases the
+    turned masks score 1.14-4.70 times worse than the given ones with the
+    elevation free, 1.09-4.88 with the true one (the least where the clip
+    starts 3.4 s into the reference, then where the performer deviates from
+    it by ±20° at every joint). Mid-move starting postures can fit better
+    turned: the first masks must show the reference's first posture.
 
     masks : (T', H, W) bool; reference : Motion; body : Body, optional;
     frames : first masks merged, as in :func:`estimate_camera`; azimuth,

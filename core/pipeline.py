@@ -326,7 +326,7 @@ def sideways_frames(masks):
     return out
 
 
-def check_upright(masks, reference, *, elevation=None, source=None):
+def check_upright(masks, reference, *, elevation=None, starts_anywhere=False, source=None):
     """InputError when the clip is turned while the reference stands: when
     ``LYING_SHARE`` of the silhouettes lie on their side (turned 90°), or when
     the first silhouettes fit the reference's first posture ``_TURNED_RATIO``
@@ -334,7 +334,13 @@ def check_upright(masks, reference, *, elevation=None, source=None):
     with the rotation metadata missing or wrong, since the camera model keeps
     the world's up the image's up. Skipped for a camera known to look down
     steeply (``elevation`` degrees, None when not known) or a reference that
-    does not stand; source : the video or masks, for the message."""
+    does not stand. ``starts_anywhere`` (an open begin, an overhang or a free
+    order: the first frames need not show the reference's first posture)
+    skips the test by 180°: a kick's clip started in mid-move, its leg
+    raised, fits a standing first posture better upside down.
+    source : the video or masks, for the message."""
+    if elevation is not None and not np.isfinite(elevation):
+        elevation = None     # named by the camera's own checks
     if elevation is not None and abs(elevation) > _STEEP_DEG:
         return
     x = reference.forward_kinematics()[1]
@@ -350,17 +356,25 @@ def check_upright(masks, reference, *, elevation=None, source=None):
                          "upright (sportsreg register "
                          "--rotate 90 or 270, or the add-on's Rotate), or give the camera's "
                          "elevation if it looks down steeply", source=source)
+    if starts_anywhere:
+        return
     try:
         given, turned = turned_fit(masks[:5], reference, elevation=elevation)
     except SportsRegError:
         return  # no person at the start: said where one is needed
     if turned * _TURNED_RATIO < given:
         raise InputError(f"the person looks upside down: the first frames fit the "
-                         f"reference's first posture {given / turned:.1f} times better turned "
+                         f"reference's first posture {given / turned:.2f} times better turned "
                          f"by 180° (d_S {turned:.2f} against {given:.2f}); the video is "
                          "probably upside down (shot so, with its rotation metadata missing or "
                          "wrong): turn it upright (sportsreg register --rotate 180, or the "
-                         "add-on's Rotate)", source=source)
+                         "add-on's Rotate); if it is upright but starts inside the move, say "
+                         "so (--open-begin)", source=source)
+
+
+def _starts_anywhere(config):
+    """Whether a clip registered with `config` may start away from the reference's start."""
+    return bool(config.open_begin or config.overhang > 0 or config.free_order)
 
 
 def check_clip_length(n_video, reference, fps, overhang=0.0):
@@ -1040,7 +1054,8 @@ def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, eleva
     _check_seed(rng)
     masks = check_masks(masks, source=source)
     check_clip_length(len(masks), reference, fps, config.overhang)
-    check_upright(masks, reference, elevation=elevation, source=source)
+    check_upright(masks, reference, elevation=elevation,
+                  starts_anywhere=_starts_anywhere(config), source=source)
     if not isinstance(refits, (int, np.integer)) or isinstance(refits, bool) or refits < 1:
         raise InputError(f"refits must be a whole number >= 1, got {refits!r}")
     fixed = dict(azimuth=azimuth, elevation=elevation, scale=scale, offset=offset)
@@ -1135,7 +1150,8 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     _check_seed(rng)
     masks = check_masks(masks, size=camera.size, frames=frames, source=source)
     check_clip_length(len(masks), reference, fps, config.overhang)
-    check_upright(masks, reference, elevation=camera.elevation, source=source)
+    check_upright(masks, reference, elevation=camera.elevation,
+                  starts_anywhere=_starts_anywhere(config), source=source)
     body = Body.from_skeleton(reference.skeleton)
     seconds = {}
     given, order, bounds, laid_out = reference, None, None, None

@@ -41,8 +41,9 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
         a variable frame rate, else None), ``source_size`` (the video's own
         frames, as turned, before they were shrunk to the camera's size) and
         ``rotate`` (the user's turn, degrees clockwise, after the file's metadata),
-        ``rotation_metadata`` (the turn of the file's own rotation metadata,
-        degrees clockwise, that the reader applied first):
+        ``rotation_metadata`` (the turn of the video file's own rotation
+        metadata, degrees clockwise, that the reader applied first; None for
+        images, which OpenCV turns by their EXIF orientation unsaid):
         :meth:`.video.VideoReader.notes`. Without it: None, the camera's
         size, 0.
     criteria : optional :class:`.criteria.Criteria` for the body's parts: each
@@ -165,7 +166,8 @@ def _video_notes(notes, size):
             "variable_rate_from": None if variable is None else int(variable),
             "source_size": [int(v) for v in notes.get("source_size", size)],
             "rotate": int(notes.get("rotate", 0)),
-            "rotation_metadata": int(notes.get("rotation_metadata", 0))}
+            "rotation_metadata": (None if notes.get("rotation_metadata") is None
+                                  else int(notes["rotation_metadata"]))}
 
 
 def write_csv(path, reg, *, frame_index=None, criteria=None):
@@ -336,9 +338,11 @@ def check_result(data, *, source="result"):
     if n_video is not None and not _whole(n_video, 1):
         raise InputError(f"video.frames must be a whole number >= 1, got {n_video!r}",
                          source=source)
-    for key in ("rotate", "rotation_metadata"):
-        if video.get(key, 0) not in (0, 90, 180, 270) or isinstance(video.get(key), bool):
-            raise InputError(f"video.{key} must be 0, 90, 180 or 270, got {video[key]!r}",
+    for key, unknown in (("rotate", ()), ("rotation_metadata", (None,))):
+        value = video.get(key, 0)
+        if (value not in (0, 90, 180, 270) + unknown) or isinstance(value, bool):
+            raise InputError(f"video.{key} must be 0, 90, 180 or 270"
+                             + (" or null" if unknown else "") + f", got {value!r}",
                              source=source)
     if not isinstance(video.get("source", ""), str):
         raise InputError(f"video.source must be a path, got {video['source']!r}",

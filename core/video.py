@@ -454,12 +454,15 @@ class VideoReader:
         """What result.json's video block says of this reader -> dict (see
         :func:`.report.result_dict`): where decoding stopped short and where the
         frame rate turned out variable (after an iteration; frames are taken as
-        evenly spaced), the frames' own size, the user's turn and the file's
-        rotation metadata that was applied before it (0 for an image folder)."""
+        evenly spaced), the frames' own size, the user's turn and the turn of the
+        file's rotation metadata that was applied before it (None for an image
+        folder: OpenCV turns a JPEG by its EXIF orientation as it reads it, and
+        does not say by how much)."""
         return {"decoding_stopped_at": self.stopped_at,
                 "variable_rate_from": self.variable_rate_from,
                 "source_size": [int(v) for v in self.source_size], "rotate": self._turn,
-                "rotation_metadata": (self.rotation - self._turn) % 360}
+                "rotation_metadata": (None if self._files is not None
+                                      else (self.rotation - self._turn) % 360)}
 
     def plate(self, image, source=None):
         """(H, W, 3) background plate of the same camera, as a player shows the video

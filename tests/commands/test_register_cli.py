@@ -827,6 +827,37 @@ def test_a_negative_frame_range_given_apart_is_named_not_taken_for_an_option(cli
     assert not (tmp_path / "o").exists()
 
 
+def test_an_offset_left_of_the_image_given_apart_is_taken(clip, tmp_path, monkeypatch):
+    """`--offset -20,30` (the world origin left of the image, a good value) was
+    refused by argparse as a missing value; it reaches stage 1 now."""
+    from sportsreg.core import pipeline
+    folder, ref = clip
+    seen = {}
+
+    def stop(*a, **k):
+        seen.update(k)
+        raise AssertionError("stopped here")
+
+    monkeypatch.setattr(pipeline, "fit_camera", stop)
+    args = _common(folder, ref)
+    del args[args.index("--camera-json"):args.index("--camera-json") + 2]
+    with pytest.raises(AssertionError, match="stopped here"):
+        _run(args + ["--out", tmp_path / "o", "--offset", "-20,30"])
+    assert seen["offset"] == (-20.0, 30.0)
+
+
+def test_camera_options_beside_a_camera_file_are_refused(clip, tmp_path, capsys):
+    """--camera-json with --offset (or another camera option) once left the option
+    out without a word."""
+    folder, ref = clip
+    assert _run(_common(folder, ref) + ["--out", tmp_path / "o", "--offset=-20,30",
+                                        "--azimuth", "10"]) == 1
+    err = capsys.readouterr().err
+    assert ("--camera-json gives the whole camera: --azimuth, --offset cannot be given with "
+            "it") in err
+    assert not (tmp_path / "o").exists()
+
+
 
 def test_a_clip_that_lasts_unlike_the_reference_is_warned_of(clip, tmp_path, monkeypatch):
     """--fps 1 makes the clip last many times as long as the move: said at once,

@@ -14,9 +14,9 @@ from sportsreg.core.body import Body
 from sportsreg.core.candidates import BPParams
 from sportsreg.core.errors import InputError
 from sportsreg.core.motion import resample
-from sportsreg.core.pipeline import (Config, Registration, _run_stage3, check_masks,
-                                     check_upright, find_order, fit_camera, register,
-                                     sideways_frames, transform_reference)
+from sportsreg.core.pipeline import (Config, Registration, _run_stage3, _starts_anywhere,
+                                     check_masks, check_upright, find_order, fit_camera,
+                                     register, sideways_frames, transform_reference)
 from sportsreg.core.refine import RefineParams
 
 from mocap import sample_clip  # tests/core/mocap.py
@@ -108,6 +108,15 @@ def test_a_clip_upside_down_is_named_before_any_work():
     with pytest.raises(InputError, match="looks upside down"):
         register(ref, upside_down, camera=cam, fps=30.0, config=Config(workers=1))
     check_upright(upside_down, ref, elevation=80.0)         # seen from above: no test
+    # a clip that may start inside the move need not start in the first posture
+    # (a kick from mid-move fits the standing start better upside down): no test
+    check_upright(upside_down, ref, starts_anywhere=True)
+    assert [_starts_anywhere(Config(**kw)) for kw in
+            ({}, {"open_begin": True}, {"overhang": 0.2}, {"free_order": True})] == \
+        [False, True, True, True]
+    # a NaN elevation is named by the camera's checks, not a ValueError from this one
+    with pytest.raises(InputError, match="elevation must be finite"):
+        fit_camera(ref, masks, fps=30.0, elevation=float("nan"), config=Config(workers=1))
     lying = transform_reference(ref, 0.0, ref.root[0])      # a reference that does not stand
     lying.rotations[:, 0] = rot.axis_rotation("X", np.pi / 2) @ lying.rotations[:, 0]
     check_upright(upside_down, lying)

@@ -198,7 +198,7 @@ def test_result_dict_with_lost_frames(reg):
     assert d["video"]["rotation_metadata"] == 270
     plain = report.result_dict(reg)["video"]
     assert plain["decoding_stopped_at"] is None and plain["rotate"] == 0
-    assert plain["rotation_metadata"] == 0
+    assert plain["rotation_metadata"] is None                  # masks: images, not known
     assert plain["variable_rate_from"] is None
     assert plain["source_size"] == plain["size"]
     with pytest.raises(ValueError, match="unknown video notes"):

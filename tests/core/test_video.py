@@ -161,6 +161,7 @@ def test_image_folder(tmp_path):
     r = open_video(folder, fps=30, step=2)
     assert (len(r), r.fps, r.size) == (6, 15, (W, H))
     assert np.allclose([_level(f) for f in r], [0, 2, 4, 6, 8, 10], atol=0.3)
+    assert r.notes()["rotation_metadata"] is None    # OpenCV applies EXIF orientation unsaid
 
 
 def test_image_folder_size_change_names_file_and_frame(tmp_path):
