@@ -8,6 +8,7 @@ commands that do not need Blender run where bpy is not installed.
 
 import argparse
 import importlib
+import re
 import sys
 
 # name -> (module relative to this package, one-line help); relative because inside
@@ -25,33 +26,27 @@ COMMANDS = {
 }
 
 
+# argparse takes a word that starts with "-" for an option unless it looks like a
+# negative number, and then refuses it as a missing value; values such as
+# `--frames -5:10` (named as a bad range by the command) and `--offset -20,30`
+# (the world origin left of the image, a good one) are numbers joined by : or ,
+_NEGATIVE_VALUE = re.compile(r"^-\d[\d.]*([:,]-?[\d.]*)*$|^-\.\d+$")
+
+
 def _parser(argv):
+    """The command line's parser, with the command `argv` names built in (one
+    parser for `main` and for the add-on's headless command)."""
     parser = argparse.ArgumentParser(prog="sportsreg", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     name = next((a for a in argv if not a.startswith("-")), None)
     for cmd, (module, text) in COMMANDS.items():
         p = sub.add_parser(cmd, help=text, description=text)
+        p._negative_number_matcher = _NEGATIVE_VALUE   # (argparse's own hook, Python 3.11)
         if cmd == name:
             mod = importlib.import_module(module, package=__package__)
             mod.add_arguments(p)
             p.set_defaults(_run=mod.run)
     return parser
-
-
-def _ranges_joined(argv):
-    """`--frames -5:10` as `--frames=-5:10`, `--offset -20,30` as `--offset=-20,30`:
-    argparse takes a value that starts with "-" and is not a number for an
-    option, and refuses it as a missing value (a negative offset is a good
-    one). A word that starts with "-" and holds ":" or "," cannot be an
-    option, so it is joined to the option before it."""
-    out = []
-    for a in argv:
-        if (out and out[-1].startswith("--") and "=" not in out[-1] and a.startswith("-")
-                and (":" in a or "," in a)):
-            out[-1] = f"{out[-1]}={a}"
-        else:
-            out.append(a)
-    return out
 
 
 def _format_warning(message, category, filename, lineno, line=None):
@@ -68,7 +63,7 @@ def main(argv=None):
         # message on a damaged file; the command names the file and frame itself.
         # Set before any video is opened; the worker processes inherit it.
         os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
-    argv = _ranges_joined(sys.argv[1:] if argv is None else list(argv))
+    argv = sys.argv[1:] if argv is None else list(argv)
     parser = _parser(argv)
     args = parser.parse_args(argv)
     if not getattr(args, "_run", None):

@@ -369,7 +369,7 @@ def check_upright(masks, reference, *, elevation=None, starts_anywhere=False, so
                          "probably upside down (shot so, with its rotation metadata missing or "
                          "wrong): turn it upright (sportsreg register --rotate 180, or the "
                          "add-on's Rotate); if it is upright but starts inside the move, say "
-                         "so (--open-begin)", source=source)
+                         "so (--open-begin, or the add-on's Open Ends)", source=source)
 
 
 def _starts_anywhere(config):

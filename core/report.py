@@ -45,7 +45,7 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
         metadata, degrees clockwise, that the reader applied first; None for
         images, which OpenCV turns by their EXIF orientation unsaid):
         :meth:`.video.VideoReader.notes`. Without it: None, the camera's
-        size, 0.
+        size, 0, None.
     criteria : optional :class:`.criteria.Criteria` for the body's parts: each
         frame gets its ``domain_error_deg`` and the summary a ``domain`` block.
     """

@@ -318,6 +318,12 @@ def cli_command(argv):
             rest = [bvh if a == ARMATURE_ARG else a for a in rest]
         if own.camera:
             try:
+                given = [o for o in ("--azimuth", "--elevation", "--camera-scale", "--offset")
+                         if getattr(args, o[2:].replace("-", "_"), None) is not None]
+                if given:   # the command line would name its own --camera-json
+                    raise InputError(f"--camera gives the whole camera: {', '.join(given)} "
+                                     "cannot be given with it (leave the camera object out "
+                                     "to fit the camera, or give the camera options alone)")
                 if getattr(args, "rotate", 0):
                     raise InputError(f"--camera with --rotate {args.rotate}: the camera object "
                                      "sees the clip as it is stored, unturned; leave the "

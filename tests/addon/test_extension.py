@@ -1388,6 +1388,50 @@ def test_headless_reference_bvh_is_imported_even_with_a_panel_reference(golf, tm
     assert rc == 0 and imported == ["expert.bvh"]
 
 
+def test_headless_register_takes_a_negative_offset_and_applies_the_result(golf, tmp_path,
+                                                                          monkeypatch):
+    """`--offset -20,30` passed the command line but not the headless command's own
+    parse of it, which then ran the registration and exited 0 without applying the
+    result or saving the .blend."""
+    from sportsreg import cli
+    from sportsreg.sportsreg_addon import headless
+    arm, motion, s = golf
+    result = _fake_result(motion)
+    out = tmp_path / "o"
+    argv = ["register", "--reference", "expert.bvh", "--masks", str(tmp_path), "--fps", "30",
+            "--offset", "-20,30", "--out", str(out)]
+    assert headless.register_args(argv).offset == "-20,30"
+    assert headless.find_result_path(argv) == str(out / "result.json")
+
+    def fake_main(argv):
+        out.mkdir()
+        (out / "result.json").write_text(json.dumps(result))
+        return 0
+
+    monkeypatch.setattr(cli, "main", fake_main)
+    monkeypatch.setattr(headless, "import_reference", lambda path, data, **kw: arm)
+    blend = tmp_path / "r.blend"
+    assert headless.cli_command(["--blend", str(blend)] + argv) == 0
+    assert blend.is_file()
+
+
+def test_headless_camera_object_with_camera_options_is_refused_by_its_own_name(
+        golf, tmp_path, monkeypatch, capsys):
+    """--camera with --azimuth was refused by the command line as "--camera-json
+    gives the whole camera", an option the user never typed."""
+    from sportsreg import cli
+    from sportsreg.sportsreg_addon import headless
+    monkeypatch.setattr(cli, "main", lambda argv: pytest.fail("the registration started"))
+    cam = _ortho_camera("SportsregCam36")
+    rc = headless.cli_command(["--camera", cam.name, "register", "--reference", "expert.bvh",
+                               "--masks", str(tmp_path), "--fps", "30", "--azimuth", "10",
+                               "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 1 and "--camera gives the whole camera: --azimuth cannot be given" in err
+    assert "--camera-json" not in err
+    bpy.data.objects.remove(cam)
+
+
 def test_headless_armature_bvh_is_the_panels_action(golf, monkeypatch, tmp_path):
     from sportsreg import cli
     from sportsreg.core.bvh import read_bvh
