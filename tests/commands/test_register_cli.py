@@ -846,6 +846,16 @@ def test_an_offset_left_of_the_image_given_apart_is_taken(clip, tmp_path, monkey
     assert seen["offset"] == (-20.0, 30.0)
 
 
+def test_a_bare_double_dash_still_ends_the_options(tmp_path, capsys, monkeypatch):
+    """`sportsreg criteria -- -take,2.json golf`: a first fix for negative values
+    merged `--` with the word after it, and argparse refused the merged option."""
+    from sportsreg.cli import main
+    monkeypatch.chdir(tmp_path)
+    assert main(["criteria", "--", "-take,2.json", "golf"]) == 1
+    err = capsys.readouterr().err
+    assert "-take,2.json" in err and "ambiguous option" not in err
+
+
 def test_camera_options_beside_a_camera_file_are_refused(clip, tmp_path, capsys):
     """--camera-json with --offset (or another camera option) once left the option
     out without a word."""
