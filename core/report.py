@@ -42,8 +42,8 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
         frames, as turned, before they were shrunk to the camera's size) and
         ``rotate`` (the user's turn, degrees clockwise, after the file's metadata),
         ``rotation_metadata`` (the turn of the video file's own rotation
-        metadata, degrees clockwise, that the reader applied first; None for
-        images, which OpenCV turns by their EXIF orientation unsaid):
+        metadata, degrees clockwise, that the reader applied first, or of an
+        image folder's first JPEG's EXIF orientation; None when not known):
         :meth:`.video.VideoReader.notes`. Without it: None, the camera's
         size, 0, None.
     criteria : optional :class:`.criteria.Criteria` for the body's parts: each

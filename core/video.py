@@ -64,7 +64,7 @@ from .checks import MAX_FPS, frame_rate
 from .errors import InputError, SportsRegWarning
 
 __all__ = ["VideoReader", "open_video", "read_masks", "write_video", "list_images", "turn",
-           "turn_masks", "read_image", "IMAGE_SUFFIXES", "MASK_SUFFIXES", "WORK_SHORT_SIDE"]
+           "turn_masks", "read_image", "exif_turn", "IMAGE_SUFFIXES", "MASK_SUFFIXES", "WORK_SHORT_SIDE"]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 MASK_SUFFIXES = (".png",)  # lossless only: a mask is read by its pixel values
@@ -152,6 +152,52 @@ def _jpeg_ends(file):
                 else:
                     break
     return False
+
+
+# EXIF orientation -> the clockwise turn that shows the image upright (1, 3, 6, 8);
+# 2, 4, 5 and 7 mirror it as well
+_EXIF_TURNS = {1: 0, 3: 180, 6: 90, 8: 270}
+
+
+def exif_turn(file):
+    """The clockwise turn (0, 90, 180, 270) by which a JPEG's EXIF orientation
+    shows it, as OpenCV's imread applies it -> int; 0 for a JPEG without one;
+    None for an orientation that mirrors the image, or a file that is not a
+    JPEG or cannot be read."""
+    try:
+        with open(file, "rb") as f:
+            data = f.read(1 << 16)        # the EXIF block comes first and is at most 64 kB
+    except OSError:
+        return None
+    if not data.startswith(b"\xff\xd8"):
+        return None
+    pos = 2
+    while pos + 4 <= len(data) and data[pos] == 0xFF:
+        marker, length = data[pos + 1], int.from_bytes(data[pos + 2:pos + 4], "big")
+        if marker in (0xDA, 0xD9):        # image data: no EXIF before it
+            break
+        body = data[pos + 4:pos + 2 + length]
+        if marker == 0xE1 and body.startswith(b"Exif\0\0"):
+            return _EXIF_TURNS.get(_tiff_orientation(body[6:]), None)
+        pos += 2 + length
+    return 0
+
+
+def _tiff_orientation(tiff):
+    """The Orientation tag (0x0112) of a TIFF block's first IFD -> int (1 when absent)."""
+    if len(tiff) < 8 or tiff[:2] not in (b"II", b"MM"):
+        return 1
+    order = "little" if tiff[:2] == b"II" else "big"
+    ifd = int.from_bytes(tiff[4:8], order)
+    if ifd + 2 > len(tiff):
+        return 1
+    for k in range(int.from_bytes(tiff[ifd:ifd + 2], order)):
+        entry = tiff[ifd + 2 + 12 * k:ifd + 14 + 12 * k]
+        if len(entry) < 12:
+            break
+        if int.from_bytes(entry[:2], order) == 0x0112:
+            return int.from_bytes(entry[8:10], order)
+    return 1
 
 
 def read_image(file, flags=cv2.IMREAD_COLOR, *, what="image"):
@@ -455,13 +501,13 @@ class VideoReader:
         :func:`.report.result_dict`): where decoding stopped short and where the
         frame rate turned out variable (after an iteration; frames are taken as
         evenly spaced), the frames' own size, the user's turn and the turn of the
-        file's rotation metadata that was applied before it (None for an image
-        folder: OpenCV turns a JPEG by its EXIF orientation as it reads it, and
-        does not say by how much)."""
+        file's rotation metadata that was applied before it: for an image
+        folder, the EXIF orientation of its first JPEG, which OpenCV applies as
+        it reads it (None when that mirrors the image, or for other images)."""
         return {"decoding_stopped_at": self.stopped_at,
                 "variable_rate_from": self.variable_rate_from,
                 "source_size": [int(v) for v in self.source_size], "rotate": self._turn,
-                "rotation_metadata": (None if self._files is not None
+                "rotation_metadata": (exif_turn(self._files[0]) if self._files is not None
                                       else (self.rotation - self._turn) % 360)}
 
     def plate(self, image, source=None):

@@ -9,7 +9,7 @@ import pytest
 
 from sportsreg.core import video
 from sportsreg.core.errors import InputError, SportsRegWarning
-from sportsreg.core.video import VideoReader, open_video, read_masks, write_video
+from sportsreg.core.video import VideoReader, exif_turn, open_video, read_masks, write_video
 
 W, H, N, FPS = 64, 48, 12, 25.0
 CODECS = {"mp4": "mp4v", "mov": "mp4v", "avi": "MJPG"}
@@ -161,7 +161,42 @@ def test_image_folder(tmp_path):
     r = open_video(folder, fps=30, step=2)
     assert (len(r), r.fps, r.size) == (6, 15, (W, H))
     assert np.allclose([_level(f) for f in r], [0, 2, 4, 6, 8, 10], atol=0.3)
-    assert r.notes()["rotation_metadata"] is None    # OpenCV applies EXIF orientation unsaid
+    assert r.notes()["rotation_metadata"] == 0       # its first file, a JPEG without EXIF
+
+
+def _with_orientation(jpeg, orientation, order="II"):
+    """A JPEG's bytes with an EXIF block whose first IFD holds only Orientation."""
+    o = "little" if order == "II" else "big"
+    tiff = (order.encode() + (42).to_bytes(2, o) + (8).to_bytes(4, o) + (1).to_bytes(2, o)
+            + (0x0112).to_bytes(2, o) + (3).to_bytes(2, o) + (1).to_bytes(4, o)
+            + orientation.to_bytes(2, o) + bytes(2) + bytes(4))
+    app1 = b"Exif\0\0" + tiff
+    return jpeg[:2] + b"\xff\xe1" + (len(app1) + 2).to_bytes(2, "big") + app1 + jpeg[2:]
+
+
+def test_an_image_folder_records_the_exif_turn_that_opencv_applies(tmp_path):
+    """OpenCV turns a JPEG by its EXIF orientation as it reads it; result.json's
+    rotation_metadata said nothing of it (0, then null)."""
+    folder = tmp_path / "phone"
+    folder.mkdir()
+    stored = np.zeros((40, 80, 3), np.uint8)
+    stored[:10, :20] = 255                                    # a white block top left
+    plain = cv2.imencode(".jpg", stored)[1].tobytes()
+    for i in range(3):
+        (folder / f"{i:05d}.jpg").write_bytes(_with_orientation(plain, 6))
+    r = open_video(folder, fps=25)
+    first = next(iter(r))
+    assert first.shape[:2] == (80, 40)                        # turned a quarter, clockwise
+    assert first[:20, -10:].min() > 200                       # the block now top right
+    assert r.notes()["rotation_metadata"] == 90 and r.notes()["rotate"] == 0
+    for orientation, order, turn in ((1, "II", 0), (3, "MM", 180), (8, "II", 270),
+                                     (2, "II", None), (7, "MM", None)):
+        path = tmp_path / f"o{orientation}.jpg"
+        path.write_bytes(_with_orientation(plain, orientation, order))
+        assert exif_turn(path) == turn, orientation
+    (tmp_path / "bare.jpg").write_bytes(plain)
+    cv2.imwrite(str(tmp_path / "frame.png"), stored)
+    assert exif_turn(tmp_path / "bare.jpg") == 0 and exif_turn(tmp_path / "frame.png") is None
 
 
 def test_image_folder_size_change_names_file_and_frame(tmp_path):
