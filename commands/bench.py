@@ -22,6 +22,7 @@ camera against the true one), ``candidates`` (stage 3 under the paper's §8.2
 protocol) and ``reverse`` (§8.4: stage 3 run backwards in time).
 """
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -703,17 +704,48 @@ def prepare_case(case, cache, *, log=print):
     rigid turn, the true boundaries), written last: a folder without it is
     rendered again.
     """
-    import tempfile
     from pathlib import Path
-    from ..core.bvh import write_bvh
-    from ..core.io import write_json
-    from ..core.pipeline import Config
 
     cache = Path(cache)
     cache.mkdir(parents=True, exist_ok=True)
     folder = cache / f"{case.name}-{case.key()}"
     if (folder / "case.json").is_file():
         return folder
+    with _case_lock(cache, folder.name, case.name, log):
+        if (folder / "case.json").is_file():   # another run rendered it meanwhile
+            return folder
+        return _render_case(case, cache, folder, log)
+
+
+@contextlib.contextmanager
+def _case_lock(cache, key, name, log):
+    """Held while a case is rendered into the cache: a second bench run on the same
+    cache waits for it, rather than taking the folder being rendered (without its
+    case.json yet) for a stopped render and removing it. POSIX only (fcntl)."""
+    try:
+        import fcntl
+    except ImportError:     # no lock: one run at a time, as before
+        yield
+        return
+    with open(cache / f".{key}.lock", "a") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            log(f"  waiting for another bench run rendering {name} in {cache}")
+            fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _render_case(case, cache, folder, log):
+    """prepare_case's render of a case not in the cache, under its lock -> folder."""
+    import tempfile
+    from ..core.bvh import write_bvh
+    from ..core.io import write_json
+    from ..core.pipeline import Config
+
     if folder.exists():
         # a render stopped before its case.json: the bench's own folder, made again
         # (synth --force would refuse it for the reference.bvh the bench added)

@@ -271,3 +271,32 @@ def test_a_render_stopped_before_its_case_json_is_made_again(tmp_path, monkeypat
     with pytest.raises(RuntimeError, match="stop here"):
         bench.prepare_case(case, tmp_path, log=lambda *a: None)
     assert seen == [False]
+
+
+def test_a_second_run_waits_for_the_render_of_another_instead_of_removing_it(tmp_path,
+                                                                            monkeypatch):
+    """Two bench runs on one cache: the second took the case folder the first was
+    still rendering (no case.json yet) for a stopped render and removed it. It
+    waits on the case's lock now, and then takes the finished case as it is."""
+    import fcntl
+    import threading
+    case = next(c for c in bench.CASES.values() if c.kind == "take")
+    monkeypatch.setattr(type(case), "key", lambda self: "0123")   # (hashes the mocap)
+    folder = tmp_path / f"{case.name}-0123"
+    folder.mkdir()
+    (folder / "masks").mkdir()                         # the other run, half-way
+    monkeypatch.setattr(bench, "_render_case",
+                        lambda *a: pytest.fail("rendered (or removed) the other run's case"))
+    said, done = [], []
+    with open(tmp_path / f".{folder.name}.lock", "a") as lock:   # the other run holds it
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        second = threading.Thread(
+            target=lambda: done.append(bench.prepare_case(case, tmp_path, log=said.append)))
+        second.start()
+        second.join(0.5)
+        assert second.is_alive() and (folder / "masks").is_dir()   # waiting, nothing removed
+        (folder / "case.json").write_text("{}")                   # the other run finishes
+        fcntl.flock(lock, fcntl.LOCK_UN)
+    second.join(5)
+    assert done == [folder] and (folder / "masks").is_dir()
+    assert said and "waiting for another bench run rendering" in said[0]
