@@ -458,6 +458,16 @@ def run(args):
         if out.exists():  # empty, or --force: swap, then drop the old one
             old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
             os.replace(out, old)
+            # checked before the render, and again now it is out of the way: a file
+            # added to it meanwhile would go with it
+            added = (_not_written(old) if (old / STAMP).is_file()
+                     else sorted(p.name for p in old.iterdir()))
+            if added:
+                os.replace(old, out)
+                raise InputError(f"the output folder gained files synth did not write while "
+                                 f"it rendered ({', '.join(added[:3])}): left as it was, and "
+                                 "this render dropped; choose another folder",
+                                 source=str(out))
             os.replace(tmp, out)
             shutil.rmtree(old, ignore_errors=True)
         else:

@@ -207,3 +207,26 @@ def test_synth_output_modes_and_stamp(tmp_path):
         assert sorted(p.name for p in tmp_path.iterdir()) == ["clip"]
     finally:
         os.umask(old)
+
+
+def test_force_keeps_a_file_added_to_the_old_output_while_it_rendered(tmp_path, capsys,
+                                                                      monkeypatch):
+    """--force checked the old folder before rendering and replaced it after: a file
+    added to it meanwhile was deleted with it. It is checked again at the swap."""
+    from sportsreg.core import synth as core_synth
+    out = tmp_path / "clip"
+    assert main(["synth"] + PERFORMER + TINY + ["--out", str(out)]) == 0
+    before = sorted(p.name for p in (out / "masks").iterdir())
+    write_truth = core_synth.write_truth
+
+    def meanwhile(path, truth):   # the render's last step: the user saves a note there
+        (out / "notes.txt").write_text("mine")
+        write_truth(path, truth)
+
+    monkeypatch.setattr(core_synth, "write_truth", meanwhile)
+    err = _refused(PERFORMER + ["--frames", "3", "--size", "16x16", "--out", str(out),
+                                "--force"], capsys)
+    assert "gained files synth did not write while it rendered (notes.txt)" in err
+    assert (out / "notes.txt").read_text() == "mine"
+    assert sorted(p.name for p in (out / "masks").iterdir()) == before   # the old output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["clip"]        # no leftovers
