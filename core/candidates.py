@@ -26,8 +26,14 @@ from . import rotations as rot
 from . import silhouette as sil
 from .errors import InputError
 
-__all__ = ["BPParams", "PartBeliefs", "Candidates", "estimate_parts", "posture_candidates",
+__all__ = ["BPParams", "BP_LIMITS", "PartBeliefs", "Candidates", "estimate_parts", "posture_candidates",
            "frame_candidates", "widened_prior", "PRESETS"]
+
+
+# the largest whole-number settings of stage 3: 10-30 times the paper's; at the
+# limits a frame's sample arrays take about 30 MB (2**31 samples asked for 240 GB)
+BP_LIMITS = {"samples": 10000, "iterations": 1000, "candidates": 1000,
+             "message_samples": 10000, "chain_samples": 10000, "chain_rounds": 100}
 
 
 @dataclass(frozen=True)
@@ -119,6 +125,9 @@ class BPParams:
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v < (0 if name.startswith("chain") else 1):
                 raise InputError(f"BP parameter {name} must be a whole number >= 1, got {v!r}")
+            if v > BP_LIMITS[name]:   # before any work: beyond, memory or time runs out
+                raise InputError(f"BP parameter {name} must be at most {BP_LIMITS[name]}, got "
+                                 f"{v!r}")
         checks = {"lam": (0, 1), "a0": (0, 1), "neighbour_fraction": (0, 1),
                   "occluded_visible": (0, 1), "prior_follow": (0, 1),
                   "prior_follow_max": (0, 1)}

@@ -349,9 +349,10 @@ def check_result(data, *, source="result"):
                          source=source)
     for key in ("lost_frames", "at_border_frames"):   # lists of video frames, if there
         listed = video.get(key, [])
-        if not isinstance(listed, list) or not all(_whole(t, 0) for t in listed):
-            raise InputError(f"video.{key} must be a list of whole frame numbers >= 0, got "
-                             f"{listed!r}", source=source)
+        if not isinstance(listed, list) or not all(_frame(t) for t in listed):
+            raise InputError(f"video.{key} must be a list of whole frame numbers >= 0 (at "
+                             f"most {MAX_FRAME}, Blender's last frame), got {listed!r}",
+                             source=source)
     camera = _section(data, "camera", source)
     if camera:
         camera_from_dict(camera, source=source)
@@ -363,15 +364,15 @@ def check_result(data, *, source="result"):
             if key not in fr:
                 raise InputError(f"frame entry {k} has no {key!r}", source=source)
         t = fr["t"]  # a video frame: with a frame range, not below video.frames
-        if not _whole(t, 0):
-            raise InputError(f"frame entry {k}: t must be a whole number >= 0, got {t!r}",
-                             source=source)
+        if not _frame(t):
+            raise InputError(f"frame entry {k}: t must be a whole number >= 0 (at most "
+                             f"{MAX_FRAME}, Blender's last frame), got {t!r}", source=source)
         if t in seen:
             raise InputError(f"frame entry {k}: a second entry for video frame {t}",
                              source=source)
         seen.add(t)
         c = fr["reference_frame"]
-        if not _whole(c, 0) or (n_ref is not None and c >= n_ref):
+        if not _frame(c) or (n_ref is not None and c >= n_ref):
             span = "" if n_ref is None else f" below reference.frames ({n_ref})"
             raise InputError(f"video frame {t}: reference_frame must be a whole number >= 0"
                              f"{span}, got {c!r}", source=source)
@@ -409,18 +410,22 @@ def check_result(data, *, source="result"):
                 # positions [x, y, z]; rotations [w, x, y, z] or 3x3, one way in all the file
                 allowed = ((3,),) if key != "rotations" else ((4,), (3, 3), (9,))
                 if shape not in allowed or layout.setdefault(key, shape) != shape or (
-                        shape == (4,) and not any(where[j])):
+                        key == "rotations" and not _rotation(where[j], shape)):
                     want = ("3 numbers" if key != "rotations" else
-                            "a quaternion [w, x, y, z] (not all 0) or a 3x3 matrix, one form "
-                            "in all the file")
+                            "a quaternion [w, x, y, z] (not all 0) or a 3x3 rotation matrix, "
+                            "one form in all the file")
                     raise InputError(f"video frame {t}: {key} of joint {j!r} must be {want}, "
                                      f"got {where[j]!r}", source=source)
+                if key != "rotations" and max(map(abs, where[j])) > MAX_METRES:
+                    raise InputError(f"video frame {t}: {key} of joint {j!r} must lie within "
+                                     f"{MAX_METRES:g} m of the origin, got {where[j]!r}",
+                                     source=source)
     bounds = _section(data, "boundaries", source)
     for side in ("reference", "performer"):
         values = bounds.get(side, [])
-        if not isinstance(values, list) or not all(_whole(v, 0) for v in values):
+        if not isinstance(values, list) or not all(_frame(v) for v in values):
             raise InputError(f"boundaries.{side} must be a list of frames (whole numbers "
-                             f">= 0), got {values!r}", source=source)
+                             f">= 0, at most {MAX_FRAME}), got {values!r}", source=source)
     if "segments" in data:
         seg = _section(data, "segments", source)
         bounds = seg.get("reference")
@@ -467,6 +472,24 @@ def _section(data, key, source):
     if not isinstance(value, dict):
         raise InputError(f"{key!r} must be an object, got {value!r}", source=source)
     return value
+
+
+MAX_FRAME = 1048574   # Blender's last frame (MAXFRAME): a key cannot go past it
+MAX_METRES = 1e4      # a joint further from the origin is no capture of a person
+
+
+def _frame(v):
+    """Whether v is a frame number a result may hold: whole, 0 .. MAX_FRAME."""
+    return _whole(v, 0) and v <= MAX_FRAME
+
+
+def _rotation(v, shape):
+    """Whether a checked-shape rotation entry is one: a quaternion of length
+    well above 0 (it is normalised), or a matrix of determinant near 1."""
+    m = np.asarray(v, dtype=float)
+    if shape == (4,):
+        return float(np.linalg.norm(m)) > 1e-6
+    return abs(float(np.linalg.det(m.reshape(3, 3))) - 1.0) < 0.1
 
 
 def _whole(v, least):

@@ -109,7 +109,14 @@ def check_scene_inputs(context, *, armature=None, clip=None, camera=None, action
         except InputError as e:
             problems.append(str(e))
     if camera is not None:
-        problems += camera_problems(bpy.data.objects.get(camera), scene)
+        ob = bpy.data.objects.get(camera)
+        if ob is None or ob.type != "CAMERA":
+            # camera_problems speaks of the panel's Camera field
+            problems.append(f"--camera: no object {camera!r} in the file" if ob is None else
+                            f"--camera: {camera!r} is a {ob.type.lower()} object, not a "
+                            "camera (leave --camera out to fit the camera)")
+        else:
+            problems += camera_problems(ob, scene)
     return problems
 
 
@@ -118,9 +125,13 @@ def register_args(argv):
     from .. import cli
     if not argv or argv[0] != "register":
         return None
+    import contextlib
+    import io
     try:
-        return cli._parser(argv).parse_args(argv)
-    except SystemExit:  # the command line itself reports the problem
+        # quiet: the command line parses it again and reports the problem once
+        with contextlib.redirect_stderr(io.StringIO()):
+            return cli._parser(argv).parse_args(argv)
+    except SystemExit:
         return None
 
 
@@ -333,7 +344,10 @@ def cli_command(argv):
                 _error(e)
                 return 1
         from .. import cli
-        rc = cli.main(rest)
+        try:
+            rc = cli.main(rest)
+        except SystemExit as e:   # argparse's refusal (printed): its code, as a return
+            rc = e.code if isinstance(e.code, int) else 2
     if rc or not to_blend:
         return rc
     try:

@@ -86,6 +86,11 @@ def camera_problems(ob, scene=None):
     if ob.data.type != "ORTHO":
         return [f"camera {ob.name!r} is {ob.data.type.lower()}, not orthographic: the "
                 "method's camera is scaled orthographic (§4)"]
+    import numpy as np
+    axes = np.array(ob.matrix_world, dtype=float)[:3, :3]
+    if not np.isfinite(axes).all() or min(np.linalg.norm(axes, axis=0)) < 1e-9:
+        return [f"camera {ob.name!r} has a zero or invalid scale: its view cannot be read "
+                "(apply or reset its scale, Object > Clear > Scale)"]
     problems = []
     roll = _camera_roll_deg(ob)
     if abs(roll) > 0.5:

@@ -154,9 +154,9 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
         items=[("PAPER", "Paper", "The paper's parameters (300 samples, 40 iterations)"),
                ("FAST", "Fast", "Fewer samples and iterations, for a first look"),
                ("CUSTOM", "Custom", "The advanced parameters below")])
-    samples: IntProperty(name="Samples", default=300, min=10, soft_max=1000,
+    samples: IntProperty(name="Samples", default=300, min=10, soft_max=1000, max=10000,
                          description="Samples per body part in belief propagation")
-    iterations: IntProperty(name="Iterations", default=40, min=1, soft_max=100,
+    iterations: IntProperty(name="Iterations", default=40, min=1, soft_max=100, max=1000,
                             description="Belief propagation iterations")
     lam: FloatProperty(name="λ", default=0.9, min=0.01, max=1.0,  # core: (0, 1]
                        description="Belief propagation annealing: the sample spread and "
@@ -169,7 +169,7 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
         name="Rate Prior", default=0.2, min=0.0, soft_max=1.0,
         description="Stage 2: how strongly the correspondence keeps to the clip's mean rate "
                     "where the silhouettes cannot tell frames apart (0: the paper's DP)")
-    candidates: IntProperty(name="Candidates", default=30, min=1, soft_max=100,
+    candidates: IntProperty(name="Candidates", default=30, min=1, soft_max=100, max=1000,
                             description="Posture candidates kept per frame")
     smoothness: FloatProperty(
         name="Smoothness", default=0.5, min=0.0, soft_max=1.0,
@@ -181,7 +181,7 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
                     "deviation from the expert, once candidates are selected (0: none)")
     seed: IntProperty(name="Seed", default=0, min=0, description="Random seed")
     workers: IntProperty(
-        name="Workers", default=1, min=0, soft_max=16,
+        name="Workers", default=1, min=0, soft_max=16, max=64,
         description="Threads for stage 2 (0: one per core). Inside Blender the other "
                     "stages run in this process (from the command line they use worker "
                     "processes as well)")

@@ -484,6 +484,30 @@ def test_camera_object_roll_and_pixel_aspect_are_problems(clean_scene, addon):
     assert len(problems) == 1 and "pixel aspect is 2:1" in problems[0]
 
 
+def test_a_camera_object_of_zero_scale_is_a_problem_not_a_traceback(clean_scene, addon):
+    """A camera scaled to 0 on an axis gave NaN view axes, passed the roll test
+    and raised a ValueError from the camera model inside Register Video."""
+    from sportsreg.sportsreg_addon import operators
+    flat = _ortho_camera("flat")
+    flat.scale = (0.0, 1.0, 1.0)
+    bpy.context.view_layer.update()
+    assert operators.camera_problems(flat, clean_scene) == [
+        "camera 'flat' has a zero or invalid scale: its view cannot be read (apply or reset "
+        "its scale, Object > Clear > Scale)"]
+
+
+def test_stage_3_settings_are_bounded_in_the_panel(clean_scene, addon):
+    """Samples of 2**31 - 1 passed the panel and ran out of memory in stage 3 (a
+    240 GB array); the panel's limits are core's."""
+    from sportsreg.core.candidates import BP_LIMITS
+    s = clean_scene.sportsreg
+    for name in ("samples", "iterations", "candidates"):
+        setattr(s, name, 2 ** 31 - 1)
+        assert getattr(s, name) == BP_LIMITS[name]
+    s.workers = 2 ** 31 - 1
+    assert s.workers == 64
+
+
 def test_undo_restores_the_file_after_loading_a_result(golf, tmp_path):
     arm, motion, s = golf
     path = tmp_path / "result.json"
@@ -1430,6 +1454,25 @@ def test_headless_camera_object_with_camera_options_is_refused_by_its_own_name(
     assert rc == 1 and "--camera gives the whole camera: --azimuth cannot be given" in err
     assert "--camera-json" not in err
     bpy.data.objects.remove(cam)
+
+
+def test_headless_names_a_missing_camera_and_reports_a_bad_command_once(golf, tmp_path,
+                                                                          capsys):
+    """--camera naming no object said "'nothing' is not a camera object: pick one or
+    choose Camera > Estimate" (the panel's words); a register without its required
+    options printed argparse's usage and error twice."""
+    from sportsreg.sportsreg_addon import headless
+    arm, motion, s = golf
+    base = ["register", "--reference", "expert.bvh", "--masks", str(tmp_path), "--fps", "30",
+            "--out", str(tmp_path / "o")]
+    assert headless.cli_command(["--camera", "Nope"] + base) == 1
+    assert "--camera: no object 'Nope' in the file" in capsys.readouterr().err
+    assert headless.cli_command(["--camera", arm.name] + base) == 1
+    assert f"--camera: {arm.name!r} is a armature object, not a camera" in \
+        capsys.readouterr().err
+    assert headless.cli_command(["register", "--fps", "30"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("the following arguments are required") == 1
 
 
 def test_headless_armature_bvh_is_the_panels_action(golf, monkeypatch, tmp_path):

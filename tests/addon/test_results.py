@@ -371,6 +371,24 @@ def _damaged(result, change):
                 for f in r["frames"]] and r["frames"][2]["rotations"].update(
                     Hips=[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),
      "video frame 2: rotations of joint 'Hips' must be a quaternion"),
+    # past Blender's last frame: an OverflowError from the markers, or keys no one sees
+    (lambda r: r["frames"][0].update(t=10 ** 12), r"t must be a whole number >= 0 \(at most "
+     r"1048574, Blender's last frame\), got 1000000000000"),
+    (lambda r: r["boundaries"].update(performer=[3, 10 ** 12]),
+     r"boundaries.performer must be a list of frames \(whole numbers >= 0, at most 1048574"),
+    (lambda r: r["video"].update(lost_frames=[10 ** 12]),
+     r"video.lost_frames must be a list of whole frame numbers >= 0 \(at most 1048574"),
+    # finite but no pose: they loaded as infinite or arbitrary keys
+    (lambda r: r["frames"][1]["positions"].update(Hips=[1e300, 0.0, 0.0]),
+     "video frame 1: positions of joint 'Hips' must lie within 10000 m of the origin"),
+    (lambda r: [f.update(rotations={j: [1.0, 0.0, 0.0, 0.0] for j in r["joints"]})
+                for f in r["frames"]] and r["frames"][2]["rotations"].update(
+                    Hips=[1e-300, 0.0, 0.0, 0.0]),
+     "video frame 2: rotations of joint 'Hips' must be a quaternion"),
+    (lambda r: [f.update(rotations={j: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+                                    for j in r["joints"]}) for f in r["frames"]]
+     and r["frames"][3]["rotations"].update(Hips=[[0.0] * 3] * 3),
+     "video frame 3: rotations of joint 'Hips' must be a quaternion .* or a 3x3 rotation"),
 ])
 def test_a_damaged_result_is_refused_before_the_scene_changes(take, change, message):
     """Types and shapes are checked as well as keys; a refused result adds

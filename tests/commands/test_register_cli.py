@@ -778,6 +778,8 @@ def test_a_clip_of_one_frame_is_named_so_with_or_without_a_plate(clip, video):
     ("--fps", "1e300", "--fps must be <= 10000"),   # once a traceback from the smoothing
     ("--deviation-smooth", "1e300", "--deviation-smooth must be <= 10"),   # the same
     ("--samples", "0", "--samples must be a whole number >= 1"),   # core's own names, reworded
+    ("--samples", "2147483647", "--samples must be at most 10000"),   # once a MemoryError
+    ("--iterations", "5000", "--iterations must be at most 1000"),
     ("--lam", "2", "--lam must be in (0, 1]"),
     ("--seed", "-1", "--seed must be a whole number >= 0"),
     ("--workers", "-1", "--workers must be a whole number >= 0"),
