@@ -251,6 +251,34 @@ def _part_of_joints(skeleton, parts):
     return np.array([where.get(body.names[p], -1) for p in body.joint_part], dtype=np.intp)
 
 
+def _check_proportions(result, armature, names, parents, tolerance=0.1):
+    """InputError when the result's expert has other proportions than `armature`:
+    a result registered against another person's take with the same bone names
+    (CMU's) passes the names check and gave non-finite keys where a bone of
+    the armature has no length in the result. Bone lengths are compared as
+    ratios to their median, so a uniform scale (another import unit) passes."""
+    first = next((f["reference_positions"] for f in result["frames"]
+                  if "reference_positions" in f), None)
+    if first is None:
+        return
+    rest = {b.name: np.array(b.head_local, dtype=float) for b in armature.data.bones}
+    pairs = [(n, names[p]) for n, p in zip(names, parents) if p >= 0]
+    want = np.array([np.linalg.norm(rest[n] - rest[q]) for n, q in pairs])
+    got = np.array([np.linalg.norm(np.subtract(first[n], first[q])) for n, q in pairs])
+    ok = want > 0.02 * want.max()
+    if not ok.any():
+        return
+    ratio = got[ok] / want[ok]
+    off = np.abs(ratio / max(np.median(ratio), 1e-12) - 1.0)
+    if off.max() > tolerance:
+        worst = [n for (n, _), keep in zip(pairs, ok) if keep][int(np.argmax(off))]
+        raise InputError(f"the result's expert has other proportions than armature "
+                         f"{armature.name!r}: {int((off > tolerance).sum())} of its bones "
+                         f"differ in length by more than {tolerance:.0%} (bone {worst!r} by "
+                         f"{off.max():.0%}): it was registered against another skeleton; "
+                         "apply it to the armature it was registered against")
+
+
 def apply_result(context, result, reference_armature, *, clip=None, frame_start=None,
                  rotations=None, action=None, load_video=True, collection_name=COLLECTION,
                  source=""):
@@ -296,6 +324,7 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
         raise InputError(f"armature {reference_armature.name!r} has bones the result does "
                          f"not ({', '.join(extra[:4])}): apply it to the armature it was "
                          "registered against")
+    _check_proportions(result, reference_armature, names, parents)
     action = body_model.armature_action(reference_armature, action)
     ref_frames = body_model.action_frames(action)
     ref_start = ref_frames.start

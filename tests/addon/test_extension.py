@@ -1475,6 +1475,37 @@ def test_headless_names_a_missing_camera_and_reports_a_bad_command_once(golf, tm
     assert err.count("the following arguments are required") == 1
 
 
+def test_a_result_of_another_skeleton_with_the_same_bone_names_is_refused(golf, mocap_dir):
+    """A result registered against another person's take (CMU's bone names) passed the
+    names check and loaded with 480 non-finite keys onto the golf armature."""
+    from sportsreg.core.bvh import read_bvh
+    from sportsreg.core.errors import InputError
+    from sportsreg.sportsreg_addon import results
+    take = mocap_dir / "jump_cmu13_39.bvh"
+    if not take.is_file():
+        pytest.skip(f"{take} is missing")
+    arm, motion, s = golf
+    before = _file_state()
+    other = _fake_result(read_bvh(take, scale=0.05644))
+    with pytest.raises(InputError, match=r"the result's expert has other proportions than "
+                                         r"armature .*: \d+ of its bones differ in length by "
+                                         r"more than 10%"):
+        results.apply_result(bpy.context, other, arm)
+    assert _file_state() == before
+    # its own result, and one in other units (every bone alike), still load
+    own = _fake_result(motion)
+    for f in own["frames"]:
+        f["reference_positions"] = {j: [2.0 * v for v in p]
+                                    for j, p in f["reference_positions"].items()}
+    results._check_proportions(own, arm, *_bone_order(arm))
+
+
+def _bone_order(arm):
+    from sportsreg.sportsreg_addon import body_model
+    names, parents, _ = body_model.bone_order(arm)
+    return names, parents
+
+
 def test_headless_armature_bvh_is_the_panels_action(golf, monkeypatch, tmp_path):
     from sportsreg import cli
     from sportsreg.core.bvh import read_bvh
