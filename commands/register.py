@@ -180,6 +180,14 @@ def camera_from_json(path):
     return camera_from_dict(data["camera"], source=path)
 
 
+CAMERA_OPTIONS = ("--azimuth", "--elevation", "--camera-scale", "--offset")
+
+
+def camera_options_given(args):
+    """The camera options (CAMERA_OPTIONS) given on the command line -> list of names."""
+    return [o for o in CAMERA_OPTIONS if getattr(args, o[2:].replace("-", "_")) is not None]
+
+
 def _given_camera(args, size, clip=None):
     """The user's whole camera (--camera-json, or all four camera options), else None.
 
@@ -190,7 +198,7 @@ def _given_camera(args, size, clip=None):
     camera = None
     if args.camera_json:
         camera = camera_from_json(args.camera_json)
-    elif None not in (args.azimuth, args.elevation, args.camera_scale, args.offset):
+    elif len(camera_options_given(args)) == len(CAMERA_OPTIONS):
         camera = Camera(args.azimuth, args.elevation, args.camera_scale,
                         tuple(_floats(args.offset, 2, "offset")),
                         size if clip is None else clip.source_size)
@@ -321,11 +329,8 @@ def _check_options(args):
     if args.elevation is not None and not -90.0 <= args.elevation <= 90.0:
         raise InputError(f"--elevation must be within -90 and 90 degrees (positive looks "
                          f"down), got {args.elevation!r}")
-    whole = args.camera_json or None not in (args.azimuth, args.elevation, args.camera_scale,
-                                             args.offset)
-    also = [o for o, v in (("--azimuth", args.azimuth), ("--elevation", args.elevation),
-                           ("--camera-scale", args.camera_scale), ("--offset", args.offset))
-            if v is not None]
+    also = camera_options_given(args)
+    whole = args.camera_json or len(also) == len(CAMERA_OPTIONS)
     if args.camera_json and also:   # once silently left out
         raise InputError(f"--camera-json gives the whole camera: {', '.join(also)} cannot be "
                          "given with it (edit the camera file, or give the camera options "

@@ -329,8 +329,8 @@ def cli_command(argv):
             rest = [bvh if a == ARMATURE_ARG else a for a in rest]
         if own.camera:
             try:
-                given = [o for o in ("--azimuth", "--elevation", "--camera-scale", "--offset")
-                         if getattr(args, o[2:].replace("-", "_"), None) is not None]
+                from ..commands.register import camera_options_given
+                given = camera_options_given(args) if args is not None else []
                 if given:   # the command line would name its own --camera-json
                     raise InputError(f"--camera gives the whole camera: {', '.join(given)} "
                                      "cannot be given with it (leave the camera object out "
