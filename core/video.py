@@ -114,44 +114,53 @@ def _cut_short(file):
 
 def _jpeg_ends(file):
     """Whether a JPEG's own data ends with its EOI marker, data after it allowed
-    (a phone's "motion photo" appends a movie there) -> bool.
-
-    The markers are walked from the start: segments by their lengths (an EXIF
-    thumbnail's own FF D9 lies inside one), the entropy-coded data after each
-    SOS to the next marker (in it FF is followed by 00 or a restart marker).
-    """
+    (a phone's "motion photo" appends a movie there) -> bool."""
     try:
         with open(file, "rb") as f:
             data = f.read()
     except OSError:
         return False
+    return any(marker == 0xD9 for marker, _ in _jpeg_markers(data))
+
+
+def _jpeg_markers(data):
+    """(marker, segment body) of a JPEG's markers in order, from after SOI, up to
+    its EOI; the walk stops early at bytes that are no marker or at the data's end.
+
+    Segments are skipped by their lengths (an EXIF thumbnail's own FF D9 lies
+    inside one), and the entropy-coded data after each SOS to the next marker
+    (in it FF is followed by 00 or a restart marker).
+    """
     pos, n = 2, len(data)
     while pos + 1 < n:
         if data[pos] != 0xFF:
-            return False
+            return
         marker = data[pos + 1]
         if marker == 0xFF:                       # fill byte before a marker
             pos += 1
             continue
         if marker == 0xD9:
-            return True
+            yield marker, b""
+            return
         if marker == 0x01 or 0xD0 <= marker <= 0xD8:   # markers without a length
+            yield marker, b""
             pos += 2
             continue
         if pos + 3 >= n:
-            return False
-        pos += 2 + ((data[pos + 2] << 8) | data[pos + 3])
+            return
+        end = pos + 2 + ((data[pos + 2] << 8) | data[pos + 3])
+        yield marker, data[pos + 4:end]
+        pos = end
         if marker == 0xDA:                       # scan data: to the next real marker
             while True:
                 pos = data.find(b"\xff", pos)
                 if pos < 0 or pos + 1 >= n:
-                    return False
+                    return
                 after = data[pos + 1]
                 if after == 0x00 or 0xD0 <= after <= 0xD7:
                     pos += 2
                 else:
                     break
-    return False
 
 
 # EXIF orientation -> the clockwise turn that shows the image upright (1, 3, 6, 8);
@@ -171,15 +180,11 @@ def exif_turn(file):
         return None
     if not data.startswith(b"\xff\xd8"):
         return None
-    pos = 2
-    while pos + 4 <= len(data) and data[pos] == 0xFF:
-        marker, length = data[pos + 1], int.from_bytes(data[pos + 2:pos + 4], "big")
+    for marker, body in _jpeg_markers(data):
         if marker in (0xDA, 0xD9):        # image data: no EXIF before it
             break
-        body = data[pos + 4:pos + 2 + length]
         if marker == 0xE1 and body.startswith(b"Exif\0\0"):
             return _EXIF_TURNS.get(_tiff_orientation(body[6:]), None)
-        pos += 2 + length
     return 0
 
 
