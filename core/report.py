@@ -201,57 +201,74 @@ DOMAIN_COLOUR = (170, 40, 150)
 
 
 def plot_errors(error_deg, boundaries, *, size=(800, 300), reverse=None, algorithmic=None,
-                domain=None):
+                domain=None, frames=None):
     """(T',) errors -> (H, W, 3) uint8 BGR plot; vertical lines at boundaries.
 
+    boundaries : indices into the T' registered frames.
     reverse : optional (T',) errors of a reverse-time run, drawn dotted.
     algorithmic : optional level (degrees) drawn as a horizontal line.
     domain : optional (T',) domain errors (:mod:`.criteria`), drawn in DOMAIN_COLOUR.
+    frames : optional (T',) increasing video frame number of each registered
+        frame (default 0..T'-1): the x axis is in these numbers, as errors.csv's
+        and result.json's ``t`` are, and a line breaks where frames are missing
+        (lost frames left out of the middle of the clip).
     """
     w, h = size
     img = np.full((h, w, 3), 255, np.uint8)
     left, right, top, bottom = 50, 15, 15, 35
     e = np.asarray(error_deg, float)
     n = len(e)
+    number = np.arange(n) if frames is None else np.asarray(frames, dtype=float)
+    if number.shape != (n,):
+        raise InputError(f"frames must give one number per error ({n}), got shape "
+                         f"{number.shape}")
+    first, last = (float(number[0]), float(number[-1])) if n else (0.0, 0.0)
     top_val = max(10.0, float(np.nanmax(e)) * 1.1 if n else 10.0)
     for other in (reverse, domain):
         if other is not None and n:
             top_val = max(top_val, float(np.nanmax(other)) * 1.1)
 
     def xy(t, v):
-        x = left + (w - left - right) * (t / max(n - 1, 1))
+        x = left + (w - left - right) * ((t - first) / max(last - first, 1.0))
         y = h - bottom - (h - top - bottom) * (v / top_val)
         return int(round(x)), int(round(y))
+
+    def runs(values):      # point lists of consecutive frame numbers
+        pts = [xy(t, v) for t, v in zip(number, values)]
+        cuts = np.flatnonzero(np.diff(number) > 1) + 1
+        return [np.array(r, np.int32) for r in np.split(np.array(pts).reshape(-1, 2), cuts)
+                if len(r)]
 
     cv2.rectangle(img, (left, top), (w - right, h - bottom), (0, 0, 0), 1)
     step = 5 if top_val <= 40 else 10 if top_val <= 100 else 30
     for v in np.arange(0, top_val, step):
-        _, y = xy(0, v)
+        _, y = xy(first, v)
         cv2.line(img, (left - 4, y), (left, y), (0, 0, 0), 1)
         cv2.putText(img, f"{v:g}", (5, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1,
                     cv2.LINE_AA)
-    xstep = next(s for s in (5, 10, 20, 50, 100, 200, 500, 1000) if n / s <= 12)
-    for t in range(0, n, xstep):
+    span = last - first + 1
+    xstep = next((s for s in (5, 10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10000,
+                              20000, 50000, 100000, 200000, 500000) if span / s <= 12), 1000000)
+    for t in range(int(-(-first // xstep) * xstep), int(last) + 1, xstep):
         x, y = xy(t, 0)
         cv2.line(img, (x, y), (x, y + 4), (0, 0, 0), 1)
         cv2.putText(img, str(t), (x - 8, y + 16), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1,
                     cv2.LINE_AA)
     for b in boundaries:
-        x, _ = xy(b, 0)
+        x, _ = xy(number[int(b)], 0)
         cv2.line(img, (x, top), (x, h - bottom), (180, 120, 0), 1)
     if algorithmic is not None:
-        y = xy(0, algorithmic)[1]
+        y = xy(first, algorithmic)[1]
         cv2.line(img, (left, y), (w - right, y), (120, 120, 120), 1)
     if domain is not None and n:
-        pts = np.array([xy(t, v) for t, v in enumerate(domain)], np.int32)
-        cv2.polylines(img, [pts], False, DOMAIN_COLOUR, 2, cv2.LINE_AA)
+        cv2.polylines(img, runs(domain), False, DOMAIN_COLOUR, 2, cv2.LINE_AA)
         cv2.putText(img, "domain error", (w - right - 100, top + 14), cv2.FONT_HERSHEY_SIMPLEX,
                     0.45, DOMAIN_COLOUR, 1, cv2.LINE_AA)
-    pts = np.array([xy(t, v) for t, v in enumerate(e)], np.int32)
-    cv2.polylines(img, [pts], False, (0, 0, 200), 2, cv2.LINE_AA)
+    if n:
+        cv2.polylines(img, runs(e), False, (0, 0, 200), 2, cv2.LINE_AA)
     if reverse is not None:
-        for t, v in enumerate(reverse):
-            if t % 2 == 0:
+        for k, (t, v) in enumerate(zip(number, reverse)):
+            if k % 2 == 0:
                 cv2.circle(img, xy(t, v), 1, (0, 140, 0), -1)
     cv2.putText(img, "video frame", (w // 2 - 40, h - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
                 (0, 0, 0), 1, cv2.LINE_AA)
@@ -288,7 +305,8 @@ def write_report(out_dir, reg, *, reference_source="", video_source="", frame_in
         # the CSV and the plot show the domain errors the JSON holds
         domain = None if criteria is None else np.array([f["domain_error_deg"]
                                                          for f in data["frames"]])
-        img = plot_errors(reg.error_deg, reg.boundaries_video, domain=domain)
+        img = plot_errors(reg.error_deg, reg.boundaries_video, domain=domain,
+                          frames=frame_index)
         with atomic_paths([paths["csv"], paths["plot"], paths["result"]]) as (csv_, png, js):
             _csv_rows(csv_, reg, frame_index, domain)
             _png(png, img, paths["plot"])

@@ -298,6 +298,26 @@ def test_plot_errors_marks_boundaries():
     assert np.any(np.all(col == (180, 120, 0), axis=-1))
 
 
+def test_plot_errors_puts_frames_at_their_video_numbers():
+    # a clip registered from video frame 10 (--frames 10:40), lost frames 20-24 left out
+    frames = np.r_[10:20, 25:40]
+    err = np.full(len(frames), 5.0)
+    img = report.plot_errors(err, [0, 12, len(frames) - 1], size=(400, 200), frames=frames)
+
+    def x_of(t):
+        return int(round(50 + (400 - 50 - 15) * (t - 10) / (39 - 10)))
+    blue = np.all(img == (180, 120, 0), axis=-1)
+    # boundary index 12 is video frame 27, not 12 (nor 22, its place counting the gap)
+    assert blue[60:140, x_of(27)].any()
+    assert not blue[60:140, x_of(22)].any() and not blue[60:140, x_of(12)].any()
+    # the error line is drawn over frames 10-19 and 25-39 and broken over the lost ones
+    red = (img[..., 2] > 150) & (img[..., 0] < 100)
+    assert red[:, x_of(15)].any() and red[:, x_of(30)].any()
+    assert not red[:, x_of(21):x_of(24)].any()
+    with pytest.raises(InputError, match="frames must give one number per error"):
+        report.plot_errors(err, [], frames=frames[:-1])
+
+
 def test_csv_rows_name_video_frames_like_the_json(tmp_path, reg):
     # frames left out (performer lost) shift the registered frames' video numbers;
     # errors.csv must use the same frame numbers as result.json
