@@ -219,10 +219,20 @@ def _fixed(args, clip=None):
     return dict(azimuth=args.azimuth, elevation=args.elevation, scale=scale, offset=offset)
 
 
-def _say_camera(fit):
+def _say_camera(fit, clip=None):
+    """Print stage 1's camera as the camera options take it: in the video's own
+    pixels (those of `clip`'s source frames when they were shrunk), so that the
+    line can be given back to pin the camera."""
+    cam = fit.camera
+    if clip is not None and tuple(clip.size) != tuple(clip.source_size):
+        cam = cam.scaled(1.0 / clip.scale)
+        where = f"the video's own {clip.source_size[0]}x{clip.source_size[1]} pixels"
+    else:
+        where = f"the {cam.size[0]}x{cam.size[1]} masks' pixels"
     note = " (ambiguous: give --azimuth to be sure)" if fit.ambiguous else ""
-    print(f"camera estimated: azimuth {fit.camera.azimuth:.1f}, elevation "
-          f"{fit.camera.elevation:.1f}, {fit.camera.scale:.1f} px/m{note}")
+    print(f"camera estimated: --azimuth {cam.azimuth:.1f} --elevation {cam.elevation:.1f} "
+          f"--camera-scale {cam.scale:.2f} --offset {cam.offset[0]:.1f},{cam.offset[1]:.1f} "
+          f"(px/m and px in {where}){note}")
 
 
 class _Stages:
@@ -597,7 +607,7 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria):
         masks, status, camera = found.masks, found.segmentation.status, found.camera
         notes = clip.notes()
         if found.fit is not None:
-            _say_camera(found.fit)
+            _say_camera(found.fit, clip)
     h, w = masks.shape[1:]
     if camera is None:
         camera = _given_camera(args, (w, h))

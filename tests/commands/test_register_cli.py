@@ -666,6 +666,41 @@ def test_camera_values_fixed_in_a_large_videos_pixels_reach_stage_1_at_the_worki
     assert "elevation" not in kw                          # left to stage 1
 
 
+def test_the_estimated_camera_is_printed_as_options_in_the_videos_own_pixels(
+        clip, big_video, spies, tmp_path, capsys):
+    # the video (320x240) is worked on at 160x120: the printed camera is the video's,
+    # so that given back it pins the camera stage 1 found
+    folder, ref = clip
+    fits, *_ = spies
+    args = _common(folder, ref)
+    i = args.index("--masks")
+    args[i:i + 2] = ["--video", big_video / "clip.avi", "--background", big_video / "plate.png"]
+    i = args.index("--camera-json")
+    del args[i:i + 2]
+    args.remove("--quiet")
+    capsys.readouterr()
+    assert _run(args + ["--work-size", 120, "--out", tmp_path / "o"]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines()
+                if x.startswith("camera estimated:"))
+    assert "in the video's own 320x240 pixels" in line
+    words = line.split()
+    given = {w: words[k + 1] for k, w in enumerate(words)
+             if w in ("--azimuth", "--elevation", "--camera-scale", "--offset")}
+    found = fits.cameras[len(fits.calls) - 1]             # at the working size
+    assert float(given["--camera-scale"]) == pytest.approx(2 * found.scale, abs=0.01)
+    ox, oy = map(float, given["--offset"].split(","))
+    assert (ox, oy) == pytest.approx(tuple((np.asarray(found.offset) + 0.5) * 2 - 0.5), abs=0.06)
+    assert float(given["--azimuth"]) == pytest.approx(found.azimuth, abs=0.06)
+    # given back, stage 1 is not run and the registration has that camera
+    args += [o for kv in given.items() for o in kv]
+    n = len(fits.calls)
+    assert _run(args + ["--work-size", 120, "--out", tmp_path / "again"]) == 0
+    assert len(fits.calls) == n
+    used = json.loads((tmp_path / "again" / "result.json").read_text())["camera"]
+    assert used["azimuth_deg"] == pytest.approx(found.azimuth, abs=0.06)
+    assert used["elevation_deg"] == pytest.approx(found.elevation, abs=0.06)
+
+
 def test_a_performer_who_never_moves_without_a_plate_is_told_to_bring_one(clip, video):
     from sportsreg.core.clip import segment_clip
     from sportsreg.core.errors import SportsRegError
