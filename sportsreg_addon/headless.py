@@ -164,12 +164,17 @@ def reference_scale(bvh_path, result):
     return float(np.median(got[ok] / raw[ok]))
 
 
-def apply_and_save(context, result_path, armature, *, clip=None, blend=None, adopt=False):
+def apply_and_save(context, result_path, armature, *, clip=None, blend=None, adopt=False,
+                   own_scene=False):
     """Apply a result.json to the scene and save the .blend -> the saved path.
 
     adopt : the armature was imported for the result (not the user's): it is
         moved into the result collection, so that the file gains that
-        collection and nothing else.
+        collection and nothing else, and hidden: it plays the reference on its
+        own clock, which the expert ghost shows retimed to the video.
+    own_scene : the scene was made for the result (a new .blend): it looks
+        through the result's camera, at the video's size, so that the
+        performer sits on the video behind it (numpad 0, or a render).
     """
     from ..core import report
     from . import results
@@ -179,6 +184,17 @@ def apply_and_save(context, result_path, armature, *, clip=None, blend=None, ado
         for col in list(armature.users_collection):
             col.objects.unlink(armature)
         info["collection"].objects.link(armature)
+        armature.hide_set(True)
+        armature.hide_render = True
+    if own_scene and info["camera"] is not None:
+        scene = context.scene
+        scene.camera = info["camera"]
+        video = data.get("video", {})
+        # the camera's own aspect is that of the working size; the video's own is the same
+        w, h = video.get("source_size") or data["camera"]["size"]
+        scene.render.resolution_x, scene.render.resolution_y = int(w), int(h)
+        scene.render.resolution_percentage = 100
+        scene.render.pixel_aspect_x = scene.render.pixel_aspect_y = 1.0
     for w in info["warnings"]:
         print(f"sportsreg: warning: {w}", file=sys.stderr)
     target = _blend_path(blend) if blend else bpy.data.filepath
@@ -252,7 +268,8 @@ def save_result_blend(result_path, blend, *, reference_bvh, scale=None, video=No
     scene.frame_start = 1
     scene.frame_end = 1 + max(int(f["t"]) for f in data["frames"])
     clip = _resolve_clip(video) if video else None
-    return apply_and_save(bpy.context, result_path, armature, clip=clip, blend=blend)
+    return apply_and_save(bpy.context, result_path, armature, clip=clip, blend=blend,
+                          adopt=True, own_scene=True)
 
 
 def armature_bvh(armature, folder, *, fps=None, action=None):

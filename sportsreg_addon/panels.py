@@ -18,8 +18,9 @@ class SPORTSREG_UL_results(bpy.types.UIList):
         row = layout.row(align=True)
         row.label(text=item.name, icon="BONE_DATA")
         row.label(text=f"{item.mean_deg:.1f}°")
+        # the video frame, as errors.csv numbers it (t'); the jump is to its scene frame
         op = row.operator("sportsreg.jump_to_frame", text=f"{item.worst_deg:.0f}° @ "
-                          f"{item.worst_frame}", emboss=False)
+                          f"t'{item.worst_t}", emboss=False)
         op.frame = item.worst_frame
 
 

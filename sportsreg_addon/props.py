@@ -66,6 +66,9 @@ class SPORTSREG_PG_part_result(bpy.types.PropertyGroup):
                              precision=1)
     worst_frame: IntProperty(name="Worst frame",
                              description="Scene frame of the part's largest error")
+    worst_t: IntProperty(name="Worst video frame",
+                         description="Video frame of the part's largest error, as "
+                                     "result.json's and errors.csv's t number it")
 
 
 class SPORTSREG_PG_scene(bpy.types.PropertyGroup):

@@ -497,6 +497,7 @@ def _add_result(context, result, reference_armature, names, skeleton, arr, frame
             worst = int(np.nanargmax(col))
             row.worst_deg = float(col[worst])
             row.worst_frame = int(frames[worst])
+            row.worst_t = int(arr["t"][worst])
         settings.mean_error_deg = float(result.get("summary", {}).get(
             "mean_error_deg", np.mean(arr["error"])))
         domain = result.get("summary", {}).get("domain") or {}

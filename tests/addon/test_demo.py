@@ -69,8 +69,10 @@ def test_demo_quick(tmp_path, capsys):
     assert any(bg.clip is not None for bg in cam.data.background_images)
     staging = bpy.context.view_layer.layer_collection.children[demo.PICTURE_COLLECTION]
     assert staging.hide_viewport  # its floor would hide the video behind the camera
-    # the reference armature is in the file too
-    assert any(ob.type == "ARMATURE" and ob.name not in coll.objects for ob in bpy.data.objects)
+    # the reference armature is in the file too, with the results, hidden: it plays on
+    # the BVH's own clock, which the ghost shows retimed
+    imported = [ob for n, ob in arms.items() if ob not in (performer, ghost)]
+    assert len(imported) == 1 and imported[0].hide_get() and imported[0].hide_render
 
     # run again into the same folder: the earlier demo's output is replaced
     assert main(["demo", "--frames", "6", "--out", str(out)]) == 0

@@ -301,6 +301,8 @@ def test_load_result_operator_and_file_roundtrip(take, tmp_path):
         assert row.name == "right_hand"
         assert row.mean_deg == pytest.approx(err[:, k].mean(), abs=1e-3)
         assert row.worst_frame == 1 + int(np.argmax(err[:, k]))
+        # the panel reads the video frame as errors.csv numbers it, not the scene's
+        assert row.worst_t == result["frames"][int(np.argmax(err[:, k]))]["t"]
         bpy.ops.sportsreg.jump_to_frame(frame=-1)
         assert bpy.context.scene.frame_current == rows[0].worst_frame
     finally:
@@ -916,6 +918,29 @@ def test_save_result_blend_imports_the_reference_at_the_registered_scale(take, t
     heads = blender_io.joint_positions(_performer("SportsReg Results"),
                                        motion.skeleton.names, [1, 20])
     assert np.abs(heads - pos[[0, 19]]).max() < TOL
+    # the new file looks through the result's camera at the video's size, so the
+    # performer is drawn where core's camera puts it on the video
+    from bpy_extras.object_utils import world_to_camera_view
+    from mathutils import Vector
+    from sportsreg.core.camera import Camera
+    scene = bpy.context.scene
+    assert scene.camera is not None and scene.camera.name == "SportsReg Camera"
+    cam = Camera.from_dict(result["camera"])
+    w, h = cam.size
+    assert (scene.render.resolution_x, scene.render.resolution_y) == (w, h)
+    assert scene.render.resolution_percentage == 100
+    px = cam.project(heads.reshape(-1, 3))
+    seen = np.array([world_to_camera_view(scene, scene.camera, Vector(p))[:2]
+                     for p in heads.reshape(-1, 3)])
+    np.testing.assert_allclose(seen[:, 0] * w, px[:, 0] + 0.5, atol=0.05)
+    np.testing.assert_allclose((1 - seen[:, 1]) * h, px[:, 1] + 0.5, atol=0.05)
+    # the imported reference, on the BVH's own clock, is kept in the result but hidden:
+    # the ghost shows it retimed
+    col = bpy.data.collections["SportsReg Results"]
+    imported = [ob for ob in col.objects if ob.type == "ARMATURE"
+                and not ob.name.endswith(("performer", "ghost"))]
+    assert len(imported) == 1 and imported[0].hide_get() and imported[0].hide_render
+    assert not any(ob.type == "ARMATURE" for ob in scene.collection.objects)
 
 
 def test_register_blend_inside_a_new_out_is_saved(tmp_path, monkeypatch):
