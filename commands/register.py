@@ -494,7 +494,7 @@ def _inputs(args, config):
                              source=args.masks)
         check_masks(masks, frames=np.arange(start, start + len(masks)), source=args.masks)
         check_clip_length(len(masks), reference, fps, config.overhang)
-        _warn_durations(reference, len(masks), fps)
+        _warn_durations(reference, len(masks), fps, config)
     return reference, (start, stop), masks, fps, criteria
 
 
@@ -507,17 +507,21 @@ def _warn_cut(frames, stop, count, what):
                       f"{count}", SportsRegWarning, stacklevel=2)
 
 
-def _warn_durations(reference, n_video, fps):
-    """A warning when the clip and the reference last very differently (a wrong rate)."""
+def _warn_durations(reference, n_video, fps, config):
+    """A warning when the clip and the reference last very differently (a wrong rate);
+    with open ends a clip shorter than the move is expected."""
     import warnings
     from ..core.errors import SportsRegWarning
     from ..core.pipeline import duration_mismatch
-    found = duration_mismatch(reference, n_video, fps)
+    found = duration_mismatch(reference, n_video, fps,
+                              part=config.open_begin or config.open_end)
     if found is not None:
         warnings.warn(f"the reference lasts {found[0]:.1f} s at {reference.fps:g} fps, the "
-                      f"clip {found[1]:.1f} s at {fps:g} fps: if either rate is wrong (--fps, "
-                      "or the BVH's Frame Time), the registration is too", SportsRegWarning,
-                      stacklevel=2)
+                      f"clip {found[1]:.1f} s at {fps:g} fps: check both rates (--fps, and "
+                      "the BVH's Frame Time), as a wrong one makes a wrong registration"
+                      + ("" if found[1] > found[0] else
+                         "; if the clip holds only part of the move, say so with "
+                         "--open-begin / --open-end"), SportsRegWarning, stacklevel=2)
 
 
 def _warn_frames(source, status, lost, border, start, count, open_ends=(False, False)):
@@ -577,7 +581,7 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria):
                              "frames", source=args.video)
         _warn_cut(args.frames, stop, clip.source_frames, "frames in the video")
         pipeline.check_clip_length(len(clip), reference, fps, config.overhang)
-        _warn_durations(reference, len(clip), fps)
+        _warn_durations(reference, len(clip), fps, config)
         plate = None
         if args.background:
             if os.path.isdir(args.background):

@@ -392,13 +392,16 @@ def check_clip_length(n_video, reference, fps, overhang=0.0):
             "own (eq. 6); cut the clip to the move (--frames), or check both frame rates")
 
 
-def duration_mismatch(reference, n_video, fps, ratio=2.0):
+def duration_mismatch(reference, n_video, fps, ratio=2.0, *, part=False):
     """(reference seconds, clip seconds) when one lasts more than `ratio` times the
     other, which usually means a wrong frame rate (of the video or of the
-    reference); None when they are alike. Only a warning's matter: with open
-    ends a clip may cover part of the move."""
+    reference); None when they are alike. Only a warning's matter. `part`: the
+    clip may cover part of the move (open ends), so only a clip that lasts
+    `ratio` times longer than the reference is a mismatch."""
     ref_s, clip_s = reference.n_frames / reference.fps, n_video / fps
-    return None if clip_s / ratio <= ref_s <= ratio * clip_s else (ref_s, clip_s)
+    if ref_s > ratio * clip_s and not part:
+        return ref_s, clip_s
+    return (ref_s, clip_s) if clip_s > ratio * ref_s else None
 
 
 def _check_fps(fps):

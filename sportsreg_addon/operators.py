@@ -238,20 +238,22 @@ def reference_fps(settings):
     return settings.reference_fps if settings.reference_fps > 0 else None
 
 
-def duration_problems(motion, frames, fps):
+def duration_problems(motion, frames, fps, *, open_ends=False):
     """Warnings (list of str) when the reference lasts much longer or shorter than the
     video of `frames` frames at `fps`, which usually means a wrong reference rate.
 
-    Only a warning: with Open Ends a clip may cover part of the move.
+    Only a warning; with Open Ends a clip shorter than the move is expected.
     """
     from ..core.pipeline import duration_mismatch
-    found = duration_mismatch(motion, frames, fps)
+    found = duration_mismatch(motion, frames, fps, part=open_ends)
     if found is None:
         return []
     ref_s, clip_s = found
     return [f"the reference lasts {ref_s:.1f} s at {motion.fps:g} fps, the clip "
             f"{clip_s:.1f} s: if the mocap take has another frame rate (Blender's BVH importer keys one file "
-            "frame per scene frame unless Scale FPS is on), set Reference Rate to it"]
+            "frame per scene frame unless Scale FPS is on), set Reference Rate to it"
+            + ("" if clip_s > ref_s else "; if the clip holds only part of the move, "
+               "turn on Open Ends")]
 
 
 def _body(armature, skeleton):
@@ -315,7 +317,8 @@ def registration_inputs(context, settings):
         size = None
         video_frames = len(list_images(inputs["masks"], MASK_SUFFIXES))
         video_fps = inputs["fps"]
-    inputs["warnings"] = duration_problems(motion, video_frames, video_fps) \
+    inputs["warnings"] = duration_problems(motion, video_frames, video_fps,
+                                           open_ends=settings.open_ends) \
         if video_frames and video_fps > 0 else []
     inputs["background"] = _abs(settings.background) or None
     inputs["rotate"] = int(settings.rotate)

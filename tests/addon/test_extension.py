@@ -97,6 +97,18 @@ def test_reference_rate_is_held_to_cores_frame_rate_limit(addon):
     assert s.reference_fps == MAX_FPS
 
 
+def test_a_clip_shorter_than_the_move_is_warned_of_unless_open_ends():
+    from sportsreg.core import bvh
+    from sportsreg.sportsreg_addon.operators import duration_problems
+    ref = bvh.read_bvh(REPO / "data" / "sample" / "golf_cmu64_01.bvh", scale=0.05644)
+    short = int(ref.n_frames / ref.fps * 30 / 2.5)       # 1.5 s of a 3.7 s move
+    said = duration_problems(ref, short, 30.0)
+    assert len(said) == 1 and said[0].endswith("turn on Open Ends")
+    assert duration_problems(ref, short, 30.0, open_ends=True) == []
+    long = duration_problems(ref, int(ref.n_frames / ref.fps * 30 * 2.5), 30.0, open_ends=True)
+    assert len(long) == 1 and "Open Ends" not in long[0]
+
+
 def test_settings_become_the_pipelines_config(addon):
     from sportsreg.sportsreg_addon.operators import pipeline_config
     from sportsreg.sportsreg_addon.props import settings_config

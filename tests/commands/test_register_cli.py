@@ -928,6 +928,28 @@ def test_a_clip_that_lasts_unlike_the_reference_is_warned_of(clip, tmp_path, mon
     assert seen["fps"] == 1.0
 
 
+def test_a_clip_shorter_than_the_move_is_warned_of_only_without_open_ends():
+    # a 1.7 s clip of a 3.7 s reference: part of the move, which open ends say
+    import warnings
+    from sportsreg.commands.register import _warn_durations
+    from sportsreg.core.pipeline import Config
+    ref = bvh.read_bvh(SAMPLE, scale=0.05644)
+    n = int(round(ref.n_frames / ref.fps * 30 / 2.2))
+    with pytest.warns(SportsRegWarning, match=r"lasts 3\.7 s at 120 fps, the clip 1\.7 s "
+                                              r"at 30 fps: check both rates .* say so with "
+                                              r"--open-begin / --open-end"):
+        _warn_durations(ref, n, 30.0, Config())
+    for open_ends in (dict(open_end=True), dict(open_begin=True)):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            _warn_durations(ref, n, 30.0, Config(**open_ends))
+    # a clip far longer than the move is still a wrong rate, open ends or not
+    with pytest.warns(SportsRegWarning, match=r"the clip 8\.2 s at 30 fps: check both "
+                                              r"rates[^;]*$"):
+        _warn_durations(ref, int(round(ref.n_frames / ref.fps * 30 * 2.2)), 30.0,
+                        Config(open_end=True))
+
+
 def test_a_skeleton_without_known_body_parts_is_named_without_an_option_register_lacks(
         clip, tmp_path, capsys):
     folder, ref = clip
