@@ -224,11 +224,12 @@ def _say_camera(fit, clip=None):
     pixels (those of `clip`'s source frames when they were shrunk), so that the
     line can be given back to pin the camera."""
     cam = fit.camera
-    if clip is not None and tuple(clip.size) != tuple(clip.source_size):
-        cam = cam.scaled(1.0 / clip.scale)
-        where = f"the video's own {clip.source_size[0]}x{clip.source_size[1]} pixels"
-    else:
+    if clip is None:
         where = f"the {cam.size[0]}x{cam.size[1]} masks' pixels"
+    else:
+        if tuple(clip.size) != tuple(clip.source_size):
+            cam = cam.scaled(1.0 / clip.scale)
+        where = f"the video's own {clip.source_size[0]}x{clip.source_size[1]} pixels"
     note = " (ambiguous: give --azimuth to be sure)" if fit.ambiguous else ""
     print(f"camera estimated: --azimuth {cam.azimuth:.1f} --elevation {cam.elevation:.1f} "
           f"--camera-scale {cam.scale:.2f} --offset {cam.offset[0]:.1f},{cam.offset[1]:.1f} "
@@ -236,18 +237,38 @@ def _say_camera(fit, clip=None):
 
 
 class _Stages:
-    """Progress of segmentation and stage 1 on the terminal (a line per step)."""
+    """Progress of segmentation and stage 1 on the terminal: a line per step, with
+    its pass when the clip is segmented more than once (without a plate), and a
+    bar over the frames of each segmentation where the bar is shown."""
 
-    def __init__(self, quiet):
-        self.quiet, self.last = quiet, None
+    def __init__(self, quiet, passes=1):
+        self.quiet, self.last, self.passes, self.round = quiet, None, passes, 0
+        self.bar, self.drawn = _Bar(not quiet), False
 
     def __call__(self, stage, done, total):
-        if self.quiet or stage == self.last:
+        if self.quiet:
             return
-        self.last = stage
-        # stage 1 runs stage 2 once too: tens of seconds on a long clip
-        print("segmenting the performer..." if stage == "segment"
-              else "estimating the camera (stage 1)...", flush=True)
+        if stage != self.last:
+            if self.drawn:
+                sys.stderr.write("\n")
+                self.drawn = False
+            self.last = stage
+            self.round += stage == "segment"
+            n, k = self.passes, self.round
+            if stage == "segment":
+                line = "segmenting the performer" + (
+                    "" if n == 1 else f" (pass {k} of {n})" if k == 1 else
+                    f" (pass {k} of {n}: where the last pass found the person is left out "
+                    "of the background)")
+            else:   # stage 1 runs stage 2 once too: tens of seconds on a long clip
+                line = "estimating the camera (stage 1" + ("" if n == 1 else
+                                                           f", pass {k} of {n}") + ")"
+            print(line + "...", flush=True)
+        if stage == "segment" and total > 1 and self.bar.enabled:
+            self.bar("segment", done, total)
+            self.drawn = done < total
+            if not self.drawn:        # the line ends with the last frame
+                sys.stderr.write("\n")
 
 
 def _config(args):
@@ -567,7 +588,7 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria):
     notes = {"rotate": args.rotate} if args.rotate else None    # masks turned by --rotate
     video_source = args.video or args.masks
     if masks is None:
-        from ..core.clip import segment_clip
+        from ..core.clip import PRIOR_ROUNDS, segment_clip
         from ..core.video import open_video, read_image
         import cv2
         clip = open_video(args.video, fps=args.fps, start=start, stop=stop,
@@ -607,7 +628,8 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria):
         found = segment_clip(clip, reference, fps=fps, plate=plate, camera=given,
                              fixed=_fixed(args, clip),
                              config=config, rng=args.seed, grabcut=not args.no_grabcut,
-                             progress=_Stages(args.quiet), pool=pool)
+                             progress=_Stages(args.quiet, 1 if plate is not None
+                                              else 1 + PRIOR_ROUNDS), pool=pool)
         masks, status, camera = found.masks, found.segmentation.status, found.camera
         notes = clip.notes()
         if found.fit is not None:

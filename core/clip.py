@@ -35,7 +35,11 @@ from .camera import Camera
 from .errors import InputError, SportsRegError
 from .segment import Segmentation, person_frames, segment
 
-__all__ = ["ClipMasks", "reference_prior", "segment_clip"]
+__all__ = ["ClipMasks", "PRIOR_ROUNDS", "reference_prior", "segment_clip"]
+
+# without a plate, the segmentations after the first, each with the person left out of
+# the background where the last one (and the reference under its camera) put them
+PRIOR_ROUNDS = 2
 
 # a person covering more than this share of the image, on the median frame, against a
 # plate: the plate is not of this scene (the bench's clips: 3-6 %; a whole body filling
@@ -90,7 +94,7 @@ def _too_few(count, source):
 
 
 def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None, config=None,
-                 rng=0, grabcut=True, rounds=2, progress=None, pool=None):
+                 rng=0, grabcut=True, rounds=PRIOR_ROUNDS, progress=None, pool=None):
     """Silhouettes of a clip and, unless given, its camera -> ClipMasks.
 
     frames : (T', H, W, 3) uint8 or a VideoReader (read twice per segmentation

@@ -928,6 +928,31 @@ def test_a_clip_that_lasts_unlike_the_reference_is_warned_of(clip, tmp_path, mon
     assert seen["fps"] == 1.0
 
 
+def test_each_segmentation_and_camera_pass_is_named_with_its_number(capsys):
+    from sportsreg.commands.register import _Stages
+    said = _Stages(False, passes=3)
+    for _ in range(3):
+        for done in range(4):
+            said("segment", done, 4)
+        said("camera", 0, 1)
+    assert capsys.readouterr().out.splitlines() == [
+        "segmenting the performer (pass 1 of 3)...",
+        "estimating the camera (stage 1, pass 1 of 3)...",
+        "segmenting the performer (pass 2 of 3: where the last pass found the person is "
+        "left out of the background)...",
+        "estimating the camera (stage 1, pass 2 of 3)...",
+        "segmenting the performer (pass 3 of 3: where the last pass found the person is "
+        "left out of the background)...",
+        "estimating the camera (stage 1, pass 3 of 3)..."]
+    one = _Stages(False)                       # with a plate: one of each, no numbers
+    one("segment", 0, 4)
+    one("camera", 0, 1)
+    assert capsys.readouterr().out.splitlines() == ["segmenting the performer...",
+                                                    "estimating the camera (stage 1)..."]
+    _Stages(True, passes=3)("segment", 0, 4)
+    assert capsys.readouterr().out == ""
+
+
 def test_a_clip_shorter_than_the_move_is_warned_of_only_without_open_ends():
     # a 1.7 s clip of a 3.7 s reference: part of the move, which open ends say
     import warnings
