@@ -155,12 +155,20 @@ class _Bar:
         sys.stderr.flush()
 
 
-def load_reference(path, scale=None, performer_skeleton=None):
-    """Reference Motion in metres (units guessed when `scale` is None), retargeted."""
+def load_reference(path, scale=None, performer_skeleton=None, *, say=None):
+    """Reference Motion in metres (units guessed when `scale` is None), retargeted.
+
+    say : optional print function, told the unit when it is guessed."""
     from ..core import bvh
     from ..core.motion import guess_units, retarget
     motion = bvh.read_bvh(path)
-    factor = scale if scale is not None else guess_units(motion)[0]
+    if scale is None:
+        factor, unit = guess_units(motion)
+        if say is not None:
+            say(f"reference in {unit} ({factor:g} m per unit), guessed from its height; "
+                "--reference-scale gives the unit")
+    else:
+        factor = scale
     motion = motion.scaled(factor)
     if performer_skeleton:
         perf = bvh.read_bvh(performer_skeleton)
@@ -488,7 +496,8 @@ def _inputs(args, config):
 
     if not args.video and not args.masks:
         raise InputError("give --video or --masks (or both)")
-    reference = load_reference(args.reference, args.reference_scale, args.performer_skeleton)
+    reference = load_reference(args.reference, args.reference_scale, args.performer_skeleton,
+                               say=None if args.quiet else print)
     criteria = _check_reference_options(args, reference)
     start, stop = _frame_span(args.frames)
     fps, masks = args.fps, None
@@ -664,6 +673,8 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria):
     reg = pipeline.register(reference, masks[keep], camera=camera, fps=fps, config=config,
                             progress=_Bar(not args.quiet), rng=args.seed, pool=pool,
                             frames=keep + start, source=video_source)
+    earlier = [n for n in report.RESULT_FILES.values()
+               if os.path.isfile(os.path.join(args.out, n))]
     paths = report.write_report(args.out, reg, reference_source=args.reference,
                                 video_source=video_source, frame_index=keep + start,
                                 lost_frames=lost + start,
@@ -689,5 +700,6 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria):
         print(f"domain error ({criteria.name}): mean {found.total_deg.mean():.1f} deg")
     if reg.order is not None:
         print(report.describe_order(reg.order))
-    print(f"wrote {paths['result']}, {paths['csv']}, {paths['plot']}")
+    print(f"wrote {paths['result']}, {paths['csv']}, {paths['plot']}"
+          + (f" (replacing the earlier {', '.join(earlier)} there)" if earlier else ""))
     return 0

@@ -953,6 +953,34 @@ def test_each_segmentation_and_camera_pass_is_named_with_its_number(capsys):
     assert capsys.readouterr().out == ""
 
 
+def test_a_guessed_reference_unit_is_said(clip, tmp_path, monkeypatch, capsys):
+    from sportsreg.core import pipeline
+    folder, ref = clip
+
+    def stop(*a, **k):
+        raise AssertionError("stopped here")
+
+    monkeypatch.setattr(pipeline, "register", stop)
+    args = [a for a in _common(folder, ref) if a != "--quiet"] + ["--out", tmp_path / "o"]
+    with pytest.raises(AssertionError, match="stopped here"):
+        _run(args)
+    assert ("reference in CMU units (0.05644 m per unit), guessed from its height; "
+            "--reference-scale gives the unit") in capsys.readouterr().out
+    with pytest.raises(AssertionError, match="stopped here"):
+        _run(args + ["--reference-scale", 0.05644])
+    assert "guessed" not in capsys.readouterr().out
+
+
+def test_a_result_written_over_an_earlier_one_says_so(clip, tmp_path, capsys):
+    folder, ref = clip
+    out = tmp_path / "out"
+    assert _run(_common(folder, ref) + ["--out", out]) == 0
+    assert "replacing" not in capsys.readouterr().out
+    (out / "errors.png").unlink()
+    assert _run(_common(folder, ref) + ["--out", out]) == 0
+    assert "(replacing the earlier result.json, errors.csv there)" in capsys.readouterr().out
+
+
 def test_a_clip_shorter_than_the_move_is_warned_of_only_without_open_ends():
     # a 1.7 s clip of a 3.7 s reference: part of the move, which open ends say
     import warnings
