@@ -260,7 +260,9 @@ def save_result_blend(result_path, blend, *, reference_bvh, scale=None, video=No
     from . import blender_io
     data = report.load_result(result_path)
     scene = blender_io.reset_scene()
-    armature = import_reference(reference_bvh, data, scale=scale)
+    # the scene's rate and range are the video's, set below (the importer would say it
+    # set them to the BVH's)
+    armature = import_reference(reference_bvh, data, scale=scale, update_scene=False)
     fps = float(data.get("video", {}).get("fps") or 0)
     if fps > 0:
         scene.render.fps = max(1, round(fps))
