@@ -239,8 +239,9 @@ def _say_camera(fit, clip=None):
             cam = cam.scaled(1.0 / clip.scale)
         where = f"the video's own {clip.source_size[0]}x{clip.source_size[1]} pixels"
     note = " (ambiguous: give --azimuth to be sure)" if fit.ambiguous else ""
-    print(f"camera estimated: --azimuth {cam.azimuth:.1f} --elevation {cam.elevation:.1f} "
-          f"--camera-scale {cam.scale:.2f} --offset {cam.offset[0]:.1f},{cam.offset[1]:.1f} "
+    # to 0.001: given back, the camera is the one found to well under a pixel
+    print(f"camera estimated: --azimuth {cam.azimuth:.3f} --elevation {cam.elevation:.3f} "
+          f"--camera-scale {cam.scale:.3f} --offset {cam.offset[0]:.3f},{cam.offset[1]:.3f} "
           f"(px/m and px in {where}){note}")
 
 
@@ -251,12 +252,16 @@ class _Stages:
 
     def __init__(self, quiet, passes=1):
         self.quiet, self.last, self.passes, self.round = quiet, None, passes, 0
-        self.bar, self.drawn = _Bar(not quiet), False
+        self.bar, self.drawn, self.done = _Bar(not quiet), False, 0
 
     def __call__(self, stage, done, total):
         if self.quiet:
             return
-        if stage != self.last:
+        # with the camera given, segmentations follow one another with no camera
+        # step between: a count that starts again is the next pass
+        again = stage == self.last == "segment" and done < self.done
+        self.done = done
+        if stage != self.last or again:
             if self.drawn:
                 sys.stderr.write("\n")
                 self.drawn = False

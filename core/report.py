@@ -223,21 +223,27 @@ def plot_errors(error_deg, boundaries, *, size=(800, 300), reverse=None, algorit
         raise InputError(f"frames must give one number per error ({n}), got shape "
                          f"{number.shape}")
     first, last = (float(number[0]), float(number[-1])) if n else (0.0, 0.0)
-    top_val = max(10.0, float(np.nanmax(e)) * 1.1 if n else 10.0)
+    def peak(v):           # the largest finite value, 0 for none
+        v = np.asarray(v, float)
+        v = v[np.isfinite(v)]
+        return float(v.max()) if v.size else 0.0
+
+    top_val = max(10.0, peak(e) * 1.1)
     for other in (reverse, domain):
-        if other is not None and n:
-            top_val = max(top_val, float(np.nanmax(other)) * 1.1)
+        if other is not None:
+            top_val = max(top_val, peak(other) * 1.1)
 
     def xy(t, v):
         x = left + (w - left - right) * ((t - first) / max(last - first, 1.0))
         y = h - bottom - (h - top - bottom) * (v / top_val)
         return int(round(x)), int(round(y))
 
-    def runs(values):      # point lists of consecutive frame numbers
-        pts = [xy(t, v) for t, v in zip(number, values)]
-        cuts = np.flatnonzero(np.diff(number) > 1) + 1
-        return [np.array(r, np.int32) for r in np.split(np.array(pts).reshape(-1, 2), cuts)
-                if len(r)]
+    def runs(values):      # point lists of consecutive frame numbers with a value
+        values = np.asarray(values, float)
+        idx = np.flatnonzero(np.isfinite(values))
+        pts = np.array([xy(number[i], values[i]) for i in idx], np.int32).reshape(-1, 2)
+        cuts = np.flatnonzero((np.diff(number[idx]) > 1) | (np.diff(idx) > 1)) + 1
+        return [r for r in np.split(pts, cuts) if len(r)]
 
     cv2.rectangle(img, (left, top), (w - right, h - bottom), (0, 0, 0), 1)
     step = 5 if top_val <= 40 else 10 if top_val <= 100 else 30
@@ -268,7 +274,7 @@ def plot_errors(error_deg, boundaries, *, size=(800, 300), reverse=None, algorit
         cv2.polylines(img, runs(e), False, (0, 0, 200), 2, cv2.LINE_AA)
     if reverse is not None:
         for k, (t, v) in enumerate(zip(number, reverse)):
-            if k % 2 == 0:
+            if k % 2 == 0 and np.isfinite(v):
                 cv2.circle(img, xy(t, v), 1, (0, 140, 0), -1)
     cv2.putText(img, "video frame", (w // 2 - 40, h - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
                 (0, 0, 0), 1, cv2.LINE_AA)

@@ -184,7 +184,8 @@ def apply_and_save(context, result_path, armature, *, clip=None, blend=None, ado
         for col in list(armature.users_collection):
             col.objects.unlink(armature)
         info["collection"].objects.link(armature)
-        armature.hide_set(True)
+        for layer in context.scene.view_layers:   # the result collection is in each
+            armature.hide_set(True, view_layer=layer)
         armature.hide_render = True
     if own_scene and info["camera"] is not None:
         scene = context.scene
@@ -345,7 +346,11 @@ def cli_command(argv):
             except (InputError, SportsRegError) as e:
                 _error(e)
                 return 1
+            as_reference = any(a == "--reference" and b == ARMATURE_ARG
+                               for a, b in zip(rest, rest[1:]))
             rest = [bvh if a == ARMATURE_ARG else a for a in rest]
+            if as_reference and not any(a.split("=")[0] == "--reference-scale" for a in rest):
+                rest += ["--reference-scale", "1"]  # armature_bvh writes metres: no guess
         if own.camera:
             try:
                 from ..commands.register import camera_options_given

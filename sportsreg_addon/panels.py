@@ -11,6 +11,13 @@ class _Panel:
     bl_category = "SportsReg"
 
 
+def worst_label(item):
+    """A results row's worst error and its video frame t', as errors.csv numbers it
+    (the scene frame, which the row jumps to, in a list saved before t' was kept)."""
+    at = f"t'{item.worst_t}" if item.worst_t >= 0 else f"{item.worst_frame}"
+    return f"{item.worst_deg:.0f}° @ {at}"
+
+
 class SPORTSREG_UL_results(bpy.types.UIList):
     """Per-part error: mean and worst frame; selecting a row jumps to its worst frame."""
 
@@ -18,9 +25,7 @@ class SPORTSREG_UL_results(bpy.types.UIList):
         row = layout.row(align=True)
         row.label(text=item.name, icon="BONE_DATA")
         row.label(text=f"{item.mean_deg:.1f}°")
-        # the video frame, as errors.csv numbers it (t'); the jump is to its scene frame
-        op = row.operator("sportsreg.jump_to_frame", text=f"{item.worst_deg:.0f}° @ "
-                          f"t'{item.worst_t}", emboss=False)
+        op = row.operator("sportsreg.jump_to_frame", text=worst_label(item), emboss=False)
         op.frame = item.worst_frame
 
 

@@ -66,7 +66,8 @@ class SPORTSREG_PG_part_result(bpy.types.PropertyGroup):
                              precision=1)
     worst_frame: IntProperty(name="Worst frame",
                              description="Scene frame of the part's largest error")
-    worst_t: IntProperty(name="Worst video frame",
+    # -1 in a list saved before it was kept: the panel shows the scene frame then
+    worst_t: IntProperty(name="Worst video frame", default=-1,
                          description="Video frame of the part's largest error, as "
                                      "result.json's and errors.csv's t number it")
 

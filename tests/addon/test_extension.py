@@ -761,6 +761,7 @@ def test_reference_rate_reads_a_120_fps_take_in_a_30_fps_scene(golf, monkeypatch
 
     def fake_main(argv):
         seen["motion"] = read_bvh(argv[argv.index("--reference") + 1])
+        seen["argv"] = list(argv)
         return 0
 
     monkeypatch.setattr(cli, "main", fake_main)
@@ -768,6 +769,9 @@ def test_reference_rate_reads_a_120_fps_take_in_a_30_fps_scene(golf, monkeypatch
                                  s.mask_dir, "--fps", "30", "--out", str(tmp_path)]) == 0
     assert seen["motion"].fps == pytest.approx(120.0)
     assert seen["motion"].n_frames == motion.n_frames
+    # the motion is written in metres: its unit is said, not guessed from its height
+    argv = seen["argv"]
+    assert argv[argv.index("--reference-scale") + 1] == "1"
 
 
 def test_reference_much_longer_than_the_clip_is_a_warning(golf, tmp_path, monkeypatch):

@@ -303,6 +303,12 @@ def test_load_result_operator_and_file_roundtrip(take, tmp_path):
         assert row.worst_frame == 1 + int(np.argmax(err[:, k]))
         # the panel reads the video frame as errors.csv numbers it, not the scene's
         assert row.worst_t == result["frames"][int(np.argmax(err[:, k]))]["t"]
+        from sportsreg.sportsreg_addon.panels import worst_label
+        assert worst_label(row) == f"{row.worst_deg:.0f}° @ t'{row.worst_t}"
+        old = rows.add()                 # a row saved before t' was kept has -1
+        old.worst_deg, old.worst_frame = 12.0, 7
+        assert worst_label(old) == "12° @ 7"
+        rows.remove(len(rows) - 1)
         bpy.ops.sportsreg.jump_to_frame(frame=-1)
         assert bpy.context.scene.frame_current == rows[0].worst_frame
     finally:
@@ -883,6 +889,7 @@ def test_headless_import_into_an_open_blend_adds_only_the_result_collection(take
     results._camera_object(cam.to_dict(), None, bpy.context.scene.collection, "Cam")
     scene = bpy.context.scene
     scene.render.fps, scene.frame_start, scene.frame_end = 25, 3, 77
+    scene.view_layers.new("Second")
     blend = tmp_path / "mine.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
     before = {ob.name for ob in bpy.data.objects}
@@ -898,14 +905,21 @@ def test_headless_import_into_an_open_blend_adds_only_the_result_collection(take
     col = bpy.data.collections["SportsReg Results"]
     outside = {ob.name for ob in bpy.data.objects if col not in ob.users_collection}
     assert outside == before                       # the imported armature is in the result
-    assert any(ob.type == "ARMATURE" and ob.animation_data and ob.animation_data.action
-               and not ob.name.endswith(("performer", "ghost")) for ob in col.objects)
+    imported = [ob for ob in col.objects if ob.type == "ARMATURE" and ob.animation_data
+                and ob.animation_data.action and not ob.name.endswith(("performer", "ghost"))]
+    # hidden in every view layer: the ghost shows the expert retimed to the video
+    assert len(imported) == 1 and imported[0].hide_render
+    assert all(imported[0].hide_get(view_layer=v) for v in scene.view_layers)
+    assert len(scene.view_layers) == 2
 
 
 def test_save_result_blend_imports_the_reference_at_the_registered_scale(take, tmp_path,
                                                                           mocap_dir):
     from sportsreg.sportsreg_addon import blender_io, headless
     arm, motion, result, pos, *_ = take
+    result = json.loads(json.dumps(result))
+    w0, h0 = result["camera"]["size"]
+    result["video"]["source_size"] = [2 * w0, 2 * h0]   # worked on at half its size
     path = tmp_path / "result.json"
     path.write_text(json.dumps(result))
     assert headless.reference_scale(mocap_dir / TAKE, result) == pytest.approx(SCALE, rel=1e-4)
@@ -927,7 +941,8 @@ def test_save_result_blend_imports_the_reference_at_the_registered_scale(take, t
     assert scene.camera is not None and scene.camera.name == "SportsReg Camera"
     cam = Camera.from_dict(result["camera"])
     w, h = cam.size
-    assert (scene.render.resolution_x, scene.render.resolution_y) == (w, h)
+    # the video's own size, of the camera's aspect
+    assert (scene.render.resolution_x, scene.render.resolution_y) == (2 * w, 2 * h)
     assert scene.render.resolution_percentage == 100
     px = cam.project(heads.reshape(-1, 3))
     seen = np.array([world_to_camera_view(scene, scene.camera, Vector(p))[:2]

@@ -951,6 +951,13 @@ def test_each_segmentation_and_camera_pass_is_named_with_its_number(capsys):
                                                     "estimating the camera (stage 1)..."]
     _Stages(True, passes=3)("segment", 0, 4)
     assert capsys.readouterr().out == ""
+    given = _Stages(False, passes=3)           # the camera given: segmentations alone
+    for _ in range(3):
+        for done in range(1, 5):
+            given("segment", done, 4)
+    assert [x.split(":")[0] for x in capsys.readouterr().out.splitlines()] == [
+        "segmenting the performer (pass 1 of 3)...", "segmenting the performer (pass 2 of 3",
+        "segmenting the performer (pass 3 of 3"]
 
 
 def test_a_guessed_reference_unit_is_said(clip, tmp_path, monkeypatch, capsys):

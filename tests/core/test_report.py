@@ -316,6 +316,12 @@ def test_plot_errors_puts_frames_at_their_video_numbers():
     assert not red[:, x_of(21):x_of(24)].any()
     with pytest.raises(InputError, match="frames must give one number per error"):
         report.plot_errors(err, [], frames=frames[:-1])
+    # a frame without a value breaks the line there too, and nothing else fails
+    err[3] = np.nan
+    red = report.plot_errors(err, [], size=(400, 200), frames=frames, reverse=err)
+    red = (red[..., 2] > 150) & (red[..., 0] < 100)
+    assert red[:, x_of(11)].any() and not red[:, x_of(13)].any()
+    assert report.plot_errors(np.full(3, np.nan), []).shape == (300, 800, 3)
 
 
 def test_csv_rows_name_video_frames_like_the_json(tmp_path, reg):
