@@ -179,7 +179,16 @@ def apply_and_save(context, result_path, armature, *, clip=None, blend=None, ado
     from ..core import report
     from . import results
     data = report.load_result(result_path)
+    if own_scene and data.get("camera"):
+        scene = context.scene
+        # the camera's own aspect is that of the working size; the video's own is the same
+        w, h = data.get("video", {}).get("source_size") or data["camera"]["size"]
+        scene.render.resolution_x, scene.render.resolution_y = int(w), int(h)
+        scene.render.resolution_percentage = 100
+        scene.render.pixel_aspect_x = scene.render.pixel_aspect_y = 1.0
     info = results.apply_result(context, data, armature, clip=clip, source=result_path)
+    if own_scene and info["camera"] is not None:
+        context.scene.camera = info["camera"]
     if adopt:
         for col in list(armature.users_collection):
             col.objects.unlink(armature)
@@ -187,15 +196,6 @@ def apply_and_save(context, result_path, armature, *, clip=None, blend=None, ado
         for layer in context.scene.view_layers:   # the result collection is in each
             armature.hide_set(True, view_layer=layer)
         armature.hide_render = True
-    if own_scene and info["camera"] is not None:
-        scene = context.scene
-        scene.camera = info["camera"]
-        video = data.get("video", {})
-        # the camera's own aspect is that of the working size; the video's own is the same
-        w, h = video.get("source_size") or data["camera"]["size"]
-        scene.render.resolution_x, scene.render.resolution_y = int(w), int(h)
-        scene.render.resolution_percentage = 100
-        scene.render.pixel_aspect_x = scene.render.pixel_aspect_y = 1.0
     for w in info["warnings"]:
         print(f"sportsreg: warning: {w}", file=sys.stderr)
     target = _blend_path(blend) if blend else bpy.data.filepath

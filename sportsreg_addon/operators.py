@@ -322,9 +322,6 @@ def registration_inputs(context, settings):
         if video_frames and video_fps > 0 else []
     inputs["background"] = _abs(settings.background) or None
     inputs["rotate"] = int(settings.rotate)
-    inputs["part_vertices"] = None  # (for core's mesh part shapes, when it takes them)
-    if body_model.skinned_meshes(ref):  # the user's own body mesh, else core's capsules
-        inputs["part_vertices"] = body_model.part_vertices(ref, body)
     if settings.camera_mode == "OBJECT":
         if size is None:
             size = _first_image_size(inputs["masks"])
@@ -713,7 +710,9 @@ class SPORTSREG_OT_detect_boundaries(bpy.types.Operator):
 
 
 class SPORTSREG_OT_generate_capsule_body(bpy.types.Operator):
-    """Generate a capsule body skinned to the reference armature"""
+    """Generate a mesh of the capsule body the registration scores silhouettes with,
+    skinned to the reference armature, to see it in the viewport and in renders (the
+    registration draws its own capsules, whatever mesh the armature has)"""
 
     bl_idname = "sportsreg.generate_capsule_body"
     bl_label = "Generate Capsule Body"
@@ -727,8 +726,7 @@ class SPORTSREG_OT_generate_capsule_body(bpy.types.Operator):
             skinned = body_model.skinned_meshes(reference) if reference is not None else []
             if skinned:   # a second body would be read as part of the first
                 raise InputError(f"armature {reference.name!r} already has a body mesh, "
-                                 f"{skinned[0].name!r}, that the registration takes the "
-                                 "body's shape from: delete it first to make a new one")
+                                 f"{skinned[0].name!r}: delete it first to make a new one")
             ob = body_model.make_capsule_body(reference)
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))

@@ -223,6 +223,23 @@ def _camera_object(cam_dict, clip, collection, name, distance=50.0):
     return ob
 
 
+def view_problems(scene, result):
+    """Warnings (list of str) when the scene's output frame has another shape than
+    the video: the result's camera frames the video's width, and Blender fits
+    the clip behind it into the output frame, so the performer would be drawn
+    larger or smaller than the person in the video. The scene is the user's and
+    is left as it is."""
+    video = result.get("video", {})
+    w, h = video.get("source_size") or result["camera"]["size"]
+    r = scene.render
+    out_w, out_h = r.resolution_x * r.pixel_aspect_x, r.resolution_y * r.pixel_aspect_y
+    if abs((out_w / out_h) / (w / h) - 1.0) <= 0.01:
+        return []
+    return [f"the scene's output is {r.resolution_x}x{r.resolution_y}, the video {w}x{h}: "
+            "set Output > Format > Resolution to the video's size (and Pixel Aspect to 1) "
+            "for the SportsReg Camera to show the performer on the video behind it"]
+
+
 def _holds(frames, lost):
     """(N,) key interpolations: CONSTANT for a key that a lost frame follows
     before the next key (the curve holds it, not ramps through the gap), else
@@ -477,6 +494,8 @@ def _add_result(context, result, reference_armature, names, skeleton, arr, frame
             camera = _camera_object(result["camera"], clip, collection, "SportsReg Camera")
         except (KeyError, TypeError, ValueError) as e:
             warnings.append(f"camera not made: {e}")
+    if camera is not None:
+        warnings += view_problems(scene, result)
 
     # segment boundaries: kept with the result, on the timeline only on request
     markers = [int(frame_start + b) for b in result.get("boundaries", {}).get("performer", [])]

@@ -1150,10 +1150,6 @@ def test_registration_inputs_take_an_orthographic_camera_object(golf):
     assert got.azimuth == pytest.approx(-30.0, abs=1e-3)
     assert got.elevation == pytest.approx(8.0, abs=1e-3)
     assert got.scale == pytest.approx(40.0, rel=1e-5)
-    assert inputs["part_vertices"] is None  # no mesh: core's capsules
-    bpy.ops.sportsreg.generate_capsule_body()
-    inputs = operators.registration_inputs(bpy.context, s)
-    assert set(inputs["part_vertices"]) >= {"torso", "head", "right_hand"}
 
 
 def test_register_video_end_to_end_with_core(golf, monkeypatch):

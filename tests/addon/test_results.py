@@ -117,8 +117,17 @@ def test_apply_result_keys_the_recovered_posture(take):
     from sportsreg.sportsreg_addon import blender_io, results
     arm, motion, result, pos, err, body, _ = take
     names = list(motion.skeleton.names)
+    render = bpy.context.scene.render
+    assert (render.resolution_x, render.resolution_y) == (1920, 1080)   # Blender's own
     info = results.apply_result(bpy.context, result, arm)
-    assert info["warnings"] == []
+    # the result's camera frames the 4:3 video's width; Blender would fit the clip
+    # behind it into the 16:9 output: said, and the user's scene left as it is
+    assert len(info["warnings"]) == 1
+    assert info["warnings"][0].startswith("the scene's output is 1920x1080, the video "
+                                          "320x240: set Output > Format > Resolution")
+    assert (render.resolution_x, render.resolution_y) == (1920, 1080)
+    render.resolution_x, render.resolution_y, render.resolution_percentage = 640, 480, 50
+    assert results.view_problems(bpy.context.scene, result) == []
     col = info["collection"]
     assert col.name == "SportsReg Results"
     assert {info["performer"], info["ghost"], info["camera"]} <= set(col.objects)
