@@ -385,11 +385,18 @@ def check_clip_length(n_video, reference, fps, overhang=0.0):
     """
     outside = 2 * temporal.overhang_frames(n_video, overhang)
     if n_video - outside > reference.n_frames:
+        # a mocap take resampled to the video's rate (Blender's BVH import with Scale
+        # FPS) has no frames to spare for a clip a little longer than the move
+        slow = reference.fps <= fps * 1.001
         raise InputError(
             f"the clip has {n_video} frames ({n_video / fps:.1f} s at {fps:g} fps) to match "
             f"to a reference of {reference.n_frames} frames ({reference.n_frames / reference.fps:.1f} "
             f"s at {reference.fps:g} fps): each video frame needs a reference frame of its "
-            "own (eq. 6); cut the clip to the move (--frames), or check both frame rates")
+            "own (eq. 6); cut the clip to the move (--frames), let frames before and after "
+            "it go unmatched (--overhang, the add-on's Overhang), or check both frame rates"
+            + ("; a reference at the video's rate or below has no frames to spare: give "
+               "the mocap at its own rate (in Blender, imported without Scale FPS, with "
+               "Reference Rate set to it)" if slow else ""))
 
 
 def duration_mismatch(reference, n_video, fps, ratio=2.0, *, part=False):

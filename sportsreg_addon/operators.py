@@ -33,6 +33,26 @@ def _abs(path):
     return os.path.abspath(bpy.path.abspath(path)) if path else ""
 
 
+def clip_video(clip):
+    """The file or image folder core reads for a movie clip -> absolute path."""
+    path = _abs(clip.filepath)
+    return os.path.dirname(path) if clip.source == "SEQUENCE" else path
+
+
+def _clip_of_result(clip, result):
+    """The panel's `clip` when it can be the result's video, else None, and a warning
+    (list of str): a result's own video that is there and is another file is not
+    drawn over by another clip."""
+    video = result.get("video", {}).get("source", "")
+    if clip is None or not video or not os.path.exists(video):
+        return clip, []
+    mine = clip_video(clip)
+    if os.path.exists(mine) and os.path.samefile(mine, video):
+        return clip, []
+    return None, [f"the panel's Clip {clip.name!r} ({mine}) is not the result's video, "
+                  f"{video}: that one is behind the result's camera"]
+
+
 def _scene_fps(scene):
     return scene.render.fps / scene.render.fps_base
 
@@ -303,9 +323,8 @@ def registration_inputs(context, settings):
                         "output_dir": _abs(settings.output_dir), "criteria": criteria}}
     if settings.source == "CLIP":
         clip = settings.clip
-        inputs["video"] = _abs(clip.filepath)
-        if clip.source == "SEQUENCE":  # core reads an image sequence as its folder
-            inputs["video"] = os.path.dirname(inputs["video"])
+        inputs["video"] = clip_video(clip)  # an image sequence as its folder
+        if clip.source == "SEQUENCE":
             inputs["fps"] = clip.fps
         inputs["apply"]["clip"] = clip.name
         size = tuple(clip.size)
@@ -317,9 +336,13 @@ def registration_inputs(context, settings):
         size = None
         video_frames = len(list_images(inputs["masks"], MASK_SUFFIXES))
         video_fps = inputs["fps"]
-    inputs["warnings"] = duration_problems(motion, video_frames, video_fps,
-                                           open_ends=settings.open_ends) \
-        if video_frames and video_fps > 0 else []
+    inputs["warnings"] = []
+    if video_frames and video_fps > 0:
+        from ..core.pipeline import check_clip_length
+        # before the clip is segmented, as the command line checks it
+        check_clip_length(video_frames, motion, video_fps, settings.overhang)
+        inputs["warnings"] = duration_problems(motion, video_frames, video_fps,
+                                               open_ends=settings.open_ends)
     inputs["background"] = _abs(settings.background) or None
     inputs["rotate"] = int(settings.rotate)
     if settings.camera_mode == "OBJECT":
@@ -775,13 +798,14 @@ class SPORTSREG_OT_load_result(_FileOperator, bpy.types.Operator):
             if settings.reference is None:
                 from ..core.errors import InputError
                 raise InputError("pick the reference armature the result was made with")
+            clip, said = _clip_of_result(settings.clip, data)
             info = results.apply_result(context, data, settings.reference,
-                                        clip=settings.clip, action=settings.reference_action,
+                                        clip=clip, action=settings.reference_action,
                                         source=path)
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        for w in info["warnings"]:
+        for w in said + info["warnings"]:
             self.report({"WARNING"}, w)
         self.report({"INFO"}, f"loaded {len(data['frames'])} frames into "
                               f"{info['collection'].name!r}")
@@ -838,7 +862,7 @@ class SPORTSREG_OT_export_overlay(_ExportOperator, bpy.types.Operator):
         try:
             data = report.load_result(settings.result_path)
             names, parents, _ = body_model.bone_order(settings.reference)
-            n = overlay.write_overlay_video(data, _abs(settings.clip.filepath),
+            n = overlay.write_overlay_video(data, clip_video(settings.clip),
                                             self.chosen(), parents, names)
         except _domain_errors() as e:
             self.report({"ERROR"}, str(e))

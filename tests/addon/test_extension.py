@@ -97,6 +97,25 @@ def test_reference_rate_is_held_to_cores_frame_rate_limit(addon):
     assert s.reference_fps == MAX_FPS
 
 
+def test_load_result_puts_only_the_results_own_video_behind_its_camera(tmp_path):
+    from sportsreg.core.video import write_video
+    from sportsreg.sportsreg_addon.operators import _clip_of_result
+    for name in ("mine.avi", "other.avi"):
+        write_video(tmp_path / name, [np.zeros((48, 64, 3), np.uint8)] * 3, 30.0,
+                    fourcc="MJPG")
+    clip = bpy.data.movieclips.load(str(tmp_path / "other.avi"))
+    result = {"video": {"source": str(tmp_path / "mine.avi")}}
+    got, said = _clip_of_result(clip, result)
+    assert got is None and len(said) == 1 and "is not the result's video" in said[0]
+    assert _clip_of_result(clip, {"video": {"source": str(tmp_path / "other.avi")}}) \
+        == (clip, [])
+    # a result whose video is not there (moved): the panel's clip is the user's word
+    assert _clip_of_result(clip, {"video": {"source": str(tmp_path / "gone.avi")}}) \
+        == (clip, [])
+    assert _clip_of_result(None, result) == (None, [])
+    bpy.data.movieclips.remove(clip)
+
+
 def test_a_clip_shorter_than_the_move_is_warned_of_unless_open_ends():
     from sportsreg.core import bvh
     from sportsreg.sportsreg_addon.operators import duration_problems
@@ -772,6 +791,24 @@ def test_reference_rate_reads_a_120_fps_take_in_a_30_fps_scene(golf, monkeypatch
     # the motion is written in metres: its unit is said, not guessed from its height
     argv = seen["argv"]
     assert argv[argv.index("--reference-scale") + 1] == "1"
+
+
+def test_a_clip_with_more_frames_than_the_reference_is_refused_before_any_work(golf, tmp_path):
+    import cv2
+    from sportsreg.core.errors import InputError
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    masks = tmp_path / "many"
+    masks.mkdir()
+    for i in range(460):             # the take has 448 frames
+        cv2.imwrite(str(masks / f"{i:03d}.png"), np.zeros((48, 64), np.uint8))
+    s.mask_dir = str(masks)
+    bpy.context.scene.render.fps = 30
+    with pytest.raises(InputError, match=r"the clip has 460 frames .* to match to a "
+                                         r"reference of 448 frames"):
+        operators.registration_inputs(bpy.context, s)
+    s.overhang = 0.9                 # most of the clip may lie outside the move
+    operators.registration_inputs(bpy.context, s)
 
 
 def test_reference_much_longer_than_the_clip_is_a_warning(golf, tmp_path, monkeypatch):

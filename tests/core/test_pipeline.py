@@ -726,3 +726,20 @@ def test_a_skip_that_leaves_the_reference_shorter_than_the_clip_is_named(order_c
     with pytest.raises(InputError, match=r"segments performed: 1 3 \(skipped 2\): as performed "
                                          r"the clip has 56 frames .* a reference of 36 frames"):
         register(slow, masks[played], camera=cam, fps=15.0, config=config)
+
+
+def test_a_clip_longer_than_its_reference_is_named_with_what_to_do():
+    from mocap import SAMPLE
+    from sportsreg.core import pipeline
+    from sportsreg.core.bvh import read_bvh
+    ref = read_bvh(SAMPLE, scale=0.05644)              # 448 frames at 120 fps, 3.7 s
+    pipeline.check_clip_length(124, ref, 30.0)         # its own rate: frames to spare
+    slow = resample(ref, 30.0)                         # as Blender's Scale FPS imports it
+    with pytest.raises(InputError, match=r"124 frames \(4\.1 s at 30 fps\) to match to a "
+                                         r"reference of 112 frames .*--overhang, the "
+                                         r"add-on's Overhang.* imported without Scale FPS"):
+        pipeline.check_clip_length(124, slow, 30.0)
+    with pytest.raises(InputError) as err:   # at its own 120 fps the rate is no hint
+        pipeline.check_clip_length(500, ref, 30.0)
+    assert "Scale FPS" not in str(err.value)
+    pipeline.check_clip_length(124, slow, 30.0, overhang=0.1)   # 12 frames a side outside
