@@ -8,6 +8,7 @@ DIR/errors.png; with --blend OUT.blend (needs bpy) also a .blend with the
 results as keyframed annotations.
 """
 
+import argparse
 import contextlib
 import os
 import sys
@@ -41,6 +42,9 @@ def add_arguments(p):
                     help="the expert's reference motion (BVH)")
     io.add_argument("--reference-scale", type=float, default=None, metavar="M",
                     help="metres per BVH unit (default: guessed from the skeleton's height)")
+    # what result.json names as the reference when --reference is a file made for the
+    # run (the headless command's @armature: the armature's name, as the panel writes)
+    io.add_argument("--reference-source", help=argparse.SUPPRESS)
     io.add_argument("--performer-skeleton", metavar="BVH",
                     help="retarget the reference onto this performer's skeleton (§3.1)")
     io.add_argument("--video", metavar="V.mp4", help="the performer's video (file or image folder)")
@@ -680,7 +684,8 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria):
                             frames=keep + start, source=video_source)
     earlier = [n for n in report.RESULT_FILES.values()
                if os.path.isfile(os.path.join(args.out, n))]
-    paths = report.write_report(args.out, reg, reference_source=args.reference,
+    paths = report.write_report(args.out, reg,
+                                reference_source=args.reference_source or args.reference,
                                 video_source=video_source, frame_index=keep + start,
                                 lost_frames=lost + start,
                                 border_frames=border + start,

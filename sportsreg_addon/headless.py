@@ -351,6 +351,8 @@ def cli_command(argv):
             rest = [bvh if a == ARMATURE_ARG else a for a in rest]
             if as_reference and not any(a.split("=")[0] == "--reference-scale" for a in rest):
                 rest += ["--reference-scale", "1"]  # armature_bvh writes metres: no guess
+            if as_reference:   # result.json names the armature, not the passing file
+                rest += ["--reference-source", armature]
         if own.camera:
             try:
                 from ..commands.register import camera_options_given

@@ -514,6 +514,26 @@ class RegistrationJob:
         return not self._thread.is_alive()
 
 
+# the status bar's words for the pipeline's progress stages
+_STAGE_NAMES = {"start": "starting", "segment": "segmenting the performer",
+                "camera": "estimating the camera (stage 1)",
+                "stage2": "temporal correspondence (stage 2)",
+                "stage3": "posture candidates (stage 3)",
+                "stage4": "refinement (stage 4)"}
+
+
+def status_text(stage, fraction):
+    """The status bar's line for a running registration at `stage`, `fraction` done."""
+    return (f"SportsReg: {_STAGE_NAMES.get(stage, stage)} {100 * fraction:.0f}% "
+            "(Esc to cancel)")
+
+
+def cancels(event):
+    """Whether a modal event cancels the running registration: an Esc pressed, not
+    the release of an Esc that ended something else (a grab) as the run started."""
+    return event.type == "ESC" and event.value == "PRESS"
+
+
 def _free_output_folder(folder):
     """`folder`, or when it holds a result already its first subfolder ``run-2``,
     ``run-3``... that holds none (an earlier result stays whole, and its collection
@@ -602,7 +622,7 @@ class ModalRun:
         finished = job.poll()
         if self._wm is not None:
             self._wm.progress_update(int(100 * job.fraction))
-        self._status(f"SportsReg: {job.stage} {100 * job.fraction:.0f}% (Esc to cancel)")
+        self._status(status_text(job.stage, job.fraction))
         if not finished:
             return None
         self.end()
@@ -675,7 +695,7 @@ class SPORTSREG_OT_register_video(bpy.types.Operator):
         return {"RUNNING_MODAL"}
 
     def modal(self, context, event):
-        if event.type == "ESC":
+        if cancels(event):
             self._run.cancel()
             self.report({"WARNING"}, "registration cancelled; nothing was changed")
             return {"CANCELLED"}

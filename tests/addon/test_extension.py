@@ -116,6 +116,17 @@ def test_load_result_puts_only_the_results_own_video_behind_its_camera(tmp_path)
     bpy.data.movieclips.remove(clip)
 
 
+def test_the_status_bar_names_the_stage_and_only_an_esc_press_cancels():
+    from types import SimpleNamespace as E
+    from sportsreg.sportsreg_addon.operators import cancels, status_text
+    assert status_text("stage3", 0.06) == ("SportsReg: posture candidates (stage 3) 6% "
+                                           "(Esc to cancel)")
+    assert status_text("segment", 0.5).startswith("SportsReg: segmenting the performer 50%")
+    assert cancels(E(type="ESC", value="PRESS"))
+    assert not cancels(E(type="ESC", value="RELEASE"))
+    assert not cancels(E(type="TIMER", value="NOTHING"))
+
+
 def test_a_clip_shorter_than_the_move_is_warned_of_unless_open_ends():
     from sportsreg.core import bvh
     from sportsreg.sportsreg_addon.operators import duration_problems
@@ -791,6 +802,8 @@ def test_reference_rate_reads_a_120_fps_take_in_a_30_fps_scene(golf, monkeypatch
     # the motion is written in metres: its unit is said, not guessed from its height
     argv = seen["argv"]
     assert argv[argv.index("--reference-scale") + 1] == "1"
+    # and result.json names the armature, not the temporary file it was passed as
+    assert argv[argv.index("--reference-source") + 1] == arm.name
 
 
 def test_a_clip_with_more_frames_than_the_reference_is_refused_before_any_work(golf, tmp_path):

@@ -978,6 +978,13 @@ def test_a_guessed_reference_unit_is_said(clip, tmp_path, monkeypatch, capsys):
     assert "guessed" not in capsys.readouterr().out
 
 
+def test_a_reference_source_given_is_what_the_result_names(clip, tmp_path):
+    folder, ref = clip
+    out = tmp_path / "out"
+    assert _run(_common(folder, ref) + ["--out", out, "--reference-source", "Expert"]) == 0
+    assert json.loads((out / "result.json").read_text())["reference"]["source"] == "Expert"
+
+
 def test_a_result_written_over_an_earlier_one_says_so(clip, tmp_path, capsys):
     folder, ref = clip
     out = tmp_path / "out"
