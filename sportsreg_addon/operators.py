@@ -255,7 +255,8 @@ def _first_image_size(folder):
 
 def reference_fps(settings):
     """The reference motion's frame rate the settings ask for (None: the scene's)."""
-    return settings.reference_fps if settings.reference_fps > 0 else None
+    from .props import decimal
+    return decimal(settings.reference_fps) if settings.reference_fps > 0 else None
 
 
 def duration_problems(motion, frames, fps, *, open_ends=False):

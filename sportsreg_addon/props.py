@@ -227,18 +227,29 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
                                            "with Free Order (empty: registered without)")
 
 
+def decimal(value):
+    """A FloatProperty's value as the decimal it was set to (float).
+
+    Blender keeps these in single precision, so 0.2 reads back as 0.20000000298;
+    seven significant digits give the number typed (or core's default) back, so
+    that the panel's run and the command line's match on the same settings."""
+    return float(f"{value:.7g}")
+
+
 def settings_config(settings):
     """The settings as a plain dict of pipeline parameters (for core and the CLI)."""
+    f = decimal
     return {"preset": settings.preset.lower(), "samples": settings.samples, "iterations": settings.iterations,
-            "lam": settings.lam, "k": settings.k, "beta": settings.beta,
-            "slope_weight": settings.slope_weight,
+            "lam": f(settings.lam), "k": f(settings.k), "beta": f(settings.beta),
+            "slope_weight": f(settings.slope_weight),
             "candidates": settings.candidates, "seed": settings.seed,
-            "alpha_deg": settings.alpha_deg, "boundary_joint": settings.boundary_joint,
-            "open_ends": settings.open_ends, "open_fraction": settings.open_fraction,
-            "overhang": settings.overhang, "workers": settings.workers,
-            "free_order": settings.free_order, "jump_weight": settings.jump_weight,
+            "alpha_deg": f(settings.alpha_deg), "boundary_joint": settings.boundary_joint,
+            "open_ends": settings.open_ends, "open_fraction": f(settings.open_fraction),
+            "overhang": f(settings.overhang), "workers": settings.workers,
+            "free_order": settings.free_order, "jump_weight": f(settings.jump_weight),
             "max_jump": settings.max_jump,
-            "smoothness": settings.smoothness, "deviation_smooth": settings.deviation_smooth}
+            "smoothness": f(settings.smoothness),
+            "deviation_smooth": f(settings.deviation_smooth)}
 
 
 classes = (SPORTSREG_PG_part_result, SPORTSREG_PG_scene)

@@ -166,6 +166,15 @@ def test_settings_become_the_pipelines_config(addon):
     s.samples = 55
     config, _ = pipeline_config(settings_config(s))
     assert config.bp.samples == 55 and config.bp_params.samples == 55
+    # Blender keeps these in single precision: the numbers typed reach core, so that
+    # the panel's run is the command line's on the same settings
+    s.slope_weight, s.deviation_smooth, s.reference_fps = 0.2, 0.067, 120.0
+    assert s.slope_weight != 0.2                      # 0.20000000298...
+    config, _ = pipeline_config(settings_config(s))
+    assert config.slope_weight == Config.slope_weight == 0.2
+    assert config.refine.deviation_smooth == RefineParams().deviation_smooth == 0.067
+    from sportsreg.sportsreg_addon.operators import reference_fps
+    assert reference_fps(s) == 120.0
 
 
 def test_free_order_reaches_the_pipelines_config(addon):
