@@ -310,8 +310,8 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
     clip : bpy.types.MovieClip, optional; the video for the camera background.
     load_video : bool; without `clip`, load the result's video file (when it
         exists) as a new movie clip for the background.
-    frame_start : int, optional; scene frame of video frame 0 (default the
-        clip's frame_start, else the scene's).
+    frame_start : int, optional; scene frame of video frame 0 (default where the
+        clip shows it: its Start Frame less its Frame Offset; else the scene's start).
     rotations : (T', J, 3, 3), optional; performer local rotations in the
         result's frame order and joint order of :func:`body_model.bone_order`.
         Default: the result's own ``rotations`` when it has them, else solved
@@ -354,7 +354,10 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
                         "may be out of step")
     c = np.clip(arr["reference_frame"], 0, len(ref_frames) - 1)
     if frame_start is None:
-        frame_start = clip.frame_start if clip is not None else scene.frame_start
+        # a clip shows its file's frame t at scene frame start + t - offset (Blender's
+        # Frame Offset), and the registration numbers the file's frames from 0
+        frame_start = (clip.frame_start - clip.frame_offset if clip is not None
+                       else scene.frame_start)
     frames = frame_start + arr["t"]
     first, last = int(frames.min()), int(frames.max())
     if first < scene.frame_start or last > scene.frame_end:

@@ -789,6 +789,19 @@ def test_a_result_registered_turned_gets_a_camera_without_the_unturned_clip(take
             assert cam.data.background_images[0].clip == clip and "turned" not in err
 
 
+def test_results_are_keyed_where_the_clip_shows_each_video_frame(take, tmp_path):
+    # Blender shows file frame t of a clip at scene frame Start + t - Frame Offset
+    from sportsreg.sportsreg_addon import results
+    arm, motion, result, *_ = take
+    clip = bpy.data.movieclips.load(str(_black_clip(tmp_path / "clip.mp4")))
+    clip.frame_start, clip.frame_offset = 10, 3
+    info = results.apply_result(bpy.context, result, arm, clip=clip)
+    assert info["collection"][results.FRAME_START_PROP] == 7
+    clip.frame_offset = 0
+    info = results.apply_result(bpy.context, result, arm, clip=clip)
+    assert info["collection"][results.FRAME_START_PROP] == 10
+
+
 def test_read_motion_warns_when_bones_are_not_rigid(take):
     from sportsreg.core.errors import SportsRegWarning
     from sportsreg.sportsreg_addon import body_model
