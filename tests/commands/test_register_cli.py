@@ -51,6 +51,12 @@ def _common(folder, ref):
             "--iterations", 3, "--candidates", 6, "--workers", 1, "--quiet"]
 
 
+def _from_video(args, *given):
+    """`args` with --masks FOLDER replaced by `given` (--video V, a plate...), in place."""
+    i = args.index("--masks")
+    args[i:i + 2] = list(given)
+
+
 def test_register_writes_result_csv_and_plot(clip, tmp_path):
     folder, ref = clip
     out = tmp_path / "out"
@@ -346,8 +352,7 @@ def video(clip, tmp_path_factory):
 def test_register_from_rgb_video(clip, video, tmp_path, with_plate):
     folder, ref = clip
     args = _common(folder, ref)
-    i = args.index("--masks")
-    args[i:i + 2] = ["--video", video / "clip.avi"]
+    _from_video(args, "--video", video / "clip.avi")
     if with_plate:
         args += ["--background", video / "plate.png"]
     out = tmp_path / "out"
@@ -364,8 +369,7 @@ def test_a_video_cut_short_is_registered_up_to_the_cut_and_says_so(clip, video, 
     cut = tmp_path / "cut.avi"
     cut.write_bytes(whole[: len(whole) * 3 // 4])
     args = _common(folder, ref)
-    i = args.index("--masks")
-    args[i:i + 2] = ["--video", cut, "--background", video / "plate.png"]
+    _from_video(args, "--video", cut, "--background", video / "plate.png")
     with pytest.warns(SportsRegWarning, match="decoding stopped at frame") as said:
         assert _run(args + ["--out", tmp_path / "out"]) == 0
     data = json.loads((tmp_path / "out" / "result.json").read_text())
@@ -387,8 +391,7 @@ def _clip_changed(clip, video, path, changes):
         frames[t] = plate if what == "plate" else np.zeros_like(plate)
     write_video(path, frames, 30.0, fourcc="FFV1")
     args = _common(folder, ref)
-    i = args.index("--masks")
-    args[i:i + 2] = ["--video", path, "--background", video / "plate.png"]
+    _from_video(args, "--video", path, "--background", video / "plate.png")
     return args
 
 
@@ -486,8 +489,7 @@ def test_a_clip_shot_turned_is_named_and_rotate_turns_it_back(clip, video, tmp_p
     plate = cv2.imread(str(video / "plate.png"))
     cv2.imwrite(str(sideways / "plate.png"), np.ascontiguousarray(np.rot90(plate)))
     args = _common(folder, ref)
-    i = args.index("--masks")
-    args[i:i + 2] = ["--background", video / "plate.png", "--video", video / "clip.avi"]
+    _from_video(args, "--background", video / "plate.png", "--video", video / "clip.avi")
     i = args.index("--camera-json")
     del args[i:i + 2]                                 # the camera is estimated
     assert _run(args + ["--out", tmp_path / "upright"]) == 0
@@ -655,8 +657,7 @@ def test_camera_values_fixed_in_a_large_videos_pixels_reach_stage_1_at_the_worki
     folder, ref = clip
     fits, *_ = spies
     args = _common(folder, ref)
-    i = args.index("--masks")
-    args[i:i + 2] = ["--video", big_video / "clip.avi", "--background", big_video / "plate.png"]
+    _from_video(args, "--video", big_video / "clip.avi", "--background", big_video / "plate.png")
     i = args.index("--camera-json")
     args[i:i + 2] = ["--camera-scale", 180.0, "--offset", "100,80", "--azimuth", 3.0]
     assert _run(args + ["--work-size", 120, "--out", tmp_path / "o"]) == 0
@@ -673,8 +674,7 @@ def test_the_estimated_camera_is_printed_as_options_in_the_videos_own_pixels(
     folder, ref = clip
     fits, *_ = spies
     args = _common(folder, ref)
-    i = args.index("--masks")
-    args[i:i + 2] = ["--video", big_video / "clip.avi", "--background", big_video / "plate.png"]
+    _from_video(args, "--video", big_video / "clip.avi", "--background", big_video / "plate.png")
     i = args.index("--camera-json")
     del args[i:i + 2]
     args.remove("--quiet")
@@ -725,8 +725,7 @@ def test_register_without_plate_or_camera_registers_with_the_last_fit(clip, vide
     folder, ref = clip
     fits, priors, truth, _ = spies
     args = _common(folder, ref)
-    i = args.index("--masks")
-    args[i:i + 2] = ["--video", video / "clip.avi"]
+    _from_video(args, "--video", video / "clip.avi")
     i = args.index("--camera-json")
     del args[i:i + 2]
     out = tmp_path / "out"
@@ -1122,8 +1121,7 @@ def test_a_cut_short_plate_is_refused(clip, video, tmp_path, capsys):
     data = (tmp_path / "plate.jpg").read_bytes()
     (tmp_path / "cut.jpg").write_bytes(data[:len(data) // 2])
     args = _common(folder, ref)
-    i = args.index("--masks")
-    args[i:i + 2] = ["--video", video / "clip.avi", "--background", tmp_path / "cut.jpg"]
+    _from_video(args, "--video", video / "clip.avi", "--background", tmp_path / "cut.jpg")
     assert _run(args + ["--out", tmp_path / "o"]) == 1
     assert f"{tmp_path / 'cut.jpg'}: the background plate: cannot read image: the file is cut " \
         "short" in capsys.readouterr().err
@@ -1132,8 +1130,7 @@ def test_a_cut_short_plate_is_refused(clip, video, tmp_path, capsys):
 def test_a_folder_given_as_background_is_named_so(clip, video, tmp_path, capsys):
     folder, ref = clip
     args = _common(folder, ref)
-    i = args.index("--masks")
-    args[i:i + 2] = ["--video", video / "clip.avi", "--background", tmp_path]
+    _from_video(args, "--video", video / "clip.avi", "--background", tmp_path)
     assert _run(args + ["--out", tmp_path / "o"]) == 1
     assert "--background must name an image file; this is a folder" in capsys.readouterr().err
 
@@ -1186,8 +1183,7 @@ def test_masks_must_match_the_video_they_come_with(clip, video, tmp_path, capsys
 def test_video_frames_and_plate_are_checked_against_the_video(clip, video, tmp_path, capsys):
     folder, ref = clip
     args = _common(folder, ref)
-    i = args.index("--masks")
-    args[i:i + 2] = ["--video", video / "clip.avi"]
+    _from_video(args, "--video", video / "clip.avi")
     assert _run(args + ["--frames", "100:130", "--out", tmp_path / "o"]) == 1
     assert "--frames 100:130: the video has 12 frames" in capsys.readouterr().err
     plate = cv2.imread(str(video / "plate.png"))
