@@ -235,13 +235,9 @@ def _say_camera(fit, clip=None):
     """Print stage 1's camera as the camera options take it: in the video's own
     pixels (those of `clip`'s source frames when they were shrunk), so that the
     line can be given back to pin the camera."""
-    cam = fit.camera
-    if clip is None:
-        where = f"the {cam.size[0]}x{cam.size[1]} masks' pixels"
-    else:
-        if tuple(clip.size) != tuple(clip.source_size):
-            cam = cam.scaled(1.0 / clip.scale)
-        where = f"the video's own {clip.source_size[0]}x{clip.source_size[1]} pixels"
+    cam = fit.camera if clip is None else clip.source_camera(fit.camera)
+    w, h = cam.size
+    where = f"the {w}x{h} masks' pixels" if clip is None else f"the video's own {w}x{h} pixels"
     note = " (ambiguous: give --azimuth to be sure)" if fit.ambiguous else ""
     # to 0.001: given back, the camera is the one found to well under a pixel
     print(f"camera estimated: --azimuth {cam.azimuth:.3f} --elevation {cam.elevation:.3f} "

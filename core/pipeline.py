@@ -406,9 +406,8 @@ def duration_mismatch(reference, n_video, fps, ratio=2.0, *, part=False):
     clip may cover part of the move (open ends), so only a clip that lasts
     `ratio` times longer than the reference is a mismatch."""
     ref_s, clip_s = reference.n_frames / reference.fps, n_video / fps
-    if ref_s > ratio * clip_s and not part:
-        return ref_s, clip_s
-    return (ref_s, clip_s) if clip_s > ratio * ref_s else None
+    shorter = ref_s > ratio * clip_s and not part
+    return (ref_s, clip_s) if shorter or clip_s > ratio * ref_s else None
 
 
 def _check_fps(fps):

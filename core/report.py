@@ -223,6 +223,7 @@ def plot_errors(error_deg, boundaries, *, size=(800, 300), reverse=None, algorit
         raise InputError(f"frames must give one number per error ({n}), got shape "
                          f"{number.shape}")
     first, last = (float(number[0]), float(number[-1])) if n else (0.0, 0.0)
+
     def peak(v):           # the largest finite value, 0 for none
         v = np.asarray(v, float)
         v = v[np.isfinite(v)]

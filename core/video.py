@@ -59,7 +59,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .camera import scaled_size
+from .camera import Camera, scaled_size
 from .checks import MAX_FPS, frame_rate
 from .errors import InputError, SportsRegWarning
 
@@ -539,6 +539,15 @@ class VideoReader:
         if tuple(camera.size) != tuple(self.source_size) or self.scale == 1.0:
             return camera
         return camera.scaled(self.scale)
+
+    def source_camera(self, camera):
+        """A core Camera at ``size`` -> the same view in the video's own frames
+        (``source_size``), the inverse of :meth:`shrink_camera`; a camera of any
+        other size is returned as it is."""
+        if tuple(camera.size) != tuple(self.size) or self.scale == 1.0:
+            return camera
+        c = camera.scaled(1.0 / self.scale)
+        return Camera(c.azimuth, c.elevation, c.scale, c.offset, tuple(self.source_size))
 
     # -- iteration ---------------------------------------------------------------
     def __len__(self):

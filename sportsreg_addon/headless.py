@@ -181,9 +181,7 @@ def apply_and_save(context, result_path, armature, *, clip=None, blend=None, ado
     data = report.load_result(result_path)
     if own_scene and data.get("camera"):
         scene = context.scene
-        # the camera's own aspect is that of the working size; the video's own is the same
-        w, h = data.get("video", {}).get("source_size") or data["camera"]["size"]
-        scene.render.resolution_x, scene.render.resolution_y = int(w), int(h)
+        scene.render.resolution_x, scene.render.resolution_y = results.video_size(data)
         scene.render.resolution_percentage = 100
         scene.render.pixel_aspect_x = scene.render.pixel_aspect_y = 1.0
     info = results.apply_result(context, data, armature, clip=clip, source=result_path)

@@ -223,14 +223,20 @@ def _camera_object(cam_dict, clip, collection, name, distance=50.0):
     return ob
 
 
+def video_size(result):
+    """(w, h) of a result's video in its own pixels (before it was shrunk to the
+    working size), of the camera's aspect; the camera's size in older results."""
+    return tuple(int(v) for v in (result.get("video", {}).get("source_size")
+                                  or result["camera"]["size"]))
+
+
 def view_problems(scene, result):
     """Warnings (list of str) when the scene's output frame has another shape than
     the video: the result's camera frames the video's width, and Blender fits
     the clip behind it into the output frame, so the performer would be drawn
     larger or smaller than the person in the video. The scene is the user's and
     is left as it is."""
-    video = result.get("video", {})
-    w, h = video.get("source_size") or result["camera"]["size"]
+    w, h = video_size(result)
     r = scene.render
     out_w, out_h = r.resolution_x * r.pixel_aspect_x, r.resolution_y * r.pixel_aspect_y
     if abs((out_w / out_h) / (w / h) - 1.0) <= 0.01:
