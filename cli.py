@@ -18,6 +18,8 @@ COMMANDS = {
              "golf sample, register it and write a .blend with the results"),
     "synth": (".sportsreg_addon.synth", "render a performer video with ground "
               "truth from mocap, with Blender"),
+    "body": (".sportsreg_addon.body_file", "fit the registration's capsules to the body "
+             "synth renders over a BVH's skeleton, with Blender, for register --body"),
     "register": (".commands.register", "register a reference motion against a "
                  "video or masks"),
     "criteria": (".commands.criteria", "map a result's posture errors by domain "

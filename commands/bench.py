@@ -75,6 +75,11 @@ def add_arguments(parser):
                      "model's)")
     reg.add_argument("--estimate-camera", action="store_true",
                      help="estimate the camera (stage 1) instead of giving the true one")
+    reg.add_argument("--body-shape", choices=["standard", "mesh"], default="standard",
+                     help="the capsules the registration scores: the standard ones "
+                     "(default), or fitted to the body mesh the case's performer was "
+                     "rendered with (sportsreg body over its skeleton; as the add-on fits "
+                     "them to a reference armature's mesh). With the true masks and camera")
     reg.add_argument("--descent", type=int, default=0, metavar="N",
                      help="candidates: also take each frame's first candidate N greedy "
                      "steps down the exact d_S, to see what the objective prefers")
@@ -153,7 +158,7 @@ SUITE_OPTIONS = {
     "silhouette": ("--repeat", "--samples", "--workers"),
     "workbench": (),
     "registration": _CASE_OPTIONS + ("--quick", "--preset", "--frames", "--seed", "--source",
-                                     "--estimate-camera"),
+                                     "--estimate-camera", "--body-shape"),
     "segmentation": _CASE_OPTIONS,
     "camera": _CASE_OPTIONS + ("--seed", "--source"),
     "reverse": _CASE_OPTIONS + ("--preset", "--frames", "--seed"),
@@ -263,6 +268,9 @@ def _check_options(args):
         raise InputError(f"--jump-weight must be a finite number > 0, got {args.jump_weight}")
     if args.max_jump is not None and args.max_jump < 1:
         raise InputError(f"--max-jump must be a whole number >= 1, got {args.max_jump}")
+    if args.body_shape == "mesh" and (args.estimate_camera or args.source != "masks"):
+        raise InputError("--body-shape mesh registers the true masks under the true camera: "
+                         "leave out --estimate-camera and --source")
     if suite == "order" and not args.register:
         for option, what in (("--estimate-camera", "fits the camera for"),
                              ("--seed", "seeds")):
@@ -316,7 +324,7 @@ def run(args):
         return run_silhouette(args)
     run_suite(suite_cases(suite, args), cache=args.cache, preset=args.preset,
               frames=args.frames, json_path=args.json, rng=args.seed, source=args.source,
-              estimate=args.estimate_camera)
+              estimate=args.estimate_camera, body_shape=args.body_shape)
     sys.stdout.flush()
     return 0
 
@@ -981,9 +989,43 @@ def _joint_pairs(reg_names, perf_names):
     return out
 
 
-def evaluate(case, data, *, preset, rng=0, register=None, progress=None):
-    """Register one case and measure it against the truth -> dict of figures."""
+def mesh_body_file(case, folder, data, log=print):
+    """The body file of the body synth renders over the skeleton the case is
+    registered on (``sportsreg body``, made once into the case's folder) -> its path.
+
+    That skeleton is the performer's, onto which the reference is retargeted
+    (:func:`_reference_for`), unless the two name other joints (the 59-joint
+    retarget): then the reference's own, whose generated body is not the one
+    rendered."""
+    import subprocess
+    if data["reference"].skeleton.names == data["performer"].skeleton.names:
+        path = os.path.join(folder, "body-mesh.json")
+        bvh = os.path.join(folder, "performer.bvh")
+        with open(os.path.join(folder, "truth.json"), encoding="utf-8") as f:
+            scale = json.load(f).get("bvh_scale", CMU_SCALE)
+    else:
+        path = os.path.join(folder, "body-mesh-reference.json")
+        bvh, scale = mocap_path(case.reference[0]), case.reference_scale
+    if os.path.isfile(path):
+        return path
+    cmd = [sys.executable, "-m", "sportsreg", "body", "--reference", bvh,
+           "--reference-scale", repr(scale), "--out", path]
+    log(f"  fitting the capsules to the rendered body with sportsreg body -> {path}")
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        from ..core.errors import SportsRegError
+        tail = "\n".join((res.stderr or res.stdout).strip().splitlines()[-8:])
+        raise SportsRegError(f"sportsreg body failed on {folder}:\n{tail}")
+    return path
+
+
+def evaluate(case, data, *, preset, rng=0, register=None, progress=None, body_file=None):
+    """Register one case and measure it against the truth -> dict of figures.
+
+    body_file : optional body file (:func:`mesh_body_file`) the registration scores
+    its capsules by, instead of the standard ones."""
     from ..core import metrics as mt
+    from ..core.body import Body, read_shape
     from ..core.pipeline import Config
     if register is None:
         from ..core.pipeline import register
@@ -991,9 +1033,11 @@ def evaluate(case, data, *, preset, rng=0, register=None, progress=None):
     reference = _reference_for(data["reference"], perf)
     n = perf.n_frames
     config = Config(preset=preset, **dict(case.config))
+    shape = {} if body_file is None else {
+        "body": read_shape(body_file, Body.from_skeleton(reference.skeleton))}
     reg = register(reference, data["masks"], camera=data.get("register_camera", data["camera"]),
                    fps=data["fps"],
-                   config=config, progress=progress, rng=rng)
+                   config=config, progress=progress, rng=rng, **shape)
     body = reg.body
     yaw = data["yaw_true_deg"]
     true_rot = true_part_rotations(perf, body)
@@ -1029,7 +1073,7 @@ def evaluate(case, data, *, preset, rng=0, register=None, progress=None):
     b_true = true_boundaries(case.kind, perf, data["reference"], C_true, params)
 
     return {
-        "case": case.name, "note": case.note, "preset": preset,
+        "case": case.name, "note": case.note, "preset": preset, "body_shape": body.shape,
         "video_frames": n, "reference_frames": reference.n_frames,
         "size": list(data["camera"].size), "fps": data["fps"],
         "azimuth_deg": data["meta"]["azimuth_deg"], "config": dict(case.config),
@@ -1166,7 +1210,9 @@ def format_case(fig):
     lines = [f"== {fig['case']}: {fig['note']}",
              f"   {fig['video_frames']} video frames {w}x{h} at {fig['fps']:g} fps, reference "
              f"{fig['reference_frames']} frames, azimuth {fig['azimuth_deg']:.1f}°, preset "
-             f"{fig['preset']}, {fig['candidates_per_frame']:.1f} candidates/frame",
+             f"{fig['preset']}, {fig['candidates_per_frame']:.1f} candidates/frame"
+             + ("" if fig.get("body_shape", "capsules") == "capsules" else
+                f", capsules fitted to the {fig['body_shape']}"),
              "   posture error vs truth, degrees        mean    min    max     sd"]
     rows = [("best candidate (§8.2, Fig. 10)", "best_candidate"),
             ("selected after stage 4", "selected"),
@@ -1684,7 +1730,7 @@ def from_video(case, folder, data, *, plate=True, estimate=False, rng=0):
 
 
 def run_suite(names, *, cache, preset=None, frames=None, json_path=None, rng=0, log=print,
-              register=None, source="masks", estimate=False):
+              register=None, source="masks", estimate=False, body_shape="standard"):
     """Render (once) and register each named case; print its table; add its figures
     to bench.json.
 
@@ -1730,8 +1776,9 @@ def run_suite(names, *, cache, preset=None, frames=None, json_path=None, rng=0, 
                 data = dict(data, masks=core_silhouettes(data))
             if estimate:
                 data = dict(data, register_camera=_estimated(case, data, rng).camera)
+        body_file = mesh_body_file(case, folder, data, log) if body_shape == "mesh" else None
         fig = evaluate(case, data, preset=preset or case.preset, rng=rng, register=register,
-                       progress=_progress(log))
+                       progress=_progress(log), body_file=body_file)
         fig["folder"] = os.fspath(folder)
         fig["source"] = source
         if "register_camera" in data:

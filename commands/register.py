@@ -45,6 +45,11 @@ def add_arguments(p):
     # what result.json names as the reference when --reference is a file made for the
     # run (the headless command's @armature: the armature's name, as the panel writes)
     io.add_argument("--reference-source", help=argparse.SUPPRESS)
+    io.add_argument("--body", metavar="FILE",
+                    help="the body's shape: capsule radii from a body file (sportsreg body, "
+                         "or Blender's headless command with @armature, fits them to a mesh) "
+                         "or from an earlier result.json's body (default: the standard "
+                         "capsules, scaled to the skeleton's height)")
     io.add_argument("--performer-skeleton", metavar="BVH",
                     help="retarget the reference onto this performer's skeleton (§3.1)")
     io.add_argument("--video", metavar="V.mp4", help="the performer's video (file or image folder)")
@@ -359,7 +364,7 @@ def _check_options(args):
 
     # an empty name would be taken as not given (or, for --out, as this folder)
     for option in ("--reference", "--performer-skeleton", "--video", "--masks", "--background",
-                   "--out", "--criteria", "--blend", "--camera-json"):
+                   "--out", "--criteria", "--blend", "--camera-json", "--body"):
         value = getattr(args, option[2:].replace("-", "_"))
         if value is not None and not str(value).strip():
             raise InputError(f"{option} must name a file or folder, got an empty name")
@@ -457,9 +462,9 @@ def _frame_span(text):
 
 
 def _check_reference_options(args, reference):
-    """--boundary-joint, --boundaries and --criteria against the reference, and
-    its body parts, before any work -> the Criteria, or None."""
-    from ..core.body import Body
+    """--boundary-joint, --boundaries, --criteria and --body against the reference, and
+    its body parts, before any work -> (the Criteria or None, the Body)."""
+    from ..core.body import Body, read_shape
     from ..core.boundaries import check_boundaries
     from ..core.criteria import load_criteria
     from ..core.errors import InputError, NoPartMapError
@@ -478,7 +483,9 @@ def _check_reference_options(args, reference):
     if args.boundaries:
         check_boundaries(_floats(args.boundaries, len(args.boundaries.split(",")),
                                  "boundaries"), reference.n_frames, name="--boundaries")
-    return None if args.criteria is None else load_criteria(args.criteria, body.names)
+    if args.body:
+        body = read_shape(args.body, body)
+    return (None if args.criteria is None else load_criteria(args.criteria, body.names)), body
 
 
 def run(args):
@@ -487,15 +494,15 @@ def run(args):
     t_start = time.perf_counter()
     _check_options(args)
     config = _config(args)
-    reference, span, masks, fps, criteria = _inputs(args, config)
+    reference, span, masks, fps, criteria, body = _inputs(args, config)
     # one set of worker processes for the segmentation, stage 1 and stage 3
     with pipeline.worker_pool(config.workers) as pool:
-        return _run(args, config, pool, t_start, reference, span, masks, fps, criteria)
+        return _run(args, config, pool, t_start, reference, span, masks, fps, criteria, body)
 
 
 def _inputs(args, config):
     """The reference, the frame range (start, stop), the masks if given (else
-    None), the frame rate if known and the criteria if given, each checked."""
+    None), the frame rate if known, the criteria if given and the Body, each checked."""
     from ..core.errors import InputError
     from ..core.pipeline import check_clip_length, check_masks
 
@@ -503,7 +510,7 @@ def _inputs(args, config):
         raise InputError("give --video or --masks (or both)")
     reference = load_reference(args.reference, args.reference_scale, args.performer_skeleton,
                                say=None if args.quiet else print)
-    criteria = _check_reference_options(args, reference)
+    criteria, body = _check_reference_options(args, reference)
     start, stop = _frame_span(args.frames)
     fps, masks = args.fps, None
     if args.masks:
@@ -530,7 +537,7 @@ def _inputs(args, config):
         check_masks(masks, frames=np.arange(start, start + len(masks)), source=args.masks)
         check_clip_length(len(masks), reference, fps, config.overhang)
         _warn_durations(reference, len(masks), fps, config)
-    return reference, (start, stop), masks, fps, criteria
+    return reference, (start, stop), masks, fps, criteria, body
 
 
 def _warn_cut(frames, stop, count, what):
@@ -594,7 +601,7 @@ def _warn_frames(source, status, lost, border, start, count, open_ends=(False, F
                       stacklevel=2)
 
 
-def _run(args, config, pool, t_start, reference, span, masks, fps, criteria):
+def _run(args, config, pool, t_start, reference, span, masks, fps, criteria, body):
     from ..core import pipeline, report
     from ..core.errors import InputError
 
@@ -643,7 +650,7 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria):
                              fixed=_fixed(args, clip),
                              config=config, rng=args.seed, grabcut=not args.no_grabcut,
                              progress=_Stages(args.quiet, 1 if plate is not None
-                                              else 1 + PRIOR_ROUNDS), pool=pool)
+                                              else 1 + PRIOR_ROUNDS), pool=pool, body=body)
         masks, status, camera = found.masks, found.segmentation.status, found.camera
         notes = clip.notes()
         if found.fit is not None:
@@ -657,7 +664,7 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria):
         _Stages(args.quiet)("camera", 0, 1)
         fit = fit_camera(reference, masks[person_frames(status, len(masks))], fps=fps,
                          source=video_source,
-                         config=config, rng=args.seed, pool=pool, **_fixed(args))
+                         config=config, rng=args.seed, pool=pool, body=body, **_fixed(args))
         _say_camera(fit)
         camera = fit.camera
     if tuple(camera.size) != (w, h):
@@ -677,7 +684,7 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria):
                  (config.open_begin, config.open_end))
     reg = pipeline.register(reference, masks[keep], camera=camera, fps=fps, config=config,
                             progress=_Bar(not args.quiet), rng=args.seed, pool=pool,
-                            frames=keep + start, source=video_source)
+                            frames=keep + start, source=video_source, body=body)
     earlier = [n for n in report.RESULT_FILES.values()
                if os.path.isfile(os.path.join(args.out, n))]
     paths = report.write_report(args.out, reg,

@@ -14,7 +14,7 @@ rigid).
 
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -23,7 +23,8 @@ from .errors import InputError, NoPartMapError
 from .io import read_json
 from .skeleton import Skeleton
 
-__all__ = ["Body", "load_part_map", "part_maps", "find_part_map"]
+__all__ = ["Body", "ShapeFit", "load_part_map", "part_maps", "find_part_map", "read_shape",
+           "write_shape", "BODY_SCHEMA"]
 
 _DATA = os.path.join(os.path.dirname(__file__), "data")
 _NOMINAL_HEIGHT = 1.75  # metres; capsule radii in the maps are for this height
@@ -93,6 +94,8 @@ class Body:
     cap_part : (C,) intp, the part of each capsule.
     cap_points : (C, 2, 2) intp, (joint, point) of each capsule end, as ``end``.
     cap_radius : (C,) float metres.
+    shape : str, where the radii come from: "capsules" (the part map's, scaled
+        to the skeleton's height) or "mesh <name>" (:meth:`fitted_to`).
     tip_fraction : (K,) float, read-only: the share of its joint's end-site
         offset that point code k adds (0 for the joint, 1 for the end site).
     """
@@ -109,6 +112,7 @@ class Body:
     cap_points: np.ndarray
     cap_radius: np.ndarray
     tip_fraction: np.ndarray = field(default_factory=lambda: _fractions([0.0, 1.0]))
+    shape: str = "capsules"
 
     @classmethod
     def from_skeleton(cls, skeleton, part_map=None):
@@ -243,6 +247,89 @@ class Body:
         end = np.einsum("...pba,...pb->...pa", r, ends - o)
         return attach, end, self.capsules_local(global_rotations, positions)
 
+    def fitted_to(self, part_vertices, *, name="mesh", min_vertices=8, reach=3.0):
+        """The capsule radii fitted to a skinned mesh -> (Body, ShapeFit).
+
+        `part_vertices` maps part names to (N, 3) vertex positions relative to
+        the part's drive joint in the rest pose, world-aligned (as
+        ``sportsreg_addon.body_model.part_vertices`` reads them). Each vertex
+        goes to the part's capsule whose surface is nearest; a capsule's radius
+        becomes the median distance of its vertices from its axis segment. The
+        median, not an outer envelope: a mesh's inner vertices (a torso hull
+        over limb tubes) and its vertex groups' blur would make an envelope
+        too wide, and the median's capsules matched Blender's renders of the
+        bench's body better (docs/MEASUREMENTS.md, "The body's shape").
+        Vertices farther than `reach` times the part map's radius from every
+        capsule of their part are left out: a prop skinned to a bone (a club
+        to a hand) is not the body. A capsule with fewer than `min_vertices`
+        vertices keeps the part map's radius.
+        """
+        unknown = sorted(set(part_vertices) - set(self.names))
+        if unknown:
+            raise InputError(f"{name}: no body part is named {', '.join(map(repr, unknown))} "
+                             f"(the parts are {', '.join(self.names)})")
+        sk = self.skeleton
+        eye = np.tile(np.eye(3), (sk.n_joints, 1, 1))
+        g, x = sk.forward_kinematics(eye, np.zeros(3))
+        ends = self.points(g, x, self.cap_points)            # (C, 2, 3) at rest
+        radius = self.cap_radius.copy()
+        counts = np.zeros(len(radius), dtype=np.intp)
+        left_out = {}
+        for part, verts in part_vertices.items():
+            v = np.asarray(verts, dtype=float)
+            if v.ndim != 2 or v.shape[1] != 3 or not np.isfinite(v).all():
+                raise InputError(f"{name}: the vertices of part {part!r} must be finite "
+                                 f"(N, 3) positions, got shape {v.shape}")
+            p = self.names.index(part)
+            caps = np.flatnonzero(self.cap_part == p)
+            d = _segment_distance(v + x[self.joint[p]], ends[caps])   # (N, k)
+            own = np.argmin(d - self.cap_radius[caps], axis=1)
+            near = d[np.arange(len(v)), own]
+            body = near <= reach * self.cap_radius[caps][own]
+            if (~body).any():
+                left_out[part] = int(np.count_nonzero(~body))
+            for k, c in enumerate(caps):
+                mine = near[body & (own == k)]
+                counts[c] = len(mine)
+                if len(mine) >= min_vertices:
+                    radius[c] = float(np.median(mine))
+        fit = ShapeFit(radius / self.cap_radius, counts, counts >= min_vertices, left_out)
+        return replace(self, cap_radius=radius, shape=f"mesh {name}"), fit
+
+    def shape_dict(self):
+        """The capsules as result.json's ``body`` block and a body file hold them (dict)."""
+        return {"shape": self.shape,
+                "capsules": [{"part": self.names[p], "radius_m": float(r)}
+                             for p, r in zip(self.cap_part, self.cap_radius)]}
+
+    def with_shape(self, data, *, source=None):
+        """This body with the capsule radii of a :meth:`shape_dict` (dict) -> Body.
+
+        InputError naming `source` when its capsules are not this body's (parts in
+        another order or count: another part map or skeleton) or a radius is not a
+        positive number of metres below 1.
+        """
+        caps = data.get("capsules") if isinstance(data, dict) else None
+        if not isinstance(caps, list) or not all(isinstance(c, dict) for c in caps):
+            raise InputError("a body shape needs a 'capsules' list of {part, radius_m}",
+                             source=source)
+        parts = [c.get("part") for c in caps]
+        mine = [self.names[p] for p in self.cap_part]
+        if parts != mine:
+            raise InputError(f"the body shape has {len(parts)} capsules of parts "
+                             f"{', '.join(map(str, dict.fromkeys(parts)))}; this skeleton's "
+                             f"body has {len(mine)} of {', '.join(dict.fromkeys(mine))}: it "
+                             "was made for another skeleton or part map", source=source)
+        radius = []
+        for k, c in enumerate(caps):
+            r = c.get("radius_m")
+            if isinstance(r, bool) or not isinstance(r, (int, float)) or not 0 < r < 1:
+                raise InputError(f"capsule {k} ({c['part']}): radius_m must be metres, more "
+                                 f"than 0 and less than 1, got {r!r}", source=source)
+            radius.append(float(r))
+        shape = data.get("shape", "given")
+        return replace(self, cap_radius=np.array(radius), shape=str(shape))
+
     def posture_error(self, rot_a, rot_b):
         """d_B per part: (..., P, 3, 3) part rotations a, b -> (..., P) degrees.
 
@@ -286,6 +373,49 @@ class Body:
                 g[..., j, :, :] = (out[..., j, :, :] if q < 0 else
                                    g[..., q, :, :] @ out[..., j, :, :])
         return out
+
+
+@dataclass(frozen=True)
+class ShapeFit:
+    """What :meth:`Body.fitted_to` did: per capsule (C,) `ratio` (fitted radius
+    over the part map's), `vertices` used and `fitted` (False: too few, the part
+    map's kept); `left_out` {part: vertices too far from its capsules}."""
+
+    ratio: np.ndarray
+    vertices: np.ndarray
+    fitted: np.ndarray
+    left_out: dict
+
+
+def _segment_distance(points, segments):
+    """(N, 3) points, (K, 2, 3) segments -> (N, K) distance of each point to each."""
+    a, b = segments[:, 0], segments[:, 1]
+    d = b - a
+    rel = points[:, None, :] - a[None]
+    t = np.clip(np.einsum("nka,ka->nk", rel, d) / np.maximum((d * d).sum(-1), 1e-12), 0.0, 1.0)
+    return np.linalg.norm(rel - t[..., None] * d[None], axis=-1)
+
+
+BODY_SCHEMA = "sportsreg.body/1"
+
+
+def write_shape(path, body):
+    """Write `body`'s capsules as a body file (schema ``sportsreg.body/1``), atomically."""
+    from .io import write_json
+    write_json(path, {"schema": BODY_SCHEMA, "joints": list(body.skeleton.names),
+                      **body.shape_dict()})
+
+
+def read_shape(path, body):
+    """`body` with the capsules of a body file or of a result.json's ``body`` block
+    (as ``sportsreg register --body`` reads them) -> Body."""
+    data = read_json(path, "body shape")
+    if isinstance(data, dict) and data.get("schema") != BODY_SCHEMA and "body" in data:
+        data = data["body"]                        # a result.json: the body it scored
+    elif not isinstance(data, dict) or data.get("schema") != BODY_SCHEMA:
+        raise InputError(f"not a body file ({BODY_SCHEMA}) nor a result.json with a "
+                         "'body'", source=path)
+    return body.with_shape(data, source=path)
 
 
 def _fractions(values):

@@ -94,7 +94,7 @@ def _too_few(count, source):
 
 
 def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None, config=None,
-                 rng=0, grabcut=True, rounds=PRIOR_ROUNDS, progress=None, pool=None):
+                 rng=0, grabcut=True, rounds=PRIOR_ROUNDS, progress=None, pool=None, body=None):
     """Silhouettes of a clip and, unless given, its camera -> ClipMasks.
 
     frames : (T', H, W, 3) uint8 or a VideoReader (read twice per segmentation
@@ -106,7 +106,8 @@ def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None,
     segmentations with a prior (without a plate); progress : optional
     ``progress(stage, done, total)`` with stage "segment" or "camera"; pool :
     running worker processes for the segmentations and the camera fits (see
-    :func:`.segment.segment` and :func:`.pipeline.fit_camera`).
+    :func:`.segment.segment` and :func:`.pipeline.fit_camera`); body : the
+    camera fits' Body (:func:`.pipeline.register`'s `body`).
     """
     from .pipeline import fit_camera
     if camera is not None and not isinstance(camera, Camera):
@@ -152,7 +153,7 @@ def segment_clip(frames, reference, *, fps, plate=None, camera=None, fixed=None,
         # last, which the clip is registered under, all of fit_camera's
         return fit_camera(reference, s.masks[keep], fps=fps, config=config, rng=rng,
                           segmented=True, pool=pool, source=getattr(frames, "source", None),
-                          **fixed,
+                          body=body, **fixed,
                           **({} if last else {"refits": 1}))
 
     n_rounds = 0 if plate is not None else rounds

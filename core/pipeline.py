@@ -56,7 +56,7 @@ from .segment import FULL_COVER
 __all__ = ["Config", "Registration", "register", "fit_camera", "stage3", "stage4",
            "research_lost", "chain_outside", "check_masks", "find_order", "check_upright",
            "sideways_frames", "transform_reference", "max_workers", "check_clip_length",
-           "duration_mismatch"]
+           "duration_mismatch", "body_of"]
 
 _WORKERS_PER_CORE = 4  # processes; inside Blender `workers` counts stage 2's threads
 
@@ -1019,7 +1019,8 @@ _REFIT_SETTLED_DEG = 2.0  # a refit that turns the view less than this is final
 
 
 def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, elevation=None,
-               scale=None, offset=None, segmented=False, refits=3, pool=None, source=None):
+               scale=None, offset=None, segmented=False, refits=3, pool=None, source=None,
+               body=None):
     """Stage 1 for a video without a camera, with stage 2's help -> CameraFit.
 
     :func:`.camera_fit.estimate_camera` fits the view to the first frames and
@@ -1056,11 +1057,13 @@ def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, eleva
     from the video (see :func:`.camera_fit.estimate_camera`); refits : int
     >= 1; pool : running worker processes (:func:`worker_pool`) to score the
     views in, instead of starting them here (the result does not depend on
-    them); source : the video or masks, for the messages.
+    them); source : the video or masks, for the messages; body : as
+    :func:`register`'s.
     """
     config = config or Config()
     _check_fps(fps)
     _check_seed(rng)
+    body = body_of(reference, body)
     masks = check_masks(masks, source=source)
     check_clip_length(len(masks), reference, fps, config.overhang)
     check_upright(masks, reference, elevation=elevation,
@@ -1069,12 +1072,27 @@ def fit_camera(reference, masks, *, fps, config=None, rng=0, azimuth=None, eleva
         raise InputError(f"refits must be a whole number >= 1, got {refits!r}")
     fixed = dict(azimuth=azimuth, elevation=elevation, scale=scale, offset=offset)
     with worker_pool(config.workers, given=pool) as pool:
-        return _fit_camera(reference, masks, fps, config, rng, fixed, segmented, refits, pool)
+        return _fit_camera(reference, body, masks, fps, config, rng, fixed, segmented, refits,
+                           pool)
 
 
-def _fit_camera(reference, masks, fps, config, rng, fixed, segmented, refits, pool):
+def body_of(reference, body=None):
+    """The Body a registration of `reference` scores: `body` when it is over
+    `reference`'s skeleton (InputError otherwise), else the part map's."""
+    if body is None:
+        return Body.from_skeleton(reference.skeleton)
+    if not isinstance(body, Body):
+        raise InputError(f"body must be a Body, got {type(body).__name__}")
+    mine, its = reference.skeleton, body.skeleton
+    if (its is not mine and (mine.names != its.names
+                             or not np.allclose(mine.offsets, its.offsets, atol=1e-6))):
+        raise InputError(f"the body ({body.shape}) is over another skeleton than the "
+                         "reference's: fit it to the reference's own armature")
+    return body
+
+
+def _fit_camera(reference, body, masks, fps, config, rng, fixed, segmented, refits, pool):
     """:func:`fit_camera`'s work, its arguments checked, in the worker processes `pool`."""
-    body = Body.from_skeleton(reference.skeleton)
     fit = estimate_camera(masks, reference, body=body, fps=fps, rng=rng, segmented=segmented,
                           pool=pool, **fixed)
     if None not in fixed.values():
@@ -1127,7 +1145,7 @@ def _stage3_passes(masks, ref_t, C2, inside, shift, scale, camera, body, config,
 
 
 def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0,
-             reverse=False, pool=None, frames=None, source=None):
+             reverse=False, pool=None, frames=None, source=None, body=None):
     """Register a reference motion against a video's silhouettes.
 
     Parameters
@@ -1149,6 +1167,9 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     frames : optional (T',) the video frame number of each mask (when the
         masks are a range of the clip, or frames were left out), for the
         messages; source : the video or masks, for the messages.
+    body : optional Body over `reference`'s skeleton (e.g. its capsules
+        fitted to the armature's mesh, :meth:`.body.Body.fitted_to`); default
+        the part map's.
 
     Returns
     -------
@@ -1159,9 +1180,9 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     _check_seed(rng)
     masks = check_masks(masks, size=camera.size, frames=frames, source=source)
     check_clip_length(len(masks), reference, fps, config.overhang)
+    body = body_of(reference, body)
     check_upright(masks, reference, elevation=camera.elevation,
                   starts_anywhere=_starts_anywhere(config), source=source)
-    body = Body.from_skeleton(reference.skeleton)
     seconds = {}
     given, order, bounds, laid_out = reference, None, None, None
     # started now (unless given): their imports overlap stage 2

@@ -96,6 +96,9 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
                                                np.flatnonzero(~np.asarray(reg.inside))]},
         "camera": camera,
         "parts": parts,
+        # the capsules the silhouettes were scored with: the part map's, or fitted
+        # to the armature's mesh (Body.fitted_to)
+        "body": reg.body.shape_dict(),
         "joints": list(names),
         "boundaries": {"reference": [int(b) for b in reg.boundaries_reference],
                        "performer": [int(index[b]) for b in reg.boundaries_video]},

@@ -29,6 +29,7 @@ from .blender_io import at_frames
 __all__ = ["armature_action", "action_frames", "bone_order", "rest_matrices", "read_skeleton",
            "unit_problems", "animates_bones",
            "read_motion", "pose_channels", "skinned_meshes", "part_vertices",
+           "mesh_body",
            "capsule_mesh", "make_capsule_body"]
 
 
@@ -408,6 +409,28 @@ def part_vertices(armature, body, *, meshes=None, threshold=0.5):
             pts = _group_vertices(ob, g, threshold, depsgraph)
             out[body.names[p]].append(pts - joint_world[body.joint[p]])
     return {k: (np.concatenate(v) if v else np.empty((0, 3))) for k, v in out.items()}
+
+
+def mesh_body(armature, body, *, meshes=None):
+    """`body` with its capsules fitted to the mesh skinned to `armature` (core's
+    ``Body.fitted_to`` over :func:`part_vertices`) -> (Body, warnings: list of str).
+
+    `body` is core's Body over the armature's skeleton (its names; the skeleton
+    object may be one core read otherwise, a BVH's). InputError as
+    :func:`part_vertices` when no mesh with vertex groups is skinned to it.
+    """
+    meshes = skinned_meshes(armature) if meshes is None else list(meshes)
+    name = ", ".join(ob.name for ob in meshes)
+    fitted, fit = body.fitted_to(part_vertices(armature, body, meshes=meshes), name=name)
+    warnings = []
+    kept = [p for p in body.names if not fit.fitted[body.cap_part == body.names.index(p)].all()]
+    if kept:
+        warnings.append(f"mesh {name}: too few vertices of {', '.join(kept)} to fit; the "
+                        "standard capsules there")
+    for part, n in fit.left_out.items():
+        warnings.append(f"mesh {name}: {n} vertices of {part} lie far from the body (a prop "
+                        "skinned to it?) and do not shape it")
+    return fitted, warnings
 
 
 def capsule_mesh(p0, p1, radius, *, segments=12, rings=4):

@@ -286,6 +286,24 @@ def armature_bvh(armature, folder, *, fps=None, action=None):
     return path
 
 
+def _body_args(armature, shape, folder):
+    """``--body FILE`` of the capsules fitted to the mesh skinned to `armature`, as the
+    panel's Body Shape `shape` ("MESH") fits them, written in `folder`; [] when the
+    shape is "CAPSULES" or no mesh is skinned to it. Its warnings are printed."""
+    from ..core.body import write_shape
+    from .body_file import fitted_body
+    from .body_model import read_skeleton, skinned_meshes
+    from .operators import _body
+    if shape != "MESH" or not skinned_meshes(armature):
+        return []
+    body, warnings = fitted_body(armature, _body(armature, read_skeleton(armature)))
+    for w in warnings:
+        print(f"sportsreg: warning: {w}", file=sys.stderr)
+    path = os.path.join(folder, "body.json")
+    write_shape(path, body)
+    return ["--body", path]
+
+
 def _camera_json(name, clip, args, folder):
     """The camera object `name` as a core camera file for --camera-json -> path."""
     import json
@@ -351,6 +369,14 @@ def cli_command(argv):
                 rest += ["--reference-scale", "1"]  # armature_bvh writes metres: no guess
             if as_reference:   # result.json names the armature, not the passing file
                 rest += ["--reference-source", armature]
+            if as_reference and "--body" not in rest and not any(
+                    a.startswith("--body=") for a in rest):
+                shape = settings.body_shape if settings is not None else "CAPSULES"
+                try:
+                    rest += _body_args(bpy.data.objects[armature], shape, tmp)
+                except (InputError, SportsRegError) as e:
+                    _error(e)
+                    return 1
         if own.camera:
             try:
                 from ..commands.register import camera_options_given

@@ -291,6 +291,15 @@ def _body(armature, skeleton):
                          "them does") from None
 
 
+def _shaped(armature, body, shape):
+    """(Body, warnings): with Body Shape "MESH", `body` fitted to the mesh skinned to
+    `armature` (:func:`body_model.mesh_body`) when one is; else `body`."""
+    from . import body_model
+    if shape != "MESH" or not body_model.skinned_meshes(armature):
+        return body, []
+    return body_model.mesh_body(armature, body)
+
+
 def registration_inputs(context, settings):
     """Everything the pipeline needs, read from bpy on the main thread (a dict).
 
@@ -310,6 +319,7 @@ def registration_inputs(context, settings):
     motion = body_model.read_motion(ref, scene=context.scene, action=action,
                                     fps=reference_fps(settings))
     body = _body(ref, motion.skeleton)
+    body, shape_warnings = _shaped(ref, body, settings.body_shape)
     criteria = None
     if settings.criteria:   # a bundled name, or a path (relative to the .blend with //)
         from ..core.criteria import criteria_path, load_criteria
@@ -319,7 +329,7 @@ def registration_inputs(context, settings):
     if settings.boundaries == "MARKERS":
         config["reference_boundaries"] = _reference_markers(context.scene,
                                                             body_model.action_frames(action))
-    inputs = {"motion": motion, "config": config,
+    inputs = {"motion": motion, "config": config, "body": body,
               "apply": {"armature": ref.name, "action": action.name, "clip": None,
                         "output_dir": _abs(settings.output_dir), "criteria": criteria}}
     if settings.source == "CLIP":
@@ -337,12 +347,12 @@ def registration_inputs(context, settings):
         size = None
         video_frames = len(list_images(inputs["masks"], MASK_SUFFIXES))
         video_fps = inputs["fps"]
-    inputs["warnings"] = []
+    inputs["warnings"] = shape_warnings
     if video_frames and video_fps > 0:
         from ..core.pipeline import check_clip_length
         # before the clip is segmented, as the command line checks it
         check_clip_length(video_frames, motion, video_fps, settings.overhang)
-        inputs["warnings"] = duration_problems(motion, video_frames, video_fps,
+        inputs["warnings"] += duration_problems(motion, video_frames, video_fps,
                                                open_ends=settings.open_ends)
     inputs["background"] = _abs(settings.background) or None
     inputs["rotate"] = int(settings.rotate)
@@ -416,6 +426,7 @@ def run_registration(inputs, progress):
     rotate = int(inputs.get("rotate", 0))
     motion = inputs["motion"]
     camera = inputs.get("camera")
+    body = inputs.get("body")   # None: the part map's capsules
     if "video" in inputs:
         # without a plate, the clip's own background model leaves out where the
         # person probably is (core.clip), and the camera is fitted there too
@@ -431,7 +442,7 @@ def run_registration(inputs, progress):
             plate = frames.plate(_read_plate(inputs["background"]), inputs["background"])
         progress("segment", 0, max(len(frames), 1))
         found = segment_clip(frames, motion, fps=fps, plate=plate, camera=camera,
-                             config=config, rng=seed, progress=progress)
+                             config=config, rng=seed, progress=progress, body=body)
         masks, keep, camera, source = found.masks, found.keep, found.camera, inputs["video"]
         notes = frames.notes()
     else:
@@ -442,11 +453,12 @@ def run_registration(inputs, progress):
         if camera is None:
             progress("camera", 0, 1)
             camera = pipeline.fit_camera(motion, masks[keep], fps=fps, config=config,
-                                         rng=seed).camera
+                                         rng=seed, body=body).camera
     lost = np.setdiff1d(np.arange(len(masks)), keep)
     progress("stage2", 0, 1)
     reg = pipeline.register(motion, masks[keep], camera=camera, fps=fps, config=config,
-                            progress=progress, rng=seed, frames=keep, source=source)
+                            progress=progress, rng=seed, frames=keep, source=source,
+                            body=body)
     return {"registration": reg, "frame_index": keep, "lost_frames": lost,
             "border_frames": keep[border_frames(masks[keep])], "video_notes": notes,
             "video_source": source}
@@ -754,9 +766,10 @@ class SPORTSREG_OT_detect_boundaries(bpy.types.Operator):
 
 
 class SPORTSREG_OT_generate_capsule_body(bpy.types.Operator):
-    """Generate a mesh of the capsule body the registration scores silhouettes with,
-    skinned to the reference armature, to see it in the viewport and in renders (the
-    registration draws its own capsules, whatever mesh the armature has)"""
+    """Generate a mesh of the standard capsule body the registration scores silhouettes
+    with, skinned to the reference armature, to see it in the viewport and in renders
+    (with Body Shape set to the armature's mesh, the registration fits its capsules to
+    whatever mesh is skinned to the armature)"""
 
     bl_idname = "sportsreg.generate_capsule_body"
     bl_label = "Generate Capsule Body"

@@ -41,6 +41,7 @@ class SPORTSREG_PT_register(_Panel, bpy.types.Panel):
         col.prop(s, "reference")
         col.prop(s, "reference_action")
         col.prop(s, "reference_fps")
+        col.prop(s, "body_shape")
         col.operator("sportsreg.generate_capsule_body", icon="MESH_CAPSULE")
         col.separator()
         col.prop(s, "source")

@@ -91,6 +91,14 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
                     "unless its Scale FPS is on: a 120 fps mocap take imported without "
                     "Scale FPS needs 120 here")
 
+    body_shape: EnumProperty(
+        name="Body Shape", default="CAPSULES",
+        items=[("MESH", "Armature's Mesh", "Fit the capsules the registration scores to the "
+                "mesh skinned to the reference armature (its vertex groups); the standard "
+                "capsules when no mesh is skinned to it"),
+               ("CAPSULES", "Standard Capsules", "The standard capsules of the body parts, "
+                "scaled to the skeleton's height, whatever mesh the armature has")])
+
     # performer (the video)
     source: EnumProperty(
         name="Performer", default="CLIP",

@@ -473,6 +473,61 @@ def test_generate_capsule_body_operator(golf):
     assert [o for o in bpy.data.objects if o.type == "MESH"] == [ob]
 
 
+def test_the_body_shape_setting_fits_the_capsules_to_the_armatures_mesh(golf, monkeypatch):
+    import types
+    from sportsreg.core.camera import Camera
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    bpy.ops.sportsreg.generate_capsule_body()
+    ob = next(o for o in bpy.data.objects if o.type == "MESH")
+    assert s.body_shape == "CAPSULES"    # the default: the mesh does not count
+    assert operators.registration_inputs(bpy.context, s)["body"].shape == "capsules"
+    s.body_shape = "MESH"
+    inputs = operators.registration_inputs(bpy.context, s)
+    body = inputs["body"]
+    assert body.shape == f"mesh {ob.name}"
+    standard = operators._body(arm, motion.skeleton)
+    # the standard capsules' own mesh gives their radii back (its n-gons are widened
+    # to the circle's mean width, so a little over)
+    ratio = body.cap_radius / standard.cap_radius
+    assert np.all((ratio > 0.97) & (ratio < 1.05)), ratio
+    # a body 2 cm stouter is read so, and the standard shape ignores the mesh
+    co = np.empty(3 * len(ob.data.vertices))
+    normals = np.empty_like(co)
+    ob.data.vertices.foreach_get("co", co)
+    ob.data.vertices.foreach_get("normal", normals)
+    ob.data.vertices.foreach_set("co", co + 0.02 * normals)
+    ob.data.update()
+    grown = operators.registration_inputs(bpy.context, s)["body"].cap_radius
+    limbs = np.isin(standard.cap_part, [standard.names.index(n) for n in
+                                        ("left_upper_arm", "right_thigh", "left_shank")])
+    np.testing.assert_allclose(grown[limbs] - body.cap_radius[limbs], 0.02, atol=0.004)
+    s.body_shape = "CAPSULES"
+    assert operators.registration_inputs(bpy.context, s)["body"].shape == "capsules"
+    # and the run scores that body in every stage: camera, registration
+    from sportsreg.core import pipeline
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def spy(name):
+        def fake(*args, body=None, **kwargs):
+            seen[name] = body
+            if name == "register":
+                raise Stop
+            return types.SimpleNamespace(camera=Camera(0, 0, 50.0, (32, 24), (64, 48)))
+        return fake
+
+    monkeypatch.setattr(pipeline, "fit_camera", spy("fit_camera"))
+    monkeypatch.setattr(pipeline, "register", spy("register"))
+    s.body_shape = "MESH"
+    inputs = operators.registration_inputs(bpy.context, s)
+    with pytest.raises(Stop):
+        operators.run_registration(inputs, lambda *a: None)
+    assert seen == {"fit_camera": inputs["body"], "register": inputs["body"]}
+
+
 def test_camera_object_round_trip(golf):
     from sportsreg.core.camera import Camera
     from sportsreg.sportsreg_addon import operators, results

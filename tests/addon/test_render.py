@@ -102,3 +102,30 @@ def test_colour_pass_composites_over_the_clean_plate(clean_scene):
     assert np.abs(img[mask].astype(int) - bg[mask]).mean() > 20  # the body is visible
     # the colour pass's alpha agrees with the mask up to anti-aliased edges
     assert ((rgba[0, ..., 3] >= 128) ^ mask).sum() < 0.1 * mask.sum()
+
+
+def test_capsules_fitted_to_the_armatures_mesh_match_blenders_render_of_it(clean_scene,
+                                                                            mocap_dir):
+    """Body Shape "Armature's Mesh": core's capsules, fitted to the mesh skinned to the
+    reference, outline what Blender renders of that mesh better than the standard ones."""
+    from sportsreg.core import silhouette as sil
+    from sportsreg.sportsreg_addon import blender_io, body_model, operators, render
+    arm = blender_io.import_bvh(mocap_dir / "golf_cmu64_01.bvh", scale=0.05644)
+    standard = operators._body(arm, body_model.read_skeleton(arm))
+    assert operators._shaped(arm, standard, "MESH") == (standard, [])   # no mesh yet
+    render.make_body(arm)
+    assert operators._shaped(arm, standard, "CAPSULES") == (standard, [])
+    fitted, warnings = operators._shaped(arm, standard, "MESH")
+    assert fitted.shape == f"mesh {arm.name}_body" and warnings == []
+    frames = [1, 150, 250, 330]
+    motion = body_model.read_motion(arm, frames=frames)
+    cam = Camera(90.0, 5.0, 100.0, (0, 0), (320, 240)).looking_at(motion.root.mean(0))
+    render.make_camera(cam)
+    truth = render.render_masks(frames)
+    iou = {}
+    for name, body in (("standard", standard), ("fitted", fitted)):
+        got = np.array([sil.posture_mask(body, r, p, cam)
+                        for r, p in zip(motion.rotations, motion.root)])
+        iou[name] = (got & truth).sum((1, 2)) / (got | truth).sum((1, 2))
+    assert iou["fitted"].mean() > iou["standard"].mean() + 0.01, iou
+    assert np.all(iou["fitted"] > iou["standard"]), iou

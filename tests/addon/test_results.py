@@ -849,6 +849,52 @@ def test_headless_passes_the_armature_as_a_bvh(take, monkeypatch, tmp_path):
     assert headless.cli_command(argv) == 1  # no armature named
 
 
+def test_headless_fits_the_body_to_the_armatures_mesh(take, monkeypatch, tmp_path):
+    """@armature with a mesh skinned to it and the panel's Body Shape "Armature's Mesh":
+    the command line is given the capsules fitted to that mesh (--body)."""
+    from sportsreg import cli
+    from sportsreg.core.body import read_shape
+    from sportsreg.sportsreg_addon import body_model, headless, render
+    arm, motion, *_ = take
+    seen = {}
+
+    def fake_main(argv):
+        seen["argv"] = list(argv)
+        if "--body" in argv:   # read while the temporary file exists
+            seen["body"] = read_shape(argv[argv.index("--body") + 1],
+                                      Body.from_skeleton(motion.skeleton))
+        return 0
+
+    import sportsreg
+    monkeypatch.setattr(cli, "main", fake_main)
+    argv = ["register", "--reference", "@armature", "--masks", str(tmp_path), "--fps", "30",
+            "--out", str(tmp_path / "out"), "--armature", arm.name]
+    sportsreg.register()
+    try:
+        settings = bpy.context.scene.sportsreg
+        settings.body_shape = "MESH"
+        assert headless.cli_command(argv) == 0
+        assert "--body" not in seen["argv"]            # no mesh: the standard capsules
+        render.make_body(arm)
+        assert headless.cli_command(argv) == 0
+        want, _ = body_model.mesh_body(arm, Body.from_skeleton(body_model.read_skeleton(arm)))
+        np.testing.assert_allclose(seen["body"].cap_radius, want.cap_radius)
+        assert seen["body"].shape == want.shape == f"mesh {arm.name}_body"
+        assert not np.allclose(want.cap_radius, Body.from_skeleton(motion.skeleton).cap_radius)
+        settings.body_shape = "CAPSULES"   # the panel's setting (the default) is followed
+        assert headless.cli_command(argv) == 0
+        assert "--body" not in seen["argv"]
+    finally:
+        sportsreg.unregister()
+    assert headless.cli_command(argv) == 0   # no panel settings: the standard capsules
+    assert "--body" not in seen["argv"]
+    from sportsreg.core.body import write_shape     # the user's own body file is kept
+    mine = tmp_path / "mine.json"
+    write_shape(mine, Body.from_skeleton(motion.skeleton))
+    assert headless.cli_command(argv + ["--body", str(mine)]) == 0
+    assert seen["argv"].count("--body") == 1 and seen["body"].shape == "capsules"
+
+
 def silhouettes(motion, folder, picked, *, size=(160, 120)):
     """Write capsule silhouettes of `motion` at frames `picked` -> the core Camera."""
     import cv2

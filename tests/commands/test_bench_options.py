@@ -1,5 +1,6 @@
 """`sportsreg bench`: bad options are named before anything is measured."""
 
+import numpy as np
 import pytest
 
 from sportsreg import cli
@@ -213,6 +214,11 @@ def test_a_json_that_holds_no_registration_figures_is_not_written_over(content, 
     (["order", "--seed", "3"], "bench order --seed seeds the registrations of --register; "
      "add --register"),
     (["--quick", "--case", "golf_take_02"], "--quick runs the quick case(s) and --case"),
+    (["camera", "--body-shape", "mesh"], "bench camera does not use --body-shape"),
+    (["--quick", "--body-shape", "mesh", "--estimate-camera"], "--body-shape mesh registers "
+     "the true masks under the true camera"),
+    (["--quick", "--body-shape", "mesh", "--source", "core"], "leave out --estimate-camera "
+     "and --source"),
 ])
 def test_options_a_suite_does_not_use_are_named(argv, message, no_work, capsys):
     assert cli.main(["bench"] + argv) == 1
@@ -300,3 +306,27 @@ def test_a_second_run_waits_for_the_render_of_another_instead_of_removing_it(tmp
     second.join(5)
     assert done == [folder] and (folder / "masks").is_dir()
     assert said and "waiting for another bench run rendering" in said[0]
+
+
+def test_the_mesh_body_of_a_case_is_fitted_once(tmp_path):
+    """--body-shape mesh: sportsreg body over the case's performer.bvh, kept in its
+    folder."""
+    import json
+    import os
+    from sportsreg.core.body import Body, read_shape
+    from sportsreg.core.bvh import read_bvh, write_bvh
+    sample = bench.SAMPLE
+    ref = read_bvh(sample, scale=0.05644)
+    write_bvh(tmp_path / "performer.bvh", ref.frames(slice(0, 10)), scale=0.05644)
+    (tmp_path / "truth.json").write_text(json.dumps({"bvh_scale": 0.05644}))
+    case = bench.CASES["golf_take_02"]
+    said = []
+    path = bench.mesh_body_file(case, tmp_path, {"reference": ref, "performer": ref},
+                                log=said.append)
+    assert path == os.path.join(tmp_path, "body-mesh.json") and len(said) == 1
+    body = read_shape(path, Body.from_skeleton(ref.skeleton))
+    assert body.shape == "mesh performer_body"
+    assert not np.allclose(body.cap_radius, Body.from_skeleton(ref.skeleton).cap_radius)
+    again = bench.mesh_body_file(case, tmp_path, {"reference": ref, "performer": ref},
+                                 log=said.append)
+    assert again == path and len(said) == 1      # made once

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import shutil
 import warnings
 
@@ -1212,3 +1213,38 @@ def test_a_clip_longer_than_its_reference_is_refused_up_front(clip, tmp_path, ca
     assert _run(_common(folder, short) + ["--out", tmp_path / "o"]) == 1
     err = capsys.readouterr().err
     assert "the clip has 12 frames" in err and "reference of 8 frames" in err
+
+
+def test_a_body_file_shapes_the_registration_and_a_wrong_one_is_named(clip, tmp_path, capsys):
+    """sportsreg body fits the capsules to the generated body (Blender); register --body
+    scores those, records them, and takes them back from its own result.json."""
+    folder, ref = clip
+    body_file = tmp_path / "body.json"
+    assert cli.main(["body", "--reference", str(ref), "--reference-scale", "0.05644",
+                     "--out", str(body_file)]) == 0
+    assert "21 capsules fitted to the generated body" in capsys.readouterr().out
+    shape = json.loads(body_file.read_text())
+    assert shape["schema"] == "sportsreg.body/1" and shape["shape"].startswith("mesh ")
+    standard = Body.from_skeleton(bvh.read_bvh(ref, scale=0.05644).skeleton)
+    radii = np.array([c["radius_m"] for c in shape["capsules"]])
+    assert not np.allclose(radii, standard.cap_radius, rtol=0.05)
+    out = tmp_path / "out"
+    assert _run(_common(folder, ref) + ["--out", out, "--body", body_file]) == 0
+    result = json.loads((out / "result.json").read_text())
+    assert result["body"] == {"shape": shape["shape"], "capsules": shape["capsules"]}
+    again = tmp_path / "again"
+    assert _run(_common(folder, ref) + ["--out", again, "--body", out / "result.json"]) == 0
+    assert json.loads((again / "result.json").read_text())["body"] == result["body"]
+    # a body of another part layout, or with a radius that is no body's
+    for change, message in ((lambda d: d["capsules"].pop(3), "has 20 capsules of parts"),
+                            (lambda d: d["capsules"][2].update(radius_m=-0.1),
+                             r"capsule 2 \(torso\): radius_m must be metres")):
+        bad = json.loads(body_file.read_text())
+        change(bad)
+        wrong = tmp_path / "wrong.json"
+        wrong.write_text(json.dumps(bad))
+        capsys.readouterr()
+        assert _run(_common(folder, ref) + ["--out", tmp_path / "no", "--body", wrong]) == 1
+        err = capsys.readouterr().err
+        assert "wrong.json" in err and re.search(message, err), err
+        assert not (tmp_path / "no").exists()

@@ -261,3 +261,62 @@ def test_part_geometry_consistency(golf, body):
         j, is_tip = body.end[k]
         world = o[:, k] + np.einsum("nab,nb->na", r[:, k], end[:, k])
         np.testing.assert_allclose(world, tips[:, j] if is_tip else x[:, j], atol=1e-9)
+
+
+def _capsule_surface(a, b, r, n, rng):
+    """(n, 3) points on the capsule of segment a-b and radius r."""
+    d = b - a
+    u = np.cross(d, [0.3, 0.5, 0.8])
+    u /= np.linalg.norm(u)
+    w = np.cross(d / np.linalg.norm(d), u)
+    t = rng.uniform(-0.2, 1.2, n)   # past either end: the round caps
+    phi = rng.uniform(0, 2 * np.pi, n)
+    radial = np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * w
+    axis = a + np.clip(t, 0, 1)[:, None] * d
+    out = (t < 0) | (t > 1)   # on a cap: a point of the half sphere
+    cap = rng.normal(size=(n, 3))
+    cap /= np.linalg.norm(cap, axis=1, keepdims=True)
+    cap *= np.sign(cap @ d)[:, None] * np.where(t < 0, -1, 1)[:, None]
+    return axis + np.where(out[:, None], cap, radial) * r
+
+
+def test_capsules_fitted_to_a_mesh_take_its_radii_and_leave_a_prop_out(body):
+    rng = np.random.default_rng(3)
+    sk = body.skeleton
+    eye = np.tile(np.eye(3), (sk.n_joints, 1, 1))
+    g, x = sk.forward_kinematics(eye, np.zeros(3))
+    ends = body.points(g, x, body.cap_points)
+    verts, want = {}, body.cap_radius.copy()
+    for name in ("left_thigh", "right_forearm", "head"):
+        p = body.names.index(name)
+        pts = []
+        for c in np.flatnonzero(body.cap_part == p):
+            want[c] = body.cap_radius[c] * (1.3 if name != "head" else 0.8)
+            pts.append(_capsule_surface(*ends[c], want[c], 400, rng))
+        verts[name] = np.concatenate(pts) - x[body.joint[p]]
+    # a club skinned to the right hand: 300 vertices along a shaft 1 m out
+    hand = body.names.index("right_hand")
+    c = np.flatnonzero(body.cap_part == hand)[0]
+    own = _capsule_surface(*ends[c], body.cap_radius[c], 60, rng)
+    shaft = ends[c, 1] + np.linspace(0.3, 1.0, 300)[:, None] * np.array([0.0, 0.0, -1.0])
+    verts["right_hand"] = np.concatenate([own, shaft]) - x[body.joint[hand]]
+    verts["left_hand"] = np.zeros((3, 3))   # too few to fit: the standard radius stays
+    fitted, fit = body.fitted_to(verts, name="Body")
+    assert fitted.shape == "mesh Body" and body.shape == "capsules"
+    np.testing.assert_allclose(fitted.cap_radius, want, rtol=0.02)
+    assert fit.left_out == {"right_hand": 300}
+    assert fitted.cap_radius[c] == pytest.approx(body.cap_radius[c], rel=0.02)
+    left_hand = body.cap_part == body.names.index("left_hand")
+    assert not fit.fitted[left_hand].any() and fit.fitted[body.cap_part == hand].all()
+    np.testing.assert_array_equal(fitted.cap_radius[left_hand], body.cap_radius[left_hand])
+    assert np.all(body.cap_radius == Body.from_skeleton(sk).cap_radius)   # body unchanged
+
+
+@pytest.mark.parametrize("verts, message", [
+    ({"tail": np.zeros((10, 3))}, "no body part is named 'tail'"),
+    ({"head": np.full((10, 3), np.nan)}, "part 'head' must be finite"),
+    ({"head": np.zeros((10, 2))}, r"part 'head' must be finite \(N, 3\)"),
+])
+def test_fitting_to_a_mesh_names_what_is_wrong(body, verts, message):
+    with pytest.raises(InputError, match=message):
+        body.fitted_to(verts, name="Body")

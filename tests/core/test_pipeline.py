@@ -743,3 +743,26 @@ def test_a_clip_longer_than_its_reference_is_named_with_what_to_do():
         pipeline.check_clip_length(500, ref, 30.0)
     assert "Scale FPS" not in str(err.value)
     pipeline.check_clip_length(124, slow, 30.0, overhang=0.1)   # 12 frames a side outside
+
+
+def test_a_given_body_is_the_one_registered_and_another_skeletons_is_refused():
+    import dataclasses
+    ref, masks, cam = sample_clip(slice(200, 233), scale=60.0, size=(100, 130))
+    standard = Body.from_skeleton(ref.skeleton)
+    thick = dataclasses.replace(standard, cap_radius=standard.cap_radius * 1.15,
+                                shape="mesh Body")
+    config = Config(preset="fast", bp=BPParams(samples=20, iterations=3, candidates=6),
+                    workers=1)
+    reg = register(ref, masks, camera=cam, fps=30.0, config=config, rng=0, body=thick)
+    assert reg.body is thick
+    assert report.result_dict(reg, reference_source="r.bvh", video_source="v")["body"][
+        "shape"] == "mesh Body"
+    # a body over a skeleton of other proportions (another armature's) is not scored
+    other = dataclasses.replace(ref.skeleton, offsets=ref.skeleton.offsets * 1.1)
+    alien = Body.from_skeleton(other)
+    with pytest.raises(InputError, match="another skeleton than the reference's"):
+        register(ref, masks, camera=cam, fps=30.0, config=config, rng=0, body=alien)
+    with pytest.raises(InputError, match="another skeleton than the reference's"):
+        fit_camera(ref, masks, fps=30.0, config=config, rng=0, body=alien)
+    with pytest.raises(InputError, match="body must be a Body"):
+        register(ref, masks, camera=cam, fps=30.0, config=config, rng=0, body="thick")

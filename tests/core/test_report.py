@@ -21,6 +21,7 @@ from mocap import sample_clip  # tests/core/mocap.py
 # DESIGN.md, "Result file": the keys of each level
 TOP = {"schema", "reference", "video", "camera", "parts", "joints", "boundaries", "frames",
        "summary"}
+EXTRA_TOP = {"body"}
 REFERENCE = {"source", "frames", "fps"}
 VIDEO = {"source", "frames", "fps", "size"}
 FRAME = {"t", "reference_frame", "error_deg", "part_error_deg", "positions",
@@ -49,7 +50,12 @@ def _is_xyz(v):
 def test_result_dict_follows_the_schema(reg):
     d = json.loads(json.dumps(report.result_dict(reg, reference_source="golf.bvh",
                                                  video_source="clip.mp4"), allow_nan=False))
-    assert set(d) == TOP
+    assert set(d) == TOP | EXTRA_TOP
+    assert d["body"]["shape"] == "capsules"   # the part map's, not fitted to a mesh
+    assert [c["part"] for c in d["body"]["capsules"]] == [reg.body.names[p]
+                                                          for p in reg.body.cap_part]
+    np.testing.assert_allclose([c["radius_m"] for c in d["body"]["capsules"]],
+                               reg.body.cap_radius)
     assert d["schema"] == "sportsreg.result/1"
     assert set(d["reference"]) == REFERENCE
     assert d["reference"] == {"source": "golf.bvh", "frames": reg.reference.n_frames,
