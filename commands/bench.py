@@ -991,7 +991,8 @@ def _joint_pairs(reg_names, perf_names):
 
 def mesh_body_file(case, folder, data, log=print):
     """The body file of the body synth renders over the skeleton the case is
-    registered on (``sportsreg body``, made once into the case's folder) -> its path.
+    registered on (``sportsreg body``, written into the case's folder on every run,
+    so that it is the fit of this code) -> its path.
 
     That skeleton is the performer's, onto which the reference is retargeted
     (:func:`_reference_for`), unless the two name other joints (the 59-joint
@@ -1006,8 +1007,6 @@ def mesh_body_file(case, folder, data, log=print):
     else:
         path = os.path.join(folder, "body-mesh-reference.json")
         bvh, scale = mocap_path(case.reference[0]), case.reference_scale
-    if os.path.isfile(path):
-        return path
     cmd = [sys.executable, "-m", "sportsreg", "body", "--reference", bvh,
            "--reference-scale", repr(scale), "--out", path]
     log(f"  fitting the capsules to the rendered body with sportsreg body -> {path}")

@@ -46,10 +46,10 @@ def add_arguments(p):
     # run (the headless command's @armature: the armature's name, as the panel writes)
     io.add_argument("--reference-source", help=argparse.SUPPRESS)
     io.add_argument("--body", metavar="FILE",
-                    help="the body's shape: capsule radii from a body file (sportsreg body, "
-                         "or Blender's headless command with @armature, fits them to a mesh) "
-                         "or from an earlier result.json's body (default: the standard "
-                         "capsules, scaled to the skeleton's height)")
+                    help="the body's shape: capsule radii from a body file (sportsreg body "
+                         "writes one fitted to a generated body mesh) or from an earlier "
+                         "result.json's body, scaled to this skeleton's height (default: the "
+                         "standard capsules)")
     io.add_argument("--performer-skeleton", metavar="BVH",
                     help="retarget the reference onto this performer's skeleton (§3.1)")
     io.add_argument("--video", metavar="V.mp4", help="the performer's video (file or image folder)")

@@ -28,6 +28,7 @@ __all__ = ["Body", "ShapeFit", "load_part_map", "part_maps", "find_part_map", "r
 
 _DATA = os.path.join(os.path.dirname(__file__), "data")
 _NOMINAL_HEIGHT = 1.75  # metres; capsule radii in the maps are for this height
+_MIN_FITTED = 0.2  # Body.fitted_to's thinnest capsule, as a share of the part map's radius
 
 
 def part_maps():
@@ -262,7 +263,8 @@ class Body:
         Vertices farther than `reach` times the part map's radius from every
         capsule of their part are left out: a prop skinned to a bone (a club
         to a hand) is not the body. A capsule with fewer than `min_vertices`
-        vertices keeps the part map's radius.
+        vertices keeps the part map's radius, and none becomes thinner than
+        ``_MIN_FITTED`` of it (vertices on the axis are no surface).
         """
         unknown = sorted(set(part_vertices) - set(self.names))
         if unknown:
@@ -282,38 +284,49 @@ class Body:
                                  f"(N, 3) positions, got shape {v.shape}")
             p = self.names.index(part)
             caps = np.flatnonzero(self.cap_part == p)
+            if not len(caps) or not len(v):
+                continue
+            standard = self.cap_radius[caps]
             d = _segment_distance(v + x[self.joint[p]], ends[caps])   # (N, k)
-            own = np.argmin(d - self.cap_radius[caps], axis=1)
+            own = np.argmin(d - standard, axis=1)               # the nearest surface's
             near = d[np.arange(len(v)), own]
-            body = near <= reach * self.cap_radius[caps][own]
+            body = (d <= reach * standard).any(axis=1)
             if (~body).any():
                 left_out[part] = int(np.count_nonzero(~body))
             for k, c in enumerate(caps):
                 mine = near[body & (own == k)]
                 counts[c] = len(mine)
                 if len(mine) >= min_vertices:
-                    radius[c] = float(np.median(mine))
+                    radius[c] = max(float(np.median(mine)), _MIN_FITTED * standard[k])
         fit = ShapeFit(radius / self.cap_radius, counts, counts >= min_vertices, left_out)
         return replace(self, cap_radius=radius, shape=f"mesh {name}"), fit
 
     def shape_dict(self):
-        """The capsules as result.json's ``body`` block and a body file hold them (dict)."""
-        return {"shape": self.shape,
+        """The capsules as result.json's ``body`` block and a body file hold them (dict),
+        with the skeleton's standing height they were made for."""
+        return {"shape": self.shape, "height_m": _height(self.skeleton),
                 "capsules": [{"part": self.names[p], "radius_m": float(r)}
                              for p, r in zip(self.cap_part, self.cap_radius)]}
 
     def with_shape(self, data, *, source=None):
         """This body with the capsule radii of a :meth:`shape_dict` (dict) -> Body.
 
-        InputError naming `source` when its capsules are not this body's (parts in
-        another order or count: another part map or skeleton) or a radius is not a
-        positive number of metres below 1.
+        The radii are scaled by this skeleton's height over the dict's
+        ``height_m`` (when it has one), as the part map's are: a shape made for
+        one person is that build on another. InputError naming `source` when
+        its capsules are not this body's (parts in another order or count:
+        another part map), or a radius is not a positive number of metres
+        below 1.
         """
         caps = data.get("capsules") if isinstance(data, dict) else None
         if not isinstance(caps, list) or not all(isinstance(c, dict) for c in caps):
             raise InputError("a body shape needs a 'capsules' list of {part, radius_m}",
                              source=source)
         parts = [c.get("part") for c in caps]
+        bad = next((k for k, p in enumerate(parts) if not isinstance(p, str)), None)
+        if bad is not None:
+            raise InputError(f"capsule {bad}: part must be a body part's name, got "
+                             f"{parts[bad]!r}", source=source)
         mine = [self.names[p] for p in self.cap_part]
         if parts != mine:
             raise InputError(f"the body shape has {len(parts)} capsules of parts "
@@ -328,7 +341,18 @@ class Body:
                                  f"than 0 and less than 1, got {r!r}", source=source)
             radius.append(float(r))
         shape = data.get("shape", "given")
-        return replace(self, cap_radius=np.array(radius), shape=str(shape))
+        if not isinstance(shape, str):
+            raise InputError(f"shape must be a text, got {shape!r}", source=source)
+        height = data.get("height_m")
+        if height is None:
+            factor = 1.0
+        elif isinstance(height, bool) or not isinstance(height, (int, float)) \
+                or not 0.1 < height < 10:
+            raise InputError(f"height_m must be a person's height in metres, got {height!r}",
+                             source=source)
+        else:
+            factor = _height(self.skeleton) / float(height)
+        return replace(self, cap_radius=np.array(radius) * factor, shape=shape)
 
     def posture_error(self, rot_a, rot_b):
         """d_B per part: (..., P, 3, 3) part rotations a, b -> (..., P) degrees.

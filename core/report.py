@@ -27,7 +27,9 @@ def _xyz(p):
 
 def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
                 lost_frames=(), border_frames=(), video_notes=None, criteria=None):
-    """Registration -> dict in the DESIGN.md result schema.
+    """Registration -> dict in the DESIGN.md result schema, plus the extras the
+    README lists (``body``: the capsules the silhouettes were scored with,
+    :meth:`.body.Body.shape_dict`).
 
     frame_index : optional (T',) video frame number of each registered frame
         (when frames where the performer was lost were left out).

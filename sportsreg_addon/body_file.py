@@ -5,9 +5,10 @@ Blender, skins to it the body synth renders performers with
 (:func:`.render.make_body`), fits core's capsules to that mesh
 (:func:`.body_model.mesh_body`) and writes them as a body file (schema
 ``sportsreg.body/1``) for ``sportsreg register --body``. What it adds to
-Blender's data is removed again. Inside Blender, a registration with
-``@armature`` (and the panel, with Body Shape "Armature's Mesh") fits the
-capsules to the armature's own skinned mesh instead.
+Blender's data is removed again, and the selection is put back. Inside
+Blender, with the panel's Body Shape "Armature's Mesh", a registration (the
+panel's, or the headless command's with ``@armature``) fits the capsules to
+the armature's own skinned mesh instead.
 
 This module must not import bpy at import time (the CLI imports it to build
 its arguments); bpy is imported inside :func:`run`.
@@ -43,7 +44,7 @@ def run(args):
 
     from ..core.body import Body, write_shape
     from ..core.bvh import read_bvh
-    from ..core.errors import InputError, SportsRegWarning
+    from ..core.errors import InputError, NoPartMapError, SportsRegWarning
     from ..core.io import check_output_file
     from ..core.motion import guess_units
     from . import blender_io, render
@@ -56,7 +57,15 @@ def run(args):
         scale, unit = guess_units(reference)
         print(f"reference in {unit} ({scale:g} m per unit), guessed from its height; "
               "--reference-scale gives the unit")
-    body = Body.from_skeleton(reference.scaled(scale).skeleton)
+    try:
+        body = Body.from_skeleton(reference.scaled(scale).skeleton)
+    except NoPartMapError as e:
+        raise InputError(f"not a mocap skeleton whose body parts sportsreg knows "
+                         f"({'; '.join(e.tried)}): use a CMU or Neuron skeleton, or name its "
+                         "joints as one of them does", source=args.reference) from None
+    view_layer = bpy.context.view_layer
+    selected = [ob for ob in view_layer.objects if ob.select_get()]
+    active = view_layer.objects.active
     before = {k: set(getattr(bpy.data, k)) for k in ("objects", "meshes", "armatures",
                                                       "actions")}
     try:
@@ -68,6 +77,9 @@ def run(args):
             coll = getattr(bpy.data, kind)
             for item in [i for i in coll if i not in had]:
                 coll.remove(item)
+        for ob in view_layer.objects:
+            ob.select_set(ob in selected)
+        view_layer.objects.active = active
     for w in warnings:
         _warnings.warn(w, SportsRegWarning, stacklevel=2)
     write_shape(out, fitted)

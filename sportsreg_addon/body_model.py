@@ -415,9 +415,11 @@ def mesh_body(armature, body, *, meshes=None):
     """`body` with its capsules fitted to the mesh skinned to `armature` (core's
     ``Body.fitted_to`` over :func:`part_vertices`) -> (Body, warnings: list of str).
 
-    `body` is core's Body over the armature's skeleton (its names; the skeleton
-    object may be one core read otherwise, a BVH's). InputError as
-    :func:`part_vertices` when no mesh with vertex groups is skinned to it.
+    `body` is core's Body over :func:`read_skeleton` of the armature (its joint
+    order and rest pose: :func:`part_vertices` reads the vertices so; for a
+    skeleton core read otherwise, a BVH's, carry the result over with
+    ``Body.with_shape``). InputError as :func:`part_vertices` when no mesh with
+    vertex groups is skinned to it.
     """
     meshes = skinned_meshes(armature) if meshes is None else list(meshes)
     name = ", ".join(ob.name for ob in meshes)

@@ -286,6 +286,11 @@ def armature_bvh(armature, folder, *, fps=None, action=None):
     return path
 
 
+def _gives_body(argv):
+    """Whether `argv` gives register's --body (argparse also takes "--bod", "--body=F")."""
+    return any(len(o) > 4 and "--body".startswith(o) for o in (a.split("=")[0] for a in argv))
+
+
 def _body_args(armature, shape, folder):
     """``--body FILE`` of the capsules fitted to the mesh skinned to `armature`, as the
     panel's Body Shape `shape` ("MESH") fits them, written in `folder`; [] when the
@@ -369,8 +374,7 @@ def cli_command(argv):
                 rest += ["--reference-scale", "1"]  # armature_bvh writes metres: no guess
             if as_reference:   # result.json names the armature, not the passing file
                 rest += ["--reference-source", armature]
-            if as_reference and "--body" not in rest and not any(
-                    a.startswith("--body=") for a in rest):
+            if as_reference and not _gives_body(rest):
                 shape = settings.body_shape if settings is not None else "CAPSULES"
                 try:
                     rest += _body_args(bpy.data.objects[armature], shape, tmp)

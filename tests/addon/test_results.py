@@ -881,6 +881,14 @@ def test_headless_fits_the_body_to_the_armatures_mesh(take, monkeypatch, tmp_pat
         np.testing.assert_allclose(seen["body"].cap_radius, want.cap_radius)
         assert seen["body"].shape == want.shape == f"mesh {arm.name}_body"
         assert not np.allclose(want.cap_radius, Body.from_skeleton(motion.skeleton).cap_radius)
+        from sportsreg.core.body import write_shape     # the user's own body file is kept
+        mine = tmp_path / "mine.json"
+        write_shape(mine, Body.from_skeleton(motion.skeleton))
+        for given in (["--body", str(mine)], [f"--body={mine}"], ["--bod", str(mine)]):
+            seen.clear()
+            assert headless.cli_command(argv + given) == 0
+            got = seen["argv"]
+            assert [a for a in got if headless._gives_body([a])] == given[:1]
         settings.body_shape = "CAPSULES"   # the panel's setting (the default) is followed
         assert headless.cli_command(argv) == 0
         assert "--body" not in seen["argv"]
@@ -888,11 +896,6 @@ def test_headless_fits_the_body_to_the_armatures_mesh(take, monkeypatch, tmp_pat
         sportsreg.unregister()
     assert headless.cli_command(argv) == 0   # no panel settings: the standard capsules
     assert "--body" not in seen["argv"]
-    from sportsreg.core.body import write_shape     # the user's own body file is kept
-    mine = tmp_path / "mine.json"
-    write_shape(mine, Body.from_skeleton(motion.skeleton))
-    assert headless.cli_command(argv + ["--body", str(mine)]) == 0
-    assert seen["argv"].count("--body") == 1 and seen["body"].shape == "capsules"
 
 
 def silhouettes(motion, folder, picked, *, size=(160, 120)):

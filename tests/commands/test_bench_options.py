@@ -308,9 +308,8 @@ def test_a_second_run_waits_for_the_render_of_another_instead_of_removing_it(tmp
     assert said and "waiting for another bench run rendering" in said[0]
 
 
-def test_the_mesh_body_of_a_case_is_fitted_once(tmp_path):
-    """--body-shape mesh: sportsreg body over the case's performer.bvh, kept in its
-    folder."""
+def test_the_mesh_body_of_a_case_is_fitted_into_its_folder(tmp_path):
+    """--body-shape mesh: sportsreg body over the case's performer.bvh, into its folder."""
     import json
     import os
     from sportsreg.core.body import Body, read_shape
@@ -327,6 +326,8 @@ def test_the_mesh_body_of_a_case_is_fitted_once(tmp_path):
     body = read_shape(path, Body.from_skeleton(ref.skeleton))
     assert body.shape == "mesh performer_body"
     assert not np.allclose(body.cap_radius, Body.from_skeleton(ref.skeleton).cap_radius)
-    again = bench.mesh_body_file(case, tmp_path, {"reference": ref, "performer": ref},
-                                 log=said.append)
-    assert again == path and len(said) == 1      # made once
+    with open(path, "w") as f:           # an earlier fit's file is made again
+        f.write("{}")
+    assert bench.mesh_body_file(case, tmp_path, {"reference": ref, "performer": ref},
+                                log=said.append) == path
+    assert read_shape(path, body).shape == "mesh performer_body"

@@ -1218,10 +1218,19 @@ def test_a_clip_longer_than_its_reference_is_refused_up_front(clip, tmp_path, ca
 def test_a_body_file_shapes_the_registration_and_a_wrong_one_is_named(clip, tmp_path, capsys):
     """sportsreg body fits the capsules to the generated body (Blender); register --body
     scores those, records them, and takes them back from its own result.json."""
+    import bpy
     folder, ref = clip
     body_file = tmp_path / "body.json"
+    mine = bpy.data.objects.new("mine", None)       # the user's data and selection stay
+    bpy.context.scene.collection.objects.link(mine)
+    mine.select_set(True)
+    bpy.context.view_layer.objects.active = mine
+    had = {k: set(getattr(bpy.data, k)) for k in ("objects", "meshes", "armatures", "actions")}
     assert cli.main(["body", "--reference", str(ref), "--reference-scale", "0.05644",
                      "--out", str(body_file)]) == 0
+    assert {k: set(getattr(bpy.data, k)) for k in had} == had
+    assert mine.select_get() and bpy.context.view_layer.objects.active == mine
+    bpy.data.objects.remove(mine)
     assert "21 capsules fitted to the generated body" in capsys.readouterr().out
     shape = json.loads(body_file.read_text())
     assert shape["schema"] == "sportsreg.body/1" and shape["shape"].startswith("mesh ")
@@ -1231,7 +1240,7 @@ def test_a_body_file_shapes_the_registration_and_a_wrong_one_is_named(clip, tmp_
     out = tmp_path / "out"
     assert _run(_common(folder, ref) + ["--out", out, "--body", body_file]) == 0
     result = json.loads((out / "result.json").read_text())
-    assert result["body"] == {"shape": shape["shape"], "capsules": shape["capsules"]}
+    assert result["body"] == {k: v for k, v in shape.items() if k not in ("schema", "joints")}
     again = tmp_path / "again"
     assert _run(_common(folder, ref) + ["--out", again, "--body", out / "result.json"]) == 0
     assert json.loads((again / "result.json").read_text())["body"] == result["body"]
@@ -1248,3 +1257,18 @@ def test_a_body_file_shapes_the_registration_and_a_wrong_one_is_named(clip, tmp_
         err = capsys.readouterr().err
         assert "wrong.json" in err and re.search(message, err), err
         assert not (tmp_path / "no").exists()
+
+
+def test_the_body_command_names_a_skeleton_it_has_no_parts_for(tmp_path, capsys):
+    stick = tmp_path / "stick.bvh"
+    stick.write_text("HIERARCHY\nROOT Base\n{\n OFFSET 0 0 0\n CHANNELS 6 Xposition Yposition "
+                     "Zposition Zrotation Xrotation Yrotation\n JOINT Top\n {\n  OFFSET 0 170 0\n"
+                     "  CHANNELS 3 Zrotation Xrotation Yrotation\n  End Site\n  {\n   OFFSET 0 "
+                     "10 0\n  }\n }\n}\nMOTION\nFrames: 1\nFrame Time: 0.0333\n"
+                     + " ".join(["0"] * 9) + "\n")
+    out = tmp_path / "body.json"
+    assert cli.main(["body", "--reference", str(stick), "--reference-scale", "0.01",
+                     "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "stick.bvh" in err and "body parts sportsreg knows" in err
+    assert "pass a part map" not in err and not out.exists()

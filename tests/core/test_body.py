@@ -312,6 +312,62 @@ def test_capsules_fitted_to_a_mesh_take_its_radii_and_leave_a_prop_out(body):
     assert np.all(body.cap_radius == Body.from_skeleton(sk).cap_radius)   # body unchanged
 
 
+def test_a_fitted_capsule_keeps_a_floor_and_a_vertex_near_any_of_its_parts_capsules(body):
+    sk = body.skeleton
+    eye = np.tile(np.eye(3), (sk.n_joints, 1, 1))
+    g, x = sk.forward_kinematics(eye, np.zeros(3))
+    ends = body.points(g, x, body.cap_points)
+    hand = body.names.index("left_hand")
+    c = np.flatnonzero(body.cap_part == hand)[0]
+    on_axis = np.linspace(ends[c, 0], ends[c, 1], 20) - x[body.joint[hand]]
+    fitted, fit = body.fitted_to({"left_hand": on_axis})
+    assert fit.fitted[c] and fitted.cap_radius[c] == pytest.approx(0.2 * body.cap_radius[c])
+    # points whose nearest capsule surface is the torso's thin shoulder bar, out of its
+    # reach, but within reach of a thick spine capsule: body, not a prop
+    from sportsreg.core.body import _segment_distance
+    torso = body.names.index("torso")
+    caps = np.flatnonzero(body.cap_part == torso)
+    r = body.cap_radius[caps]
+    grid = np.stack(np.meshgrid(*[np.linspace(-0.5, 0.5, 21)] * 3), -1).reshape(-1, 3)
+    pts = grid + ends[caps].reshape(-1, 3).mean(0)
+    d = _segment_distance(pts, ends[caps])
+    nearest = np.argmin(d - r, axis=1)
+    far_from_nearest = d[np.arange(len(d)), nearest] > 3 * r[nearest]
+    near_another = (d <= 3 * r).any(axis=1)
+    pick = pts[far_from_nearest & near_another]
+    assert len(pick) > 10
+    _, fit = body.fitted_to({"torso": pick - x[body.joint[torso]]})
+    assert fit.left_out == {}
+    _, fit = body.fitted_to({"torso": pts[~near_another] - x[body.joint[torso]]})
+    assert fit.left_out == {"torso": int((~near_another).sum())}
+
+
+def test_a_body_shape_round_trips_and_scales_with_the_skeletons_height(golf, body, tmp_path):
+    import dataclasses
+    from sportsreg.core.body import read_shape, write_shape
+    thick = dataclasses.replace(body, cap_radius=body.cap_radius * 1.2, shape="mesh Body")
+    write_shape(tmp_path / "body.json", thick)
+    back = read_shape(tmp_path / "body.json", body)
+    assert back.shape == "mesh Body"
+    np.testing.assert_allclose(back.cap_radius, thick.cap_radius, rtol=1e-12)
+    taller = dataclasses.replace(golf.skeleton, offsets=golf.skeleton.offsets * 1.1,
+                                 tips=golf.skeleton.tips * 1.1)
+    np.testing.assert_allclose(read_shape(tmp_path / "body.json",
+                                          Body.from_skeleton(taller)).cap_radius,
+                               thick.cap_radius * 1.1, rtol=1e-9)
+    data = thick.shape_dict()
+    for change, message in ((dict(capsules=[dict(data["capsules"][0], part=["pelvis"])]
+                                  + data["capsules"][1:]), r"capsule 0: part must be"),
+                            (dict(shape={"a": 1}), "shape must be a text"),
+                            (dict(height_m=0), "height_m must be a person's height"),
+                            (dict(capsules=data["capsules"][:-1]), "has 20 capsules")):
+        with pytest.raises(InputError, match=message):
+            body.with_shape({**data, **change}, source="b.json")
+    with pytest.raises(InputError, match="not a body file"):
+        (tmp_path / "other.json").write_text('{"schema": "sportsreg.criteria/1"}')
+        read_shape(tmp_path / "other.json", body)
+
+
 @pytest.mark.parametrize("verts, message", [
     ({"tail": np.zeros((10, 3))}, "no body part is named 'tail'"),
     ({"head": np.full((10, 3), np.nan)}, "part 'head' must be finite"),
