@@ -484,7 +484,10 @@ def _check_reference_options(args, reference):
         check_boundaries(_floats(args.boundaries, len(args.boundaries.split(",")),
                                  "boundaries"), reference.n_frames, name="--boundaries")
     if args.body:
-        body = read_shape(args.body, body)
+        try:
+            body = read_shape(args.body, body)
+        except InputError as e:
+            raise InputError(f"--body: {e}") from None
     return (None if args.criteria is None else load_criteria(args.criteria, body.names)), body
 
 

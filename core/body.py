@@ -24,7 +24,7 @@ from .io import read_json
 from .skeleton import Skeleton
 
 __all__ = ["Body", "ShapeFit", "load_part_map", "part_maps", "find_part_map", "read_shape",
-           "write_shape", "BODY_SCHEMA"]
+           "write_shape", "check_shape", "BODY_SCHEMA"]
 
 _DATA = os.path.join(os.path.dirname(__file__), "data")
 _NOMINAL_HEIGHT = 1.75  # metres; capsule radii in the maps are for this height
@@ -264,7 +264,8 @@ class Body:
         capsule of their part are left out: a prop skinned to a bone (a club
         to a hand) is not the body. A capsule with fewer than `min_vertices`
         vertices keeps the part map's radius, and none becomes thinner than
-        ``_MIN_FITTED`` of it (vertices on the axis are no surface).
+        ``_MIN_FITTED`` of it (vertices on the axis are no surface). When no
+        capsule is fitted, the Body returned is this one (its shape unchanged).
         """
         unknown = sorted(set(part_vertices) - set(self.names))
         if unknown:
@@ -299,6 +300,8 @@ class Body:
                 if len(mine) >= min_vertices:
                     radius[c] = max(float(np.median(mine)), _MIN_FITTED * standard[k])
         fit = ShapeFit(radius / self.cap_radius, counts, counts >= min_vertices, left_out)
+        if not fit.fitted.any():     # no capsule is the mesh's: the part map's body, so named
+            return self, fit
         return replace(self, cap_radius=radius, shape=f"mesh {name}"), fit
 
     def shape_dict(self):
@@ -313,45 +316,28 @@ class Body:
 
         The radii are scaled by this skeleton's height over the dict's
         ``height_m`` (when it has one), as the part map's are: a shape made for
-        one person is that build on another. InputError naming `source` when
-        its capsules are not this body's (parts in another order or count:
-        another part map), or a radius is not a positive number of metres
-        below 1.
+        one person is that build on another of about their size. InputError
+        naming `source` when the dict is not a shape (:func:`check_shape`), its
+        capsules are not this body's (another part map, or edited), or it was
+        made for a skeleton less than half or more than twice this one's height.
         """
-        caps = data.get("capsules") if isinstance(data, dict) else None
-        if not isinstance(caps, list) or not all(isinstance(c, dict) for c in caps):
-            raise InputError("a body shape needs a 'capsules' list of {part, radius_m}",
-                             source=source)
-        parts = [c.get("part") for c in caps]
-        bad = next((k for k, p in enumerate(parts) if not isinstance(p, str)), None)
-        if bad is not None:
-            raise InputError(f"capsule {bad}: part must be a body part's name, got "
-                             f"{parts[bad]!r}", source=source)
+        parts, radius, shape, height = check_shape(data, source=source)
         mine = [self.names[p] for p in self.cap_part]
         if parts != mine:
-            raise InputError(f"the body shape has {len(parts)} capsules of parts "
-                             f"{', '.join(map(str, dict.fromkeys(parts)))}; this skeleton's "
-                             f"body has {len(mine)} of {', '.join(dict.fromkeys(mine))}: it "
-                             "was made for another skeleton or part map", source=source)
-        radius = []
-        for k, c in enumerate(caps):
-            r = c.get("radius_m")
-            if isinstance(r, bool) or not isinstance(r, (int, float)) or not 0 < r < 1:
-                raise InputError(f"capsule {k} ({c['part']}): radius_m must be metres, more "
-                                 f"than 0 and less than 1, got {r!r}", source=source)
-            radius.append(float(r))
-        shape = data.get("shape", "given")
-        if not isinstance(shape, str):
-            raise InputError(f"shape must be a text, got {shape!r}", source=source)
-        height = data.get("height_m")
-        if height is None:
-            factor = 1.0
-        elif isinstance(height, bool) or not isinstance(height, (int, float)) \
-                or not 0.1 < height < 10:
-            raise InputError(f"height_m must be a person's height in metres, got {height!r}",
-                             source=source)
-        else:
-            factor = _height(self.skeleton) / float(height)
+            k = next((k for k, (a, b) in enumerate(zip(parts, mine)) if a != b),
+                     min(len(parts), len(mine)))
+            got = repr(parts[k]) if k < len(parts) else "nothing"
+            want = repr(mine[k]) if k < len(mine) else "nothing"
+            raise InputError(f"the body shape has {len(parts)} capsules, this skeleton's body "
+                             f"{len(mine)}: capsule {k} is of {got} where this body has "
+                             f"{want}. It was made for a skeleton of another part map, or "
+                             "edited: fit one to this skeleton (sportsreg body --reference "
+                             "REF.bvh)", source=source)
+        factor = 1.0 if height is None else _height(self.skeleton) / height
+        if not 0.5 <= factor <= 2.0:
+            raise InputError(f"the body shape was made for a skeleton {height:.2f} m tall, "
+                             f"this one is {_height(self.skeleton):.2f} m: fit one to this "
+                             "skeleton (sportsreg body --reference REF.bvh)", source=source)
         return replace(self, cap_radius=np.array(radius) * factor, shape=shape)
 
     def posture_error(self, rot_a, rot_b):
@@ -423,6 +409,38 @@ def _segment_distance(points, segments):
 BODY_SCHEMA = "sportsreg.body/1"
 
 
+def check_shape(data, *, source=None):
+    """A :meth:`Body.shape_dict` checked -> (parts: list of str, radii: list of float,
+    shape: str, height: float or None); InputError naming `source` and the first
+    problem."""
+    caps = data.get("capsules") if isinstance(data, dict) else None
+    if not isinstance(caps, list) or not caps or not all(isinstance(c, dict) for c in caps):
+        raise InputError("a body shape needs a 'capsules' list of {part, radius_m}",
+                         source=source)
+    parts, radius = [], []
+    for k, c in enumerate(caps):
+        part, r = c.get("part"), c.get("radius_m")
+        if not isinstance(part, str):
+            raise InputError(f"capsule {k}: part must be a body part's name, got {part!r}",
+                             source=source)
+        if r is None:
+            raise InputError(f"capsule {k} ({part}) has no radius_m", source=source)
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not 0 < r < 1:
+            raise InputError(f"capsule {k} ({part}): radius_m must be metres, more than 0 "
+                             f"and less than 1, got {r!r}", source=source)
+        parts.append(part)
+        radius.append(float(r))
+    shape = data.get("shape", "given")
+    if not isinstance(shape, str):
+        raise InputError(f"shape must be a text, got {shape!r}", source=source)
+    height = data.get("height_m")
+    if height is not None and (isinstance(height, bool) or not isinstance(height, (int, float))
+                               or not 0.1 < height < 10):
+        raise InputError(f"height_m must be a person's height in metres, got {height!r}",
+                         source=source)
+    return parts, radius, shape, None if height is None else float(height)
+
+
 def write_shape(path, body):
     """Write `body`'s capsules as a body file (schema ``sportsreg.body/1``), atomically."""
     from .io import write_json
@@ -433,12 +451,17 @@ def write_shape(path, body):
 def read_shape(path, body):
     """`body` with the capsules of a body file or of a result.json's ``body`` block
     (as ``sportsreg register --body`` reads them) -> Body."""
-    data = read_json(path, "body shape")
+    what = f"a body file ({BODY_SCHEMA}, from sportsreg body) or a result.json with a 'body'"
+    try:
+        data = read_json(path, "body shape")
+    except InputError as e:
+        if "not valid JSON" not in str(e):   # a file that cannot be read says so itself
+            raise
+        raise InputError(f"not {what}: not valid JSON", source=path, line=e.line) from None
     if isinstance(data, dict) and data.get("schema") != BODY_SCHEMA and "body" in data:
         data = data["body"]                        # a result.json: the body it scored
     elif not isinstance(data, dict) or data.get("schema") != BODY_SCHEMA:
-        raise InputError(f"not a body file ({BODY_SCHEMA}) nor a result.json with a "
-                         "'body'", source=path)
+        raise InputError(f"not {what}", source=path)
     return body.with_shape(data, source=path)
 
 

@@ -359,6 +359,15 @@ def check_result(data, *, source="result"):
         if not all(isinstance(n, str) for n in names) or len(set(names)) != len(names):
             raise InputError(f"{key} must be distinct names, got {names!r}", source=source)
     joints, parts = data["joints"], set(data["parts"])
+    if "body" in data:   # the capsules scored (results before it was kept have none)
+        from .body import check_shape
+        try:
+            capsule_parts = check_shape(data["body"])[0]
+        except InputError as e:
+            raise InputError(f"body: {e}", source=source) from None
+        if not set(capsule_parts) <= parts:
+            raise InputError(f"body: capsules of parts the result does not have: "
+                             f"{sorted(set(capsule_parts) - parts)}", source=source)
     n_ref = _section(data, "reference", source).get("frames")
     if n_ref is not None and not _whole(n_ref, 1):
         raise InputError(f"reference.frames must be a whole number >= 1, got {n_ref!r}",

@@ -24,7 +24,8 @@ def add_arguments(parser):
                         help="metres per BVH unit (default: guessed from the skeleton's "
                              "height)")
     parser.add_argument("--out", required=True, metavar="BODY.json",
-                        help="the body file to write (replaced if it exists)")
+                        help="the body file to write (an earlier body file there is "
+                             "replaced; any other file is refused)")
 
 
 def fitted_body(armature, body):
@@ -42,21 +43,42 @@ def run(args):
 
     import bpy
 
-    from ..core.body import Body, write_shape
+    import os
+
+    import numpy as np
+
+    from ..core.body import BODY_SCHEMA, Body, write_shape
     from ..core.bvh import read_bvh
     from ..core.errors import InputError, NoPartMapError, SportsRegWarning
-    from ..core.io import check_output_file
-    from ..core.motion import guess_units
+    from ..core.io import check_output_file, read_json
+    from ..core.motion import guess_units, standing_height
     from . import blender_io, render
     scale = args.reference_scale
     if scale is not None and not (0 < scale < float("inf")):
         raise InputError(f"--reference-scale must be a number > 0, got {scale}")
     out = check_output_file(args.out, "--out", inputs=[args.reference])
+    if os.path.exists(out):    # only an earlier body file is replaced
+        try:
+            earlier = read_json(out, "--out")
+        except InputError:
+            earlier = None
+        if not isinstance(earlier, dict) or earlier.get("schema") != BODY_SCHEMA:
+            raise InputError("--out names a file that is not a body file; it is left as it "
+                             "is: name a new file", source=out)
     reference = read_bvh(args.reference)
     if scale is None:
         scale, unit = guess_units(reference)
         print(f"reference in {unit} ({scale:g} m per unit), guessed from its height; "
               "--reference-scale gives the unit")
+    height = standing_height(reference.skeleton) * scale
+    if not 0.5 <= height <= 2.5:   # a body generated for it would be no person's
+        try:
+            factor, unit = guess_units(reference)
+            hint = f"; its height suggests {unit}: --reference-scale {factor:g}"
+        except InputError:
+            hint = ""
+        raise InputError(f"at --reference-scale {scale:g} the skeleton is {height:.3g} m "
+                         f"tall, not a person in metres{hint}", source=args.reference)
     try:
         body = Body.from_skeleton(reference.scaled(scale).skeleton)
     except NoPartMapError as e:
@@ -84,7 +106,8 @@ def run(args):
         _warnings.warn(w, SportsRegWarning, stacklevel=2)
     write_shape(out, fitted)
     ratio = fitted.cap_radius / body.cap_radius
-    print(f"wrote {out}: {len(ratio)} capsules fitted to the generated body, "
+    n = int(np.count_nonzero(ratio != 1.0))    # the others kept the standard radius
+    print(f"wrote {out}: {n} of {len(ratio)} capsules fitted to the generated body, "
           f"{ratio.min():.2f}-{ratio.max():.2f} times the standard radii "
-          f"(median {float(sorted(ratio)[len(ratio) // 2]):.2f})")
+          f"(median {float(np.median(ratio)):.2f})")
     return 0

@@ -426,7 +426,11 @@ def mesh_body(armature, body, *, meshes=None):
     fitted, fit = body.fitted_to(part_vertices(armature, body, meshes=meshes), name=name)
     warnings = []
     kept = [p for p in body.names if not fit.fitted[body.cap_part == body.names.index(p)].all()]
-    if kept:
+    if not fit.fitted.any():
+        warnings.append(f"mesh {name}: no part has vertices enough near its bones to fit "
+                        "(is the mesh on the skeleton, in its rest pose?); the standard "
+                        "capsules")
+    elif kept:
         warnings.append(f"mesh {name}: too few vertices of {', '.join(kept)} to fit; the "
                         "standard capsules there")
     for part, n in fit.left_out.items():

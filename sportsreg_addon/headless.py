@@ -298,8 +298,11 @@ def _body_args(armature, shape, folder):
     from ..core.body import write_shape
     from .body_file import fitted_body
     from .body_model import read_skeleton, skinned_meshes
-    from .operators import _body
-    if shape != "MESH" or not skinned_meshes(armature):
+    from .operators import _body, no_mesh_warning
+    if shape != "MESH":
+        return []
+    if not skinned_meshes(armature):
+        print(f"sportsreg: warning: {no_mesh_warning(armature)}", file=sys.stderr)
         return []
     body, warnings = fitted_body(armature, _body(armature, read_skeleton(armature)))
     for w in warnings:

@@ -295,9 +295,17 @@ def _shaped(armature, body, shape):
     """(Body, warnings): with Body Shape "MESH", `body` fitted to the mesh skinned to
     `armature` (:func:`body_model.mesh_body`) when one is; else `body`."""
     from . import body_model
-    if shape != "MESH" or not body_model.skinned_meshes(armature):
+    if shape != "MESH":
         return body, []
+    if not body_model.skinned_meshes(armature):
+        return body, [no_mesh_warning(armature)]
     return body_model.mesh_body(armature, body)
+
+
+def no_mesh_warning(armature):
+    """The warning of Body Shape "Armature's Mesh" for an armature with no mesh."""
+    return (f"Body Shape is Armature's Mesh, but no mesh is skinned to {armature.name!r}: "
+            "the standard capsules")
 
 
 def registration_inputs(context, settings):

@@ -478,6 +478,11 @@ def test_the_body_shape_setting_fits_the_capsules_to_the_armatures_mesh(golf, mo
     from sportsreg.core.camera import Camera
     from sportsreg.sportsreg_addon import operators
     arm, motion, s = golf
+    s.body_shape = "MESH"
+    inputs = operators.registration_inputs(bpy.context, s)   # asked for, but no mesh: said
+    assert inputs["body"].shape == "capsules"
+    assert f"no mesh is skinned to {arm.name!r}: the standard capsules" in inputs["warnings"][0]
+    s.property_unset("body_shape")
     bpy.ops.sportsreg.generate_capsule_body()
     ob = next(o for o in bpy.data.objects if o.type == "MESH")
     assert s.body_shape == "CAPSULES"    # the default: the mesh does not count

@@ -849,7 +849,7 @@ def test_headless_passes_the_armature_as_a_bvh(take, monkeypatch, tmp_path):
     assert headless.cli_command(argv) == 1  # no armature named
 
 
-def test_headless_fits_the_body_to_the_armatures_mesh(take, monkeypatch, tmp_path):
+def test_headless_fits_the_body_to_the_armatures_mesh(take, monkeypatch, tmp_path, capsys):
     """@armature with a mesh skinned to it and the panel's Body Shape "Armature's Mesh":
     the command line is given the capsules fitted to that mesh (--body)."""
     from sportsreg import cli
@@ -874,7 +874,8 @@ def test_headless_fits_the_body_to_the_armatures_mesh(take, monkeypatch, tmp_pat
         settings = bpy.context.scene.sportsreg
         settings.body_shape = "MESH"
         assert headless.cli_command(argv) == 0
-        assert "--body" not in seen["argv"]            # no mesh: the standard capsules
+        assert "--body" not in seen["argv"]            # no mesh: the standard capsules, said
+        assert "no mesh is skinned to" in capsys.readouterr().err
         render.make_body(arm)
         assert headless.cli_command(argv) == 0
         want, _ = body_model.mesh_body(arm, Body.from_skeleton(body_model.read_skeleton(arm)))

@@ -1245,9 +1245,13 @@ def test_a_body_file_shapes_the_registration_and_a_wrong_one_is_named(clip, tmp_
     assert _run(_common(folder, ref) + ["--out", again, "--body", out / "result.json"]) == 0
     assert json.loads((again / "result.json").read_text())["body"] == result["body"]
     # a body of another part layout, or with a radius that is no body's
-    for change, message in ((lambda d: d["capsules"].pop(3), "has 20 capsules of parts"),
+    for change, message in ((lambda d: d["capsules"].pop(3),
+                             r"--body: .*has 20 capsules, this skeleton's body 21: capsule 4 "
+                             r"is of 'head' where this body has 'torso'.*sportsreg body"),
                             (lambda d: d["capsules"][2].update(radius_m=-0.1),
-                             r"capsule 2 \(torso\): radius_m must be metres")):
+                             r"capsule 2 \(torso\): radius_m must be metres"),
+                            (lambda d: d.update(height_m=0.5),   # made for a child of 0.5 m
+                             r"made for a skeleton 0.50 m tall, this one is 1.59 m")):
         bad = json.loads(body_file.read_text())
         change(bad)
         wrong = tmp_path / "wrong.json"
@@ -1257,6 +1261,10 @@ def test_a_body_file_shapes_the_registration_and_a_wrong_one_is_named(clip, tmp_
         err = capsys.readouterr().err
         assert "wrong.json" in err and re.search(message, err), err
         assert not (tmp_path / "no").exists()
+    # a BVH, a likely guess at what --body takes, is named as not a body file
+    assert _run(_common(folder, ref) + ["--out", tmp_path / "no", "--body", ref]) == 1
+    assert re.search(r"--body: .*ref.bvh:1: not a body file .*from sportsreg body.* or a "
+                     r"result.json", capsys.readouterr().err)
 
 
 def test_the_body_command_names_a_skeleton_it_has_no_parts_for(tmp_path, capsys):
@@ -1272,3 +1280,24 @@ def test_the_body_command_names_a_skeleton_it_has_no_parts_for(tmp_path, capsys)
     err = capsys.readouterr().err
     assert "stick.bvh" in err and "body parts sportsreg knows" in err
     assert "pass a part map" not in err and not out.exists()
+
+
+def test_the_body_command_refuses_a_skeleton_of_no_persons_size_and_a_file_not_its_own(
+        clip, tmp_path, capsys):
+    folder, ref = clip
+    out = tmp_path / "body.json"
+    assert cli.main(["body", "--reference", str(ref), "--reference-scale", "1",
+                     "--out", str(out)]) == 1
+    assert re.search(r"ref.bvh: at --reference-scale 1 the skeleton is 29.1 m tall, not a "
+                     r"person in metres; its height suggests CMU units: --reference-scale "
+                     r"0.05644", capsys.readouterr().err)
+    mine = tmp_path / "result.json"        # a file of the user's is not replaced
+    mine.write_text('{"schema": "sportsreg.result/1"}')
+    assert cli.main(["body", "--reference", str(ref), "--reference-scale", "0.05644",
+                     "--out", str(mine)]) == 1
+    assert "not a body file; it is left as it is" in capsys.readouterr().err
+    assert mine.read_text() == '{"schema": "sportsreg.result/1"}'
+    assert cli.main(["body", "--reference", str(ref), "--reference-scale", "0.05644",
+                     "--out", str(out)]) == 0
+    assert cli.main(["body", "--reference", str(ref), "--reference-scale", "0.05644",
+                     "--out", str(out)]) == 0        # an earlier body file is replaced

@@ -301,6 +301,8 @@ def test_capsules_fitted_to_a_mesh_take_its_radii_and_leave_a_prop_out(body):
     shaft = ends[c, 1] + np.linspace(0.3, 1.0, 300)[:, None] * np.array([0.0, 0.0, -1.0])
     verts["right_hand"] = np.concatenate([own, shaft]) - x[body.joint[hand]]
     verts["left_hand"] = np.zeros((3, 3))   # too few to fit: the standard radius stays
+    same, fit = body.fitted_to({"left_hand": verts["left_hand"]}, name="Body")
+    assert same is body and not fit.fitted.any()    # nothing fitted: still "capsules"
     fitted, fit = body.fitted_to(verts, name="Body")
     assert fitted.shape == "mesh Body" and body.shape == "capsules"
     np.testing.assert_allclose(fitted.cap_radius, want, rtol=0.02)

@@ -181,6 +181,22 @@ def test_check_result_refuses_a_bad_domain_summary(reg, domain, words):
         report.check_result(d)
 
 
+@pytest.mark.parametrize("body, words", [("x", "body: .*a 'capsules' list"),
+                                         ({"capsules": [{"part": "tail", "radius_m": 0.1}]},
+                                          r"body: capsules of parts the result does not "
+                                          r"have: \['tail'\]"),
+                                         ({"capsules": [{"part": "torso"}]},
+                                          r"body: capsule 0 \(torso\) has no radius_m")])
+def test_check_result_refuses_a_bad_body(reg, body, words):
+    d = json.loads(json.dumps(report.result_dict(reg)))
+    report.check_result(d)
+    d["body"] = body
+    with pytest.raises(InputError, match=words):
+        report.check_result(d)
+    del d["body"]                 # a result from before the body was recorded
+    report.check_result(d)
+
+
 def test_criteria_for_other_parts_are_refused(reg):
     from sportsreg.core.criteria import criteria_from_dict
     parts = list(reg.body.names)
