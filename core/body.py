@@ -334,6 +334,8 @@ class Body:
                              "edited: fit one to this skeleton (sportsreg body --reference "
                              "REF.bvh)", source=source)
         factor = 1.0 if height is None else _height(self.skeleton) / height
+        if abs(factor - 1.0) < 1e-6:   # the same skeleton, read through Blender's float32
+            factor = 1.0
         if not 0.5 <= factor <= 2.0:
             raise InputError(f"the body shape was made for a skeleton {height:.2f} m tall, "
                              f"this one is {_height(self.skeleton):.2f} m: fit one to this "
