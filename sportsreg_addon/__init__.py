@@ -14,11 +14,23 @@ def _modules():
     return (props, operators, panels, headless)
 
 
+def _registered():
+    import bpy
+    return hasattr(bpy.types.Scene, "sportsreg")   # props.register's, the first one's
+
+
 def register():
+    """Register every module; a second call registers them afresh (Blender's own
+    register_class would refuse the classes already there)."""
+    if _registered():
+        unregister()
     for mod in _modules():
         mod.register()
 
 
 def unregister():
+    """Unregister every module; nothing to do when they are not registered."""
+    if not _registered():
+        return
     for mod in reversed(_modules()):
         mod.unregister()

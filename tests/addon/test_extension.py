@@ -76,6 +76,21 @@ def test_register_unregister_register():
         assert not hasattr(bpy.types, "SPORTSREG_OT_register_video")
 
 
+def test_register_twice_and_unregister_twice_are_harmless():
+    import sportsreg
+    sportsreg.register()
+    try:
+        bpy.context.scene.sportsreg.samples = 77
+        sportsreg.register()              # afresh: the classes replaced, nothing raised
+        assert bpy.ops.sportsreg.register_video.get_rna_type().name == "Register Video"
+        assert hasattr(bpy.types, "SPORTSREG_PT_register")
+        assert bpy.context.scene.sportsreg.samples == 77   # the scene's settings kept
+    finally:
+        sportsreg.unregister()
+    sportsreg.unregister()                # not registered: nothing to do
+    assert not hasattr(bpy.types.Scene, "sportsreg")
+
+
 def test_presets_are_cores(addon):
     from sportsreg.core.candidates import PRESETS
     s = bpy.context.scene.sportsreg
