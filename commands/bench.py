@@ -1007,6 +1007,8 @@ def mesh_body_file(case, folder, data, log=print):
     else:
         path = os.path.join(folder, "body-mesh-reference.json")
         bvh, scale = mocap_path(case.reference[0]), case.reference_scale
+    if os.path.lexists(path):   # the bench's own file, of an earlier fit (or damaged)
+        os.remove(path)
     cmd = [sys.executable, "-m", "sportsreg", "body", "--reference", bvh,
            "--reference-scale", repr(scale), "--out", path]
     log(f"  fitting the capsules to the rendered body with sportsreg body -> {path}")

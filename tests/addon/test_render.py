@@ -112,7 +112,8 @@ def test_capsules_fitted_to_the_armatures_mesh_match_blenders_render_of_it(clean
     from sportsreg.sportsreg_addon import blender_io, body_model, operators, render
     arm = blender_io.import_bvh(mocap_dir / "golf_cmu64_01.bvh", scale=0.05644)
     standard = operators._body(arm, body_model.read_skeleton(arm))
-    assert operators._shaped(arm, standard, "MESH") == (standard, [])   # no mesh yet
+    body, said = operators._shaped(arm, standard, "MESH")      # no mesh yet: said
+    assert body is standard and "no mesh is skinned to" in said[0]
     render.make_body(arm)
     assert operators._shaped(arm, standard, "CAPSULES") == (standard, [])
     fitted, warnings = operators._shaped(arm, standard, "MESH")
