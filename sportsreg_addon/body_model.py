@@ -331,12 +331,19 @@ def pose_channels(armature, local_rotations, root):
 
 
 def skinned_meshes(armature):
-    """Mesh objects deformed by `armature` (Armature modifier or armature parent)."""
+    """Mesh objects of the armature's scenes deformed by `armature` (an Armature
+    modifier that is on, in the viewport or the render, or an armature parent).
+
+    A mesh in no scene of the armature's (kept only by a fake user, or in another
+    scene) or whose modifier is switched off is not its body.
+    """
+    scenes = set(armature.users_scene)
     out = []
     for ob in bpy.data.objects:
-        if ob.type != "MESH" or not ob.users:   # one removed from every collection
+        if ob.type != "MESH" or not scenes & set(ob.users_scene):
             continue
-        mod = any(md.type == "ARMATURE" and md.object == armature for md in ob.modifiers)
+        mod = any(md.type == "ARMATURE" and md.object == armature
+                  and (md.show_viewport or md.show_render) for md in ob.modifiers)
         if mod or (ob.parent == armature and ob.parent_type == "ARMATURE"):
             out.append(ob)
     return out

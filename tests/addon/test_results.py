@@ -639,6 +639,21 @@ def test_capsule_body_and_part_vertices(take):
     ob = body_model.make_capsule_body(arm)
     assert ob.parent == arm and ob.modifiers[0].object == arm
     assert len(ob.data.polygons) > 100 and ob.data.validate() is False
+    assert body_model.skinned_meshes(arm) == [ob]
+    md = ob.modifiers[0]
+    md.show_viewport = md.show_render = False     # switched off: not the body
+    assert body_model.skinned_meshes(arm) == []
+    md.show_render = True
+    assert body_model.skinned_meshes(arm) == [ob]
+    collections = list(ob.users_collection)        # out of the scene, kept by a fake user
+    ob.use_fake_user = True
+    for c in collections:
+        c.objects.unlink(ob)
+    assert body_model.skinned_meshes(arm) == []
+    for c in collections:
+        c.objects.link(ob)
+    ob.use_fake_user = False
+    assert body_model.skinned_meshes(arm) == [ob]
     body = Body.from_skeleton(body_model.read_skeleton(arm))
     parts = body_model.part_vertices(arm, body)
     assert set(parts) == set(body.names)
