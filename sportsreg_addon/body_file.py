@@ -86,7 +86,8 @@ def run(args):
                          f"({'; '.join(e.tried)}): use a CMU or Neuron skeleton, or name its "
                          "joints as one of them does", source=args.reference) from None
     view_layer = bpy.context.view_layer
-    selected = [ob for ob in view_layer.objects if ob.select_get()]
+    view_layer.update()   # objects removed since the last update read as None until then
+    selected = [ob for ob in view_layer.objects if ob is not None and ob.select_get()]
     active = view_layer.objects.active
     before = {k: set(getattr(bpy.data, k)) for k in ("objects", "meshes", "armatures",
                                                       "actions")}
@@ -99,8 +100,10 @@ def run(args):
             coll = getattr(bpy.data, kind)
             for item in [i for i in coll if i not in had]:
                 coll.remove(item)
+        view_layer.update()
         for ob in view_layer.objects:
-            ob.select_set(ob in selected)
+            if ob is not None:
+                ob.select_set(ob in selected)
         view_layer.objects.active = active
     for w in warnings:
         _warnings.warn(w, SportsRegWarning, stacklevel=2)
