@@ -461,20 +461,27 @@ def _frame_span(text):
     return start, stop
 
 
+def body_of_skeleton(skeleton, source):
+    """Core's Body of `skeleton`; InputError naming `source` when no bundled part map
+    fits it, worded for the commands, which take no part map file."""
+    from ..core.body import Body
+    from ..core.errors import InputError, NoPartMapError
+    try:
+        return Body.from_skeleton(skeleton)
+    except NoPartMapError as e:   # core's advice names a part map option they lack
+        raise InputError(f"not a mocap skeleton whose body parts sportsreg knows "
+                         f"({'; '.join(e.tried)}): use a CMU or Neuron skeleton, or name its "
+                         "joints as one of them does", source=source) from None
+
+
 def _check_reference_options(args, reference):
     """--boundary-joint, --boundaries, --criteria and --body against the reference, and
     its body parts, before any work -> (the Criteria or None, the Body)."""
-    from ..core.body import Body, read_shape
+    from ..core.body import read_shape
     from ..core.boundaries import check_boundaries
     from ..core.criteria import load_criteria
-    from ..core.errors import InputError, NoPartMapError
-    try:
-        body = Body.from_skeleton(reference.skeleton)
-    except NoPartMapError as e:   # core's advice names a part map option register lacks
-        raise InputError(f"not a mocap skeleton whose body parts sportsreg knows "
-                         f"({'; '.join(e.tried)}): use a CMU or Neuron skeleton, or name its "
-                         "joints as one of them does",
-                         source=args.performer_skeleton or args.reference) from None
+    from ..core.errors import InputError
+    body = body_of_skeleton(reference.skeleton, args.performer_skeleton or args.reference)
     names = reference.skeleton.names
     if args.boundary_joint not in names:
         raise InputError(f"--boundary-joint {args.boundary_joint!r} is not a joint of the "

@@ -24,7 +24,7 @@ from .io import read_json
 from .skeleton import Skeleton
 
 __all__ = ["Body", "ShapeFit", "load_part_map", "part_maps", "find_part_map", "read_shape",
-           "write_shape", "check_shape", "BODY_SCHEMA"]
+           "write_shape", "check_shape", "segment_distances", "BODY_SCHEMA"]
 
 _DATA = os.path.join(os.path.dirname(__file__), "data")
 _NOMINAL_HEIGHT = 1.75  # metres; capsule radii in the maps are for this height
@@ -276,7 +276,7 @@ class Body:
         g, x = sk.forward_kinematics(eye, np.zeros(3))
         ends = self.points(g, x, self.cap_points)            # (C, 2, 3) at rest
         radius = self.cap_radius.copy()
-        counts = np.zeros(len(radius), dtype=np.intp)
+        fitted = np.zeros(len(radius), dtype=bool)
         left_out = {}
         for part, verts in part_vertices.items():
             v = np.asarray(verts, dtype=float)
@@ -288,7 +288,7 @@ class Body:
             if not len(caps) or not len(v):
                 continue
             standard = self.cap_radius[caps]
-            d = _segment_distance(v + x[self.joint[p]], ends[caps])   # (N, k)
+            d = segment_distances(v + x[self.joint[p]], ends[caps])   # (N, k)
             own = np.argmin(d - standard, axis=1)               # the nearest surface's
             near = d[np.arange(len(v)), own]
             body = (d <= reach * standard).any(axis=1)
@@ -296,10 +296,10 @@ class Body:
                 left_out[part] = int(np.count_nonzero(~body))
             for k, c in enumerate(caps):
                 mine = near[body & (own == k)]
-                counts[c] = len(mine)
-                if len(mine) >= min_vertices:
+                fitted[c] = len(mine) >= min_vertices
+                if fitted[c]:
                     radius[c] = max(float(np.median(mine)), _MIN_FITTED * standard[k])
-        fit = ShapeFit(radius / self.cap_radius, counts, counts >= min_vertices, left_out)
+        fit = ShapeFit(fitted, left_out)
         if not fit.fitted.any():     # no capsule is the mesh's: the part map's body, so named
             return self, fit
         return replace(self, cap_radius=radius, shape=f"mesh {name}"), fit
@@ -389,17 +389,15 @@ class Body:
 
 @dataclass(frozen=True)
 class ShapeFit:
-    """What :meth:`Body.fitted_to` did: per capsule (C,) `ratio` (fitted radius
-    over the part map's), `vertices` used and `fitted` (False: too few, the part
-    map's kept); `left_out` {part: vertices too far from its capsules}."""
+    """What :meth:`Body.fitted_to` did: `fitted` (C,) bool per capsule (False: too
+    few vertices, the part map's radius kept); `left_out` {part: vertices too far
+    from its capsules}."""
 
-    ratio: np.ndarray
-    vertices: np.ndarray
     fitted: np.ndarray
     left_out: dict
 
 
-def _segment_distance(points, segments):
+def segment_distances(points, segments):
     """(N, 3) points, (K, 2, 3) segments -> (N, K) distance of each point to each."""
     a, b = segments[:, 0], segments[:, 1]
     d = b - a

@@ -39,17 +39,16 @@ def fitted_body(armature, body):
 
 
 def run(args):
+    import os
     import warnings as _warnings
 
     import bpy
-
-    import os
-
     import numpy as np
 
-    from ..core.body import BODY_SCHEMA, Body, write_shape
+    from ..commands.register import body_of_skeleton
+    from ..core.body import BODY_SCHEMA, write_shape
     from ..core.bvh import read_bvh
-    from ..core.errors import InputError, NoPartMapError, SportsRegWarning
+    from ..core.errors import InputError, SportsRegWarning
     from ..core.io import check_output_file, read_json
     from ..core.motion import guess_units, standing_height
     from . import blender_io, render
@@ -79,12 +78,7 @@ def run(args):
             hint = ""
         raise InputError(f"at --reference-scale {scale:g} the skeleton is {height:.3g} m "
                          f"tall, not a person in metres{hint}", source=args.reference)
-    try:
-        body = Body.from_skeleton(reference.scaled(scale).skeleton)
-    except NoPartMapError as e:
-        raise InputError(f"not a mocap skeleton whose body parts sportsreg knows "
-                         f"({'; '.join(e.tried)}): use a CMU or Neuron skeleton, or name its "
-                         "joints as one of them does", source=args.reference) from None
+    body = body_of_skeleton(reference.scaled(scale).skeleton, args.reference)
     view_layer = bpy.context.view_layer
     view_layer.update()   # objects removed since the last update read as None until then
     selected = [ob for ob in view_layer.objects if ob is not None and ob.select_get()]

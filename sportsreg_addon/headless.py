@@ -292,21 +292,17 @@ def _gives_body(argv):
 
 
 def _body_args(armature, shape, folder):
-    """``--body FILE`` of the capsules fitted to the mesh skinned to `armature`, as the
-    panel's Body Shape `shape` ("MESH") fits them, written in `folder`; [] when the
-    shape is "CAPSULES" or no mesh is skinned to it. Its warnings are printed."""
+    """``--body FILE`` of the capsules the panel's Body Shape `shape` gives `armature`
+    (:func:`.operators._shaped`), written in `folder`; [] for the standard ones. Its
+    warnings are printed."""
     from ..core.body import write_shape
-    from .body_file import fitted_body
-    from .body_model import read_skeleton, skinned_meshes
-    from .operators import _body, no_mesh_warning
-    if shape != "MESH":
-        return []
-    if not skinned_meshes(armature):
-        print(f"sportsreg: warning: {no_mesh_warning(armature)}", file=sys.stderr)
-        return []
-    body, warnings = fitted_body(armature, _body(armature, read_skeleton(armature)))
+    from .body_model import read_skeleton
+    from .operators import _body, _shaped
+    body, warnings = _shaped(armature, _body(armature, read_skeleton(armature)), shape)
     for w in warnings:
         print(f"sportsreg: warning: {w}", file=sys.stderr)
+    if body.shape == "capsules":
+        return []
     path = os.path.join(folder, "body.json")
     write_shape(path, body)
     return ["--body", path]

@@ -298,14 +298,9 @@ def _shaped(armature, body, shape):
     if shape != "MESH":
         return body, []
     if not body_model.skinned_meshes(armature):
-        return body, [no_mesh_warning(armature)]
+        return body, [f"Body Shape is Armature's Mesh, but no mesh is skinned to "
+                      f"{armature.name!r}: the standard capsules"]
     return body_model.mesh_body(armature, body)
-
-
-def no_mesh_warning(armature):
-    """The warning of Body Shape "Armature's Mesh" for an armature with no mesh."""
-    return (f"Body Shape is Armature's Mesh, but no mesh is skinned to {armature.name!r}: "
-            "the standard capsules")
 
 
 def registration_inputs(context, settings):

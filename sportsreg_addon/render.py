@@ -23,6 +23,7 @@ import numpy as np
 
 import bpy
 
+from ..core.body import segment_distances
 from ..core.camera import Camera
 from ..core.errors import InputError
 
@@ -92,16 +93,6 @@ def _segments(heads, tails, parents):
             ends.append((heads[b], t))
             owner.append(b)
     return np.array(ends), np.array(owner)
-
-
-def _point_segment_distance(p, seg):
-    """(V, 3) points, (S, 2, 3) segments -> (V, S) distances."""
-    a, b = seg[:, 0], seg[:, 1]
-    ab = b - a
-    den = np.maximum(np.sum(ab * ab, axis=-1), 1e-12)
-    u = np.clip(np.einsum("vsk,sk->vs", p[:, None, :] - a[None], ab) / den, 0.0, 1.0)
-    closest = a[None] + u[..., None] * ab[None]
-    return np.linalg.norm(p[:, None, :] - closest, axis=-1)
 
 
 def _uv_sphere(centre, radius, *, rings=10, segments=16):
@@ -329,7 +320,7 @@ def make_body(armature, *, name=None, subdivisions=1, blend=0.015):
 
     # 4. weights: nearest bone segments, blended across joints
     seg, owner = _segments(heads, tails, parents)
-    d = _point_segment_distance(verts, seg)
+    d = segment_distances(verts, seg)
     n_bones = len(names)
     per_bone = np.full((len(verts), n_bones), np.inf)
     for b in range(n_bones):  # loop over bones, not vertices

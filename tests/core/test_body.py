@@ -326,13 +326,13 @@ def test_a_fitted_capsule_keeps_a_floor_and_a_vertex_near_any_of_its_parts_capsu
     assert fit.fitted[c] and fitted.cap_radius[c] == pytest.approx(0.2 * body.cap_radius[c])
     # points whose nearest capsule surface is the torso's thin shoulder bar, out of its
     # reach, but within reach of a thick spine capsule: body, not a prop
-    from sportsreg.core.body import _segment_distance
+    from sportsreg.core.body import segment_distances
     torso = body.names.index("torso")
     caps = np.flatnonzero(body.cap_part == torso)
     r = body.cap_radius[caps]
     grid = np.stack(np.meshgrid(*[np.linspace(-0.5, 0.5, 21)] * 3), -1).reshape(-1, 3)
     pts = grid + ends[caps].reshape(-1, 3).mean(0)
-    d = _segment_distance(pts, ends[caps])
+    d = segment_distances(pts, ends[caps])
     nearest = np.argmin(d - r, axis=1)
     far_from_nearest = d[np.arange(len(d)), nearest] > 3 * r[nearest]
     near_another = (d <= 3 * r).any(axis=1)
