@@ -245,7 +245,9 @@ def make_body(armature, *, name=None, subdivisions=1, blend=0.015):
     name : str, keyword-only; default '<armature>_body'.
     subdivisions : int, keyword-only; Subdivision levels over the skin.
     blend : float, keyword-only
-        Metres over which a vertex's weight passes from one bone to the next.
+        Metres (in the world) over which a vertex's weight passes from one
+        bone to the next: an armature scaled as an object (a take in other
+        units) gets the body of the same skeleton imported in metres.
 
     Returns
     -------
@@ -331,7 +333,9 @@ def make_body(armature, *, name=None, subdivisions=1, blend=0.015):
         per_bone[head_verts, :] = np.inf
         per_bone[head_verts, head_bone] = 0.0
     best = per_bone.min(axis=1, keepdims=True)
-    w = np.exp(-(per_bone - best) / max(blend, 1e-6))
+    # the bones are in the armature's units, `blend` in the world's metres
+    unit = float(np.mean(np.abs(armature.matrix_world.to_scale())))
+    w = np.exp(-(per_bone - best) / max(blend / max(unit, 1e-9), 1e-9))
     w[w < 0.05] = 0.0
     w /= w.sum(axis=1, keepdims=True)
     # vertex_groups.add takes one weight per call: quantise to 1/20, and give

@@ -130,3 +130,24 @@ def test_capsules_fitted_to_the_armatures_mesh_match_blenders_render_of_it(clean
         iou[name] = (got & truth).sum((1, 2)) / (got | truth).sum((1, 2))
     assert iou["fitted"].mean() > iou["standard"].mean() + 0.01, iou
     assert np.all(iou["fitted"] > iou["standard"]), iou
+
+
+def test_the_body_of_an_armature_scaled_as_an_object_is_the_same_body(clean_scene, mocap_dir):
+    """A skeleton in other units scaled to metres by its object (a CMU take imported at
+    scale 1 and scaled by 0.05644, an FBX in centimetres at 0.01) gets the body, and so
+    the fitted capsules, of the same skeleton imported in metres: the weights blend
+    over a share of the body's height, not over a length in the armature's units."""
+    import bpy
+    from sportsreg.sportsreg_addon import blender_io, body_model, operators, render
+    fitted = {}
+    for name, scale, object_scale in (("metres", 0.05644, 1.0), ("object", 1.0, 0.05644)):
+        arm = blender_io.import_bvh(mocap_dir / "golf_cmu64_01.bvh", scale=scale)
+        arm.name = name
+        arm.scale = (object_scale,) * 3
+        bpy.context.view_layer.update()
+        render.make_body(arm)
+        standard = operators._body(arm, body_model.read_skeleton(arm))
+        body, warnings = operators._shaped(arm, standard, "MESH")
+        assert warnings == [] and body.shape == f"mesh {name}_body"
+        fitted[name] = body.cap_radius
+    np.testing.assert_allclose(fitted["object"], fitted["metres"], rtol=0.02)
