@@ -476,14 +476,15 @@ class RegistrationJob:
     The worker never touches bpy.
     """
 
-    def __init__(self, fn):
+    def __init__(self, fn, steps=()):
         self._fn = fn
         self._queue = queue.Queue()
         self._cancel = threading.Event()
         self._thread = threading.Thread(target=self._run, name="sportsreg", daemon=True)
         self.result = None
         self.error = None
-        self.stage, self.fraction = "start", 0.0
+        self.stage, self.fraction = "start", 0.0   # the step running, and its own share done
+        self.overall = RunProgress(steps)         # the whole run's (`steps`: run_steps)
 
     def _progress(self, stage, done=0.0, total=1.0):
         if self._cancel.is_set():
@@ -523,6 +524,7 @@ class RegistrationJob:
                 finished = True
             else:
                 self.stage, self.fraction = item
+                self.overall.update(*item)
         return finished
 
     def wait(self, timeout=None):
@@ -536,6 +538,69 @@ _STAGE_NAMES = {"start": "starting", "segment": "segmenting the performer",
                 "stage2": "temporal correspondence (stage 2)",
                 "stage3": "posture candidates (stage 3)",
                 "stage4": "refinement (stage 4)"}
+
+
+# seconds each step took on golf 64_02 (124 frames) run in one process, as Blender
+# runs it, at the fast preset: the share of the progress bar a step gets
+_STEP_SECONDS = {"segment": 5.0, "camera": 9.0, "stage2": 5.0, "stage3": 30.0, "stage4": 0.5}
+_FAST_WORK = 80 * 12       # the fast preset's samples times iterations
+
+
+def run_steps(inputs):
+    """The steps a run of `inputs` (:func:`registration_inputs`) takes, in order ->
+    [(stage, weight)]: as :func:`run_registration` reports them.
+
+    Without a plate the clip is segmented ``1 + PRIOR_ROUNDS`` times, the camera
+    (unless given) fitted after each. Stage 3's weight grows with its samples
+    times iterations as measured: the paper's settings (12.5 times the fast
+    preset's) took about 4 times as long.
+    """
+    from ..core.clip import PRIOR_ROUNDS
+    config, _ = pipeline_config(inputs["config"])
+    fit = inputs.get("camera") is None
+    steps = []
+    if "video" in inputs:
+        passes = 1 if inputs.get("background") else 1 + PRIOR_ROUNDS
+        for _ in range(passes):
+            steps += [("segment", _STEP_SECONDS["segment"])] + (
+                [("camera", _STEP_SECONDS["camera"])] if fit else [])
+    elif fit:
+        steps.append(("camera", _STEP_SECONDS["camera"]))
+    bp = config.bp_params
+    work = bp.samples * bp.iterations / _FAST_WORK
+    steps += [("stage2", _STEP_SECONDS["stage2"]),
+              ("stage3", _STEP_SECONDS["stage3"] * work ** 0.55),
+              ("stage4", _STEP_SECONDS["stage4"])]
+    return steps
+
+
+class RunProgress:
+    """A run's progress over all its steps, from each step's own -> `fraction` in [0, 1].
+
+    steps : [(stage, weight)] in the order they run (:func:`run_steps`); a stage
+    may come more than once. A step ends where another stage reports, or where
+    its own stage's count starts again (the next segmentation, when the camera
+    is given). A stage not planned next keeps the bar where it is; the bar never
+    goes back.
+    """
+
+    def __init__(self, steps):
+        self.steps = [(str(stage), float(weight)) for stage, weight in steps]
+        self._total = sum(w for _, w in self.steps) or 1.0
+        self._step, self._last, self.fraction = -1, 0.0, 0.0
+
+    def update(self, stage, fraction):
+        """A step's own progress (its stage, `fraction` of it done) -> self."""
+        k = self._step
+        if k < 0 or stage != self.steps[k][0] or fraction < self._last:
+            k = next((i for i in range(k + 1, len(self.steps)) if self.steps[i][0] == stage),
+                     k)
+        self._step, self._last = k, fraction
+        if k >= 0 and self.steps[k][0] == stage:
+            before = sum(w for _, w in self.steps[:k])
+            done = (before + self.steps[k][1] * min(max(fraction, 0.0), 1.0)) / self._total
+            self.fraction = max(self.fraction, min(done, 1.0))
+        return self
 
 
 def status_text(stage, fraction):
@@ -636,8 +701,8 @@ class ModalRun:
     def tick(self):
         job = self.job
         finished = job.poll()
-        if self._wm is not None:
-            self._wm.progress_update(int(100 * job.fraction))
+        if self._wm is not None:   # the whole run's; the status line names the step's
+            self._wm.progress_update(int(100 * job.overall.fraction))
         self._status(status_text(job.stage, job.fraction))
         if not finished:
             return None
@@ -705,7 +770,8 @@ class SPORTSREG_OT_register_video(bpy.types.Operator):
         for w in inputs["warnings"]:
             self.report({"WARNING"}, w)
         self._inputs = inputs
-        job = RegistrationJob(lambda progress: run_registration(inputs, progress))
+        job = RegistrationJob(lambda progress: run_registration(inputs, progress),
+                              run_steps(inputs))
         self._run = ModalRun(job).begin(context, context.window)
         context.window_manager.modal_handler_add(self)
         return {"RUNNING_MODAL"}

@@ -1506,11 +1506,76 @@ def test_a_clip_shot_turned_is_named_and_rotate_turns_it_back(golf, tmp_path):
     np.testing.assert_array_equal(m["registration"].C, u["registration"].C)
 
 
+def _spy_progress(monkeypatch):
+    """Record what the next run_registration is given and reports -> (inputs, events):
+    filled in as it runs; events are (stage, done / total)."""
+    from sportsreg.sportsreg_addon import operators
+    real, events = operators.run_registration, [None, []]
+
+    def spy(inputs, progress):
+        events[0] = inputs
+
+        def seen(stage, done=0.0, total=1.0):
+            events[1].append((stage, float(done) / max(float(total), 1e-12)))
+            return progress(stage, done, total)
+        return real(inputs, seen)
+
+    monkeypatch.setattr(operators, "run_registration", spy)
+    return events
+
+
+def _assert_progress_covers_the_run(steps, reported):
+    """RunProgress over `steps`, fed what a run reported: it never goes back, passes
+    every planned step in order and ends full."""
+    from sportsreg.sportsreg_addon import operators
+    bar = operators.RunProgress(steps)
+    fractions, visited = [], []
+    for stage, fraction in reported:
+        fractions.append(bar.update(stage, fraction).fraction)
+        if not visited or visited[-1] != bar._step:
+            visited.append(bar._step)
+    assert visited == list(range(len(steps))), (visited, reported)
+    assert np.all(np.diff(fractions) >= 0) and fractions[-1] == pytest.approx(1.0)
+
+
+def test_the_progress_bar_counts_a_stage_run_again_as_the_next_step():
+    """With the camera given and no plate the clip is segmented three times in a row:
+    each count that starts again is the next segmentation, not the same one."""
+    from sportsreg.sportsreg_addon import operators
+    steps = [("segment", 1.0)] * 3 + [("stage2", 1.0), ("stage3", 4.0), ("stage4", 1.0)]
+    bar = operators.RunProgress(steps)
+    seen = [bar.update(st, f).fraction for st, f in
+            [("segment", 0.0), ("segment", 1.0), ("segment", 0.1), ("segment", 1.0),
+             ("segment", 0.0), ("segment", 0.5)]]
+    np.testing.assert_allclose(seen, np.array([0.0, 1.0, 1.1, 2.0, 2.0, 2.5]) / 9)
+    # a stage not planned next (or at all) leaves the bar where it is
+    assert bar.update("camera", 1.0).fraction == pytest.approx(2.5 / 9)
+    assert bar.update("stage3", 0.5).fraction == pytest.approx(6.0 / 9)
+    assert bar.update("stage2", 1.0).fraction == pytest.approx(6.0 / 9)  # never back
+    assert bar.update("stage4", 1.0).fraction == pytest.approx(1.0)
+
+
+def test_stage_3_takes_the_bar_by_its_samples_and_iterations(golf):
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    s.camera_mode = "ESTIMATE"
+    weights = {}
+    for preset in ("FAST", "PAPER"):
+        s.preset = preset
+        steps = operators.run_steps(operators.registration_inputs(bpy.context, s))
+        assert [st for st, _ in steps] == ["camera", "stage2", "stage3", "stage4"]
+        weights[preset] = dict(steps)["stage3"]
+    # measured: the paper's settings took about 4 times as long as the fast preset's
+    assert 3.5 < weights["PAPER"] / weights["FAST"] < 4.5
+
+
 def test_register_video_without_a_plate_fits_the_camera_to_the_final_masks(golf, tmp_path,
-                                                                          camera_spies):
+                                                                          camera_spies,
+                                                                          monkeypatch):
     """No plate: the clip's own background, its prior drawn with the last camera fit, the
     registration run under the camera fitted to the final masks (core.clip)."""
     from sportsreg.core import report
+    from sportsreg.sportsreg_addon import operators
     arm, motion, s = golf
     # the whole swing: without a plate the clip's own background needs the motion
     silhouettes(motion, tmp_path / "truth", np.linspace(0, motion.n_frames - 1, 16).astype(int))
@@ -1521,9 +1586,15 @@ def test_register_video_without_a_plate_fits_the_camera_to_the_final_masks(golf,
     s.background = ""
     s.preset, s.open_ends, s.camera_mode = "FAST", True, "ESTIMATE"
     bpy.context.scene.render.fps = 10
+    events = _spy_progress(monkeypatch)
     assert bpy.ops.sportsreg.register_video() == {"FINISHED"}
     # a fit on the first segmentation, then one after each of the two rounds with a prior
     assert len(fitted) == 3 and seen == [f.camera for f in fitted[:2]]
+    # the progress bar goes once over the whole run, three segmentations and fits
+    inputs, reported = events
+    steps = operators.run_steps(inputs)
+    assert [st for st, _ in steps] == ["segment", "camera"] * 3 + ["stage2", "stage3", "stage4"]
+    _assert_progress_covers_the_run(steps, reported)
     data = report.load_result(Path(s.output_dir) / "result.json")
     assert data["camera"]["azimuth_deg"] == pytest.approx(fitted[2].camera.azimuth)
     assert data["camera"]["elevation_deg"] == pytest.approx(fitted[2].camera.elevation)
