@@ -60,14 +60,21 @@ def _scene_fps(scene):
 # ---------------------------------------------------------------------------
 # checks shared by the UI and the headless command line
 
+def clip_fps(clip, scene):
+    """A movie clip's frame rate: the file's, or for an image sequence (which Blender
+    gives 0 fps) the scene's, at which Blender plays it."""
+    return _scene_fps(scene) if clip.source == "SEQUENCE" else clip.fps
+
+
 def clip_problems(clip, scene):
     """Why a movie clip cannot be registered in `scene` (list of str, empty if it can)."""
     path = _abs(clip.filepath)
     if not os.path.isfile(path) and not os.path.isdir(path):
         return [f"movie clip {clip.name!r}: cannot read {path!r}"]
-    if clip.frame_duration <= 0 or clip.size[0] == 0 or clip.fps <= 0:
+    fps = clip_fps(clip, scene)
+    if clip.frame_duration <= 0 or clip.size[0] == 0 or fps <= 0:
         return [f"movie clip {clip.name!r}: Blender cannot decode {path!r}"]
-    if abs(clip.fps - _scene_fps(scene)) > 1e-3 * max(clip.fps, 1.0):
+    if abs(fps - _scene_fps(scene)) > 1e-3 * max(fps, 1.0):
         return [f"scene frame rate {_scene_fps(scene):g} fps differs from the clip's "
                 f"{clip.fps:g} fps: set Output > Frame Rate to the clip's"]
     return []
@@ -338,11 +345,11 @@ def registration_inputs(context, settings):
     if settings.source == "CLIP":
         clip = settings.clip
         inputs["video"] = clip_video(clip)  # an image sequence as its folder
-        if clip.source == "SEQUENCE":
-            inputs["fps"] = clip.fps
+        if clip.source == "SEQUENCE":       # a folder has no rate of its own
+            inputs["fps"] = clip_fps(clip, context.scene)
         inputs["apply"]["clip"] = clip.name
         size = tuple(clip.size)
-        video_frames, video_fps = clip.frame_duration, clip.fps
+        video_frames, video_fps = clip.frame_duration, clip_fps(clip, context.scene)
     else:
         from ..core.video import MASK_SUFFIXES, list_images
         inputs["masks"] = _abs(settings.mask_dir)

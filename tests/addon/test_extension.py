@@ -390,6 +390,38 @@ def test_bad_criteria_are_named_and_change_nothing(golf, tmp_path):
     assert not os.path.exists(Path(s.output_dir) / "result.json")
 
 
+def test_an_image_sequence_clip_is_registered_at_the_scenes_rate(golf, tmp_path):
+    """Blender gives an image-sequence clip 0 fps; it plays at the scene's rate, and was
+    refused as one Blender "cannot decode"."""
+    import cv2
+    from sportsreg.core import report
+    from sportsreg.sportsreg_addon import operators, results
+    arm, motion, s = golf
+    picked = np.arange(0, 72, 12)
+    cam = silhouettes(motion, tmp_path / "truth", picked)
+    _swing_movie(tmp_path)      # for its plate.png; the frames as images, below
+    plate = cv2.imread(str(tmp_path / "plate.png"))
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for f in sorted((tmp_path / "truth").iterdir()):
+        frame = plate.copy()
+        frame[cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) > 127] = (200, 170, 150)
+        cv2.imwrite(str(frames / f.name), frame)
+    bpy.context.scene.render.fps = 10
+    clip = bpy.data.movieclips.load(str(frames / "000.png"))
+    assert clip.source == "SEQUENCE" and clip.fps == 0 and clip.frame_duration == len(picked)
+    assert operators.clip_problems(clip, bpy.context.scene) == []
+    s.source, s.clip, s.background = "CLIP", clip, str(tmp_path / "plate.png")
+    s.preset, s.open_ends, s.camera_mode = "FAST", True, "OBJECT"
+    s.camera = results._camera_object(cam.to_dict(), None, bpy.context.scene.collection,
+                                      "video camera")
+    inputs = operators.registration_inputs(bpy.context, s)
+    assert inputs["video"] == str(frames) and inputs["fps"] == 10
+    assert bpy.ops.sportsreg.register_video() == {"FINISHED"}
+    data = report.load_result(Path(s.output_dir) / "result.json")
+    assert len(data["frames"]) == len(picked) and data["video"]["fps"] == 10
+
+
 def test_modal_run_reports_progress_and_finishes(golf):
     from sportsreg.sportsreg_addon import operators
     arm, motion, s = golf
