@@ -15,7 +15,7 @@ from ..core.errors import InputError
 
 __all__ = ["reset_scene", "import_bvh", "joint_positions", "bone_names",
            "scene_frame_range", "is_marker", "is_numbered_marker", "replace_markers",
-           "undone_on_error", "check_evaluated", "kept_pose", "at_frames"]
+           "undone_on_error", "kept_selection", "check_evaluated", "kept_pose", "at_frames"]
 
 _ADDED_KINDS = ("collections", "objects", "armatures", "cameras", "actions", "movieclips")
 
@@ -35,6 +35,33 @@ class undone_on_error:
             store = getattr(bpy.data, name)
             for block in [b for b in store if b not in self.before[name]]:
                 store.remove(block)
+        return False
+
+
+class kept_selection:
+    """Context manager: the view layer's selection and active object as they were
+    before its body (an operator such as Blender's BVH importer selects what it
+    makes, and deselects the rest), those of them that are still there."""
+
+    def __enter__(self):
+        layer = bpy.context.view_layer
+        layer.update()   # objects removed since the last update read as None until then
+        self.selected = [ob for ob in layer.objects if ob is not None and ob.select_get()]
+        self.active = layer.objects.active
+        return self
+
+    def __exit__(self, *exc):
+        layer = bpy.context.view_layer
+        layer.update()
+        for ob in layer.objects:
+            if ob is not None:
+                ob.select_set(ob in self.selected)
+        try:
+            kept = self.active is None or self.active.name in layer.objects
+        except ReferenceError:   # removed in the meantime
+            kept = False
+        if kept:
+            layer.objects.active = self.active
         return False
 
 
@@ -157,7 +184,8 @@ def import_bvh(path, *, scale=1.0, frame_start=1, rotate_mode="NATIVE", update_s
         raise InputError("no such BVH file", source=src)
     _enable_bvh_importer()
     before = set(bpy.data.objects)
-    with undone_on_error():   # what the importer made before it failed goes again
+    # what the importer made before it failed goes again; the user's selection stays
+    with undone_on_error(), kept_selection():
         try:
             result = bpy.ops.import_anim.bvh(filepath=src, global_scale=float(scale),
                                              frame_start=int(frame_start), target="ARMATURE",

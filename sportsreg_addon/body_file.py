@@ -79,26 +79,18 @@ def run(args):
         raise InputError(f"at --reference-scale {scale:g} the skeleton is {height:.3g} m "
                          f"tall, not a person in metres{hint}", source=args.reference)
     body = body_of_skeleton(reference.scaled(scale).skeleton, args.reference)
-    view_layer = bpy.context.view_layer
-    view_layer.update()   # objects removed since the last update read as None until then
-    selected = [ob for ob in view_layer.objects if ob is not None and ob.select_get()]
-    active = view_layer.objects.active
     before = {k: set(getattr(bpy.data, k)) for k in ("objects", "meshes", "armatures",
                                                       "actions")}
-    try:
-        arm = blender_io.import_bvh(args.reference, scale=scale, update_scene=False)
-        render.make_body(arm)
-        fitted, warnings = fitted_body(arm, body)
-    finally:   # leave the user's Blender data as it was
-        for kind, had in before.items():
-            coll = getattr(bpy.data, kind)
-            for item in [i for i in coll if i not in had]:
-                coll.remove(item)
-        view_layer.update()
-        for ob in view_layer.objects:
-            if ob is not None:
-                ob.select_set(ob in selected)
-        view_layer.objects.active = active
+    with blender_io.kept_selection():
+        try:
+            arm = blender_io.import_bvh(args.reference, scale=scale, update_scene=False)
+            render.make_body(arm)
+            fitted, warnings = fitted_body(arm, body)
+        finally:   # leave the user's Blender data as it was
+            for kind, had in before.items():
+                coll = getattr(bpy.data, kind)
+                for item in [i for i in coll if i not in had]:
+                    coll.remove(item)
     for w in warnings:
         _warnings.warn(w, SportsRegWarning, stacklevel=2)
     write_shape(out, fitted)

@@ -359,19 +359,6 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
                         f"action {action.name!r} has {len(ref_frames)}: the expert ghost "
                         "may be out of step")
     c = np.clip(arr["reference_frame"], 0, len(ref_frames) - 1)
-    if frame_start is None:
-        # a clip shows its file's frame t at scene frame start + t - offset (Blender's
-        # Frame Offset), and the registration numbers the file's frames from 0
-        frame_start = (clip.frame_start - clip.frame_offset if clip is not None
-                       else scene.frame_start)
-    frames = frame_start + arr["t"]
-    first, last = int(frames.min()), int(frames.max())
-    if first < scene.frame_start or last > scene.frame_end:
-        # the scene is the user's: said, not changed
-        warnings.append(f"the result covers scene frames {first}..{last}, beyond the scene's "
-                        f"frame range {scene.frame_start}..{scene.frame_end}: set the scene's "
-                        "Start and End to play all of it")
-
     # the expert at C(t'), read from Blender (the keys of the reference action)
     ref_motion = body_model.read_motion(reference_armature, frames=ref_start + c,
                                         scene=scene, action=action)
@@ -387,18 +374,46 @@ def apply_result(context, result, reference_armature, *, clip=None, frame_start=
 
     from .blender_io import undone_on_error
     with undone_on_error():
-        return _add_result(context, result, reference_armature, names, skeleton, arr, frames,
+        return _add_result(context, result, reference_armature, names, skeleton, arr,
                            frame_start, rotations, ref_motion, clip, load_video,
                            collection_name, source, warnings)
 
 
-def _add_result(context, result, reference_armature, names, skeleton, arr, frames,
-                frame_start, rotations, ref_motion, clip, load_video, collection_name,
-                source, warnings):
+def _add_result(context, result, reference_armature, names, skeleton, arr, frame_start,
+                rotations, ref_motion, clip, load_video, collection_name, source, warnings):
     """:func:`apply_result`'s additions to the file, its inputs checked -> its dict."""
     import bpy
     from . import body_model
     scene = context.scene
+    # the video: its clip sets where the keys go, and is behind the camera
+    video = result.get("video", {}).get("source", "")
+    turned = int(result.get("video", {}).get("rotate") or 0)
+    if turned:  # registered on frames turned by the user, which Blender shows unturned
+        warnings.append(f"the clip was turned {turned}° for the registration, and Blender "
+                        "shows it as stored: the camera has no background; Export Overlay "
+                        "Video draws the result on the turned clip")
+    elif clip is None and load_video and video and os.path.isfile(video):
+        had = list(bpy.data.movieclips)
+        try:
+            clip = bpy.data.movieclips.load(video, check_existing=True)
+        except RuntimeError as e:
+            warnings.append(f"video not loaded as background: {e}")
+        else:
+            if clip not in had:   # a clip of ours starts where the scene does
+                clip.frame_start = scene.frame_start
+    if frame_start is None:
+        # a clip shows its file's frame t at scene frame start + t - offset (Blender's
+        # Frame Offset), and the registration numbers the file's frames from 0
+        frame_start = (clip.frame_start - clip.frame_offset if clip is not None
+                       else scene.frame_start)
+    frames = frame_start + arr["t"]
+    first, last = int(frames.min()), int(frames.max())
+    if first < scene.frame_start or last > scene.frame_end:
+        # the scene is the user's: said, not changed
+        warnings.append(f"the result covers scene frames {first}..{last}, beyond the scene's "
+                        f"frame range {scene.frame_start}..{scene.frame_end}: set the scene's "
+                        "Start and End to play all of it")
+
     collection = bpy.data.collections.new(collection_name)
     scene.collection.children.link(collection)
     collection["sportsreg_source"] = source
@@ -485,22 +500,11 @@ def _add_result(context, result, reference_armature, names, skeleton, arr, frame
     write_fcurves(gbag, frames, _pose_channels(ghost, names, gq, gloc), interpolation=hold)
 
     # camera with the video behind
-    video = result.get("video", {}).get("source", "")
-    turned = int(result.get("video", {}).get("rotate") or 0)
-    if turned:  # registered on frames turned by the user, which Blender shows unturned
-        warnings.append(f"the clip was turned {turned}° for the registration, and Blender "
-                        "shows it as stored: the camera has no background; Export Overlay "
-                        "Video draws the result on the turned clip")
-        clip, load_video = None, False
-    if clip is None and load_video and video and os.path.isfile(video):
-        try:
-            clip = bpy.data.movieclips.load(video, check_existing=True)
-        except RuntimeError as e:
-            warnings.append(f"video not loaded as background: {e}")
     camera = None
     if result.get("camera"):
         try:
-            camera = _camera_object(result["camera"], clip, collection, "SportsReg Camera")
+            camera = _camera_object(result["camera"], None if turned else clip, collection,
+                                    "SportsReg Camera")
         except (KeyError, TypeError, ValueError) as e:
             warnings.append(f"camera not made: {e}")
     if camera is not None:

@@ -817,6 +817,29 @@ def test_results_are_keyed_where_the_clip_shows_each_video_frame(take, tmp_path)
     assert info["collection"][results.FRAME_START_PROP] == 10
 
 
+def test_a_result_without_a_clip_is_keyed_where_its_loaded_video_shows_it(take, tmp_path):
+    """Load Result with no clip given loads the result's video behind the camera: the
+    keys went to the scene's start while a new clip shows frame 0 at scene frame 1, and
+    a clip of that file already in the .blend shows it at its own Start less Offset."""
+    from sportsreg.sportsreg_addon import results
+    arm, motion, result, *_ = take
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 101, 400
+    video = _black_clip(tmp_path / "clip.mp4")
+    data = json.loads(json.dumps(result))
+    data["video"]["source"] = str(video)
+    info = results.apply_result(bpy.context, data, arm)
+    clip = info["camera"].data.background_images[0].clip
+    assert clip.filepath == str(video)
+    start = info["collection"][results.FRAME_START_PROP]
+    assert start == clip.frame_start - clip.frame_offset == 101   # a new clip: the scene's
+    # the user's own clip of the file, shifted: the keys follow it
+    clip.frame_start, clip.frame_offset = 30, 4
+    info = results.apply_result(bpy.context, data, arm)
+    assert info["camera"].data.background_images[0].clip == clip
+    assert info["collection"][results.FRAME_START_PROP] == 26 and clip.frame_start == 30
+
+
 def test_read_motion_warns_when_bones_are_not_rigid(take):
     from sportsreg.core.errors import SportsRegWarning
     from sportsreg.sportsreg_addon import body_model
@@ -977,6 +1000,11 @@ def test_headless_import_into_an_open_blend_adds_only_the_result_collection(take
     scene = bpy.context.scene
     scene.render.fps, scene.frame_start, scene.frame_end = 25, 3, 77
     scene.view_layers.new("Second")
+    layer, mine = bpy.context.view_layer, {"Cam", arm.name}
+    layer.update()   # the camera made above joins the layer's objects
+    for ob in layer.objects:   # the user's selection, which the importer would take
+        ob.select_set(ob.name in mine)
+    layer.objects.active = bpy.data.objects["Cam"]
     blend = tmp_path / "mine.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
     before = {ob.name for ob in bpy.data.objects}
@@ -998,6 +1026,9 @@ def test_headless_import_into_an_open_blend_adds_only_the_result_collection(take
     assert len(imported) == 1 and imported[0].hide_render
     assert all(imported[0].hide_get(view_layer=v) for v in scene.view_layers)
     assert len(scene.view_layers) == 2
+    layer = bpy.context.view_layer
+    assert {ob.name for ob in layer.objects if ob.select_get()} == mine
+    assert layer.objects.active.name == "Cam"
 
 
 def test_save_result_blend_imports_the_reference_at_the_registered_scale(take, tmp_path,
