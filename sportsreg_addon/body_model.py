@@ -225,31 +225,49 @@ def read_motion(armature, *, frames=None, scene=None, action=None, fps=None):
     frames = [int(f) for f in frames]
     if not frames:
         raise InputError(f"action {action.name!r} has no frames")
-    skeleton = read_skeleton(armature)
+    skeleton = read_skeleton(armature)   # its offsets turned by the object as it is now
     names, parents, idx = bone_order(armature)
-    m, a = _object_frame(armature)
+    _, a0 = _object_frame(armature)
     rest, _, _ = rest_matrices(armature)
     rest = rest[idx]
     n = len(armature.pose.bones)
     pose = np.empty((len(frames), n, 4, 4))
+    world = np.empty((len(frames), 4, 4))   # the object's own (keyed, or by a parent)
 
     def read(k):
         pose[k] = _matrices(armature.pose.bones, "matrix", n)
+        world[k] = np.array(armature.matrix_world, dtype=float)
 
     at_frames(armature, scene, frames, read)
+    _check_object_scale(armature, world, frames)
     pose = pose[:, idx]
-    # G = A Pm Rest^T A^T, then local = G_parent^T G
-    g = a @ pose[..., :3, :3] @ np.swapaxes(rest, -1, -2) @ a.T
+    u, _, vt = np.linalg.svd(world[:, :3, :3])
+    a = u @ vt                                           # (T, 3, 3) the object's turn
+    # G = A_t Pm Rest^T A0^T, then local = G_parent^T G
+    g = a[:, None] @ pose[..., :3, :3] @ np.swapaxes(rest, -1, -2) @ a0.T
     u, _, vt = np.linalg.svd(g)
     g = u @ vt
     local = g.copy()
     child = parents >= 0
     local[:, child] = np.swapaxes(g[:, parents[child]], -1, -2) @ g[:, child]
-    root = pose[:, 0, :3, 3] @ m[:3, :3].T + m[:3, 3]
-    motion = Motion(skeleton, local, root, _scene_fps(scene) if fps is None else float(fps),
-                    source=armature.name)
-    _check_rigid(motion, pose[..., :3, 3] @ m[:3, :3].T + m[:3, 3], frames)
+    heads = (np.einsum("tab,tjb->tja", world[:, :3, :3], pose[..., :3, 3])
+             + world[:, None, :3, 3])
+    rate = _scene_fps(scene) if fps is None else float(fps)
+    motion = Motion(skeleton, local, heads[:, 0], rate, source=armature.name)
+    _check_rigid(motion, heads, frames)
     return motion
+
+
+def _check_object_scale(armature, world, frames, tol=1e-4):
+    """InputError when the armature object's scale changes over `frames` ((T, 4, 4)
+    world matrices): core's skeleton has one size."""
+    size = np.cbrt(np.abs(np.linalg.det(world[:, :3, :3])))
+    k = int(np.argmax(np.abs(size / size[0] - 1.0)))
+    if abs(size[k] / size[0] - 1.0) > tol:
+        raise InputError(f"armature {armature.name!r} changes size over its frames (its "
+                         f"object, or a parent, is scaled {size[0]:.4g} at frame "
+                         f"{frames[0]} and {size[k]:.4g} at frame {frames[k]}): a "
+                         "skeleton has one size; key its scale constant")
 
 
 def _check_rigid(motion, heads, frames, tol=1e-4):

@@ -840,6 +840,44 @@ def test_a_result_without_a_clip_is_keyed_where_its_loaded_video_shows_it(take, 
     assert info["collection"][results.FRAME_START_PROP] == 26 and clip.frame_start == 30
 
 
+def test_read_motion_follows_the_armature_objects_own_animation(take):
+    """Keys on the armature object (or its parent) move the whole skeleton: they were
+    read once, at the current frame, and silently dropped."""
+    import warnings
+    from sportsreg.core.errors import InputError
+    from sportsreg.sportsreg_addon import body_model
+    arm, *_ = take
+    frames = [1, 40, 80]
+    still = body_model.read_motion(arm, frames=frames)
+    parent = bpy.data.objects.new("dolly", None)
+    bpy.context.scene.collection.objects.link(parent)
+    arm.parent = parent
+    for f, x, turn in ((1, 0.0, 0.0), (80, 3.0, np.pi / 2)):
+        parent.location.x, parent.rotation_euler.z = x, turn
+        parent.keyframe_insert("location", frame=f)
+        parent.keyframe_insert("rotation_euler", frame=f)
+    bpy.context.scene.frame_set(1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")        # Blender's heads are reproduced
+        moved = body_model.read_motion(arm, frames=frames)
+    heads = []
+    for f in frames:
+        bpy.context.scene.frame_set(f)
+        heads.append([arm.matrix_world @ pb.head for pb in arm.pose.bones])
+    names = [pb.name for pb in arm.pose.bones]
+    order = [names.index(n) for n in moved.skeleton.names]
+    np.testing.assert_allclose(moved.positions(), np.array(heads)[:, order], atol=1e-4)
+    assert moved.root[-1, 0] - still.root[-1, 0] > 2.0        # carried off by the dolly
+    # its posture, relative to the body, is the same
+    np.testing.assert_allclose(moved.rotations[:, 1:], still.rotations[:, 1:], atol=1e-6)
+    parent.scale = (1.0, 1.0, 1.0)
+    parent.keyframe_insert("scale", frame=1)
+    parent.scale = (1.5, 1.5, 1.5)
+    parent.keyframe_insert("scale", frame=80)
+    with pytest.raises(InputError, match="changes size over its frames"):
+        body_model.read_motion(arm, frames=frames)
+
+
 def test_read_motion_warns_when_bones_are_not_rigid(take):
     from sportsreg.core.errors import SportsRegWarning
     from sportsreg.sportsreg_addon import body_model
