@@ -67,13 +67,17 @@ class kept_selection:
 
 def check_evaluated(armature):
     """InputError naming `armature` and what to change when Blender does not play
-    its action: in Edit Mode, or left out of the depsgraph (Disable in Viewports
+    its action: in Edit Mode, set to Rest Position, or left out of the depsgraph (Disable in Viewports
     on it or on a collection that holds it, or its collection excluded from the
     view layer). Frame by frame it would read as one frozen pose. Hidden with the
     eye it is still evaluated."""
     if armature.mode == "EDIT":
         raise InputError(f"armature {armature.name!r} is in Edit Mode, where Blender does not "
                          "play its action: switch it to Object or Pose Mode")
+    if getattr(armature.data, "pose_position", "POSE") == "REST":
+        raise InputError(f"armature {armature.name!r} is set to Rest Position, where Blender "
+                         "shows the rest pose at every frame: set it to Pose Position "
+                         "(Armature properties > Skeleton)")
     depsgraph = bpy.context.evaluated_depsgraph_get()
     if not any(i.original == armature for i in depsgraph.ids):
         raise InputError(f"armature {armature.name!r} is not evaluated by Blender, so its action "

@@ -717,6 +717,9 @@ def _park(arm, how):
     if how == "disabled":
         arm.hide_viewport = True
         return lambda: setattr(arm, "hide_viewport", False)
+    if how == "rest":
+        arm.data.pose_position = "REST"
+        return lambda: setattr(arm.data, "pose_position", "POSE")
     col = bpy.data.collections.new("parked")
     scene.collection.children.link(col)
     col.objects.link(arm)
@@ -731,6 +734,7 @@ def _park(arm, how):
 
 @pytest.mark.parametrize("how, says", [
     ("edit", "is in Edit Mode, where Blender does not play its action"),
+    ("rest", "is set to Rest Position, where Blender shows the rest pose at every frame"),
     ("disabled", "is not evaluated by Blender"),
     ("collection disabled", "is not evaluated by Blender"),
     ("excluded", "is not evaluated by Blender")])
