@@ -1011,18 +1011,25 @@ class SPORTSREG_OT_jump_to_frame(bpy.types.Operator):
     bl_idname = "sportsreg.jump_to_frame"
     bl_label = "Jump to Frame"
 
-    # Blender's own frame limits (MAXFRAME); -1, below them all, stands for the worst frame
-    frame: IntProperty(name="Frame", default=-1, min=-1, max=1048574,
-                       description="Scene frame; -1: the selected part's worst frame")
+    # Blender's own frame limits (MINAFRAME, MAXFRAME): a clip's Frame Offset can put
+    # results at negative scene frames
+    frame: IntProperty(name="Frame", min=-1048574, max=1048574,
+                       description="Scene frame to go to (default: a results row's worst "
+                                   "frame)")
+    row: IntProperty(name="Row", default=-1, min=-1,
+                     description="Results row whose worst frame to go to; -1: the selected "
+                                 "row")
 
     def execute(self, context):
         settings = context.scene.sportsreg
-        frame = self.frame
-        if frame < 0:
-            if not 0 <= settings.results_index < len(settings.results):
+        if self.properties.is_property_set("frame"):
+            frame = self.frame
+        else:
+            row = settings.results_index if self.row < 0 else self.row
+            if not 0 <= row < len(settings.results):
                 self.report({"ERROR"}, "no result row selected")
                 return {"CANCELLED"}
-            frame = settings.results[settings.results_index].worst_frame
+            frame = settings.results[row].worst_frame
         context.scene.frame_set(frame)
         return {"FINISHED"}
 

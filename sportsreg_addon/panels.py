@@ -26,7 +26,7 @@ class SPORTSREG_UL_results(bpy.types.UIList):
         row.label(text=item.name, icon="BONE_DATA")
         row.label(text=f"{item.mean_deg:.1f}°")
         op = row.operator("sportsreg.jump_to_frame", text=worst_label(item), emboss=False)
-        op.frame = item.worst_frame
+        op.row = index
 
 
 class SPORTSREG_PT_register(_Panel, bpy.types.Panel):

@@ -318,8 +318,16 @@ def test_load_result_operator_and_file_roundtrip(take, tmp_path):
         old.worst_deg, old.worst_frame = 12.0, 7
         assert worst_label(old) == "12° @ 7"
         rows.remove(len(rows) - 1)
-        bpy.ops.sportsreg.jump_to_frame(frame=-1)
+        bpy.context.scene.sportsreg.results_index = 0
+        bpy.ops.sportsreg.jump_to_frame()       # the selected row's worst frame
         assert bpy.context.scene.frame_current == rows[0].worst_frame
+        # a row's button goes to its own worst frame, a negative one too (a clip's
+        # Frame Offset can put results there): it went to the selected row's
+        rows[k].worst_frame = -9
+        bpy.ops.sportsreg.jump_to_frame(row=k)
+        assert bpy.context.scene.frame_current == -9
+        bpy.ops.sportsreg.jump_to_frame(frame=-12)
+        assert bpy.context.scene.frame_current == -12
     finally:
         sportsreg.unregister()
 
