@@ -665,6 +665,9 @@ def _write_and_apply(context, inputs, run):
     return paths["result"], info
 
 
+_RUNNING = []   # the ModalRuns begun and not yet ended: one at a time, ended on unregister
+
+
 class ModalRun:
     """The main-thread side of a registration in a worker: timer, progress bar, status.
 
@@ -689,6 +692,7 @@ class ModalRun:
         self._timer = self._wm.event_timer_add(0.2, window=window)
         self._wm.progress_begin(0, 100)
         self._status("SportsReg: starting (Esc to cancel)")
+        _RUNNING.append(self)
         return self
 
     def _status(self, text):
@@ -696,6 +700,8 @@ class ModalRun:
             self._workspace.status_text_set(text)
 
     def end(self):
+        if self in _RUNNING:
+            _RUNNING.remove(self)
         if self._wm is None:
             return
         if self._timer is not None:
@@ -728,13 +734,18 @@ class SPORTSREG_OT_register_video(bpy.types.Operator):
 
     bl_idname = "sportsreg.register_video"
     bl_label = "Register Video"
-    bl_options = {"REGISTER", "UNDO"}
+    # not REGISTER: Repeat Last would run execute(), the whole registration blocking
+    # Blender with no progress bar and no Esc
+    bl_options = {"UNDO"}
 
     _run = None
     _inputs = None
 
     @classmethod
     def poll(cls, context):
+        if _RUNNING:   # two runs would share the cores, and both apply their results
+            cls.poll_message_set("a registration is running (Esc cancels it)")
+            return False
         return getattr(context.scene, "sportsreg", None) is not None
 
     def _finish(self, context, inputs, result):
@@ -1052,5 +1063,9 @@ def register():
 
 
 def unregister():
+    # Blender frees a running modal operator of a class it unregisters without
+    # calling its cancel(): its worker, timer and progress bar are ended here
+    for run in list(_RUNNING):
+        run.cancel()
     for cls in reversed(classes):
         bpy.utils.unregister_class(cls)

@@ -478,6 +478,34 @@ def test_cancel_leaves_the_file_unchanged(golf):
     assert not os.path.exists(s.output_dir)
 
 
+def test_one_registration_runs_at_a_time_and_unregistering_ends_it(golf):
+    """A second Register Video while one ran shared the cores and applied both results;
+    disabling the add-on during a run left its worker, timer and progress bar going."""
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    go = threading.Event()
+
+    def work(progress):
+        while not go.is_set():
+            progress("stage3", 0.5)
+            time.sleep(0.005)
+
+    assert bpy.ops.sportsreg.register_video.poll()
+    run = operators.ModalRun(operators.RegistrationJob(work))
+    run.begin(bpy.context, bpy.context.window_manager.windows[0])
+    assert not bpy.ops.sportsreg.register_video.poll()
+    operators.unregister()
+    try:
+        assert run.job.cancelled and run.job.wait(5) and run._wm is None
+        assert operators._RUNNING == []
+    finally:
+        go.set()
+        operators.register()
+    assert bpy.ops.sportsreg.register_video.poll()
+    # not in the repeatable operators: Repeat Last ran the whole registration blocking
+    assert "REGISTER" not in operators.SPORTSREG_OT_register_video.bl_options
+
+
 def test_worker_errors_come_back_to_the_main_thread():
     from sportsreg.core.errors import InputError
     from sportsreg.sportsreg_addon import operators
