@@ -340,7 +340,8 @@ def registration_inputs(context, settings):
         config["reference_boundaries"] = _reference_markers(context.scene,
                                                             body_model.action_frames(action))
     inputs = {"motion": motion, "config": config, "body": body,
-              "apply": {"armature": ref.name, "action": action.name, "clip": None,
+              "apply": {"scene": context.scene.name, "armature": ref.name,
+                        "action": action.name, "clip": None,
                         "output_dir": _abs(settings.output_dir), "criteria": criteria}}
     if settings.source == "CLIP":
         clip = settings.clip
@@ -658,6 +659,10 @@ def _write_and_apply(context, inputs, run):
         if found is None:
             raise InputError(f"the reference {what} {name!r} was deleted (or renamed) during "
                              f"the run; the result is in {paths['result']}")
+    if context.scene.name != snap["scene"]:   # the result is that scene's, not this one's
+        raise InputError(f"the run was started in scene {snap['scene']!r} and scene "
+                         f"{context.scene.name!r} is shown now: the result is in "
+                         f"{paths['result']}; Load Result adds it to a scene")
     clip = bpy.data.movieclips.get(snap["clip"]) if snap["clip"] else None
     data = load_result(paths["result"])
     info = results.apply_result(context, data, armature, clip=clip, action=action,

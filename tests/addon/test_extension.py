@@ -1089,6 +1089,31 @@ def test_settings_edited_during_a_run_change_nothing_of_its_result(golf, monkeyp
     assert started in message and "result.json" in message
 
 
+def test_a_run_finished_in_another_scene_is_not_applied_there(golf, monkeypatch):
+    """The user switched scenes during the run: the result went to the scene shown."""
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    scene = bpy.context.scene
+    inputs = operators.registration_inputs(bpy.context, s)
+    run = _fake_run(monkeypatch, motion)
+    window = bpy.context.window_manager.windows[0]
+    other = bpy.data.scenes.new("Other")
+    other.collection.objects.link(arm)   # the reference plays there too
+    window.scene = other
+    try:
+        op = _Reports()
+        with bpy.context.temp_override(window=window, scene=other):
+            assert operators.SPORTSREG_OT_register_video._finish(
+                op, bpy.context, inputs, run) == {"CANCELLED"}
+    finally:
+        window.scene = scene
+    kind, message = op.reports[-1]
+    assert kind == {"ERROR"} and f"started in scene {scene.name!r}" in message
+    assert "'Other' is shown now" in message and "result.json" in message
+    assert "SportsReg Results" not in bpy.data.collections
+    assert os.path.isfile(os.path.join(s.output_dir, "result.json"))
+
+
 def test_a_second_run_writes_beside_the_first_never_over_it(golf, monkeypatch):
     from sportsreg.sportsreg_addon import operators
     arm, motion, s = golf
