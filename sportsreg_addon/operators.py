@@ -199,6 +199,7 @@ def check_inputs(context, settings):
         problems += output_problems(_abs(settings.output_dir))
     if settings.camera_mode == "OBJECT":
         problems += camera_problems(settings.camera, context.scene)
+        problems += _framing_problems(context.scene, settings)
         if settings.rotate != "0":
             problems.append(f"Rotate {settings.rotate}° with a camera object: the object sees "
                             "the clip as it is stored, unturned; set Camera to Estimate, or "
@@ -208,6 +209,28 @@ def check_inputs(context, settings):
         problems.append(f"no {REF_MARKER!r} markers: run Detect Boundaries or choose "
                         "Boundaries > Detect")
     return problems
+
+
+def _framing_problems(scene, settings):
+    """A camera object frames the scene's output, with the clip fitted into it: of
+    another shape than the clip's (or the masks'), the object's view of the images
+    cannot be read (list of str)."""
+    from . import results
+    size, what = None, None
+    if settings.source == "CLIP" and settings.clip is not None and settings.clip.size[0]:
+        size, what = tuple(settings.clip.size), f"the clip {settings.clip.name!r}"
+    elif settings.source == "MASKS" and os.path.isdir(_abs(settings.mask_dir)):
+        try:
+            size, what = _first_image_size(_abs(settings.mask_dir)), "the masks"
+        except _domain_errors():
+            return []   # said where the masks are read
+    if size is None or results.frame_fits(scene, size):
+        return []
+    r = scene.render
+    return [f"the scene's output is {r.resolution_x}x{r.resolution_y} and {what} "
+            f"{size[0]}x{size[1]}: a camera object frames the output, so its view of "
+            "frames of another shape cannot be read; set Output > Format > Resolution to "
+            f"{size[0]}x{size[1]} (or its shape)"]
 
 
 def camera_from_object(ob, size):

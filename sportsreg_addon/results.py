@@ -230,6 +230,14 @@ def video_size(result):
                                   or result["camera"]["size"]))
 
 
+def frame_fits(scene, size):
+    """Whether the scene's output frame (which a camera frames, and into which Blender
+    fits the clip behind it) has the shape of images of `size` (w, h), within 1 %."""
+    r = scene.render
+    out_w, out_h = r.resolution_x * r.pixel_aspect_x, r.resolution_y * r.pixel_aspect_y
+    return abs((out_w / out_h) / (size[0] / size[1]) - 1.0) <= 0.01
+
+
 def view_problems(scene, result):
     """Warnings (list of str) when the scene's output frame has another shape than
     the video: the result's camera frames the video's width, and Blender fits
@@ -237,10 +245,9 @@ def view_problems(scene, result):
     larger or smaller than the person in the video. The scene is the user's and
     is left as it is."""
     w, h = video_size(result)
-    r = scene.render
-    out_w, out_h = r.resolution_x * r.pixel_aspect_x, r.resolution_y * r.pixel_aspect_y
-    if abs((out_w / out_h) / (w / h) - 1.0) <= 0.01:
+    if frame_fits(scene, (w, h)):
         return []
+    r = scene.render
     return [f"the scene's output is {r.resolution_x}x{r.resolution_y}, the video {w}x{h}: "
             "set Output > Format > Resolution to the video's size (and Pixel Aspect to 1) "
             "for the SportsReg Camera to show the performer on the video behind it"]

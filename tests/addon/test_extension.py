@@ -46,6 +46,8 @@ def golf(mocap_dir, clean_scene, addon, tmp_path):
     s.source = "MASKS"
     s.mask_dir = str(masks)
     s.output_dir = str(tmp_path / "out")
+    # the output frame of the masks' and clips' shape (4:3), as a camera object needs
+    clean_scene.render.resolution_x, clean_scene.render.resolution_y = 640, 480
     return arm, read_bvh(mocap_dir / TAKE, scale=SCALE), s
 
 
@@ -1373,6 +1375,30 @@ def test_registration_inputs_take_an_orthographic_camera_object(golf):
     assert got.azimuth == pytest.approx(-30.0, abs=1e-3)
     assert got.elevation == pytest.approx(8.0, abs=1e-3)
     assert got.scale == pytest.approx(40.0, rel=1e-5)
+
+
+def test_a_camera_object_over_an_output_of_another_shape_is_a_problem(golf):
+    """A camera object frames the scene's output, with the clip stretched into it: with a
+    16:9 output over 4:3 frames its view of the frames was read a third off vertically."""
+    from sportsreg.core.camera import Camera
+    from sportsreg.sportsreg_addon import operators, results
+    arm, motion, s = golf
+    cam = Camera(-30.0, 8.0, 40.0, (30.0, 40.0), (64, 48))
+    s.camera_mode = "OBJECT"
+    s.camera = results._camera_object(cam.to_dict(), None, bpy.context.scene.collection, "o")
+    assert not [p for p in operators.check_inputs(bpy.context, s) if "output" in p]
+    render = bpy.context.scene.render
+    render.resolution_x, render.resolution_y = 1920, 1080
+    problems = [p for p in operators.check_inputs(bpy.context, s) if "output" in p]
+    assert problems == ["the scene's output is 1920x1080 and the masks 64x48: a camera "
+                        "object frames the output, so its view of frames of another shape "
+                        "cannot be read; set Output > Format > Resolution to 64x48 (or its "
+                        "shape)"]
+    render.resolution_x, render.resolution_y = 128, 96     # the shape is what counts
+    assert not [p for p in operators.check_inputs(bpy.context, s) if "output" in p]
+    s.camera_mode = "ESTIMATE"     # no object: any output
+    render.resolution_x, render.resolution_y = 1920, 1080
+    assert not [p for p in operators.check_inputs(bpy.context, s) if "output" in p]
 
 
 def test_register_video_end_to_end_with_core(golf, monkeypatch):
