@@ -164,6 +164,23 @@ class _Bar:
         sys.stderr.flush()
 
 
+def check_reference_scale(motion, scale):
+    """InputError when `motion` (in its own units) at `scale` metres per unit is no
+    person's height (core.motion.PERSON_HEIGHT_M), naming the unit its height suggests."""
+    from ..core.errors import InputError
+    from ..core.motion import PERSON_HEIGHT_M, guess_units, standing_height
+    height = standing_height(motion.skeleton) * scale
+    if PERSON_HEIGHT_M[0] <= height <= PERSON_HEIGHT_M[1]:
+        return
+    try:
+        factor, unit = guess_units(motion)
+        hint = f"; its height suggests {unit}: --reference-scale {factor:g}"
+    except InputError:
+        hint = ""
+    raise InputError(f"at --reference-scale {scale:g} the skeleton is {height:.3g} m tall, "
+                     f"not a person in metres{hint}", source=motion.source or None)
+
+
 def load_reference(path, scale=None, performer_skeleton=None, *, say=None):
     """Reference Motion in metres (units guessed when `scale` is None), retargeted.
 
@@ -177,6 +194,7 @@ def load_reference(path, scale=None, performer_skeleton=None, *, say=None):
             say(f"reference in {unit} ({factor:g} m per unit), guessed from its height; "
                 "--reference-scale gives the unit")
     else:
+        check_reference_scale(motion, scale)
         factor = scale
     motion = motion.scaled(factor)
     if performer_skeleton:

@@ -145,6 +145,9 @@ def _leg_length(skeleton):
 
 
 # BVH length units and a standing adult's height in them
+# a person of any age standing, metres: what a skeleton at a scale the user gives must be
+PERSON_HEIGHT_M = (0.5, 2.5)
+# units a standing adult's height tells apart (the guess, when no scale is given)
 _UNITS = (("metres", 1.0, 1.2, 2.3), ("CMU units", 0.05644, 21.0, 41.0),
           ("centimetres", 0.01, 120.0, 230.0), ("inches", 0.0254, 47.0, 91.0),
           ("millimetres", 0.001, 1200.0, 2300.0))

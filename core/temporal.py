@@ -94,12 +94,17 @@ def window_size(n_video, n_ref, *, k=10):
     Returns
     -------
     int
-        w >= 1: a path step ``C(t'+1) - C(t')`` is at most ``w + 1``.
+        w >= 1: a path step ``C(t'+1) - C(t')`` is at most ``w + 1``; at most L.
     """
     n_video = _count("n_video", n_video, 2)
     n_ref = _count("n_ref", n_ref, 2)
     k = _number("k", k, minimum=1.0)
-    return max(1, math.ceil(k * (n_ref - 1) / (n_video - 1) - 1e-9))
+    ratio = k * (n_ref - 1) / (n_video - 1)
+    # a step past the whole reference cannot be taken: a larger k changes nothing (and
+    # once asked for hundreds of GB)
+    if ratio >= n_ref - 1:
+        return max(1, n_ref - 1)
+    return max(1, math.ceil(ratio - 1e-9))
 
 
 def _band_span(n_video, n_ref, beta, start_max, end_min, lead=0, trail=0):

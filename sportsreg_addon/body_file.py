@@ -45,12 +45,12 @@ def run(args):
     import bpy
     import numpy as np
 
-    from ..commands.register import body_of_skeleton
+    from ..commands.register import body_of_skeleton, check_reference_scale
     from ..core.body import BODY_SCHEMA, write_shape
     from ..core.bvh import read_bvh
     from ..core.errors import InputError, SportsRegWarning
     from ..core.io import check_output_file, read_json
-    from ..core.motion import guess_units, standing_height
+    from ..core.motion import guess_units
     from . import blender_io, render
     scale = args.reference_scale
     if scale is not None and not (0 < scale < float("inf")):
@@ -69,15 +69,7 @@ def run(args):
         scale, unit = guess_units(reference)
         print(f"reference in {unit} ({scale:g} m per unit), guessed from its height; "
               "--reference-scale gives the unit")
-    height = standing_height(reference.skeleton) * scale
-    if not 0.5 <= height <= 2.5:   # a body generated for it would be no person's
-        try:
-            factor, unit = guess_units(reference)
-            hint = f"; its height suggests {unit}: --reference-scale {factor:g}"
-        except InputError:
-            hint = ""
-        raise InputError(f"at --reference-scale {scale:g} the skeleton is {height:.3g} m "
-                         f"tall, not a person in metres{hint}", source=args.reference)
+    check_reference_scale(reference, scale)   # a body generated for it would be no person's
     body = body_of_skeleton(reference.scaled(scale).skeleton, args.reference)
     before = {k: set(getattr(bpy.data, k)) for k in ("objects", "meshes", "armatures",
                                                       "actions")}

@@ -809,6 +809,10 @@ def test_a_clip_of_one_frame_is_named_so_with_or_without_a_plate(clip, video):
 @pytest.mark.parametrize("option, value, message", [
     ("--reference-scale", "0", "--reference-scale must be a number > 0"),
     ("--reference-scale", "nan", "--reference-scale must be a number > 0"),
+    # once registered as a 29 m, or a 1.6 cm, person without a word
+    ("--reference-scale", "1", "at --reference-scale 1 the skeleton is 29.1 m tall, not a "
+     "person in metres; its height suggests CMU units: --reference-scale 0.05644"),
+    ("--reference-scale", "0.0005644", "the skeleton is 0.0164 m tall, not a person"),
     ("--fps", "-1", "--fps must be > 0"),
     ("--fps", "1e300", "--fps must be <= 10000"),   # once a traceback from the smoothing
     ("--deviation-smooth", "1e300", "--deviation-smooth must be <= 10"),   # the same

@@ -156,6 +156,9 @@ def test_hand_window_size():
     assert tp.window_size(3, 5, k=1) == 2           # k L / L' = 4 / 2
     assert tp.window_size(340, 2250, k=10) == math.ceil(10 * 2249 / 339)
     assert tp.window_size(101, 11, k=1) == 1        # never below 1
+    # never past the reference: a step cannot be longer (k = 1e9 asked for 351 GB)
+    assert tp.window_size(40, 448, k=1e9) == 447 == tp.window_size(40, 448, k=1e300)
+    assert tp.window_size(3, 5, k=3) == 4 and tp.window_size(2, 5, k=1) == 4
 
 
 def test_hand_dtw_3x3():
