@@ -368,7 +368,7 @@ def _check_options(args):
     from ..core.checks import frame_rate
     from ..core.errors import InputError
     from ..core.io import output_folder_problem
-    from ..core.report import RESULT_FILES
+    from ..core.report import RESULT_FILES, files_in_the_way
 
     def number(option, value, low, *, above=True, high=None):
         if value is None:
@@ -443,6 +443,11 @@ def _check_options(args):
     problem = output_folder_problem(out, RESULT_FILES.values())
     if problem:
         raise InputError(f"--out: {problem}", source=out)
+    mine = files_in_the_way(out) if os.path.isdir(out) else []
+    if mine:   # an earlier result is replaced (and said); a file of the user's is not
+        raise InputError(f"--out holds {', '.join(mine)}, not of an earlier sportsreg "
+                         "result, which the result would replace: name another folder",
+                         source=out)
     if args.blend:
         blend = os.path.abspath(args.blend)
         if os.path.isdir(blend):

@@ -298,6 +298,20 @@ def _png(path, img, name):
 RESULT_FILES = {"result": "result.json", "csv": "errors.csv", "plot": "errors.png"}
 
 
+def files_in_the_way(folder):
+    """The files of `folder` that writing a result there would replace, and that are
+    not an earlier result's (list of names): RESULT_FILES' names it holds, unless its
+    result.json is a result (schema ``sportsreg.result/1``)."""
+    present = [n for n in RESULT_FILES.values() if os.path.isfile(os.path.join(folder, n))]
+    if not present:
+        return []
+    try:
+        ours = read_json(os.path.join(folder, RESULT_FILES["result"]), "result")
+    except (InputError, OSError):
+        ours = None
+    return [] if isinstance(ours, dict) and ours.get("schema") == SCHEMA else present
+
+
 def write_report(out_dir, reg, *, reference_source="", video_source="", frame_index=None,
                  lost_frames=(), border_frames=(), video_notes=None, criteria=None):
     """Write result.json, errors.csv and errors.png into `out_dir` -> dict of paths.

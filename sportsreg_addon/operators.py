@@ -647,11 +647,12 @@ def cancels(event):
 
 
 def _free_output_folder(folder):
-    """`folder`, or when it holds a result already its first subfolder ``run-2``,
-    ``run-3``... that holds none (an earlier result stays whole, and its collection
-    keeps pointing at it)."""
+    """`folder`, or when it holds a result already (or a file of the user's of a result
+    file's name) its first subfolder ``run-2``, ``run-3``... that holds none (an
+    earlier result stays whole, and its collection keeps pointing at it)."""
+    from ..core.report import RESULT_FILES
     path, k = folder, 1
-    while os.path.exists(os.path.join(path, "result.json")):
+    while any(os.path.exists(os.path.join(path, n)) for n in RESULT_FILES.values()):
         k += 1
         path = os.path.join(folder, f"run-{k}")
     return path

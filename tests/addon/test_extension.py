@@ -1116,6 +1116,23 @@ def test_a_run_finished_in_another_scene_is_not_applied_there(golf, monkeypatch)
     assert os.path.isfile(os.path.join(s.output_dir, "result.json"))
 
 
+def test_a_run_writes_beside_a_users_file_of_a_result_files_name(golf, monkeypatch):
+    """An errors.png of the user's in the output folder, with no result there, was
+    replaced by the run's."""
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    inputs = operators.registration_inputs(bpy.context, s)
+    run = _fake_run(monkeypatch, motion)
+    out = Path(s.output_dir)
+    out.mkdir(parents=True)
+    (out / "errors.png").write_bytes(b"the user's")
+    op = _Reports()
+    assert operators.SPORTSREG_OT_register_video._finish(op, bpy.context, inputs,
+                                                        run) == {"FINISHED"}
+    assert op.reports[-1][1].endswith(str(out / "run-2" / "result.json"))
+    assert (out / "errors.png").read_bytes() == b"the user's"
+
+
 def test_a_second_run_writes_beside_the_first_never_over_it(golf, monkeypatch):
     from sportsreg.sportsreg_addon import operators
     arm, motion, s = golf

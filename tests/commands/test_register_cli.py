@@ -989,6 +989,30 @@ def test_a_reference_source_given_is_what_the_result_names(clip, tmp_path):
     assert json.loads((out / "result.json").read_text())["reference"]["source"] == "Expert"
 
 
+def test_files_of_the_users_in_out_are_not_replaced(clip, tmp_path, capsys, monkeypatch):
+    """An errors.csv of the user's in --out, with no earlier result there, was replaced
+    (and said so only afterwards); now refused before any work."""
+    from sportsreg.core import pipeline
+    folder, ref = clip
+
+    def no_work(*a, **k):
+        raise AssertionError("the registration started")
+
+    monkeypatch.setattr(pipeline, "register", no_work)
+    monkeypatch.setattr(pipeline, "fit_camera", no_work)
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "errors.csv").write_text("my own table")
+    (out / "result.json").write_text('{"schema": "someone.elses/1"}')
+    assert _run(_common(folder, ref) + ["--out", out]) == 1
+    err = capsys.readouterr().err
+    assert "--out holds result.json, errors.csv, not of an earlier sportsreg result" in err
+    assert (out / "errors.csv").read_text() == "my own table"
+    (out / "result.json").unlink()
+    assert _run(_common(folder, ref) + ["--out", out]) == 1
+    assert "--out holds errors.csv, not of" in capsys.readouterr().err
+
+
 def test_a_result_written_over_an_earlier_one_says_so(clip, tmp_path, capsys):
     folder, ref = clip
     out = tmp_path / "out"
