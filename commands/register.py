@@ -559,6 +559,7 @@ def _inputs(args, config):
             raise InputError(f"--frames starts at {start}, but there are {len(masks)} masks",
                              source=args.masks)
         _warn_cut(args.frames, stop, len(masks), "masks")
+        _warn_cut_inside(args.frames, start, stop, len(masks), config)
         masks = masks[start:stop]
         if fps is None:
             raise InputError("--fps is needed with --masks alone (the masks carry no frame "
@@ -580,6 +581,31 @@ def _warn_cut(frames, stop, count, what):
     if stop is not None and count and stop > count:
         warnings.warn(f"--frames {frames}: there are {count} {what}, so the range ends at "
                       f"{count}", SportsRegWarning, stacklevel=2)
+
+
+def _warn_cut_inside(frames, start, stop, count, config):
+    """A warning when --frames leaves out frames of the clip before or after the range
+    while the range's ends are taken for the move's: its first frame is matched to
+    the reference's first posture, its last to the last (unless open ends, an
+    overhang or a free order say otherwise)."""
+    import warnings
+    from ..core.errors import SportsRegWarning
+    if frames is None or not count:
+        return
+    end = count if stop is None else min(stop, count)
+    free = config.overhang > 0 or config.free_order
+    cuts, options = [], []
+    if start > 0 and not (config.open_begin or free):
+        cuts.append(f"frame {start}")
+        options.append("--open-begin")
+    if end < count and not (config.open_end or free):
+        cuts.append(f"frame {end - 1}")
+        options.append("--open-end")
+    if cuts:
+        warnings.warn(f"--frames {frames} cuts the clip at {' and '.join(cuts)}: the range "
+                      "is matched as the whole move, from the reference's first posture to "
+                      "its last; if the move is under way there, add "
+                      f"{' and '.join(options)}", SportsRegWarning, stacklevel=2)
 
 
 def _warn_durations(reference, n_video, fps, config):
@@ -655,6 +681,7 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria, bod
             raise InputError(f"--frames {args.frames}: the video has {clip.source_frames} "
                              "frames", source=args.video)
         _warn_cut(args.frames, stop, clip.source_frames, "frames in the video")
+        _warn_cut_inside(args.frames, start, stop, clip.source_frames, config)
         pipeline.check_clip_length(len(clip), reference, fps, config.overhang)
         _warn_durations(reference, len(clip), fps, config)
         plate = None

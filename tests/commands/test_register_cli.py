@@ -932,6 +932,39 @@ def test_a_clip_that_lasts_unlike_the_reference_is_warned_of(clip, tmp_path, mon
     assert seen["fps"] == 1.0
 
 
+def test_frames_that_cut_the_clip_without_open_ends_are_warned_of(clip, tmp_path,
+                                                                   monkeypatch):
+    """--frames 40:80 of a whole swing, closed ends: the range was registered as the
+    whole move (frames of the downswing matched to the finish), with nothing said."""
+    import warnings
+    from sportsreg.core import pipeline
+    folder, ref = clip
+
+    def stop(*a, **k):
+        raise AssertionError("stopped here")
+
+    monkeypatch.setattr(pipeline, "register", stop)
+    monkeypatch.setattr(pipeline, "fit_camera", stop)
+
+    def said(*extra):
+        with warnings.catch_warnings(record=True) as got:
+            warnings.simplefilter("always")
+            with pytest.raises(AssertionError, match="stopped here"):
+                _run(_common(folder, ref) + ["--out", tmp_path / "o", *extra])
+        return [str(w.message) for w in got if "cuts the clip" in str(w.message)]
+
+    assert said("--frames", "3:9") == [
+        "--frames 3:9 cuts the clip at frame 3 and frame 8: the range is matched as the "
+        "whole move, from the reference's first posture to its last; if the move is under "
+        "way there, add --open-begin and --open-end"]
+    assert said("--frames", "0:9") == [
+        "--frames 0:9 cuts the clip at frame 8: the range is matched as the whole move, "
+        "from the reference's first posture to its last; if the move is under way there, "
+        "add --open-end"]
+    assert said("--frames", "3:9", "--open-begin", "--open-end") == []
+    assert said("--frames", "0:12") == said("--frames", "0:99") == said() == []
+
+
 def test_each_segmentation_and_camera_pass_is_named_with_its_number(capsys):
     from sportsreg.commands.register import _Stages
     said = _Stages(False, passes=3)
