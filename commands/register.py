@@ -568,7 +568,10 @@ def _inputs(args, config):
             raise InputError(f"a registration needs at least 2 frames; there are {len(masks)}"
                              + (f" in --frames {args.frames}" if args.frames else ""),
                              source=args.masks)
-        check_masks(masks, frames=np.arange(start, start + len(masks)), source=args.masks)
+        from ..core.video import MASK_SUFFIXES, list_images
+        files = list_images(args.masks, MASK_SUFFIXES)[start:start + len(masks)]
+        check_masks(masks, frames=np.arange(start, start + len(masks)), source=args.masks,
+                    files=files)
         check_clip_length(len(masks), reference, fps, config.overhang)
         _warn_durations(reference, len(masks), fps, config)
     return reference, (start, stop), masks, fps, criteria, body

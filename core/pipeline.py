@@ -51,7 +51,7 @@ from .framecost import FrameCost
 from .motion import Motion
 from .refine import RefineParams, Refinement, refine, smooth_deviations
 from .report import describe_order
-from .segment import FULL_COVER
+from .segment import FULL_COVER, describe_frames
 
 __all__ = ["Config", "Registration", "register", "fit_camera", "stage3", "stage4",
            "research_lost", "chain_outside", "check_masks", "find_order", "check_upright",
@@ -258,12 +258,13 @@ class Registration:
         return float(np.mean(self.error_deg))
 
 
-def check_masks(masks, *, size=None, frames=None, source=None):
+def check_masks(masks, *, size=None, frames=None, source=None, files=None):
     """Validate (T', H, W) silhouettes; InputError naming the frame that is bad.
 
     frames : optional (T',) the number each mask is known by (a clip's frame
         numbers when the masks are part of it), for the messages.
     source : optional file or folder the masks came from, for the messages.
+    files : optional (T',) the masks' file names, for the messages.
     """
     masks = np.asarray(masks)
     if masks.ndim != 3:
@@ -279,14 +280,23 @@ def check_masks(masks, *, size=None, frames=None, source=None):
     if name.shape != (len(masks),):
         raise InputError(f"frames must give one number per mask ({len(masks)}), got shape "
                          f"{name.shape}")
+    if files is not None and len(files) != len(masks):
+        raise InputError(f"files must give one name per mask ({len(masks)}), got {len(files)}")
+
+    def frame(k):   # "frame 15 (00055.png)"
+        return f"frame {int(name[k])}" + ("" if files is None else
+                                          f" ({os.path.basename(os.fspath(files[k]))})")
     area = masks.reshape(len(masks), -1).mean(1)
     empty = np.flatnonzero(area == 0)
     if len(empty):
-        raise InputError(f"frame {int(name[empty[0]])}: the silhouette is empty "
-                         f"({len(empty)} empty frames in all)", source=source)
+        raise InputError(f"{frame(empty[0])}: the silhouette is empty, as in {len(empty)} of "
+                         f"the {len(masks)} frames ({describe_frames(name[empty])}): each "
+                         "mask must show the person; give masks that do, or register from "
+                         "the video, where frames without the person are left out and listed",
+                         source=source)
     full = np.flatnonzero(area > FULL_COVER)
     if len(full):
-        raise InputError(f"frame {int(name[full[0]])}: the silhouette covers "
+        raise InputError(f"{frame(full[0])}: the silhouette covers "
                          f"{area[full[0]]:.0%} of the image (foreground everywhere: wrong mask "
                          "polarity or a failed segmentation?)", source=source)
     return masks

@@ -1263,7 +1263,11 @@ def test_a_bad_mask_is_named_by_its_video_frame_under_frames(clip, tmp_path, cap
     args = _common(folder, ref)
     args[args.index("--masks") + 1] = _masks_blanked(folder, tmp_path / "masks", "00007.png")
     assert _run(args + ["--frames", "5:12", "--out", tmp_path / "o"]) == 1
-    assert f"{tmp_path / 'masks'}: frame 7: the silhouette is empty" in capsys.readouterr().err
+    # the file too, every empty frame, and what to do (once only "5 empty frames in all")
+    assert (f"{tmp_path / 'masks'}: frame 7 (00007.png): the silhouette is empty, as in 1 of "
+            "the 7 frames (7): each mask must show the person; give masks that do, or "
+            "register from the video, where frames without the person are left out and "
+            "listed") in capsys.readouterr().err
 
 
 def test_a_clip_longer_than_its_reference_is_refused_up_front(clip, tmp_path, capsys):
