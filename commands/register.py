@@ -212,7 +212,10 @@ def camera_from_json(path):
     if not isinstance(data, dict) or not isinstance(data.get("camera"), dict):
         raise InputError("no \"camera\" object in this file (a result.json, or "
                          "{\"camera\": {...}} as result.json has it)", source=path)
-    return camera_from_dict(data["camera"], source=path)
+    camera = data["camera"]
+    # a result's own camera has T's scale in it: the one it was given registers alike
+    given = camera.get("given")
+    return camera_from_dict(given if isinstance(given, dict) else camera, source=path)
 
 
 CAMERA_OPTIONS = ("--azimuth", "--elevation", "--camera-scale", "--offset")

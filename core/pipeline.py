@@ -221,6 +221,10 @@ class Registration:
         them (C goes back where a segment is repeated).
     segment_boundaries : (S + 1,) the reference's segment boundaries the order
         is over, or None.
+    camera : the camera the positions project by: `given_camera` with T's scale
+        (about the reference's root at the first frame's C).
+    given_camera : the camera the registration was given (stage 1's, or the
+        user's): given again, it registers the clip alike.
     """
 
     body: Body
@@ -252,6 +256,7 @@ class Registration:
     seconds: dict
     order: object = None
     segment_boundaries: np.ndarray = None
+    given_camera: Camera = None
 
     @property
     def mean_error_deg(self):
@@ -1270,7 +1275,7 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
         error_deg=part_err.mean(-1), part_error_deg=part_err,
         boundaries_reference=fin.boundaries_ref, boundaries_video=fin.boundaries_video,
         occluded=occluded, stage2_cost=cost2, seconds=seconds, order=order,
-        segment_boundaries=bounds)
+        segment_boundaries=bounds, given_camera=camera)
     if laid_out is None:
         return reg
     # back to the reference's own frames, under the same T

@@ -79,6 +79,8 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
     camera["rigid_transform"] = {"yaw_deg": float(reg.yaw_deg),
                                  "shift_px": [[float(a), float(b)] for a, b in reg.shift_px],
                                  "scale": [float(s) for s in reg.scale]}
+    if reg.given_camera is not None:   # what --camera-json takes back, to register alike
+        camera["given"] = reg.given_camera.to_dict()
     summary = {"mean_error_deg": reg.mean_error_deg,
                "part_mean_error_deg": {p: float(v) for p, v in
                                        zip(parts, reg.part_error_deg.mean(0))},
@@ -409,6 +411,10 @@ def check_result(data, *, source="result"):
     camera = _section(data, "camera", source)
     if camera:
         camera_from_dict(camera, source=source)
+        if "given" in camera:
+            if not isinstance(camera["given"], dict):
+                raise InputError("camera.given must be a camera object", source=source)
+            camera_from_dict(camera["given"], source=source)
     seen, layout = set(), {}
     for k, fr in enumerate(data["frames"]):
         if not isinstance(fr, dict):

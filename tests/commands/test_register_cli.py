@@ -1015,6 +1015,25 @@ def test_a_guessed_reference_unit_is_said(clip, tmp_path, monkeypatch, capsys):
     assert "guessed" not in capsys.readouterr().out
 
 
+def test_a_results_camera_given_back_registers_the_clip_alike(clip, tmp_path):
+    """--camera-json run1/result.json took the result's camera, which has stage 2's
+    scale in it, and applied that scale again (89.78 -> 89.23 px/m)."""
+    folder, ref = clip
+    first, again = tmp_path / "first", tmp_path / "again"
+    assert _run(_common(folder, ref) + ["--out", first]) == 0
+    args = _common(folder, ref)
+    args[args.index("--camera-json") + 1] = first / "result.json"
+    assert _run(args + ["--out", again]) == 0
+    a, b = (json.loads((d / "result.json").read_text()) for d in (first, again))
+    given = json.loads((folder / "camera.json").read_text())["camera"]
+    assert a["camera"]["given"]["scale_px_per_m"] == pytest.approx(given["scale_px_per_m"],
+                                                                   rel=1e-12)
+    assert a["camera"]["scale_px_per_m"] != pytest.approx(given["scale_px_per_m"],
+                                                          rel=1e-6)   # T's scale in it
+    assert b["camera"] == a["camera"]
+    assert [f["error_deg"] for f in b["frames"]] == [f["error_deg"] for f in a["frames"]]
+
+
 def test_a_reference_source_given_is_what_the_result_names(clip, tmp_path):
     folder, ref = clip
     out = tmp_path / "out"
