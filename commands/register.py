@@ -753,12 +753,18 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria, bod
                             frames=keep + start, source=video_source, body=body)
     earlier = [n for n in report.RESULT_FILES.values()
                if os.path.isfile(os.path.join(args.out, n))]
+    # the files by absolute paths: Load Result (in Blender, elsewhere) finds the video
+    run = report.run_settings(config, args.seed, frames=[start, stop],
+                              reference_scale=args.reference_scale,
+                              work_size=args.work_size, rotate=args.rotate,
+                              background=args.background and os.path.abspath(args.background))
     paths = report.write_report(args.out, reg,
-                                reference_source=args.reference_source or args.reference,
-                                video_source=video_source, frame_index=keep + start,
-                                lost_frames=lost + start,
+                                reference_source=(args.reference_source
+                                                  or os.path.abspath(args.reference)),
+                                video_source=os.path.abspath(video_source),
+                                frame_index=keep + start, lost_frames=lost + start,
                                 border_frames=border + start,
-                                video_notes=notes, criteria=criteria)
+                                video_notes=notes, criteria=criteria, run=run)
     if args.blend:
         from ..sportsreg_addon.headless import save_result_blend
         os.makedirs(os.path.dirname(os.path.abspath(args.blend)), exist_ok=True)

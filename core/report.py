@@ -26,7 +26,7 @@ def _xyz(p):
 
 
 def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
-                lost_frames=(), border_frames=(), video_notes=None, criteria=None):
+                lost_frames=(), border_frames=(), video_notes=None, criteria=None, run=None):
     """Registration -> dict in the DESIGN.md result schema, plus the extras the
     README lists (``body``: the capsules the silhouettes were scored with,
     :meth:`.body.Body.shape_dict`).
@@ -50,6 +50,8 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
         size, 0, None.
     criteria : optional :class:`.criteria.Criteria` for the body's parts: each
         frame gets its ``domain_error_deg`` and the summary a ``domain`` block.
+    run : optional dict, how the registration was made (:func:`run_settings`),
+        recorded as ``run``.
     """
     names = reg.reference.skeleton.names
     parts = list(reg.body.names)
@@ -109,6 +111,8 @@ def result_dict(reg, *, reference_source="", video_source="", frame_index=None,
         "frames": frames,
         "summary": summary,
     }
+    if run is not None:
+        out["run"] = run
     if reg.order is not None:
         # Config.free_order: the reference's segments as the clip performed them
         o = reg.order
@@ -314,8 +318,20 @@ def files_in_the_way(folder):
     return [] if isinstance(ours, dict) and ours.get("schema") == SCHEMA else present
 
 
+def run_settings(config, seed, **extra):
+    """How a registration was made, for result.json's ``run`` -> dict: the pipeline
+    Config's values (its stage 3 parameters as used, the preset's or given), the
+    seed, and `extra` (the front end's own: the frame range, the reference's
+    scale...)."""
+    import dataclasses
+    values = dataclasses.asdict(config)
+    values["bp"] = dataclasses.asdict(config.bp_params)
+    return {"config": values, "seed": int(seed), **extra}
+
+
 def write_report(out_dir, reg, *, reference_source="", video_source="", frame_index=None,
-                 lost_frames=(), border_frames=(), video_notes=None, criteria=None):
+                 lost_frames=(), border_frames=(), video_notes=None, criteria=None,
+                 run=None):
     """Write result.json, errors.csv and errors.png into `out_dir` -> dict of paths.
 
     The three are written under temporary names and renamed together once all
@@ -329,7 +345,7 @@ def write_report(out_dir, reg, *, reference_source="", video_source="", frame_in
         data = result_dict(reg, reference_source=reference_source, video_source=video_source,
                            frame_index=frame_index, lost_frames=lost_frames,
                            border_frames=border_frames, video_notes=video_notes,
-                           criteria=criteria)
+                           criteria=criteria, run=run)
         # the CSV and the plot show the domain errors the JSON holds
         domain = None if criteria is None else np.array([f["domain_error_deg"]
                                                          for f in data["frames"]])

@@ -493,9 +493,12 @@ def run_registration(inputs, progress):
     reg = pipeline.register(motion, masks[keep], camera=camera, fps=fps, config=config,
                             progress=progress, rng=seed, frames=keep, source=source,
                             body=body)
+    from ..core.report import run_settings
     return {"registration": reg, "frame_index": keep, "lost_frames": lost,
             "border_frames": keep[border_frames(masks[keep])], "video_notes": notes,
-            "video_source": source}
+            "video_source": source,
+            "run": run_settings(config, seed, rotate=rotate,
+                                background=inputs.get("background"))}
 
 
 class RegistrationJob:
@@ -675,7 +678,7 @@ def _write_and_apply(context, inputs, run):
                          video_source=run["video_source"],
                          frame_index=run["frame_index"], lost_frames=run["lost_frames"],
                          border_frames=run["border_frames"], video_notes=run["video_notes"],
-                         criteria=snap.get("criteria"))
+                         criteria=snap.get("criteria"), run=run.get("run"))
     armature = bpy.data.objects.get(snap["armature"])
     action = bpy.data.actions.get(snap["action"])
     for what, name, found in (("armature", snap["armature"], armature),

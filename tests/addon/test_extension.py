@@ -1447,6 +1447,7 @@ def test_register_video_end_to_end_with_core(golf, monkeypatch):
     assert (Path(s.output_dir) / "errors.csv").is_file()
     data = report.load_result(path)
     assert len(data["frames"]) == len(picked) and data["joints"] == list(motion.skeleton.names)
+    assert data["run"]["config"]["preset"] == "fast" and data["run"]["config"]["open_end"]
     domain = data["summary"]["domain"]
     assert s.domain_name == domain["name"] and domain["name"].startswith("Taichi")
     assert s.domain_error_deg == pytest.approx(domain["mean_error_deg"], abs=1e-4)

@@ -72,6 +72,13 @@ def test_register_writes_result_csv_and_plot(clip, tmp_path):
     img = cv2.imread(str(out / "errors.png"))
     assert img is not None and img.std() > 0
     assert not [f for f in os.listdir(out) if f.startswith(".tmp")]
+    # how the run was made (once not recorded), and the files by absolute paths
+    run = data["run"]
+    assert run["seed"] == 0 and run["frames"] == [0, None]
+    assert run["config"]["bp"]["samples"] == 20 and run["config"]["bp"]["iterations"] == 3
+    assert run["config"]["preset"] == "fast" and run["config"]["open_begin"] is False
+    assert data["reference"]["source"] == os.path.abspath(ref)
+    assert data["video"]["source"] == os.path.abspath(folder / "masks")
 
 
 def test_free_order_says_which_segments_were_performed(clip, tmp_path, capsys):
