@@ -20,13 +20,15 @@ MIN_SIDE = 64      # --work-size below this leaves a person a few pixels tall
 
 
 def _floats(text, n, name):
+    """`text` as n comma-separated finite numbers (n None: one or more)."""
     try:
         v = [float(x) for x in text.split(",")]
     except ValueError:
         v = []
-    if len(v) != n or not np.all(np.isfinite(v)):
-        raise SystemExit(f"sportsreg register: error: --{name} needs {n} numbers "
-                         f"separated by commas, got {text!r}")
+    if (len(v) != n if n is not None else not v) or not np.all(np.isfinite(v)):
+        from ..core.errors import InputError
+        count = "numbers" if n is None else f"{n} numbers"
+        raise InputError(f"--{name} needs {count} separated by commas, got {text!r}")
     return v
 
 
@@ -322,8 +324,8 @@ def _config(args):
     if over:
         with _as_options({f"BP parameter {k}": f"--{k}" for k in over}):
             bp = replace(bp, **over)
-    boundaries = tuple(int(v) for v in _floats(args.boundaries, len(args.boundaries.split(",")),
-                                                "boundaries")) if args.boundaries else None
+    boundaries = tuple(int(v) for v in _floats(args.boundaries, None, "boundaries")) \
+        if args.boundaries else None
     with _as_options({"deviation_smooth": "--deviation-smooth"}):  # the rest: _check_options
         refine = RefineParams(alpha_deg=args.alpha, joint=args.boundary_joint,
                               lam=args.smoothness, deviation_smooth=args.deviation_smooth)
@@ -514,8 +516,8 @@ def _check_reference_options(args, reference):
                          f"reference (its joints: {', '.join(names[:8])}, ...)",
                          source=args.reference)
     if args.boundaries:
-        check_boundaries(_floats(args.boundaries, len(args.boundaries.split(",")),
-                                 "boundaries"), reference.n_frames, name="--boundaries")
+        check_boundaries(_floats(args.boundaries, None, "boundaries"), reference.n_frames,
+                         name="--boundaries")
     if args.body:
         try:
             body = read_shape(args.body, body)
@@ -555,7 +557,21 @@ def _inputs(args, config):
         if args.video:    # the masks are the video's: one per frame, of its size
             clip = open_video(args.video, fps=args.fps)
             fps, count, size = clip.fps, len(clip), clip.size
-        masks = read_masks(args.masks, count=count, size=size)
+        try:
+            masks = read_masks(args.masks, count=count, size=size)
+        except InputError as e:
+            if count is None or "were expected" not in str(e):
+                raise
+            said = str(e).removeprefix(f"{e.source}: ")
+            raise InputError(f"{said}: with --video the masks are the video's, one per "
+                             f"frame of its {count}" + (f" (--frames {args.frames} then picks "
+                                                       "among them)" if args.frames else ""),
+                             source=e.source) from None
+        if args.background:
+            import warnings
+            from ..core.errors import SportsRegWarning
+            warnings.warn("--background is for segmenting the video; --masks are taken as "
+                          "they are, so the plate is not used", SportsRegWarning, stacklevel=2)
         if args.rotate:   # masks of a clip shot turned, as it is stored: turned alike
             masks = turn_masks(masks, args.rotate)
         if start >= len(masks):
@@ -686,6 +702,9 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria, bod
         if len(clip) == 0 and args.frames:
             raise InputError(f"--frames {args.frames}: the video has {clip.source_frames} "
                              "frames", source=args.video)
+        if len(clip) == 1 and args.frames:   # before the warnings on the clip's length
+            raise InputError(f"a registration needs at least 2 frames; there is 1 in "
+                             f"--frames {args.frames}", source=args.video)
         _warn_cut(args.frames, stop, clip.source_frames, "frames in the video")
         _warn_cut_inside(args.frames, start, stop, clip.source_frames, config)
         pipeline.check_clip_length(len(clip), reference, fps, config.overhang)
@@ -786,5 +805,6 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria, bod
     if reg.order is not None:
         print(report.describe_order(reg.order))
     print(f"wrote {paths['result']}, {paths['csv']}, {paths['plot']}"
+          + (f", {os.path.abspath(args.blend)}" if args.blend else "")
           + (f" (replacing the earlier {', '.join(earlier)} there)" if earlier else ""))
     return 0

@@ -5,6 +5,8 @@ No UI here. numpy goes in and out of Blender through ``foreach_get`` /
 ``scene.frame_set`` makes unavoidable (:func:`at_frames`).
 """
 
+import contextlib
+import io
 import os
 
 import numpy as np
@@ -188,8 +190,9 @@ def import_bvh(path, *, scale=1.0, frame_start=1, rotate_mode="NATIVE", update_s
         raise InputError("no such BVH file", source=src)
     _enable_bvh_importer()
     before = set(bpy.data.objects)
-    # what the importer made before it failed goes again; the user's selection stays
-    with undone_on_error(), kept_selection():
+    # what the importer made before it failed goes again; the user's selection stays;
+    # its progress lines ("zero length node found: Hips") are not the user's business
+    with undone_on_error(), kept_selection(), contextlib.redirect_stdout(io.StringIO()):
         try:
             result = bpy.ops.import_anim.bvh(filepath=src, global_scale=float(scale),
                                              frame_start=int(frame_start), target="ARMATURE",

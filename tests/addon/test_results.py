@@ -1122,7 +1122,7 @@ def test_save_result_blend_imports_the_reference_at_the_registered_scale(take, t
     assert not any(ob.type == "ARMATURE" for ob in scene.collection.objects)
 
 
-def test_register_blend_inside_a_new_out_is_saved(tmp_path, monkeypatch):
+def test_register_blend_inside_a_new_out_is_saved(tmp_path, monkeypatch, capsys):
     """--out and --blend both in a folder not made yet: the check had made --out, then
     left --blend's folder to the save; both are made when the results are written."""
     import cv2
@@ -1154,3 +1154,5 @@ def test_register_blend_inside_a_new_out_is_saved(tmp_path, monkeypatch):
                      "--iterations", "2", "--workers", "1", "--quiet", "--out", str(new),
                      "--blend", str(new / "blend" / "r.blend")]) == 0
     assert saved == [True] and (new / "result.json").is_file()
+    # the closing line names the .blend too (it named only the three result files)
+    assert f"errors.png, {new / 'blend' / 'r.blend'}" in capsys.readouterr().out

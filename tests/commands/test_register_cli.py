@@ -848,6 +848,8 @@ def test_a_clip_of_one_frame_is_named_so_with_or_without_a_plate(clip, video):
     ("--frames", "10:2", "--frames must be START:STOP with 0 <= START < STOP"),
     ("--boundary-joint", "NoSuchJoint", "--boundary-joint 'NoSuchJoint' is not a joint"),
     ("--boundaries", "5,1000", "--boundaries: frame 1000 is outside 0..69"),
+    # once "needs 2 numbers", though one is enough
+    ("--boundaries", "a,b", "--boundaries needs numbers separated by commas, got 'a,b'"),
 ])
 def test_bad_option_is_named_before_any_work(clip, tmp_path, capsys, monkeypatch, option,
                                              value, message):
@@ -970,6 +972,34 @@ def test_frames_that_cut_the_clip_without_open_ends_are_warned_of(clip, tmp_path
         "add --open-end"]
     assert said("--frames", "3:9", "--open-begin", "--open-end") == []
     assert said("--frames", "0:12") == said("--frames", "0:99") == said() == []
+
+
+def test_a_plate_beside_masks_and_one_frame_of_a_video_are_said_plainly(clip, video, tmp_path,
+                                                                         capsys, monkeypatch):
+    """A plate with --masks was dropped without a word; --frames 5:6 of a video was
+    refused naming the video (and after the warnings on the clip's length)."""
+    import warnings
+    from sportsreg.core import pipeline
+    folder, ref = clip
+
+    def stop(*a, **k):
+        raise AssertionError("stopped here")
+
+    monkeypatch.setattr(pipeline, "register", stop)
+    monkeypatch.setattr(pipeline, "fit_camera", stop)
+    with pytest.warns(SportsRegWarning, match="--background is for segmenting the video; "
+                                              "--masks are taken as they are"):
+        with pytest.raises(AssertionError, match="stopped here"):
+            _run(_common(folder, ref) + ["--background", video / "plate.png",
+                                         "--out", tmp_path / "o"])
+    args = _common(folder, ref)
+    _from_video(args, "--video", video / "clip.avi", "--background", video / "plate.png")
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        assert _run(args + ["--frames", "5:6", "--out", tmp_path / "o"]) == 1
+    assert "a registration needs at least 2 frames; there is 1 in --frames 5:6" in \
+        capsys.readouterr().err
+    assert not [w for w in said if "lasts" in str(w.message)]
 
 
 def test_each_segmentation_and_camera_pass_is_named_with_its_number(capsys):
@@ -1265,7 +1295,13 @@ def test_masks_must_match_the_video_they_come_with(clip, video, tmp_path, capsys
     args = _common(folder, ref)
     args[args.index("--masks") + 1] = fewer
     assert _run(args + ["--video", video / "clip.avi", "--out", tmp_path / "o"]) == 1
-    assert "10 masks where 12 frames were expected" in capsys.readouterr().err
+    assert f"{fewer}: 10 masks where 12 frames were expected: with --video the masks are " \
+        "the video's, one per frame of its 12" in capsys.readouterr().err
+    # masks of a cut of the video are not that: --frames picks among the video's
+    assert _run(args + ["--video", video / "clip.avi", "--frames", "0:10",
+                        "--out", tmp_path / "o"]) == 1
+    assert "one per frame of its 12 (--frames 0:10 then picks among them)" in \
+        capsys.readouterr().err
 
 
 def test_video_frames_and_plate_are_checked_against_the_video(clip, video, tmp_path, capsys):

@@ -285,7 +285,8 @@ def test_performer_boundary_by_eq12():
     assert vb.tolist() == [0, 12, 20] and rb.tolist() == [0, 20, 40]
     # two reference boundaries one frame apart still get strictly increasing
     # performer boundaries (a video segment may not outrun its reference one)
-    with pytest.warns(SportsRegWarning, match="boundary 21 \\(video frames 13..13\\)"):
+    with pytest.warns(SportsRegWarning, match="reference.s at frame 21 .* in video frames "
+                                              "13..13;"):
         vb, rb = performer_boundaries([0, 20, 21, 40], C, cand_rot, valid, pos, ref_rot,
                                       params=params, **kw)
     assert vb.tolist() == [0, 12, 13, 20] and rb.tolist() == [0, 20, 21, 40]
@@ -501,7 +502,8 @@ def test_fallback_without_turns_warns(golf):
     said = {}
     for offset in (0, 100):                 # frames known by other numbers: the clip's
         frames = None if offset == 0 else np.arange(perf.n_frames) + offset
-        with pytest.warns(SportsRegWarning, match="no candidate sequence turns") as w:
+        with pytest.warns(SportsRegWarning, match="was not found as a turn of the "
+                                                  "RightHand") as w:
             vb, rb = performer_boundaries(np.array([0, 258, ref.n_frames - 1]), golf["C"],
                                           golf["cand_rot"], golf["valid"], still, ref_rot,
                                           body=body, fps=perf.fps,
@@ -511,8 +513,8 @@ def test_fallback_without_turns_warns(golf):
     # where C is nearest 258) whose best candidate is most like B_258
     t0 = int(np.argmin(np.abs(golf["C"] - 258)))
     lo, hi = t0 - 15, t0 + 15
-    assert f"(video frames {lo}..{hi})" in said[0]
-    assert f"(video frames {lo + 100}..{hi + 100})" in said[100]
+    assert f"in video frames {lo}..{hi};" in said[0]
+    assert f"in video frames {lo + 100}..{hi + 100};" in said[100]
     d = body.posture_error(ref_rot[258], golf["cand_rot"]).mean(-1)
     d = np.where(golf["valid"], d, np.inf).min(axis=1)
     assert vb[1] == lo + int(np.argmin(d[lo:hi + 1]))
