@@ -77,6 +77,7 @@ def test_register_writes_result_csv_and_plot(clip, tmp_path):
     assert run["seed"] == 0 and run["frames"] == [0, None]
     assert run["config"]["bp"]["samples"] == 20 and run["config"]["bp"]["iterations"] == 3
     assert run["config"]["preset"] == "fast" and run["config"]["open_begin"] is False
+    assert run["seconds_start_to_result"] > data["summary"]["seconds"]["total"] > 0
     assert data["reference"]["source"] == os.path.abspath(ref)
     assert data["video"]["source"] == os.path.abspath(folder / "masks")
 
