@@ -325,7 +325,7 @@ def _config(args):
         with _as_options({f"BP parameter {k}": f"--{k}" for k in over}):
             bp = replace(bp, **over)
     boundaries = tuple(int(v) for v in _floats(args.boundaries, None, "boundaries")) \
-        if args.boundaries else None
+        if args.boundaries is not None else None
     with _as_options({"deviation_smooth": "--deviation-smooth"}):  # the rest: _check_options
         refine = RefineParams(alpha_deg=args.alpha, joint=args.boundary_joint,
                               lam=args.smoothness, deviation_smooth=args.deviation_smooth)
@@ -515,7 +515,7 @@ def _check_reference_options(args, reference):
         raise InputError(f"--boundary-joint {args.boundary_joint!r} is not a joint of the "
                          f"reference (its joints: {', '.join(names[:8])}, ...)",
                          source=args.reference)
-    if args.boundaries:
+    if args.boundaries is not None:   # "" too: not "detect them"
         check_boundaries(_floats(args.boundaries, None, "boundaries"), reference.n_frames,
                          name="--boundaries")
     if args.body:

@@ -851,6 +851,7 @@ def test_a_clip_of_one_frame_is_named_so_with_or_without_a_plate(clip, video):
     ("--boundaries", "5,1000", "--boundaries: frame 1000 is outside 0..69"),
     # once "needs 2 numbers", though one is enough
     ("--boundaries", "a,b", "--boundaries needs numbers separated by commas, got 'a,b'"),
+    ("--boundaries", "", "--boundaries needs numbers separated by commas, got ''"),  # once: detect
 ])
 def test_bad_option_is_named_before_any_work(clip, tmp_path, capsys, monkeypatch, option,
                                              value, message):
