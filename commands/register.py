@@ -774,10 +774,13 @@ def _run(args, config, pool, t_start, reference, span, masks, fps, criteria, bod
                if os.path.isfile(os.path.join(args.out, n))]
     # the files by absolute paths: Load Result (in Blender, elsewhere) finds the video
     # summary.seconds is stages 2-4; this is from the command's start (reading, stage 1)
+    segmented = args.video and not args.masks     # the plate and working size were used
     run = report.run_settings(config, args.seed, frames=[start, stop],
-                              reference_scale=args.reference_scale,
-                              work_size=args.work_size, rotate=args.rotate,
-                              background=args.background and os.path.abspath(args.background),
+                              reference_scale=args.reference_scale,   # None: guessed
+                              work_size=args.work_size if segmented else None,
+                              rotate=args.rotate,
+                              background=(os.path.abspath(args.background)
+                                          if segmented and args.background else None),
                               seconds_start_to_result=time.perf_counter() - t_start)
     paths = report.write_report(args.out, reg,
                                 reference_source=(args.reference_source

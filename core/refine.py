@@ -443,12 +443,10 @@ def performer_boundaries(boundaries_ref, C, cand_rot, valid, cand_pos, ref_rot, 
             d = np.where(valid[win], d, np.inf).min(axis=1)
             vb.append(int(win[np.argmin(d)]))
             warnings.warn(f"the performer's segment boundary for the reference's at frame "
-                          f"{tb} (where its {p.joint} turns) was not found as a turn of the "
-                          f"{p.joint} in video frames {int(number[a])}..{int(number[e])}; it "
-                          "is put at the frame whose posture is most like the reference's "
-                          "there: check the boundaries on errors.png, or give the reference's "
-                          "(--boundaries, or timeline markers in Blender)", SportsRegWarning,
-                          stacklevel=2)
+                          f"{tb} was not found as a turn of the {p.joint} in video frames "
+                          f"{int(number[a])}..{int(number[e])}; it is put at the frame whose "
+                          "posture is most like the reference's there: check it on the "
+                          "error plot", SportsRegWarning, stacklevel=2)
     vb.append(nv - 1)
     return np.array(vb, dtype=np.intp), rb
 

@@ -227,7 +227,7 @@ def read_motion(armature, *, frames=None, scene=None, action=None, fps=None):
         raise InputError(f"action {action.name!r} has no frames")
     skeleton = read_skeleton(armature)   # its offsets turned by the object as it is now
     names, parents, idx = bone_order(armature)
-    _, a0 = _object_frame(armature)
+    now, a0 = _object_frame(armature)
     rest, _, _ = rest_matrices(armature)
     rest = rest[idx]
     n = len(armature.pose.bones)
@@ -239,7 +239,7 @@ def read_motion(armature, *, frames=None, scene=None, action=None, fps=None):
         world[k] = np.array(armature.matrix_world, dtype=float)
 
     at_frames(armature, scene, frames, read)
-    _check_object_scale(armature, world, frames)
+    _check_object_scale(armature, now, world, frames, scene.frame_current)
     pose = pose[:, idx]
     u, _, vt = np.linalg.svd(world[:, :3, :3])
     a = u @ vt                                           # (T, 3, 3) the object's turn
@@ -258,16 +258,18 @@ def read_motion(armature, *, frames=None, scene=None, action=None, fps=None):
     return motion
 
 
-def _check_object_scale(armature, world, frames, tol=1e-4):
-    """InputError when the armature object's scale changes over `frames` ((T, 4, 4)
-    world matrices): core's skeleton has one size."""
+def _check_object_scale(armature, now, world, frames, current, tol=1e-4):
+    """InputError when the armature object's size at `frames` ((T, 4, 4) world
+    matrices) is not its size `now` ((4, 4), at scene frame `current`), which the
+    skeleton is read at: core's skeleton has one size."""
     size = np.cbrt(np.abs(np.linalg.det(world[:, :3, :3])))
-    k = int(np.argmax(np.abs(size / size[0] - 1.0)))
-    if abs(size[k] / size[0] - 1.0) > tol:
+    size_now = float(np.cbrt(abs(np.linalg.det(now[:3, :3]))))
+    k = int(np.argmax(np.abs(size / size_now - 1.0)))
+    if abs(size[k] / size_now - 1.0) > tol:
         raise InputError(f"armature {armature.name!r} changes size over its frames (its "
-                         f"object, or a parent, is scaled {size[0]:.4g} at frame "
-                         f"{frames[0]} and {size[k]:.4g} at frame {frames[k]}): a "
-                         "skeleton has one size; key its scale constant")
+                         f"object, or a parent, is scaled {size_now:.4g} at frame {current} "
+                         f"and {size[k]:.4g} at frame {frames[k]}): a skeleton has one size; "
+                         "key its scale constant")
 
 
 def _check_rigid(motion, heads, frames, tol=1e-4):

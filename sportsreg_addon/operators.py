@@ -74,6 +74,16 @@ def clip_problems(clip, scene):
     fps = clip_fps(clip, scene)
     if clip.frame_duration <= 0 or clip.size[0] == 0 or fps <= 0:
         return [f"movie clip {clip.name!r}: Blender cannot decode {path!r}"]
+    if clip.source == "SEQUENCE":   # core reads the folder: it must hold the clip's frames
+        from ..core.video import IMAGE_SUFFIXES, list_images
+        folder = clip_video(clip)
+        images = list_images(folder, IMAGE_SUFFIXES)
+        first = os.path.basename(images[0]) if images else None
+        if first != os.path.basename(path) or len(images) != clip.frame_duration:
+            return [f"movie clip {clip.name!r}: its {clip.frame_duration} frames from "
+                    f"{os.path.basename(path)} are not the {len(images)} images of "
+                    f"{folder!r} from {first}, which the registration reads: put the "
+                    "clip's frames alone in a folder"]
     if abs(fps - _scene_fps(scene)) > 1e-3 * max(fps, 1.0):
         return [f"scene frame rate {_scene_fps(scene):g} fps differs from the clip's "
                 f"{clip.fps:g} fps: set Output > Frame Rate to the clip's"]
@@ -224,9 +234,9 @@ def _framing_problems(scene, settings):
             size, what = _first_image_size(_abs(settings.mask_dir)), "the masks"
         except _domain_errors():
             return []   # said where the masks are read
-    if size is None or results.frame_fits(scene, size):
-        return []
     r = scene.render
+    if size is None or results.frame_fits(scene, size) or r.pixel_aspect_x != r.pixel_aspect_y:
+        return []     # (a pixel aspect other than 1 is camera_problems')
     return [f"the scene's output is {r.resolution_x}x{r.resolution_y} and {what} "
             f"{size[0]}x{size[1]}: a camera object frames the output, so its view of "
             "frames of another shape cannot be read; set Output > Format > Resolution to "
@@ -363,7 +373,8 @@ def registration_inputs(context, settings):
         config["reference_boundaries"] = _reference_markers(context.scene,
                                                             body_model.action_frames(action))
     inputs = {"motion": motion, "config": config, "body": body,
-              "apply": {"scene": context.scene.name, "armature": ref.name,
+              "apply": {"scene": (context.scene.session_uid, context.scene.name),
+                        "armature": ref.name,
                         "action": action.name, "clip": None,
                         "output_dir": _abs(settings.output_dir), "criteria": criteria}}
     if settings.source == "CLIP":
@@ -455,7 +466,8 @@ def run_registration(inputs, progress):
     from ..core import pipeline
     from ..core.clip import segment_clip
     from ..core.segment import border_frames, person_frames
-    from ..core.video import WORK_SHORT_SIDE, open_video, read_masks, turn_masks
+    from ..core.video import (MASK_SUFFIXES, WORK_SHORT_SIDE, list_images, open_video,
+                              read_masks, turn_masks)
     config, seed = pipeline_config(inputs["config"])
     rotate = int(inputs.get("rotate", 0))
     motion = inputs["motion"]
@@ -482,6 +494,9 @@ def run_registration(inputs, progress):
     else:
         masks = turn_masks(read_masks(inputs["masks"]), rotate)
         fps, source = inputs["fps"], inputs["masks"]
+        # first, so that a bad mask is named by its file
+        pipeline.check_masks(masks, source=source,
+                             files=list_images(source, MASK_SUFFIXES))
         notes = {"rotate": rotate} if rotate else None
         keep = person_frames(None, len(masks))
         if camera is None:
@@ -629,8 +644,9 @@ class RunProgress:
         if k < 0 or stage != self.steps[k][0] or fraction < self._last:
             k = next((i for i in range(k + 1, len(self.steps)) if self.steps[i][0] == stage),
                      k)
-        self._step, self._last = k, fraction
-        if k >= 0 and self.steps[k][0] == stage:
+        self._step = k
+        if k >= 0 and self.steps[k][0] == stage:   # a stage not planned leaves all as is
+            self._last = fraction
             before = sum(w for _, w in self.steps[:k])
             done = (before + self.steps[k][1] * min(max(fraction, 0.0), 1.0)) / self._total
             self.fraction = max(self.fraction, min(done, 1.0))
@@ -686,8 +702,9 @@ def _write_and_apply(context, inputs, run):
         if found is None:
             raise InputError(f"the reference {what} {name!r} was deleted (or renamed) during "
                              f"the run; the result is in {paths['result']}")
-    if context.scene.name != snap["scene"]:   # the result is that scene's, not this one's
-        raise InputError(f"the run was started in scene {snap['scene']!r} and scene "
+    uid, name = snap["scene"]
+    if context.scene.session_uid != uid:   # the result is that scene's, not this one's
+        raise InputError(f"the run was started in scene {name!r} and scene "
                          f"{context.scene.name!r} is shown now: the result is in "
                          f"{paths['result']}; Load Result adds it to a scene")
     clip = bpy.data.movieclips.get(snap["clip"]) if snap["clip"] else None

@@ -422,6 +422,26 @@ def test_an_image_sequence_clip_is_registered_at_the_scenes_rate(golf, tmp_path)
     assert bpy.ops.sportsreg.register_video() == {"FINISHED"}
     data = report.load_result(Path(s.output_dir) / "result.json")
     assert len(data["frames"]) == len(picked) and data["video"]["fps"] == 10
+    # the registration reads the folder: a clip that is not all of it would be keyed
+    # against other frames than it shows
+    later = bpy.data.movieclips.load(str(frames / "002.png"))
+    assert later.frame_duration == len(picked) - 2
+    said = operators.clip_problems(later, bpy.context.scene)
+    assert said == [f"movie clip {later.name!r}: its 4 frames from 002.png are not the 6 "
+                    f"images of {str(frames)!r} from 000.png, which the registration reads: "
+                    "put the clip's frames alone in a folder"]
+    cv2.imwrite(str(frames / "notes.png"), plate)       # an image that is no frame
+    assert "are not the 7 images" in operators.clip_problems(clip, bpy.context.scene)[0]
+
+
+def test_an_empty_mask_in_the_add_on_is_named_by_its_file(golf):
+    from sportsreg.core.errors import InputError
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf             # its four masks are empty
+    inputs = operators.registration_inputs(bpy.context, s)
+    with pytest.raises(InputError, match=r"frame 0 \(000\.png\): the silhouette is empty, "
+                                         r"as in 4 of the 4 frames \(0\.\.3\)"):
+        operators.run_registration(inputs, lambda *a: None)
 
 
 def test_modal_run_reports_progress_and_finishes(golf):
@@ -603,6 +623,7 @@ def test_the_body_shape_setting_fits_the_capsules_to_the_armatures_mesh(golf, mo
 
     monkeypatch.setattr(pipeline, "fit_camera", spy("fit_camera"))
     monkeypatch.setattr(pipeline, "register", spy("register"))
+    silhouettes(motion, Path(s.mask_dir), np.arange(0, 72, 12))   # masks that pass the check
     s.body_shape = "MESH"
     inputs = operators.registration_inputs(bpy.context, s)
     with pytest.raises(Stop):

@@ -136,7 +136,7 @@ def test_the_body_of_an_armature_scaled_as_an_object_is_the_same_body(clean_scen
     """A skeleton in other units scaled to metres by its object (a CMU take imported at
     scale 1 and scaled by 0.05644, an FBX in centimetres at 0.01) gets the body, and so
     the fitted capsules, of the same skeleton imported in metres: the weights blend
-    over a share of the body's height, not over a length in the armature's units."""
+    over metres in the world, not over a length in the armature's units."""
     import bpy
     from sportsreg.sportsreg_addon import blender_io, body_model, operators, render
     fitted = {}

@@ -884,6 +884,15 @@ def test_read_motion_follows_the_armature_objects_own_animation(take):
     parent.keyframe_insert("scale", frame=80)
     with pytest.raises(InputError, match="changes size over its frames"):
         body_model.read_motion(arm, frames=frames)
+    # one size over the frames read, another at the scene's frame, where the
+    # skeleton is read: refused too
+    parent.animation_data_clear()
+    for f, size in ((0, 1.0), (1, 1.5), (80, 1.5)):
+        parent.scale = (size,) * 3
+        parent.keyframe_insert("scale", frame=f)
+    bpy.context.scene.frame_set(0)
+    with pytest.raises(InputError, match=r"scaled 1 at frame 0 and 1\.5 at frame 1"):
+        body_model.read_motion(arm, frames=frames)
 
 
 def test_read_motion_warns_when_bones_are_not_rigid(take):
