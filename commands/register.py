@@ -552,21 +552,20 @@ def _inputs(args, config):
     start, stop = _frame_span(args.frames)
     fps, masks = args.fps, None
     if args.masks:
-        from ..core.video import open_video, read_masks, turn_masks
+        from ..core.video import MASK_SUFFIXES, list_images, open_video, read_masks, turn_masks
         count = size = None
         if args.video:    # the masks are the video's: one per frame, of its size
             clip = open_video(args.video, fps=args.fps)
             fps, count, size = clip.fps, len(clip), clip.size
-        try:
-            masks = read_masks(args.masks, count=count, size=size)
-        except InputError as e:
-            if count is None or "were expected" not in str(e):
-                raise
-            said = str(e).removeprefix(f"{e.source}: ")
-            raise InputError(f"{said}: with --video the masks are the video's, one per "
-                             f"frame of its {count}" + (f" (--frames {args.frames} then picks "
-                                                       "among them)" if args.frames else ""),
-                             source=e.source) from None
+        # their files, to word a count unlike the video's and to name a bad mask's file
+        # (read_masks refuses a folder that is none, or holds no masks)
+        files = list_images(args.masks, MASK_SUFFIXES) if os.path.isdir(args.masks) else []
+        if count is not None and files and len(files) != count:
+            raise InputError(f"{len(files)} masks where {count} frames were expected: with "
+                             f"--video the masks are the video's, one per frame of its {count}"
+                             + (f" (--frames {args.frames} then picks among them)"
+                                if args.frames else ""), source=args.masks)
+        masks = read_masks(args.masks, count=count, size=size)
         if args.background:
             import warnings
             from ..core.errors import SportsRegWarning
@@ -587,10 +586,8 @@ def _inputs(args, config):
             raise InputError(f"a registration needs at least 2 frames; there are {len(masks)}"
                              + (f" in --frames {args.frames}" if args.frames else ""),
                              source=args.masks)
-        from ..core.video import MASK_SUFFIXES, list_images
-        files = list_images(args.masks, MASK_SUFFIXES)[start:start + len(masks)]
         check_masks(masks, frames=np.arange(start, start + len(masks)), source=args.masks,
-                    files=files)
+                    files=files[start:start + len(masks)])
         check_clip_length(len(masks), reference, fps, config.overhang)
         _warn_durations(reference, len(masks), fps, config)
     return reference, (start, stop), masks, fps, criteria, body

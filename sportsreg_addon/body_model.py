@@ -137,11 +137,16 @@ def _vectors(collection, attr, n):
     return buf.reshape(n, 3).astype(float)
 
 
+def _nearest_rotation(m):
+    """(..., 3, 3) matrices -> the rotations nearest them (scale and float32 noise gone)."""
+    u, _, vt = np.linalg.svd(m)
+    return u @ vt
+
+
 def _object_frame(ob):
     """(4, 4) world matrix and (3, 3) pure rotation A of an object."""
     m = np.array(ob.matrix_world, dtype=float)
-    u, _, vt = np.linalg.svd(m[:3, :3])
-    return m, u @ vt
+    return m, _nearest_rotation(m[:3, :3])
 
 
 def rest_matrices(armature):
@@ -149,9 +154,8 @@ def rest_matrices(armature):
     in ``armature.data.bones`` order."""
     bones = armature.data.bones
     n = len(bones)
-    rest = _matrices(bones, "matrix_local", n)[:, :3, :3]
-    u, _, vt = np.linalg.svd(rest)  # strip float32 noise
-    return u @ vt, _vectors(bones, "head_local", n), _vectors(bones, "tail_local", n)
+    rest = _nearest_rotation(_matrices(bones, "matrix_local", n)[:, :3, :3])
+    return rest, _vectors(bones, "head_local", n), _vectors(bones, "tail_local", n)
 
 
 def read_skeleton(armature):
@@ -241,12 +245,9 @@ def read_motion(armature, *, frames=None, scene=None, action=None, fps=None):
     at_frames(armature, scene, frames, read)
     _check_object_scale(armature, now, world, frames, scene.frame_current)
     pose = pose[:, idx]
-    u, _, vt = np.linalg.svd(world[:, :3, :3])
-    a = u @ vt                                           # (T, 3, 3) the object's turn
+    a = _nearest_rotation(world[:, :3, :3])              # (T, 3, 3) the object's turn
     # G = A_t Pm Rest^T A0^T, then local = G_parent^T G
-    g = a[:, None] @ pose[..., :3, :3] @ np.swapaxes(rest, -1, -2) @ a0.T
-    u, _, vt = np.linalg.svd(g)
-    g = u @ vt
+    g = _nearest_rotation(a[:, None] @ pose[..., :3, :3] @ np.swapaxes(rest, -1, -2) @ a0.T)
     local = g.copy()
     child = parents >= 0
     local[:, child] = np.swapaxes(g[:, parents[child]], -1, -2) @ g[:, child]
