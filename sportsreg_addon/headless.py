@@ -291,17 +291,18 @@ def _gives_body(argv):
     return any(len(o) > 4 and "--body".startswith(o) for o in (a.split("=")[0] for a in argv))
 
 
-def _body_args(armature, shape, folder):
-    """``--body FILE`` of the capsules the panel's Body Shape `shape` gives `armature`
-    (:func:`.operators._shaped`), written in `folder`; [] for the standard ones. Its
-    warnings are printed."""
+def _body_args(armature, shape, folder, body_file=""):
+    """``--body FILE`` of the capsules the panel's Body Shape `shape` (and Body File)
+    gives `armature` (:func:`.operators._shaped`), written in `folder`; [] for the
+    standard ones. Its warnings are printed."""
     from ..core.body import write_shape
     from .body_model import read_skeleton
     from .operators import _body, _shaped
-    body, warnings = _shaped(armature, _body(armature, read_skeleton(armature)), shape)
+    body, warnings = _shaped(armature, _body(armature, read_skeleton(armature)), shape,
+                             body_file)
     for w in warnings:
         print(f"sportsreg: warning: {w}", file=sys.stderr)
-    if body.shape == "capsules":
+    if shape != "FILE" and body.shape == "capsules":
         return []
     path = os.path.join(folder, "body.json")
     write_shape(path, body)
@@ -375,8 +376,9 @@ def cli_command(argv):
                 rest += ["--reference-source", armature]
             if as_reference and not _gives_body(rest):
                 shape = settings.body_shape if settings is not None else "CAPSULES"
+                given = settings.body_file if settings is not None else ""
                 try:
-                    rest += _body_args(bpy.data.objects[armature], shape, tmp)
+                    rest += _body_args(bpy.data.objects[armature], shape, tmp, given)
                 except (InputError, SportsRegError) as e:
                     _error(e)
                     return 1

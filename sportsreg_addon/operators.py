@@ -187,6 +187,11 @@ def check_inputs(context, settings):
     except _domain_errors() as e:
         problems.append(str(e) if settings.reference is not None else
                         "no reference armature: pick the armature with the expert's motion")
+    if settings.body_shape == "FILE" and not os.path.isfile(_abs(settings.body_file)):
+        problems.append(f"body file {settings.body_file!r} does not exist: pick one written "
+                        "by sportsreg body, or set Body Shape to Standard Capsules"
+                        if settings.body_file else "Body Shape is Body File, but no body file "
+                        "is given: pick one written by sportsreg body")
     if settings.source == "CLIP":
         if settings.clip is None:
             problems.append("no movie clip: open the performer's video in the Movie Clip "
@@ -331,10 +336,15 @@ def _body(armature, skeleton):
                          "them does") from None
 
 
-def _shaped(armature, body, shape):
+def _shaped(armature, body, shape, body_file=""):
     """(Body, warnings): with Body Shape "MESH", `body` fitted to the mesh skinned to
-    `armature` (:func:`body_model.mesh_body`) when one is; else `body`."""
+    `armature` (:func:`body_model.mesh_body`) when one is; with "FILE", `body` with
+    the capsules of `body_file` (InputError naming it when they are not this body's);
+    else `body`."""
     from . import body_model
+    if shape == "FILE":
+        from ..core.body import read_shape
+        return read_shape(_abs(body_file), body), []
     if shape != "MESH":
         return body, []
     if not body_model.skinned_meshes(armature):
@@ -362,7 +372,7 @@ def registration_inputs(context, settings):
     motion = body_model.read_motion(ref, scene=context.scene, action=action,
                                     fps=reference_fps(settings))
     body = _body(ref, motion.skeleton)
-    body, shape_warnings = _shaped(ref, body, settings.body_shape)
+    body, shape_warnings = _shaped(ref, body, settings.body_shape, settings.body_file)
     criteria = None
     if settings.criteria:   # a bundled name, or a path (relative to the .blend with //)
         from ..core.criteria import criteria_path, load_criteria

@@ -42,6 +42,8 @@ class SPORTSREG_PT_register(_Panel, bpy.types.Panel):
         col.prop(s, "reference_action")
         col.prop(s, "reference_fps")
         col.prop(s, "body_shape")
+        if s.body_shape == "FILE":
+            col.prop(s, "body_file")
         col.operator("sportsreg.generate_capsule_body", icon="MESH_CAPSULE")
         col.separator()
         col.prop(s, "source")

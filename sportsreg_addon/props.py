@@ -97,7 +97,13 @@ class SPORTSREG_PG_scene(bpy.types.PropertyGroup):
                 "mesh skinned to the reference armature (its vertex groups); the standard "
                 "capsules when no mesh is skinned to it"),
                ("CAPSULES", "Standard Capsules", "The standard capsules of the body parts, "
-                "scaled to the skeleton's height, whatever mesh the armature has")])
+                "scaled to the skeleton's height, whatever mesh the armature has"),
+               ("FILE", "Body File", "The capsules of a body file (from sportsreg body) or "
+                "of a result.json's body, scaled to the skeleton's height")])
+    body_file: StringProperty(
+        name="Body File", subtype="FILE_PATH", options=PATH_OPTIONS,
+        description="With Body Shape Body File: a body file (sportsreg body --out) or a "
+                    "result.json whose body's capsules the registration scores")
 
     # performer (the video)
     source: EnumProperty(

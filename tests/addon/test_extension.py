@@ -631,6 +631,34 @@ def test_the_body_shape_setting_fits_the_capsules_to_the_armatures_mesh(golf, mo
     assert seen == {"fit_camera": inputs["body"], "register": inputs["body"]}
 
 
+def test_the_body_shape_setting_reads_a_body_file(golf, tmp_path):
+    from dataclasses import replace
+    from sportsreg.core.body import write_shape
+    from sportsreg.core.errors import InputError
+    from sportsreg.sportsreg_addon import operators
+    arm, motion, s = golf
+    s.body_shape = "FILE"
+    assert any("no body file is given" in p for p in operators.check_inputs(bpy.context, s))
+    s.body_file = str(tmp_path / "nowhere.json")
+    assert any("nowhere.json' does not exist" in p
+               for p in operators.check_inputs(bpy.context, s))
+    standard = operators._body(arm, motion.skeleton)
+    stout = replace(standard, cap_radius=standard.cap_radius * 1.2, shape="mesh stout")
+    write_shape(tmp_path / "stout.json", stout)
+    s.body_file = str(tmp_path / "stout.json")
+    assert not any("body file" in p for p in operators.check_inputs(bpy.context, s))
+    body = operators.registration_inputs(bpy.context, s)["body"]
+    assert body.shape == "mesh stout"
+    np.testing.assert_allclose(body.cap_radius, stout.cap_radius, rtol=1e-6)
+    s.body_shape = "CAPSULES"       # the file is read only when asked for
+    np.testing.assert_allclose(operators.registration_inputs(bpy.context, s)["body"].cap_radius,
+                               standard.cap_radius)
+    (tmp_path / "bad.json").write_text('{"schema": "sportsreg.body/1", "capsules": []}')
+    s.body_shape, s.body_file = "FILE", str(tmp_path / "bad.json")
+    with pytest.raises(InputError, match="bad.json.*capsules"):
+        operators.registration_inputs(bpy.context, s)
+
+
 def test_camera_object_round_trip(golf):
     from sportsreg.core.camera import Camera
     from sportsreg.sportsreg_addon import operators, results

@@ -983,6 +983,13 @@ def test_headless_fits_the_body_to_the_armatures_mesh(take, monkeypatch, tmp_pat
             assert headless.cli_command(argv + given) == 0
             got = seen["argv"]
             assert [a for a in got if headless._gives_body([a])] == given[:1]
+        from dataclasses import replace       # the panel's Body File, passed on
+        stout = Body.from_skeleton(motion.skeleton)
+        stout = replace(stout, cap_radius=stout.cap_radius * 1.2, shape="given")
+        write_shape(mine, stout)
+        settings.body_shape, settings.body_file = "FILE", str(mine)
+        assert headless.cli_command(argv) == 0
+        np.testing.assert_allclose(seen["body"].cap_radius, stout.cap_radius, rtol=1e-5)
         settings.body_shape = "CAPSULES"   # the panel's setting (the default) is followed
         assert headless.cli_command(argv) == 0
         assert "--body" not in seen["argv"]

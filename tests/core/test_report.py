@@ -346,6 +346,15 @@ def test_plot_errors_puts_frames_at_their_video_numbers():
     assert report.plot_errors(np.full(3, np.nan), []).shape == (300, 800, 3)
 
 
+@pytest.mark.parametrize("peak", [np.nan, 4.0, 9.0, 35.0, 90.0, 250.0, 700.0])
+def test_plot_errors_axis_has_three_to_eight_ticks(peak):
+    # a clip whose performer was lost everywhere plots no error: its axis still reads
+    img = report.plot_errors(np.full(20, peak), [], size=(400, 200))
+    tick = np.all(img[15:165, 47] == 0, axis=-1)     # the ticks left of the frame
+    n = int(np.count_nonzero(tick[1:] & ~tick[:-1]) + tick[0])
+    assert 3 <= n <= 8, n
+
+
 def test_csv_rows_name_video_frames_like_the_json(tmp_path, reg):
     # frames left out (performer lost) shift the registered frames' video numbers;
     # errors.csv must use the same frame numbers as result.json
