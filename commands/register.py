@@ -63,9 +63,10 @@ def add_arguments(p):
     io.add_argument("--frames", metavar="START:STOP", help="register only these video frames")
     io.add_argument("--rotate", type=int, choices=[0, 90, 180, 270], default=0,
                     metavar="DEG", help="turn the video's frames (the plate, the masks) "
-                                        "clockwise by DEG (90, 180, 270) after the file's own "
-                                        "rotation metadata: for a clip shot turned that does "
-                                        "not say so")
+                                        "clockwise by DEG (90, 180 or 270; 0, the default: "
+                                        "as the file's own rotation metadata leaves them) "
+                                        "after that metadata: for a clip shot turned that "
+                                        "does not say so")
     io.add_argument("--work-size", type=int, default=WORK_SHORT_SIDE, metavar="PX",
                     help="work on video frames shrunk so that their shorter side is at most PX "
                          f"(default {WORK_SHORT_SIDE}, as the paper's 320x240; 0: the video's "

@@ -258,8 +258,7 @@ def plot_errors(error_deg, boundaries, *, size=(800, 300), reverse=None, algorit
         return [r for r in np.split(pts, cuts) if len(r)]
 
     cv2.rectangle(img, (left, top), (w - right, h - bottom), (0, 0, 0), 1)
-    step = 5 if top_val <= 40 else 10 if top_val <= 100 else 30
-    for v in np.arange(0, top_val, step):
+    for v in np.arange(0, top_val, _tick_step(top_val)):
         _, y = xy(first, v)
         cv2.line(img, (left - 4, y), (left, y), (0, 0, 0), 1)
         cv2.putText(img, f"{v:g}", (5, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1,
@@ -293,6 +292,11 @@ def plot_errors(error_deg, boundaries, *, size=(800, 300), reverse=None, algorit
     cv2.putText(img, "posture error (deg)", (left + 5, top + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
                 (0, 0, 0), 1, cv2.LINE_AA)
     return img
+
+
+def _tick_step(top):
+    """The step of the error axis's ticks (degrees) up to `top`: three to eight ticks."""
+    return next((s for s in (2, 5, 10, 20, 30, 45, 90) if top / s <= 8), 180)
 
 
 def _png(path, img, name):
