@@ -11,7 +11,7 @@ import os
 import numpy as np
 
 from . import rotations as rot
-from .checks import MAX_FPS
+from .checks import MAX_FPS, frame_rate, number
 from .errors import InputError
 from .io import atomic_path
 from .motion import Motion
@@ -65,6 +65,10 @@ def _parse_hierarchy(lines, src):
         if not tokens:
             continue
         key = tokens[0]
+        if key in ("ROOT", "JOINT", "End") and stack and isinstance(stack[-1], list):
+            raise InputError(f"{'End Site' if key == 'End' else key} inside the End Site of "
+                             f"line {stack[-1][2]}: an End Site ends a chain and holds only "
+                             "its OFFSET", source=src, line=lineno)
         if key in ("ROOT", "JOINT"):
             if (key == "ROOT") != (not stack):
                 raise InputError(f"{key} in the wrong place", source=src, line=lineno)
@@ -149,8 +153,11 @@ def read_bvh(path, *, scale=1.0, z_up=True, fps=None):
     Motion with (T, J, 3, 3) local rotations and (T, 3) root positions.
     """
     src = os.fspath(path)
-    if not np.isfinite(scale) or scale <= 0:
-        raise InputError(f"scale must be a positive number, got {scale!r}", source=src)
+    try:
+        scale = number("scale", scale, above=0)
+        fps = None if fps is None else frame_rate("fps", fps)
+    except InputError as e:
+        raise InputError(str(e), source=src) from None
     try:
         with open(src, "r", encoding="utf-8", errors="replace", newline=None) as f:
             text = f.read()
@@ -256,7 +263,9 @@ def write_bvh(path, motion, *, scale=1.0, order="ZYX", y_up=True):
     """Write a Motion as BVH (atomically: a temporary file, then a rename).
 
     Lengths are divided by `scale`; with `y_up` the Z-up frame is converted back
-    so that read_bvh(path, scale=scale) returns the same motion.
+    so that read_bvh(path, scale=scale) returns the same motion. A BVH lists the
+    joints depth-first (children in index order): a skeleton in another order
+    (parents first, but not depth-first) is read back in that order.
     """
     src = os.fspath(path)
     m = motion.converted(Y_UP_TO_Z_UP.T) if y_up else motion

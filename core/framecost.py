@@ -87,6 +87,12 @@ class FrameCost:
         self.ref_edge, self.ref_edge_w = points(ref_edges)
         self.vid_edge, self.vid_edge_w = points(vid_edges)
         self.ref_centroid = _centroids(self.ref_fg, self.ref_fg_w)
+        # each reference silhouette's box (its edges lie inside it), (T, 2) x, y
+        kept = (self.ref_fg_w > 0)[..., None]
+        self.ref_lo = np.where(kept, self.ref_fg, np.inf).min(1).astype(np.float32)
+        self.ref_hi = np.where(kept, self.ref_fg, -np.inf).max(1).astype(np.float32)
+        empty = ~kept.any(1)[:, 0]           # an empty silhouette has no box to leave
+        self.ref_lo[empty], self.ref_hi[empty] = 0, 0
         self.vid_fg_pts, vid_w = points(video_masks)
         self.vid_centroid = _centroids(self.vid_fg_pts, vid_w)
         self.ref_area = ref_masks.reshape(len(ref_masks), -1).sum(1).astype(np.float32)
@@ -111,6 +117,11 @@ class FrameCost:
         x = np.clip(np.rint(pts[..., 0]), 0, self.w - 1).astype(np.intp)
         y = np.clip(np.rint(pts[..., 1]), 0, self.h - 1).astype(np.intp)
         return table.reshape(-1)[rows[:, None] * (self.h * self.w) + y * self.w + x]
+
+    def _outside(self, pts):
+        """(N, K, 2) points -> (N, K) bool: those that fall outside the video's frame."""
+        x, y = pts[..., 0], pts[..., 1]
+        return (x < -0.5) | (x >= self.w - 0.5) | (y < -0.5) | (y >= self.h - 0.5)
 
     def __call__(self, t_video, t_ref, params=None):
         """d_S of pairs (N,) video frames × (N,) reference frames under (N, >=3) params.
@@ -147,12 +158,29 @@ class FrameCost:
         """:meth:`__call__` on (N,) pairs, (N, 2) shifts at the working resolution, (N,) scales."""
         c = self.anchor[tr][:, None, :]
         fg = (self.ref_fg[tr] - c) * s[:, None, None] + c + shift[:, None, :]
-        inter = np.sum(self._look(self.vid_fg, tv, fg) * self.ref_fg_w[tr], 1) * s * s
-        area = self.ref_area[tr] * s * s
-        region = (area + self.vid_area[tv] - 2 * inter) / self.vid_area[tv]
+        # the reference is scored as the video's frame shows it, as stage 3's renders
+        # are: what falls outside counts neither as overlap nor as area (looked up at
+        # the frame's edge, a body pushed out of the frame beside a performer touching
+        # it overlapped him everywhere, and scored below 0)
         ed = (self.ref_edge[tr] - c) * s[:, None, None] + c + shift[:, None, :]
-        to_obs = np.sum(self._look(self.vid_dt, tv, ed) * self.ref_edge_w[tr], 1) / np.maximum(
-            self.ref_edge_w[tr].sum(1), 1e-6)
+        w_fg, w_ed = self.ref_fg_w[tr], self.ref_edge_w[tr]   # (copies)
+        area = self.ref_area[tr]
+        # only pairs whose box reaches out of the frame are looked at point by point
+        lo = (self.ref_lo[tr] - c[:, 0]) * s[:, None] + c[:, 0] + shift
+        hi = (self.ref_hi[tr] - c[:, 0]) * s[:, None] + c[:, 0] + shift
+        cut = np.flatnonzero((lo < -0.5).any(1) | (hi[:, 0] >= self.w - 0.5)
+                             | (hi[:, 1] >= self.h - 0.5))
+        if cut.size:
+            out = self._outside(fg[cut])
+            area = area.copy()
+            area[cut] -= np.where(out, w_fg[cut], 0).sum(1)
+            w_fg[cut] = np.where(out, 0, w_fg[cut])
+            w_ed[cut] = np.where(self._outside(ed[cut]), 0, w_ed[cut])
+        inter = np.sum(self._look(self.vid_fg, tv, fg) * w_fg, 1) * s * s
+        area = area * s * s
+        region = (area + self.vid_area[tv] - 2 * inter) / self.vid_area[tv]
+        to_obs = np.sum(self._look(self.vid_dt, tv, ed) * w_ed, 1) / np.maximum(
+            w_ed.sum(1), 1e-6)
         back = (self.vid_edge[tv] - c - shift[:, None, :]) / s[:, None, None] + c
         to_model = np.sum(self._look(self.ref_dt, tr, back) * self.vid_edge_w[tv], 1) * s \
             / np.maximum(self.vid_edge_w[tv].sum(1), 1e-6)

@@ -167,6 +167,9 @@ class Config:
         if self.beta <= 0:
             raise InputError(f"parameter beta must be > 0 (the band's half-width, a fraction "
                              f"of the reference), got {self.beta!r}")
+        if self.overhang >= 1:
+            raise InputError(f"parameter overhang must be below 1 (a fraction of the clip "
+                             f"at each end), got {self.overhang!r}")
         if not isinstance(self.workers, (int, np.integer)) or isinstance(self.workers, bool) \
                 or self.workers < 0:
             raise InputError(f"parameter workers must be a whole number >= 0 (0: one per "

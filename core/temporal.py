@@ -705,25 +705,29 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
         if not isinstance(flag, (bool, np.bool_)):
             raise InputError(f"{name} must be True or False, got {flag!r} "
                              "(how far it may reach is open_fraction)")
+    lead = trail = overhang_frames(n_video, overhang)
+    # the frames an overhang may leave outside need no reference frame of their own
+    n_inside = n_video - lead - trail
     if allow_stay is None:
-        allow_stay = n_video > n_ref
+        allow_stay = n_inside > n_ref
         if allow_stay:
             warnings.warn(
                 f"the video has more frames ({n_video}) than the reference ({n_ref}): "
                 "C may stay on a reference frame (allow_stay=True); resample the reference "
                 "to a higher frame rate for a one-to-one correspondence",
                 SportsRegWarning, stacklevel=2)
-    elif not allow_stay and n_video > n_ref:
+    elif not allow_stay and n_inside > n_ref:
         raise InputError(
             f"allow_stay=False needs n_video <= n_ref for a one-to-one C, got "
-            f"{n_video} video frames and {n_ref} reference frames; pass allow_stay=True")
+            f"{n_video} video frames"
+            + (f" ({n_inside} once the overhang's {lead + trail} are left out)" if lead else "")
+            + f" and {n_ref} reference frames; pass allow_stay=True")
     allow_stay = bool(allow_stay)
     big_l = n_ref - 1
     reach = int(math.floor(open_fraction * big_l + 1e-9))
     start_max = reach if open_begin else 0
     end_min = big_l - reach if open_end else big_l
 
-    lead = trail = overhang_frames(n_video, overhang)
     span = _band_span(n_video, n_ref, beta, start_max, end_min, lead, trail)
     tv, tr = _span_cells(span)
     ends = {"lead": lead, "trail": trail}

@@ -168,12 +168,28 @@ BAD = {
                           19, "1 2 3 90 0 0 0 0 90 0"), 20, "0 0 0 0 0 0 0 90 90 0"),
         6, "position channels"),
     "bad offset": (_replace(TINY, 8, "    OFFSET 1 0"), 8, "OFFSET"),
+    # a joint or another End Site opened inside an End Site (it crashed)
+    "joint in an end site": (TINY[:11] + ["      JOINT hand", "      {", "      }"] + TINY[11:],
+                             12, "JOINT inside the End Site of line 10"),
+    "end site in an end site": (TINY[:11] + ["      End Site", "      {", "      }"]
+                                + TINY[11:], 12, "End Site inside the End Site of line 10"),
     "extra frame lines": (TINY + ["0 0 0 0 0 0 0 0 0"], 21, "more frame lines"),
     "no hierarchy": (_replace(TINY, 1, "HIERARCH"), 1, "HIERARCHY"),
     # a billion frames a second: stage 4's smoothing would ask for a kernel of gigabytes
     "frame time too small": (_replace(TINY, 18, "Frame Time: 1e-9"), 18,
                              "1e+09 frames per second, above 10000"),
 }
+
+
+@pytest.mark.parametrize("kwargs,words", [({"scale": "1"}, "scale must be a number"),
+                                          ({"scale": 0}, "scale must be > 0"),
+                                          ({"fps": float("nan")}, "fps must be finite"),
+                                          ({"fps": 0}, "fps must be > 0")])
+def test_bad_scale_or_rate_names_the_file(tmp_path, kwargs, words):
+    path = _write(tmp_path, TINY)
+    with pytest.raises(InputError, match=words) as e:
+        read_bvh(path, **kwargs)
+    assert str(path) in str(e.value)
 
 
 @pytest.mark.parametrize("case", sorted(BAD))

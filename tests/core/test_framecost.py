@@ -81,6 +81,30 @@ def test_known_shift_is_recovered(golf, factor):
         np.testing.assert_array_equal(grid[np.argmin(d), :2], [dx, dy])
 
 
+def test_a_performer_cut_by_the_frame_is_scored_as_the_frame_shows_him(golf):
+    # the feet cut off by the bottom edge (a phone held too low): the reference is
+    # scored as far as the frame shows it, as the exact d_S of its clipped render,
+    # and a body pushed out of the frame no longer overlaps him along the edge
+    _, _, _, masks, anchor = golf
+    frame, drop = 4, 24
+    rows = np.flatnonzero(masks[frame].any(1))
+    assert rows[-1] + drop >= masks.shape[1]          # the shift does cut him
+    video = np.zeros_like(masks[frame:frame + 1])
+    video[0, drop:] = masks[frame, :-drop]
+    cost = FrameCost(masks[frame:frame + 1], anchor[frame:frame + 1], video)
+    obs = sil.Observation.from_mask(video[0])
+    shifts = np.arange(0, 81, 4)
+    got = cost(np.zeros(len(shifts), int), np.zeros(len(shifts), int),
+               np.column_stack([np.zeros(len(shifts)), shifts, np.zeros(len(shifts))]))
+    assert got.min() >= 0 and shifts[np.argmin(got)] == drop
+    for dy, d in zip(shifts, got):
+        if dy <= 40:        # while part of him is in the frame
+            moved = np.zeros_like(masks[frame])
+            moved[dy:] = masks[frame, :masks.shape[1] - dy]
+            assert abs(d - sil.silhouette_distance(moved, obs)) < 0.05, dy
+    assert got[-1] > 0.9    # pushed out of the frame: as bad as no body at all
+
+
 def test_known_scale_is_recovered(golf):
     m, body, cam, masks, _ = golf
     # the performer 15 % larger about the root's image position

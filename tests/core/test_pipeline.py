@@ -290,6 +290,9 @@ def test_register_bad_input(case):
     for v in (0, 1.5, True):
         with pytest.raises(InputError, match="parameter max_jump must be a whole number >= 1"):
             Config(max_jump=v)
+    for v in (1, 1.5):   # said before any work, not at stage 2
+        with pytest.raises(InputError, match="parameter overhang must be below 1"):
+            Config(overhang=v)
 
 
 def test_workers_beyond_the_machine_are_refused(monkeypatch):

@@ -1,12 +1,14 @@
 """Tests of core.temporal: stage 2 (§5), the rigid sampler and the DTW baseline."""
 
 import math
+import types
+import warnings
 import time
 
 import numpy as np
 import pytest
 
-from sportsreg.core import temporal as tp
+from sportsreg.core import pipeline, temporal as tp
 from sportsreg.core.errors import InputError, SportsRegError, SportsRegWarning
 
 INF = np.inf
@@ -295,6 +297,21 @@ def test_overhang_finds_the_frames_before_and_after_the_reference():
     plain = tp.correspondence(cost_fn_of(matrix), n_video, n_ref, beta=0.3)
     assert np.abs(plain.C - c_true).max() >= 10
     assert plain.inside.all()
+
+
+def test_overhang_frames_need_no_reference_frame_of_their_own():
+    # 60 video frames on 50 reference frames: with 5 frames allowed outside at each
+    # end, the 50 inside match one to one, as stage 4 needs (C was allowed to stay,
+    # with a warning, and stage 4 then refused the C stage 2 gave it)
+    n_ref, n_video = 50, 60
+    target = np.r_[np.zeros(5), np.arange(25), np.full(10, 24), np.arange(25, 50)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SportsRegWarning)
+        res = tp.correspondence(lambda tv, tr: np.abs(tr - target[tv]), n_video, n_ref,
+                                overhang=0.1)
+    assert np.all(np.diff(res.C[res.inside]) >= 1)
+    pipeline.check_clip_length(n_video, types.SimpleNamespace(n_frames=n_ref, fps=120.0),
+                               30.0, overhang=0.1)   # the pipeline lets such a clip through
 
 
 def test_slope_prior_keeps_the_rate_where_the_cost_cannot_tell():
