@@ -872,8 +872,7 @@ def part_conversion(body_ref, body_perf):
 
     def rest_frame(body, p, axis):
         sk = body.skeleton
-        eye = np.tile(np.eye(3), (sk.n_joints, 1, 1))
-        x = sk.forward_kinematics(eye, np.zeros(3))[1]
+        x = sk.rest_pose()[1]
         left, right = _LATERAL.get(body.names[p], _LATERAL_DEFAULT)
         lat = x[sk.index(left)] - x[sk.index(right)]
         lat = lat - axis * (lat @ axis)
@@ -1779,7 +1778,7 @@ def run_suite(names, *, cache, preset=None, frames=None, json_path=None, rng=0, 
                 data = dict(data, register_camera=_estimated(case, data, rng).camera)
         body_file = mesh_body_file(case, folder, data, log) if body_shape == "mesh" else None
         fig = evaluate(case, data, preset=preset or case.preset, rng=rng, register=register,
-                       progress=_progress(log), body_file=body_file)
+                       progress=_progress(), body_file=body_file)
         fig["folder"] = os.fspath(folder)
         fig["source"] = source
         if "register_camera" in data:
@@ -1833,7 +1832,7 @@ def _git_commit():
     return res.stdout.strip() or None
 
 
-def _progress(log):
+def _progress():
     last = {}
 
     def report(stage, done, total):

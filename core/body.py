@@ -206,8 +206,7 @@ class Body:
         """(P, 3) unit axis of each part in its own frame, at the rest pose (read-only)."""
         axis = self.__dict__.get("_axis_local")
         if axis is None:  # derived once: posture_error calls this on stage 4's hot path
-            eye = np.tile(np.eye(3), (self.skeleton.n_joints, 1, 1))
-            g, x = self.skeleton.forward_kinematics(eye, np.zeros(3))
+            g, x = self.skeleton.rest_pose()
             d = self.points(g, x, self.end) - x[self.joint]
             axis = d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
             axis.flags.writeable = False
@@ -272,8 +271,7 @@ class Body:
             raise InputError(f"{name}: no body part is named {', '.join(map(repr, unknown))} "
                              f"(the parts are {', '.join(self.names)})")
         sk = self.skeleton
-        eye = np.tile(np.eye(3), (sk.n_joints, 1, 1))
-        g, x = sk.forward_kinematics(eye, np.zeros(3))
+        g, x = sk.rest_pose()
         ends = self.points(g, x, self.cap_points)            # (C, 2, 3) at rest
         radius = self.cap_radius.copy()
         fitted = np.zeros(len(radius), dtype=bool)
@@ -472,8 +470,7 @@ def _fractions(values):
 
 
 def _height(skeleton):
-    eye = np.tile(np.eye(3), (skeleton.n_joints, 1, 1))
-    g, x = skeleton.forward_kinematics(eye, np.zeros(3))
+    g, x = skeleton.rest_pose()
     tips = skeleton.tip_positions(g, x)
     z = np.concatenate([x[:, 2], tips[~np.isnan(tips[:, 0]), 2]])
     return float(z.max() - z.min())

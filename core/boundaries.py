@@ -30,6 +30,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from . import rotations as rot
+from .checks import number
 from .errors import InputError
 
 __all__ = ["BoundaryParams", "direction_change", "turn_peaks", "detect_boundaries",
@@ -74,29 +75,13 @@ class BoundaryParams:
     min_gap: float = 0.25
 
     def __post_init__(self):
-        _check_number("alpha_deg", self.alpha_deg, low=0.0, high=180.0, open_low=True,
-                      open_high=True)
+        number("alpha_deg", self.alpha_deg, above=0.0, below=180.0)
         if not isinstance(self.joint, str) or not self.joint:
             raise InputError(f"joint must be a joint name, got {self.joint!r}")
-        _check_number("smooth", self.smooth, low=0.0, high=MAX_SMOOTH_S)
-        _check_number("lag", self.lag, low=0.0, open_low=True)
-        _check_number("min_speed", self.min_speed, low=0.0)
-        _check_number("min_gap", self.min_gap, low=0.0)
-
-
-def _check_number(name, value, *, low=None, high=None, open_low=False, open_high=False):
-    """InputError naming `name` unless `value` is a finite real in the range."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be a number, got {value!r}") from None
-    if isinstance(value, bool) or not np.isfinite(v):
-        raise InputError(f"{name} must be a finite number, got {value!r}")
-    if low is not None and (v < low or (open_low and v == low)):
-        raise InputError(f"{name} must be {'>' if open_low else '>='} {low}, got {value!r}")
-    if high is not None and (v > high or (open_high and v == high)):
-        raise InputError(f"{name} must be {'<' if open_high else '<='} {high}, got {value!r}")
-    return v
+        number("smooth", self.smooth, minimum=0.0, maximum=MAX_SMOOTH_S)
+        number("lag", self.lag, above=0.0)
+        number("min_speed", self.min_speed, minimum=0.0)
+        number("min_gap", self.min_gap, minimum=0.0)
 
 
 def _lag_frames(lag, fps):
@@ -129,7 +114,7 @@ def direction_change(track, fps, *, smooth=BoundaryParams.smooth, lag=BoundaryPa
     x = np.asarray(track, dtype=float)
     if x.ndim < 2 or x.shape[-1] != 3 or x.shape[-2] < 2:
         raise InputError(f"track must be (..., T, 3) with T >= 2, got {x.shape}")
-    fps = _check_number("fps", fps, low=0.0, open_low=True)
+    fps = number("fps", fps, above=0.0)
     sigma = smooth * fps
     if sigma > 0.05:
         x = gaussian_filter1d(x, sigma, axis=-2, mode="nearest")

@@ -137,7 +137,8 @@ from .camera import Camera
 from .checks import number, whole_number
 from .errors import InputError, SportsRegError, SportsRegWarning, warn_no_workers
 from .motion import Motion
-from .silhouette import (Observation, capsule_distance, crop_distance, project_capsules,
+from .silhouette import (Observation, capsule_distance, crop_distance, observation_distance,
+                         project_capsules,
                          render_crops, render_mask)
 
 __all__ = ["CameraHypothesis", "CameraFit", "estimate_camera", "refit_camera", "twin_azimuth",
@@ -360,21 +361,6 @@ class _Window:
         return Observation.from_mask(render_mask(ends - self.shift, radius, self.size))
 
 
-def _distance(model, obs, *, chamfer_weight=0.05):
-    """d_S between two Observations: `model` rendered, `obs` the video's.
-
-    The same number as :func:`.silhouette.silhouette_distance` of
-    ``model.mask`` against `obs` (a test holds them equal), with the model's
-    edge distance map computed once per render instead of once per pair.
-    """
-    region = np.count_nonzero(model.mask ^ obs.mask) / obs.area
-    if not model.edges.any():
-        return region + chamfer_weight * float(max(model.mask.shape))
-    to_obs = float(obs.distance[model.edges].mean())
-    to_model = float(model.distance[obs.edges].mean()) if obs.edges.any() else 0.0
-    return region + chamfer_weight * 0.5 * (to_obs + to_model)
-
-
 class _Problem:
     """Postures paired with observed silhouettes, and the user's fixed values.
 
@@ -595,7 +581,7 @@ class _Segment:
             ends, radius = project_capsules(body, self.g[j], self.x[j], camera)
             model = window.render(ends, radius)
             for i, o in enumerate(self.obs):
-                cost[i, j] = _distance(model, o)
+                cost[i, j] = observation_distance(model, o)
         total, path = monotone_path(cost, self.times, self.reach)
         return total / len(self.vi), path
 

@@ -18,6 +18,7 @@ the others flip the depth of n parts about their parent joints, n = 1, 2, ...
 import dataclasses
 import itertools
 from dataclasses import dataclass
+from types import MappingProxyType
 
 import cv2
 import numpy as np
@@ -32,8 +33,9 @@ __all__ = ["BPParams", "BP_LIMITS", "PartBeliefs", "Candidates", "estimate_parts
 
 # the largest whole-number settings of stage 3: 10-30 times the paper's; at the
 # limits a frame's sample arrays take about 30 MB (2**31 samples asked for 240 GB)
-BP_LIMITS = {"samples": 10000, "iterations": 1000, "candidates": 1000,
-             "message_samples": 10000, "chain_samples": 10000, "chain_rounds": 100}
+BP_LIMITS = MappingProxyType({"samples": 10000, "iterations": 1000, "candidates": 1000,
+                              "message_samples": 10000, "chain_samples": 10000,
+                              "chain_rounds": 100})
 
 
 @dataclass(frozen=True)
@@ -145,10 +147,10 @@ class BPParams:
                              f"{self.prior_widen_max!r}")
 
 
-PRESETS = {
+PRESETS = MappingProxyType({
     "paper": BPParams(),
     "fast": BPParams(samples=80, iterations=12, lam=0.75, candidates=24),
-}
+})
 
 
 @dataclass(frozen=True, eq=False)

@@ -27,8 +27,8 @@ def whole_number(name, value, minimum):
     return as_int
 
 
-def number(name, value, *, minimum=None, above=None, maximum=None):
-    """A finite float, optionally bounded (``above`` is strict)."""
+def number(name, value, *, minimum=None, above=None, maximum=None, below=None):
+    """A finite float, optionally bounded (``above`` and ``below`` are strict)."""
     if isinstance(value, (bool, np.bool_, str, bytes)):   # float() would take "30"
         raise InputError(f"{name} must be a number, got {value!r}")
     try:
@@ -43,6 +43,8 @@ def number(name, value, *, minimum=None, above=None, maximum=None):
         raise InputError(f"{name} must be > {above}, got {value!r}")
     if maximum is not None and x > maximum:
         raise InputError(f"{name} must be <= {maximum}, got {value!r}")
+    if below is not None and x >= below:
+        raise InputError(f"{name} must be < {below}, got {value!r}")
     return x
 
 

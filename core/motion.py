@@ -139,8 +139,7 @@ def retarget(motion, skeleton):
 
 def _leg_length(skeleton):
     """Length of the longest root-to-leaf chain below the root that goes down."""
-    g, p = skeleton.forward_kinematics(np.tile(np.eye(3), (skeleton.n_joints, 1, 1)),
-                                       np.zeros(3))
+    _, p = skeleton.rest_pose()
     return float(max(p[0, 2] - p[:, 2].min(), 1e-9))
 
 
@@ -156,8 +155,7 @@ _UNITS = (("metres", 1.0, 1.2, 2.3), ("CMU units", 0.05644, 21.0, 41.0),
 def standing_height(skeleton):
     """The skeleton's height at its rest pose (largest extent of joints and end
     sites), in its own units."""
-    g, x = skeleton.forward_kinematics(np.tile(np.eye(3), (skeleton.n_joints, 1, 1)),
-                                       np.zeros(3))
+    g, x = skeleton.rest_pose()
     tips = skeleton.tip_positions(g, x)
     pts = np.concatenate([x, tips[~np.isnan(tips[:, 0])]])
     return float(np.ptp(pts, axis=0).max())

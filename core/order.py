@@ -19,6 +19,8 @@ import numpy as np
 from .errors import InputError, SportsRegError
 from .temporal import _sliding_min, _window_min_with_steps, relative_step_costs
 
+__all__ = ["SegmentOrder", "segment_order", "order_of_path", "virtual_frames"]
+
 
 @dataclass(frozen=True)
 class SegmentOrder:

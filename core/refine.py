@@ -50,8 +50,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .boundaries import (MAX_SMOOTH_S, BoundaryParams, _check_number, _lag_frames,
+from .boundaries import (MAX_SMOOTH_S, BoundaryParams, _lag_frames,
                          direction_change, reference_boundaries, turn_peaks)
+from . import checks
 from .errors import InputError, SportsRegError, SportsRegWarning
 from .rotations import smooth_rotations
 from .temporal import relative_step_costs, window_size
@@ -134,12 +135,13 @@ class RefineParams:
         if not isinstance(self.stage2_contender, (bool, np.bool_)):
             raise InputError(f"stage2_contender must be True or False, got "
                              f"{self.stage2_contender!r}")
-        _check_number("lam", self.lam, low=0.0)
-        _check_number("slope_weight", self.slope_weight, low=0.0)
-        _check_number("window", self.window, low=1.0)
-        _check_number("omega", self.omega, low=0.0)
-        _check_number("contender_ratio", self.contender_ratio, low=1.0)
-        _check_number("deviation_smooth", self.deviation_smooth, low=0.0, high=MAX_SMOOTH_S)
+        checks.number("lam", self.lam, minimum=0.0)
+        checks.number("slope_weight", self.slope_weight, minimum=0.0)
+        checks.number("window", self.window, minimum=1.0)
+        checks.number("omega", self.omega, minimum=0.0)
+        checks.number("contender_ratio", self.contender_ratio, minimum=1.0)
+        checks.number("deviation_smooth", self.deviation_smooth, minimum=0.0,
+                      maximum=MAX_SMOOTH_S)
         for name in ("band", "sequences"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
@@ -389,7 +391,7 @@ def performer_boundaries(boundaries_ref, C, cand_rot, valid, cand_pos, ref_rot, 
         raise InputError(f"boundary joint {p.joint!r} is not in the skeleton; set joint to "
                          "one of its joints")
     joint = body.skeleton.index(p.joint)
-    fps = _check_number("fps", fps, low=0.0, open_low=True)
+    fps = checks.number("fps", fps, above=0.0)
     rb = _pinned_reference(_frames("boundaries_ref", boundaries_ref, n_ref), C)
     w = window_size(nv, n_ref, k=p.window)
     h = _lag_frames(p.lag, fps) + int(math.ceil(3 * p.smooth * fps)) + 1
@@ -647,7 +649,7 @@ def refine_dp(cost, lo, *, w, lam, step_cost=None):
         raise InputError(f"lo must be ({nv},), got {lo.shape}")
     if isinstance(w, bool) or int(w) != w or w < 0:
         raise InputError(f"w must be a whole number >= 0, got {w!r}")
-    lam = _check_number("lam", lam, low=0.0)
+    lam = checks.number("lam", lam, minimum=0.0)
     if np.any(np.isnan(cost)):
         raise InputError("cost has NaN (use inf for cells that are not allowed)")
     w = int(w)
@@ -808,7 +810,7 @@ def smooth_deviations(part_rotations, reference_rotations, sigma, *, runs=None):
     if part_rotations.shape != reference_rotations.shape or part_rotations.shape[-2:] != (3, 3):
         raise InputError(f"part and reference rotations must both be (T', P, 3, 3), got "
                          f"{part_rotations.shape} and {reference_rotations.shape}")
-    _check_number("sigma", sigma, low=0.0)
+    checks.number("sigma", sigma, minimum=0.0)
     n = len(part_rotations)
     labels = np.zeros(n) if runs is None else np.asarray(runs)
     if labels.shape != (n,):

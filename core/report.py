@@ -13,9 +13,9 @@ from . import rotations as rot
 from .camera import camera_from_dict
 from .criteria import domain_errors
 from .errors import InputError
-from .io import dump_json, atomic_path, atomic_paths, read_json
+from .io import dump_json, atomic_paths, read_json
 
-__all__ = ["SCHEMA", "result_dict", "domain_of", "domain_summary", "write_csv", "plot_errors",
+__all__ = ["SCHEMA", "result_dict", "domain_of", "domain_summary", "plot_errors",
            "write_report", "load_result", "check_result", "result_arrays"]
 
 SCHEMA = "sportsreg.result/1"
@@ -179,18 +179,6 @@ def _video_notes(notes, size):
             "rotate": int(notes.get("rotate", 0)),
             "rotation_metadata": (None if notes.get("rotation_metadata") is None
                                   else int(notes["rotation_metadata"]))}
-
-
-def write_csv(path, reg, *, frame_index=None, criteria=None):
-    """One row per video frame: t, C(t), total error, then one column per part.
-
-    frame_index : optional (T',) video frame number of each registered frame, as
-        for result_dict (so the rows' t are result.json's).
-    criteria : optional Criteria: a ``domain_error_deg`` column after the total.
-    """
-    domain = domain_of(reg, criteria)
-    with atomic_path(path, ".csv") as tmp:
-        _csv_rows(tmp, reg, frame_index, None if domain is None else domain.total_deg)
 
 
 def _csv_rows(path, reg, frame_index, domain=None):

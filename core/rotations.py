@@ -232,10 +232,12 @@ def rotation_between(a, b):
     return axis_angle_to_matrix(axis * angle[..., None])
 
 
-def rigid_rotation(a, b):
-    """(T, 3, 3) rotations R minimising sum_j |R a_j - b_j|^2 (Kabsch), for (T, J, 3) a, b."""
+def rigid_rotation(a, b, *, singular_values=False):
+    """(T, 3, 3) rotations R minimising sum_j |R a_j - b_j|^2 (Kabsch), for (T, J, 3) a, b;
+    with `singular_values` also (T, 3) those of sum_j b_j a_j^T, largest first (the
+    second near 0: the points are collinear, and R's turn about their line is free)."""
     h = np.einsum("tja,tjb->tab", np.asarray(b, dtype=float), np.asarray(a, dtype=float))
-    u, _, vt = np.linalg.svd(h)
+    u, s, vt = np.linalg.svd(h)
     d = np.sign(np.linalg.det(u @ vt))
     u[:, :, 2] *= d[:, None]
-    return u @ vt
+    return (u @ vt, s) if singular_values else u @ vt

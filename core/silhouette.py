@@ -26,7 +26,8 @@ import numpy as np
 __all__ = [
     "project_capsules", "posture_mask", "render_mask", "render_masks", "render_crop",
     "render_crops",
-    "mask_edges", "Observation", "silhouette_distance", "capsule_distance", "crop_distance",
+    "mask_edges", "Observation", "silhouette_distance", "observation_distance",
+    "capsule_distance", "crop_distance",
     "PartScorer",
 ]
 
@@ -345,13 +346,18 @@ class Observation:
 
 def silhouette_distance(mask, obs, *, chamfer_weight=0.05):
     """d_S between a rendered (H, W) bool mask and an Observation -> float."""
-    mask = np.asarray(mask, dtype=bool)
-    region = np.count_nonzero(mask ^ obs.mask) / obs.area
-    edges = mask_edges(mask)
-    if not edges.any():
-        return region + chamfer_weight * float(max(mask.shape))
-    to_obs = float(obs.distance[edges].mean())
-    to_model = float(_distance_to(edges)[obs.edges].mean()) if obs.edges.any() else 0.0
+    return observation_distance(Observation.from_mask(mask), obs,
+                                chamfer_weight=chamfer_weight)
+
+
+def observation_distance(model, obs, *, chamfer_weight=0.05):
+    """d_S between a rendered model's Observation and the input's -> float: for a
+    model scored against many frames, its edge distance map made once."""
+    region = np.count_nonzero(model.mask ^ obs.mask) / obs.area
+    if not model.edges.any():
+        return region + chamfer_weight * float(max(model.mask.shape))
+    to_obs = float(obs.distance[model.edges].mean())
+    to_model = float(model.distance[obs.edges].mean()) if obs.edges.any() else 0.0
     return region + chamfer_weight * 0.5 * (to_obs + to_model)
 
 

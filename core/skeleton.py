@@ -78,10 +78,11 @@ class Skeleton:
         """(J,) length of each joint's offset from its parent (0 for the root)."""
         return np.linalg.norm(self.offsets, axis=-1)
 
-    def with_offsets(self, offsets, tips=None):
-        """The same hierarchy with other rest offsets (and tips)."""
-        return Skeleton(self.names, self.parents, offsets,
-                        self.tips if tips is None else tips)
+    def rest_pose(self, root=(0.0, 0.0, 0.0)):
+        """Global frames at the rest pose (every local rotation the identity), the
+        root at `root` (3,) -> (J, 3, 3) rotations, (J, 3) positions."""
+        return self.forward_kinematics(np.tile(np.eye(3), (self.n_joints, 1, 1)),
+                                       np.asarray(root, dtype=float))
 
     def forward_kinematics(self, rotations, root):
         """Global frames of every joint.
@@ -158,12 +159,7 @@ def solve_rotations(skeleton, positions, reference_local, *, eps=1e-6):
             want = positions[:, kids] - positions[:, j, None]          # (T, C, 3)
             have = np.einsum("tab,cb->tca", g_ref[:, j], sk.offsets[kids])  # ref dirs
             # Kabsch: rotation R with R have ~ want, for several children
-            h = np.einsum("tca,tcb->tab", want, have)
-            u, s, vt = np.linalg.svd(h)
-            d = np.sign(np.linalg.det(u @ vt))
-            fix = np.ones_like(s)
-            fix[:, 2] = d
-            kabsch = (u * fix[:, None, :]) @ vt
+            kabsch, s = rot.rigid_rotation(have, want, singular_values=True)
             # one child (or collinear children): aim the mean direction
             aim = rot.rotation_between(have.sum(1), want.sum(1))
             multi = (len(kids) > 1) & (s[:, 1] > 1e-3 * np.maximum(s[:, 0], 1e-300))

@@ -206,7 +206,8 @@ def _tiff_orientation(tiff):
 
 
 def read_image(file, flags=cv2.IMREAD_COLOR, *, what="image"):
-    """cv2.imread of an image file -> array (BGR for colour); InputError naming the
+    """cv2.imread of an image file -> (H, W, 3) uint8 BGR, or (H, W) with a grey
+    `flags`; InputError naming the
     file and `what` it is (e.g. "frame 30") where it is cut short or cannot be
     decoded."""
     why = _cut_short(file)

@@ -551,8 +551,7 @@ def _end_bones(skeleton, cap_points):
 def _capsules(armature, skeleton):
     """(C, 3) p0, (C, 3) p1, (C,) radius, (C, 2) bone of each end, world rest."""
     from ..core.body import Body
-    eye = np.tile(np.eye(3), (skeleton.n_joints, 1, 1))
-    g, x = skeleton.forward_kinematics(eye, skeleton.offsets[0])
+    g, x = skeleton.rest_pose(skeleton.offsets[0])
     try:
         body = Body.from_skeleton(skeleton)
     except InputError:

@@ -11,11 +11,10 @@ from sportsreg.core import rotations as rot
 from sportsreg.core.body import Body
 from sportsreg.core.camera import Camera
 from sportsreg.core.camera_fit import (CameraFit, estimate_camera, monotone_path,
-                                       refit_camera, twin_azimuth, _distance)
+                                       refit_camera, twin_azimuth)
 from sportsreg.core.errors import InputError, SportsRegError, SportsRegWarning
 from sportsreg.core.motion import Motion, sample_at
-from sportsreg.core.silhouette import (Observation, project_capsules, render_mask,
-                                       silhouette_distance)
+from sportsreg.core.silhouette import project_capsules, render_mask
 from sportsreg.core.skeleton import Skeleton
 from sportsreg.core.synth import performer_motion
 
@@ -139,20 +138,6 @@ def test_monotone_path_by_hand():
     # no step allowed: stays on column 0
     total, path = monotone_path(cost, times, np.array([0.0, 0.0]))
     assert path.tolist() == [0, 0, 0] and total == pytest.approx(13.0)
-
-
-def test_fast_distance_equals_silhouette_distance():
-    rng = np.random.default_rng(3)
-    for _ in range(5):
-        a = np.zeros((40, 50), bool)
-        b = np.zeros((40, 50), bool)
-        y, x = rng.integers(5, 25, 2)
-        a[y:y + 12, x:x + 15] = True
-        y, x = rng.integers(5, 25, 2)
-        b[y:y + 10, x:x + 20] = True
-        obs = Observation.from_mask(b)
-        assert _distance(Observation.from_mask(a), obs) == pytest.approx(
-            silhouette_distance(a, obs))
 
 
 # --- round trips ---------------------------------------------------------------
