@@ -38,7 +38,8 @@ _NEGATIVE_VALUE = re.compile(r"^-\d[\d.]*([:,]-?[\d.]*)*$|^-\.\d+$")
 def _parser(argv):
     """The command line's parser, with the command `argv` names built in (one
     parser for `main` and for the add-on's headless command)."""
-    parser = argparse.ArgumentParser(prog="sportsreg", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="sportsreg",
+                                     description=__doc__.splitlines()[0].replace("``", ""))
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     name = next((a for a in argv if not a.startswith("-")), None)
     for cmd, (module, text) in COMMANDS.items():

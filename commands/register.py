@@ -89,7 +89,7 @@ def add_arguments(p):
     cam.add_argument("--elevation", type=float, help="degrees, positive looks down")
     cam.add_argument("--camera-scale", type=float, help="pixels per metre")
     cam.add_argument("--offset", metavar="X,Y", help="image position of the world origin")
-    st = p.add_argument_group("parameters (paper defaults)")
+    st = p.add_argument_group("parameters (the paper's values by default, unless said)")
     fast = PRESETS["fast"]
     st.add_argument("--preset", choices=["paper", "fast"], default="paper",
                     help=f"stage 3's parameters: the paper's (default), or fast ({fast.samples} "

@@ -49,6 +49,7 @@ _handle = None
 def _own_parser():
     p = argparse.ArgumentParser(add_help=False)
     p.add_argument("--armature")
+    p.add_argument("--armature-fps", type=float)
     p.add_argument("--clip")
     p.add_argument("--camera")
     p.add_argument("--blend")
@@ -352,6 +353,9 @@ def cli_command(argv):
                                   action=action)
     if own.blend:
         problems += _blend_problems(own.blend)
+    if own.armature_fps is not None and ARMATURE_ARG not in rest:
+        problems.append(f"--armature-fps is the frame rate of {ARMATURE_ARG}'s motion: give "
+                        f"--reference {ARMATURE_ARG} with it")
     if problems:
         for p in problems:
             _error(p)
@@ -362,7 +366,11 @@ def cli_command(argv):
                 if armature is None:
                     raise InputError(f"{ARMATURE_ARG} needs --armature NAME")
                 from .operators import reference_fps
-                fps = reference_fps(settings) if settings is not None else None
+                if own.armature_fps is not None:
+                    from ..core.checks import frame_rate
+                    fps = frame_rate("--armature-fps", own.armature_fps)
+                else:   # the panel's Reference Rate; unset, the scene's rate
+                    fps = reference_fps(settings) if settings is not None else None
                 bvh = armature_bvh(bpy.data.objects[armature], tmp, fps=fps, action=action)
             except (InputError, SportsRegError) as e:
                 _error(e)

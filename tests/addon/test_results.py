@@ -920,7 +920,7 @@ def test_copies_ignore_the_references_constraints(take):
     assert np.abs(heads - pos[[0, 4]]).max() < TOL
 
 
-def test_headless_passes_the_armature_as_a_bvh(take, monkeypatch, tmp_path):
+def test_headless_passes_the_armature_as_a_bvh(take, monkeypatch, tmp_path, capsys):
     from sportsreg import cli
     from sportsreg.sportsreg_addon import headless
     arm, motion, *_ = take
@@ -940,6 +940,17 @@ def test_headless_passes_the_armature_as_a_bvh(take, monkeypatch, tmp_path):
     assert got.n_frames == motion.n_frames and got.skeleton.names == motion.skeleton.names
     assert np.abs(got.positions() - motion.positions()).max() < 1e-4
     assert headless.cli_command(argv) == 1  # no armature named
+    # a take keyed one file frame per scene frame: its own rate given
+    named = argv + ["--armature", arm.name]
+    assert got.fps == pytest.approx(bpy.context.scene.render.fps)
+    assert headless.cli_command(named + ["--armature-fps", "120"]) == 0
+    assert seen["motion"].fps == pytest.approx(120.0)
+    assert "--armature-fps" not in seen["argv"]
+    assert headless.cli_command(named + ["--armature-fps", "0"]) == 1
+    assert "--armature-fps must be > 0" in capsys.readouterr().err
+    plain = [a if a != "@armature" else "expert.bvh" for a in named]
+    assert headless.cli_command(plain + ["--armature-fps", "120"]) == 1
+    assert "--armature-fps is the frame rate of @armature's motion" in capsys.readouterr().err
 
 
 def test_headless_fits_the_body_to_the_armatures_mesh(take, monkeypatch, tmp_path, capsys):
