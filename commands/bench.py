@@ -1088,16 +1088,19 @@ def evaluate(case, data, *, preset, rng=0, register=None, progress=None, body_fi
             # where the clip runs past the reference (overhang), the frames the
             # pipeline flags outside it, which have no expert posture to start from
             **({"selected_inside": mt.summary(selected[reg.inside]),
-                "selected_outside": mt.summary(selected[~reg.inside])}
+                "selected_outside": mt.summary(selected[~reg.inside]),
+                "no_articulation_true_C_inside": mt.summary(true_eps[reg.inside])}
                if 0 < reg.inside.sum() < n else {}),
         },
         # each part's axis from the up (result.json's part_tilt_deg) against the truth's
         "tilt_error_deg": {"parts": list(body.names),
                            "selected": tilt_err(reg.part_rotations),
                            "no_articulation_true_C": tilt_err(ref_at_true)},
-        "computed_vs_true_error": {**mt.error_agreement(reg.error_deg, true_eps),
-                                   "computed_mean": float(np.mean(reg.error_deg)),
-                                   "true_mean": float(np.mean(true_eps))},
+        "computed_vs_true_error": _agreement(reg.error_deg, true_eps),
+        # the frames outside the reference pin the truth's C to its end: apart
+        **({"computed_vs_true_error_inside": _agreement(reg.error_deg[reg.inside],
+                                                        true_eps[reg.inside])}
+           if 0 < reg.inside.sum() < n else {}),
         "joint_px": {"groups": mt.group_errors(px, groups), "joints": joints_px,
                      # where the body is put vs the body's own shape (mean offset removed)
                      "placement": float(placement_px.mean()),
@@ -1204,6 +1207,13 @@ def _tilt_lines(tilt):
     return lines
 
 
+def _agreement(computed, true):
+    """ε against the true error, frame by frame (dicts of floats)."""
+    from ..core import metrics as mt
+    return {**mt.error_agreement(computed, true), "computed_mean": float(np.mean(computed)),
+            "true_mean": float(np.mean(true))}
+
+
 def format_case(fig):
     """One case's figures as the table the bench prints (str)."""
     w, h = fig["size"]
@@ -1220,10 +1230,13 @@ def format_case(fig):
             ("no articulation, reference at true C", "no_articulation_true_C"),
             ("no articulation, at silhouette-DTW C", "no_articulation_dtw_C")]
     if "selected_inside" in fig["posture_deg"]:
-        rows[3:3] = [(f"  frames flagged inside ({fig['posture_deg']['selected_inside']['n']})",
-                      "selected_inside"),
+        inside = fig["posture_deg"]["selected_inside"]["n"]
+        rows[3:3] = [(f"  frames flagged inside ({inside})", "selected_inside"),
                      (f"  flagged outside ({fig['posture_deg']['selected_outside']['n']})",
                       "selected_outside")]
+        if "no_articulation_true_C_inside" in fig["posture_deg"]:
+            rows.insert(6, (f"  frames flagged inside ({inside})",
+                            "no_articulation_true_C_inside"))
     for label, key in rows:
         s = fig["posture_deg"][key]
         lines.append(f"     {label:<36}{_f(s['mean'])} {_f(s['min'])} {_f(s['max'])} "
@@ -1231,10 +1244,14 @@ def format_case(fig):
     lines.append("     (paper, best candidate on synthetic Taichi: mean 7, range 2-15, s.d. 2.6)")
     if "tilt_error_deg" in fig:            # (not in a bench.json of an older version)
         lines += _tilt_lines(fig["tilt_error_deg"])
-    a = fig["computed_vs_true_error"]
-    lines.append(f"   computed eps vs true eps: mean {a['computed_mean']:.2f}° vs "
-                 f"{a['true_mean']:.2f}°, mean |diff| {a['mad']:.2f}°, bias "
-                 f"{a['bias']:+.2f}°, Pearson r {_f(a['pearson'], '{:.2f}').strip()}")
+    for key, label in (("computed_vs_true_error", ""),
+                       ("computed_vs_true_error_inside", "  frames flagged inside: ")):
+        if key in fig:
+            a = fig[key]
+            lines.append(f"   {label or 'computed eps vs true eps: '}mean "
+                         f"{a['computed_mean']:.2f}° vs {a['true_mean']:.2f}°, mean |diff| "
+                         f"{a['mad']:.2f}°, bias {a['bias']:+.2f}°, Pearson r "
+                         f"{_f(a['pearson'], '{:.2f}').strip()}")
     g = fig["joint_px"]["groups"]
     head = "".join(f"{k:>9}" for k in list(g))
     lines.append(f"   2-D joint error, px (Table 1: 2.0-6.1)  {head}")
@@ -1261,9 +1278,12 @@ def format_case(fig):
     b = fig["boundaries"]
     lines.append("   performer boundaries, video frames (Table 2: within 2 frames)")
     lines.append(f"     true {b['true_frames']}  found {b['found_frames']}")
+    unpaired = abs(b["estimated"] - b["true"])
     lines.append(f"     error mean {_f(b['mean'], '{:.1f}').strip()}, max "
                  f"{_f(b['max'], '{:.0f}').strip()} (interior boundaries paired in order; "
-                 f"{b['estimated']} found, {b['true']} true)")
+                 f"{b['estimated']} found, {b['true']} true"
+                 + (f": {unpaired} {'found' if b['estimated'] > b['true'] else 'true'} "
+                    "left unpaired, not in the mean" if unpaired else "") + ")")
     s, r = fig["seconds"], fig["frames_per_second"]
     lines.append("   speed, video frames/s:  " + "  ".join(
         f"{k} {r[k]:.2f} ({s[k]:.1f} s)" for k in ("stage2", "stage3", "stage4", "total")
@@ -1288,7 +1308,11 @@ def format_summary(cases):
             f"{p['no_articulation_true_C']['mean']:7.1f}"
             f"{f['joint_px']['groups']['all']['mean']:6.1f}{c['stage2']['mean']:7.1f}"
             f"{c['stage4']['mean']:7.1f}{c['silhouette_dtw']['mean']:7.1f}"
-            f"{_f(f['boundaries']['mean'], '{:6.1f}')}{f['frames_per_second']['total']:7.2f}")
+            f"{_f(f['boundaries']['mean'], '{:6.1f}')}{f['frames_per_second']['total']:7.2f}"
+            + ("  *" if f["boundaries"]["estimated"] != f["boundaries"]["true"] else ""))
+    if any(f["boundaries"]["estimated"] != f["boundaries"]["true"] for f in cases.values()):
+        lines.append("* found and true boundaries differ in number: bnd is the mean over "
+                     "the pairs alone (the case's table says how many are left unpaired)")
     return "\n".join(lines)
 
 
@@ -1668,7 +1692,8 @@ def _print_candidates(name, fig):
 
 
 def run_reverse(args):
-    """§8.4: stage 3 in reverse time order must give the same per-frame errors."""
+    """§8.4: the clip and the reference both run backwards must give the forward
+    run's per-frame errors; a second seed gives the spread that alone makes."""
     from ..core.io import write_json
     from ..core.pipeline import Config, register
     names = suite_cases("reverse", args)
@@ -1680,20 +1705,48 @@ def run_reverse(args):
         data = _cut(load_case(case, folder), args.frames,
                     open_end=bool(dict(case.config).get("open_end")))
         config = Config(preset=args.preset or case.preset, **dict(case.config))
-        runs = [register(data["reference"], data["masks"], camera=data["camera"],
-                         fps=data["fps"], config=config, rng=args.seed, reverse=rev).error_deg
-                for rev in (False, True)]
-        diff = np.abs(runs[0] - runs[1])
-        out["cases"][name] = {"mean_abs_diff_deg": float(diff.mean()),
-                              "max_abs_diff_deg": float(diff.max()),
-                              "within_1deg": float(np.mean(diff <= 1.0)),
-                              "frames": len(diff)}
-        print(f"{name}: forward vs reverse-time stage 3, per-frame posture error: mean "
-              f"|diff| {diff.mean():.2f} deg, max {diff.max():.2f}, "
-              f"{100 * np.mean(diff <= 1.0):.0f}% of {len(diff)} frames within 1 deg")
+        reference, masks = data["reference"], data["masks"]
+
+        def errors(reference, masks, config, seed):
+            return register(reference, masks, camera=data["camera"], fps=data["fps"],
+                            config=config, rng=seed).error_deg
+
+        forward = errors(reference, masks, config, args.seed)
+        backward = errors(reference.frames(slice(None, None, -1)),
+                          np.ascontiguousarray(masks[::-1]),
+                          reversed_config(config, reference.n_frames), args.seed)[::-1]
+        reseeded = errors(reference, masks, config, args.seed + 1)
+        fig = {"frames": len(forward), "mean_error_deg": {
+                   "forward": float(forward.mean()), "reverse": float(backward.mean()),
+                   "forward_next_seed": float(reseeded.mean())}}
+        for key, other in (("reverse", backward), ("next_seed", reseeded)):
+            diff = np.abs(forward - other)
+            fig[key] = {"mean_abs_diff_deg": float(diff.mean()),
+                        "max_abs_diff_deg": float(diff.max()),
+                        "within_1deg": float(np.mean(diff <= 1.0))}
+        out["cases"][name] = fig
+        r, n = fig["reverse"], fig["next_seed"]
+        print(f"{name}: per-frame posture error, {len(forward)} frames: forward "
+              f"{forward.mean():.2f} deg, clip and reference run backwards "
+              f"{backward.mean():.2f}: mean |diff| {r['mean_abs_diff_deg']:.2f} deg, max "
+              f"{r['max_abs_diff_deg']:.2f}, {100 * r['within_1deg']:.0f}% of frames within 1 "
+              f"deg (forward with seed {args.seed + 1}: mean |diff| "
+              f"{n['mean_abs_diff_deg']:.2f}, max {n['max_abs_diff_deg']:.2f}, "
+              f"{100 * n['within_1deg']:.0f}% within 1 deg)")
     if args.json:
         write_json(args.json, out)
     return 0
+
+
+def reversed_config(config, n_ref):
+    """`config` for the clip and a reference of `n_ref` frames both run backwards:
+    an open begin is an open end, and given reference boundaries are mirrored."""
+    import dataclasses
+    bounds = config.boundaries
+    if bounds is not None:
+        bounds = tuple(sorted(n_ref - 1 - b for b in bounds))
+    return dataclasses.replace(config, open_begin=config.open_end, open_end=config.open_begin,
+                               boundaries=bounds)
 
 
 def from_video(case, folder, data, *, plate=True, estimate=False, rng=0):

@@ -574,8 +574,8 @@ def _frame_camera(camera, scale, anchor_world):
                   camera.size)
 
 
-def stage3(masks, postures, camera, body, params, *, seed, workers=0, chunk=8, reverse=False,
-           progress=None, pool=None):
+def stage3(masks, postures, camera, body, params, *, seed, workers=0, chunk=8, progress=None,
+           pool=None):
     """Posture candidates of every video frame, each from its initial posture.
 
     masks : (T', H, W) bool; postures : T' (local rotations (J, 3, 3), root (3,)).
@@ -590,7 +590,7 @@ def stage3(masks, postures, camera, body, params, *, seed, workers=0, chunk=8, r
     """
     n_video = len(masks)
     chunks = [np.arange(s, min(s + chunk, n_video)) for s in range(0, n_video, chunk)]
-    jobs = [(c, masks[c], [postures[t] for t in c], camera, body, params, seed, reverse)
+    jobs = [(c, masks[c], [postures[t] for t in c], camera, body, params, seed)
             for c in chunks]
     return _run_stage3(jobs, _processes(workers), progress, chunk, n_video, pool=pool)
 
@@ -737,8 +737,8 @@ def chain_outside(results, masks, inside, camera, body, params, *, seed, workers
     of such frames is taken outward from the move, frame by frame, from the
     result of the frame next to it (nearer the move); a frame keeps its own
     result unless the chained one's first candidate fits its silhouette
-    better by ``_FALLBACK_MARGIN`` of d_S. Outward, not in time order, so a
-    reverse-time run (§8.4) gives the same.
+    better by ``_FALLBACK_MARGIN`` of d_S. Outward, not in time order: the
+    chains have no time direction.
 
     A performer who walks off turns about the vertical faster than stage 3's
     prior lets a chained posture follow; so the neighbour's posture is also
@@ -972,10 +972,9 @@ def _stage3_chunk(args):
     §10's fallback chains the frames: a frame whose neighbour's result fits its
     silhouette better than the reference does (by 0.05 of d_S, both scored on
     this frame) gets that result as a second start. The chain runs outward from
-    the frame the reference fits best, so it has no time direction: `reverse`
-    only changes the order the frames are visited in, never a result.
+    the frame the reference fits best, so it has no time direction.
     """
-    (frames, masks, postures, camera, body, params, seed, reverse) = args
+    (frames, masks, postures, camera, body, params, seed) = args
     n = len(frames)
     obs = [sil.Observation.from_mask(m) for m in masks]
 
@@ -987,7 +986,7 @@ def _stage3_chunk(args):
     # (frame, the neighbour it may start from): the anchor, then each side outward
     left = [(i, i + 1) for i in range(anchor - 1, -1, -1)]
     right = [(i, i - 1) for i in range(anchor + 1, n)]
-    order = [(anchor, None)] + (right + left if reverse else left + right)
+    order = [(anchor, None)] + left + right
     res = [None] * n
     for i, j in order:
         prev = None
@@ -1139,8 +1138,8 @@ def _fit_camera(reference, body, masks, fps, config, rng, fixed, segmented, refi
     return dataclasses.replace(fit, camera=best[1])
 
 
-def _stage3_passes(masks, ref_t, C2, inside, shift, scale, camera, body, config, rng, reverse,
-                   progress, pool):
+def _stage3_passes(masks, ref_t, C2, inside, shift, scale, camera, body, config, rng, progress,
+                   pool):
     """Stage 3 and its passes on lost frames and on the frames outside the
     reference, as :func:`register` runs them -> (results, the frames' camera)."""
     params = config.bp_params
@@ -1148,7 +1147,7 @@ def _stage3_passes(masks, ref_t, C2, inside, shift, scale, camera, body, config,
     postures = [_frame_posture(ref_t, C2[t], shift[t], scale[t], camera)
                 for t in range(len(masks))]
     results = stage3(masks, postures, cam, body, params, seed=rng, workers=config.workers,
-                     chunk=config.chunk, reverse=reverse, progress=progress, pool=pool)
+                     chunk=config.chunk, progress=progress, pool=pool)
     lost_fit, retrieval = None, None
     if config.retrieve_lost:
         retrieval = ref_t
@@ -1163,7 +1162,7 @@ def _stage3_passes(masks, ref_t, C2, inside, shift, scale, camera, body, config,
 
 
 def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0,
-             reverse=False, pool=None, frames=None, source=None, body=None):
+             pool=None, frames=None, source=None, body=None):
     """Register a reference motion against a video's silhouettes.
 
     Parameters
@@ -1175,10 +1174,6 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
     config : Config.
     progress : optional callable(stage: str, done: int, total: int).
     rng : int seed.
-    reverse : the paper's §8.4 check: stage 3 visits its frames the other
-        way, each work unit's later frames before its earlier ones (after
-        the frame its chain starts from); the fallback's chains have no time
-        direction, so every result is the same.
     pool : running worker processes (:func:`worker_pool`) for stage 3, instead
         of starting them here (a caller that also fits the camera starts them
         once for both).
@@ -1226,7 +1221,7 @@ def register(reference, masks, *, camera, fps, config=None, progress=None, rng=0
         seconds["stage2"] = time.perf_counter() - t_stage2
         t1 = time.perf_counter()
         results, cam = _stage3_passes(masks, ref_t, C2, inside, shift, scale, camera, body,
-                                      config, rng, reverse, progress, pool)
+                                      config, rng, progress, pool)
         seconds["stage3"] = time.perf_counter() - t1
 
     # stage 4

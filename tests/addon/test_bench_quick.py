@@ -235,6 +235,26 @@ def test_selected_error_is_split_where_frames_are_flagged_outside(quick):
     assert p["selected"]["mean"] == pytest.approx(6 * p["selected_outside"]["mean"] / n)
     text = bench.format_case(fig)
     assert f"frames flagged inside ({n - 6})" in text and "flagged outside (6)" in text
+    # the baseline and eps's agreement are given over the frames inside too, where the
+    # truth's C is not pinned to the reference's end
+    assert p["no_articulation_true_C_inside"]["n"] == n - 6
+    inside = fig["computed_vs_true_error_inside"]
+    assert inside["true_mean"] == pytest.approx(p["no_articulation_true_C_inside"]["mean"])
+    assert inside["computed_mean"] != fig["computed_vs_true_error"]["computed_mean"]
+    assert "  frames flagged inside: mean" in text
+    assert text.count(f"frames flagged inside ({n - 6})") == 2
+
+
+def test_boundaries_left_unpaired_are_said(quick):
+    # the mean pairs min(found, true) boundaries: those left over are named, not hidden
+    case, data, oracle = _oracle(quick)
+    fig = bench.evaluate(case, data, preset="fast", register=oracle)
+    assert "unpaired" not in bench.format_case(fig)
+    assert "*" not in bench.format_summary({"a": fig, "b": fig})
+    fig["boundaries"] = dict(fig["boundaries"], estimated=7, true=4)
+    assert "7 found, 4 true: 3 found left unpaired, not in the mean" in bench.format_case(fig)
+    summary = bench.format_summary({"a": fig})
+    assert summary.splitlines()[2].endswith("*") and "differ in number" in summary
 
 
 def test_registration_on_core_silhouettes_registers_the_truth_drawn_by_core(quick, tmp_path):

@@ -397,30 +397,23 @@ def test_stage3_falls_back_on_the_neighbour_only_when_it_fits_better_here(monkey
     masks, postures, cam, body = _stage3_setup(frames)
     seen = _spy_stage3(monkeypatch)
     pipeline._stage3_chunk((frames, masks, postures, cam, body, BPParams(samples=20, iterations=2),
-                            0, False))
+                            0))
     # frame 330: the address result fits it worse than the off reference does
     # (it fitted its own frame well, which is not the question); frame 331: the
     # result at 330, a frame before, fits better than the far-off reference
     assert seen == [(0, False), (330, False), (331, True)]
 
 
-def test_stage3_chains_outward_from_the_best_fitting_frame_in_either_order(monkeypatch):
+def test_stage3_chains_outward_from_the_best_fitting_frame(monkeypatch):
     from sportsreg.core import pipeline
     # the reference fits the middle frame exactly (address) and the others worse:
-    # the chain starts there and runs to both ends, whichever way frames are visited
+    # the chain starts there and runs to both ends
     frames = np.array([330, 0, 331])
     masks, postures, cam, body = _stage3_setup(frames, turns=(25.0, 0.0, 100.0))
     seen = _spy_stage3(monkeypatch)
-    args = (frames, masks, postures, cam, body, BPParams(samples=20, iterations=2), 0)
-    fwd = pipeline._stage3_chunk(args + (False,))
-    order, seen[:] = list(seen), []
-    rev = pipeline._stage3_chunk(args + (True,))
-    assert [f for f, _ in order] == [0, 330, 331]
-    assert [f for f, _ in seen] == [0, 331, 330]
-    assert sorted(order) == sorted(seen)
-    for (a, occ_a), (b, occ_b) in zip(fwd, rev):
-        np.testing.assert_array_equal(a.part_rotations, b.part_rotations)
-        np.testing.assert_array_equal(occ_a, occ_b)
+    pipeline._stage3_chunk((frames, masks, postures, cam, body,
+                            BPParams(samples=20, iterations=2), 0))
+    assert [f for f, _ in seen] == [0, 330, 331]
 
 
 # `_after_the_move`'s reference: the finish of the bundled golf take
