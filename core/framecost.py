@@ -87,10 +87,12 @@ class FrameCost:
         self.ref_edge, self.ref_edge_w = points(ref_edges)
         self.vid_edge, self.vid_edge_w = points(vid_edges)
         self.ref_centroid = _centroids(self.ref_fg, self.ref_fg_w)
-        # each reference silhouette's box (its edges lie inside it), (T, 2) x, y
-        kept = (self.ref_fg_w > 0)[..., None]
-        self.ref_lo = np.where(kept, self.ref_fg, np.inf).min(1).astype(np.float32)
-        self.ref_hi = np.where(kept, self.ref_fg, -np.inf).max(1).astype(np.float32)
+        # each reference silhouette's box over the points kept of it, foreground and
+        # edges (each thinned on its own), (T, 2) x, y
+        pts = np.concatenate([self.ref_fg, self.ref_edge], 1)
+        kept = (np.concatenate([self.ref_fg_w, self.ref_edge_w], 1) > 0)[..., None]
+        self.ref_lo = np.where(kept, pts, np.inf).min(1).astype(np.float32)
+        self.ref_hi = np.where(kept, pts, -np.inf).max(1).astype(np.float32)
         empty = ~kept.any(1)[:, 0]           # an empty silhouette has no box to leave
         self.ref_lo[empty], self.ref_hi[empty] = 0, 0
         self.vid_fg_pts, vid_w = points(video_masks)

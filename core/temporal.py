@@ -651,7 +651,8 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
         anywhere.
     allow_stay : bool, optional
         Allow C to stay on a reference frame (step 0). Default: only when
-        the video has more frames than the reference (T' > T), where a
+        the video has more frames than the reference (T' > T) once the
+        frames an overhang may leave outside are left out, where a
         one-to-one C cannot exist; a SportsRegWarning says so.
     slope_weight : float, >= 0
         Weight of the slope prior (:func:`step_costs`) on each step of C,
@@ -683,7 +684,7 @@ def correspondence(cost_fn, n_video, n_ref, *, k=10, beta=0.2, open_begin=False,
     ------
     InputError
         Bad parameters, or a band too narrow for any path (names ``beta``),
-        or ``allow_stay=False`` with T' > T.
+        or ``allow_stay=False`` with T' > T (the overhang's frames left out).
     SportsRegError
         If every path meets a +inf cost.
     """

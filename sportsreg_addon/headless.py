@@ -47,7 +47,10 @@ _handle = None
 
 
 def _own_parser():
-    p = argparse.ArgumentParser(add_help=False)
+    # no abbreviations: "--arm" would be two of these, and an abbreviation of the
+    # command line's own options must reach its parser
+    p = argparse.ArgumentParser(prog="sportsreg (in Blender)", add_help=False,
+                                allow_abbrev=False)
     p.add_argument("--armature")
     p.add_argument("--armature-fps", type=float)
     p.add_argument("--clip")
@@ -332,7 +335,10 @@ def cli_command(argv):
     """``blender -b [FILE.blend] -c sportsreg ARGS`` -> exit code."""
     from ..core.errors import InputError, SportsRegError
     argv = list(argv)
-    own, rest = _own_parser().parse_known_args(argv)
+    try:
+        own, rest = _own_parser().parse_known_args(argv)
+    except SystemExit as e:   # argparse's refusal (printed): its code, as a return
+        return int(e.code or 0)
     context = bpy.context
     settings = getattr(context.scene, "sportsreg", None)
     armature = own.armature
@@ -386,6 +392,10 @@ def cli_command(argv):
                 shape = settings.body_shape if settings is not None else "CAPSULES"
                 given = settings.body_file if settings is not None else ""
                 try:
+                    if shape == "FILE" and not given:
+                        raise InputError("the file's Body Shape is Body File, but no body "
+                                         "file is given: give --body FILE, or set it in "
+                                         "the panel")
                     rest += _body_args(bpy.data.objects[armature], shape, tmp, given)
                 except (InputError, SportsRegError) as e:
                     _error(e)

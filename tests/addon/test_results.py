@@ -948,6 +948,11 @@ def test_headless_passes_the_armature_as_a_bvh(take, monkeypatch, tmp_path, caps
     assert "--armature-fps" not in seen["argv"]
     assert headless.cli_command(named + ["--armature-fps", "0"]) == 1
     assert "--armature-fps must be > 0" in capsys.readouterr().err
+    assert headless.cli_command(named + ["--armature-fps=60"]) == 0
+    assert seen["motion"].fps == pytest.approx(60.0)
+    # argparse's refusal is a return code, not an exit out of Blender's command
+    assert headless.cli_command(named + ["--armature-fps", "abc"]) == 2
+    assert "--armature-fps: invalid float value: 'abc'" in capsys.readouterr().err
     plain = [a if a != "@armature" else "expert.bvh" for a in named]
     assert headless.cli_command(plain + ["--armature-fps", "120"]) == 1
     assert "--armature-fps is the frame rate of @armature's motion" in capsys.readouterr().err
@@ -1001,6 +1006,9 @@ def test_headless_fits_the_body_to_the_armatures_mesh(take, monkeypatch, tmp_pat
         settings.body_shape, settings.body_file = "FILE", str(mine)
         assert headless.cli_command(argv) == 0
         np.testing.assert_allclose(seen["body"].cap_radius, stout.cap_radius, rtol=1e-5)
+        settings.body_file = ""
+        assert headless.cli_command(argv) == 1
+        assert "Body Shape is Body File, but no body file is given" in capsys.readouterr().err
         settings.body_shape = "CAPSULES"   # the panel's setting (the default) is followed
         assert headless.cli_command(argv) == 0
         assert "--body" not in seen["argv"]

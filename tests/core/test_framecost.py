@@ -105,6 +105,24 @@ def test_a_performer_cut_by_the_frame_is_scored_as_the_frame_shows_him(golf):
     assert got[-1] > 0.9    # pushed out of the frame: as bad as no body at all
 
 
+def test_the_box_that_spares_the_point_test_holds_every_point_kept():
+    # a body of more pixels than the points kept, its foreground and edges thinned
+    # each on its own: a pair is tested point by point only when the box leaves the
+    # frame, so the box must hold the edge points too (a thin arm's tip)
+    h, w = 120, 160
+    ref = np.zeros((1, h, w), bool)
+    ref[0, 20:100, 40:80] = True
+    ref[0, 57, 30:40] = True
+    video = np.zeros((1, h, w), bool)
+    video[0, 20:100, 0:40] = True          # cut by the left border
+    cost = FrameCost(ref, np.array([[60.0, 60.0]]), video)
+    shifts = np.column_stack([np.linspace(-36, -24, 61), np.zeros(61), np.zeros(61)])
+    zero = np.zeros(len(shifts), int)
+    as_is = cost(zero, zero, shifts)
+    cost.ref_lo = np.full_like(cost.ref_lo, -np.inf)     # every pair point by point
+    np.testing.assert_array_equal(as_is, cost(zero, zero, shifts))
+
+
 def test_known_scale_is_recovered(golf):
     m, body, cam, masks, _ = golf
     # the performer 15 % larger about the root's image position
