@@ -410,7 +410,10 @@ def performer_boundaries(boundaries_ref, C, cand_rot, valid, cand_pos, ref_rot, 
                                  f"{len(rb) - 1} segments (boundaries {list(map(int, rb))}): "
                                  "register a longer clip, or give fewer boundaries")
         t0 = int(np.argmin(np.abs(C - tb)))
-        a, e = max(t0 - omega, lo), min(t0 + omega, hi)
+        # the segment before is at least half as long as C makes it: a segment
+        # played twice has the same turn at the start of each play
+        before = max(1, (t0 - int(np.argmin(np.abs(C - prev_t)))) // 2)
+        a, e = max(t0 - omega, lo, prev_v + before), min(t0 + omega, hi)
         if a > e:
             a = e = min(max(t0, lo), hi)
         centre = min(max(t0, a), e)

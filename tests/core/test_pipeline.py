@@ -639,6 +639,19 @@ def _register_order(ref, masks, cam, free):
     return register(ref, masks, camera=cam, fps=15.0, config=config)
 
 
+def test_the_second_play_of_a_segment_starts_where_stage_2_says_on_every_seed(order_case):
+    # both plays of the downswing start with the same turn of the wrist: the second
+    # play's boundary was found at the first play's turn on some seeds (video frame 34,
+    # where C goes back at 42), and stage 4's C then stayed in the first play
+    ref, _, masks, true_C, cam = order_case
+    config = Config(preset="fast", bp=BPParams(samples=60, iterations=6, candidates=8),
+                    workers=1, free_order=True)
+    for seed in (0, 1, 2):
+        reg = register(ref, masks, camera=cam, fps=15.0, config=config, rng=seed)
+        assert 41 <= reg.boundaries_video[2] <= 45, (seed, reg.boundaries_video)
+        assert reg.C[42:46].min() < reg.C[38:41].min(), (seed, reg.C[36:48])
+
+
 def test_a_repeated_segment_is_registered_against_the_reference_played_as_performed(
         order_case):
     ref, _, masks, true_C, cam = order_case
