@@ -1299,7 +1299,8 @@ def format_summary(cases):
             f"{'px':>6}{'C2':>7}{'C4':>7}{'Cdtw':>7}{'bnd':>6}{'fps':>7}")
     lines = ["== summary (degrees: best candidate, selected, no articulation at true C; "
              "px: 2-D joint error; C: mean error in reference frames at stage 2 / 4 / "
-             "silhouette DTW; bnd: mean boundary error, video frames; fps: end to end)", head]
+             "silhouette DTW; bnd: mean boundary error, video frames; fps: stages 2-4, "
+             "the camera given or fitted apart)", head]
     for name, f in cases.items():
         p, c = f["posture_deg"], f["C_error_frames"]
         lines.append(
