@@ -296,17 +296,23 @@ def _gives_body(argv):
 
 
 def _body_args(armature, shape, folder, body_file=""):
-    """``--body FILE`` of the capsules the panel's Body Shape `shape` (and Body File)
-    gives `armature` (:func:`.operators._shaped`), written in `folder`; [] for the
-    standard ones. Its warnings are printed."""
+    """``--body FILE`` of the capsules the panel's Body Shape `shape` gives `armature`
+    (:func:`.operators._shaped`): its Body File as it is (the command line reads it),
+    or the capsules fitted to the mesh written in `folder`; [] for the standard ones.
+    Its warnings are printed."""
     from ..core.body import write_shape
+    from ..core.errors import InputError
     from .body_model import read_skeleton
-    from .operators import _body, _shaped
-    body, warnings = _shaped(armature, _body(armature, read_skeleton(armature)), shape,
-                             body_file)
+    from .operators import _abs, _body, _shaped, body_file_problems
+    if shape == "FILE":
+        problems = body_file_problems(shape, body_file)
+        if problems:
+            raise InputError("; ".join(problems))
+        return ["--body", _abs(body_file)]
+    body, warnings = _shaped(armature, _body(armature, read_skeleton(armature)), shape)
     for w in warnings:
         print(f"sportsreg: warning: {w}", file=sys.stderr)
-    if shape != "FILE" and body.shape == "capsules":
+    if body.shape == "capsules":
         return []
     path = os.path.join(folder, "body.json")
     write_shape(path, body)
@@ -392,10 +398,6 @@ def cli_command(argv):
                 shape = settings.body_shape if settings is not None else "CAPSULES"
                 given = settings.body_file if settings is not None else ""
                 try:
-                    if shape == "FILE" and not given:
-                        raise InputError("the file's Body Shape is Body File, but no body "
-                                         "file is given: give --body FILE, or set it in "
-                                         "the panel")
                     rest += _body_args(bpy.data.objects[armature], shape, tmp, given)
                 except (InputError, SportsRegError) as e:
                     _error(e)

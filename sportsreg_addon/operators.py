@@ -187,11 +187,7 @@ def check_inputs(context, settings):
     except _domain_errors() as e:
         problems.append(str(e) if settings.reference is not None else
                         "no reference armature: pick the armature with the expert's motion")
-    if settings.body_shape == "FILE" and not os.path.isfile(_abs(settings.body_file)):
-        problems.append(f"body file {settings.body_file!r} does not exist: pick one written "
-                        "by sportsreg body, or set Body Shape to Standard Capsules"
-                        if settings.body_file else "Body Shape is Body File, but no body file "
-                        "is given: pick one written by sportsreg body")
+    problems += body_file_problems(settings.body_shape, settings.body_file)
     if settings.source == "CLIP":
         if settings.clip is None:
             problems.append("no movie clip: open the performer's video in the Movie Clip "
@@ -334,6 +330,16 @@ def _body(armature, skeleton):
                          f"knows the body parts of ({'; '.join(e.tried)}): use a CMU or "
                          "Neuron skeleton (import its BVH) or name the bones as one of "
                          "them does") from None
+
+
+def body_file_problems(shape, body_file):
+    """Why Body Shape `shape` with Body File `body_file` cannot be read (list of str)."""
+    if shape != "FILE" or os.path.isfile(_abs(body_file)):
+        return []
+    return [f"body file {body_file!r} does not exist: pick one written by sportsreg body, "
+            "or set Body Shape to Standard Capsules" if body_file else
+            "Body Shape is Body File, but no body file is given: pick one written by "
+            "sportsreg body"]
 
 
 def _shaped(armature, body, shape, body_file=""):
